@@ -1,0 +1,92 @@
+"""The `iu-tracks` command line: one module per command under `iu_tracks.commands`.
+
+Exit codes: 0 done, 1 failed (nothing written), 2 usage, 3 done with rejected input rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from . import __version__
+from .errors import IuTracksError, UsageError
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_REJECTED = 0, 1, 2, 3
+
+# order is the order of `iu-tracks --help`
+COMMANDS = [
+    "init", "sensor", "objects", "ingest", "extract", "events", "evaluate",
+    "replay", "sql", "query", "status", "demo",
+]
+
+log = logging.getLogger("iu_tracks")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with usage errors as exit status 2 and the message on stderr."""
+
+    def error(self, message):  # noqa: D102
+        self.print_usage(sys.stderr)
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(EXIT_USAGE)
+
+
+def add_common(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    g.add_argument("-v", "--verbose", action="store_true", help="log details to stderr")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="iu-tracks",
+        description="Analytics backend for tracks of people and vehicles: ingest, georegister, "
+        "store, derive events, query in SQL, replay in rerun.",
+        epilog="Example: iu-tracks demo /tmp/iu-demo",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"iu-tracks {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name in COMMANDS:
+        try:
+            mod = importlib.import_module(f".commands.{name}", __package__)
+        except ModuleNotFoundError as exc:
+            if exc.name == f"{__package__}.commands.{name}":
+                continue  # a command not built yet
+            raise
+        p = mod.register(sub)
+        add_common(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def setup_logging(args) -> None:
+    level = logging.WARNING if getattr(args, "quiet", False) else (
+        logging.DEBUG if getattr(args, "verbose", False) else logging.INFO)
+    logging.basicConfig(level=level, format="%(message)s", stream=sys.stderr, force=True)
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    setup_logging(args)
+    try:
+        return int(args._run(args) or EXIT_OK)
+    except UsageError as exc:
+        print(f"iu-tracks {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except IuTracksError as exc:
+        print(f"iu-tracks {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        print(f"iu-tracks {args.command}: interrupted; nothing was committed", file=sys.stderr)
+        return EXIT_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

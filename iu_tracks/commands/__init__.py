@@ -1,0 +1,1 @@
+"""One module per command: `register(subparsers) -> parser` and `run(args) -> exit status`."""

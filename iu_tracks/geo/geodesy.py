@@ -1,0 +1,296 @@
+"""WGS84 geodesy: LVCS (local east-north-up at a site origin) <-> ECEF <-> lat/lon/h <-> UTM.
+
+Geodetic points are (lat_deg, lon_deg, h_m) rows, heights above the WGS84 ellipsoid. LVCS points
+are (x east, y north, z up) metres in the tangent frame at the origin; this is the exact rigid
+ECEF frame change, not a flat-earth approximation. ECEF -> geodetic uses Vermeille's closed form
+(J. Geodesy 76, 2002) in numpy, which is exact to rounding (checked against pyproj to 1e-9 deg in
+the tests) and about as fast as pyproj; rows within 640 km of the Earth's centre, where that form
+is not valid, go through pyproj. UTM goes through pyproj.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from iu_tracks.errors import InputError
+from iu_tracks.geo._arrays import as_points, chunked
+from iu_tracks.geo.transform import Projective, Transform, _projective
+
+WGS84_A_M = 6378137.0
+WGS84_F = 1.0 / 298.257223563
+WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
+WGS84_B_M = WGS84_A_M * (1.0 - WGS84_F)
+
+_E4 = WGS84_E2 * WGS84_E2
+_INV_A2 = 1.0 / (WGS84_A_M * WGS84_A_M)
+_Q_FACTOR = (1.0 - WGS84_E2) * _INV_A2
+# Vermeille's form needs r = (p + q - e^4) / 6 > 0; we keep a wide margin: p + q >= 0.01 means
+# at least ~640 km from the Earth's centre. Closer rows (deep inside the Earth) use pyproj.
+_MIN_PQ = 1e-2
+
+
+def check_origin(lat0_deg: float, lon0_deg: float, h0_m: float) -> tuple[float, float, float]:
+    """Validate an LVCS origin: lat in [-90, 90] deg, finite lon and height; InputError otherwise."""
+    try:
+        lat, lon, h = float(lat0_deg), float(lon0_deg), float(h0_m)
+    except (TypeError, ValueError):
+        raise InputError(f"LVCS origin: expected numbers (lat_deg, lon_deg, h_m), got {(lat0_deg, lon0_deg, h0_m)!r}") from None
+    if not (-90.0 <= lat <= 90.0):
+        raise InputError(f"LVCS origin latitude {lat0_deg!r} deg is outside [-90, 90]")
+    if not np.isfinite(lon):
+        raise InputError(f"LVCS origin longitude {lon0_deg!r} deg is not finite")
+    if not np.isfinite(h):
+        raise InputError(f"LVCS origin height {h0_m!r} m is not finite")
+    return lat, lon, h
+
+
+def _check_lat(points: np.ndarray, what: str) -> None:
+    lat = points[:, 0]
+    bad = (lat < -90.0) | (lat > 90.0)  # NaN compares False: NaN rows pass through as NaN
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise InputError(
+            f"{what}: row {row} has latitude {lat[row]!r} deg, outside [-90, 90] "
+            f"({int(bad.sum())} such rows); geodetic columns are (lat_deg, lon_deg, h_m)"
+        )
+
+
+def geodetic_to_ecef_arrays(lat_deg: np.ndarray, lon_deg: np.ndarray, h_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closed-form WGS84 geodetic -> ECEF metres, elementwise."""
+    lat = np.radians(lat_deg)
+    lon = np.radians(lon_deg)
+    slat = np.sin(lat)
+    clat = np.cos(lat)
+    n = WGS84_A_M / np.sqrt(1.0 - WGS84_E2 * slat * slat)
+    r = (n + h_m) * clat
+    return r * np.cos(lon), r * np.sin(lon), (n * (1.0 - WGS84_E2) + h_m) * slat
+
+
+def ecef_to_geodetic_arrays(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ECEF metres -> WGS84 (lat_deg, lon_deg, h_m), Vermeille 2002 closed form, elementwise."""
+    rho2 = x * x + y * y
+    p = rho2 * _INV_A2
+    q = _Q_FACTOR * z * z
+    pq = p + q
+    r = (pq - _E4) * (1.0 / 6.0)
+    far = pq >= _MIN_PQ
+    if not far.all():
+        r = np.where(far, r, 1.0)  # placeholder, those rows are redone by pyproj below
+    s = (_E4 * 0.25) * p * q / (r * r * r)
+    t = np.cbrt(1.0 + s + np.sqrt(s * (2.0 + s)))
+    u = r * (1.0 + t + 1.0 / t)
+    v = np.sqrt(u * u + _E4 * q)
+    w = WGS84_E2 * (u + v - q) / (2.0 * v)
+    k = np.sqrt(u + v + w * w) - w
+    rho = np.sqrt(rho2)
+    d = k * rho / (k + WGS84_E2)
+    dz = np.sqrt(d * d + z * z)
+    lat = np.degrees(2.0 * np.arctan2(z, d + dz))
+    lon = np.degrees(np.arctan2(y, x))
+    h = (k + WGS84_E2 - 1.0) / k * dz
+    if not far.all():
+        near = ~far & np.isfinite(pq)
+        if near.any():
+            lat_n, lon_n, h_n = _pyproj_ecef_to_geodetic(x[near], y[near], z[near])
+            lat[near], lon[near], h[near] = lat_n, lon_n, h_n
+    return lat, lon, h
+
+
+@lru_cache(maxsize=None)
+def _ecef_to_geodetic_transformer():  # noqa: ANN202 - pyproj Transformer, built once on first use
+    import pyproj
+
+    return pyproj.Transformer.from_crs("EPSG:4978", "EPSG:4979", always_xy=True)
+
+
+def _pyproj_ecef_to_geodetic(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    lon, lat, h = _ecef_to_geodetic_transformer().transform(x, y, z)
+    return np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64), np.asarray(h, dtype=np.float64)
+
+
+def enu_rotation(lat0_deg: float, lon0_deg: float) -> np.ndarray:
+    """3x3 matrix whose columns are the east, north, up unit vectors at (lat0, lon0) in ECEF."""
+    lat, lon = np.radians(lat0_deg), np.radians(lon0_deg)
+    sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
+    return np.array([[-so, -sl * co, cl * co], [co, -sl * so, cl * so], [0.0, cl, sl]])
+
+
+def _origin_ecef(lat0: float, lon0: float, h0: float) -> np.ndarray:
+    x, y, z = geodetic_to_ecef_arrays(np.array([lat0]), np.array([lon0]), np.array([h0]))
+    return np.array([x[0], y[0], z[0]])
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=np.float64, copy=True)
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True, eq=False, repr=False)
+class GeodeticToEcef(Transform):
+    """(N, 3) WGS84 (lat_deg, lon_deg, h_m) -> (N, 3) ECEF metres."""
+
+    source: str = "wgs84"
+    target: str = "ecef"
+
+    dim_in = 3  # type: ignore[assignment]
+    dim_out = 3  # type: ignore[assignment]
+
+    def _apply(self, points: np.ndarray) -> np.ndarray:
+        _check_lat(points, f"{self.name} input")
+
+        def block(p: np.ndarray, o: np.ndarray) -> None:
+            o[:, 0], o[:, 1], o[:, 2] = geodetic_to_ecef_arrays(p[:, 0], p[:, 1], p[:, 2])
+
+        return chunked(block, points, 3)
+
+    def inverse(self) -> Transform:
+        return EcefToGeodetic(self.target, self.source)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": "geodetic_to_ecef", "source": self.source, "target": self.target}
+
+
+@dataclass(frozen=True, eq=False, repr=False)
+class EcefToGeodetic(Transform):
+    """(N, 3) ECEF metres -> (N, 3) WGS84 (lat_deg, lon_deg in (-180, 180], h_m)."""
+
+    source: str = "ecef"
+    target: str = "wgs84"
+
+    dim_in = 3  # type: ignore[assignment]
+    dim_out = 3  # type: ignore[assignment]
+
+    def _apply(self, points: np.ndarray) -> np.ndarray:
+        def block(p: np.ndarray, o: np.ndarray) -> None:
+            o[:, 0], o[:, 1], o[:, 2] = ecef_to_geodetic_arrays(p[:, 0], p[:, 1], p[:, 2])
+
+        return chunked(block, points, 3)
+
+    def inverse(self) -> Transform:
+        return GeodeticToEcef(self.target, self.source)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": "ecef_to_geodetic", "source": self.source, "target": self.target}
+
+
+@dataclass(frozen=True, eq=False, repr=False)
+class LvcsToGeodetic(Transform):
+    """(N, 3) LVCS east/north/up metres at `origin` -> (N, 3) WGS84 (lat_deg, lon_deg, h_m)."""
+
+    origin: tuple[float, float, float]
+    source: str = "lvcs"
+    target: str = "wgs84"
+
+    dim_in = 3  # type: ignore[assignment]
+    dim_out = 3  # type: ignore[assignment]
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """ENU -> ECEF rotation (columns east, north, up)."""
+        return enu_rotation(self.origin[0], self.origin[1])
+
+    @property
+    def origin_ecef_m(self) -> np.ndarray:
+        return _origin_ecef(*self.origin)
+
+    def _apply(self, points: np.ndarray) -> np.ndarray:
+        rt = np.ascontiguousarray(self.rotation.T)
+        o = self.origin_ecef_m
+
+        def block(p: np.ndarray, out: np.ndarray) -> None:
+            e = p @ rt
+            e += o
+            out[:, 0], out[:, 1], out[:, 2] = ecef_to_geodetic_arrays(e[:, 0], e[:, 1], e[:, 2])
+
+        return chunked(block, points, 3)
+
+    def inverse(self) -> Transform:
+        return GeodeticToLvcs(self.origin, self.target, self.source)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": "lvcs_to_geodetic", "origin": list(self.origin), "source": self.source, "target": self.target}
+
+
+@dataclass(frozen=True, eq=False, repr=False)
+class GeodeticToLvcs(Transform):
+    """(N, 3) WGS84 (lat_deg, lon_deg, h_m) -> (N, 3) LVCS east/north/up metres at `origin`."""
+
+    origin: tuple[float, float, float]
+    source: str = "wgs84"
+    target: str = "lvcs"
+
+    dim_in = 3  # type: ignore[assignment]
+    dim_out = 3  # type: ignore[assignment]
+
+    def _apply(self, points: np.ndarray) -> np.ndarray:
+        _check_lat(points, f"{self.name} input")
+        rot = enu_rotation(self.origin[0], self.origin[1])  # ECEF offset @ rot = ENU
+        o = _origin_ecef(*self.origin)
+
+        def block(p: np.ndarray, out: np.ndarray) -> None:
+            x, y, z = geodetic_to_ecef_arrays(p[:, 0], p[:, 1], p[:, 2])
+            # Subtract the origin before rotating: the differences are small and exact enough.
+            d = np.empty((p.shape[0], 3))
+            d[:, 0] = x - o[0]
+            d[:, 1] = y - o[1]
+            d[:, 2] = z - o[2]
+            np.matmul(d, rot, out=out)
+
+        return chunked(block, points, 3)
+
+    def inverse(self) -> Transform:
+        return LvcsToGeodetic(self.origin, self.target, self.source)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": "geodetic_to_lvcs", "origin": list(self.origin), "source": self.source, "target": self.target}
+
+
+def lvcs_to_geodetic(
+    lat0_deg: float, lon0_deg: float, h0_m: float, *, source: str = "lvcs", target: str = "wgs84"
+) -> LvcsToGeodetic:
+    """(N, 3) LVCS east/north/up metres at the origin -> (N, 3) WGS84 (lat_deg, lon_deg, h_m).
+
+    Exact (via ECEF). InputError if lat0 is outside [-90, 90] or a value is not finite.
+    """
+    return LvcsToGeodetic(check_origin(lat0_deg, lon0_deg, h0_m), source, target)
+
+
+def geodetic_to_lvcs(
+    lat0_deg: float, lon0_deg: float, h0_m: float, *, source: str = "wgs84", target: str = "lvcs"
+) -> GeodeticToLvcs:
+    """(N, 3) WGS84 (lat_deg, lon_deg, h_m) -> (N, 3) LVCS metres at the origin; inverse of
+    `lvcs_to_geodetic`. Input rows with latitude outside [-90, 90] raise InputError."""
+    return GeodeticToLvcs(check_origin(lat0_deg, lon0_deg, h0_m), source, target)
+
+
+def lvcs_to_ecef(
+    lat0_deg: float, lon0_deg: float, h0_m: float, *, source: str = "lvcs", target: str = "ecef"
+) -> Projective:
+    """(N, 3) LVCS metres -> (N, 3) ECEF metres: a rigid 4x4 map (rotation then origin offset)."""
+    lat, lon, h = check_origin(lat0_deg, lon0_deg, h0_m)
+    mat = np.eye(4)
+    mat[:3, :3] = enu_rotation(lat, lon)
+    mat[:3, 3] = _origin_ecef(lat, lon, h)
+    return _projective(mat, source, target, check=False)
+
+
+def ecef_to_lvcs(
+    lat0_deg: float, lon0_deg: float, h0_m: float, *, source: str = "ecef", target: str = "lvcs"
+) -> Projective:
+    """(N, 3) ECEF metres -> (N, 3) LVCS metres at the origin; inverse of `lvcs_to_ecef`."""
+    return lvcs_to_ecef(lat0_deg, lon0_deg, h0_m, source=target, target=source).inverse()  # type: ignore[return-value]
+
+
+def geodetic_to_ecef(*, source: str = "wgs84", target: str = "ecef") -> GeodeticToEcef:
+    """(N, 3) WGS84 (lat_deg, lon_deg, h_m) -> (N, 3) ECEF metres."""
+    return GeodeticToEcef(source, target)
+
+
+def ecef_to_geodetic(*, source: str = "ecef", target: str = "wgs84") -> EcefToGeodetic:
+    """(N, 3) ECEF metres -> (N, 3) WGS84 (lat_deg, lon_deg, h_m)."""
+    return EcefToGeodetic(source, target)

@@ -1,0 +1,199 @@
+"""A store is a directory: a DuckLake catalog (SQLite file) plus Parquet data files, through DuckDB.
+
+Readers attach the catalog read-only and only ever see committed snapshots. One writer at a time
+holds `writer.lock` (an OS file lock, released by the kernel if the writer dies, so a `kill -9`
+never leaves a stale lock); every command that writes does it in one transaction.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import duckdb
+
+from ..errors import LockedError, StoreError
+from . import extensions
+from .schema import SCHEMA_VERSION, create_statements
+
+CATALOG = "lake"
+META_FILE = "store.json"
+LOCK_FILE = "writer.lock"
+
+
+@dataclass(frozen=True)
+class Site:
+    """The site's LVCS origin (WGS84 degrees, ellipsoidal metres)."""
+
+    lat0_deg: float
+    lon0_deg: float
+    h0_m: float
+
+
+def _paths(store: Path) -> tuple[Path, Path]:
+    return store / "catalog.sqlite", store / "data"
+
+
+def _raw_connection() -> duckdb.DuckDBPyConnection:
+    con = duckdb.connect(
+        config={"autoinstall_known_extensions": False, "autoload_known_extensions": False}
+    )
+    extensions.load(con)
+    con.execute("SET TimeZone = 'UTC'")
+    return con
+
+
+def _attach(con: duckdb.DuckDBPyConnection, store: Path, read_only: bool, as_of: str | None = None) -> None:
+    catalog, data = _paths(store)
+    opts = [f"DATA_PATH '{_sql_str(str(data) + os.sep)}'"]
+    if read_only:
+        opts.append("READ_ONLY")
+    if as_of is not None:
+        opts.append(as_of)
+    con.execute(f"ATTACH 'ducklake:sqlite:{_sql_str(str(catalog))}' AS {CATALOG} ({', '.join(opts)})")
+    con.execute(f"USE {CATALOG}")
+
+
+def _sql_str(s: str) -> str:
+    """A path as the body of a SQL string literal (paths cannot be bound as ATTACH parameters)."""
+    return s.replace("'", "''")
+
+
+def check_store(store: Path) -> dict:
+    """The store's metadata; StoreError if `store` is not an iu-tracks store."""
+    meta_path = store / META_FILE
+    if not meta_path.is_file():
+        raise StoreError(f"{store} is not an iu-tracks store (no {META_FILE}); make one with: iu-tracks init {store} --origin LAT,LON,H")
+    meta = json.loads(meta_path.read_text())
+    if meta.get("schema_version") != SCHEMA_VERSION:
+        raise StoreError(
+            f"{store} has schema version {meta.get('schema_version')!r}; this iu-tracks expects {SCHEMA_VERSION}"
+        )
+    return meta
+
+
+def connect(store, read_only: bool = True, as_of: str | None = None) -> duckdb.DuckDBPyConnection:
+    """A DuckDB connection with the store attached as `lake` (the default catalog) and spatial loaded.
+
+    `as_of` is a DuckLake snapshot clause body, e.g. "SNAPSHOT_VERSION 3" or "SNAPSHOT_TIME '...'";
+    only with read_only.
+    """
+    store = Path(store).resolve()
+    check_store(store)
+    con = _raw_connection()
+    _attach(con, store, read_only, as_of)
+    return con
+
+
+def site(con: duckdb.DuckDBPyConnection) -> Site:
+    row = con.execute("SELECT lat0_deg, lon0_deg, h0_m FROM sites LIMIT 1").fetchone()
+    if row is None:
+        raise StoreError("the store has no site row")
+    return Site(*row)
+
+
+class WriterLock:
+    """The store's single-writer lock: fails at once, naming the holder, if another writer has it."""
+
+    def __init__(self, store: Path, command: str):
+        self.path = Path(store) / LOCK_FILE
+        self.command = command
+        self._fd: int | None = None
+
+    def __enter__(self) -> "WriterLock":
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 4096, 0).decode("utf-8", "replace")
+            os.close(fd)
+            try:
+                h = json.loads(holder)
+                who = f"pid {h['pid']} ({h['command']}) since {h['since']}"
+            except (ValueError, KeyError):
+                who = "another process"
+            raise LockedError(f"the store {self.path.parent} is being written by {who}; try again when it finishes") from None
+        info = json.dumps(
+            {
+                "pid": os.getpid(),
+                "command": self.command,
+                "since": datetime.now(timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z"),
+            }
+        ).encode()
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, info, 0)
+        self._fd = fd
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._fd is not None:
+            os.ftruncate(self._fd, 0)
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
+
+
+@contextlib.contextmanager
+def writer(store, command: str | None = None):
+    """Take the writer lock, open the store read-write and yield a connection inside one transaction.
+
+    The transaction commits when the block ends without an exception and rolls back otherwise; a
+    crash before the commit leaves the catalog as it was (Parquet files written before the commit
+    are unreferenced, and the next writer deletes them).
+    """
+    store = Path(store).resolve()
+    check_store(store)
+    command = command or " ".join(["iu-tracks", *sys.argv[1:]])
+    with WriterLock(store, command):
+        con = _raw_connection()
+        _attach(con, store, read_only=False)
+        _delete_orphans(con)
+        con.execute("BEGIN TRANSACTION")
+        try:
+            yield con
+        except BaseException:
+            con.execute("ROLLBACK")
+            con.close()
+            raise
+        con.execute("COMMIT")
+        con.close()
+
+
+def _delete_orphans(con: duckdb.DuckDBPyConnection) -> None:
+    """Files left by a writer that died before its commit: safe to delete while we hold the lock."""
+    con.execute(f"CALL ducklake_delete_orphaned_files('{CATALOG}', cleanup_all => true)")
+
+
+def init_store(store, origin: Site, site_id: str = "site") -> Path:
+    """Make a new store at `store` (an empty or missing directory) with every table of the contract."""
+    store = Path(store).resolve()
+    if (store / META_FILE).exists():
+        raise StoreError(f"{store} is already an iu-tracks store")
+    if store.exists() and any(store.iterdir()):
+        raise StoreError(f"{store} exists and is not empty; give a new directory")
+    catalog, data = _paths(store)
+    data.mkdir(parents=True, exist_ok=True)
+    with WriterLock(store, "iu-tracks init"):
+        con = _raw_connection()
+        _attach(con, store, read_only=False)
+        con.execute("BEGIN TRANSACTION")
+        for stmt in create_statements(CATALOG):
+            con.execute(stmt)
+        con.execute(
+            "INSERT INTO sites VALUES (?, ?, ?, ?, now())",
+            [site_id, origin.lat0_deg, origin.lon0_deg, origin.h0_m],
+        )
+        con.execute("COMMIT")
+        con.close()
+        # written last: a store without it is not a store, so a crashed init can be retried
+        (store / META_FILE).write_text(
+            json.dumps({"schema_version": SCHEMA_VERSION, "created": time.time()}, indent=1)
+        )
+    return store
