@@ -3,15 +3,16 @@
 Geodetic points are (lat_deg, lon_deg, h_m) rows, heights above the WGS84 ellipsoid. LVCS points
 are (x east, y north, z up) metres in the tangent frame at the origin; this is the exact rigid
 ECEF frame change, not a flat-earth approximation. ECEF -> geodetic uses Vermeille's closed form
-(J. Geodesy 76, 2002) in numpy, which is exact to rounding (checked against pyproj to 1e-9 deg in
-the tests) and about as fast as pyproj; rows within 640 km of the Earth's centre, where that form
-is not valid, go through pyproj. UTM goes through pyproj.
+(J. Geodesy 76, 2002) in numpy: exact to rounding (1e-13 deg, 5e-9 m against the exact forward
+formula, where pyproj's is 1e-8 deg / 1.5 mm at 400 km height; the tests cross-check it against
+pyproj to 1e-9 deg near the surface) and faster than pyproj. Rows less than ~85 km from the
+Earth's centre (inside twice the evolute, where geodetic coordinates stop being unique and the
+closed form breaks down) come out NaN. UTM goes through pyproj.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -28,9 +29,9 @@ WGS84_B_M = WGS84_A_M * (1.0 - WGS84_F)
 _E4 = WGS84_E2 * WGS84_E2
 _INV_A2 = 1.0 / (WGS84_A_M * WGS84_A_M)
 _Q_FACTOR = (1.0 - WGS84_E2) * _INV_A2
-# Vermeille's form needs r = (p + q - e^4) / 6 > 0; we keep a wide margin: p + q >= 0.01 means
-# at least ~640 km from the Earth's centre. Closer rows (deep inside the Earth) use pyproj.
-_MIN_PQ = 1e-2
+# Vermeille's form needs r = (p + q - e^4) / 6 > 0, i.e. the point outside the evolute of the
+# meridian ellipse (~43 km from the centre). Below p + q = 4 e^4 (~85 km) rows are NaN.
+_MIN_PQ = 4.0 * _E4
 
 
 def check_origin(lat0_deg: float, lon0_deg: float, h0_m: float) -> tuple[float, float, float]:
@@ -54,7 +55,7 @@ def _check_lat(points: np.ndarray, what: str) -> None:
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
         raise InputError(
-            f"{what}: row {row} has latitude {lat[row]!r} deg, outside [-90, 90] "
+            f"{what}: row {row} has latitude {float(lat[row])!r} deg, outside [-90, 90] "
             f"({int(bad.sum())} such rows); geodetic columns are (lat_deg, lon_deg, h_m)"
         )
 
@@ -79,7 +80,7 @@ def ecef_to_geodetic_arrays(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tupl
     r = (pq - _E4) * (1.0 / 6.0)
     far = pq >= _MIN_PQ
     if not far.all():
-        r = np.where(far, r, 1.0)  # placeholder, those rows are redone by pyproj below
+        r = np.where(far, r, np.nan)  # too close to the centre: NaN rows, see the module doc
     s = (_E4 * 0.25) * p * q / (r * r * r)
     t = np.cbrt(1.0 + s + np.sqrt(s * (2.0 + s)))
     u = r * (1.0 + t + 1.0 / t)
@@ -93,23 +94,8 @@ def ecef_to_geodetic_arrays(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tupl
     lon = np.degrees(np.arctan2(y, x))
     h = (k + WGS84_E2 - 1.0) / k * dz
     if not far.all():
-        near = ~far & np.isfinite(pq)
-        if near.any():
-            lat_n, lon_n, h_n = _pyproj_ecef_to_geodetic(x[near], y[near], z[near])
-            lat[near], lon[near], h[near] = lat_n, lon_n, h_n
+        lon[~far] = np.nan  # whole rows are NaN, not just lat and h
     return lat, lon, h
-
-
-@lru_cache(maxsize=None)
-def _ecef_to_geodetic_transformer():  # noqa: ANN202 - pyproj Transformer, built once on first use
-    import pyproj
-
-    return pyproj.Transformer.from_crs("EPSG:4978", "EPSG:4979", always_xy=True)
-
-
-def _pyproj_ecef_to_geodetic(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    lon, lat, h = _ecef_to_geodetic_transformer().transform(x, y, z)
-    return np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64), np.asarray(h, dtype=np.float64)
 
 
 def enu_rotation(lat0_deg: float, lon0_deg: float) -> np.ndarray:

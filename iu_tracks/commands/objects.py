@@ -1,0 +1,43 @@
+"""iu-tracks objects import STORE FILE.geojson"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from ..errors import UsageError
+from ..site.objects import features_to_frame, read_geojson, write_objects
+from ..store import site, writer
+from ._util import command_parser
+
+log = logging.getLogger("iu_tracks")
+
+
+def register(sub):
+    p = command_parser(sub, "objects", "manage site objects (areas, lines, points)",
+                       "iu-tracks objects import /data/site1 site.geojson")
+    ss = p.add_subparsers(dest="action", metavar="ACTION", parser_class=type(p))
+    a = ss.add_parser("import", help="import site objects from GeoJSON",
+                      description="Import the features of an RFC 7946 GeoJSON file (lon/lat WGS84) as site "
+                      "objects; the property 'name' names each (required, unique), 'kind' says what it is. "
+                      "An object of the same name is replaced.",
+                      epilog="Example:\n  iu-tracks objects import /data/site1 site.geojson",
+                      formatter_class=p.formatter_class)
+    a.add_argument("store", type=Path)
+    a.add_argument("file", type=Path, metavar="FILE.geojson")
+    from ..cli import add_common
+
+    add_common(a)
+    return p
+
+
+def run(args) -> int:
+    if args.action != "import":
+        raise UsageError("expected an action: iu-tracks objects import STORE FILE.geojson")
+    features = read_geojson(args.file)
+    with writer(args.store) as con:
+        s = site(con)
+        frame = features_to_frame(features, args.file, s.lat0_deg, s.lon0_deg, s.h0_m)
+        write_objects(con, frame)
+    log.info("imported %d objects from %s", len(frame), args.file)
+    return 0

@@ -1,0 +1,1 @@
+"""Ingest: format readers, validation, georegistration and motion, written in one transaction."""

@@ -1,0 +1,54 @@
+"""Sensor models as the store keeps them (`sensors.model_json`), rebuilt for georegistration."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from .. import geo
+from ..errors import InputError, StoreError
+
+
+class HomographyModel:
+    """Image pixels -> LVCS ground plane z = 0 through a 3x3 homography."""
+
+    kind = "homography"
+
+    def __init__(self, H):
+        self.H = np.asarray(H, dtype=np.float64)
+        self.transform = geo.homography(self.H)
+
+    def image_to_ground(self, uv_px: np.ndarray, t_ns=None) -> np.ndarray:
+        xy = self.transform.apply(uv_px)
+        return np.column_stack([xy, np.zeros(len(xy))])
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "H": self.H.tolist()}
+
+
+def read_homography_file(path) -> np.ndarray:
+    """A 3x3 matrix as whitespace- or comma-separated text, one row per line."""
+    try:
+        text = open(path).read().replace(",", " ")
+        H = np.array([[float(v) for v in line.split()] for line in text.splitlines() if line.strip()])
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: cannot read a 3x3 homography: {exc}") from None
+    if H.shape != (3, 3):
+        raise InputError(f"{path}: expected a 3x3 homography (3 lines of 3 numbers), got shape {H.shape}")
+    return H
+
+
+def model_from_dict(d: dict):
+    kind = d.get("kind")
+    if kind == "homography":
+        return HomographyModel(d["H"])
+    raise StoreError(f"sensor model kind {kind!r} is not supported by this iu-tracks")
+
+
+def sensor_model(con, name: str):
+    row = con.execute("SELECT kind, model_json FROM sensors WHERE name = ?", [name]).fetchone()
+    if row is None:
+        known = [r[0] for r in con.execute("SELECT name FROM sensors ORDER BY name").fetchall()]
+        raise InputError(f"sensor {name!r} is not in the store (known: {known or 'none'}); add it with: iu-tracks sensor add STORE {name} --homography H.txt")
+    return model_from_dict(json.loads(row[1]))

@@ -1,0 +1,106 @@
+"""Read site objects from GeoJSON (RFC 7946: lon/lat WGS84) and convert them to LVCS metres."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import shapely
+
+from .. import geo
+from ..errors import InputError
+
+
+def read_geojson(path: Path) -> list[dict]:
+    """The features of a GeoJSON file (a FeatureCollection, a Feature), each validated."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: not a readable JSON file: {exc}") from None
+    if doc.get("type") == "FeatureCollection":
+        features = doc.get("features")
+        if not isinstance(features, list):
+            raise InputError(f"{path}: a FeatureCollection needs a 'features' list")
+    elif doc.get("type") == "Feature":
+        features = [doc]
+    else:
+        raise InputError(f"{path}: expected a GeoJSON FeatureCollection or Feature, got type {doc.get('type')!r}")
+    seen: dict[str, int] = {}
+    for i, f in enumerate(features):
+        where = f"{path}: feature {i}"
+        if not isinstance(f, dict) or f.get("type") != "Feature" or not isinstance(f.get("geometry"), dict):
+            raise InputError(f"{where}: expected a Feature with a geometry")
+        props = f.get("properties") or {}
+        name = props.get("name")
+        if not isinstance(name, str) or not name.strip():
+            raise InputError(f"{where}: property 'name' must be a non-empty string, got {name!r}")
+        if name in seen:
+            raise InputError(f"{where}: name {name!r} is used by feature {seen[name]} too; names must be unique")
+        seen[name] = i
+    return features
+
+
+def features_to_frame(features: list[dict], path, lat0_deg: float, lon0_deg: float, h0_m: float) -> pd.DataFrame:
+    """name, kind, geometry (shapely, LVCS metres), geometry_wgs84 (shapely, lon/lat), geojson, properties."""
+    wgs = []
+    for i, f in enumerate(features):
+        try:
+            g = shapely.from_geojson(json.dumps(f["geometry"]))
+        except Exception as exc:  # shapely raises GEOSException for malformed geometry
+            raise InputError(f"{path}: feature {i} ({f['properties']['name']!r}): bad geometry: {exc}") from None
+        wgs.append(g)
+    wgs = np.array(wgs, dtype=object)
+    coords = shapely.get_coordinates(wgs)
+    names = [f["properties"]["name"] for f in features]
+    bad = (np.abs(coords[:, 1]) > 90) | (np.abs(coords[:, 0]) > 180) if len(coords) else np.zeros(0, bool)
+    if bad.any():
+        lon, lat = coords[np.flatnonzero(bad)[0]]
+        raise InputError(f"{path}: coordinate ({lon}, {lat}) is not (lon, lat) in degrees (RFC 7946: longitude first, |lat| <= 90)")
+    valid = shapely.is_valid(wgs)
+    if not valid.all():
+        i = int(np.flatnonzero(~valid)[0])
+        raise InputError(f"{path}: feature {i} ({names[i]!r}): invalid geometry: {shapely.is_valid_reason(wgs[i])}")
+    to_lvcs = geo.geodetic_to_lvcs(lat0_deg, lon0_deg, h0_m)
+
+    def lonlat_to_xy(xy: np.ndarray) -> np.ndarray:
+        llh = np.column_stack([xy[:, 1], xy[:, 0], np.full(len(xy), h0_m)])
+        return to_lvcs.apply(llh)[:, :2]
+
+    lvcs = shapely.transform(wgs, lonlat_to_xy)
+    kinds = [str((f.get("properties") or {}).get("kind") or g.geom_type).lower() for f, g in zip(features, wgs)]
+    return pd.DataFrame({
+        "name": names,
+        "kind": kinds,
+        "geometry": lvcs,
+        "geometry_wgs84": wgs,
+        "geojson": [json.dumps(f["geometry"]) for f in features],
+        "properties": [json.dumps(f.get("properties") or {}) for f in features],
+    })
+
+
+def write_objects(con, frame: pd.DataFrame) -> None:
+    """Replace the objects of the same names by these (inside the caller's transaction)."""
+    import pyarrow as pa
+
+    t = pa.table({
+        "name": frame["name"].tolist(),
+        "kind": frame["kind"].tolist(),
+        "wkb": shapely.to_wkb(frame["geometry"].to_numpy()).tolist(),
+        "wkb84": shapely.to_wkb(frame["geometry_wgs84"].to_numpy()).tolist(),
+        "geojson": frame["geojson"].tolist(),
+        "properties": frame["properties"].tolist(),
+    })
+    con.register("new_objects", t)
+    con.execute("DELETE FROM objects WHERE name IN (SELECT name FROM new_objects)")
+    con.execute("""INSERT INTO objects SELECT name, kind, ST_GeomFromWKB(wkb), ST_GeomFromWKB(wkb84),
+                   geojson, properties FROM new_objects""")
+    con.unregister("new_objects")
+
+
+def read_objects(con) -> pd.DataFrame:
+    """The store's objects: name, kind, geometry (shapely, LVCS metres)."""
+    df = con.execute("SELECT name, kind, ST_AsWKB(geometry) AS wkb FROM objects ORDER BY name").df()
+    geoms = shapely.from_wkb(df["wkb"].map(bytes).to_numpy()) if len(df) else np.array([], dtype=object)
+    return pd.DataFrame({"name": df["name"], "kind": df["kind"], "geometry": geoms})
