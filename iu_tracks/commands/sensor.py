@@ -28,6 +28,9 @@ def register(sub):
     a.add_argument("--homography", type=Path, required=True, metavar="H.txt",
                    help="3x3 matrix, image pixel -> LVCS ground (x east, y north), metres")
     a.add_argument("--size", metavar="WxH", help="image size in pixels, e.g. 1280x720")
+    a.add_argument("--front-px", metavar="U,V",
+                   help="a pixel that sees the ground: fixes the homography's sign (default: the image "
+                   "centre when --size is given, else pixel 0,0)")
     from ..cli import add_common
 
     add_common(a)
@@ -44,12 +47,21 @@ def _size(text):
     return w, h
 
 
+def _front(text):
+    try:
+        u, v = (float(x) for x in text.split(","))
+    except ValueError:
+        raise UsageError(f"--front-px {text!r}: expected U,V in pixels, e.g. 640,600") from None
+    return u, v
+
+
 def run(args) -> int:
     if args.action != "add":
         raise UsageError("expected an action: iu-tracks sensor add STORE NAME --homography H.txt")
     name = check_sensor_name(args.name)
-    model = HomographyModel(read_homography_file(args.homography))
     w, h = _size(args.size)
+    front = _front(args.front_px) if args.front_px else ((w / 2, h / 2) if w else None)
+    model = HomographyModel(read_homography_file(args.homography), front)
     with writer(args.store) as con:
         con.execute("DELETE FROM sensors WHERE name = ?", [name])
         con.execute("INSERT INTO sensors VALUES (?, ?, ?, ?, ?, now())",

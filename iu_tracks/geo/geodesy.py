@@ -280,3 +280,105 @@ def geodetic_to_ecef(*, source: str = "wgs84", target: str = "ecef") -> Geodetic
 def ecef_to_geodetic(*, source: str = "ecef", target: str = "wgs84") -> EcefToGeodetic:
     """(N, 3) ECEF metres -> (N, 3) WGS84 (lat_deg, lon_deg, h_m)."""
     return EcefToGeodetic(source, target)
+
+
+# --- UTM (pyproj) --------------------------------------------------------------------------------
+
+
+def utm_zone(lat_deg: float, lon_deg: float) -> tuple[int, bool]:
+    """(zone 1..60, south) of the UTM zone holding a point, with the Norway/Svalbard exceptions."""
+    lat, lon, _ = check_origin(lat_deg, lon_deg, 0.0)
+    if not (-80.0 <= lat <= 84.0):
+        raise InputError(f"UTM: latitude {lat_deg!r} deg is outside UTM's [-80, 84] (use UPS near the poles)")
+    lon = ((lon + 180.0) % 360.0) - 180.0
+    zone = int((lon + 180.0) // 6.0) % 60 + 1
+    if 56.0 <= lat < 64.0 and 3.0 <= lon < 12.0:
+        zone = 32
+    if 72.0 <= lat <= 84.0 and lon >= 0.0:
+        for lo, hi, z in ((0.0, 9.0, 31), (9.0, 21.0, 33), (21.0, 33.0, 35), (33.0, 42.0, 37)):
+            if lo <= lon < hi:
+                zone = z
+    return zone, lat < 0.0
+
+
+def _utm_epsg(zone: int, south: bool) -> int:
+    if int(zone) != zone or not (1 <= zone <= 60):
+        raise InputError(f"UTM zone must be an integer in 1..60, got {zone!r}")
+    return (32700 if south else 32600) + int(zone)
+
+
+_TRANSFORMERS: dict[tuple[str, str], Any] = {}
+
+
+def _transformer(src: str, dst: str) -> Any:
+    key = (src, dst)
+    if key not in _TRANSFORMERS:
+        import pyproj
+
+        _TRANSFORMERS[key] = pyproj.Transformer.from_crs(src, dst, always_xy=True)
+    return _TRANSFORMERS[key]
+
+
+@dataclass(frozen=True, eq=False, repr=False)
+class GeodeticToUtm(Transform):
+    """(N, 3) WGS84 (lat_deg, lon_deg, h_m) -> (N, 3) UTM (easting_m, northing_m, h_m), pyproj."""
+
+    zone: int
+    south: bool = False
+    source: str = "wgs84"
+    target: str = "utm"
+
+    dim_in = 3  # type: ignore[assignment]
+    dim_out = 3  # type: ignore[assignment]
+
+    def _apply(self, points: np.ndarray) -> np.ndarray:
+        _check_lat(points, f"{self.name} input")
+        tr = _transformer("EPSG:4326", f"EPSG:{_utm_epsg(self.zone, self.south)}")
+        e, n = tr.transform(points[:, 1], points[:, 0])
+        out = np.column_stack([e, n, points[:, 2]])
+        out[~np.isfinite(out).all(axis=1)] = np.nan  # pyproj marks failures with inf
+        return out
+
+    def inverse(self) -> Transform:
+        return UtmToGeodetic(self.zone, self.south, self.target, self.source)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": "geodetic_to_utm", "zone": self.zone, "south": self.south, "source": self.source, "target": self.target}
+
+
+@dataclass(frozen=True, eq=False, repr=False)
+class UtmToGeodetic(Transform):
+    """(N, 3) UTM (easting_m, northing_m, h_m) -> (N, 3) WGS84 (lat_deg, lon_deg, h_m), pyproj."""
+
+    zone: int
+    south: bool = False
+    source: str = "utm"
+    target: str = "wgs84"
+
+    dim_in = 3  # type: ignore[assignment]
+    dim_out = 3  # type: ignore[assignment]
+
+    def _apply(self, points: np.ndarray) -> np.ndarray:
+        tr = _transformer(f"EPSG:{_utm_epsg(self.zone, self.south)}", "EPSG:4326")
+        lon, lat = tr.transform(points[:, 0], points[:, 1])
+        out = np.column_stack([lat, lon, points[:, 2]])
+        out[~np.isfinite(out).all(axis=1)] = np.nan
+        return out
+
+    def inverse(self) -> Transform:
+        return GeodeticToUtm(self.zone, self.south, self.target, self.source)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": "utm_to_geodetic", "zone": self.zone, "south": self.south, "source": self.source, "target": self.target}
+
+
+def geodetic_to_utm(zone: int, south: bool = False, *, source: str = "wgs84", target: str | None = None) -> GeodeticToUtm:
+    """(N, 3) WGS84 (lat_deg, lon_deg, h_m) -> (N, 3) UTM zone (easting_m, northing_m, h_m)."""
+    _utm_epsg(zone, south)
+    return GeodeticToUtm(int(zone), bool(south), source, target or f"utm{int(zone)}{'S' if south else 'N'}")
+
+
+def utm_to_geodetic(zone: int, south: bool = False, *, source: str | None = None, target: str = "wgs84") -> UtmToGeodetic:
+    """(N, 3) UTM (easting_m, northing_m, h_m) -> (N, 3) WGS84 (lat_deg, lon_deg, h_m)."""
+    _utm_epsg(zone, south)
+    return UtmToGeodetic(int(zone), bool(south), source or f"utm{int(zone)}{'S' if south else 'N'}", target)

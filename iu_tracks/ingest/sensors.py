@@ -15,16 +15,19 @@ class HomographyModel:
 
     kind = "homography"
 
-    def __init__(self, H):
+    def __init__(self, H, front_px=None):
+        # a homography is defined up to scale, sign included: front_px, a pixel that sees the
+        # ground, says which side of the horizon is valid (default: the side of pixel (0, 0))
         self.H = np.asarray(H, dtype=np.float64)
-        self.transform = geo.homography(self.H)
+        self.front_px = None if front_px is None else [float(v) for v in front_px]
+        self.transform = geo.homography(self.H, front_px=self.front_px or (0.0, 0.0))
 
     def image_to_ground(self, uv_px: np.ndarray, t_ns=None) -> np.ndarray:
         xy = self.transform.apply(uv_px)
         return np.column_stack([xy, np.zeros(len(xy))])
 
     def to_dict(self) -> dict:
-        return {"kind": self.kind, "H": self.H.tolist()}
+        return {"kind": self.kind, "H": self.H.tolist(), "front_px": self.front_px}
 
 
 def read_homography_file(path) -> np.ndarray:
@@ -42,7 +45,7 @@ def read_homography_file(path) -> np.ndarray:
 def model_from_dict(d: dict):
     kind = d.get("kind")
     if kind == "homography":
-        return HomographyModel(d["H"])
+        return HomographyModel(d["H"], d.get("front_px"))
     raise StoreError(f"sensor model kind {kind!r} is not supported by this iu-tracks")
 
 

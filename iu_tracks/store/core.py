@@ -11,6 +11,7 @@ import contextlib
 import fcntl
 import json
 import os
+import sqlite3
 import sys
 import time
 from dataclasses import dataclass
@@ -171,15 +172,35 @@ def _delete_orphans(con: duckdb.DuckDBPyConnection) -> None:
     con.execute(f"CALL ducklake_delete_orphaned_files('{CATALOG}', cleanup_all => true)")
 
 
+_INIT_LEFTOVERS = {"catalog.sqlite", "catalog.sqlite-wal", "catalog.sqlite-shm", "data", LOCK_FILE}
+
+
+def _remove_leftovers(store: Path) -> None:
+    import shutil
+
+    for name in _INIT_LEFTOVERS - {LOCK_FILE}:
+        p = store / name
+        if p.is_dir():
+            shutil.rmtree(p)
+        elif p.exists():
+            p.unlink()
+
+
 def init_store(store, origin: Site, site_id: str = "site") -> Path:
     """Make a new store at `store` (an empty or missing directory) with every table of the contract."""
     store = Path(store).resolve()
     if (store / META_FILE).exists():
         raise StoreError(f"{store} is already an iu-tracks store")
-    if store.exists() and any(store.iterdir()):
-        raise StoreError(f"{store} exists and is not empty; give a new directory")
+    if store.exists():
+        names = {p.name for p in store.iterdir()}
+        if names - _INIT_LEFTOVERS:
+            raise StoreError(f"{store} exists and is not empty; give a new directory")
+        _remove_leftovers(store)  # an init that died before writing store.json: start again
     catalog, data = _paths(store)
     data.mkdir(parents=True, exist_ok=True)
+    # WAL: an open reader never blocks the writer's commit, nor the writer a reader
+    with contextlib.closing(sqlite3.connect(catalog)) as db:
+        db.execute("PRAGMA journal_mode=WAL")
     with WriterLock(store, "iu-tracks init"):
         con = _raw_connection()
         _attach(con, store, read_only=False)

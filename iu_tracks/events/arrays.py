@@ -1,0 +1,143 @@
+"""Columnar building blocks of the event engine: groups, time windows, hysteresis, runs.
+
+Everything works on flat arrays sorted by group (track, segment, pair) and time; no loop runs
+over samples. Indices are int64, times int64 nanoseconds, positions float64 metres.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+NS = 1_000_000_000
+_SEG_SHIFT = 40  # window keys: segment << 40 | microseconds since the segment's first sample
+
+
+def group_starts(codes: np.ndarray) -> np.ndarray:
+    """Boolean mask of the first element of each run of equal `codes` (codes sorted by group)."""
+    m = np.empty(len(codes), dtype=bool)
+    if len(codes):
+        m[0] = True
+        np.not_equal(codes[1:], codes[:-1], out=m[1:])
+    return m
+
+
+def group_ids(starts_mask: np.ndarray) -> np.ndarray:
+    """0-based group number of each element, from a group-start mask."""
+    return np.cumsum(starts_mask, dtype=np.int64) - 1
+
+
+def segments(track_start: np.ndarray, t_ns: np.ndarray, gap_max_ns) -> np.ndarray:
+    """Segment-start mask: a new track, or a gap longer than `gap_max_ns` (scalar or per sample)."""
+    seg = track_start.copy()
+    if len(t_ns) > 1:
+        dt = np.diff(t_ns)
+        g = gap_max_ns if np.isscalar(gap_max_ns) else gap_max_ns[1:]
+        seg[1:] |= dt > g
+    return seg
+
+
+def window_bounds(seg_start: np.ndarray, t_ns: np.ndarray, half_ns) -> tuple[np.ndarray, np.ndarray]:
+    """For each sample, the first and last index of its segment within +- half_ns of it (inclusive)."""
+    n = len(t_ns)
+    if n == 0:
+        e = np.zeros(0, np.int64)
+        return e, e
+    seg = group_ids(seg_start)
+    first = np.flatnonzero(seg_start)
+    rel_us = (t_ns - t_ns[first][seg]) // 1000
+    if rel_us.max(initial=0) >= (1 << _SEG_SHIFT) or seg[-1] >= (1 << (62 - _SEG_SHIFT)):
+        raise ValueError("a track segment longer than 12 days or more than 4M segments in one batch")
+    key = (seg << _SEG_SHIFT) + rel_us
+    h_us = np.asarray(half_ns) // 1000
+    lo = np.searchsorted(key, key - h_us, side="left")
+    hi = np.searchsorted(key, key + h_us, side="right") - 1
+    return lo, hi
+
+
+def cumsum0(v: np.ndarray) -> np.ndarray:
+    """Cumulative sum with a leading 0, so sum(v[a:b+1]) = c[b+1] - c[a]."""
+    c = np.empty(len(v) + 1, dtype=np.float64)
+    c[0] = 0.0
+    np.cumsum(v, out=c[1:])
+    return c
+
+
+def range_mean(c: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Mean of v[lo..hi] (inclusive) from cumsum0(v)."""
+    return (c[hi + 1] - c[lo]) / (hi - lo + 1)
+
+
+def hysteresis(on: np.ndarray, off: np.ndarray, group_start: np.ndarray) -> np.ndarray:
+    """State per element: True from an `on` element until the next `off` one, within each group.
+
+    Elements that are neither hold the previous state; a group begins off unless its first
+    element is `on` (an undecided start is off). `on` wins where both hold.
+    """
+    n = len(on)
+    val = np.where(on, 1, np.where(off, -1, 0)).astype(np.int8)
+    val[group_start & (val == 0)] = -1
+    idx = np.where(val != 0, np.arange(n), 0)
+    np.maximum.accumulate(idx, out=idx)
+    return val[idx] == 1
+
+
+def runs(mask: np.ndarray, group_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """First and last index (inclusive) of each maximal run of True within each group."""
+    n = len(mask)
+    if n == 0:
+        e = np.zeros(0, np.int64)
+        return e, e
+    prev = np.empty(n, bool)
+    prev[0] = False
+    prev[1:] = mask[:-1]
+    prev &= ~group_start
+    nxt = np.empty(n, bool)
+    nxt[-1] = False
+    nxt[:-1] = mask[1:] & ~group_start[1:]
+    starts = np.flatnonzero(mask & ~prev)
+    ends = np.flatnonzero(mask & ~nxt)
+    return starts, ends
+
+
+def merge_runs(starts, ends, t_ns, group, gap_ns) -> tuple[np.ndarray, np.ndarray]:
+    """Join consecutive runs of one group whose gap (end to next start) is at most `gap_ns`."""
+    if len(starts) < 2:
+        return starts, ends
+    g = np.asarray(gap_ns)
+    gap = t_ns[starts[1:]] - t_ns[ends[:-1]]
+    limit = g if g.ndim == 0 else g[starts[1:]]
+    join = (group[starts[1:]] == group[ends[:-1]]) & (gap <= limit)
+    keep = np.concatenate(([True], ~join))
+    new_starts = starts[keep]
+    last = np.concatenate((np.flatnonzero(keep)[1:] - 1, [len(starts) - 1]))
+    return new_starts, ends[last]
+
+
+def expand_ranges(starts: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(owner, index): for each i, indices starts[i] .. starts[i] + counts[i] - 1, and i itself."""
+    counts = np.asarray(counts, np.int64)
+    total = int(counts.sum())
+    owner = np.repeat(np.arange(len(counts)), counts)
+    if total == 0:
+        return owner, np.zeros(0, np.int64)
+    offs = np.cumsum(counts) - counts
+    idx = np.arange(total, dtype=np.int64) - np.repeat(offs, counts) + np.repeat(np.asarray(starts, np.int64), counts)
+    return owner, idx
+
+
+def last_true_before(mask: np.ndarray) -> np.ndarray:
+    """For each i, the largest j <= i with mask[j] (or -1)."""
+    idx = np.where(mask, np.arange(len(mask)), -1)
+    return np.maximum.accumulate(idx) if len(idx) else idx
+
+
+def first_true_after(mask: np.ndarray) -> np.ndarray:
+    """For each i, the smallest j >= i with mask[j] (or len(mask))."""
+    n = len(mask)
+    idx = np.where(mask, np.arange(n), n)
+    return np.minimum.accumulate(idx[::-1])[::-1] if n else idx
+
+
+def wrap_deg(a: np.ndarray) -> np.ndarray:
+    """Angles wrapped to (-180, 180]."""
+    return 180.0 - np.mod(180.0 - a, 360.0)

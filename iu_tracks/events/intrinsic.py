@@ -1,0 +1,134 @@
+"""Intrinsic events (one track alone): START, END, STOP, TURN, SPEED_CHANGE."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import arrays as A
+
+NS = A.NS
+
+
+def extract(b, out) -> None:
+    if b.n == 0:
+        return
+    _start_end(b, out)
+    _stop(b, out)
+    _turn(b, out)
+    _speed_change(b, out)
+
+
+def _start_end(b, out) -> None:
+    for typ, idx, true_t in (("START", b.first, b.t_start_ns), ("END", b.last, b.t_end_ns)):
+        if not b.rules.enabled(typ):
+            continue
+        # only where the samples given reach the track's true first / last sample
+        ok = b.track_enabled(typ) & (b.t[idx] == true_t)
+        tr = np.flatnonzero(ok)
+        i = idx[tr]
+        attrs = [{"x_m": float(x), "y_m": float(y)} for x, y in zip(b.motion["xm"][i], b.motion["ym"][i])]
+        out.add(typ, b.t[i], b.t[i], tr, attrs=attrs)
+
+
+def _stop(b, out) -> None:
+    if not b.rules.enabled("STOP"):
+        return
+    m = b.motion
+    sp = m["speed"]
+    enabled = b.track_enabled("STOP")[b.code]
+    v_stop, v_go = b.sample_param("STOP", "v_stop_mps"), b.sample_param("STOP", "v_go_mps")
+    on = enabled & (sp <= v_stop)
+    off = ~(sp < v_go)  # NaN speed (an isolated sample) is not a stop
+    state = A.hysteresis(on, off, m["seg_start"])
+    s, e = A.runs(state, m["seg_start"])
+    seg = A.group_ids(m["seg_start"])
+    s, e = A.merge_runs(s, e, b.t, seg, _ns(b.sample_param("STOP", "merge_gap_s")))
+    dur = b.t[e] - b.t[s]
+    keep = dur >= _ns(_at(b.sample_param("STOP", "t_min_s"), s))
+    s, e = s[keep], e[keep]
+    if not len(s):
+        return
+    con = A.cumsum0(on.astype(np.float64))
+    score = (con[e + 1] - con[s]) / (e - s + 1)
+    cx, cy = A.cumsum0(m["xm"] - m["xm"].mean()), A.cumsum0(m["ym"] - m["ym"].mean())
+    px = A.range_mean(cx, s, e) + m["xm"].mean()
+    py = A.range_mean(cy, s, e) + m["ym"].mean()
+    attrs = [{"x_m": float(x), "y_m": float(y), "duration_s": float(d) / NS}
+             for x, y, d in zip(px, py, b.t[e] - b.t[s])]
+    out.add("STOP", b.t[s], b.t[e], b.code[s], attrs=attrs, score=score)
+
+
+def _turn(b, out) -> None:
+    if not b.rules.enabled("TURN"):
+        return
+    m = b.motion
+    w = m["omega"]
+    enabled = b.track_enabled("TURN")[b.code]
+    moving = enabled & (m["speed"] >= b.sample_param("TURN", "v_min_mps"))
+    r_on, r_off = b.sample_param("TURN", "rate_on_degps"), b.sample_param("TURN", "rate_off_degps")
+    dts = np.r_[np.diff(b.t), 0] / NS
+    cw = A.cumsum0(np.nan_to_num(w) * dts)
+    for sign in (1.0, -1.0):
+        sw = sign * w
+        on = moving & (sw >= r_on)
+        off = ~moving | ~(sw >= r_off)
+        state = A.hysteresis(on, off, m["seg_start"])
+        s, e = A.runs(state, m["seg_start"])
+        if not len(s):
+            continue
+        integral = cw[e] - cw[s]  # turn rate integrated over the run, sign kept
+        # heading change from the path before the run to the path after it, on the integral's branch
+        d = A.wrap_deg(m["hr"][e] - m["hl"][s])
+        d = d + 360.0 * np.round((integral - d) / 360.0)
+        dur = b.t[e] - b.t[s]
+        keep = ((sign * d) >= _at(b.sample_param("TURN", "angle_min_deg"), s)) & (
+            dur <= _ns(_at(b.sample_param("TURN", "span_max_s"), s))) & (dur > 0)
+        s, e, d = s[keep], e[keep], d[keep]
+        if not len(s):
+            continue
+        score = np.minimum(1.0, np.abs(d) / (2 * _at(b.sample_param("TURN", "angle_min_deg"), s)) + 0.5)
+        attrs = [{"angle_deg": float(a), "heading_from_deg": float(np.mod(h0, 360)),
+                  "heading_to_deg": float(np.mod(h1, 360)), "direction": "right" if a > 0 else "left"}
+                 for a, h0, h1 in zip(d, m["hl"][s], m["hr"][e])]
+        out.add("TURN", b.t[s], b.t[e], b.code[s], attrs=attrs, score=score)
+
+
+def _speed_change(b, out) -> None:
+    if not b.rules.enabled("SPEED_CHANGE"):
+        return
+    m = b.motion
+    acc = m["accel"]
+    enabled = b.track_enabled("SPEED_CHANGE")[b.code]
+    a_on, a_off = b.sample_param("SPEED_CHANGE", "accel_on_mps2"), b.sample_param("SPEED_CHANGE", "accel_off_mps2")
+    sp = m["speed"]
+    for sign in (1.0, -1.0):
+        sa = sign * acc
+        on = enabled & (sa >= a_on)
+        off = ~(sa >= a_off)
+        state = A.hysteresis(on, off, m["seg_start"])
+        s, e = A.runs(state, m["seg_start"])
+        if not len(s):
+            continue
+        v0, v1 = sp[m["lo"][s]], sp[m["hi"][e]]
+        dv = v1 - v0
+        dur = b.t[e] - b.t[s]
+        keep = (sign * dv >= _at(b.sample_param("SPEED_CHANGE", "dv_min_mps"), s)) & (
+            dur >= _ns(_at(b.sample_param("SPEED_CHANGE", "t_min_s"), s)))
+        s, e, v0, v1, dv = s[keep], e[keep], v0[keep], v1[keep], dv[keep]
+        if not len(s):
+            continue
+        score = np.minimum(1.0, np.abs(dv) / (2 * _at(b.sample_param("SPEED_CHANGE", "dv_min_mps"), s)) + 0.5)
+        kind = "accelerate" if sign > 0 else "decelerate"
+        attrs = [{"v_from_mps": float(a), "v_to_mps": float(c), "dv_mps": float(d), "kind": kind}
+                 for a, c, d in zip(v0, v1, dv)]
+        out.add("SPEED_CHANGE", b.t[s], b.t[e], b.code[s], attrs=attrs, score=score)
+
+
+def _ns(seconds):
+    return (np.asarray(seconds) * NS).astype(np.int64)
+
+
+def _at(param, idx):
+    """A per-sample parameter at `idx` (or the scalar itself)."""
+    p = np.asarray(param)
+    return p if p.ndim == 0 else p[idx]

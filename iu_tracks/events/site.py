@@ -1,0 +1,227 @@
+"""Type I events (a track against a site object): ENTER, EXIT, DWELL, APPROACH, DEPART.
+
+Candidates come from an STRtree of the objects (grown by the widest band any rule uses), queried
+with the bounding boxes of short chunks of each track, so only samples near an object are tested
+(shapely 2 `contains_xy`, vectorised). Each (track, object) pair then runs a two-threshold state
+machine: "in" needs the point inside an inner zone, "out" outside an outer zone, and between the
+two the state holds, so a foot point jittering on an edge does not flicker ENTER/EXIT.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+
+from ..errors import InputError
+from . import arrays as A
+
+NS = A.NS
+CHUNK = 64  # samples per bounding box queried against the objects' STRtree
+AREA_TYPES = {"Polygon", "MultiPolygon"}
+
+
+def _geometries(objects):
+    g = objects["geometry"].to_numpy(dtype=object)
+    out = np.empty(len(g), dtype=object)
+    for i, v in enumerate(g):  # one per site object, not per observation
+        if isinstance(v, shapely.Geometry):
+            out[i] = v
+        elif isinstance(v, (bytes, bytearray, memoryview)):
+            out[i] = shapely.from_wkb(bytes(v))
+        elif isinstance(v, str):
+            out[i] = shapely.from_wkt(v)
+        else:
+            raise InputError(f"site object {objects['name'].iloc[i]!r}: geometry {v!r} is not a shapely geometry, WKB or WKT")
+        if out[i] is None or out[i].is_empty:
+            raise InputError(f"site object {objects['name'].iloc[i]!r} has an empty geometry")
+    return out
+
+
+def extract(b, objects, out) -> None:
+    types = [t for t in ("ENTER", "EXIT", "DWELL", "APPROACH", "DEPART") if b.rules.enabled(t)]
+    if not types or b.n == 0:
+        return
+    geoms = _geometries(objects)
+    names = objects["name"].astype(str).to_numpy()
+    kinds = objects["kind"].astype(object).to_numpy()
+    params = {(t, k, p): b.rules.params(t, *b.profiles[p], obj=names[k])
+              for t in types for k in range(len(geoms)) for p in range(len(b.profiles))}
+    reach = np.zeros(len(geoms))
+    for (t, k, p), prm in params.items():
+        r = getattr(prm, "depth_m", 0.0) if t in ("ENTER", "EXIT") else getattr(prm, "d_far_m", 0.0)
+        reach[k] = max(reach[k], r)
+    tree = shapely.STRtree(shapely.buffer(geoms, reach + 1e-6, quad_segs=4))
+    m = b.motion
+    xm, ym = m["xm"], m["ym"]
+    # chunks: CHUNK consecutive samples of one track
+    pos = np.arange(b.n) - b.first[b.code]
+    cstart = b.track_start | (pos % CHUNK == 0)
+    cs = np.flatnonzero(cstart)
+    clen = np.diff(np.r_[cs, b.n])
+    boxes = shapely.box(np.minimum.reduceat(xm, cs), np.minimum.reduceat(ym, cs),
+                        np.maximum.reduceat(xm, cs), np.maximum.reduceat(ym, cs))
+    chunk_i, obj_k = tree.query(boxes, predicate="intersects")
+    order = np.lexsort((chunk_i, obj_k))
+    chunk_i, obj_k = chunk_i[order], obj_k[order]
+    bounds = np.flatnonzero(np.r_[True, obj_k[1:] != obj_k[:-1], True]) if len(obj_k) else np.zeros(1, np.int64)
+    for g0, g1 in zip(bounds[:-1], bounds[1:]):
+        k = int(obj_k[g0])
+        ch = chunk_i[g0:g1]
+        _, idx = A.expand_ranges(cs[ch], clen[ch])
+        geom = geoms[k]
+        is_area = shapely.get_type_id(geom) in (3, 6)
+        shapely.prepare(geom)
+        inside = shapely.contains_xy(geom, xm[idx], ym[idx]) if is_area else None
+        ctx = _Ctx(b, idx, names[k], kinds[k], geom, inside)
+        if is_area and any(t in types for t in ("ENTER", "EXIT", "DWELL")):
+            for key, tracks in _groups(b, params, ("ENTER", "EXIT", "DWELL"), types, k):
+                d_in, d_out, t_dwell = key
+                inner = geom.buffer(-d_in, quad_segs=4) if d_in > 0 else geom
+                if inner.is_empty:
+                    inner = geom  # an object narrower than the band: the boundary itself decides
+                _area(ctx, tracks, inner, geom.buffer(d_out, quad_segs=4), t_dwell, types, out)
+        for typ in ("APPROACH", "DEPART"):
+            if typ not in types:
+                continue
+            for key, tracks in _groups(b, params, (typ,), types, k):
+                d_near, d_far, t_max = key
+                _distance(ctx, tracks, typ, geom.buffer(d_near, quad_segs=8) if d_near > 0 else geom,
+                          geom.buffer(d_far, quad_segs=8), t_max, out)
+
+
+class _Ctx:
+    def __init__(self, b, idx, name, kind, geom, inside):
+        self.b, self.idx, self.name, self.kind, self.geom, self.inside = b, idx, name, kind, geom, inside
+
+
+def _groups(b, params, sections, types, k):
+    """Tracks grouped by the parameters that decide the zones of object k (usually one group)."""
+    keys = {}
+    for p in range(len(b.profiles)):
+        vals = []
+        for t in sections:
+            prm = params.get((t, k, p)) or b.rules.params(t, *b.profiles[p])
+            if t in ("ENTER", "EXIT"):
+                vals.append(prm.depth_m)
+            elif t == "DWELL":
+                vals.append(prm.t_min_s)
+            else:
+                vals += [prm.d_near_m, prm.d_far_m, prm.t_max_s]
+        keys.setdefault(tuple(vals), []).append(p)
+    for key, profs in keys.items():
+        yield key, np.isin(b.profile, profs)
+
+
+def _zone_runs(ctx, track_mask, inner, outer, initial):
+    """Runs of the "in" state over the candidate samples of tracks in `track_mask`.
+
+    Returns (sel, s, e, bstart): candidate positions of the tracks, run starts / ends (positions in
+    sel) and the block start of each sample. Between blocks of candidates the track was outside
+    `outer`, so every block begins "out" unless it begins with the track's first sample.
+    """
+    b = ctx.b
+    sel = np.flatnonzero(track_mask[b.code[ctx.idx]])
+    idx = ctx.idx[sel]
+    x, y = b.motion["xm"][idx], b.motion["ym"][idx]
+    shapely.prepare(inner)
+    shapely.prepare(outer)
+    on = shapely.contains_xy(inner, x, y)
+    off = ~shapely.contains_xy(outer, x, y)
+    bstart = np.ones(len(idx), bool)
+    if len(idx) > 1:
+        bstart[1:] = (idx[1:] != idx[:-1] + 1) | (b.code[idx[1:]] != b.code[idx[:-1]])
+    first_of_track = idx == b.first[b.code[idx]]
+    undecided = bstart & ~on & ~off & first_of_track
+    if initial is not None:
+        on = on | (undecided & initial[sel])
+    state = A.hysteresis(on, off, bstart)
+    s, e = A.runs(state, bstart)
+    bs = np.maximum.accumulate(np.where(bstart, np.arange(len(idx)), 0)) if len(idx) else np.zeros(0, np.int64)
+    return sel, idx, s, e, bs, on
+
+
+def _area(ctx, track_mask, inner, outer, t_dwell, types, out):
+    b = ctx.b
+    sel, idx, s, e, bs, _ = _zone_runs(ctx, track_mask, inner, outer, ctx.inside)
+    if not len(s):
+        return
+    inside = ctx.inside[sel]
+    code = b.code[idx]
+    started_inside = idx[s] == b.first[code[s]]
+    ended_inside = idx[e] == b.last[code[e]]
+    # the crossing: just after the last sample outside the boundary before the "in" state began
+    lo = A.last_true_before(~inside)[s]
+    enter_pos = np.maximum(lo + 1, bs[s])
+    t_enter = b.t[idx[enter_pos]]
+    # ... and just after the last sample inside the boundary before the "out" state
+    li = A.last_true_before(inside)[e]
+    exit_i = np.where(ended_inside, idx[e], idx[np.maximum(li, s)] + 1)
+    t_exit = b.t[np.minimum(exit_i, b.n - 1)]
+    obj = ctx.name
+    for typ, ok, t, where in (("ENTER", ~started_inside, t_enter, idx[enter_pos]),
+                              ("EXIT", ~ended_inside, t_exit, np.minimum(exit_i, b.n - 1))):
+        if typ not in types:
+            continue
+        ok = ok & b.track_enabled(typ)[code[s]]
+        j = np.flatnonzero(ok)
+        attrs = [{"object": obj, "kind": ctx.kind, "x_m": float(px), "y_m": float(py)}
+                 for px, py in zip(b.motion["xm"][where[j]], b.motion["ym"][where[j]])]
+        out.add(typ, t[j], t[j], code[s][j], obj=[obj] * len(j), attrs=attrs)
+    if "DWELL" in types:
+        t0 = np.where(started_inside, b.t[idx[s]], t_enter)
+        t1 = np.where(ended_inside, b.t[idx[e]], t_exit)
+        ok = ((t1 - t0) >= int(t_dwell * NS)) & b.track_enabled("DWELL")[code[s]]
+        j = np.flatnonzero(ok)
+        ci = A.cumsum0(inside.astype(np.float64))
+        score = (ci[e[j] + 1] - ci[s[j]]) / (e[j] - s[j] + 1)
+        attrs = [{"object": obj, "kind": ctx.kind, "duration_s": float(d) / NS,
+                  "entered": bool(not si), "exited": bool(not ei)}
+                 for d, si, ei in zip(t1[j] - t0[j], started_inside[j], ended_inside[j])]
+        out.add("DWELL", t0[j], t1[j], code[s][j], obj=[obj] * len(j), attrs=attrs, score=score)
+
+
+def _distance(ctx, track_mask, typ, near, far, t_max, out):
+    b = ctx.b
+    initial = None
+    sel, idx, s, e, bs, on = _zone_runs(ctx, track_mask, near, far, initial)
+    if not len(s):
+        return
+    code = b.code[idx]
+    if typ == "APPROACH":
+        # from the last far sample before the "near" state to its first sample
+        first_of_track = idx[s] == b.first[code[s]]
+        at_block = s == bs[s]
+        ok = ~(first_of_track & at_block)
+        # inside a block the samples before s hold the "far" state from the block's start (or an
+        # earlier far sample); before the block the track was beyond `far`
+        prev = np.where(at_block, idx[s] - 1, idx[np.maximum(s - 1, 0)])
+        far_i = _last_far(ctx, sel, idx, s, bs, far)
+        i0 = np.where(at_block, prev, far_i)
+        i1 = idx[s]
+    else:
+        last_of_track = idx[e] == b.last[code[e]]
+        ok = ~last_of_track
+        ln = A.last_true_before(on)[e]
+        i0 = idx[np.maximum(ln, s)]
+        i1 = np.minimum(idx[e] + 1, b.n - 1)
+    ok &= (b.t[i1] - b.t[i0]) <= int(t_max * NS)
+    ok &= b.track_enabled(typ)[code[s]]
+    j = np.flatnonzero(ok)
+    if not len(j):
+        return
+    i0, i1 = i0[j], i1[j]
+    pts0 = shapely.points(b.motion["xm"][i0], b.motion["ym"][i0])
+    pts1 = shapely.points(b.motion["xm"][i1], b.motion["ym"][i1])
+    d0, d1 = shapely.distance(ctx.geom, pts0), shapely.distance(ctx.geom, pts1)
+    attrs = [{"object": ctx.name, "kind": ctx.kind, "d_from_m": float(a), "d_to_m": float(c)} for a, c in zip(d0, d1)]
+    out.add(typ, b.t[i0], b.t[i1], code[s][j], obj=[ctx.name] * len(j), attrs=attrs)
+
+
+def _last_far(ctx, sel, idx, s, bs, far):
+    """Sample index of the last sample beyond `far` before each run start (within its block)."""
+    b = ctx.b
+    x, y = b.motion["xm"][idx], b.motion["ym"][idx]
+    is_far = ~shapely.contains_xy(far, x, y)
+    lf = A.last_true_before(is_far)[np.maximum(s - 1, 0)]
+    # none in the block: the sample just before the block, which was beyond `far`
+    return np.where(lf >= bs[s], idx[np.maximum(lf, 0)], idx[bs[s]] - 1)

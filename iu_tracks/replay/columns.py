@@ -1,0 +1,136 @@
+"""Arrow arrays in the exact layouts rerun's components use, built from numpy without a row loop.
+
+`send_columns` takes one ComponentColumn per component: a flat batch of instances plus the
+offsets that cut it into one sub-batch per row (time). Building the flat batches here, straight
+from numpy buffers, skips the SDK's per-archetype converters (which accept Python objects and
+pay for it); the types are rerun 0.41's, checked against the archetypes in the tests.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import rerun as rr
+
+F32 = pa.float32()
+F64 = pa.float64()
+
+
+def _fsl(child: pa.DataType, n: int) -> pa.DataType:
+    return pa.list_(pa.field("item", child, nullable=False), n)
+
+
+VEC2_F32 = _fsl(F32, 2)
+VEC3_F32 = _fsl(F32, 3)
+VEC2_F64 = _fsl(F64, 2)
+STRIP2_F32 = pa.list_(pa.field("item", VEC2_F32, nullable=False))
+STRIP2_F64 = pa.list_(pa.field("item", VEC2_F64, nullable=False))
+BLOB = pa.list_(pa.field("item", pa.uint8(), nullable=False))
+
+
+@dataclass(frozen=True)
+class Batch:
+    """A prebuilt Arrow array standing in for a rerun component batch (`as_arrow_array` only)."""
+
+    array: pa.Array
+
+    def as_arrow_array(self) -> pa.Array:
+        return self.array
+
+
+def column(descriptor: rr.ComponentDescriptor, array: pa.Array, offsets: np.ndarray) -> rr.ComponentColumn:
+    """A component column: `array` cut into rows at `offsets` (int32, leading 0, one more than rows)."""
+    return rr.ComponentColumn(descriptor, Batch(array), offsets=offsets)
+
+
+def offsets_from_lengths(lengths: np.ndarray) -> np.ndarray:
+    out = np.zeros(len(lengths) + 1, dtype=np.int32)
+    np.cumsum(lengths, out=out[1:])
+    return out
+
+
+def vec2(x: np.ndarray, y: np.ndarray, dtype=np.float32) -> pa.Array:
+    """(x, y) columns -> FixedSizeList<2> array (float32 for image/LVCS, float64 for lat/lon)."""
+    xy = np.empty((len(x), 2), dtype=dtype)
+    xy[:, 0] = x
+    xy[:, 1] = y
+    child = F32 if dtype == np.float32 else F64
+    return pa.FixedSizeListArray.from_arrays(pa.array(xy.ravel(), type=child), type=_fsl(child, 2))
+
+
+def vec3(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> pa.Array:
+    xyz = np.empty((len(x), 3), dtype=np.float32)
+    xyz[:, 0] = x
+    xyz[:, 1] = y
+    xyz[:, 2] = z
+    return pa.FixedSizeListArray.from_arrays(pa.array(xyz.ravel(), type=F32), type=VEC3_F32)
+
+
+def segments(x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray, dtype=np.float32) -> pa.Array:
+    """One two-point line strip per row: (x0, y0) -> (x1, y1)."""
+    n = len(x0)
+    pts = np.empty((n, 2, 2), dtype=dtype)
+    pts[:, 0, 0] = x0
+    pts[:, 0, 1] = y0
+    pts[:, 1, 0] = x1
+    pts[:, 1, 1] = y1
+    child = F32 if dtype == np.float32 else F64
+    flat = pa.FixedSizeListArray.from_arrays(pa.array(pts.ravel(), type=child), type=_fsl(child, 2))
+    offs = pa.array(np.arange(0, 2 * n + 1, 2, dtype=np.int32))
+    return pa.ListArray.from_arrays(offs, flat, type=STRIP2_F32 if dtype == np.float32 else STRIP2_F64)
+
+
+def strips(x: np.ndarray, y: np.ndarray, lengths: np.ndarray, dtype=np.float32) -> pa.Array:
+    """Line strips of `lengths[i]` consecutive points each."""
+    child = F32 if dtype == np.float32 else F64
+    flat = vec2(x, y, dtype=dtype)
+    offs = pa.array(offsets_from_lengths(np.asarray(lengths)))
+    return pa.ListArray.from_arrays(offs, flat, type=STRIP2_F32 if dtype == np.float32 else STRIP2_F64)
+
+
+def blobs(binary: pa.Array) -> pa.Array:
+    """An Arrow binary array -> rerun's blob layout (list<uint8>), sharing the bytes (no copy)."""
+    if isinstance(binary, pa.ChunkedArray):
+        binary = binary.combine_chunks()
+    binary = pa.concat_arrays([pc.cast(binary, pa.large_binary())])  # int64 offsets from 0
+    n = len(binary)
+    offs64 = np.frombuffer(binary.buffers()[1], dtype=np.int64, count=n + 1)
+    if offs64[-1] >= 2**31:
+        raise ValueError("more than 2 GiB of images in one window; lower replay.window_rows")
+    values = pa.Array.from_buffers(pa.uint8(), int(offs64[-1]), [None, binary.buffers()[2]])
+    return pa.ListArray.from_arrays(pa.array(offs64.astype(np.int32)), values, type=BLOB)
+
+
+def strings(values) -> pa.Array:
+    arr = values if isinstance(values, (pa.Array, pa.ChunkedArray)) else pa.array(values, type=pa.utf8())
+    if isinstance(arr, pa.ChunkedArray):
+        arr = arr.combine_chunks()
+    return pc.cast(arr, pa.utf8())
+
+
+def time_columns(t_ns: np.ndarray, frame: np.ndarray | None = None) -> list:
+    """The `time` timeline (UTC timestamps) and, where known, the camera `frame` sequence."""
+    cols = [rr.TimeColumn("time", timestamp=np.asarray(t_ns, dtype=np.int64).view("datetime64[ns]"))]
+    if frame is not None:
+        cols.append(rr.TimeColumn("frame", sequence=np.asarray(frame, dtype=np.int64)))
+    return cols
+
+
+def group_starts(t_ns: np.ndarray) -> np.ndarray:
+    """Start index of each run of equal times in a time-sorted array."""
+    if len(t_ns) == 0:
+        return np.zeros(0, dtype=np.int64)
+    change = np.empty(len(t_ns), dtype=bool)
+    change[0] = True
+    np.not_equal(t_ns[1:], t_ns[:-1], out=change[1:])
+    return np.flatnonzero(change)
+
+
+def counts_per_group(mask: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """How many rows of each time group pass `mask` (groups may end up empty)."""
+    if len(starts) == 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.add.reduceat(mask.astype(np.int64), starts)

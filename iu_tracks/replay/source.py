@@ -1,0 +1,421 @@
+"""What a replay reads from the store: the window, the selection, the scene, observations by window.
+
+Everything is read columnar (DuckDB -> Arrow -> numpy). Store times are TIMESTAMPTZ (whole
+microseconds); here they are int64 UTC nanoseconds (`*_ns`), bound to SQL as microseconds.
+Observations are read one streamed window at a time, cut at time boundaries so one instant is
+never split across two windows (one instant is one row per entity in the recording).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+
+import duckdb
+import numpy as np
+import pyarrow as pa
+
+from ..errors import InputError, StoreError
+
+NS_PER_US = 1000
+NS_PER_S = 1_000_000_000
+
+
+def _us_ceil(t_ns: int) -> int:
+    return -((-int(t_ns)) // NS_PER_US)
+
+
+def _us_floor(t_ns: int) -> int:
+    return int(t_ns) // NS_PER_US
+
+
+@dataclass(frozen=True)
+class Window:
+    """The replayed interval [start_ns, end_ns], both ends included."""
+
+    start_ns: int
+    end_ns: int
+
+    @property
+    def lo_us(self) -> int:
+        return _us_ceil(self.start_ns)
+
+    @property
+    def hi_us(self) -> int:
+        """Exclusive upper bound in store microseconds."""
+        return _us_floor(self.end_ns) + 1
+
+
+@dataclass(frozen=True)
+class Selection:
+    """What the replay opens on: an event and its actors, or tracks; empty if nothing was asked."""
+
+    event: dict | None = None
+    tracks: tuple[str, ...] = ()
+    interval_ns: tuple[int, int] | None = None
+
+    @property
+    def active(self) -> bool:
+        return bool(self.tracks) or self.event is not None
+
+
+@dataclass(frozen=True)
+class SensorInfo:
+    name: str
+    kind: str | None
+    model: dict | None
+    width_px: int | None
+    height_px: int | None
+    n_obs: int = 0
+    n_boxes: int = 0
+    frame_per_s: float | None = None  # estimated frame rate, None for ground trackers
+    median_interval_s: float | None = None  # typical sampling interval of its tracks
+    classes: tuple[str, ...] = ()
+
+    @property
+    def is_camera(self) -> bool:
+        return self.n_boxes > 0 or self.kind in ("homography", "camera", "moving_camera", "moving_homography")
+
+
+@dataclass
+class Scene:
+    """The small, whole-window part of a replay, read once before the observations stream."""
+
+    window: Window | None
+    selection: Selection
+    sensors: dict[str, SensorInfo]
+    tracks: pa.Table  # track_id, sensor, class, t_start_ns, t_end_ns, n_obs, bounds
+    events: pa.Table
+    n_obs: int
+    site: tuple[float, float, float]
+    messages: list[str] = field(default_factory=list)
+
+
+def connect(store) -> duckdb.DuckDBPyConnection:
+    from ..store import connect as store_connect
+
+    return store_connect(store, read_only=True)
+
+
+def _sensor_clause(sensors, column: str) -> tuple[str, list]:
+    if sensors is None:
+        return "", []
+    return f" AND list_contains(?, {column})", [list(sensors)]
+
+
+def known_sensors(con) -> list[str]:
+    rows = con.execute(
+        "SELECT name FROM sensors UNION SELECT DISTINCT sensor FROM tracks ORDER BY 1"
+    ).fetchall()
+    return [r[0] for r in rows if r[0] is not None]
+
+
+def check_sensors(con, sensors) -> tuple[str, ...] | None:
+    if sensors is None:
+        return None
+    sensors = tuple(dict.fromkeys(str(s) for s in sensors))
+    known = known_sensors(con)
+    missing = [s for s in sensors if s not in known]
+    if missing:
+        raise InputError(f"sensor {missing[0]!r} is not in the store (known: {', '.join(known) or 'none'})")
+    return sensors
+
+
+def find_event(con, event_id: str) -> dict:
+    row = con.execute(
+        "SELECT event_id, type, epoch_ns(t_start), epoch_ns(t_end), track_a, track_b, object, members, "
+        "CAST(attrs AS VARCHAR), sensor FROM events WHERE event_id = ?",
+        [event_id],
+    ).fetchone()
+    if row is None:
+        n = con.execute("SELECT count(*) FROM events").fetchone()[0]
+        hint = "the store has no events; run iu-tracks extract first" if n == 0 else f"the store has {n} events; list them with iu-tracks events STORE --format csv -o -"
+        raise InputError(f"event {event_id!r} is not in the store ({hint})")
+    keys = ("event_id", "type", "t_start_ns", "t_end_ns", "track_a", "track_b", "object", "members", "attrs", "sensor")
+    return dict(zip(keys, row))
+
+
+def event_actors(event: dict) -> tuple[str, ...]:
+    actors = [event.get("track_a"), event.get("track_b"), *(event.get("members") or [])]
+    return tuple(dict.fromkeys(a for a in actors if a))
+
+
+def track_extent(con, tracks: tuple[str, ...]) -> tuple[int, int]:
+    rows = con.execute(
+        "SELECT track_id, epoch_ns(t_start), epoch_ns(t_end) FROM tracks WHERE list_contains(?, track_id)",
+        [list(tracks)],
+    ).fetchall()
+    found = {r[0] for r in rows}
+    missing = [t for t in tracks if t not in found]
+    if missing:
+        raise InputError(f"track {missing[0]!r} is not in the store (track ids are SENSOR:ID, e.g. cam:12)")
+    return min(r[1] for r in rows), max(r[2] for r in rows)
+
+
+def resolve_window(con, start_ns, end_ns, sensors, tracks, event_id, pad_s: float) -> tuple[Window | None, Selection]:
+    """The replay window and selection from the caller's arguments (explicit times win)."""
+    pad_ns = int(round(pad_s * NS_PER_S))
+    selection = Selection()
+    default: tuple[int, int] | None = None
+    if event_id is not None:
+        ev = find_event(con, str(event_id))
+        actors = tuple(dict.fromkeys((*event_actors(ev), *(tracks or ()))))
+        selection = Selection(event=ev, tracks=actors, interval_ns=(ev["t_start_ns"], ev["t_end_ns"]))
+        default = (ev["t_start_ns"] - pad_ns, ev["t_end_ns"] + pad_ns)
+    elif tracks:
+        tracks = tuple(dict.fromkeys(str(t) for t in tracks))
+        t0, t1 = track_extent(con, tracks)
+        selection = Selection(tracks=tracks, interval_ns=(t0, t1))
+        default = (t0 - pad_ns, t1 + pad_ns)
+    if default is None and (start_ns is None or end_ns is None):
+        clause, params = _sensor_clause(sensors, "sensor")
+        lo, hi = con.execute(
+            f"SELECT epoch_ns(min(t)), epoch_ns(max(t)) FROM observations WHERE true{clause}", params
+        ).fetchone()
+        if lo is None:
+            ev_lo, ev_hi = con.execute("SELECT epoch_ns(min(t_start)), epoch_ns(max(t_end)) FROM events").fetchone()
+            lo, hi = ev_lo, ev_hi
+        default = None if lo is None else (int(lo), int(hi))
+    if default is None and (start_ns is None or end_ns is None):
+        if start_ns is None and end_ns is None:
+            return None, selection
+        default = (start_ns if start_ns is not None else end_ns, end_ns if end_ns is not None else start_ns)
+    start = int(start_ns) if start_ns is not None else default[0]
+    end = int(end_ns) if end_ns is not None else default[1]
+    if end < start:
+        from ..errors import UsageError
+
+        raise UsageError(f"the window ends before it starts: --start {_iso(start)} is after --end {_iso(end)}")
+    return Window(start, end), selection
+
+
+def _iso(t_ns: int) -> str:
+    return str(np.datetime64(int(t_ns), "ns").astype("datetime64[us]")) + "Z"
+
+
+def read_sensors(con, window: Window | None, sensors) -> dict[str, SensorInfo]:
+    clause, params = _sensor_clause(sensors, "name")
+    rows = con.execute(
+        f"SELECT name, kind, CAST(model_json AS VARCHAR), image_width_px, image_height_px FROM sensors WHERE true{clause} ORDER BY name",
+        params,
+    ).fetchall()
+    meta = {r[0]: r for r in rows}
+    stats: dict[str, tuple] = {}
+    classes: dict[str, list[str]] = {}
+    interval: dict[str, float] = {}
+    if window is not None:
+        clause, params = _sensor_clause(sensors, "sensor")
+        for r in con.execute(
+            "SELECT sensor, count(*), count(box_left_px), count(frame), min(frame), max(frame), "
+            "epoch_ns(min(t) FILTER (frame IS NOT NULL)), epoch_ns(max(t) FILTER (frame IS NOT NULL)) "
+            f"FROM observations WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?){clause} GROUP BY sensor",
+            [window.lo_us, window.hi_us, *params],
+        ).fetchall():
+            stats[r[0]] = r
+        for sensor, cls in con.execute(
+            "SELECT DISTINCT sensor, COALESCE(class, 'unknown') FROM tracks "
+            f"WHERE t_start < make_timestamptz(?) AND t_end >= make_timestamptz(?){clause} ORDER BY 1, 2",
+            [window.hi_us, window.lo_us, *params],
+        ).fetchall():
+            classes.setdefault(sensor, []).append(cls)
+        for sensor, med in con.execute(
+            "SELECT sensor, median((epoch(t_end) - epoch(t_start)) / (n_obs - 1)) FROM tracks "
+            f"WHERE n_obs > 1 AND t_start < make_timestamptz(?) AND t_end >= make_timestamptz(?){clause} GROUP BY sensor",
+            [window.hi_us, window.lo_us, *params],
+        ).fetchall():
+            if med is not None and med > 0:
+                interval[sensor] = float(med)
+    out: dict[str, SensorInfo] = {}
+    for name in sorted(set(meta) | set(stats) | set(classes)):
+        m = meta.get(name)
+        model = None
+        if m is not None and m[2]:
+            try:
+                model = json.loads(m[2])
+            except ValueError:
+                raise StoreError(f"sensor {name!r} has a model_json that is not JSON: {m[2][:80]!r}") from None
+        s = stats.get(name)
+        fps = None
+        if s is not None and s[3] and s[5] is not None and s[7] is not None and s[7] > s[6]:
+            fps = (s[5] - s[4]) / ((s[7] - s[6]) / NS_PER_S)
+            fps = fps if math.isfinite(fps) and fps > 0 else None
+        out[name] = SensorInfo(
+            name=name,
+            kind=m[1] if m else None,
+            model=model,
+            width_px=m[3] if m else None,
+            height_px=m[4] if m else None,
+            n_obs=int(s[1]) if s else 0,
+            n_boxes=int(s[2]) if s else 0,
+            frame_per_s=fps,
+            median_interval_s=interval.get(name),
+            classes=tuple(classes.get(name, ())),
+        )
+    return out
+
+
+def read_tracks(con, window: Window, sensors) -> pa.Table:
+    clause, params = _sensor_clause(sensors, "sensor")
+    return con.execute(
+        "SELECT track_id, sensor, COALESCE(class, 'unknown') AS class, epoch_ns(t_start) AS t_start_ns, "
+        "epoch_ns(t_end) AS t_end_ns, n_obs, x_min_m, x_max_m, y_min_m, y_max_m FROM tracks "
+        f"WHERE t_start < make_timestamptz(?) AND t_end >= make_timestamptz(?){clause} ORDER BY sensor, t_start, track_id",
+        [window.hi_us, window.lo_us, *params],
+    ).fetch_arrow_table()
+
+
+def read_events(con, window: Window, sensors) -> pa.Table:
+    clause = ""
+    params: list = []
+    if sensors is not None:
+        clause = " AND (sensor IS NULL OR list_contains(?, sensor))"
+        params = [list(sensors)]
+    return con.execute(
+        "SELECT event_id, type, epoch_ns(t_start) AS t_start_ns, epoch_ns(t_end) AS t_end_ns, track_a, track_b, "
+        "object, members, CAST(attrs AS VARCHAR) AS attrs, score, sensor FROM events "
+        f"WHERE t_start < make_timestamptz(?) AND t_end >= make_timestamptz(?){clause} ORDER BY t_start, event_id",
+        [window.hi_us, window.lo_us, *params],
+    ).fetch_arrow_table()
+
+
+def read_objects(con) -> pa.Table:
+    return con.execute(
+        "SELECT name, kind, ST_AsWKB(geometry) AS wkb, ST_AsWKB(geometry_wgs84) AS wkb_wgs84 FROM objects ORDER BY name"
+    ).fetch_arrow_table()
+
+
+def read_backgrounds(con, sensors) -> pa.Table:
+    clause, params = _sensor_clause(sensors, "sensor")
+    return con.execute(
+        "SELECT sensor, format, width_px, height_px, image, epoch_ns(t_from) AS t_from_ns FROM backgrounds "
+        f"WHERE image IS NOT NULL{clause} ORDER BY sensor, t_from NULLS FIRST",
+        params,
+    ).fetch_arrow_table()
+
+
+def plan_windows(con, window: Window, sensors, max_rows: int) -> list[tuple[int, int, int]]:
+    """Streamed windows (lo_us, hi_us exclusive, rows) of about `max_rows` observations each.
+
+    Cut on a grid of time buckets so a window boundary never splits one instant; a bucket
+    holding more than `max_rows` rows stays whole.
+    """
+    span = window.hi_us - window.lo_us
+    bucket = max(1, -(-span // 20_000))
+    clause, params = _sensor_clause(sensors, "sensor")
+    rows = con.execute(
+        f"SELECT (epoch_us(t) - ?) // ? AS b, count(*) FROM observations "
+        f"WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?){clause} GROUP BY b ORDER BY b",
+        [window.lo_us, bucket, window.lo_us, window.hi_us, *params],
+    ).fetchall()
+    if not rows:
+        return []
+    b = np.array([r[0] for r in rows], dtype=np.int64)
+    n = np.array([r[1] for r in rows], dtype=np.int64)
+    out = []
+    lo_b, acc = int(b[0]), 0
+    for i in range(len(b)):  # over time buckets (<= 20000), not observations
+        if acc and acc + n[i] > max_rows:
+            out.append((window.lo_us + lo_b * bucket, window.lo_us + int(b[i]) * bucket, acc))
+            lo_b, acc = int(b[i]), 0
+        acc += int(n[i])
+    out.append((window.lo_us + lo_b * bucket, window.hi_us, acc))
+    return out
+
+
+_OBS_SQL = """
+WITH o AS (
+  SELECT o.track_id, o.sensor, COALESCE(tr.class, 'unknown') AS class, epoch_ns(o.t) AS t_ns, o.frame,
+         o.box_left_px, o.box_top_px, o.box_width_px, o.box_height_px, o.x_m, o.y_m, o.lat_deg, o.lon_deg
+  FROM observations o LEFT JOIN tracks tr ON tr.track_id = o.track_id
+  WHERE o.t >= make_timestamptz(?) AND o.t < make_timestamptz(?){clause}
+)
+SELECT *, LAG(t_ns) OVER w AS prev_t_ns, LAG(x_m) OVER w AS prev_x_m, LAG(y_m) OVER w AS prev_y_m,
+       LAG(lat_deg) OVER w AS prev_lat_deg, LAG(lon_deg) OVER w AS prev_lon_deg
+FROM o
+WINDOW w AS (PARTITION BY track_id ORDER BY t_ns)
+QUALIFY t_ns >= ?
+ORDER BY sensor, class, t_ns, track_id
+"""
+
+
+def read_observations(con, lo_us: int, hi_us: int, sensors, lookback_s: float) -> pa.Table:
+    """Observations with lo_us <= t < hi_us, sorted by sensor, class, time, track, each with its
+    track's previous sample (within `lookback_s` before the window) for the trail segments."""
+    clause, params = _sensor_clause(sensors, "o.sensor")
+    look_us = int(math.ceil(lookback_s * 1e6))
+    return con.execute(
+        _OBS_SQL.format(clause=clause),
+        [lo_us - look_us, hi_us, *params, lo_us * NS_PER_US],
+    ).fetch_arrow_table()
+
+
+_CHIP_POSE_SQL = """
+SELECT o.sensor, o.track_id, epoch_ns(o.t) AS t_ns, o.frame, o.box_left_px, o.box_top_px, o.box_width_px,
+       o.box_height_px, c.width_px AS chip_width_px, c.height_px AS chip_height_px
+FROM observations o ASOF JOIN (SELECT track_id, t, width_px, height_px FROM chips
+                               WHERE t < make_timestamptz(?) AND list_contains(?, track_id)) c
+  ON c.track_id = o.track_id AND c.t <= o.t
+WHERE o.t >= make_timestamptz(?) AND o.t < make_timestamptz(?) AND list_contains(?, o.track_id)
+  AND o.box_left_px IS NOT NULL
+ORDER BY o.sensor, o.track_id, o.t
+"""
+
+
+def read_chip_poses(con, lo_us: int, hi_us: int, tracks: list[str]) -> pa.Table:
+    """Box and current chip size of every observation (of `tracks`) that has a chip to paste."""
+    return con.execute(_CHIP_POSE_SQL, [hi_us, tracks, lo_us, hi_us, tracks]).fetch_arrow_table()
+
+
+_CHIP_SQL = """
+SELECT c.sensor, c.track_id, epoch_ns(c.t) AS t_ns, o.frame, c.format, c.width_px, c.height_px, c.image
+FROM chips c LEFT JOIN observations o ON o.track_id = c.track_id AND o.t = c.t
+WHERE c.t >= make_timestamptz(?) AND c.t < make_timestamptz(?) AND list_contains(?, c.track_id)
+  AND c.image IS NOT NULL
+ORDER BY c.track_id, c.t
+"""
+
+_CHIP_BEFORE_SQL = """
+SELECT c.sensor, c.track_id, epoch_ns(c.t) AS t_ns, CAST(NULL AS BIGINT) AS frame, c.format, c.width_px,
+       c.height_px, c.image
+FROM chips c
+WHERE c.t < make_timestamptz(?) AND list_contains(?, c.track_id) AND c.image IS NOT NULL
+QUALIFY row_number() OVER (PARTITION BY c.track_id ORDER BY c.t DESC) = 1
+ORDER BY c.track_id
+"""
+
+
+def read_chips(con, lo_us: int, hi_us: int, tracks: list[str]) -> pa.Table:
+    """Encoded chips of `tracks` taken in [lo_us, hi_us), with the frame of their observation."""
+    return con.execute(_CHIP_SQL, [lo_us, hi_us, tracks]).fetch_arrow_table()
+
+
+def read_chips_before(con, lo_us: int, tracks: list[str]) -> pa.Table:
+    """Each track's newest chip before lo_us: what its slot shows when the replay starts."""
+    return con.execute(_CHIP_BEFORE_SQL, [lo_us, tracks]).fetch_arrow_table()
+
+
+def tracks_with_chips(con, window: Window, sensors) -> pa.Table:
+    clause, params = _sensor_clause(sensors, "tr.sensor")
+    return con.execute(
+        "SELECT tr.track_id, tr.sensor, epoch_ns(tr.t_start) AS t_start_ns, epoch_ns(tr.t_end) AS t_end_ns FROM tracks tr "
+        "WHERE tr.t_start < make_timestamptz(?) AND tr.t_end >= make_timestamptz(?) "
+        f"AND EXISTS (SELECT 1 FROM chips c WHERE c.track_id = tr.track_id AND c.t < make_timestamptz(?)){clause} "
+        "ORDER BY tr.sensor, tr.t_start, tr.track_id",
+        [window.hi_us, window.lo_us, window.hi_us, *params],
+    ).fetch_arrow_table()
+
+
+def count_chips(con, window: Window, sensors) -> int:
+    clause, params = _sensor_clause(sensors, "sensor")
+    return int(con.execute(
+        f"SELECT count(*) FROM chips WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?){clause}",
+        [window.lo_us, window.hi_us, *params],
+    ).fetchone()[0])
+
+
+def read_site(con) -> tuple[float, float, float]:
+    row = con.execute("SELECT lat0_deg, lon0_deg, h0_m FROM sites LIMIT 1").fetchone()
+    if row is None:
+        raise StoreError("the store has no site row (was it made with iu-tracks init?)")
+    return tuple(float(v) for v in row)

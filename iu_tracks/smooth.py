@@ -1,0 +1,663 @@
+"""Batch constant-velocity Kalman filter and Rauch-Tung-Striebel smoother over many tracks at once.
+
+Model, per axis (x east and y north are independent and share every matrix), in LVCS metres:
+state (position, velocity), white-noise acceleration of spectral density ``q`` (filterpy's
+``Q_continuous_white_noise``: Q(dt) = q [[dt^3/3, dt^2/2], [dt^2/2, dt]], which composes exactly
+over any split of a step, so irregular and missing steps are consistent), position measured with
+noise std ``r``. In filterpy's 4-state order this is state [x, vx, y, vy], F = block-diag
+[[1, dt], [0, 1]], Q = ``Q_continuous_white_noise(dim=2, dt, q, block_size=2)``, H picks x and y,
+R = r^2 I.
+
+Initialisation is diffuse (no prior on the state, the limit of an infinite prior variance): the
+filter starts at a track's second measurement with the exact posterior of its first two, so no
+initial velocity has to be guessed and a noise-free constant-velocity track comes out exact.
+Samples between the first and second measurement are then smoothed in closed form.
+
+Layout: samples are re-ordered "step-major" (step k of every track that has one, longest tracks
+first), so step k of all tracks is one contiguous slice and its predecessor is the slice before:
+the forward and backward passes loop over the step index (the longest track's length), never over
+tracks or observations, and nothing is padded. When only a few long tracks remain, looping per
+step costs more in call overhead than it computes, so their remaining steps are solved with
+associative (parallel-prefix) scans instead (Sarkka & Garcia-Fernandez, "Temporal parallelization
+of Bayesian smoothers", IEEE TAC 2021): same model, same answers, log-depth in the track length.
+Memory is about 200 bytes per sample.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from iu_tracks.errors import ConfigError, InputError
+
+__all__ = ["SmoothParams", "Smoothed", "smooth_tracks"]
+
+_NS_PER_S = 1e9
+# Hand-over from the per-step loop to the scans: when at most this many tracks are still active
+# and at least this many steps remain. Measured in bench/bench_smooth.py (loop ~40 us per step,
+# scan ~0.5 us per sample).
+_TAIL_WIDTH = 48
+_TAIL_MIN_STEPS = 64
+_MAX_LISTED = 5
+
+_P = TypeVar("_P")
+
+
+def params_from_mapping(cls: type[_P], mapping: Mapping[str, Any], source: str) -> _P:
+    """Build the parameter dataclass ``cls`` from a TOML table; ConfigError names ``source`` and the key."""
+    known = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(mapping) - known)
+    if unknown:
+        raise ConfigError(
+            f"{source}: unknown key(s) {', '.join(map(repr, unknown))} for {cls.__name__}; "
+            f"expected some of {', '.join(sorted(known))}"
+        )
+    try:
+        return cls(**mapping)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def _check_number(owner: str, name: str, value: Any, *, low: float, strict: bool) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{owner}.{name} = {value!r}: expected a number")
+    value = float(value)
+    if not math.isfinite(value) or value < low or (strict and value == low):
+        relation = ">" if strict else ">="
+        raise ConfigError(f"{owner}.{name} = {value!r}: expected a finite number {relation} {low:g}")
+    return value
+
+
+@dataclass(frozen=True)
+class SmoothParams:
+    """Parameters of the constant-velocity smoother (``[smooth]`` in an ingest profile)."""
+
+    q_m2ps3: float = 1.0
+    """Spectral density of the white-noise acceleration, m^2/s^3 (> 0). Larger follows manoeuvres."""
+    r_m: float = 1.0
+    """Standard deviation of the position measurement noise along each of x and y, m (> 0)."""
+    heading_min_speed_mps: float = 0.3
+    """Below this smoothed speed, m/s, the heading is NaN: the direction of a near-zero velocity is noise."""
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        for name, low, strict in (("q_m2ps3", 0.0, True), ("r_m", 0.0, True), ("heading_min_speed_mps", 0.0, False)):
+            object.__setattr__(self, name, _check_number(owner, name, getattr(self, name), low=low, strict=strict))
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, Any], source: str = "<mapping>") -> SmoothParams:
+        """Load from a TOML table; unknown keys and bad values are a ConfigError naming ``source``."""
+        return params_from_mapping(cls, mapping, source)
+
+
+@dataclass(frozen=True)
+class Smoothed:
+    """Per-sample smoother output, aligned with the input rows (new arrays, float64).
+
+    The covariance of the smoothed state is the same for x and y (they share every matrix) and
+    zero across axes: ``pos_var_m2`` = var(x) = var(y), ``pos_vel_cov_m2ps`` = cov(x, vx) =
+    cov(y, vy), ``vel_var_m2ps2`` = var(vx) = var(vy).
+    """
+
+    x_smooth_m: np.ndarray
+    y_smooth_m: np.ndarray
+    vx_mps: np.ndarray
+    vy_mps: np.ndarray
+    speed_mps: np.ndarray
+    heading_deg: np.ndarray
+    pos_var_m2: np.ndarray
+    pos_vel_cov_m2ps: np.ndarray
+    vel_var_m2ps2: np.ndarray
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The outputs as named columns, e.g. for ``pandas.DataFrame`` or ``pyarrow.table``."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+def smooth_tracks(
+    track_index: ArrayLike,
+    t_ns: ArrayLike,
+    x_m: ArrayLike,
+    y_m: ArrayLike,
+    params: SmoothParams = SmoothParams(),
+) -> Smoothed:
+    """Smooth every track at once; rows sorted by (track, t); returns per-row estimates.
+
+    ``track_index``: integer track key per row, each track's rows contiguous. ``t_ns``: int64 UTC
+    nanoseconds, strictly increasing within a track (irregular steps are fine; a repeated or
+    decreasing timestamp is an InputError). ``x_m``, ``y_m``: LVCS metres; NaN in both = no
+    measurement in that sample (the filter only predicts there); NaN in one only, or an infinite
+    value, is an InputError.
+
+    What is estimated where:
+    - from a track's first measurement to its last sample: smoothed position and velocity;
+      samples after the last measurement are dead-reckoned (uncertainty grows);
+    - samples before a track's first measurement, and tracks without any, have nothing to start
+      from: every output is NaN;
+    - a track with a single measurement: the position there is the measurement (variance r^2);
+      velocity is unknown, so velocity, speed, heading and the other samples' positions are NaN.
+    ``speed_mps`` = hypot(vx, vy); ``heading_deg`` = atan2(vx, vy) in degrees clockwise from
+    north, in [0, 360), and NaN wherever the speed is below ``params.heading_min_speed_mps``.
+    """
+    return _smooth_tracks(track_index, t_ns, x_m, y_m, params, _TAIL_WIDTH, _TAIL_MIN_STEPS)
+
+
+def _rows(mask: np.ndarray) -> str:
+    rows = np.flatnonzero(mask)
+    listed = ", ".join(str(r) for r in rows[:_MAX_LISTED])
+    more = f" and {rows.size - _MAX_LISTED} more" if rows.size > _MAX_LISTED else ""
+    return f"row(s) {listed}{more}"
+
+
+def _validated(track_index: ArrayLike, t_ns: ArrayLike, x_m: ArrayLike, y_m: ArrayLike):
+    arrays = {}
+    for name, value in (("track_index", track_index), ("t_ns", t_ns), ("x_m", x_m), ("y_m", y_m)):
+        a = np.asarray(value)
+        if a.ndim != 1:
+            raise InputError(f"{name}: expected a 1-D array, got shape {a.shape}")
+        integral = name in ("track_index", "t_ns")
+        if integral and not np.issubdtype(a.dtype, np.integer):
+            unit = "int64 UTC nanoseconds" if name == "t_ns" else "integers"
+            raise InputError(f"{name}: expected {unit}, got dtype {a.dtype}")
+        if not integral and not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+            raise InputError(f"{name}: expected float64 metres, got dtype {a.dtype}")
+        arrays[name] = a
+    n = arrays["track_index"].size
+    for name, a in arrays.items():
+        if a.size != n:
+            raise InputError(f"{name}: {a.size} values, expected {n} (one per row, like track_index)")
+    track = arrays["track_index"]
+    t = arrays["t_ns"].astype(np.int64, copy=False)
+    x = arrays["x_m"].astype(np.float64, copy=False)
+    y = arrays["y_m"].astype(np.float64, copy=False)
+    for name, a in (("x_m", x), ("y_m", y)):
+        bad = np.isinf(a)
+        if bad.any():
+            raise InputError(f"{name}: infinite value at {_rows(bad)}; expected finite metres or NaN for no measurement")
+    half = np.isnan(x) != np.isnan(y)
+    if half.any():
+        raise InputError(f"x_m/y_m: only one of the two is NaN at {_rows(half)}; a missing measurement is NaN in both")
+    return track, t, x, y
+
+
+def _runs(track: np.ndarray, t: np.ndarray):
+    """Track run starts/ends and the run number of each row; checks sorting by (track, t)."""
+    n = track.size
+    new = np.empty(n, dtype=bool)
+    new[0] = True
+    np.not_equal(track[1:], track[:-1], out=new[1:])
+    starts = np.flatnonzero(new)
+    values = track[starts]
+    uniq, first_pos, counts = np.unique(values, return_index=True, return_counts=True)
+    if uniq.size != values.size:
+        v = uniq[np.argmax(counts > 1)]
+        where = starts[values == v][:2]
+        raise InputError(
+            f"track_index: track {v} appears in separate runs (rows {where[0]} and {where[1]}); "
+            "rows must be sorted by (track, t)"
+        )
+    same = ~new[1:]
+    step = np.diff(t)
+    dup = np.zeros(n, dtype=bool)
+    dup[1:] = same & (step == 0)
+    if dup.any():
+        r = int(np.argmax(dup))
+        raise InputError(
+            f"t_ns: duplicate timestamp {t[r]} within track {track[r]} at {_rows(dup)}; "
+            "expected strictly increasing times within a track"
+        )
+    back = np.zeros(n, dtype=bool)
+    back[1:] = same & (step < 0)
+    if back.any():
+        r = int(np.argmax(back))
+        raise InputError(
+            f"t_ns: time goes back within track {track[r]} at {_rows(back)} ({t[r - 1]} then {t[r]}); "
+            "rows must be sorted by (track, t)"
+        )
+    ends = np.append(starts[1:], n)
+    run = np.cumsum(new) - 1
+    return starts, ends, run
+
+
+def _smooth_tracks(
+    track_index: ArrayLike,
+    t_ns: ArrayLike,
+    x_m: ArrayLike,
+    y_m: ArrayLike,
+    params: SmoothParams,
+    tail_width: int,
+    tail_min_steps: int,
+) -> Smoothed:
+    track, t, x, y = _validated(track_index, t_ns, x_m, y_m)
+    n = t.size
+    xs, ys, vx, vy, pvar, pvcov, vvar = (np.full(n, np.nan) for _ in range(7))
+    if n:
+        q = params.q_m2ps3
+        r2 = params.r_m**2
+        starts, ends, run = _runs(track, t)
+        valid = ~np.isnan(x)
+        seen = np.cumsum(valid)
+        seen -= (seen[starts] - valid[starts])[run]  # measurements so far within the track
+        first = np.full(starts.size, -1)
+        second = np.full(starts.size, -1)
+        rows1 = np.flatnonzero(valid & (seen == 1))
+        rows2 = np.flatnonzero(valid & (seen == 2))
+        first[run[rows1]] = rows1
+        second[run[rows2]] = rows2
+
+        lone = first[(first >= 0) & (second < 0)]
+        xs[lone], ys[lone], pvar[lone] = x[lone], y[lone], r2
+
+        multi = second >= 0
+        if multi.any():
+            f, j, e = first[multi], second[multi], ends[multi]
+            core = _Core(t, x, y, f, j, e, q, r2)
+            core.forward_backward(tail_width, tail_min_steps)
+            rows = core.perm
+            xs[rows], ys[rows] = core.pos
+            vx[rows], vy[rows] = core.vel
+            pvar[rows], pvcov[rows], vvar[rows] = core.fa, core.fb, core.fc
+            _head(core, t, x, y, f, j, q, r2, (xs, ys, vx, vy, pvar, pvcov, vvar))
+
+    speed = np.hypot(vx, vy)
+    heading = np.arctan2(vx, vy)
+    heading *= 180.0 / math.pi
+    heading[heading < 0.0] += 360.0
+    heading[heading >= 360.0] = 0.0  # -tiny + 360 rounds to 360
+    heading += 0.0  # -0.0 -> 0.0
+    with np.errstate(invalid="ignore"):
+        heading[~(speed >= params.heading_min_speed_mps)] = np.nan  # also where speed is NaN
+    return Smoothed(xs, ys, vx, vy, speed, heading, pvar, pvcov, vvar)
+
+
+class _Core:
+    """The samples from each track's second measurement on, in step-major order.
+
+    Position p = off[k] + r holds step k (k = 0 at the second measurement) of the track of rank r
+    (tracks ranked by core length, longest first); ``perm[p]`` is its input row. Filtered, then
+    smoothed, state: ``pos``/``vel`` (axis, p) and covariance (fa, fb, fc) = (var pos,
+    cov pos-vel, var vel); predicted covariance (pa, pb, pc) at each step k >= 1. Axis-major
+    (2, p) arrays keep the innermost loop of every numpy operation long.
+    """
+
+    def __init__(self, t, x, y, f, j, e, q, r2):
+        self.q, self.r2 = q, r2
+        length = e - j
+        order = np.argsort(-length, kind="stable")
+        rank = np.empty_like(order)
+        rank[order] = np.arange(order.size)
+        lmax = int(length[order[0]])
+        # n_k[k] = number of tracks with a step k
+        self.n_k = length.size - np.cumsum(np.bincount(length, minlength=lmax + 1))[:lmax]
+        self.off = np.zeros(lmax + 1, dtype=np.intp)
+        np.cumsum(self.n_k, out=self.off[1:])
+        self.lmax = lmax
+        self.length_sorted = length[order]
+        self.rank = rank
+        total = int(self.off[-1])
+        j_sorted = j[order]
+        step = np.repeat(np.arange(lmax), self.n_k)
+        self.perm = j_sorted[np.arange(total) - np.repeat(self.off[:-1], self.n_k)] + step
+
+        n0 = int(self.n_k[0])
+        dt = np.empty(t.size)
+        np.subtract(t[1:], t[:-1], out=dt[1:], casting="unsafe")
+        dt /= _NS_PER_S
+        self.dt = dt[self.perm]
+        f_sorted = f[order]
+        tau = (t[j_sorted] - t[f_sorted]) / _NS_PER_S  # step 0 looks back to the first measurement
+        self.dt[:n0] = tau
+        self.z = np.empty((2, total))
+        np.take(x, self.perm, out=self.z[0])
+        np.take(y, self.perm, out=self.z[1])
+        missing = np.isnan(self.z[0])
+        self.w = (~missing).astype(np.float64)
+        self.z[:, missing] = 0.0  # weight 0: keeps NaN out of the arithmetic
+        self.qc = q * self.dt
+        self.qb = 0.5 * self.qc * self.dt
+        self.qa = self.qb * self.dt * (2.0 / 3.0)
+
+        self.pos = np.empty((2, total))
+        self.vel = np.empty((2, total))
+        self.fa, self.fb, self.fc = (np.empty(total) for _ in range(3))
+        self.pa, self.pb, self.pc = (np.empty(total) for _ in range(3))
+        self.pa[:n0] = self.pb[:n0] = self.pc[:n0] = np.nan  # no prediction at step 0
+        # Exact posterior of the first two measurements (flat prior): position z_j, velocity the
+        # difference quotient; the first measurement's error is inflated by the process noise over tau.
+        z0 = np.stack((x[f_sorted], y[f_sorted]))
+        self.pos[:, :n0] = self.z[:, :n0]
+        self.vel[:, :n0] = (self.z[:, :n0] - z0) / tau
+        self.fa[:n0] = r2
+        self.fb[:n0] = r2 / tau
+        self.fc[:n0] = (2.0 * r2 + self.qa[:n0]) / tau**2
+
+    def forward_backward(self, tail_width: int, tail_min_steps: int) -> None:
+        last = self.lmax - 1
+        k_switch = last
+        below = np.flatnonzero(self.n_k[1:] <= tail_width)
+        if below.size and last - below[0] >= tail_min_steps:
+            k_switch = int(below[0])
+        self._forward_loop(k_switch)
+        if k_switch < last:
+            self._tail(k_switch)
+        self._backward_loop(k_switch)
+
+    def _forward_loop(self, k_end: int) -> None:
+        dt, w, z, r2 = self.dt, self.w, self.z, self.r2
+        qa, qb, qc = self.qa, self.qb, self.qc
+        pos, vel, fa, fb, fc, pa, pb, pc = self.pos, self.vel, self.fa, self.fb, self.fc, self.pa, self.pb, self.pc
+        off, n_k = self.off, self.n_k
+        for k in range(1, k_end + 1):
+            n = n_k[k]
+            cur = slice(off[k], off[k] + n)
+            prv = slice(off[k - 1], off[k - 1] + n)
+            d = dt[cur]
+            a, b, c = fa[prv], fb[prv], fc[prv]
+            pa_, pb_, pc_ = pa[cur], pb[cur], pc[cur]
+            fa_, fb_, fc_ = fa[cur], fb[cur], fc[cur]
+            # predicted covariance F P F' + Q
+            np.multiply(d, c, out=pc_)
+            np.add(b, pc_, out=pb_)
+            np.add(b, pb_, out=pa_)
+            pa_ *= d
+            pa_ += a
+            pa_ += qa[cur]
+            pb_ += qb[cur]
+            np.add(c, qc[cur], out=pc_)
+            # gain; w = 0 (no measurement) leaves the prediction untouched
+            g = pa_ + r2
+            np.divide(w[cur], g, out=g)
+            k1 = pa_ * g
+            k2 = pb_ * g
+            np.multiply(k2, pb_, out=fc_)
+            np.subtract(pc_, fc_, out=fc_)
+            np.subtract(1.0, k1, out=g)
+            np.multiply(pa_, g, out=fa_)
+            np.multiply(pb_, g, out=fb_)
+            p, v, vp = pos[:, cur], vel[:, cur], vel[:, prv]
+            np.multiply(vp, d, out=p)
+            p += pos[:, prv]
+            innov = z[:, cur] - p
+            np.multiply(innov, k2, out=v)
+            v += vp
+            innov *= k1
+            p += innov
+
+    def _backward_loop(self, k_start: int) -> None:
+        dt = self.dt
+        pos, vel, fa, fb, fc, pa, pb, pc = self.pos, self.vel, self.fa, self.fb, self.fc, self.pa, self.pb, self.pc
+        off, n_k = self.off, self.n_k
+        for k in range(k_start - 1, -1, -1):
+            n = n_k[k + 1]
+            cur = slice(off[k], off[k] + n)
+            nxt = slice(off[k + 1], off[k + 1] + n)
+            d = dt[nxt]
+            a, b, c = fa[cur], fb[cur], fc[cur]
+            pa_, pb_, pc_ = pa[nxt], pb[nxt], pc[nxt]
+            e11, e12, e21, e22 = _rts_gain(a, b, c, pa_, pb_, pc_, d)
+            p, v = pos[:, cur], vel[:, cur]
+            dp = pos[:, nxt] - p
+            dp -= v * d
+            dv = vel[:, nxt] - v
+            p += e11 * dp + e12 * dv
+            dp *= e21
+            dv *= e22
+            v += dp
+            v += dv
+            # P_s = P + E (P_s,next - P_pred,next) E'
+            d1 = fa[nxt] - pa_
+            d2 = fb[nxt] - pb_
+            d3 = fc[nxt] - pc_
+            h1 = e11 * d1 + e12 * d2
+            h2 = e11 * d2 + e12 * d3
+            a += h1 * e11 + h2 * e12
+            b += h1 * e21 + h2 * e22
+            d1 *= e21
+            d2 *= e22
+            d1 += d2  # (E D)_21
+            d2 = fb[nxt] - pb_
+            d2 *= e21
+            d3 *= e22
+            d2 += d3  # (E D)_22
+            d1 *= e21
+            d2 *= e22
+            c += d1
+            c += d2
+
+    def _tail(self, k0: int) -> None:
+        """Steps k0.. of the few tracks longer than k0 + 1, by parallel-prefix scans."""
+        nt = int(self.n_k[k0 + 1])
+        seg = self.length_sorted[:nt] - k0  # elements per track, from step k0 (already filtered)
+        seg_start = np.cumsum(seg) - seg
+        total = int(seg.sum())
+        k = k0 + np.arange(total) - np.repeat(seg_start, seg)
+        idx = self.off[k] + np.repeat(np.arange(nt), seg)
+        head = np.zeros(total, dtype=bool)
+        head[seg_start] = True
+        tail = np.zeros(total, dtype=bool)
+        tail[seg_start + seg - 1] = True
+        d = self.dt[idx]
+        qa, qb, qc = self.qa[idx], self.qb[idx], self.qc[idx]
+        z = self.z[:, idx]
+
+        # Filtering elements (A, b, C, eta, J) of the paper, per step: predict + update.
+        wg = self.w[idx] / (qa + self.r2)
+        k1 = qa * wg
+        k2 = qb * wg
+        a11 = 1.0 - k1
+        a12 = a11 * d
+        a21 = -k2
+        a22 = 1.0 - k2 * d
+        c11 = qa * a11
+        c12 = qb * a11
+        c22 = qc - k2 * qb
+        j11 = wg.copy()
+        j12 = d * wg
+        j22 = d * j12
+        bp = k1 * z
+        bv = k2 * z
+        ep = wg * z
+        ev = j12 * z
+        # a track's first element is its filtered state at step k0: absorbing (A = 0, J = 0)
+        h = idx[head]
+        for arr in (a11, a12, a21, a22, j11, j12, j22, ep, ev):
+            arr[..., head] = 0.0
+        bp[:, head], bv[:, head] = self.pos[:, h], self.vel[:, h]
+        c11[head], c12[head], c22[head] = self.fa[h], self.fb[h], self.fc[h]
+        out = _scan((a11, a12, a21, a22, c11, c12, c22, j11, j12, j22, bp, bv, ep, ev), _filter_combine)
+        c11, c12, c22, mp, mv = out[4], out[5], out[6], out[10], out[11]
+
+        # predicted covariance at every non-first element
+        nh = np.flatnonzero(~head)
+        pa = np.full(total, np.nan)
+        pb = np.full(total, np.nan)
+        pc = np.full(total, np.nan)
+        a, b, c, dn = c11[nh - 1], c12[nh - 1], c22[nh - 1], d[nh]
+        pb[nh] = b + dn * c
+        pa[nh] = a + dn * (b + pb[nh]) + qa[nh]
+        pb[nh] += qb[nh]
+        pc[nh] = c + qc[nh]
+        self.pa[idx[nh]], self.pb[idx[nh]], self.pc[idx[nh]] = pa[nh], pb[nh], pc[nh]
+
+        # Smoothing elements (E, g, L): E the RTS gain, g = m - E F m, L = P - E F P; E = 0 at the end.
+        nl = np.flatnonzero(~tail)
+        nx = nl + 1
+        e11, e12, e21, e22 = (np.zeros(total) for _ in range(4))
+        a, b, c, dn = c11[nl], c12[nl], c22[nl], d[nx]
+        e11[nl], e12[nl], e21[nl], e22[nl] = _rts_gain(a, b, c, pa[nx], pb[nx], pc[nx], dn)
+        fm = mp[:, nl] + dn * mv[:, nl]
+        gp = mp.copy()
+        gv = mv.copy()
+        gp[:, nl] -= e11[nl] * fm + e12[nl] * mv[:, nl]
+        gv[:, nl] -= e21[nl] * fm + e22[nl] * mv[:, nl]
+        l11, l12, l22 = c11.copy(), c12.copy(), c22.copy()
+        u = a + b * dn
+        v = b + c * dn
+        l11[nl] -= u * e11[nl] + b * e12[nl]
+        l12[nl] -= u * e21[nl] + b * e22[nl]
+        l22[nl] -= v * e21[nl] + c * e22[nl]
+        rev = tuple(arr[..., ::-1] for arr in (e11, e12, e21, e22, gp, gv, l11, l12, l22))
+        out = _scan(rev, _smooth_combine_reversed)
+        e11, e12, e21, e22, gp, gv, l11, l12, l22 = (arr[..., ::-1] for arr in out)
+        self.pos[:, idx], self.vel[:, idx] = gp, gv
+        self.fa[idx], self.fb[idx], self.fc[idx] = l11, l12, l22
+
+
+def _rts_gain(a, b, c, pa, pb, pc, d):
+    """RTS gain E = P F' inv(P_pred) for P = (a, b, c) and P_pred = (pa, pb, pc) of the next step."""
+    idet = 1.0 / (pa * pc - pb * pb)
+    u = a + b * d  # (P F')_11
+    v = b + c * d  # (P F')_21
+    return (
+        (u * pc - b * pb) * idet,
+        (b * pa - u * pb) * idet,
+        (v * pc - c * pb) * idet,
+        (c * pa - v * pb) * idet,
+    )
+
+
+def _scan(elems: tuple[np.ndarray, ...], op: Callable) -> tuple[np.ndarray, ...]:
+    """Inclusive prefix scan of the associative ``op`` along the last axis (odd-even recursion, ~2n ops)."""
+    n = elems[0].shape[-1]
+    if n == 1:
+        return tuple(e.copy() for e in elems)
+    pairs = op(tuple(e[..., 0 : n - 1 : 2] for e in elems), tuple(e[..., 1::2] for e in elems))
+    s = _scan(pairs, op)  # s[i] = e[0] (+) ... (+) e[2i + 1]
+    out = tuple(np.empty_like(e) for e in elems)
+    for o, si, e in zip(out, s, elems):
+        o[..., 1::2] = si
+        o[..., 0] = e[..., 0]
+    if n > 2:
+        m = (n - 1) // 2
+        rest = op(tuple(si[..., :m] for si in s), tuple(e[..., 2::2] for e in elems))
+        for o, r in zip(out, rest):
+            o[..., 2::2] = r
+    return out
+
+
+def _filter_combine(left, right):
+    """(A, b, C, eta, J)_i (+) (A, b, C, eta, J)_j, i before j (Sarkka & Garcia-Fernandez, Lemma 8)."""
+    a11, a12, a21, a22, c11, c12, c22, j11, j12, j22, bp, bv, ep, ev = left
+    A11, A12, A21, A22, C11, C12, C22, J11, J12, J22, Bp, Bv, Ep, Ev = right
+    # M = (I + C_i J_j)^-1
+    g11 = 1.0 + c11 * J11 + c12 * J12
+    g12 = c11 * J12 + c12 * J22
+    g21 = c12 * J11 + c22 * J12
+    g22 = 1.0 + c12 * J12 + c22 * J22
+    idet = 1.0 / (g11 * g22 - g12 * g21)
+    m11, m12, m21, m22 = g22 * idet, -g12 * idet, -g21 * idet, g11 * idet
+    # T = A_j M
+    t11 = A11 * m11 + A12 * m21
+    t12 = A11 * m12 + A12 * m22
+    t21 = A21 * m11 + A22 * m21
+    t22 = A21 * m12 + A22 * m22
+    n11 = t11 * a11 + t12 * a21
+    n12 = t11 * a12 + t12 * a22
+    n21 = t21 * a11 + t22 * a21
+    n22 = t21 * a12 + t22 * a22
+    # b = T (b_i + C_i eta_j) + b_j
+    up = bp + c11 * Ep + c12 * Ev
+    uv = bv + c12 * Ep + c22 * Ev
+    nbp = t11 * up + t12 * uv + Bp
+    nbv = t21 * up + t22 * uv + Bv
+    # C = T C_i A_j' + C_j
+    x11 = t11 * c11 + t12 * c12
+    x12 = t11 * c12 + t12 * c22
+    x21 = t21 * c11 + t22 * c12
+    x22 = t21 * c12 + t22 * c22
+    nc11 = x11 * A11 + x12 * A12 + C11
+    nc12 = x11 * A21 + x12 * A22 + C12
+    nc22 = x21 * A21 + x22 * A22 + C22
+    # Y = A_i' M' = (M A_i)'
+    y11 = m11 * a11 + m12 * a21
+    y21 = m11 * a12 + m12 * a22
+    y12 = m21 * a11 + m22 * a21
+    y22 = m21 * a12 + m22 * a22
+    # eta = Y (eta_j - J_j b_i) + eta_i
+    wp = Ep - (J11 * bp + J12 * bv)
+    wv = Ev - (J12 * bp + J22 * bv)
+    nep = y11 * wp + y12 * wv + ep
+    nev = y21 * wp + y22 * wv + ev
+    # J = Y J_j A_i + J_i
+    z11 = y11 * J11 + y12 * J12
+    z12 = y11 * J12 + y12 * J22
+    z21 = y21 * J11 + y22 * J12
+    z22 = y21 * J12 + y22 * J22
+    nj11 = z11 * a11 + z12 * a21 + j11
+    nj12 = z11 * a12 + z12 * a22 + j12
+    nj22 = z21 * a12 + z22 * a22 + j22
+    return (n11, n12, n21, n22, nc11, nc12, nc22, nj11, nj12, nj22, nbp, nbv, nep, nev)
+
+
+def _smooth_combine_reversed(later, earlier):
+    """(E, g, L)_i (+) (E, g, L)_j with i before j = (E_i E_j, E_i g_j + g_i, E_i L_j E_i' + L_i);
+    arguments swapped because the scan runs from the end of each track."""
+    e11, e12, e21, e22, gp, gv, l11, l12, l22 = earlier
+    E11, E12, E21, E22, Gp, Gv, L11, L12, L22 = later
+    n11 = e11 * E11 + e12 * E21
+    n12 = e11 * E12 + e12 * E22
+    n21 = e21 * E11 + e22 * E21
+    n22 = e21 * E12 + e22 * E22
+    ngp = e11 * Gp + e12 * Gv + gp
+    ngv = e21 * Gp + e22 * Gv + gv
+    y11 = e11 * L11 + e12 * L12
+    y12 = e11 * L12 + e12 * L22
+    y21 = e21 * L11 + e22 * L12
+    y22 = e21 * L12 + e22 * L22
+    nl11 = y11 * e11 + y12 * e12 + l11
+    nl12 = y11 * e21 + y12 * e22 + l12
+    nl22 = y21 * e21 + y22 * e22 + l22
+    return (n11, n12, n21, n22, ngp, ngv, nl11, nl12, nl22)
+
+
+def _head(core: _Core, t, x, y, f, j, q, r2, outs) -> None:
+    """Samples from the first measurement up to the second, from the smoothed state at the second.
+
+    With a flat prior the state at such a sample, given the smoothed state at the second
+    measurement, is its back-prediction conditioned on the first measurement: closed form.
+    """
+    xs, ys, vx, vy, pvar, pvcov, vvar = outs
+    span = j - f
+    total = int(span.sum())
+    rows = np.arange(total) + np.repeat(f - (np.cumsum(span) - span), span)
+    p0 = np.repeat(core.rank, span)  # position of the track's step 0 in the core arrays
+    t1 = (t[rows] - np.repeat(t[f], span)) / _NS_PER_S  # since the first measurement
+    t2 = (np.repeat(t[j], span) - t[rows]) / _NS_PER_S  # until the second
+    zf = np.stack((x[f], y[f]))[:, np.repeat(np.arange(f.size), span)]
+    mp0, mv0 = core.pos[:, p0], core.vel[:, p0]
+    a, b, c = core.fa[p0], core.fb[p0], core.fc[p0]
+    # back-prediction x_h = F(t2)^-1 (x_j - w): mean and the noise part G = F^-1 Q F^-T
+    g11 = q * t2**3 / 3.0
+    g12 = -0.5 * q * t2**2
+    g22 = q * t2
+    mp = mp0 - t2 * mv0
+    # measurement of the first sample seen from h: z_f = pos - t1 vel + noise (r^2 + q t1^3 / 3)
+    s = g11 - 2.0 * t1 * g12 + t1**2 * g22 + r2 + q * t1**3 / 3.0
+    k1 = (g11 - t1 * g12) / s
+    k2 = (g12 - t1 * g22) / s
+    innov = zf - (mp - t1 * mv0)
+    hp = mp + k1 * innov
+    hv = mv0 + k2 * innov
+    # covariance: M + J P_j J' with M = G - K K' S and J = (I - K H) F(t2)^-1
+    m11 = g11 - k1 * k1 * s
+    m12 = g12 - k1 * k2 * s
+    m22 = g22 - k2 * k2 * s
+    u11 = 1.0 - k1
+    u12 = k1 * t1 - u11 * t2
+    u21 = -k2
+    u22 = 1.0 + k2 * (t1 + t2)
+    w11 = u11 * a + u12 * b
+    w12 = u11 * b + u12 * c
+    w21 = u21 * a + u22 * b
+    w22 = u21 * b + u22 * c
+    xs[rows], ys[rows] = hp
+    vx[rows], vy[rows] = hv
+    pvar[rows] = m11 + w11 * u11 + w12 * u12
+    pvcov[rows] = m12 + w11 * u21 + w12 * u22
+    vvar[rows] = m22 + w21 * u21 + w22 * u22

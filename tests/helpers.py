@@ -1,0 +1,21 @@
+"""Helpers for tests: run the real command line in a process; paths of the shared data."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+IDENTITY_H = "1 0 0\n0 1 0\n0 0 1\n"
+
+
+def run_cli(*args, check=None, env=None, timeout=600) -> subprocess.CompletedProcess:
+    """Run `python -m iu_tracks ARGS` in a real process; `check` is the expected exit status."""
+    proc = subprocess.run([sys.executable, "-m", "iu_tracks", *map(str, args)], capture_output=True,
+                          text=True, timeout=timeout, env={**os.environ, **(env or {})}, cwd=REPO)
+    if check is not None and proc.returncode != check:
+        raise AssertionError(f"exit {proc.returncode} (expected {check}) for {args}\nstdout:\n{proc.stdout}\nstderr:\n{proc.stderr}")
+    return proc
