@@ -253,6 +253,7 @@ def load_query(path: Path) -> NamedQuery:
         raise ConfigError(f"{path}: no SQL after the header")
     if re.search(r"\$\d", _strip_sql_literals(sql)) or "?" in _strip_sql_literals(sql):
         raise ConfigError(f"{path}: use named parameters ($name), not positional ones ($1 or ?)")
+    _check_one_select(path, sql)
     used = placeholders(sql)
     declared = {p.name for p in params}
     if used - declared:
@@ -260,6 +261,20 @@ def load_query(path: Path) -> NamedQuery:
     if declared - used:
         raise ConfigError(f"{path}: declared parameters the SQL never uses: {', '.join(sorted(declared - used))}")
     return NamedQuery(name, path, answers[0], tuple(params), examples, columns, sql)
+
+
+def _check_one_select(path: Path, sql: str) -> None:
+    import duckdb
+
+    con = duckdb.connect()
+    try:
+        stmts = con.extract_statements(sql)
+    except duckdb.Error as exc:
+        raise ConfigError(f"{path}: the SQL does not parse: {exc}") from None
+    finally:
+        con.close()
+    if len(stmts) != 1 or stmts[0].type != duckdb.StatementType.SELECT:
+        raise ConfigError(f"{path}: a named query is exactly one SELECT statement")
 
 
 def default_dirs() -> list[Path]:

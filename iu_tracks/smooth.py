@@ -186,15 +186,15 @@ def _validated(track_index: ArrayLike, t_ns: ArrayLike, x_m: ArrayLike, y_m: Arr
     return track, t, x, y
 
 
-def _runs(track: np.ndarray, t: np.ndarray):
-    """Track run starts/ends and the run number of each row; checks sorting by (track, t)."""
+def _runs(track: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end row of each track; checks that rows are sorted by (track, t)."""
     n = track.size
     new = np.empty(n, dtype=bool)
     new[0] = True
     np.not_equal(track[1:], track[:-1], out=new[1:])
     starts = np.flatnonzero(new)
     values = track[starts]
-    uniq, first_pos, counts = np.unique(values, return_index=True, return_counts=True)
+    uniq, counts = np.unique(values, return_counts=True)
     if uniq.size != values.size:
         v = uniq[np.argmax(counts > 1)]
         where = starts[values == v][:2]
@@ -202,27 +202,42 @@ def _runs(track: np.ndarray, t: np.ndarray):
             f"track_index: track {v} appears in separate runs (rows {where[0]} and {where[1]}); "
             "rows must be sorted by (track, t)"
         )
-    same = ~new[1:]
-    step = np.diff(t)
-    dup = np.zeros(n, dtype=bool)
-    dup[1:] = same & (step == 0)
-    if dup.any():
-        r = int(np.argmax(dup))
+    bad = np.zeros(n, dtype=bool)
+    np.less_equal(t[1:], t[:-1], out=bad[1:])
+    bad &= ~new
+    if bad.any():
+        dup = bad & (t == np.roll(t, 1))
+        if dup.any():
+            r = int(np.argmax(dup))
+            raise InputError(
+                f"t_ns: duplicate timestamp {t[r]} within track {track[r]} at {_rows(dup)}; "
+                "expected strictly increasing times within a track"
+            )
+        r = int(np.argmax(bad))
         raise InputError(
-            f"t_ns: duplicate timestamp {t[r]} within track {track[r]} at {_rows(dup)}; "
-            "expected strictly increasing times within a track"
-        )
-    back = np.zeros(n, dtype=bool)
-    back[1:] = same & (step < 0)
-    if back.any():
-        r = int(np.argmax(back))
-        raise InputError(
-            f"t_ns: time goes back within track {track[r]} at {_rows(back)} ({t[r - 1]} then {t[r]}); "
+            f"t_ns: time goes back within track {track[r]} at {_rows(bad)} ({t[r - 1]} then {t[r]}); "
             "rows must be sorted by (track, t)"
         )
-    ends = np.append(starts[1:], n)
-    run = np.cumsum(new) - 1
-    return starts, ends, run
+    return starts, np.append(starts[1:], n)
+
+
+def _first_two(x: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row of each track's first and second measurement, -1 where there is none."""
+    missing = np.flatnonzero(np.isnan(x))
+    if missing.size == 0:
+        return starts.copy(), np.where(ends - starts > 1, starts + 1, -1)
+    valid = np.ones(x.size, dtype=bool)
+    valid[missing] = False
+    run = np.repeat(np.arange(starts.size), ends - starts)
+    seen = np.cumsum(valid)
+    seen -= (seen[starts] - valid[starts])[run]  # measurements so far within the track
+    first = np.full(starts.size, -1)
+    second = np.full(starts.size, -1)
+    rows1 = np.flatnonzero(valid & (seen == 1))
+    rows2 = np.flatnonzero(valid & (seen == 2))
+    first[run[rows1]] = rows1
+    second[run[rows2]] = rows2
+    return first, second
 
 
 def _smooth_tracks(
@@ -236,25 +251,28 @@ def _smooth_tracks(
 ) -> Smoothed:
     track, t, x, y = _validated(track_index, t_ns, x_m, y_m)
     n = t.size
-    xs, ys, vx, vy, pvar, pvcov, vvar = (np.full(n, np.nan) for _ in range(7))
+    xs, ys, vx, vy, pvar, pvcov, vvar = outs = tuple(np.empty(n) for _ in range(7))
     if n:
         q = params.q_m2ps3
         r2 = params.r_m**2
-        starts, ends, run = _runs(track, t)
-        valid = ~np.isnan(x)
-        seen = np.cumsum(valid)
-        seen -= (seen[starts] - valid[starts])[run]  # measurements so far within the track
-        first = np.full(starts.size, -1)
-        second = np.full(starts.size, -1)
-        rows1 = np.flatnonzero(valid & (seen == 1))
-        rows2 = np.flatnonzero(valid & (seen == 2))
-        first[run[rows1]] = rows1
-        second[run[rows2]] = rows2
-
-        lone = first[(first >= 0) & (second < 0)]
-        xs[lone], ys[lone], pvar[lone] = x[lone], y[lone], r2
-
+        starts, ends = _runs(track, t)
+        first, second = _first_two(x, starts, ends)
+        # rows that get no estimate: before the first measurement, around a lone one, empty tracks
+        has = first >= 0
         multi = second >= 0
+        lone = first[has & ~multi]
+        lo = first[has]
+        hi = np.where(multi, ends, first + 1)[has]
+        if int((hi - lo).sum()) < n:
+            marks = np.zeros(n + 1, dtype=np.int8)
+            np.add.at(marks, lo, 1)
+            np.add.at(marks, hi, -1)
+            blank = np.flatnonzero(np.cumsum(marks[:n]) == 0)
+            for o in outs:
+                o[blank] = np.nan
+        xs[lone], ys[lone], pvar[lone] = x[lone], y[lone], r2
+        vx[lone] = vy[lone] = pvcov[lone] = vvar[lone] = np.nan
+
         if multi.any():
             f, j, e = first[multi], second[multi], ends[multi]
             core = _Core(t, x, y, f, j, e, q, r2)
@@ -263,7 +281,7 @@ def _smooth_tracks(
             xs[rows], ys[rows] = core.pos
             vx[rows], vy[rows] = core.vel
             pvar[rows], pvcov[rows], vvar[rows] = core.fa, core.fb, core.fc
-            _head(core, t, x, y, f, j, q, r2, (xs, ys, vx, vy, pvar, pvcov, vvar))
+            _head(core, t, x, y, f, j, q, r2, outs)
 
     speed = np.hypot(vx, vy)
     heading = np.arctan2(vx, vy)
@@ -276,14 +294,42 @@ def _smooth_tracks(
     return Smoothed(xs, ys, vx, vy, speed, heading, pvar, pvcov, vvar)
 
 
+def _q_terms(d: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Q(d) = q [[d^3/3, d^2/2], [d^2/2, d]] as (qa, qb, qc)."""
+    qc = d * q
+    qb = qc * d
+    qb *= 0.5
+    qa = qb * d
+    qa *= 2.0 / 3.0
+    return qa, qb, qc
+
+
+def _predict_cov(a, b, c, d, q, out=None):
+    """F P F' + Q(d) for P = (a, b, c); written into ``out`` = (pa, pb, pc) if given."""
+    qa, qb, qc = _q_terms(d, q)
+    if out is None:
+        out = (np.empty_like(a), np.empty_like(a), np.empty_like(a))
+    pa, pb, pc = out
+    np.multiply(d, c, out=pc)
+    np.add(b, pc, out=pb)  # b + d c
+    np.add(b, pb, out=pa)
+    pa *= d
+    pa += a
+    pa += qa
+    pb += qb
+    np.add(c, qc, out=pc)
+    return pa, pb, pc
+
+
 class _Core:
     """The samples from each track's second measurement on, in step-major order.
 
     Position p = off[k] + r holds step k (k = 0 at the second measurement) of the track of rank r
-    (tracks ranked by core length, longest first); ``perm[p]`` is its input row. Filtered, then
-    smoothed, state: ``pos``/``vel`` (axis, p) and covariance (fa, fb, fc) = (var pos,
-    cov pos-vel, var vel); predicted covariance (pa, pb, pc) at each step k >= 1. Axis-major
-    (2, p) arrays keep the innermost loop of every numpy operation long.
+    (tracks ranked by core length, longest first); ``perm[p]`` is its input row. ``pos``/``vel``
+    (axis, p) start as the measurements, become the filtered and then the smoothed state, with
+    covariance (fa, fb, fc) = (var pos, cov pos-vel, var vel). Axis-major (2, p) arrays keep the
+    innermost loop of every numpy operation long; predicted covariances are recomputed in the
+    backward pass rather than stored (less memory, about the same time).
     """
 
     def __init__(self, t, x, y, f, j, e, q, r2):
@@ -303,39 +349,43 @@ class _Core:
         total = int(self.off[-1])
         j_sorted = j[order]
         step = np.repeat(np.arange(lmax), self.n_k)
-        self.perm = j_sorted[np.arange(total) - np.repeat(self.off[:-1], self.n_k)] + step
+        perm = np.arange(total)
+        perm -= self.off[step]
+        perm = j_sorted[perm]
+        perm += step
+        del step
+        self.perm = perm
 
         n0 = int(self.n_k[0])
-        dt = np.empty(t.size)
-        np.subtract(t[1:], t[:-1], out=dt[1:], casting="unsafe")
-        dt /= _NS_PER_S
-        self.dt = dt[self.perm]
         f_sorted = f[order]
+        gap = np.empty(t.size)  # gap[i] = t[i + 1] - t[i], seconds
+        np.subtract(t[1:], t[:-1], out=gap[:-1], casting="unsafe")
+        gap /= _NS_PER_S
+        perm -= 1
+        self.dt = gap[perm]
+        perm += 1
+        del gap
         tau = (t[j_sorted] - t[f_sorted]) / _NS_PER_S  # step 0 looks back to the first measurement
         self.dt[:n0] = tau
-        self.z = np.empty((2, total))
-        np.take(x, self.perm, out=self.z[0])
-        np.take(y, self.perm, out=self.z[1])
-        missing = np.isnan(self.z[0])
-        self.w = (~missing).astype(np.float64)
-        self.z[:, missing] = 0.0  # weight 0: keeps NaN out of the arithmetic
-        self.qc = q * self.dt
-        self.qb = 0.5 * self.qc * self.dt
-        self.qa = self.qb * self.dt * (2.0 / 3.0)
-
         self.pos = np.empty((2, total))
+        np.take(x, perm, out=self.pos[0])
+        np.take(y, perm, out=self.pos[1])
+        missing = np.flatnonzero(np.isnan(self.pos[0]))
+        self.w = None  # measurement weight 1/0, only needed when some are missing
+        if missing.size:
+            self.w = np.ones(total)
+            self.w[missing] = 0.0
+            self.pos[:, missing] = 0.0  # weight 0: keeps NaN out of the arithmetic
         self.vel = np.empty((2, total))
         self.fa, self.fb, self.fc = (np.empty(total) for _ in range(3))
-        self.pa, self.pb, self.pc = (np.empty(total) for _ in range(3))
-        self.pa[:n0] = self.pb[:n0] = self.pc[:n0] = np.nan  # no prediction at step 0
         # Exact posterior of the first two measurements (flat prior): position z_j, velocity the
         # difference quotient; the first measurement's error is inflated by the process noise over tau.
         z0 = np.stack((x[f_sorted], y[f_sorted]))
-        self.pos[:, :n0] = self.z[:, :n0]
-        self.vel[:, :n0] = (self.z[:, :n0] - z0) / tau
+        np.subtract(self.pos[:, :n0], z0, out=self.vel[:, :n0])
+        self.vel[:, :n0] /= tau
         self.fa[:n0] = r2
         self.fb[:n0] = r2 / tau
-        self.fc[:n0] = (2.0 * r2 + self.qa[:n0]) / tau**2
+        self.fc[:n0] = (2.0 * r2 + q * tau**3 / 3.0) / tau**2
 
     def forward_backward(self, tail_width: int, tail_min_steps: int) -> None:
         last = self.lmax - 1
@@ -349,49 +399,42 @@ class _Core:
         self._backward_loop(k_switch)
 
     def _forward_loop(self, k_end: int) -> None:
-        dt, w, z, r2 = self.dt, self.w, self.z, self.r2
-        qa, qb, qc = self.qa, self.qb, self.qc
-        pos, vel, fa, fb, fc, pa, pb, pc = self.pos, self.vel, self.fa, self.fb, self.fc, self.pa, self.pb, self.pc
+        dt, w, q, r2 = self.dt, self.w, self.q, self.r2
+        pos, vel, fa, fb, fc = self.pos, self.vel, self.fa, self.fb, self.fc
         off, n_k = self.off, self.n_k
         for k in range(1, k_end + 1):
             n = n_k[k]
             cur = slice(off[k], off[k] + n)
             prv = slice(off[k - 1], off[k - 1] + n)
             d = dt[cur]
-            a, b, c = fa[prv], fb[prv], fc[prv]
-            pa_, pb_, pc_ = pa[cur], pb[cur], pc[cur]
-            fa_, fb_, fc_ = fa[cur], fb[cur], fc[cur]
-            # predicted covariance F P F' + Q
-            np.multiply(d, c, out=pc_)
-            np.add(b, pc_, out=pb_)
-            np.add(b, pb_, out=pa_)
-            pa_ *= d
-            pa_ += a
-            pa_ += qa[cur]
-            pb_ += qb[cur]
-            np.add(c, qc[cur], out=pc_)
+            pa, pb, pc = _predict_cov(fa[prv], fb[prv], fc[prv], d, q)
             # gain; w = 0 (no measurement) leaves the prediction untouched
-            g = pa_ + r2
-            np.divide(w[cur], g, out=g)
-            k1 = pa_ * g
-            k2 = pb_ * g
-            np.multiply(k2, pb_, out=fc_)
-            np.subtract(pc_, fc_, out=fc_)
+            g = pa + r2
+            if w is None:
+                np.divide(1.0, g, out=g)
+            else:
+                np.divide(w[cur], g, out=g)
+            k1 = pa * g
+            k2 = pb * g
+            fa_, fb_, fc_ = fa[cur], fb[cur], fc[cur]
+            np.multiply(k2, pb, out=fc_)
+            np.subtract(pc, fc_, out=fc_)
             np.subtract(1.0, k1, out=g)
-            np.multiply(pa_, g, out=fa_)
-            np.multiply(pb_, g, out=fb_)
+            np.multiply(pa, g, out=fa_)
+            np.multiply(pb, g, out=fb_)
+            # pos[:, cur] holds the measurement until it is replaced by the filtered position
             p, v, vp = pos[:, cur], vel[:, cur], vel[:, prv]
-            np.multiply(vp, d, out=p)
-            p += pos[:, prv]
-            innov = z[:, cur] - p
-            np.multiply(innov, k2, out=v)
+            pred = vp * d
+            pred += pos[:, prv]
+            p -= pred  # innovation
+            np.multiply(p, k2, out=v)
             v += vp
-            innov *= k1
-            p += innov
+            p *= k1
+            p += pred
 
     def _backward_loop(self, k_start: int) -> None:
-        dt = self.dt
-        pos, vel, fa, fb, fc, pa, pb, pc = self.pos, self.vel, self.fa, self.fb, self.fc, self.pa, self.pb, self.pc
+        dt, q = self.dt, self.q
+        pos, vel, fa, fb, fc = self.pos, self.vel, self.fa, self.fb, self.fc
         off, n_k = self.off, self.n_k
         for k in range(k_start - 1, -1, -1):
             n = n_k[k + 1]
@@ -399,8 +442,8 @@ class _Core:
             nxt = slice(off[k + 1], off[k + 1] + n)
             d = dt[nxt]
             a, b, c = fa[cur], fb[cur], fc[cur]
-            pa_, pb_, pc_ = pa[nxt], pb[nxt], pc[nxt]
-            e11, e12, e21, e22 = _rts_gain(a, b, c, pa_, pb_, pc_, d)
+            pa, pb, pc = _predict_cov(a, b, c, d, q)
+            e11, e12, e21, e22 = _rts_gain(a, b, c, pa, pb, pc, d)
             p, v = pos[:, cur], vel[:, cur]
             dp = pos[:, nxt] - p
             dp -= v * d
@@ -410,28 +453,27 @@ class _Core:
             dv *= e22
             v += dp
             v += dv
-            # P_s = P + E (P_s,next - P_pred,next) E'
-            d1 = fa[nxt] - pa_
-            d2 = fb[nxt] - pb_
-            d3 = fc[nxt] - pc_
-            h1 = e11 * d1 + e12 * d2
-            h2 = e11 * d2 + e12 * d3
+            # P_s = P + E (P_s,next - P_pred,next) E', D = P_s,next - P_pred,next in (pa, pb, pc)
+            np.subtract(fa[nxt], pa, out=pa)
+            np.subtract(fb[nxt], pb, out=pb)
+            np.subtract(fc[nxt], pc, out=pc)
+            h1 = e11 * pa + e12 * pb  # (E D)_11
+            h2 = e11 * pb + e12 * pc  # (E D)_12
             a += h1 * e11 + h2 * e12
             b += h1 * e21 + h2 * e22
-            d1 *= e21
-            d2 *= e22
-            d1 += d2  # (E D)_21
-            d2 = fb[nxt] - pb_
-            d2 *= e21
-            d3 *= e22
-            d2 += d3  # (E D)_22
-            d1 *= e21
-            d2 *= e22
-            c += d1
-            c += d2
+            pa *= e21
+            pc *= e22
+            h1 = e22 * pb + pa  # (E D)_21
+            pb *= e21
+            pb += pc  # (E D)_22
+            h1 *= e21
+            pb *= e22
+            c += h1
+            c += pb
 
     def _tail(self, k0: int) -> None:
         """Steps k0.. of the few tracks longer than k0 + 1, by parallel-prefix scans."""
+        q, r2 = self.q, self.r2
         nt = int(self.n_k[k0 + 1])
         seg = self.length_sorted[:nt] - k0  # elements per track, from step k0 (already filtered)
         seg_start = np.cumsum(seg) - seg
@@ -443,11 +485,13 @@ class _Core:
         tail = np.zeros(total, dtype=bool)
         tail[seg_start + seg - 1] = True
         d = self.dt[idx]
-        qa, qb, qc = self.qa[idx], self.qb[idx], self.qc[idx]
-        z = self.z[:, idx]
+        qa, qb, qc = _q_terms(d, q)
+        z = self.pos[:, idx]
 
         # Filtering elements (A, b, C, eta, J) of the paper, per step: predict + update.
-        wg = self.w[idx] / (qa + self.r2)
+        wg = 1.0 / (qa + r2)
+        if self.w is not None:
+            wg *= self.w[idx]
         k1 = qa * wg
         k2 = qb * wg
         a11 = 1.0 - k1
@@ -473,24 +517,13 @@ class _Core:
         out = _scan((a11, a12, a21, a22, c11, c12, c22, j11, j12, j22, bp, bv, ep, ev), _filter_combine)
         c11, c12, c22, mp, mv = out[4], out[5], out[6], out[10], out[11]
 
-        # predicted covariance at every non-first element
-        nh = np.flatnonzero(~head)
-        pa = np.full(total, np.nan)
-        pb = np.full(total, np.nan)
-        pc = np.full(total, np.nan)
-        a, b, c, dn = c11[nh - 1], c12[nh - 1], c22[nh - 1], d[nh]
-        pb[nh] = b + dn * c
-        pa[nh] = a + dn * (b + pb[nh]) + qa[nh]
-        pb[nh] += qb[nh]
-        pc[nh] = c + qc[nh]
-        self.pa[idx[nh]], self.pb[idx[nh]], self.pc[idx[nh]] = pa[nh], pb[nh], pc[nh]
-
         # Smoothing elements (E, g, L): E the RTS gain, g = m - E F m, L = P - E F P; E = 0 at the end.
         nl = np.flatnonzero(~tail)
         nx = nl + 1
-        e11, e12, e21, e22 = (np.zeros(total) for _ in range(4))
         a, b, c, dn = c11[nl], c12[nl], c22[nl], d[nx]
-        e11[nl], e12[nl], e21[nl], e22[nl] = _rts_gain(a, b, c, pa[nx], pb[nx], pc[nx], dn)
+        pa, pb, pc = _predict_cov(a, b, c, dn, q)
+        e11, e12, e21, e22 = (np.zeros(total) for _ in range(4))
+        e11[nl], e12[nl], e21[nl], e22[nl] = _rts_gain(a, b, c, pa, pb, pc, dn)
         fm = mp[:, nl] + dn * mv[:, nl]
         gp = mp.copy()
         gv = mv.copy()

@@ -115,9 +115,10 @@ def _groups(b, params, sections, types, k):
 def _zone_runs(ctx, track_mask, inner, outer, initial):
     """Runs of the "in" state over the candidate samples of tracks in `track_mask`.
 
-    Returns (sel, s, e, bstart): candidate positions of the tracks, run starts / ends (positions in
-    sel) and the block start of each sample. Between blocks of candidates the track was outside
-    `outer`, so every block begins "out" unless it begins with the track's first sample.
+    Returns a dict: idx (sample index of each candidate), sel (its position in ctx.idx), s, e (run
+    starts / ends, positions in idx), bs (block start of each position), on / off (in the inner
+    zone / beyond the outer one). Between blocks of candidates the track was beyond `outer`, so a
+    block begins "out" unless it begins with the track's first sample.
     """
     b = ctx.b
     sel = np.flatnonzero(track_mask[b.code[ctx.idx]])
@@ -131,22 +132,21 @@ def _zone_runs(ctx, track_mask, inner, outer, initial):
     if len(idx) > 1:
         bstart[1:] = (idx[1:] != idx[:-1] + 1) | (b.code[idx[1:]] != b.code[idx[:-1]])
     first_of_track = idx == b.first[b.code[idx]]
-    undecided = bstart & ~on & ~off & first_of_track
     if initial is not None:
-        on = on | (undecided & initial[sel])
+        on = on | (bstart & ~off & first_of_track & initial[sel])
     state = A.hysteresis(on, off, bstart)
     s, e = A.runs(state, bstart)
     bs = np.maximum.accumulate(np.where(bstart, np.arange(len(idx)), 0)) if len(idx) else np.zeros(0, np.int64)
-    return sel, idx, s, e, bs, on
+    return {"sel": sel, "idx": idx, "s": s, "e": e, "bs": bs, "on": on, "off": off, "code": b.code[idx]}
 
 
 def _area(ctx, track_mask, inner, outer, t_dwell, types, out):
     b = ctx.b
-    sel, idx, s, e, bs, _ = _zone_runs(ctx, track_mask, inner, outer, ctx.inside)
+    z = _zone_runs(ctx, track_mask, inner, outer, ctx.inside)
+    idx, s, e, bs, code = z["idx"], z["s"], z["e"], z["bs"], z["code"]
     if not len(s):
         return
-    inside = ctx.inside[sel]
-    code = b.code[idx]
+    inside = ctx.inside[z["sel"]]
     started_inside = idx[s] == b.first[code[s]]
     ended_inside = idx[e] == b.last[code[e]]
     # the crossing: just after the last sample outside the boundary before the "in" state began
@@ -155,11 +155,11 @@ def _area(ctx, track_mask, inner, outer, t_dwell, types, out):
     t_enter = b.t[idx[enter_pos]]
     # ... and just after the last sample inside the boundary before the "out" state
     li = A.last_true_before(inside)[e]
-    exit_i = np.where(ended_inside, idx[e], idx[np.maximum(li, s)] + 1)
-    t_exit = b.t[np.minimum(exit_i, b.n - 1)]
+    exit_i = np.minimum(np.where(ended_inside, idx[e], idx[np.maximum(li, s)] + 1), b.n - 1)
+    t_exit = b.t[exit_i]
     obj = ctx.name
     for typ, ok, t, where in (("ENTER", ~started_inside, t_enter, idx[enter_pos]),
-                              ("EXIT", ~ended_inside, t_exit, np.minimum(exit_i, b.n - 1))):
+                              ("EXIT", ~ended_inside, t_exit, exit_i)):
         if typ not in types:
             continue
         ok = ok & b.track_enabled(typ)[code[s]]
@@ -170,7 +170,7 @@ def _area(ctx, track_mask, inner, outer, t_dwell, types, out):
     if "DWELL" in types:
         t0 = np.where(started_inside, b.t[idx[s]], t_enter)
         t1 = np.where(ended_inside, b.t[idx[e]], t_exit)
-        ok = ((t1 - t0) >= int(t_dwell * NS)) & b.track_enabled("DWELL")[code[s]]
+        ok = ((t1 - t0) >= int(round(t_dwell * NS))) & b.track_enabled("DWELL")[code[s]]
         j = np.flatnonzero(ok)
         ci = A.cumsum0(inside.astype(np.float64))
         score = (ci[e[j] + 1] - ci[s[j]]) / (e[j] - s[j] + 1)
@@ -182,29 +182,28 @@ def _area(ctx, track_mask, inner, outer, t_dwell, types, out):
 
 def _distance(ctx, track_mask, typ, near, far, t_max, out):
     b = ctx.b
-    initial = None
-    sel, idx, s, e, bs, on = _zone_runs(ctx, track_mask, near, far, initial)
+    z = _zone_runs(ctx, track_mask, near, far, None)
+    idx, s, e, bs, code = z["idx"], z["s"], z["e"], z["bs"], z["code"]
     if not len(s):
         return
-    code = b.code[idx]
     if typ == "APPROACH":
-        # from the last far sample before the "near" state to its first sample
-        first_of_track = idx[s] == b.first[code[s]]
-        at_block = s == bs[s]
-        ok = ~(first_of_track & at_block)
-        # inside a block the samples before s hold the "far" state from the block's start (or an
-        # earlier far sample); before the block the track was beyond `far`
-        prev = np.where(at_block, idx[s] - 1, idx[np.maximum(s - 1, 0)])
-        far_i = _last_far(ctx, sel, idx, s, bs, far)
-        i0 = np.where(at_block, prev, far_i)
+        # from the last sample beyond `far` before the "near" state began to its first sample;
+        # before a block the track was beyond `far` (unless the block opens the track)
+        lf = A.last_true_before(z["off"])[np.maximum(s - 1, 0)]
+        in_block = (lf >= bs[s]) & (s > bs[s])
+        block_opens_track = idx[bs[s]] == b.first[code[s]]
+        ok = in_block | ~block_opens_track
+        i0 = np.where(in_block, idx[np.maximum(lf, 0)], idx[bs[s]] - 1)
         i1 = idx[s]
     else:
-        last_of_track = idx[e] == b.last[code[e]]
-        ok = ~last_of_track
-        ln = A.last_true_before(on)[e]
+        # from the last "near" sample to the first one beyond `far` after it
+        ok = idx[e] != b.last[code[e]]
+        ln = A.last_true_before(z["on"])[e]
         i0 = idx[np.maximum(ln, s)]
-        i1 = np.minimum(idx[e] + 1, b.n - 1)
-    ok &= (b.t[i1] - b.t[i0]) <= int(t_max * NS)
+        i1 = idx[e] + 1
+    i0 = np.clip(i0, 0, b.n - 1)
+    i1 = np.clip(i1, 0, b.n - 1)
+    ok &= (b.t[i1] - b.t[i0]) <= int(round(t_max * NS))
     ok &= b.track_enabled(typ)[code[s]]
     j = np.flatnonzero(ok)
     if not len(j):
@@ -215,13 +214,3 @@ def _distance(ctx, track_mask, typ, near, far, t_max, out):
     d0, d1 = shapely.distance(ctx.geom, pts0), shapely.distance(ctx.geom, pts1)
     attrs = [{"object": ctx.name, "kind": ctx.kind, "d_from_m": float(a), "d_to_m": float(c)} for a, c in zip(d0, d1)]
     out.add(typ, b.t[i0], b.t[i1], code[s][j], obj=[ctx.name] * len(j), attrs=attrs)
-
-
-def _last_far(ctx, sel, idx, s, bs, far):
-    """Sample index of the last sample beyond `far` before each run start (within its block)."""
-    b = ctx.b
-    x, y = b.motion["xm"][idx], b.motion["ym"][idx]
-    is_far = ~shapely.contains_xy(far, x, y)
-    lf = A.last_true_before(is_far)[np.maximum(s - 1, 0)]
-    # none in the block: the sample just before the block, which was beyond `far`
-    return np.where(lf >= bs[s], idx[np.maximum(lf, 0)], idx[bs[s]] - 1)

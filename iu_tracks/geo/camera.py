@@ -155,7 +155,7 @@ class FrameCamera:
         from scipy.spatial.transform import Rotation
 
         rv = frozen_array(rvec, (3,), "camera rvec")
-        return cls(K, Rotation.from_rotvec(rv).as_matrix(), tvec, dist, image_size)
+        return cls(K, Rotation.from_rotvec(np.array(rv)).as_matrix(), tvec, dist, image_size)  # scipy needs writeable
 
     @classmethod
     def from_centre(cls, K: object, R: object, centre_m: object, dist: object = None, image_size: tuple[int, int] | None = None) -> FrameCamera:
@@ -173,7 +173,7 @@ class FrameCamera:
     def rvec(self) -> np.ndarray:
         from scipy.spatial.transform import Rotation
 
-        return Rotation.from_matrix(self.R).as_rotvec()
+        return Rotation.from_matrix(np.array(self.R)).as_rotvec()  # scipy needs a writeable copy
 
     def with_pose(self, R: object, t: object) -> FrameCamera:
         return FrameCamera(self.K, R, t, self.dist, self.image_size)
@@ -291,7 +291,7 @@ def camera_from_json_dict(d: dict[str, Any], where: str) -> FrameCamera:
         elif "rvec" in d:
             from scipy.spatial.transform import Rotation
 
-            R = Rotation.from_rotvec(frozen_array(d["rvec"], (3,), f"{where} rvec")).as_matrix()
+            R = Rotation.from_rotvec(np.array(frozen_array(d["rvec"], (3,), f"{where} rvec"))).as_matrix()
         else:
             raise InputError(f"{where}: needs 'R' (3x3, world -> camera) or 'rvec' (Rodrigues)")
         size = d.get("image_size")

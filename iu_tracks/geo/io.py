@@ -125,9 +125,9 @@ def read_rpc_txt(path: str | Path, *, box_margin: float = 0.1) -> RpcModel:
 def write_rpc_txt(model: RpcModel, path: str | Path) -> None:
     """Write `model` in the text form `read_rpc_txt` reads."""
     units = {"LINE": "pixels", "SAMP": "pixels", "LAT": "degrees", "LONG": "degrees", "HEIGHT": "meters"}
-    lines = [f"{k}: {model.offsets_scales[k]!r} {units[k.split('_')[0]]}" for k in SCALAR_KEYS]
+    lines = [f"{k}: {float(model.offsets_scales[k])!r} {units[k.split('_')[0]]}" for k in SCALAR_KEYS]
     for base, arr in zip(COEFF_KEYS, (model.line_num, model.line_den, model.samp_num, model.samp_den), strict=True):
-        lines += [f"{base}_{i}: {v!r}" for i, v in enumerate(arr, 1)]
+        lines += [f"{base}_{i}: {float(v)!r}" for i, v in enumerate(arr, 1)]
     Path(path).write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 

@@ -89,8 +89,13 @@ class PoseSeries:
         r = np.asarray(R, dtype=np.float64)
         if r.ndim != 3 or r.shape[1:] != (3, 3):
             raise InputError(f"pose rotations: expected (M, 3, 3), got shape {r.shape}")
-        for k in range(r.shape[0]):  # M poses, not per observation
-            check_rotation(r[k], f"pose {k} rotation")
+        if not np.isfinite(r).all():
+            raise GeometryError("pose rotations: every entry must be finite")
+        err = np.abs(np.einsum("nij,nkj->nik", r, r) - np.eye(3)).max(axis=(1, 2))
+        bad = (err > 1e-9) | (np.linalg.det(r) < 0)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            check_rotation(r[k], f"pose {k} rotation")  # raises with the details
         return cls(t_ns, centres_m, Rotation.from_matrix(r).as_quat())
 
     @classmethod
@@ -137,7 +142,7 @@ class PoseSeries:
         tq = t[ok]
         if self.t_ns.shape[0] == 1:
             centres[ok] = self.centres_m[0]
-            rots[ok] = Rotation.from_quat(self.quats_xyzw[0]).as_matrix()
+            rots[ok] = Rotation.from_quat(np.array(self.quats_xyzw[0])).as_matrix()
             return centres, rots, ok
         # Relative times keep nanosecond resolution (absolute epoch ns do not fit a float64).
         rel = (self.t_ns - self.t_ns[0]).astype(np.float64)
@@ -146,7 +151,7 @@ class PoseSeries:
         frac = (relq - rel[k]) / (rel[k + 1] - rel[k])
         c = self.centres_m
         centres[ok] = c[k] + (c[k + 1] - c[k]) * frac[:, None]
-        rots[ok] = Slerp(rel, Rotation.from_quat(self.quats_xyzw))(relq).as_matrix()
+        rots[ok] = Slerp(rel, Rotation.from_quat(np.array(self.quats_xyzw)))(relq).as_matrix()
         return centres, rots, ok
 
     def to_dict(self) -> dict[str, Any]:

@@ -85,9 +85,10 @@ def fit_frame_camera(
     import cv2
 
     xyz, uv = _pairs(xyz_m, 3, uv_px, 2, "camera resection", 6)
-    d = check_distortion(dist)
+    xyz, uv = np.array(xyz), np.array(uv)  # private writeable copies for OpenCV
+    d = np.array(check_distortion(dist))  # OpenCV wants writeable buffers
     if K is not None:
-        k = np.asarray(K, dtype=np.float64)
+        k = np.array(K, dtype=np.float64)
         ok, rvec, tvec = cv2.solvePnP(xyz, uv, k, d, flags=cv2.SOLVEPNP_SQPNP)
         if not ok:
             raise GeometryError("camera resection: cv2.solvePnP found no pose for these control points")
@@ -135,6 +136,7 @@ def fit_homography(image_px: object, ground_m: object, *, ransac_threshold_m: fl
     import cv2
 
     uv, xy = _pairs(image_px, 2, ground_m, 2, "homography fit", 4)
+    uv, xy = np.array(uv), np.array(xy)  # private writeable copies for OpenCV
     if ransac_threshold_m is None:
         h, mask = cv2.findHomography(uv, xy, 0)
     else:
@@ -143,8 +145,31 @@ def fit_homography(image_px: object, ground_m: object, *, ransac_threshold_m: fl
         h, mask = cv2.findHomography(uv, xy, cv2.RANSAC, float(ransac_threshold_m), maxIters=5000, confidence=0.9999)
     if h is None:
         raise GeometryError("homography fit: cv2.findHomography found no homography (degenerate points?)")
-    inliers = mask.ravel().astype(bool) if mask is not None else np.ones(len(uv), dtype=bool)
+    if ransac_threshold_m is None or mask is None:
+        inliers = np.ones(len(uv), dtype=bool)  # plain least squares keeps every pair
+    else:
+        inliers = mask.ravel().astype(bool)
+    h = _refine_homography(h, uv[inliers], xy[inliers])
     front = uv[np.flatnonzero(inliers)[0]] if inliers.any() else uv[0]
     t = homography(h, front_px=front)
     res = np.linalg.norm(t.apply(uv) - xy, axis=1)
     return HomographyFit(t, res, inliers)
+
+
+def _refine_homography(h: np.ndarray, uv: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Levenberg-Marquardt on the ground distances of the inliers (OpenCV's own result is only
+    single-precision-accurate); the scale is pinned by a unit-norm penalty."""
+    from scipy.optimize import least_squares
+
+    h0 = (h / np.linalg.norm(h)).ravel()
+
+    def resid(v: np.ndarray) -> np.ndarray:
+        m = v.reshape(3, 3)
+        w = uv @ m[2, :2] + m[2, 2]
+        pred = (uv @ m[:2, :2].T + m[:2, 2]) / w[:, None]
+        return np.r_[(pred - xy).ravel(), np.linalg.norm(v) - 1.0]
+
+    if len(uv) < 5:
+        return h
+    sol = least_squares(resid, h0, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=200)
+    return sol.x.reshape(3, 3) if np.isfinite(sol.x).all() and sol.cost <= 0.5 * np.sum(resid(h0) ** 2) else h

@@ -9,7 +9,7 @@ Image points are (u, v) = (sample, line) pixels, integer pixel centres.
 
 NaN rows (mask False): a point outside the valid box (|P|, |L| or |H| > 1 + box_margin; the
 coefficients were fitted inside |.| <= 1 and extrapolate badly), a denominator within 1e-9 of
-zero relative to the size of its terms, or, for image -> ground, an iteration that does not
+zero relative to the sum of its coefficients' magnitudes (its largest size on the unit box), or, for image -> ground, an iteration that does not
 converge to 1e-6 px.
 """
 
@@ -114,9 +114,9 @@ class RpcModel:
         t = rpc_terms(L, P, H)
         ln, ld = t @ self.line_num, t @ self.line_den
         sn, sd = t @ self.samp_num, t @ self.samp_den
-        at = np.abs(t)
-        ok = (np.abs(ld) > DEN_RELATIVE_TOL * (at @ np.abs(self.line_den))) & (
-            np.abs(sd) > DEN_RELATIVE_TOL * (at @ np.abs(self.samp_den))
+        # Compared with the denominator's largest size on the unit box (sum of |coefficients|).
+        ok = (np.abs(ld) > DEN_RELATIVE_TOL * np.abs(self.line_den).sum()) & (
+            np.abs(sd) > DEN_RELATIVE_TOL * np.abs(self.samp_den).sum()
         )
         with np.errstate(divide="ignore", invalid="ignore"):
             return sn / sd, ln / ld, ok
@@ -165,7 +165,7 @@ class RpcModel:
             tp = _terms_dp(Li, Pi, Hi)
             ln, ld = t @ self.line_num, t @ self.line_den
             sn, sd = t @ self.samp_num, t @ self.samp_den
-            with np.errstate(divide="ignore", invalid="ignore"):
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
                 fs = sn / sd - tgt_s[idx]
                 fl = ln / ld - tgt_l[idx]
                 # quotient rule for d(num/den)
@@ -178,7 +178,8 @@ class RpcModel:
                 stepP = (ds_dl * fl - dl_dl * fs) / det
             conv = (np.abs(fs) < tol_s) & (np.abs(fl) < tol_l)
             done[idx[conv]] = True
-            bad = ~np.isfinite(stepL) | ~np.isfinite(stepP)
+            # a step that leaves far outside the box is divergence, not a solution
+            bad = ~np.isfinite(stepL) | ~np.isfinite(stepP) | (np.abs(Li) > 10.0) | (np.abs(Pi) > 10.0)
             active[idx[bad & ~conv]] = False
             upd = ~conv & ~bad
             L[idx[upd]] -= stepL[upd]

@@ -62,25 +62,28 @@ STALL_OFFSET_M = 3.5
 CURB_X, CURB_Y = -2.8, (4.0, 17.0, 23.5, 30.0, 36.5, 43.0, 49.5)
 FOOTPATH_X = -5.0
 
-# Pick-up bay on the main aisle: a vehicle heading west stops at PICKUP_CAR_XY; the person walks
-# to the kerb at PICKUP_PERSON_XY, 1.6 m north (the car's right-hand side).
-PICKUP_CAR_XY = (16.0, LOT_AISLE_Y)
-PICKUP_PERSON_XY = (16.0, LOT_AISLE_Y + 1.6)
+# Pick-up bay on the main aisle east of the stem: a vehicle heading east stops at PICKUP_CAR_XY;
+# the person walks up the lot's walkway (x = 38) to PICKUP_PERSON_XY, 1.6 m south of the car (its
+# right-hand side).
+PICKUP_CAR_XY = (42.0, LOT_AISLE_Y)
+PICKUP_PERSON_XY = (42.0, LOT_AISLE_Y - 1.6)
+LOT_WALK_X = 38.0
 
 # Pedestrian network: nodes (name -> xy) and edges (grid-aligned footpaths).
 WALK_NODES: dict[str, tuple[float, float]] = {
     "sw_w": (-100.0, -43.0), "sw_plaza": (-55.0, -43.0), "sw_foot": (-5.0, -43.0),
-    "sw_side_w": (24.0, -43.0), "sw_side_e": (36.0, -43.0), "sw_e": (100.0, -43.0),
+    "sw_side_w": (24.0, -43.0), "sw_side_e": (36.0, -43.0), "sw_lot": (LOT_WALK_X, -43.0),
+    "sw_e": (100.0, -43.0), "lot_walk": (LOT_WALK_X, PICKUP_PERSON_XY[1]),
     "ss_w": (-100.0, -57.0), "ss_plaza": (-55.0, -57.0), "ss_e": (100.0, -57.0),
     "pz_s": (-55.0, -30.0), "pz_c": (-55.0, -7.0), "pz_n": (-55.0, 15.0),
     "pz_w": (-80.0, -7.0), "pz_e": (-30.0, -7.0), "west_edge": (-100.0, -7.0),
-    "ent_1": (-55.0, 20.0), "ent_2": (-67.0, 20.0), "door": (-67.0, 35.0),
-    "fp_s": (FOOTPATH_X, -7.0), "fp_10": (FOOTPATH_X, PICKUP_PERSON_XY[1]), "fp_n": (FOOTPATH_X, 58.0),
+    "ent_1": (-55.0, 20.0), "ent_2": (-67.0, 20.0), "door": (-67.0, 34.0),
+    "fp_s": (FOOTPATH_X, -7.0), "fp_10": (FOOTPATH_X, 10.0), "fp_n": (FOOTPATH_X, 58.0),
     "north_edge": (FOOTPATH_X, 75.0), "ent_e": (-30.0, 20.0),
 }
 WALK_EDGES: tuple[tuple[str, str], ...] = (
     ("sw_w", "sw_plaza"), ("sw_plaza", "sw_foot"), ("sw_foot", "sw_side_w"),
-    ("sw_side_w", "sw_side_e"), ("sw_side_e", "sw_e"),
+    ("sw_side_w", "sw_side_e"), ("sw_side_e", "sw_lot"), ("sw_lot", "sw_e"), ("sw_lot", "lot_walk"),
     ("ss_w", "ss_plaza"), ("ss_plaza", "ss_e"), ("ss_plaza", "sw_plaza"),
     ("sw_plaza", "pz_s"), ("pz_s", "pz_c"), ("pz_c", "pz_n"), ("pz_w", "pz_c"), ("pz_c", "pz_e"),
     ("west_edge", "pz_w"), ("pz_n", "ent_1"), ("ent_1", "ent_2"), ("ent_2", "door"),
@@ -97,7 +100,7 @@ WAIT_SPOTS: tuple[tuple[str, str, float], ...] = (
     ("pz_s", "pz_c", 0.3), ("pz_s", "pz_c", 0.75), ("pz_c", "pz_n", 0.35), ("pz_c", "pz_n", 0.8),
     ("pz_w", "pz_c", 0.4), ("pz_c", "pz_e", 0.5), ("ent_2", "door", 0.6), ("ent_1", "ent_2", 0.5),
     ("sw_plaza", "sw_foot", 0.3), ("sw_plaza", "sw_foot", 0.7), ("ss_plaza", "ss_e", 0.25),
-    ("ent_1", "ent_e", 0.5), ("fp_10", "fp_n", 0.7),
+    ("ent_1", "ent_e", 0.5), ("fp_n", "north_edge", 0.5),
 )
 MEET_SPOTS: tuple[tuple[str, str, float], ...] = (
     ("pz_w", "pz_c", 0.75), ("pz_c", "pz_e", 0.2), ("pz_c", "pz_e", 0.8), ("pz_s", "pz_c", 0.55),
@@ -220,8 +223,9 @@ def stall_to_aisle(end_x: float, stall: np.ndarray) -> np.ndarray:
 
 
 def pickup_loop() -> np.ndarray:
-    """Lot aisle junction (NB side) -> west to the pick-up bay -> loop -> southbound exit stem."""
-    x0 = LOT_AISLES_X[0]
-    return np.array([[NB_X, LOT_AISLE_Y], [PICKUP_CAR_XY[0], LOT_AISLE_Y], [x0, LOT_AISLE_Y],
-                     [x0, LOT_NORTH_Y], [LOT_AISLES_X[1], LOT_NORTH_Y], [LOT_AISLES_X[1], LOT_AISLE_Y],
+    """Lot aisle junction (NB side) -> east to the pick-up bay -> round the east and north aisles
+    -> back along the main aisle to the southbound exit stem. The bay is vertex 1."""
+    x2 = LOT_AISLES_X[2]
+    return np.array([[NB_X, LOT_AISLE_Y], [PICKUP_CAR_XY[0], LOT_AISLE_Y], [x2, LOT_AISLE_Y],
+                     [x2, LOT_NORTH_Y], [LOT_AISLES_X[1], LOT_NORTH_Y], [LOT_AISLES_X[1], LOT_AISLE_Y],
                      [SB_X, LOT_AISLE_Y]])

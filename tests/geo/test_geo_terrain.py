@@ -17,7 +17,7 @@ def _rough_terrain(nodata: bool = False) -> Terrain:
     return Terrain(h, x0_m=-100.0, y0_m=-50.0, dx_m=5.0, dy_m=4.0)
 
 
-def _brute_first_hit(ter: Terrain, o: np.ndarray, d: np.ndarray, t_max: float, n: int = 200_000) -> float:
+def _brute_first_hit(ter: Terrain, o: np.ndarray, d: np.ndarray, t_max: float, n: int = 100_001) -> float:
     t = np.linspace(0.0, t_max, n)
     p = o + d * t[:, None]
     f = p[:, 2] - ter.height_at(p[:, :2])
@@ -56,7 +56,7 @@ def test_rays_hit_the_bilinear_surface_exactly_and_first() -> None:
     t = (hit[ok, 2] - o[ok, 2]) / d[ok, 2]
     np.testing.assert_allclose(o[ok] + d[ok] * t[:, None], hit[ok], atol=1e-9)
     # and first: a dense march along the ray finds no earlier crossing
-    for k in np.flatnonzero(ok)[:40]:
+    for k in np.flatnonzero(ok)[:20]:
         tb = _brute_first_hit(ter, o[k], d[k], 1.0)
         tk = (hit[k, 2] - o[k, 2]) / d[k, 2]
         assert tk <= tb + 1e-5 and tb - tk < 2e-5

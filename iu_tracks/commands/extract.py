@@ -1,0 +1,49 @@
+"""iu-tracks extract STORE [--rules FILE] [--since ISO] [--until ISO]"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from ..errors import UsageError
+from ._util import command_parser, parse_time_ns, progress
+
+log = logging.getLogger("iu_tracks")
+
+
+def register(sub):
+    p = command_parser(
+        sub, "extract", "derive events from the stored tracks (incremental and idempotent)",
+        "iu-tracks extract /data/site1 --since 2026-01-02T00:00:00Z --until 2026-01-02T01:00:00Z",
+        description="Derive the primitive events (START, END, STOP, TURN, SPEED_CHANGE, ENTER, EXIT, DWELL, "
+        "APPROACH, DEPART, MEET, FOLLOW) of the stored tracks and store them in one transaction. Without "
+        "--since/--until each sensor resumes where the last run's events became final; with them, the "
+        "events starting in [since, until) are replaced. Re-running a window gives the same events.")
+    p.add_argument("store", type=Path, help="the store directory")
+    p.add_argument("--rules", type=Path, default=None, help="rule set TOML (default: the shipped events/default.toml)")
+    p.add_argument("--since", default=None, help="window start, ISO 8601 UTC (e.g. 2026-01-02T00:00:00Z)")
+    p.add_argument("--until", default=None, help="window end (exclusive), ISO 8601 UTC")
+    return p
+
+
+def run(args) -> int:
+    from ..events.runner import run_extract
+
+    since = parse_time_ns(args.since) if args.since else None
+    until = parse_time_ns(args.until) if args.until else None
+    if since is not None and until is not None and until <= since:
+        raise UsageError(f"--until {args.until} must be after --since {args.since}")
+    with progress(args, total=3, desc="extract", unit="step") as bar:
+        def report(stage, done, total):
+            bar.set_description(f"extract: {stage}")
+            bar.n = done
+            bar.refresh()
+
+        summary = run_extract(args.store, rules_path=args.rules, since_ns=since, until_ns=until, progress=report)
+    if not args.quiet:
+        lo, hi = summary["window"]
+        print(f"run {summary['run_id']}: {summary['n_events']} events from {summary['n_obs']} observations "
+              f"(window {lo or 'start'} .. {hi or 'end'}; {summary['deleted']} earlier events replaced)")
+        for typ, n in summary["counts"].items():
+            print(f"  {typ:<13} {n}")
+    return 0

@@ -1,0 +1,261 @@
+"""Precision and recall of events against ground truth, per type.
+
+Matching is one-to-one within a type: a predicted and a true event can match when their actors
+agree (track_a, track_b and object; MEET's two actors in either order; a linked track 'c:1+c:7'
+agrees with either of its fragments) and, in time, when their temporal IoU is at least `iou`,
+or, for a point event, when the times are within `point_tol_s`. Candidate pairs are taken best
+first (greedy, highest overlap), the usual rule for detection benchmarks.
+
+Conventions: precision is 1 when nothing was predicted, recall is 1 when nothing was expected.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..errors import InputError
+
+NS = 1_000_000_000
+SYMMETRIC = {"MEET"}
+TRUTH_COLUMNS = ["event_id", "type", "t_start", "t_end", "track_a", "track_b", "object"]
+
+
+@dataclass
+class Report:
+    """per_type: type, n_truth, n_pred, tp, fp, fn, precision, recall, f1 (one row per type, plus 'ALL')."""
+
+    per_type: pd.DataFrame
+    matches: pd.DataFrame       # truth row, pred row, overlap
+    misses: pd.DataFrame        # truth events with no match
+    false_alarms: pd.DataFrame  # predicted events with no match
+    iou: float
+    point_tol_s: float
+
+    def metrics(self, typ: str) -> dict:
+        row = self.per_type[self.per_type["type"] == typ]
+        if not len(row):
+            raise KeyError(typ)
+        return row.iloc[0].to_dict()
+
+    def format(self, limit: int = 20) -> str:
+        lines = [f"temporal IoU >= {self.iou:g}, point events within {self.point_tol_s:g} s", "",
+                 f"{'type':<13} {'truth':>6} {'pred':>6} {'tp':>6} {'fp':>6} {'fn':>6} {'prec':>6} {'recall':>6} {'f1':>6}"]
+        for r in self.per_type.itertuples():
+            lines.append(f"{r.type:<13} {r.n_truth:>6} {r.n_pred:>6} {r.tp:>6} {r.fp:>6} {r.fn:>6} "
+                         f"{r.precision:>6.3f} {r.recall:>6.3f} {r.f1:>6.3f}")
+        for title, df in (("misses", self.misses), ("false alarms", self.false_alarms)):
+            lines += ["", f"{title}: {len(df)}"]
+            for r in df.head(limit).itertuples():
+                lines.append("  " + _describe(r))
+            if len(df) > limit:
+                lines.append(f"  ... and {len(df) - limit} more")
+        return "\n".join(lines)
+
+
+def _describe(r) -> str:
+    actors = r.track_a + (f" / {r.track_b}" if isinstance(r.track_b, str) and r.track_b else "")
+    obj = f" @ {r.object}" if isinstance(r.object, str) and r.object else ""
+    t0 = str(np.datetime64(int(r.t_start_ns), "ns").astype("datetime64[ms]")) + "Z"
+    dur = (r.t_end_ns - r.t_start_ns) / NS
+    return f"{r.type:<13} {t0} ({dur:.1f} s)  {actors}{obj}"
+
+
+def _norm(df: pd.DataFrame, what: str) -> pd.DataFrame:
+    """type, t_start_ns, t_end_ns, track_a, track_b, object from ns columns or ISO / datetime ones."""
+    out = pd.DataFrame(index=range(len(df)))
+    if "type" not in df.columns or "track_a" not in df.columns:
+        raise InputError(f"{what} needs the columns type and track_a; it has {', '.join(map(str, df.columns))}")
+    out["type"] = df["type"].astype(str).str.upper().to_numpy()
+    for c in ("t_start", "t_end"):
+        if f"{c}_ns" in df.columns:
+            out[f"{c}_ns"] = df[f"{c}_ns"].to_numpy(np.int64)
+        elif c in df.columns:
+            out[f"{c}_ns"] = _to_ns(df[c], what, c)
+        elif c == "t_end":
+            out["t_end_ns"] = out["t_start_ns"]
+        else:
+            raise InputError(f"{what} has no column t_start (or t_start_ns)")
+    out["t_end_ns"] = np.where(out["t_end_ns"] < out["t_start_ns"], out["t_start_ns"], out["t_end_ns"])
+    for c in ("track_a", "track_b", "object"):
+        v = df[c] if c in df.columns else pd.Series([None] * len(df))
+        out[c] = [x if isinstance(x, str) and x != "" else None for x in v]
+    out["event_id"] = df["event_id"].to_numpy() if "event_id" in df.columns else [None] * len(df)
+    return out
+
+
+def _to_ns(s: pd.Series, what: str, col: str) -> np.ndarray:
+    if pd.api.types.is_integer_dtype(s):
+        return s.to_numpy(np.int64)
+    out = np.empty(len(s), np.int64)
+    for i, v in enumerate(s):
+        if v is None or (isinstance(v, float) and np.isnan(v)) or v == "":
+            raise InputError(f"{what}: row {i + 1}: {col} is empty")
+        try:
+            ts = pd.Timestamp(v)
+        except (ValueError, TypeError):
+            raise InputError(f"{what}: row {i + 1}: {col} {v!r} is not an ISO 8601 time") from None
+        if ts.tzinfo is None:
+            ts = ts.tz_localize("UTC")
+        out[i] = ts.tz_convert("UTC").value
+    return out
+
+
+def read_truth(path) -> pd.DataFrame:
+    """A truth CSV: event_id (optional), type, t_start, t_end (ISO 8601, Z), track_a, track_b, object.
+
+    The columns `iu-tracks events --format csv` writes; others (members, attrs...) are ignored.
+    An empty t_end means a point event. Errors name the file and line.
+    """
+    path = Path(path)
+    try:
+        with path.open(newline="", encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+            header = rows[0].keys() if rows else []
+    except OSError as exc:
+        raise InputError(f"truth file {path}: cannot read it ({exc.strerror or exc})") from None
+    for c in ("type", "t_start", "track_a"):
+        if rows and c not in header:
+            raise InputError(f"truth file {path}: no column {c!r}; expected {', '.join(TRUTH_COLUMNS)}")
+    out = []
+    for line, r in enumerate(rows, start=2):
+        if not r.get("type"):
+            raise InputError(f"truth file {path}, line {line}: empty type")
+        if not r.get("track_a"):
+            raise InputError(f"truth file {path}, line {line}: empty track_a")
+        t0 = _parse_iso(r.get("t_start"), path, line, "t_start")
+        t1 = _parse_iso(r.get("t_end"), path, line, "t_end") if r.get("t_end") else t0
+        if t1 < t0:
+            raise InputError(f"truth file {path}, line {line}: t_end {r['t_end']} is before t_start {r['t_start']}")
+        out.append({"event_id": r.get("event_id") or None, "type": r["type"].strip().upper(),
+                    "t_start_ns": t0, "t_end_ns": t1, "track_a": r["track_a"].strip(),
+                    "track_b": (r.get("track_b") or "").strip() or None,
+                    "object": (r.get("object") or "").strip() or None})
+    return pd.DataFrame(out, columns=["event_id", "type", "t_start_ns", "t_end_ns", "track_a", "track_b", "object"])
+
+
+def _parse_iso(text, path, line, col) -> int:
+    try:
+        ts = pd.Timestamp(str(text).strip())
+    except (ValueError, TypeError):
+        raise InputError(f"truth file {path}, line {line}: {col} {text!r} is not an ISO 8601 time "
+                         "(expected e.g. 2026-01-02T03:04:05.250Z)") from None
+    if ts is pd.NaT:
+        raise InputError(f"truth file {path}, line {line}: {col} is empty")
+    if ts.tzinfo is None:
+        ts = ts.tz_localize("UTC")
+    return int(ts.tz_convert("UTC").value)
+
+
+def _actor_match(p: str | None, t: str | None) -> bool:
+    if p is None or t is None:
+        return p is None and t is None
+    if p == t:
+        return True
+    return t in p.split("+") or p in t.split("+")
+
+
+def _fragments(tid: str) -> list[str]:
+    return tid.split("+")
+
+
+def evaluate(pred, truth, iou: float = 0.5, point_tol_s: float = 2.0, types=None) -> Report:
+    """Per-type precision, recall and F1 of `pred` against `truth` (both event frames).
+
+    Frames need type, t_start(_ns), t_end(_ns), track_a and optionally track_b, object. `types`
+    limits the evaluation (default: the types present in the truth).
+    """
+    if not 0 < iou <= 1:
+        raise InputError(f"iou {iou!r} must be in (0, 1]")
+    if point_tol_s < 0:
+        raise InputError(f"point_tol_s {point_tol_s!r} must be >= 0")
+    P = _norm(pd.DataFrame(pred), "predicted events")
+    T = _norm(pd.DataFrame(truth), "truth")
+    if types is None:
+        types = sorted(set(T["type"]))
+    types = [t.upper() for t in types]
+    tol = int(point_tol_s * NS)
+    matches = []
+    rows = []
+    for typ in types:
+        pi = np.flatnonzero(P["type"].to_numpy() == typ)
+        ti = np.flatnonzero(T["type"].to_numpy() == typ)
+        by_frag: dict[str, list[int]] = {}
+        for j in ti:
+            for f in _fragments(T.at[j, "track_a"]) + (_fragments(T.at[j, "track_b"]) if typ in SYMMETRIC and T.at[j, "track_b"] else []):
+                by_frag.setdefault(f, []).append(j)
+        cand = []
+        for i in pi:
+            seen = set()
+            for f in _fragments(P.at[i, "track_a"]):
+                for j in by_frag.get(f, ()):
+                    if j in seen:
+                        continue
+                    seen.add(j)
+                    s = _overlap(P, i, T, j, typ, iou, tol)
+                    if s is not None:
+                        cand.append((-s, int(j), int(i)))
+        cand.sort()
+        used_p, used_t = set(), set()
+        for neg, j, i in cand:
+            if i in used_p or j in used_t:
+                continue
+            used_p.add(i)
+            used_t.add(j)
+            matches.append({"type": typ, "truth": j, "pred": i, "overlap": -neg})
+        tp = len(used_p)
+        n_p, n_t = len(pi), len(ti)
+        rows.append(_metrics(typ, n_t, n_p, tp))
+    if types:
+        tot = pd.DataFrame(rows)
+        rows.append(_metrics("ALL", int(tot["n_truth"].sum()), int(tot["n_pred"].sum()), int(tot["tp"].sum())))
+    per_type = pd.DataFrame(rows, columns=["type", "n_truth", "n_pred", "tp", "fp", "fn", "precision", "recall", "f1"])
+    mdf = pd.DataFrame(matches, columns=["type", "truth", "pred", "overlap"])
+    t_used = set(mdf["truth"])
+    p_used = set(mdf["pred"])
+    misses = T[T["type"].isin(types) & ~T.index.isin(t_used)]
+    fas = P[P["type"].isin(types) & ~P.index.isin(p_used)]
+    return Report(per_type=per_type, matches=mdf, misses=misses.reset_index(drop=True),
+                  false_alarms=fas.reset_index(drop=True), iou=iou, point_tol_s=point_tol_s)
+
+
+def _metrics(typ, n_t, n_p, tp) -> dict:
+    prec = tp / n_p if n_p else 1.0
+    rec = tp / n_t if n_t else 1.0
+    f1 = 2 * prec * rec / (prec + rec) if prec + rec > 0 else 0.0
+    return {"type": typ, "n_truth": n_t, "n_pred": n_p, "tp": tp, "fp": n_p - tp, "fn": n_t - tp,
+            "precision": prec, "recall": rec, "f1": f1}
+
+
+def _overlap(P, i, T, j, typ, iou, tol) -> float | None:
+    pa_, pb = P.at[i, "track_a"], P.at[i, "track_b"]
+    ta, tb = T.at[j, "track_a"], T.at[j, "track_b"]
+    ok = _actor_match(pa_, ta) and _actor_match(pb, tb)
+    if not ok and typ in SYMMETRIC:
+        ok = _actor_match(pa_, tb) and _actor_match(pb, ta)
+    if not ok or not _actor_match(P.at[i, "object"], T.at[j, "object"]):
+        return None
+    p0, p1 = int(P.at[i, "t_start_ns"]), int(P.at[i, "t_end_ns"])
+    t0, t1 = int(T.at[j, "t_start_ns"]), int(T.at[j, "t_end_ns"])
+    if p0 == p1 or t0 == t1:
+        # a point event: its time within the tolerance of the other (or of the other's interval)
+        d = max(0, max(p0, t0) - min(p1, t1))
+        if d > tol:
+            return None
+        return 1.0 - d / (tol + 1)
+    inter = min(p1, t1) - max(p0, t0)
+    if inter <= 0:
+        return None
+    u = max(p1, t1) - min(p0, t0)
+    v = inter / u
+    return v if v >= iou else None
+
+
+def stored_events(con) -> pd.DataFrame:
+    """The store's events as an event frame (ns times)."""
+    return con.execute("""SELECT event_id, type, epoch_ns(t_start) AS t_start_ns, epoch_ns(t_end) AS t_end_ns,
+                                 track_a, track_b, object FROM events ORDER BY t_start, type, track_a""").fetch_df()

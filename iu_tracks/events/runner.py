@@ -1,0 +1,301 @@
+"""`run_extract`: events from the store's tracks, incremental and idempotent, in one transaction.
+
+A run covers a window per sensor. An event belongs to the window that holds its t_start (and the
+sensor of its track_a); the run reads `margin` seconds of data on both sides of the window, and
+more on the right while an event it owns might still go on, so events straddling an edge come out
+whole, once. It then deletes the stored events of its window and inserts the new ones, so a
+re-run gives the same events with the same ids.
+
+Without --since/--until the window of each sensor starts at its watermark (the point up to which
+earlier runs' events are final, in `extract_watermarks`) or at the earliest track ingested since
+the last extract, and runs to the end of the data. Events near the end of the data are provisional
+(a track may go on in the next ingest): the watermark stays before them, so the next run redoes
+them. A change of rule set restarts a sensor from the beginning.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import sys
+import uuid
+from datetime import datetime, timezone
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+
+from ..store import writer
+from . import engine
+from .rules import load_rules
+
+log = logging.getLogger("iu_tracks")
+
+WATERMARK_TABLE = "extract_watermarks"
+WATERMARK_COLUMNS = [
+    ("sensor", "VARCHAR", "sensor name"),
+    ("covered_until", "TIMESTAMPTZ", "events of the sensor that start before this are final"),
+    ("rules", "VARCHAR", "sha256 of the rule set that made them"),
+    ("run_id", "VARCHAR", "the extract run that set the watermark"),
+]
+NEG, POS = np.iinfo(np.int64).min, np.iinfo(np.int64).max
+NS = 1_000_000_000
+
+
+def ensure_tables(con) -> None:
+    """Create the runner's own bookkeeping table if the store has none (inside the writer transaction)."""
+    body = ", ".join(f'"{c}" {t}' for c, t, _ in WATERMARK_COLUMNS)
+    con.execute(f'CREATE TABLE IF NOT EXISTS "{WATERMARK_TABLE}" ({body})')
+
+
+def event_ids(df: pd.DataFrame) -> list[str]:
+    """Stable ids: a hash of type, actors, object and t_start (microseconds, as stored)."""
+    out, seen = [], {}
+    for typ, members, obj, t0 in zip(df["type"], df["members"], df["object"], df["t_start_ns"]):
+        key = f"{typ}|{';'.join(members)}|{obj if obj is not None else ''}|{int(t0) // 1000}"
+        h = hashlib.sha256(key.encode()).hexdigest()[:24]
+        n = seen.get(h, 0)
+        seen[h] = n + 1
+        out.append(h if n == 0 else f"{h}-{n + 1}")  # same start, same actors: ordered by t_end
+    return out
+
+
+def _ts(ns: int):
+    """A bound TIMESTAMPTZ parameter from int64 ns (whole microseconds)."""
+    return datetime.fromtimestamp(0, timezone.utc) + pd.Timedelta(microseconds=int(ns) // 1000).to_pytimedelta()
+
+
+def _iso(ns) -> str | None:
+    if ns is None or ns in (NEG, POS):
+        return None
+    return str(np.datetime64(int(ns), "ns").astype("datetime64[us]")) + "Z"
+
+
+def _read_tracks(con) -> pd.DataFrame:
+    """Linked tracks: fragments mapped onto their linked id, extent over all fragments."""
+    return con.execute("""
+        SELECT COALESCE(linked_id, track_id) AS track_id,
+               min(sensor) AS sensor,
+               COALESCE(mode(class), 'unknown') AS class,
+               epoch_ns(min(t_start)) AS t_start_ns,
+               epoch_ns(max(t_end)) AS t_end_ns
+        FROM tracks GROUP BY 1 ORDER BY 1
+    """).fetch_df()
+
+
+def _read_obs(con, lo_ns: int, hi_ns: int) -> pd.DataFrame:
+    where, params = [], []
+    if lo_ns != NEG:
+        where.append("o.t >= ?")
+        params.append(_ts(lo_ns))
+    if hi_ns != POS:
+        where.append("o.t <= ?")
+        params.append(_ts(hi_ns))
+    cond = ("WHERE " + " AND ".join(where)) if where else ""
+    return con.execute(f"""
+        SELECT COALESCE(tr.linked_id, o.track_id) AS track_id, epoch_ns(o.t) AS t_ns,
+               o.x_m, o.y_m, o.x_smooth_m, o.y_smooth_m, o.vx_mps, o.vy_mps, o.speed_mps, o.heading_deg
+        FROM observations o JOIN tracks tr ON tr.track_id = o.track_id
+        {cond}
+        ORDER BY 1, 2
+    """, params).fetch_df()
+
+
+def _read_objects(con) -> pd.DataFrame:
+    df = con.execute("SELECT name, kind, ST_AsWKB(geometry) AS wkb FROM objects WHERE geometry IS NOT NULL").fetch_df()
+    import shapely
+
+    geoms = shapely.from_wkb([bytes(w) for w in df["wkb"]]) if len(df) else np.zeros(0, object)
+    return pd.DataFrame({"name": df["name"], "kind": df["kind"], "geometry": list(geoms)})
+
+
+def _sensor_extents(con) -> dict[str, tuple[int, int]]:
+    rows = con.execute("SELECT sensor, epoch_ns(min(t_start)), epoch_ns(max(t_end)) FROM tracks "
+                       "WHERE sensor IS NOT NULL GROUP BY sensor ORDER BY sensor").fetchall()
+    return {s: (int(a), int(b)) for s, a, b in rows}
+
+
+def _incremental_starts(con, rules_sha: str, sensors) -> dict[str, int]:
+    """Per sensor, where this run starts: the watermark, or earlier for tracks ingested since."""
+    wm = {s: (int(t), r) for s, t, r in con.execute(
+        f'SELECT sensor, epoch_ns(covered_until), rules FROM "{WATERMARK_TABLE}"').fetchall()}
+    last = con.execute("SELECT max(started) FROM runs WHERE kind = 'extract' AND status = 'ok'").fetchone()[0]
+    late = {}
+    if last is not None:
+        late = {s: int(t) for s, t in con.execute("""
+            SELECT tr.sensor, epoch_ns(min(tr.t_start)) FROM tracks tr
+            JOIN runs r ON r.run_id = tr.ingest_id AND r.kind = 'ingest' AND r.started > ?
+            GROUP BY tr.sensor""", [last]).fetchall()}
+    out = {}
+    for s in sensors:
+        t, r = wm.get(s, (NEG, None))
+        if r is not None and r != rules_sha:
+            log.info("sensor %s: the rule set changed since the last extract; re-extracting all of its data", s)
+            t = NEG
+        if s in late and late[s] < t:
+            t = late[s]
+        out[s] = t
+    return out
+
+
+def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=None) -> dict:
+    """Extract the events of a window of the store (all of it by default, incrementally) and store them.
+
+    `since_ns` / `until_ns` (int64 UTC ns) give an explicit window [since, until) for every
+    sensor; with neither, each sensor resumes from its watermark. `progress(stage, done, total)`
+    is called as the run goes. Returns a summary: run_id, window, counts by type, and more.
+    """
+    rules = load_rules(rules_path)
+    M = int(rules.margin_s() * NS)
+    stages = ["read", "extract", "write"]
+    step = (lambda i: progress(stages[i], i, len(stages))) if progress else (lambda i: None)
+    run_id = "extract-" + datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:8]
+    started = datetime.now(timezone.utc)
+    incremental = since_ns is None and until_ns is None
+    with writer(store, " ".join(["iu-tracks", *sys.argv[1:]]) or "run_extract") as con:
+        ensure_tables(con)
+        step(0)
+        extents = _sensor_extents(con)
+        if incremental:
+            w0 = _incremental_starts(con, rules.sha256, extents)
+            windows = {s: (w0[s], POS) for s in extents}
+        else:
+            lo = NEG if since_ns is None else int(since_ns)
+            hi = POS if until_ns is None else int(until_ns)
+            windows = {s: (lo, hi) for s in extents}
+        tracks = _read_tracks(con)
+        objects = _read_objects(con)
+        sensor_of = dict(zip(tracks["track_id"], tracks["sensor"]))
+        data_end = max((e for _, e in extents.values()), default=NEG)
+        active = {s: w for s, w in windows.items() if w[0] <= extents[s][1] and w[1] > extents[s][0] - M}
+        ev = engine.empty_events()
+        n_obs = 0
+        if active:
+            lo = min(w[0] for w in active.values())
+            hi = max(w[1] for w in active.values())
+            L = NEG if lo == NEG else lo - M
+            R = POS if hi == POS else hi + M
+            while True:
+                obs = _read_obs(con, L, R)
+                n_obs = len(obs)
+                step(1)
+                ev = engine.extract(obs, tracks, objects, rules)
+                ev = _owned(ev, sensor_of, active)
+                # an owned event reaching near the right edge of what was read may go on: read more
+                if R == POS or R >= data_end or not len(ev) or ev["t_end_ns"].max() < R - M // 2:
+                    break
+                R = min(POS - 1, R + max(M, 2 * (R - hi)))
+        step(2)
+        deleted = _delete_windows(con, active, incremental)
+        ev = ev.reset_index(drop=True)
+        _insert(con, ev, run_id, sensor_of)
+        safe = {}
+        if incremental:
+            safe = _watermarks(con, ev, sensor_of, extents, active, rules.sha256, run_id, M)
+        counts = {k: int(v) for k, v in ev["type"].value_counts().sort_index().items()}
+        win_lo = min((w[0] for w in active.values()), default=None)
+        win_hi = max((w[1] for w in active.values()), default=None)
+        if incremental and active:
+            win_hi = max(extents[s][1] for s in active)
+        details = {
+            "counts": counts, "n_events": int(len(ev)), "n_obs": int(n_obs), "deleted": int(deleted),
+            "incremental": incremental, "rules_source": rules.source, "rules_name": rules.name,
+            "sensors": {s: {"from": _iso(w[0]), "to": _iso(w[1]) if not incremental else _iso(extents[s][1]),
+                            "final_until": _iso(safe.get(s)) if incremental else None}
+                        for s, w in active.items()},
+        }
+        con.execute(
+            "INSERT INTO runs (run_id, kind, started, finished, window_start, window_end, rules, status, command, details) "
+            "VALUES (?, 'extract', ?, ?, ?, ?, ?, 'ok', ?, ?)",
+            [run_id, started, datetime.now(timezone.utc),
+             None if win_lo in (None, NEG) else _ts(win_lo), None if win_hi in (None, POS) else _ts(win_hi),
+             rules.sha256, " ".join(["iu-tracks", *sys.argv[1:]]), json.dumps(details)])
+    step(2)
+    return {"run_id": run_id, "window": (_iso(win_lo), _iso(win_hi)), "counts": counts, "rules": rules.sha256,
+            **{k: details[k] for k in ("n_events", "n_obs", "deleted", "incremental", "sensors")}}
+
+
+def _owned(ev: pd.DataFrame, sensor_of: dict, windows: dict) -> pd.DataFrame:
+    """The events whose t_start lies in the window of their track_a's sensor."""
+    if not len(ev):
+        return ev
+    sens = ev["track_a"].map(sensor_of)
+    lo = sens.map(lambda s: windows.get(s, (POS, POS))[0]).to_numpy(np.int64)
+    hi = sens.map(lambda s: windows.get(s, (POS, POS))[1]).to_numpy(np.int64)
+    t0 = ev["t_start_ns"].to_numpy(np.int64)
+    keep = (t0 >= lo) & ((t0 < hi) | (hi == POS))
+    return ev[keep]
+
+
+def _delete_windows(con, windows: dict, incremental: bool) -> int:
+    n = 0
+    for s, (lo, hi) in windows.items():
+        cond, params = ["sensor = ?"], [s]
+        if lo != NEG:
+            cond.append("t_start >= ?")
+            params.append(_ts(lo))
+        if hi != POS:
+            cond.append("t_start < ?")
+            params.append(_ts(hi))
+        where = " AND ".join(cond)
+        n += con.execute(f"SELECT count(*) FROM events WHERE {where}", params).fetchone()[0]
+        con.execute(f"DELETE FROM event_members WHERE event_id IN (SELECT event_id FROM events WHERE {where})", params)
+        con.execute(f"DELETE FROM events WHERE {where}", params)
+    return n
+
+
+def _insert(con, ev: pd.DataFrame, run_id: str, sensor_of: dict) -> None:
+    if not len(ev):
+        return
+    ids = event_ids(ev)
+    ts = pa.timestamp("us", tz="UTC")
+    table = pa.table({
+        "event_id": pa.array(ids, pa.string()),
+        "type": pa.array(ev["type"].tolist(), pa.string()),
+        "t_start": pa.array((ev["t_start_ns"].to_numpy(np.int64) // 1000), pa.int64()).cast(ts),
+        "t_end": pa.array((ev["t_end_ns"].to_numpy(np.int64) // 1000), pa.int64()).cast(ts),
+        "track_a": pa.array(ev["track_a"].tolist(), pa.string()),
+        "track_b": pa.array(ev["track_b"].tolist(), pa.string()),
+        "object": pa.array(ev["object"].tolist(), pa.string()),
+        "members": pa.array([list(m) for m in ev["members"]], pa.list_(pa.string())),
+        "attrs": pa.array([json.dumps(a, sort_keys=True) for a in ev["attrs"]], pa.string()),
+        "score": pa.array(ev["score"].to_numpy(np.float64), pa.float64()),
+        "sensor": pa.array([sensor_of.get(a) for a in ev["track_a"]], pa.string()),
+        "run_id": pa.array([run_id] * len(ev), pa.string()),
+    })
+    con.register("_new_events", table)
+    con.execute("INSERT INTO events (event_id, type, t_start, t_end, track_a, track_b, object, members, attrs, "
+                "score, sensor, run_id) SELECT event_id, type, t_start, t_end, track_a, track_b, object, members, "
+                "attrs::JSON, score, sensor, run_id FROM _new_events")
+    con.unregister("_new_events")
+    eids, tids, roles, ords = [], [], [], []
+    for eid, members in zip(ids, ev["members"]):
+        for k, m in enumerate(members):
+            eids.append(eid)
+            tids.append(m)
+            roles.append("a" if k == 0 else ("b" if k == 1 else "member"))
+            ords.append(k)
+    mem = pa.table({"event_id": pa.array(eids, pa.string()), "track_id": pa.array(tids, pa.string()),
+                    "role": pa.array(roles, pa.string()), "ord": pa.array(ords, pa.int32())})
+    con.register("_new_members", mem)
+    con.execute("INSERT INTO event_members SELECT event_id, track_id, role, ord FROM _new_members")
+    con.unregister("_new_members")
+
+
+def _watermarks(con, ev, sensor_of, extents, windows, sha, run_id, M) -> dict:
+    """Per sensor: events starting before this are final (the last margin, and any event that
+    reaches into it, are redone by the next run)."""
+    safe = {}
+    sens = ev["track_a"].map(sensor_of) if len(ev) else pd.Series([], dtype=object)
+    for s, (lo, _) in windows.items():
+        end = extents[s][1]
+        p = end - M
+        if len(ev):
+            mine = ev[(sens == s).to_numpy() & (ev["t_end_ns"].to_numpy() >= p)]
+            if len(mine):
+                p = min(p, int(mine["t_start_ns"].min()))
+        safe[s] = max(p, lo) if lo != NEG else p
+        con.execute(f'DELETE FROM "{WATERMARK_TABLE}" WHERE sensor = ?', [s])
+        con.execute(f'INSERT INTO "{WATERMARK_TABLE}" VALUES (?, ?, ?, ?)', [s, _ts(safe[s]), sha, run_id])
+    return safe

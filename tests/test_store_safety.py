@@ -1,0 +1,111 @@
+"""Readers during a write see only committed ingests; a kill -9 mid-ingest leaves the store as it was."""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+from helpers import REPO, run_cli
+
+from iu_tracks.store import connect
+
+START = "2026-06-01T14:00:00Z"
+
+
+def write_mot(path, n_tracks: int, n_frames: int, first_id: int = 1, seed: int = 0) -> int:
+    """A valid MOT file of n_tracks x n_frames boxes (vectorised); returns the row count."""
+    rng = np.random.default_rng(seed)
+    frame = np.tile(np.arange(1, n_frames + 1), n_tracks)
+    ident = np.repeat(np.arange(first_id, first_id + n_tracks), n_frames)
+    left = rng.uniform(0, 1000, n_tracks).repeat(n_frames) + 0.5 * frame
+    top = rng.uniform(0, 500, n_tracks).repeat(n_frames) + 0.2 * frame
+    table = np.column_stack([frame, ident, left, top, np.full_like(left, 30), np.full_like(left, 60),
+                             np.ones_like(left), -np.ones_like(left), -np.ones_like(left), -np.ones_like(left)])
+    np.savetxt(path, table, fmt=["%d", "%d", "%.2f", "%.2f", "%.1f", "%.1f", "%d", "%d", "%d", "%d"], delimiter=",")
+    return len(table)
+
+
+def state(store):
+    """Everything a reader can see: row counts of every table and the referenced data files."""
+    con = connect(store)
+    tables = [r[0] for r in con.execute("SHOW TABLES").fetchall()]
+    counts = {t: con.execute(f'SELECT count(*) FROM "{t}"').fetchone()[0] for t in tables}
+    files = sorted(r[0] for t in ("observations", "tracks", "runs", "ingests")
+                   for r in con.execute(f"SELECT data_file FROM ducklake_list_files('lake', '{t}')").fetchall())
+    snap = con.execute("SELECT max(snapshot_id) FROM lake.snapshots()").fetchone()[0]
+    con.close()
+    return counts, files, snap
+
+
+READER = r"""
+import sys, time
+from iu_tracks.store import connect
+con = connect(sys.argv[1])
+seen = set()
+deadline = time.time() + float(sys.argv[2])
+while time.time() < deadline:
+    seen.add(con.execute("SELECT count(*) FROM observations").fetchone()[0])
+print(sorted(seen))
+"""
+
+
+def test_reader_sees_only_committed_totals(store, tmp_path):
+    sizes = [write_mot(tmp_path / f"f{i}.txt", 40, 300, first_id=1000 * i, seed=i) for i in range(4)]
+    reader = subprocess.Popen([sys.executable, "-c", READER, str(store), "25"], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, cwd=REPO)
+    time.sleep(2.0)  # let the reader start before the first commit
+    for i in range(4):
+        run_cli("ingest", store, tmp_path / f"f{i}.txt", "--sensor", "cam", "--format", "mot", "--fps", "10",
+                "--start", START, check=0)
+    out, err = reader.communicate(timeout=60)
+    assert reader.returncode == 0, err
+    seen = set(eval(out))  # a list of ints printed by the reader
+    committed = set(np.cumsum([0] + sizes).tolist())
+    assert seen <= committed, f"saw partial totals {seen - committed}"
+    assert len(seen) >= 2  # it did read while the writer wrote
+
+
+def test_kill_9_mid_ingest_leaves_the_store_as_before(store, tmp_path):
+    base = tmp_path / "base.txt"
+    write_mot(base, 10, 50, first_id=1)
+    run_cli("ingest", store, base, "--sensor", "cam", "--format", "mot", "--fps", "10", "--start", START, check=0)
+    big = tmp_path / "big.txt"
+    n_big = write_mot(big, 400, 1000, first_id=100, seed=7)
+    cmd = [sys.executable, "-m", "iu_tracks", "ingest", str(store), str(big), "--sensor", "cam", "--format", "mot",
+           "--fps", "10", "--start", START]
+    t0 = time.time()
+    subprocess.run(cmd, cwd=REPO, capture_output=True, check=True, env={**os.environ})
+    duration = time.time() - t0
+    # the timed run was on a scratch store; the kills are on a fresh one with the same base
+    fresh = tmp_path / "fresh"
+    run_cli("init", fresh, "--origin", "49.8728,8.6512,150", check=0)
+    run_cli("sensor", "add", fresh, "cam", "--homography", tmp_path / "H.txt", check=0)
+    run_cli("ingest", fresh, base, "--sensor", "cam", "--format", "mot", "--fps", "10", "--start", START, check=0)
+    before = state(fresh)
+    rng = random.Random(1)
+    outcomes = []
+    cmd[4] = str(fresh)
+    for _ in range(3):
+        proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(rng.uniform(0.3, 0.95) * duration)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        after = state(fresh)
+        if after[0]["observations"] == before[0]["observations"]:
+            assert after == before, "a killed ingest changed the store"
+            outcomes.append("before")
+        else:  # the kill came after the commit: then the ingest is complete
+            assert after[0]["observations"] == before[0]["observations"] + n_big
+            outcomes.append("after")
+            break
+    # the same command again completes it (or adds nothing if it had committed)
+    subprocess.run(cmd, cwd=REPO, capture_output=True, check=True)
+    final = state(fresh)
+    assert final[0]["observations"] == before[0]["observations"] + n_big
+    assert final[0]["ingests"] == before[0]["ingests"] + 1
+    assert "before" in outcomes, f"no kill landed before the commit ({outcomes}); the test proved nothing"
