@@ -176,8 +176,23 @@ def sql_error(exc: duckdb.Error) -> IuTracksError:
     return IuTracksError(msg)
 
 
-def execute(session: Session, stmt, params: dict | None = None):
-    """Run one statement; returns (column names, DuckDB type names, Arrow batch reader) or None."""
+@dataclass
+class Result:
+    """One statement's result: column names, DuckDB type names, Arrow schema, batches (read once)."""
+
+    names: list
+    types: list
+    schema: object
+    batches: object
+
+    def table(self):
+        import pyarrow as pa
+
+        return pa.Table.from_batches(list(self.batches), schema=self.schema)
+
+
+def execute(session: Session, stmt, params: dict | None = None) -> Result | None:
+    """Run one statement; its Result, or None for a statement without one."""
     con = session.con
     try:
         con.execute(stmt, params) if params is not None else con.execute(stmt)
@@ -188,7 +203,7 @@ def execute(session: Session, stmt, params: dict | None = None):
         reader = con.fetch_record_batch(BATCH_ROWS)
     except duckdb.Error as exc:
         raise sql_error(exc) from None
-    return names, types, _guarded(reader)
+    return Result(names, types, reader.schema, _guarded(reader))
 
 
 def _guarded(reader):
@@ -348,7 +363,7 @@ class _Output:
 
 def write_result(result, fmt: str, out: Path | None = None, max_rows: int = 1000, stream=None) -> int:
     """Write one statement's result (names, types, batches) in `fmt`; returns the number of rows."""
-    names, types, batches = result
+    names, types, batches = result.names, result.types, result.batches
     if fmt == "table":
         return _write_table(names, types, batches, out, max_rows, stream)
     if fmt == "csv":
@@ -356,7 +371,7 @@ def write_result(result, fmt: str, out: Path | None = None, max_rows: int = 1000
     if fmt == "json":
         return _write_json(names, types, batches, out, stream)
     if fmt == "parquet":
-        return _write_parquet(batches, out)
+        return _write_parquet(result.schema, batches, out)
     raise UsageError(f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
 
 
@@ -436,23 +451,20 @@ def _write_json(names, types, batches, out, stream=None) -> int:
     return total
 
 
-def _write_parquet(batches, out) -> int:
+def _write_parquet(schema, batches, out) -> int:
     import pyarrow.parquet as pq
 
     if out is None:
         raise UsageError("--format parquet writes a file: give -o FILE.parquet")
     total = 0
-    writer = None
     with _Output(out, binary=True) as fh:
+        writer = pq.ParquetWriter(fh, schema)
         try:
             for batch in batches:
-                if writer is None:
-                    writer = pq.ParquetWriter(fh, batch.schema)
                 writer.write_batch(batch)
                 total += batch.num_rows
         finally:
-            if writer is not None:
-                writer.close()
+            writer.close()
     return total
 
 

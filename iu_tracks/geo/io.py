@@ -216,10 +216,14 @@ def read_poses_csv(path: str | Path, lvcs_origin: tuple[float, float, float] | N
         except ValueError:
             problems.append(f"{p}:{lineno}: t_ns {rec[col['t_ns']]!r} is not an integer (nanoseconds)")
             continue
-        try:
-            v = [float(rec[col[n]]) for n in (*pos, *att)]
-        except ValueError as exc:
-            problems.append(f"{p}:{lineno}: {exc}")
+        v = []
+        for name in (*pos, *att):
+            try:
+                v.append(float(rec[col[name]]))
+            except ValueError:
+                problems.append(f"{p}:{lineno}: {name} {rec[col[name]]!r} is not a number")
+                break
+        if len(v) != len(pos) + len(att):
             continue
         if not np.isfinite(v).all():
             problems.append(f"{p}:{lineno}: non-finite value in {v}")

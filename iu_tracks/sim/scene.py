@@ -40,6 +40,7 @@ TURN_MPS = 4.0  # junction turns; lot corners are taken at LOT_TURN_MPS
 LOT_TURN_MPS = 3.5
 # Unplanned vehicles in the same lane and direction stay at least this far apart in time.
 HEADWAY_S = 14.0
+_CONFLICT_M = 3.5  # ... within this distance (a lane is 4 m from the opposite one)
 FOLLOW_LAG_S = (2.0, 5.0)
 
 ORIGIN = (37.4575, -122.1765, 10.0)  # lat_deg, lon_deg, h_m: a campus road in Palo Alto
@@ -127,18 +128,21 @@ class _Traffic:
         from scipy.spatial import cKDTree
 
         if self._tree is None:
-            self._tree = cKDTree(self.xy)
+            self._tree = cKDTree(np.column_stack([self.xy, self.t * (_CONFLICT_M / HEADWAY_S)]))
         for m in group:
             xy, t, h = self.samples(m, t_lo, t_hi)
             if not len(t):
                 continue
-            hits = self._tree.query_ball_point(xy, r=3.5)
-            i = np.repeat(np.arange(len(t)), [len(x) for x in hits])
-            j = np.fromiter((k for x in hits for k in x), dtype=np.int64, count=len(i))
-            if not len(i):
+            # a box of +-_CONFLICT_M metres and +-HEADWAY_S seconds (Chebyshev metric)
+            pts = np.column_stack([xy, t * (_CONFLICT_M / HEADWAY_S)])
+            hits = self._tree.query_ball_point(pts, r=_CONFLICT_M, p=np.inf)
+            n = np.fromiter((len(x) for x in hits), dtype=np.int64, count=len(hits))
+            if not n.any():
                 continue
+            i = np.repeat(np.arange(len(t)), n)
+            j = np.concatenate([np.asarray(x, dtype=np.int64) for x in hits if x])
             dh = np.abs((h[i] - self.head[j] + 180.0) % 360.0 - 180.0)
-            if ((np.abs(t[i] - self.t[j]) < HEADWAY_S) & (dh < 60.0)).any():
+            if (dh < 60.0).any():
                 return True
         return False
 
@@ -264,7 +268,7 @@ def make_scene(
     movers: list[Mover] = []
     planted: list[dict] = []
     traffic = _Traffic()
-    dropped = {"vehicles": 0, "people": 0}
+    dropped: dict[str, int] = {}
     group_no = [0]
 
     def new_id() -> int:
@@ -315,7 +319,7 @@ def make_scene(
 
         grp = place(build)
         if grp is None:
-            dropped["vehicles"] += n
+            dropped["convoy"] = dropped.get("convoy", 0) + n
             return False
         movers.extend(grp)
         ids = [m.mover_id for m in grp]  # leader first
@@ -349,7 +353,7 @@ def make_scene(
 
         grp = place(build)
         if grp is None:
-            dropped["vehicles"] += 2
+            dropped["passing"] = dropped.get("passing", 0) + 2
             continue
         movers.extend(grp)
         planted.append({"group": g, "type": "PASSING", "members": (grp[0].mover_id, grp[1].mover_id), "attrs": {}})
@@ -386,8 +390,8 @@ def make_scene(
 
         grp = place(build)
         if grp is None:
-            dropped["vehicles"] += 1
-            dropped["people"] += 1
+            dropped["pickup"] = dropped.get("pickup", 0) + 1
+            dropped["pickup person"] = dropped.get("pickup person", 0) + 1
             continue
         movers.extend(grp)
         t_car_stop = grp[0].t_begin_s + car_stop_tau
@@ -396,7 +400,7 @@ def make_scene(
     # parkers: enter from either end, wait at the gate, park in a stall and stay
     for _ in range(vc["parker"]):
         if not free_stalls:
-            dropped["vehicles"] += 1
+            dropped["parker"] = dropped.get("parker", 0) + 1
             continue
         st = free_stalls.pop()
         from_west = bool(rng.integers(2))
@@ -411,14 +415,14 @@ def make_scene(
 
         grp = place(build)
         if grp is None:
-            dropped["vehicles"] += 1
+            dropped["parker"] = dropped.get("parker", 0) + 1
             continue
         movers.extend(grp)
 
     # leavers: parked at the start, drive out at a random time
     for _ in range(vc["leaver"]):
         if not free_stalls:
-            dropped["vehicles"] += 1
+            dropped["leaver"] = dropped.get("leaver", 0) + 1
             continue
         st = free_stalls.pop()
         verts = _join(L.stall_to_aisle(L.SB_X, st), L.lot_exit(bool(rng.integers(2))))
@@ -432,7 +436,7 @@ def make_scene(
 
         grp = place(build)
         if grp is None:
-            dropped["vehicles"] += 1
+            dropped["leaver"] = dropped.get("leaver", 0) + 1
             continue
         movers.extend(grp)
 
@@ -457,7 +461,7 @@ def make_scene(
 
         grp = place(build, n_try=60)
         if grp is None:
-            dropped["vehicles"] += 1
+            dropped["through"] = dropped.get("through", 0) + 1
             continue
         movers.extend(grp)
 
@@ -487,7 +491,7 @@ def make_scene(
             if bookings.free(("meet", k), t_meet - 20.0, t_leave + 20.0):
                 break
         else:
-            dropped["people"] += 2
+            dropped["meet"] = dropped.get("meet", 0) + 2
             continue
         bookings.book(("meet", k), t_meet - 20.0, t_leave + 20.0)
         g = new_group()
@@ -527,7 +531,7 @@ def make_scene(
             if bookings.free(("wait", k), t_arr - 15.0, t_arr + wait + 15.0):
                 break
         else:
-            dropped["people"] += 1
+            dropped["waiter"] = dropped.get("waiter", 0) + 1
             continue
         bookings.book(("wait", k), t_arr - 15.0, t_arr + wait + 15.0)
         origin, dest = two_terminals()

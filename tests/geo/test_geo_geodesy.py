@@ -121,3 +121,25 @@ def test_point_latitude_validated_and_nan_rows_pass() -> None:
         t.apply([[0.0, 0.0, 0.0], [95.0, 0.0, 0.0]])
     out, ok = t.apply_with_mask([[0.0, 0.0, 0.0], [np.nan, 0.0, 0.0]])
     assert ok.tolist() == [True, False] and np.isnan(out[1]).all()
+
+
+def test_utm_known_answers_and_round_trip() -> None:
+    from iu_tracks.geo import geodetic_to_utm, utm_zone
+
+    # on a central meridian easting is the false easting; at the equator northing is 0 (north)
+    # or the 10,000 km false northing (south); at 45 N it is k0 times the meridian arc
+    # (4,984,944.378 m on WGS84) = 4,982,950.40 m.
+    out = geodetic_to_utm(31).apply([[0.0, 3.0, 12.0], [45.0, 3.0, 0.0]])
+    np.testing.assert_allclose(out[0], [500000.0, 0.0, 12.0], atol=1e-6)
+    np.testing.assert_allclose(out[1], [500000.0, 4982950.40, 0.0], atol=0.01)
+    south = geodetic_to_utm(1, south=True).apply([[-1e-9, -177.0, 0.0]])
+    np.testing.assert_allclose(south[0, :2], [500000.0, 10_000_000.0], atol=1e-3)
+    rng = np.random.default_rng(3)
+    geo = np.column_stack([rng.uniform(40, 50, 500), rng.uniform(6, 12, 500), rng.uniform(0, 3000, 500)])
+    t = geodetic_to_utm(32)
+    np.testing.assert_allclose(t.inverse().apply(t.apply(geo)), geo, atol=1e-9)
+    assert utm_zone(60.0, 5.0) == (32, False)  # the Norway exception
+    assert utm_zone(78.0, 10.0) == (33, False)  # Svalbard
+    assert utm_zone(-33.9, 151.2) == (56, True)
+    with pytest.raises(InputError, match="zone"):
+        geodetic_to_utm(61)

@@ -1,0 +1,134 @@
+"""iu-tracks demo [DIR]: a generated site through the whole pipeline, ending in a replay file."""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from ..errors import UsageError
+from ._util import command_parser, progress
+
+log = logging.getLogger("iu_tracks")
+MARKER = ".iu-tracks-demo"
+
+
+def register(sub):
+    p = command_parser(
+        sub, "demo", "generate a site, run the whole pipeline on it and write a replay",
+        "iu-tracks demo /tmp/iu-demo && rerun /tmp/iu-demo/replay.rrd",
+        description="Generate a site (two cameras with known homographies, site objects, a few hundred "
+        "people and vehicles over ten minutes, and the events planted in it), then run init, sensor add, "
+        "objects import, ingest, extract, events export, evaluate and replay, and print a summary. "
+        "DIR (default ./iu-tracks-demo) is replaced if an earlier demo made it.")
+    p.add_argument("dir", type=Path, nargs="?", default=Path("iu-tracks-demo"), metavar="DIR")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the generated site (default 0)")
+    p.add_argument("--minutes", type=float, default=10.0, help="length of the generated scene (default 10)")
+    p.add_argument("--no-replay", action="store_true", help="skip writing the replay file")
+    return p
+
+
+def _prepare(out: Path) -> None:
+    if out.exists() and any(out.iterdir()):
+        if not (out / MARKER).exists():
+            raise UsageError(f"{out} exists, is not empty and was not made by `iu-tracks demo`; give another DIR")
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / MARKER).write_text("made by iu-tracks demo; replaced by the next demo run here\n")
+
+
+def _step(argv: list) -> int:
+    """Run one contract command exactly as a user would type it."""
+    from ..cli import main
+
+    argv = [str(a) for a in argv]
+    log.debug("$ iu-tracks %s", " ".join(argv))
+    return main([*argv, "--quiet"])
+
+
+def run(args) -> int:
+    from ..events.evaluate import evaluate, read_truth, stored_events
+    from ..sim import write_site
+    from ..store import connect
+
+    out = args.dir.resolve()
+    _prepare(out)
+    store = out / "store"
+    t0 = time.time()
+    steps = ["generate", "init", "sensors", "objects", "ingest", "extract", "export", "evaluate"]
+    if not args.no_replay:
+        steps.append("replay")
+    with progress(args, total=len(steps), desc="demo", unit="step") as bar:
+        def done(name):
+            bar.set_postfix_str(name)
+            bar.update(1)
+
+        site = write_site(out / "site", seed=args.seed, minutes=args.minutes)
+        done("generate")
+        o = site.origin
+        _check(_step(["init", store, "--origin", f"{o[0]},{o[1]},{o[2]}", "--site", "demo"]), "init")
+        done("init")
+        for s in site.sensors:
+            _check(_step(["sensor", "add", store, s.name, "--homography", s.homography_path,
+                          "--size", f"{s.width_px}x{s.height_px}"]), "sensor add")
+        done("sensors")
+        _check(_step(["objects", "import", store, site.objects_geojson]), "objects import")
+        done("objects")
+        for s in site.sensors:
+            _check(_step(["ingest", store, s.mot_path, "--sensor", s.name, "--format", "mot",
+                          "--fps", s.fps, "--start", s.start_iso]), "ingest")
+        done("ingest")
+        _check(_step(["extract", store]), "extract")
+        done("extract")
+        exports = {fmt: out / f"events.{fmt}" for fmt in ("csv", "parquet", "json")}
+        for fmt, path in exports.items():
+            _check(_step(["events", store, "--format", fmt, "-o", path]), "events")
+        done("export")
+        con = connect(store)
+        report = evaluate(stored_events(con), read_truth(site.truth_csv))
+        done("evaluate")
+        replay_path = None
+        if not args.no_replay:
+            replay_path = out / "replay.rrd"
+            _check(_step(["replay", store, "-o", replay_path]), "replay")
+            done("replay")
+    _summary(con, out, store, site, exports, report, replay_path, time.time() - t0, args)
+    return 0
+
+
+def _check(status: int, what: str) -> None:
+    if status not in (0, 3):
+        from ..errors import IuTracksError
+
+        raise IuTracksError(f"the demo's {what} step failed (exit status {status})")
+
+
+def _summary(con, out, store, site, exports, report, replay_path, seconds, args) -> None:
+    if args.quiet:
+        return
+    n_tracks, n_sensors = con.execute("SELECT count(*), count(DISTINCT sensor) FROM tracks").fetchone()
+    n_obs = con.execute("SELECT count(*) FROM observations").fetchone()[0]
+    by_class = con.execute("SELECT class, count(*) FROM tracks GROUP BY class ORDER BY class").fetchall()
+    by_type = con.execute("SELECT type, count(*) FROM events GROUP BY type ORDER BY type").fetchall()
+    w = sys.stdout.write
+    w(f"\niu-tracks demo: done in {seconds:.1f} s\n\n")
+    w(f"tracks        {n_tracks} from {n_sensors} cameras ({', '.join(f'{c}: {n}' for c, n in by_class)})\n")
+    w(f"observations  {n_obs}\n")
+    w(f"events        {sum(n for _, n in by_type)}: " + ", ".join(f"{t} {n}" for t, n in by_type) + "\n\n")
+    w("against the planted truth " + f"(temporal IoU >= {report.iou:g}, point events within {report.point_tol_s:g} s):\n")
+    w(f"  {'type':<13}{'truth':>7}{'found':>7}{'precision':>11}{'recall':>8}\n")
+    for r in report.per_type.itertuples():
+        w(f"  {r.type:<13}{r.n_truth:>7}{r.n_pred:>7}{r.precision:>11.3f}{r.recall:>8.3f}\n")
+    w(f"\nstore         {store}\n")
+    w(f"site files    {site.objects_geojson.parent}  (homographies, MOT files, objects, truth)\n")
+    w("events        " + "  ".join(str(p) for p in exports.values()) + "\n")
+    if replay_path:
+        w(f"replay        {replay_path}\n")
+    w("\nnext:\n")
+    if replay_path:
+        w(f"  rerun {replay_path}\n")
+    w(f"  iu-tracks sql {store} \"SELECT type, count(*) FROM events GROUP BY type\"\n")
+    w(f"  iu-tracks evaluate {store} --truth {site.truth_csv}\n")
+    w(f"  iu-tracks events {store} --format csv -o follow.csv --type FOLLOW\n")

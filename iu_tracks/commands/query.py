@@ -1,0 +1,87 @@
+"""iu-tracks query STORE NAME [--param k=v ...] [--format ...] [-o FILE] [--as-of ...] | iu-tracks query --list
+
+Runs a named query of the library (`queries/*.sql`) with its parameters bound as DuckDB named
+parameters, on the same read-only, snapshot-pinned session as `iu-tracks sql`.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+
+from .. import queries
+from ..errors import UsageError
+from ._util import command_parser
+from .sql import add_output_args, execute, open_session, parse_statements, resolve_format, write_result
+
+log = logging.getLogger("iu_tracks")
+
+
+def register(sub):
+    p = command_parser(
+        sub, "query", "run a named query of the library with parameters (--list shows them)",
+        "iu-tracks query /data/site1 who_met --param track=cam1:7\n"
+        "  iu-tracks query /data/site1 events_per_hour --param start=2026-03-02T08:00:00Z -o per_hour.csv\n"
+        "  iu-tracks query --list",
+        description="Run a named, parameterised query (a .sql file of the queries/ library) on a store, "
+        "read-only. Parameters are bound, never pasted into the SQL; their types are checked first.",
+    )
+    p.add_argument("store", type=Path, nargs="?", help="the store directory (not needed with --list)")
+    p.add_argument("name", nargs="?", help="the query's name (its file name without .sql)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a parameter value (repeat for several); types: int, float, str, timestamp (ISO 8601), bool")
+    p.add_argument("--list", action="store_true", help="list the named queries with their parameters and examples")
+    p.add_argument("--show", action="store_true", help="print the query's header and SQL instead of running it")
+    p.add_argument("--library", type=Path, action="append", default=None, metavar="DIR",
+                   help="a folder of your own .sql queries, searched before the shipped ones (repeatable)")
+    add_output_args(p)
+    return p
+
+
+def _library(args):
+    dirs = list(args.library or []) + queries.default_dirs()
+    return queries.load_library(dirs)
+
+
+def run(args) -> int:
+    if args.list:
+        if args.name is not None or args.param:
+            raise UsageError("--list takes no query name or parameters (iu-tracks query --list)")
+        lib = _library(args)
+        sys.stdout.write("\n\n".join(q.describe() for q in lib.values()) + "\n")
+        return 0
+    if args.store is None or args.name is None:
+        raise UsageError("give the store and a query name (iu-tracks query STORE NAME), or --list")
+    lib = _library(args)
+    q = queries.find(lib, args.name)
+    values = q.bind(queries.parse_assignments(args.param))
+    if args.show:
+        sys.stdout.write(q.path.read_text(encoding="utf-8"))
+        return 0
+    fmt = resolve_format(args.format, args.output)
+    if args.max_rows < 1:
+        raise UsageError(f"--max-rows {args.max_rows}: expected a positive number of rows")
+    session = open_session(args.store, args.as_of)
+    try:
+        (stmt,) = parse_statements(session, q.sql)
+        result = execute(session, stmt, values)
+        n = write_result(result, fmt, args.output, args.max_rows)
+        if args.output is not None:
+            log.info("%d rows written to %s", n, args.output)
+    finally:
+        session.close()
+    return 0
+
+
+def run_named(store, name: str, params: dict[str, str] | None = None, as_of: str | None = None, dirs=None):
+    """Run named query `name` on `store` from Python; returns a pyarrow Table."""
+    lib = queries.load_library(dirs)
+    q = queries.find(lib, name)
+    values = q.bind(params or {})
+    session = open_session(store, as_of)
+    try:
+        (stmt,) = parse_statements(session, q.sql)
+        return execute(session, stmt, values).table()
+    finally:
+        session.close()
