@@ -11,7 +11,9 @@ its header, declared data validated once at load:
     SELECT ... WHERE track_a = $track ...
 
 Keys: `answers` (once), `param` (any number: NAME TYPE `required` | `default=VALUE`, then a
-description), `example` (at least once), `columns` (optional). A line `--   more text` continues
+description), `example` (at least once), `columns` (optional), `exists` (any number: `PARAM in
+TABLE.COLUMN`, so that a value naming nothing, e.g. a misspelt track, is an error, not an empty
+answer). A line `--   more text` continues
 the previous key. Types: int, float, str, timestamp (ISO 8601, UTC), bool; `default=null` binds
 SQL NULL. Parameters reach DuckDB as bound named parameters (`$name`), never as SQL text.
 """
@@ -29,7 +31,7 @@ from typing import Mapping
 from .errors import ConfigError, UsageError
 
 TYPES = ("int", "float", "str", "timestamp", "bool")
-_KEYS = ("answers", "param", "example", "columns")
+_KEYS = ("answers", "param", "example", "columns", "exists")
 _TRUE = {"true", "t", "yes", "y", "1", "on"}
 _FALSE = {"false", "f", "no", "n", "0", "off"}
 _NAME = re.compile(r"[a-z][a-z0-9_]*\Z")
@@ -70,6 +72,20 @@ class NamedQuery:
     examples: tuple[str, ...]
     columns: tuple[str, ...]
     sql: str
+    exists: tuple[tuple[str, str, str], ...] = ()  # (param, table, column): the value must be there
+
+    def check_exists(self, con, values: Mapping[str, object]) -> None:
+        """UsageError if a parameter that must name a stored thing names nothing (checked by a bound query)."""
+        for pname, table, column in self.exists:
+            v = values.get(pname)
+            if v is None:
+                continue
+            found = con.execute(f'SELECT EXISTS (SELECT 1 FROM "{table}" WHERE "{column}" = $v)', {"v": v}).fetchone()[0]
+            if not found:
+                some = [r[0] for r in con.execute(
+                    f'SELECT DISTINCT "{column}" FROM "{table}" WHERE "{column}" IS NOT NULL ORDER BY 1 LIMIT 5').fetchall()]
+                hint = f" (e.g. {', '.join(map(str, some))})" if some else f" ({table} is empty)"
+                raise UsageError(f"--param {pname}={v}: there is no such {column} in {table}{hint}")
 
     def param(self, name: str) -> Param:
         for p in self.params:
@@ -224,6 +240,17 @@ def load_query(path: Path) -> NamedQuery:
     columns_ = [v for k, v, _ in fields if k == "columns"]
     columns = tuple(c.strip() for c in columns_[0].split(",") if c.strip()) if columns_ else ()
 
+    from .store.schema import TABLES
+
+    exists = []
+    for key, value, ln in fields:
+        if key != "exists":
+            continue
+        m = re.fullmatch(r"(\w+)\s+in\s+(\w+)\.(\w+)", value)
+        if not m or m[2] not in TABLES or m[3] not in {c for c, _, _ in TABLES[m[2]]}:
+            raise ConfigError(f"{path}:{ln}: expected '-- exists: PARAM in TABLE.COLUMN' naming a store column, got {value!r}")
+        exists.append((m[1], m[2], m[3]))
+
     params: list[Param] = []
     for key, value, ln in fields:
         if key != "param":
@@ -260,7 +287,10 @@ def load_query(path: Path) -> NamedQuery:
         raise ConfigError(f"{path}: the SQL uses undeclared parameters: {', '.join(sorted(used - declared))}")
     if declared - used:
         raise ConfigError(f"{path}: declared parameters the SQL never uses: {', '.join(sorted(declared - used))}")
-    return NamedQuery(name, path, answers[0], tuple(params), examples, columns, sql)
+    for pname, _, _ in exists:
+        if pname not in declared:
+            raise ConfigError(f"{path}: '-- exists: {pname} in ...' names an undeclared parameter")
+    return NamedQuery(name, path, answers[0], tuple(params), examples, columns, sql, tuple(exists))
 
 
 def _check_one_select(path: Path, sql: str) -> None:

@@ -65,6 +65,7 @@ def run(args) -> int:
     session = open_session(args.store, args.as_of)
     try:
         (stmt,) = parse_statements(session, q.sql)
+        q.check_exists(session.con, values)
         result = execute(session, stmt, values)
         n = write_result(result, fmt, args.output, args.max_rows)
         if args.output is not None:
@@ -82,6 +83,7 @@ def run_named(store, name: str, params: dict[str, str] | None = None, as_of: str
     session = open_session(store, as_of)
     try:
         (stmt,) = parse_statements(session, q.sql)
+        q.check_exists(session.con, values)
         return execute(session, stmt, values).table()
     finally:
         session.close()

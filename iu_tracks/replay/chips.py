@@ -62,6 +62,7 @@ class ChipSlots:
         self.lookup = pa.array(self.track_ids.tolist(), type=pa.utf8())
         self.selected = [t for t in scene.selection.tracks if t in set(ids.tolist())]
         self.selected_arr = pa.array(self.selected, type=pa.utf8())
+        source.set_chip_tracks(con, sorted(set(self.track_ids.tolist()) | set(self.selected)))
         self._clear_slots()
         self._place_selected()
 
@@ -100,16 +101,13 @@ class ChipSlots:
     def log_window(self, lo_us: int, hi_us: int, first: bool) -> None:
         if not self.active:
             return
-        tracks = sorted(set(self.track_ids.tolist()) | set(self.selected))
         if len(self.track_ids):
-            poses = source.read_chip_poses(self.con, lo_us, hi_us, self.track_ids.tolist())
-            self._log_poses(poses)
+            self._log_poses(source.read_chip_poses(self.con, lo_us, hi_us))
         if first:
-            before = source.read_chips_before(self.con, lo_us, tracks)
+            before = source.read_chips_before(self.con, lo_us)
             t = pc.max_element_wise(before.column("t_ns"), pa.scalar(self.scene.window.start_ns, pa.int64()))
             self._log_images(before.set_column(before.schema.get_field_index("t_ns"), "t_ns", t))
-        reader = source.stream_chips(self.con, lo_us, hi_us, tracks, CHIP_BATCH_ROWS)
-        for batch in reader:
+        for batch in source.stream_chips(self.con, lo_us, hi_us, CHIP_BATCH_ROWS):
             if batch.num_rows:
                 self._log_images(pa.Table.from_batches([batch]))
 

@@ -17,7 +17,7 @@ from typing import Any
 from ..errors import ConfigError
 from ..resources import folder
 
-VIEW_KINDS = ("map", "ground", "camera", "timeline", "log", "chips")
+VIEW_KINDS = ("map", "ground", "camera", "timeline", "log", "chips", "info")
 CONTAINER_KINDS = ("horizontal", "vertical", "grid", "tabs")
 
 
@@ -223,6 +223,7 @@ _DEFAULT_VIEWS = {
     "timeline": ViewSpec("timeline", "Tracks and events"),
     "log": ViewSpec("log", "Events"),
     "chips": ViewSpec("chips", "Selected chips"),
+    "info": ViewSpec("info", "About this replay"),
 }
 
 

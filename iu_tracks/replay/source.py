@@ -350,49 +350,56 @@ def read_observations(con, lo_us: int, hi_us: int, sensors, lookback_s: float) -
     ).fetch_arrow_table()
 
 
-_CHIP_POSE_SQL = """
+# The chip queries join a registered Arrow table of the tracks that matter (CHIP_TRACKS: one
+# column track_id) instead of binding a list: a join stays linear in the number of tracks.
+CHIP_TRACKS = "_iu_replay_chip_tracks"
+
+_CHIP_POSE_SQL = f"""
 SELECT o.sensor, o.track_id, epoch_ns(o.t) AS t_ns, o.frame, o.box_left_px, o.box_top_px, o.box_width_px,
        o.box_height_px, c.width_px AS chip_width_px, c.height_px AS chip_height_px
-FROM observations o ASOF JOIN (SELECT track_id, t, width_px, height_px FROM chips
-                               WHERE t < make_timestamptz(?) AND list_contains(?, track_id)) c
+FROM (SELECT o.* FROM observations o SEMI JOIN {CHIP_TRACKS} k ON k.track_id = o.track_id
+      WHERE o.t >= make_timestamptz(?) AND o.t < make_timestamptz(?) AND o.box_left_px IS NOT NULL) o
+ASOF JOIN (SELECT c.track_id, c.t, c.width_px, c.height_px FROM chips c SEMI JOIN {CHIP_TRACKS} k ON k.track_id = c.track_id
+           WHERE c.t < make_timestamptz(?)) c
   ON c.track_id = o.track_id AND c.t <= o.t
-WHERE o.t >= make_timestamptz(?) AND o.t < make_timestamptz(?) AND list_contains(?, o.track_id)
-  AND o.box_left_px IS NOT NULL
-ORDER BY o.sensor, o.track_id, o.t
 """
 
 
-def read_chip_poses(con, lo_us: int, hi_us: int, tracks: list[str]) -> pa.Table:
-    """Box and current chip size of every observation (of `tracks`) that has a chip to paste."""
-    return con.execute(_CHIP_POSE_SQL, [hi_us, tracks, lo_us, hi_us, tracks]).fetch_arrow_table()
+def set_chip_tracks(con, tracks: list[str]) -> None:
+    con.register(CHIP_TRACKS, pa.table({"track_id": pa.array(tracks, type=pa.utf8())}))
 
 
-_CHIP_SQL = """
+def read_chip_poses(con, lo_us: int, hi_us: int) -> pa.Table:
+    """Box and current chip size of every observation of the chip tracks that has a chip to paste."""
+    return con.execute(_CHIP_POSE_SQL, [lo_us, hi_us, hi_us]).fetch_arrow_table()
+
+
+_CHIP_SQL = f"""
 SELECT c.sensor, c.track_id, epoch_ns(c.t) AS t_ns, o.frame, c.format, c.width_px, c.height_px, c.image
-FROM chips c LEFT JOIN observations o ON o.track_id = c.track_id AND o.t = c.t
-WHERE c.t >= make_timestamptz(?) AND c.t < make_timestamptz(?) AND list_contains(?, c.track_id)
-  AND c.image IS NOT NULL
-ORDER BY c.track_id, c.t
+FROM (SELECT c.* FROM chips c SEMI JOIN {CHIP_TRACKS} k ON k.track_id = c.track_id
+      WHERE c.t >= make_timestamptz(?) AND c.t < make_timestamptz(?) AND c.image IS NOT NULL) c
+LEFT JOIN (SELECT track_id, t, frame FROM observations
+           WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?)) o ON o.track_id = c.track_id AND o.t = c.t
 """
 
-_CHIP_BEFORE_SQL = """
+_CHIP_BEFORE_SQL = f"""
 SELECT c.sensor, c.track_id, epoch_ns(c.t) AS t_ns, CAST(NULL AS BIGINT) AS frame, c.format, c.width_px,
        c.height_px, c.image
-FROM chips c
-WHERE c.t < make_timestamptz(?) AND list_contains(?, c.track_id) AND c.image IS NOT NULL
+FROM chips c SEMI JOIN {CHIP_TRACKS} k ON k.track_id = c.track_id
+WHERE c.t < make_timestamptz(?) AND c.image IS NOT NULL
 QUALIFY row_number() OVER (PARTITION BY c.track_id ORDER BY c.t DESC) = 1
-ORDER BY c.track_id
 """
 
 
-def read_chips(con, lo_us: int, hi_us: int, tracks: list[str]) -> pa.Table:
-    """Encoded chips of `tracks` taken in [lo_us, hi_us), with the frame of their observation."""
-    return con.execute(_CHIP_SQL, [lo_us, hi_us, tracks]).fetch_arrow_table()
+def stream_chips(con, lo_us: int, hi_us: int, batch_rows: int) -> pa.RecordBatchReader:
+    """Encoded chips of the chip tracks taken in [lo_us, hi_us), with their observation's frame,
+    streamed in batches of `batch_rows` (unordered: the recording sorts by time)."""
+    return con.execute(_CHIP_SQL, [lo_us, hi_us, lo_us, hi_us]).fetch_record_batch(batch_rows)
 
 
-def read_chips_before(con, lo_us: int, tracks: list[str]) -> pa.Table:
-    """Each track's newest chip before lo_us: what its slot shows when the replay starts."""
-    return con.execute(_CHIP_BEFORE_SQL, [lo_us, tracks]).fetch_arrow_table()
+def read_chips_before(con, lo_us: int) -> pa.Table:
+    """Each chip track's newest chip before lo_us: what its slot shows when the replay starts."""
+    return con.execute(_CHIP_BEFORE_SQL, [lo_us]).fetch_arrow_table()
 
 
 def tracks_with_chips(con, window: Window, sensors) -> pa.Table:

@@ -39,7 +39,7 @@ LOT_MPS = 4.0
 TURN_MPS = 4.0  # junction turns; lot corners are taken at LOT_TURN_MPS
 LOT_TURN_MPS = 3.5
 # Unplanned vehicles in the same lane and direction stay at least this far apart in time.
-HEADWAY_S = 14.0
+HEADWAY_S = 12.0
 _CONFLICT_M = 3.5  # ... within this distance (a lane is 4 m from the opposite one)
 FOLLOW_LAG_S = (2.0, 5.0)
 

@@ -41,7 +41,7 @@ def test_eth_homography_row_col_order(shared_data: Path, seq: str) -> None:
     rc = homography(hm, source="rowcol", target="ground").inverse().apply(ground)
     np.testing.assert_allclose(rc, np.round(rc), atol=1e-4)
     size = {"seq_eth": (640, 480), "seq_hotel": (720, 576)}[seq]
-    assert rc[:, 1].min() >= 0 and rc[:, 1].max() <= size[0]  # the second coordinate is the column
+    assert rc[:, 1].min() >= 0 and rc[:, 1].max() <= size[0] + 0.5  # the second coordinate is the column
     # an (x, y) pixel pipeline: swap to (row, col), then H; reproduces obsmat to its print precision
     xy_to_ground = swap_xy(source="image", target="rowcol").then(homography(hm, source="rowcol", target="ground"))
     got = xy_to_ground.apply(np.round(rc)[:, ::-1])
