@@ -1,5 +1,6 @@
 -- answers: Every event a given track took part in, in time order (its timeline).
 -- param: track str required  the track, as SENSOR:ID
+-- exists: track in tracks.track_id
 -- param: start timestamp default=null  only events ending at or after this time
 -- param: end timestamp default=null  only events starting before this time
 -- example: iu-tracks query STORE track_events --param track=cam1:7
@@ -9,10 +10,10 @@ SELECT
     t_end,
     type,
     CASE WHEN track_a = $track THEN 'a' WHEN track_b = $track THEN 'b' ELSE 'member' END AS role,
-    list_filter(
-        list_distinct(list_concat(coalesce(members, []), [track_a, track_b])),
+    list_sort(list_distinct(list_filter(
+        list_concat(coalesce(members, []), [track_a, track_b]),
         x -> x IS NOT NULL AND x <> $track
-    ) AS other_tracks,
+    ))) AS other_tracks,
     object,
     attrs,
     event_id

@@ -1,6 +1,7 @@
 -- answers: Which tracks were inside a site object's area (its LVCS polygon) during a time window,
 --   from when to when?
 -- param: object str required  the site object's name (objects.name)
+-- exists: object in objects.name
 -- param: start timestamp required  window start (inclusive, ISO 8601 UTC)
 -- param: end timestamp required  window end (exclusive)
 -- example: iu-tracks query STORE tracks_in_object --param object=gate --param start=2026-03-02T08:00:00Z --param end=2026-03-02T09:00:00Z

@@ -1,5 +1,6 @@
 -- answers: Which tracks met a given track (MEET events), when, for how long and how close?
 -- param: track str required  the track, as SENSOR:ID
+-- exists: track in tracks.track_id
 -- param: start timestamp default=null  only meetings ending at or after this time
 -- param: end timestamp default=null  only meetings starting before this time
 -- example: iu-tracks query STORE who_met --param track=cam1:7

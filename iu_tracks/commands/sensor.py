@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..errors import UsageError
 from ..ingest.pipeline import check_sensor_name
-from ..ingest.sensors import HomographyModel, read_homography_file
+from ..ingest.sensors import GroundModel, HomographyModel, read_homography_file
 from ..store import writer
 from ._util import command_parser
 
@@ -25,8 +25,11 @@ def register(sub):
                       formatter_class=p.formatter_class)
     a.add_argument("store", type=Path)
     a.add_argument("name", help="sensor name (the SENSOR of 'SENSOR:ID' track ids)")
-    a.add_argument("--homography", type=Path, required=True, metavar="H.txt",
-                   help="3x3 matrix, image pixel -> LVCS ground (x east, y north), metres")
+    kind = a.add_mutually_exclusive_group(required=True)
+    kind.add_argument("--homography", type=Path, metavar="H.txt",
+                      help="3x3 matrix, image pixel -> LVCS ground (x east, y north), metres")
+    kind.add_argument("--ground", action="store_true",
+                      help="the sensor reports ground positions itself (LVCS metres or WGS84 lat/lon)")
     a.add_argument("--size", metavar="WxH", help="image size in pixels, e.g. 1280x720")
     a.add_argument("--front-px", metavar="U,V",
                    help="a pixel that sees the ground: fixes the homography's sign (default: the image "
@@ -61,10 +64,13 @@ def run(args) -> int:
     name = check_sensor_name(args.name)
     w, h = _size(args.size)
     front = _front(args.front_px) if args.front_px else ((w / 2, h / 2) if w else None)
-    model = HomographyModel(read_homography_file(args.homography), front)
+    if args.ground:
+        model = GroundModel()
+    else:
+        model = HomographyModel(read_homography_file(args.homography), front)
     with writer(args.store) as con:
         con.execute("DELETE FROM sensors WHERE name = ?", [name])
         con.execute("INSERT INTO sensors VALUES (?, ?, ?, ?, ?, now())",
                     [name, model.kind, json.dumps(model.to_dict()), w, h])
-    log.info("sensor %s: %s model from %s", name, model.kind, args.homography)
+    log.info("sensor %s: %s model%s", name, model.kind, f" from {args.homography}" if args.homography else "")
     return 0

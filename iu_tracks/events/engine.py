@@ -117,8 +117,10 @@ class Events:
             b = np.where(p["b"] >= 0, ids[np.maximum(p["b"], 0)], None)
             members = [[x] if y is None else [x, y] for x, y in zip(a, b)]
             rows.append(pd.DataFrame({
-                "type": [p["type"]] * n, "t_start_ns": p["t0"], "t_end_ns": p["t1"], "track_a": a,
-                "track_b": b, "object": p["obj"], "members": members, "attrs": p["attrs"], "score": p["score"],
+                "type": pd.Series([p["type"]] * n, dtype=object), "t_start_ns": p["t0"], "t_end_ns": p["t1"],
+                "track_a": pd.Series(a, dtype=object), "track_b": pd.Series(b, dtype=object),
+                "object": pd.Series(p["obj"], dtype=object), "members": pd.Series(members, dtype=object),
+                "attrs": pd.Series(p["attrs"], dtype=object), "score": p["score"],
             }))
         df = pd.concat(rows, ignore_index=True)
         df = df.sort_values(["t_start_ns", "type", "track_a"], kind="stable").reset_index(drop=True)
@@ -217,28 +219,40 @@ def estimate_motion(b: Batch) -> dict:
     t0 = b.t[0] if n else 0
     ts = (b.t - t0) / A.NS
     cx, cy, ct = A.cumsum0(b.x - x0), A.cumsum0(b.y - y0), A.cumsum0(ts)
-    xm = A.range_mean(cx, lo, hi) + x0
-    ym = A.range_mean(cy, lo, hi) + y0
-    # half windows [lo, i] and [i, hi]
-    xl, yl, tl = A.range_mean(cx, lo, i), A.range_mean(cy, lo, i), A.range_mean(ct, lo, i)
-    xr, yr, tr = A.range_mean(cx, i, hi), A.range_mean(cy, i, hi), A.range_mean(ct, i, hi)
+    # the window split in two halves by sample count (at a segment edge the window is one-sided,
+    # and halves split at the sample itself would leave one side with a single noisy sample)
+    mid = (lo + hi) // 2
+    xl, yl, tl = A.range_mean(cx, lo, mid), A.range_mean(cy, lo, mid), A.range_mean(ct, lo, mid)
+    m1 = np.minimum(mid + 1, hi)
+    xr, yr, tr = A.range_mean(cx, m1, hi), A.range_mean(cy, m1, hi), A.range_mean(ct, m1, hi)
     dt = tr - tl
     with np.errstate(invalid="ignore", divide="ignore"):
         inv = np.where(dt > 0, 1.0 / dt, np.nan)
         vx = (xr - xl) * inv
         vy = (yr - yl) * inv
     speed = np.hypot(vx, vy)
+    # window mean moved to the sample's own time along the velocity (unbiased at an edge)
+    tw = A.range_mean(ct, lo, hi)
+    shift = np.where(np.isfinite(vx), ts - tw, 0.0)
+    xm = A.range_mean(cx, lo, hi) + x0 + np.nan_to_num(vx) * shift
+    ym = A.range_mean(cy, lo, hi) + y0 + np.nan_to_num(vy) * shift
     # turn rate: heading of the smoothed path before and after the sample
     hl = np.degrees(np.arctan2(xm - xm[lo], ym - ym[lo])) if n else np.zeros(0)
     hr = np.degrees(np.arctan2(xm[hi] - xm, ym[hi] - ym)) if n else np.zeros(0)
     span = (b.t[hi] - b.t[lo]) / (2 * A.NS)
     with np.errstate(invalid="ignore", divide="ignore"):
-        moved_l = np.hypot(xm - xm[lo], ym - ym[lo]) > 0
-        moved_r = np.hypot(xm[hi] - xm, ym[hi] - ym) > 0
-        omega = np.where(moved_l & moved_r & (span > 0), A.wrap_deg(hr - hl) / span, np.nan)
+        # only where the window reaches at least 3/4 of the way on both sides: at a track's or a gap's
+        # edge one side is too short for a heading
+        full = ((b.t - b.t[lo]) * 4 >= half_ns * 3) & ((b.t[hi] - b.t) * 4 >= half_ns * 3)
+        omega = np.where(full & (span > 0), A.wrap_deg(hr - hl) / span, np.nan)
         accel = np.where(hi > lo, (speed[hi] - speed[lo]) / ((b.t[hi] - b.t[lo]) / A.NS), np.nan)
     heading = np.mod(np.degrees(np.arctan2(vx, vy)), 360.0)
-    return {"seg_start": seg_start, "lo": lo, "hi": hi, "xm": xm, "ym": ym, "vx": vx, "vy": vy,
+    # within a window of a segment's first or last sample: estimates there are one-sided
+    seg = A.group_ids(seg_start)
+    sfirst = np.flatnonzero(seg_start)
+    slast = np.r_[sfirst[1:] - 1, n - 1] if n else sfirst
+    edge = ((b.t - b.t[sfirst][seg]) < 2 * half_ns) | ((b.t[slast][seg] - b.t) < 2 * half_ns)
+    return {"seg_start": seg_start, "edge": edge, "lo": lo, "hi": hi, "xm": xm, "ym": ym, "vx": vx, "vy": vy,
             "speed": speed, "heading": heading, "hl": hl, "hr": hr, "omega": omega, "accel": accel}
 
 

@@ -70,7 +70,7 @@ def _norm(df: pd.DataFrame, what: str) -> pd.DataFrame:
     out = pd.DataFrame(index=range(len(df)))
     if "type" not in df.columns or "track_a" not in df.columns:
         raise InputError(f"{what} needs the columns type and track_a; it has {', '.join(map(str, df.columns))}")
-    out["type"] = df["type"].astype(str).str.upper().to_numpy()
+    out["type"] = pd.Series([str(v).upper() for v in df["type"]], dtype=object)
     for c in ("t_start", "t_end"):
         if f"{c}_ns" in df.columns:
             out[f"{c}_ns"] = df[f"{c}_ns"].to_numpy(np.int64)
@@ -83,8 +83,9 @@ def _norm(df: pd.DataFrame, what: str) -> pd.DataFrame:
     out["t_end_ns"] = np.where(out["t_end_ns"] < out["t_start_ns"], out["t_start_ns"], out["t_end_ns"])
     for c in ("track_a", "track_b", "object"):
         v = df[c] if c in df.columns else pd.Series([None] * len(df))
-        out[c] = [x if isinstance(x, str) and x != "" else None for x in v]
-    out["event_id"] = df["event_id"].to_numpy() if "event_id" in df.columns else [None] * len(df)
+        out[c] = pd.Series([x if isinstance(x, str) and x != "" else None for x in v], dtype=object)
+    ids = df["event_id"].tolist() if "event_id" in df.columns else [None] * len(df)
+    out["event_id"] = pd.Series(ids, dtype=object)
     return out
 
 

@@ -71,7 +71,8 @@ def _turn(b, out) -> None:
     for sign in (1.0, -1.0):
         sw = sign * w
         on = moving & (sw >= r_on)
-        off = ~moving | ~(sw >= r_off)
+        # no rate (NaN: the window cut by dropout) holds the state, except at a segment's edge
+        off = ~moving | (sw < r_off) | m["edge"]
         state = A.hysteresis(on, off, m["seg_start"])
         s, e = A.runs(state, m["seg_start"])
         if not len(s):

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from iu_tracks.errors import InputError
-from iu_tracks.geo._arrays import as_points, chunked
+from iu_tracks.geo._arrays import chunked
 from iu_tracks.geo.transform import Projective, Transform, _projective
 
 WGS84_A_M = 6378137.0

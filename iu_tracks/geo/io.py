@@ -36,7 +36,7 @@ from iu_tracks.geo.sensors import (
     ground_from_dict,
 )
 from iu_tracks.geo.terrain import Terrain
-from iu_tracks.geo.transform import Chain, Identity, Projective, Transform, _projective, homography
+from iu_tracks.geo.transform import Chain, Identity, Transform, _projective, homography
 
 SENSOR_KINDS = ("homography", "frame_camera", "moving_camera", "rpc")
 _MAX_LISTED = 10
@@ -322,7 +322,8 @@ def model_from_dict(d: dict[str, Any], terrain: Terrain | None = None) -> Sensor
     kind = d["kind"]
     try:
         if kind == "homography":
-            return HomographySensor.from_matrix(d["H"], float(d.get("ground_z_m", 0.0)))
+            # front_px: as written by iu_tracks.ingest.sensors (which side of the horizon is valid)
+            return HomographySensor.from_matrix(d["H"], float(d.get("ground_z_m", 0.0)), d.get("front_px"))
         if kind == "frame_camera":
             return FrameCameraSensor(FrameCamera.from_dict(d), ground_from_dict(d.get("ground"), terrain))
         if kind == "moving_camera":
@@ -375,7 +376,6 @@ def transform_from_dict(d: dict[str, Any], terrain: Terrain | None = None) -> Tr
 
 __all__ = [
     "SENSOR_KINDS",
-    "Projective",
     "load_sensor_model",
     "model_from_dict",
     "read_camera_json",

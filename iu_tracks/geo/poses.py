@@ -22,14 +22,7 @@ import numpy as np
 
 from iu_tracks.errors import GeometryError, InputError
 from iu_tracks.geo._arrays import as_points, frozen_array
-from iu_tracks.geo.camera import (
-    _PARALLEL_TOL,
-    check_distortion,
-    check_intrinsics,
-    check_rotation,
-    distort_normalised,
-    undistort_normalised,
-)
+from iu_tracks.geo.camera import _PARALLEL_TOL, check_rotation, distort_normalised, undistort_normalised
 from iu_tracks.geo.geodesy import enu_rotation, geodetic_to_lvcs
 from iu_tracks.geo.terrain import Terrain
 
@@ -207,6 +200,3 @@ def moving_project(K: np.ndarray, dist: np.ndarray, poses: PoseSeries, xyz: np.n
     out[~(ok & (cam[:, 2] > 0) & (det > 0))] = np.nan
     return out
 
-
-def check_camera_intrinsics(K: object, dist: object) -> tuple[np.ndarray, np.ndarray]:
-    return check_intrinsics(K), check_distortion(dist)

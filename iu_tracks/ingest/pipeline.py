@@ -111,9 +111,9 @@ def ingest_file(store, path, sensor: str, fmt: str, opts: ReadOptions, command: 
 
 
 def _reject_duplicates(rows: pd.DataFrame, rejects) -> None:
-    """Two rows for one (track, frame): a repeated identical row is rejected as a duplicate of
+    """Two rows for one (track, time): a repeated identical row is rejected as a duplicate of
     the first; rows that disagree are all rejected, since which one is right cannot be known."""
-    key = ["source_id", "frame"]
+    key = ["source_id", "t_ns"]
     dup = rows.duplicated(key, keep=False).to_numpy()
     if not dup.any():
         return
@@ -121,56 +121,75 @@ def _reject_duplicates(rows: pd.DataFrame, rejects) -> None:
     value_cols = [c for c in rows.columns if c != "line"]
     first_line = d.groupby(key, sort=False)["line"].transform("min").to_numpy()
     n_variants = d.groupby(key, sort=False)[value_cols].transform("nunique").max(axis=1).to_numpy()
-    lines = d["line"].to_numpy()
+    when = d["frame"].map(lambda f: f"frame {f}") if "frame" in d else d["t_ns"].map(_iso_ns)
     bad = np.zeros(rejects.n, dtype=bool)
     reason = np.full(rejects.n, None, dtype=object)
-    for ln, first, variants, sid, fr in zip(lines, first_line, n_variants, d["source_id"], d["frame"]):
+    for ln, first, variants, sid, at in zip(d["line"], first_line, n_variants, d["source_id"], when):
         # only the duplicated rows: rare, and each needs its own message
         if variants > 1:
             bad[ln - 1] = True
-            reason[ln - 1] = f"track {sid} has more than one differing row for frame {fr} (see line {first}); none is kept"
+            reason[ln - 1] = f"track {sid} has more than one differing row for {at} (see line {first}); none is kept"
         elif ln != first:
             bad[ln - 1] = True
-            reason[ln - 1] = f"duplicate of line {first} (track {sid}, frame {fr})"
+            reason[ln - 1] = f"duplicate of line {first} (track {sid}, {at})"
     rejects.add(bad, reason)
 
 
+def _iso_ns(t_ns: int) -> str:
+    return str(np.datetime64(int(t_ns), "ns").astype("datetime64[us]")) + "Z"
+
+
 def georegister(rows: pd.DataFrame, sensor: str, model, origin, rejects) -> pd.DataFrame:
-    """Box foot point (bottom centre) -> LVCS ground through the sensor model -> WGS84."""
-    u = rows["box_left_px"].to_numpy() + 0.5 * rows["box_width_px"].to_numpy()
-    v = rows["box_top_px"].to_numpy() + rows["box_height_px"].to_numpy()
-    t_ns = rows["t_ns"].to_numpy()
-    xyz = model.image_to_ground(np.column_stack([u, v]), t_ns)
+    """Rows -> observations in LVCS and WGS84. Image boxes go through their foot point (bottom
+    centre) and the sensor's model; ground rows carry LVCS metres (x_m, y_m[, z_m]) or WGS84
+    (lat_deg, lon_deg[, h_m]). Rows whose point does not reach the ground are rejected."""
+    n = len(rows)
+    nan = np.full(n, np.nan)
+    col = lambda c: rows[c].to_numpy(dtype=np.float64) if c in rows else nan  # noqa: E731
+    u = v = nan
+    if "box_left_px" in rows:
+        u = col("box_left_px") + 0.5 * col("box_width_px")
+        v = col("box_top_px") + col("box_height_px")
+        xyz = model.image_to_ground(np.column_stack([u, v]), rows["t_ns"].to_numpy())
+        what = lambda i: f"foot point ({u[i]:.1f}, {v[i]:.1f}) px does not reach the ground through sensor {sensor!r}'s model"  # noqa: E731
+    elif "x_m" in rows:
+        z = col("z_m") if "z_m" in rows else np.zeros(n)
+        xyz = np.column_stack([col("x_m"), col("y_m"), z])
+        what = lambda i: f"ground point ({xyz[i, 0]}, {xyz[i, 1]}) m is not finite"  # noqa: E731
+    elif "lat_deg" in rows:
+        h = col("h_m") if "h_m" in rows else np.full(n, origin.h0_m)
+        llh_in = np.column_stack([col("lat_deg"), col("lon_deg"), h])
+        xyz = geo.geodetic_to_lvcs(origin.lat0_deg, origin.lon0_deg, origin.h0_m).apply(llh_in)
+        what = lambda i: f"lat/lon ({llh_in[i, 0]}, {llh_in[i, 1]}) does not convert to the site's LVCS"  # noqa: E731
+    else:
+        raise InputError("the reader produced neither image boxes nor ground positions")
     ok = np.isfinite(xyz).all(axis=1)
     if not ok.all():
-        bad_lines = rows["line"].to_numpy()[~ok]
+        bad = np.flatnonzero(~ok)
+        lines = rows["line"].to_numpy()[bad]
         reason = np.full(rejects.n, None, dtype=object)
-        reason[bad_lines - 1] = [
-            f"foot point ({uu:.1f}, {vv:.1f}) px does not reach the ground through sensor {sensor!r}'s model"
-            for uu, vv in zip(u[~ok], v[~ok])
-        ]
+        reason[lines - 1] = [what(i) for i in bad]  # the failing rows only
         mask = np.zeros(rejects.n, dtype=bool)
-        mask[bad_lines - 1] = True
+        mask[lines - 1] = True
         rejects.add(mask, reason)
-    rows = rows[ok]
-    xyz = xyz[ok]
-    llh = geo.lvcs_to_geodetic(origin.lat0_deg, origin.lon0_deg, origin.h0_m).apply(xyz)
+    llh = geo.lvcs_to_geodetic(origin.lat0_deg, origin.lon0_deg, origin.h0_m).apply(xyz[ok])
+    frame = rows["frame"].to_numpy()[ok] if "frame" in rows else np.full(int(ok.sum()), None)
     out = pd.DataFrame({
-        "track_id": (sensor + ":") + rows["source_id"].astype(str).to_numpy(dtype=object),
+        "track_id": (sensor + ":") + rows["source_id"].astype(str).to_numpy(dtype=object)[ok],
         "sensor": sensor,
-        "source_id": rows["source_id"].to_numpy(),
-        "class": rows["class"].to_numpy(),
-        "t_ns": rows["t_ns"].to_numpy(),
-        "frame": rows["frame"].to_numpy(),
+        "source_id": rows["source_id"].to_numpy()[ok],
+        "class": rows["class"].to_numpy()[ok],
+        "t_ns": rows["t_ns"].to_numpy()[ok],
+        "frame": pd.array(frame, dtype="Int64"),
         "u_px": u[ok],
         "v_px": v[ok],
-        "box_left_px": rows["box_left_px"].to_numpy(),
-        "box_top_px": rows["box_top_px"].to_numpy(),
-        "box_width_px": rows["box_width_px"].to_numpy(),
-        "box_height_px": rows["box_height_px"].to_numpy(),
-        "x_m": xyz[:, 0], "y_m": xyz[:, 1], "z_m": xyz[:, 2],
+        "box_left_px": col("box_left_px")[ok],
+        "box_top_px": col("box_top_px")[ok],
+        "box_width_px": col("box_width_px")[ok],
+        "box_height_px": col("box_height_px")[ok],
+        "x_m": xyz[ok, 0], "y_m": xyz[ok, 1], "z_m": xyz[ok, 2],
         "lat_deg": llh[:, 0], "lon_deg": llh[:, 1], "h_m": llh[:, 2],
-        "quality": rows["quality"].to_numpy(),
+        "quality": col("quality")[ok],
     })
     return out.sort_values(["track_id", "t_ns"], kind="stable", ignore_index=True)
 

@@ -30,6 +30,19 @@ class HomographyModel:
         return {"kind": self.kind, "H": self.H.tolist(), "front_px": self.front_px}
 
 
+class GroundModel:
+    """A sensor that reports ground positions itself (LVCS metres or WGS84): no image model."""
+
+    kind = "ground"
+
+    def image_to_ground(self, uv_px: np.ndarray, t_ns=None) -> np.ndarray:
+        raise InputError("this sensor reports ground positions; it has no image model for boxes "
+                         "(add it with --homography to ingest image boxes)")
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind}
+
+
 def read_homography_file(path) -> np.ndarray:
     """A 3x3 matrix as whitespace- or comma-separated text, one row per line."""
     try:
@@ -46,6 +59,8 @@ def model_from_dict(d: dict):
     kind = d.get("kind")
     if kind == "homography":
         return HomographyModel(d["H"], d.get("front_px"))
+    if kind == "ground":
+        return GroundModel()
     raise StoreError(f"sensor model kind {kind!r} is not supported by this iu-tracks")
 
 

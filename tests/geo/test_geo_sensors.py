@@ -121,6 +121,12 @@ def test_dict_round_trip_is_json_and_equivalent(name: str) -> None:
         np.testing.assert_array_equal(embedded.ground_to_image(pts, t), sensor.ground_to_image(pts, t))
 
 
+def test_homography_dict_with_front_px_as_the_store_writes_it() -> None:
+    hm = np.array([[0.02, 0.0, -5.0], [0.0, 0.025, -4.0], [0.0, 0.0005, 1.0]])
+    flipped = model_from_dict({"kind": "homography", "H": (-hm).tolist(), "front_px": [640.0, 700.0]})
+    np.testing.assert_allclose(flipped.image_to_ground([[640.0, 700.0]]), SENSORS["homography"]().image_to_ground([[640.0, 700.0]]))
+
+
 def test_model_from_dict_rejects_unknown_kind() -> None:
     with pytest.raises(InputError, match="unknown sensor model kind 'lidar'"):
         model_from_dict({"kind": "lidar"})

@@ -1,0 +1,225 @@
+"""write_replay: one recording of a store's time window, to an .rrd file, a spawned viewer or a
+web viewer. The recording is regenerated from the store, never the source of truth.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import urllib.parse
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import rerun as rr
+
+from ..errors import UsageError
+from . import entities as E
+from . import scene as S
+from . import source
+from .blueprint import ViewData, build, map_zoom_for
+from .chips import ChipSlots
+from .layout import Layout, load_layout
+from .source import Scene
+from .stream import ObservationStream
+
+log = logging.getLogger("iu_tracks")
+
+APPLICATION_ID = "iu-tracks"
+
+# --web keeps its recording streams alive (the servers live as long as the stream); stop_serving ends them
+_SERVING: dict[str, rr.RecordingStream] = {}
+
+
+def stop_serving() -> None:
+    """Shut down every web viewer / gRPC server that write_replay(web=True) left running."""
+    while _SERVING:
+        _, rec = _SERVING.popitem()
+        rec.disconnect()
+
+
+def _empty_table(names: list[str]) -> pa.Table:
+    return pa.table({n: pa.array([], type=pa.utf8()) for n in names})
+
+
+def _ground_bounds(tracks: pa.Table, objects_xy: np.ndarray | None) -> tuple[float, float, float, float] | None:
+    xs, ys = [], []
+    if tracks.num_rows:
+        for lo, hi, acc in (("x_min_m", "x_max_m", xs), ("y_min_m", "y_max_m", ys)):
+            a = tracks.column(lo).to_numpy(zero_copy_only=False).astype(float)
+            b = tracks.column(hi).to_numpy(zero_copy_only=False).astype(float)
+            acc += [np.nanmin(a) if np.isfinite(a).any() else np.nan, np.nanmax(b) if np.isfinite(b).any() else np.nan]
+    if objects_xy is not None and len(objects_xy):
+        xs += [float(objects_xy[:, 0].min()), float(objects_xy[:, 0].max())]
+        ys += [float(objects_xy[:, 1].min()), float(objects_xy[:, 1].max())]
+    xs = [v for v in xs if np.isfinite(v)]
+    ys = [v for v in ys if np.isfinite(v)]
+    if not xs or not ys:
+        return None
+    x0, x1, y0, y1 = min(xs), max(xs), min(ys), max(ys)
+    pad = max(x1 - x0, y1 - y0, 10.0) * 0.08
+    return x0 - pad, x1 + pad, y0 - pad, y1 + pad
+
+
+def _object_extent(objects: pa.Table) -> np.ndarray | None:
+    if objects.num_rows == 0:
+        return None
+    import shapely
+
+    g = shapely.from_wkb(np.array(objects.column("wkb").to_pylist(), dtype=object))
+    g = g[~shapely.is_missing(g)]
+    if not len(g):
+        return None
+    b = shapely.bounds(g)
+    return np.concatenate([b[:, :2], b[:, 2:]])
+
+
+def _sinks(out, spawn: bool, web: bool, port: int | None, memory_limit: str, summary: dict) -> list:
+    sinks = []
+    if out is not None:
+        out = Path(out)
+        if out.suffix != ".rrd":
+            raise UsageError(f"-o {out}: the recording file must end in .rrd")
+        if not out.parent.is_dir():
+            raise UsageError(f"-o {out}: the folder {out.parent} does not exist")
+        sinks.append(rr.FileSink(str(out)))
+        summary["out"] = str(out)
+    if web:
+        web_port = int(port) if port is not None else 9090
+        grpc_port = web_port + 1
+        server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=grpc_port, server_memory_limit=memory_limit)
+        sinks.append(server)
+        summary["grpc_url"] = server.uri
+        summary["web_port"] = web_port
+        summary["viewer_url"] = f"http://127.0.0.1:{web_port}/?url={urllib.parse.quote(server.uri, safe='')}"
+    if spawn:
+        viewer_port = int(port) if (port is not None and not web) else 9876
+        rr.spawn(port=viewer_port, connect=False, hide_welcome_screen=True)
+        sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{viewer_port}/proxy"))
+        summary["spawned_viewer"] = f"rerun+http://127.0.0.1:{viewer_port}/proxy"
+    return sinks
+
+
+def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, tracks=None, event_id=None,
+                 spawn=False, web=False, port=None, layout=None, progress=None) -> dict:
+    """Replay the store's observations, tracks, chips, objects and events in a time window.
+
+    `out` an .rrd path, `spawn` a native viewer, `web` a web viewer on localhost (`port`: its HTTP
+    port, gRPC on port + 1; default 9090); several may be combined. The window is
+    [start_ns, end_ns] (UTC ns, both ends included); without them, the selected event's or
+    tracks' interval padded by replay.selection_pad_s, else all the data. `sensors` limits the
+    replay to those sensors; `tracks` / `event_id` select what is highlighted. `layout` is a
+    replay/*.toml file or a shipped layout's name. `progress(n)` is called with the rows logged.
+    Returns a summary: window, counts per kind of entity, the entities, messages.
+    """
+    t_begin = time.perf_counter()
+    lay: Layout = load_layout(layout)
+    if out is None and not spawn and not web:
+        raise UsageError("say where the replay goes: out=FILE.rrd (-o), spawn=True (--spawn) or web=True (--web)")
+    con = source.connect(store)
+    try:
+        sensors = source.check_sensors(con, sensors)
+        window, selection = source.resolve_window(con, start_ns, end_ns, sensors, tracks, event_id, lay.params.selection_pad_s)
+        site = source.read_site(con)
+        infos = source.read_sensors(con, window, sensors)
+        if window is not None:
+            tracks_t = source.read_tracks(con, window, sensors)
+            events_t = source.read_events(con, window, sensors)
+        else:
+            tracks_t = _empty_table(["track_id", "sensor", "class"])
+            events_t = _empty_table(["event_id", "type"])
+        n_obs = sum(s.n_obs for s in infos.values())
+        messages: list[str] = []
+        scene = Scene(window=window, selection=selection, sensors=infos, tracks=tracks_t, events=events_t,
+                      n_obs=n_obs, site=site, messages=messages)
+        if window is None:
+            messages.append("the store has no observations and no events: the recording is empty")
+        elif n_obs == 0:
+            messages.append(f"no observations between {source._iso(window.start_ns)} and {source._iso(window.end_ns)}"
+                            + (f" for sensors {', '.join(sensors)}" if sensors else ""))
+        summary: dict = {"store": str(store), "layout": str(lay.path), "n_observations": n_obs,
+                         "window": None if window is None else [source._iso(window.start_ns), source._iso(window.end_ns)],
+                         "selection": {"event": selection.event["event_id"] if selection.event else None,
+                                       "tracks": list(selection.tracks)}}
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
+        rec.set_sinks(*_sinks(out, spawn, web, port, lay.params.web_memory_limit, summary))
+        rec.send_recording_name(f"{Path(str(store)).name}"
+                                + (f" {summary['window'][0]} .. {summary['window'][1]}" if window else ""))
+        objects = source.read_objects(con)
+        backgrounds = source.read_backgrounds(con, sensors)
+        # the blueprint first, so a live viewer lays the data out as it arrives
+        cameras = [s.name for s in infos.values() if s.is_camera]
+        sizes = {s.name: (s.width_px, s.height_px) for s in infos.values() if s.width_px and s.height_px}
+        if backgrounds.num_rows:
+            for row in backgrounds.select(["sensor", "width_px", "height_px"]).to_pylist():
+                if row["width_px"] and row["height_px"]:
+                    sizes.setdefault(row["sensor"], (int(row["width_px"]), int(row["height_px"])))
+        bounds = _ground_bounds(tracks_t, _object_extent(objects))
+        view = ViewData(cameras=cameras, image_sizes=sizes, ground_bounds_m=bounds)
+        if bounds is not None:
+            view.map_zoom = map_zoom_for(max(bounds[1] - bounds[0], bounds[3] - bounds[2]), site[0])
+        stream = ObservationStream(rec, lay, scene)
+        for s in infos.values():
+            fps = s.frame_per_s
+            for cls in s.classes:
+                view.trails[E.map_trails(s.name, cls)] = fps
+                view.trails[E.ground_trails(s.name, cls)] = fps
+                if not fps:  # a ground tracker: samples at their own times, shown for hold_s
+                    hold_s = stream.hold_ns(s.name) / 1e9
+                    view.holds[E.map_positions(s.name, cls)] = (hold_s, None)
+                    view.holds[E.ground_positions(s.name, cls)] = (hold_s, None)
+        rec.send_blueprint(build(lay, scene, view))
+
+        S.log_styles(rec, scene, lay)
+        n_objects = S.log_objects(rec, objects, site, lay)
+        S.log_backgrounds(rec, backgrounds, scene, messages)
+        footprints = S.log_footprints(rec, scene, lay, sizes, messages) if window is not None else []
+        n_lanes = S.log_track_lanes(rec, scene, lay) if window is not None else 0
+        n_events = S.log_events(rec, scene, lay) if window is not None else 0
+
+        chips = None
+        n_windows = 0
+        if window is not None and n_obs:
+            chips = ChipSlots(rec, con, scene, lay.params.chip_slots, messages)
+            plan = source.plan_windows(con, window, sensors, lay.params.window_rows)
+            for i, (lo, hi, rows) in enumerate(plan):  # streamed windows: memory stays bounded
+                table = source.read_observations(con, lo, hi, sensors, lay.params.max_gap_s)
+                stream.log_window(table)
+                del table
+                chips.log_window(lo, hi, first=(i == 0))
+                n_windows += 1
+                if progress is not None:
+                    progress(rows)
+            stream.end_highlights()
+            chips.finish()
+        if stream.frame_notes:
+            messages.append(f"sensors {', '.join(sorted(stream.frame_notes))} have frame numbers on some observations only: "
+                            "their rows are on the time timeline only")
+        S.log_info(rec, scene, str(store), messages)
+        rec.flush()
+        if not web:
+            rec.disconnect()  # closes the file: footer written
+        else:
+            _SERVING[summary["viewer_url"]] = rec
+            rr.serve_web_viewer(web_port=summary["web_port"], open_browser=False, connect_to=summary["grpc_url"])
+    finally:
+        con.close()
+    box_entities = sorted(p for p in stream.instances if "/boxes/" in p)
+    summary.update({
+        "n_boxes": sum(stream.instances[p] for p in box_entities),
+        "n_tracks": tracks_t.num_rows,
+        "n_events": n_events,
+        "n_objects": n_objects,
+        "n_chips": chips.n_images if chips else 0,
+        "n_chip_slots": len(chips.slot_paths) if chips else 0,
+        "n_track_lanes": n_lanes,
+        "footprints": footprints,
+        "cameras": cameras,
+        "windows": n_windows,
+        "instances": dict(sorted(stream.instances.items())),
+        "entities": sorted(set(stream.instances) | (chips.slot_paths | chips.selected_paths if chips else set())),
+        "messages": messages,
+        "seconds": round(time.perf_counter() - t_begin, 3),
+    })
+    return summary

@@ -1,0 +1,406 @@
+"""Truth events of a scene, per camera track, from the plans and the true (noise-free) paths.
+
+Nothing here runs the project's event engine. The world-level events come from two sources:
+the plans (TURN from the rounded corners, SPEED_CHANGE from the acceleration phases, and the
+planted MEET, FOLLOW, CONVOY, PICKUP groups) and the geometry of the true paths (STOP from the
+planned speed, ENTER / EXIT / DWELL / APPROACH / DEPART from the true positions against the
+objects, the MEET and FOLLOW intervals of the planted groups). Each world event is then mapped to
+each camera's tracks with the visibility rules of `TruthRules` (docs/sim.md).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from iu_tracks.sim.camera import Camera
+from iu_tracks.sim.scene import Scene
+
+
+@dataclass(frozen=True)
+class TruthRules:
+    """Definitions and thresholds of the truth events (units in the names)."""
+
+    v_stop_mps: float = 0.5  # STOP: speed below this ...
+    stop_min_s: float = 5.0  # ... for at least this long
+    turn_min_deg: float = 45.0  # TURN: heading change over one corner, moving throughout
+    speed_change_min_mps: float = 2.0  # SPEED_CHANGE: |v_to - v_from| of one ramp ...
+    speed_change_floor_mps: float = 1.0  # ... both ends at least this fast (ramps into/out of a STOP are the STOP)
+    dwell_min_s: float = 30.0  # DWELL: inside an object at least this long
+    approach_far_m: float = 20.0  # APPROACH: from at least this far from the object ...
+    approach_near_m: float = 3.0  # ... to at most this near (DEPART: the reverse)
+    meet_max_m: float = 2.0  # MEET: two people at most this far apart ...
+    meet_min_s: float = 10.0  # ... both slower than v_stop_mps, for at least this long
+    follow_lag_min_s: float = 1.0  # FOLLOW: A passes where B was, this long after B ...
+    follow_lag_max_s: float = 10.0
+    follow_max_m: float = 3.0  # ... within this distance of B's path ...
+    follow_min_speed_mps: float = 1.0  # ... both moving ...
+    follow_min_s: float = 5.0  # ... for at least this long
+    convoy_min_members: int = 3  # CONVOY: a chain of FOLLOWs with this many vehicles ...
+    convoy_gap_s: float = 5.0  # ... consecutive links overlapping or within this gap ...
+    convoy_min_s: float = 5.0  # ... spanning at least this long
+    visible_fraction: float = 0.8  # an actor is visible over an interval: its track has >= this fraction of the frames
+    point_window_s: float = 2.0  # a point event needs its actor visible over t +- this
+
+
+EVENT_TYPES = ("START", "END", "STOP", "TURN", "SPEED_CHANGE", "ENTER", "EXIT", "DWELL", "APPROACH", "DEPART",
+               "MEET", "FOLLOW", "CONVOY", "PICKUP")
+# How a world event maps to a camera (docs/sim.md): 'clip' events are clipped to the stretch the
+# camera sees and kept if still long enough; 'whole' events need their whole interval seen; 'point'
+# events need t +- point_window_s seen.
+MAPPING = {"STOP": "clip", "DWELL": "clip", "MEET": "clip", "FOLLOW": "clip", "TURN": "whole",
+           "SPEED_CHANGE": "whole", "APPROACH": "whole", "DEPART": "whole", "ENTER": "point", "EXIT": "point"}
+
+CSV_COLUMNS = ["event_id", "type", "t_start", "t_end", "track_a", "track_b", "object", "members", "sensor",
+               "attrs", "movers"]
+
+
+def _runs_of(mask: np.ndarray, group: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(first, last) row index of each maximal run of True rows within one group value (rows
+    sorted by group, consecutive frames)."""
+    m = mask.astype(np.int8)
+    brk = np.r_[True, group[1:] != group[:-1]]
+    start = m.astype(bool) & (brk | np.r_[True, m[:-1] == 0])
+    end = m.astype(bool) & (np.r_[brk[1:], True] | np.r_[m[1:] == 0, True])
+    return np.flatnonzero(start), np.flatnonzero(end)
+
+
+def world_events(scene: Scene, rules: TruthRules = TruthRules()) -> pd.DataFrame:
+    """Events in terms of movers: type, k_start, k_end (0-based frames), a, b (mover ids; b = -1),
+    object, members (tuple of mover ids), group, attrs."""
+    import shapely
+
+    fps = scene.fps
+    s = scene.samples.sort_values(["mover_id", "frame"], kind="stable")
+    mid = s["mover_id"].to_numpy()
+    fr = s["frame"].to_numpy()
+    x, y = s["x_m"].to_numpy(), s["y_m"].to_numpy()
+    speed = s["speed_mps"].to_numpy()
+    rows: list[dict] = []
+
+    def add(type_, k0, k1, a, b=-1, obj="", members=None, group=-1, attrs=None):
+        rows.append({"type": type_, "k_start": int(k0), "k_end": int(k1), "a": int(a), "b": int(b), "object": obj,
+                     "members": tuple(members) if members is not None else ((int(a),) if b < 0 else (int(a), int(b))),
+                     "group": int(group), "attrs": attrs or {}})
+
+    # STOP: planned speed below v_stop for >= stop_min_s
+    i0, i1 = _runs_of(speed < rules.v_stop_mps, mid)
+    long = (fr[i1] - fr[i0]) / fps >= rules.stop_min_s
+    for a, b in zip(i0[long], i1[long]):
+        add("STOP", fr[a], fr[b], mid[a])
+
+    # TURN and SPEED_CHANGE from the plans
+    last = scene.n_frames - 1
+    for m in scene.movers:
+        mo = m.motion
+        for arc in mo.arcs:
+            if abs(arc.angle_deg) < rules.turn_min_deg:
+                continue
+            t_in, t_out = mo.time_at(np.array([arc.s_in_m, arc.s_out_m])) + m.t_begin_s
+            k0, k1 = int(np.ceil(t_in * fps - 1e-9)), int(np.floor(t_out * fps + 1e-9))
+            if k0 >= 0 and k1 <= last and k1 >= k0:
+                add("TURN", k0, k1, m.mover_id, attrs={"angle_deg": round(arc.angle_deg, 1)})
+        for t0, t1, v0, v1 in mo.speed_changes():
+            if min(v0, v1) < rules.speed_change_floor_mps or abs(v1 - v0) < rules.speed_change_min_mps:
+                continue
+            k0 = int(np.ceil((t0 + m.t_begin_s) * fps - 1e-9))
+            k1 = int(np.floor((t1 + m.t_begin_s) * fps + 1e-9))
+            if k0 >= 0 and k1 <= last and k1 > k0:
+                add("SPEED_CHANGE", k0, k1, m.mover_id, attrs={"v_from_mps": round(v0, 2), "v_to_mps": round(v1, 2)})
+
+    # ENTER / EXIT / DWELL / APPROACH / DEPART against each object
+    same = np.r_[False, mid[1:] == mid[:-1]]
+    pts = None
+    for obj in scene.objects:
+        poly = shapely.Polygon(obj.ring_m)
+        inside = shapely.contains_xy(poly, x, y)
+        enter = same & inside & ~np.r_[False, inside[:-1]]
+        exit_ = same & ~inside & np.r_[False, inside[:-1]]
+        for i in np.flatnonzero(enter):
+            add("ENTER", fr[i], fr[i], mid[i], obj=obj.name)
+        for i in np.flatnonzero(exit_):
+            add("EXIT", fr[i], fr[i], mid[i], obj=obj.name)
+        j0, j1 = _runs_of(inside, mid)
+        long = (fr[j1] - fr[j0]) / fps >= rules.dwell_min_s
+        for a, b in zip(j0[long], j1[long]):
+            add("DWELL", fr[a], fr[b], mid[a], obj=obj.name)
+        # distance only where it can matter: near the object's box
+        x0, y0, x1, y1 = poly.bounds
+        pad = rules.approach_far_m + 1.0
+        near_box = (x > x0 - pad) & (x < x1 + pad) & (y > y0 - pad) & (y < y1 + pad)
+        d = np.full(len(x), np.inf)
+        if pts is None:
+            pts = shapely.points(x, y)
+        d[near_box] = shapely.distance(poly, pts[near_box])
+        state = np.where(d >= rules.approach_far_m, 1, np.where(d <= rules.approach_near_m, -1, 0))
+        idx = np.flatnonzero(state != 0)
+        if len(idx) < 2:
+            continue
+        a_, b_ = idx[:-1], idx[1:]
+        ok = mid[a_] == mid[b_]
+        appr = ok & (state[a_] == 1) & (state[b_] == -1)
+        dep = ok & (state[a_] == -1) & (state[b_] == 1)
+        for i, j in zip(a_[appr], b_[appr]):
+            add("APPROACH", fr[i], fr[j], mid[i], obj=obj.name)
+        for i, j in zip(a_[dep], b_[dep]):
+            add("DEPART", fr[i], fr[j], mid[i], obj=obj.name)
+
+    # planted pairs and groups
+    by_mover = {int(m): (a, b) for m, a, b in _group_bounds(mid)}
+    movers = {m.mover_id: m for m in scene.movers}
+    link_rows: dict[int, list[dict]] = {}
+    for p in scene.planted.itertuples(index=False):
+        if p.type == "MEET":
+            a, b = p.members
+            fa, fb, ia, ib = _common(by_mover, fr, a, b)
+            if not len(fa):
+                continue
+            dist = np.hypot(x[ia] - x[ib], y[ia] - y[ib])
+            ok = (dist <= rules.meet_max_m) & (speed[ia] < rules.v_stop_mps) & (speed[ib] < rules.v_stop_mps)
+            for k0, k1 in _frame_runs(fa, ok):
+                if (k1 - k0) / fps >= rules.meet_min_s:
+                    add("MEET", k0, k1, a, b, group=p.group, attrs=dict(p.attrs))
+        elif p.type == "FOLLOW":
+            a, b = p.members  # a follows b
+            fa, fb, ia, ib = _common(by_mover, fr, a, b)
+            if not len(fa):
+                continue
+            ma, mb = movers[a], movers[b]
+            s_a, _ = ma.motion.state(fa / fps - ma.t_begin_s)
+            t_b_there = mb.motion.time_at(s_a) + mb.t_begin_s
+            lag = fa / fps - t_b_there
+            off = np.hypot(ma.offset_m[0] - mb.offset_m[0], ma.offset_m[1] - mb.offset_m[1])
+            ok = ((lag >= rules.follow_lag_min_s) & (lag <= rules.follow_lag_max_s) & (off <= rules.follow_max_m)
+                  & (speed[ia] >= rules.follow_min_speed_mps) & (speed[ib] >= rules.follow_min_speed_mps))
+            for k0, k1 in _frame_runs(fa, ok):
+                if (k1 - k0) / fps >= rules.follow_min_s:
+                    add("FOLLOW", k0, k1, a, b, group=p.group, attrs=dict(p.attrs))
+                    link_rows.setdefault(p.group, []).append(rows[-1])
+        elif p.type == "PICKUP":
+            veh, per = p.members
+            if per not in by_mover or veh not in by_mover:
+                continue
+            pa, pb = by_mover[per]
+            k_gone = fr[pb - 1]
+            if k_gone >= last:  # the person is still there when the scene ends
+                continue
+            va, vb = by_mover[veh]
+            after = np.flatnonzero((fr[va:vb] > k_gone) & (speed[va:vb] >= rules.v_stop_mps))
+            if not len(after):
+                continue
+            add("PICKUP", k_gone, fr[va + after[0]], veh, per, group=p.group)
+    for p in scene.planted.itertuples(index=False):
+        if p.type == "CONVOY":
+            add("CONVOY", -1, -1, p.members[0], members=p.members, group=p.group, attrs=dict(p.attrs))
+    df = pd.DataFrame(rows, columns=["type", "k_start", "k_end", "a", "b", "object", "members", "group", "attrs"])
+    return df
+
+
+def _group_bounds(mid: np.ndarray):
+    brk = np.r_[0, np.flatnonzero(mid[1:] != mid[:-1]) + 1, len(mid)]
+    return [(mid[a], a, b) for a, b in zip(brk[:-1], brk[1:])]
+
+
+def _common(by_mover, fr, a, b):
+    """Frames both movers exist in, and their row indices."""
+    if a not in by_mover or b not in by_mover:
+        e = np.zeros(0, dtype=np.int64)
+        return e, e, e, e
+    a0, a1 = by_mover[a]
+    b0, b1 = by_mover[b]
+    fa, fb = fr[a0:a1], fr[b0:b1]
+    common, ia, ib = np.intersect1d(fa, fb, assume_unique=True, return_indices=True)
+    return common, common, ia + a0, ib + b0
+
+
+def _frame_runs(frames: np.ndarray, ok: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) frame of each run of ok over consecutive frames."""
+    if not ok.any():
+        return []
+    g = np.zeros(len(frames), dtype=np.int64)
+    g[1:] = np.cumsum(np.diff(frames) != 1)
+    i0, i1 = _runs_of(ok, g)
+    return [(int(frames[a]), int(frames[b])) for a, b in zip(i0, i1)]
+
+
+class _CameraTracks:
+    """One camera's observed frames per mover, with the linked track of each."""
+
+    def __init__(self, obs: pd.DataFrame):
+        o = obs.sort_values(["mover_id", "frame"], kind="stable")
+        self.mover = o["mover_id"].to_numpy()
+        self.k = o["frame"].to_numpy() - 1  # 0-based
+        codes, self.names = pd.factorize(o["linked_id"])
+        self.track = codes
+        self.bounds = {int(m): (a, b) for m, a, b in _group_bounds(self.mover)} if len(o) else {}
+        t = pd.DataFrame({"track": codes, "k": self.k})
+        g = t.groupby("track")["k"]
+        self.t_first = g.min().reindex(range(len(self.names))).to_numpy()
+        self.t_last = g.max().reindex(range(len(self.names))).to_numpy()
+
+    def best(self, mover: int, k0: int, k1: int) -> tuple[int, int]:
+        """(track code, number of its frames in [k0, k1]) of the mover's track seen most there."""
+        if mover not in self.bounds:
+            return -1, 0
+        a, b = self.bounds[mover]
+        k = self.k[a:b]
+        i0, i1 = np.searchsorted(k, k0, "left"), np.searchsorted(k, k1, "right")
+        if i1 <= i0:
+            return -1, 0
+        tr = self.track[a + i0:a + i1]
+        vals, counts = np.unique(tr, return_counts=True)
+        j = int(np.argmax(counts))
+        return int(vals[j]), int(counts[j])
+
+    def count(self, mover: int, track: int, k0: int, k1: int) -> int:
+        a, b = self.bounds[mover]
+        k = self.k[a:b]
+        i0, i1 = np.searchsorted(k, k0, "left"), np.searchsorted(k, k1, "right")
+        return int((self.track[a + i0:a + i1] == track).sum())
+
+
+def camera_events(scene: Scene, camera: Camera, obs: pd.DataFrame, world: pd.DataFrame,
+                  rules: TruthRules = TruthRules()) -> pd.DataFrame:
+    """The world events as this camera's tracks should show them (docs/sim.md)."""
+    fps = scene.fps
+    ct = _CameraTracks(obs)
+    frac = rules.visible_fraction
+    w = int(round(rules.point_window_s * fps))
+    out: list[dict] = []
+
+    def emit(type_, k0, k1, tracks, movers, obj="", attrs=None, group=-1):
+        names = [str(ct.names[t]) for t in tracks]
+        out.append({"type": type_, "k_start": int(k0), "k_end": int(k1), "track_a": names[0],
+                    "track_b": names[1] if len(names) > 1 and type_ != "CONVOY" else "", "object": obj,
+                    "members": ";".join(names), "sensor": camera.name, "attrs": attrs or {},
+                    "movers": ";".join(str(m) for m in movers), "group": group})
+
+    # START / END of every (linked) track
+    _, first_row = np.unique(ct.track, return_index=True)
+    for t in range(len(ct.names)):
+        m = int(ct.mover[first_row[t]])
+        emit("START", ct.t_first[t], ct.t_first[t], [t], [m])
+        emit("END", ct.t_last[t], ct.t_last[t], [t], [m])
+
+    def visible_whole(m, k0, k1):
+        tr, n = ct.best(m, k0, k1)
+        return tr if tr >= 0 and n >= frac * (k1 - k0 + 1) else -1
+
+    def clip(ms, k0, k1):
+        """Tracks and the interval clipped to what the camera sees of all actors, or None."""
+        tracks = []
+        for m in ms:
+            tr, n = ct.best(m, k0, k1)
+            if tr < 0:
+                return None
+            k0, k1 = max(k0, ct.t_first[tr]), min(k1, ct.t_last[tr])
+            tracks.append(tr)
+        if k1 < k0:
+            return None
+        for m, tr in zip(ms, tracks):
+            if ct.count(m, tr, k0, k1) < frac * (k1 - k0 + 1):
+                return None
+        return tracks, int(k0), int(k1)
+
+    t_min = {"STOP": rules.stop_min_s, "DWELL": rules.dwell_min_s, "MEET": rules.meet_min_s,
+             "FOLLOW": rules.follow_min_s}
+    follows: dict[int, list[dict]] = {}
+    for e in world.itertuples(index=False):
+        kind = MAPPING.get(e.type)
+        ms = list(e.members)
+        if kind == "clip":
+            r = clip(ms, e.k_start, e.k_end)
+            if r is None:
+                continue
+            tracks, k0, k1 = r
+            if (k1 - k0) / fps < t_min[e.type]:
+                continue
+            emit(e.type, k0, k1, tracks, ms, e.object, e.attrs, e.group)
+            if e.type == "FOLLOW":
+                follows.setdefault(e.group, []).append(out[-1] | {"_a": ms[0], "_b": ms[1]})
+        elif kind == "whole":
+            tr = visible_whole(ms[0], e.k_start, e.k_end)
+            if tr >= 0:
+                emit(e.type, e.k_start, e.k_end, [tr], ms, e.object, e.attrs, e.group)
+        elif kind == "point":
+            tr = visible_whole(ms[0], e.k_start - w, e.k_start + w)
+            if tr >= 0:
+                emit(e.type, e.k_start, e.k_end, [tr], ms, e.object, e.attrs, e.group)
+        elif e.type == "PICKUP":
+            veh, per = ms
+            tv = visible_whole(veh, e.k_start - w, e.k_end)
+            tp = visible_whole(per, e.k_start - w, e.k_start)
+            if tv >= 0 and tp >= 0:
+                emit("PICKUP", e.k_start, e.k_end, [tv, tp], ms, "", e.attrs, e.group)
+    # CONVOY: chains of this camera's FOLLOWs within one planted column
+    for e in world[world["type"] == "CONVOY"].itertuples(index=False):
+        links = follows.get(e.group, [])
+        order = list(e.members)  # leader first
+        by_follower = {}
+        for ln in links:
+            by_follower.setdefault(ln["_a"], []).append(ln)
+        # walk the column: link k joins member k (follower) to member k-1
+        chain: list[dict] = []
+
+        def flush(chain):
+            if len(chain) + 1 >= rules.convoy_min_members:
+                k0 = min(c["k_start"] for c in chain)
+                k1 = max(c["k_end"] for c in chain)
+                if (k1 - k0) / fps >= rules.convoy_min_s:
+                    names = [chain[0]["track_b"]] + [c["track_a"] for c in chain]
+                    mv = [chain[0]["_b"]] + [c["_a"] for c in chain]
+                    out.append({"type": "CONVOY", "k_start": k0, "k_end": k1, "track_a": names[0], "track_b": "",
+                                "object": "", "members": ";".join(names), "sensor": camera.name,
+                                "attrs": dict(e.attrs), "movers": ";".join(map(str, mv)), "group": e.group})
+
+        for k in range(1, len(order)):
+            cands = [c for c in by_follower.get(order[k], []) if c["_b"] == order[k - 1]]
+            link = max(cands, key=lambda c: c["k_end"] - c["k_start"]) if cands else None
+            ok = link is not None and (not chain or (
+                link["track_b"] == chain[-1]["track_a"]
+                and link["k_start"] <= chain[-1]["k_end"] + rules.convoy_gap_s * fps
+                and chain[-1]["k_start"] <= link["k_end"] + rules.convoy_gap_s * fps))
+            if ok:
+                chain.append(link)
+            else:
+                flush(chain)
+                chain = [link] if link is not None else []
+        flush(chain)
+    df = pd.DataFrame(out, columns=["type", "k_start", "k_end", "track_a", "track_b", "object", "members", "sensor",
+                                    "attrs", "movers", "group"])
+    return df
+
+
+def _iso(t_ns: np.ndarray) -> np.ndarray:
+    return np.char.add(np.datetime_as_string(np.asarray(t_ns, dtype="datetime64[ns]").astype("datetime64[us]"), unit="us"), "Z")
+
+
+def truth_events(scene: Scene, cameras, observations: dict[str, pd.DataFrame] | None = None,
+                 rules: TruthRules = TruthRules()) -> pd.DataFrame:
+    """Truth events per camera track: CSV_COLUMNS plus t_start_ns, t_end_ns and group.
+
+    `observations` maps camera name -> `observe` output; by default each camera is observed
+    without noise, dropout or fragments (the ids are the same as with noise and no dropout).
+    """
+    from iu_tracks.sim.observe import observe
+
+    world = world_events(scene, rules)
+    parts = []
+    for cam in cameras:
+        obs = observations[cam.name] if observations is not None else observe(scene, cam, 0.0, 0.0, False)
+        parts.append(camera_events(scene, cam, obs, world, rules))
+    df = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+    order = {t: i for i, t in enumerate(EVENT_TYPES)}
+    df["_o"] = df["type"].map(order)
+    df = df.sort_values(["sensor", "k_start", "_o", "track_a", "k_end"], kind="stable").drop(columns="_o")
+    df = df.reset_index(drop=True)
+    df["t_start_ns"] = scene.frame_t_ns(df["k_start"].to_numpy())
+    df["t_end_ns"] = scene.frame_t_ns(df["k_end"].to_numpy())
+    df["t_start"] = _iso(df["t_start_ns"].to_numpy())
+    df["t_end"] = _iso(df["t_end_ns"].to_numpy())
+    df["event_id"] = [f"truth-{i + 1:06d}" for i in range(len(df))]
+    df["attrs"] = [json.dumps(a, sort_keys=True) for a in df["attrs"]]
+    return df[CSV_COLUMNS + ["t_start_ns", "t_end_ns", "group"]]
