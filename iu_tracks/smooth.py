@@ -64,7 +64,8 @@ def params_from_mapping(cls: type[_P], mapping: Mapping[str, Any], source: str) 
         raise ConfigError(f"{source}: {exc}") from None
 
 
-def _check_number(owner: str, name: str, value: Any, *, low: float, strict: bool) -> float:
+def check_number(owner: str, name: str, value: Any, *, low: float, strict: bool) -> float:
+    """``value`` as a finite float >= ``low`` (> if ``strict``); ConfigError naming ``owner.name`` otherwise."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f"{owner}.{name} = {value!r}: expected a number")
     value = float(value)
@@ -88,7 +89,7 @@ class SmoothParams:
     def __post_init__(self) -> None:
         owner = type(self).__name__
         for name, low, strict in (("q_m2ps3", 0.0, True), ("r_m", 0.0, True), ("heading_min_speed_mps", 0.0, False)):
-            object.__setattr__(self, name, _check_number(owner, name, getattr(self, name), low=low, strict=strict))
+            object.__setattr__(self, name, check_number(owner, name, getattr(self, name), low=low, strict=strict))
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any], source: str = "<mapping>") -> SmoothParams:

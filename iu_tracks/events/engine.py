@@ -252,6 +252,19 @@ def estimate_motion(b: Batch) -> dict:
     sfirst = np.flatnonzero(seg_start)
     slast = np.r_[sfirst[1:] - 1, n - 1] if n else sfirst
     edge = ((b.t - b.t[sfirst][seg]) < 2 * half_ns) | ((b.t[slast][seg] - b.t) < 2 * half_ns)
+    # inside a segment, where dropout cut the window, the turn rate is the chord rate between the
+    # nearest samples that have one (a turn made during a short gap still counts)
+    valid = np.isfinite(omega)
+    fill = ~valid & ~edge
+    if fill.any():
+        p = A.last_true_before(valid)[fill]
+        q = A.first_true_after(valid)[fill]
+        ok = (p >= 0) & (q < n)
+        p, q = np.where(ok, p, 0), np.where(ok, q, 0)
+        ok &= seg[p] == seg[q]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            chord = A.wrap_deg(heading[q] - heading[p]) / ((b.t[q] - b.t[p]) / A.NS)
+        omega[np.flatnonzero(fill)[ok]] = chord[ok]
     return {"seg_start": seg_start, "edge": edge, "lo": lo, "hi": hi, "xm": xm, "ym": ym, "vx": vx, "vy": vy,
             "speed": speed, "heading": heading, "hl": hl, "hr": hr, "omega": omega, "accel": accel}
 

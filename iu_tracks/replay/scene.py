@@ -318,7 +318,8 @@ def _lanes(rec: rr.RecordingStream, path_of, group: str, ids: np.ndarray, labels
     order = np.lexsort((is_start, t, li))  # a reset sorts before a start at the same time
     li, t, which, is_start = li[order], t[order], which[order], is_start[order]
     ids_arr = pa.array(ids.tolist(), type=pa.utf8())
-    state = pc.if_else(pa.array(is_start), ids_arr.take(pa.array(which)), pa.nulls(len(which), pa.utf8()))
+    # a start row holds the interval's id; a reset is an empty row (rerun: an empty state resets)
+    starts_before = np.concatenate([[0], np.cumsum(is_start)])
     bounds = np.flatnonzero(np.r_[True, li[1:] != li[:-1], True]) if len(li) else np.array([0])
     labels_arr = np.array(labels, dtype=object)
     for k in range(len(bounds) - 1):  # one send per lane entity
@@ -327,8 +328,9 @@ def _lanes(rec: rr.RecordingStream, path_of, group: str, ids: np.ndarray, labels
         members = np.unique(which[a:b])
         rec.log(path, rr.StateConfiguration(values=ids[members].tolist(), labels=labels_arr[members].tolist(),
                                             colors=colors[members]), static=True)
-        rec.send_columns(path, C.time_columns(t[a:b]), [
-            C.column(rr.StateChange.descriptor_state(), state.slice(a, b - a), np.arange(b - a + 1, dtype=np.int32))])
+        values = ids_arr.take(pa.array(which[a:b][is_start[a:b]]))
+        offs = (starts_before[a:b + 1] - starts_before[a]).astype(np.int32)
+        rec.send_columns(path, C.time_columns(t[a:b]), [C.column(rr.StateChange.descriptor_state(), values, offs)])
     return n_lanes, int((~placed).sum())
 
 

@@ -81,12 +81,13 @@ class Camera:
 def default_cameras() -> tuple[Camera, ...]:
     """The two cameras of the default site.
 
-    cam1 stands south-west of the plaza and looks north-east over the plaza, the main road's
-    crosswalk and the footpath beside the lot; cam2 stands south-east of the lot and looks
-    north-west over the side road, the gate and the lot. Both see the gate area and the main road
-    west of the side road (the overlap).
+    Poles 15 m high at the site's south corners, tilted 30 degrees down, 85-degree lenses.
+    cam1 (south-west) looks north-east over the main road, the plaza, the building entrance and
+    the footpath beside the lot; cam2 (south-east) looks north-west over the main road, the side
+    road, the gate and the lot. They overlap over the middle of the main road, the footpath's
+    south end and the west half of the gate.
     """
     return (
-        Camera("cam1", (-95.0, -70.0, 14.0), azimuth_deg=50.0, tilt_deg=30.0, focal_px=800.0),
-        Camera("cam2", (85.0, -68.0, 12.0), azimuth_deg=325.0, tilt_deg=32.0, focal_px=750.0),
+        Camera("cam1", (-95.0, -70.0, 15.0), azimuth_deg=45.0, tilt_deg=30.0, focal_px=750.0),
+        Camera("cam2", (95.0, -70.0, 15.0), azimuth_deg=315.0, tilt_deg=30.0, focal_px=750.0),
     )

@@ -188,9 +188,18 @@ def _fragments(run: np.ndarray, frame: np.ndarray, fps: float, rng: np.random.Ge
 
 def write_mot(obs: pd.DataFrame, path: str | Path) -> None:
     """Write observations as MOTChallenge gt: frame,id,bb_left,bb_top,bb_width,bb_height,conf,
-    class,visibility (boxes to 1/1000 px)."""
-    out = obs[["frame", "id", "bb_left", "bb_top", "bb_width", "bb_height", "conf", "mot_class", "visibility"]]
-    out.to_csv(path, header=False, index=False, float_format="%.3f", lineterminator="\n")
+    class,visibility (boxes rounded to 1/1000 px)."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    cols = {"frame": obs["frame"].to_numpy(np.int64), "id": obs["id"].to_numpy(np.int64)}
+    for c in ("bb_left", "bb_top", "bb_width", "bb_height"):
+        cols[c] = np.round(obs[c].to_numpy(np.float64), 3) + 0.0  # + 0.0 turns -0.0 into 0.0
+    cols["conf"] = obs["conf"].to_numpy(np.int64)
+    cols["class"] = obs["mot_class"].to_numpy(np.int64)
+    cols["visibility"] = np.round(obs["visibility"].to_numpy(np.float64), 3) + 0.0
+    # Arrow writes the shortest repr of each double, so a 3-decimal value is written as such
+    pacsv.write_csv(pa.table(cols), str(path), write_options=pacsv.WriteOptions(include_header=False, quoting_style="none"))
 
 
 def read_mot(path: str | Path) -> pd.DataFrame:

@@ -135,6 +135,12 @@ TABLES: dict[str, list[tuple[str, str, str]]] = {
         ("n_rejected", "BIGINT", "rows rejected (listed in the reject file)"),
         ("reject_file", "VARCHAR", "where the rejected rows were listed"),
     ],
+    "extract_watermarks": [
+        ("sensor", "VARCHAR", "sensor name"),
+        ("covered_until", "TIMESTAMPTZ", "events of the sensor that start before this are final"),
+        ("rules", "VARCHAR", "sha256 of the rule set that made them"),
+        ("run_id", "VARCHAR", "the extract run that set the watermark"),
+    ],
 }
 
 

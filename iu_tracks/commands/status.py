@@ -1,0 +1,66 @@
+"""iu-tracks status STORE: per sensor, the last ingest, the extract watermark and lag; the last runs."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from ..store import connect
+from ._util import command_parser
+
+
+def register(sub):
+    p = command_parser(sub, "status", "what the store holds and how far extraction has got",
+                       "iu-tracks status /data/site1 --runs 10")
+    p.add_argument("store", type=Path)
+    p.add_argument("--runs", type=int, default=5, metavar="N", help="how many of the last runs to show (default 5)")
+    p.add_argument("--json", action="store_true", help="print the status as JSON")
+    return p
+
+
+def status(con, n_runs: int = 5) -> dict:
+    """Per sensor: tracks, observations, data extent, last ingest, watermark and lag (seconds of
+    data not yet final); and the last runs."""
+    sensors = con.execute("""
+        WITH obs AS (SELECT sensor, count(*) AS n_tracks, sum(n_obs) AS n_obs, max(t_end) AS data_until
+                     FROM tracks GROUP BY sensor),
+             ing AS (SELECT sensor, max(r.finished) AS last_ingest FROM ingests i JOIN runs r ON r.run_id = i.ingest_id
+                     GROUP BY sensor)
+        SELECT s.name, s.kind, coalesce(obs.n_tracks, 0), coalesce(obs.n_obs, 0), obs.data_until,
+               ing.last_ingest, w.covered_until,
+               CASE WHEN obs.data_until IS NULL THEN NULL
+                    WHEN w.covered_until IS NULL THEN NULL
+                    ELSE greatest(epoch(obs.data_until) - epoch(w.covered_until), 0) END AS lag_s
+        FROM sensors s LEFT JOIN obs ON obs.sensor = s.name LEFT JOIN ing ON ing.sensor = s.name
+        LEFT JOIN extract_watermarks w ON w.sensor = s.name
+        ORDER BY s.name""").fetchall()
+    runs = con.execute("""SELECT run_id, kind, started, finished, window_start, window_end, status
+                          FROM runs ORDER BY started DESC NULLS LAST LIMIT ?""", [n_runs]).fetchall()
+    iso = lambda t: None if t is None else t.isoformat().replace("+00:00", "Z")  # noqa: E731
+    return {
+        "sensors": [dict(name=r[0], kind=r[1], tracks=r[2], observations=int(r[3]), data_until=iso(r[4]),
+                         last_ingest=iso(r[5]), watermark=iso(r[6]),
+                         lag_s=None if r[7] is None else float(r[7])) for r in sensors],
+        "runs": [dict(run_id=r[0], kind=r[1], started=iso(r[2]), finished=iso(r[3]), window_start=iso(r[4]),
+                      window_end=iso(r[5]), status=r[6]) for r in runs],
+    }
+
+
+def run(args) -> int:
+    con = connect(args.store)
+    st = status(con, args.runs)
+    if args.json:
+        print(json.dumps(st, indent=1))
+        return 0
+    w = sys.stdout.write
+    w(f"{'sensor':<12}{'kind':<12}{'tracks':>8}{'obs':>10}  {'data until':<28}{'last ingest':<28}{'watermark':<28}{'lag s':>8}\n")
+    for s in st["sensors"]:
+        lag = "-" if s["lag_s"] is None else f"{s['lag_s']:.0f}"
+        w(f"{s['name']:<12}{s['kind']:<12}{s['tracks']:>8}{s['observations']:>10}  {s['data_until'] or '-':<28}"
+          f"{s['last_ingest'] or '-':<28}{s['watermark'] or 'not extracted':<28}{lag:>8}\n")
+    w("\nlast runs:\n")
+    for r in st["runs"]:
+        window = f" window {r['window_start']} .. {r['window_end']}" if r["window_start"] else ""
+        w(f"  {r['started'] or '-':<28} {r['kind']:<8} {r['status'] or '-':<8} {r['run_id']}{window}\n")
+    return 0

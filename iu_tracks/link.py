@@ -1,0 +1,347 @@
+"""Fragment linking: join the fragments of one mover that a detection gap split into several tracks.
+
+An earlier fragment a is a candidate predecessor of a later fragment b when b starts after a ends,
+within ``max_gap_s``, on the same sensor (unless ``same_sensor_only`` is off) and with the same or
+a compatible class. Its end state is predicted over the gap with the constant-velocity model of
+``iu_tracks.smooth`` (covariance grown by the process noise, plus the uncertainty of b's start);
+the pair is kept when the Mahalanobis distance of b's start from the prediction is inside the
+chi-square gate (2 dof, ``gate_prob``). Links are one-to-one, chosen by
+``scipy.optimize.linear_sum_assignment`` minimising the summed squared Mahalanobis distance, with
+leaving a fragment unlinked priced at half the gate per side (so every gated link is worth
+taking unless it conflicts with a cheaper one). A fragment's end and its start are separate
+sides of the assignment, so chains a -> b -> c come out of one round.
+
+Candidates come from a time window (fragments sorted by end time, ``searchsorted`` on each start),
+never from all pairs: the cost is about linear in the number of fragments for realistic data.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.stats import chi2
+
+from iu_tracks.errors import ConfigError, InputError
+from iu_tracks.smooth import Smoothed, check_number, params_from_mapping
+
+__all__ = ["FRAGMENT_COLUMNS", "LinkParams", "fragment_summaries", "link_fragments"]
+
+_NS_PER_S = 1e9
+_MAX_LISTED = 5
+
+FRAGMENT_COLUMNS: dict[str, str] = {
+    "fragment_id": "track id of the fragment, 'SENSOR:ID' (must not contain '+')",
+    "sensor": "sensor name",
+    "class": "object class (person, vehicle, ...)",
+    "t_start_ns": "int64 UTC ns of the fragment's first estimated sample",
+    "t_end_ns": "int64 UTC ns of its last estimated sample",
+    "start_x_m": "smoothed x at t_start (LVCS east, m); NaN: cannot be a successor",
+    "start_y_m": "smoothed y at t_start (LVCS north, m)",
+    "end_x_m": "smoothed x at t_end (m); NaN: cannot be a predecessor",
+    "end_y_m": "smoothed y at t_end (m)",
+    "end_vx_mps": "smoothed east velocity at t_end (m/s); NaN: cannot be a predecessor",
+    "end_vy_mps": "smoothed north velocity at t_end (m/s)",
+    "end_cov": "4x4 covariance of (x, y, vx, vy) at t_end (array per row)",
+}
+"""Columns ``link_fragments`` reads, one row per fragment (as made by ``fragment_summaries``)."""
+
+
+@dataclass(frozen=True)
+class LinkParams:
+    """Parameters of fragment linking (``[link]`` in an ingest profile)."""
+
+    max_gap_s: float = 5.0
+    """Longest gap between a fragment's end and the next one's start that may be bridged, s (> 0)."""
+    gate_prob: float = 0.99
+    """Probability mass of the chi-square (2 dof) gate on the Mahalanobis distance, in (0, 1)."""
+    q_m2ps3: float = 1.0
+    """White-noise acceleration spectral density for the prediction over the gap, m^2/s^3 (> 0)."""
+    start_pos_std_m: float = 1.0
+    """Standard deviation of a fragment's start position along x and y, m (>= 0), added to the gate."""
+    same_sensor_only: bool = True
+    """Link only fragments of the same sensor (the default: ids and clocks are per sensor)."""
+    compatible_classes: tuple[tuple[str, str], ...] = ()
+    """Pairs of different classes that may link (either order), e.g. (("car", "truck"),)."""
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        for name, low, strict in (("max_gap_s", 0.0, True), ("q_m2ps3", 0.0, True), ("start_pos_std_m", 0.0, False)):
+            object.__setattr__(self, name, check_number(owner, name, getattr(self, name), low=low, strict=strict))
+        p = check_number(owner, "gate_prob", self.gate_prob, low=0.0, strict=True)
+        if p >= 1.0:
+            raise ConfigError(f"{owner}.gate_prob = {p!r}: expected a probability in (0, 1)")
+        object.__setattr__(self, "gate_prob", p)
+        if not isinstance(self.same_sensor_only, bool):
+            raise ConfigError(f"{owner}.same_sensor_only = {self.same_sensor_only!r}: expected true or false")
+        pairs = []
+        for pair in self.compatible_classes:
+            if isinstance(pair, str) or len(pair) != 2 or not all(isinstance(c, str) for c in pair):
+                raise ConfigError(
+                    f"{owner}.compatible_classes: {pair!r} is not a pair of class names, e.g. [\"car\", \"truck\"]"
+                )
+            pairs.append((pair[0], pair[1]))
+        object.__setattr__(self, "compatible_classes", tuple(pairs))
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, Any], source: str = "<mapping>") -> LinkParams:
+        """Load from a TOML table; unknown keys and bad values are a ConfigError naming ``source``."""
+        return params_from_mapping(cls, mapping, source)
+
+    @property
+    def gate_d2(self) -> float:
+        """The gate on the squared Mahalanobis distance: chi-square 2 dof quantile at ``gate_prob``."""
+        return float(chi2.ppf(self.gate_prob, df=2))
+
+
+def fragment_summaries(
+    fragment_id: ArrayLike,
+    sensor: ArrayLike,
+    cls: ArrayLike,
+    track_index: ArrayLike,
+    t_ns: ArrayLike,
+    smoothed: Smoothed,
+) -> pd.DataFrame:
+    """One row per track of a ``smooth_tracks`` result, in the columns ``link_fragments`` reads.
+
+    ``fragment_id``, ``sensor``, ``cls``: one value per track, in the order the tracks' runs appear
+    in ``track_index``; ``track_index``, ``t_ns``: the rows given to ``smooth_tracks``. A fragment
+    starts and ends at its first and last sample with a smoothed position; a track with fewer than
+    two measurements has no velocity, so its end state is NaN (it can only be a successor). A track
+    without any measurement has NaN times too and links to nothing.
+    """
+    track = np.asarray(track_index)
+    t = np.asarray(t_ns)
+    n = track.size
+    if t.size != n or smoothed.x_smooth_m.size != n:
+        raise InputError(
+            f"fragment_summaries: track_index ({n}), t_ns ({t.size}) and the smoothed arrays "
+            f"({smoothed.x_smooth_m.size}) must have one value per row"
+        )
+    new = np.ones(n, dtype=bool)
+    new[1:] = track[1:] != track[:-1]
+    starts = np.flatnonzero(new)
+    columns = {}
+    for name, values in (("fragment_id", fragment_id), ("sensor", sensor), ("class", cls)):
+        values = np.asarray(values, dtype=object)
+        if values.shape != (starts.size,):
+            raise InputError(f"fragment_summaries: {name} has {values.size} values, expected one per track ({starts.size})")
+        columns[name] = values
+    run = np.cumsum(new) - 1
+    est = np.flatnonzero(np.isfinite(smoothed.x_smooth_m))
+    est_run = run[est]
+    change = np.ones(est.size + 1, dtype=bool)
+    change[1:-1] = est_run[1:] != est_run[:-1]
+    first = np.full(starts.size, -1)
+    last = np.full(starts.size, -1)
+    first[est_run[change[:-1]]] = est[change[:-1]]
+    last[est_run[change[1:]]] = est[change[1:]]
+    has = first >= 0
+    t_start = np.zeros(starts.size, dtype=np.int64)
+    t_end = np.zeros(starts.size, dtype=np.int64)
+    t_start[has], t_end[has] = t[first[has]], t[last[has]]
+
+    def at(rows: np.ndarray, values: np.ndarray) -> np.ndarray:
+        out = np.full(rows.size, np.nan)
+        out[has] = values[rows[has]]
+        return out
+
+    a = at(last, smoothed.pos_var_m2)
+    b = at(last, smoothed.pos_vel_cov_m2ps)
+    c = at(last, smoothed.vel_var_m2ps2)
+    cov = np.zeros((starts.size, 4, 4))
+    cov[:, 0, 0] = cov[:, 1, 1] = a
+    cov[:, 0, 2] = cov[:, 2, 0] = cov[:, 1, 3] = cov[:, 3, 1] = b
+    cov[:, 2, 2] = cov[:, 3, 3] = c
+    frame = pd.DataFrame(
+        {
+            **columns,
+            "t_start_ns": t_start,
+            "t_end_ns": t_end,
+            "start_x_m": at(first, smoothed.x_smooth_m),
+            "start_y_m": at(first, smoothed.y_smooth_m),
+            "end_x_m": at(last, smoothed.x_smooth_m),
+            "end_y_m": at(last, smoothed.y_smooth_m),
+            "end_vx_mps": at(last, smoothed.vx_mps),
+            "end_vy_mps": at(last, smoothed.vy_mps),
+            "end_cov": list(cov),
+        }
+    )
+    if not has.all():
+        frame.loc[~has, ["t_start_ns", "t_end_ns"]] = pd.NA
+        frame["t_start_ns"] = frame["t_start_ns"].astype("Int64")
+        frame["t_end_ns"] = frame["t_end_ns"].astype("Int64")
+    return frame
+
+
+def _listed(ids: np.ndarray) -> str:
+    shown = ", ".join(repr(str(i)) for i in ids[:_MAX_LISTED])
+    return shown + (f" and {ids.size - _MAX_LISTED} more" if ids.size > _MAX_LISTED else "")
+
+
+def _validated(frags: pd.DataFrame):
+    missing = [c for c in FRAGMENT_COLUMNS if c not in frags.columns]
+    if missing:
+        raise InputError(f"link_fragments: missing column(s) {', '.join(missing)}; expected {', '.join(FRAGMENT_COLUMNS)}")
+    ids = frags["fragment_id"].to_numpy(dtype=object)
+    bad = np.array([not isinstance(i, str) or not i or "+" in i for i in ids], dtype=bool)
+    if bad.any():
+        raise InputError(f"link_fragments: fragment_id {_listed(ids[bad])}: expected a non-empty string without '+'")
+    dup = pd.Series(ids).duplicated(keep=False).to_numpy()
+    if dup.any():
+        raise InputError(f"link_fragments: fragment_id {_listed(np.unique(ids[dup].astype(str)))} appear more than once")
+    times = {}
+    for name in ("t_start_ns", "t_end_ns"):
+        col = frags[name]
+        if not pd.api.types.is_integer_dtype(col.dtype):
+            raise InputError(f"link_fragments: {name} has dtype {col.dtype}; expected int64 UTC nanoseconds")
+        times[name] = col.to_numpy(dtype=np.float64, na_value=np.nan)  # NA: no estimate at all
+    t_start = frags["t_start_ns"].to_numpy(dtype=np.int64, na_value=0)
+    t_end = frags["t_end_ns"].to_numpy(dtype=np.int64, na_value=0)
+    known = ~np.isnan(times["t_start_ns"]) & ~np.isnan(times["t_end_ns"])
+    back = known & (t_end < t_start)
+    if back.any():
+        raise InputError(f"link_fragments: fragment(s) {_listed(ids[back])} end before they start (t_end_ns < t_start_ns)")
+    num = {}
+    for name in ("start_x_m", "start_y_m", "end_x_m", "end_y_m", "end_vx_mps", "end_vy_mps"):
+        values = pd.to_numeric(frags[name], errors="coerce").to_numpy(dtype=np.float64, na_value=np.nan)
+        inf = np.isinf(values)
+        if inf.any():
+            raise InputError(f"link_fragments: {name} is infinite for fragment(s) {_listed(ids[inf])}; expected finite or NaN")
+        num[name] = values
+    try:
+        cov = np.stack([np.asarray(c, dtype=np.float64) for c in frags["end_cov"]]) if len(frags) else np.zeros((0, 4, 4))
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"link_fragments: end_cov: expected a 4x4 array of numbers per fragment ({exc})") from None
+    if cov.shape[1:] != (4, 4):
+        raise InputError(f"link_fragments: end_cov: expected 4x4 per fragment, got {cov.shape[1:]}")
+    start = np.column_stack((num["start_x_m"], num["start_y_m"]))
+    end = np.column_stack((num["end_x_m"], num["end_y_m"], num["end_vx_mps"], num["end_vy_mps"]))
+    can_succeed = known & np.isfinite(start).all(axis=1)
+    can_precede = known & np.isfinite(end).all(axis=1)
+    bad_cov = can_precede & ~np.isfinite(cov).all(axis=(1, 2))
+    if bad_cov.any():
+        raise InputError(f"link_fragments: end_cov is not finite for fragment(s) {_listed(ids[bad_cov])} with a finite end state")
+    return ids, t_start, t_end, start, end, cov, can_succeed, can_precede
+
+
+def _candidates(t_start, t_end, can_succeed, can_precede, max_gap_ns):
+    """All (a, b) with t_end[a] in [t_start[b] - max_gap, t_start[b]): sorted end times + searchsorted."""
+    pred = np.flatnonzero(can_precede)
+    pred = pred[np.argsort(t_end[pred], kind="stable")]
+    ends = t_end[pred]
+    succ = np.flatnonzero(can_succeed)
+    lo = np.searchsorted(ends, t_start[succ] - max_gap_ns, side="left")
+    hi = np.searchsorted(ends, t_start[succ], side="left")
+    count = hi - lo
+    b = np.repeat(succ, count)
+    within = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+    a = pred[np.repeat(lo, count) + within]
+    return a, b
+
+
+def _mahalanobis2(a, b, t_start, t_end, start, end, cov, q, start_var):
+    """Squared Mahalanobis distance of b's start from a's end state predicted over the gap."""
+    tau = (t_start[b] - t_end[a]) / _NS_PER_S
+    pred = end[a, :2] + end[a, 2:] * tau[:, None]
+    p = cov[a]
+    s = p[:, :2, :2] + tau[:, None, None] * (p[:, :2, 2:] + p[:, 2:, :2]) + tau[:, None, None] ** 2 * p[:, 2:, 2:]
+    grow = q * tau**3 / 3.0 + start_var
+    s[:, 0, 0] += grow
+    s[:, 1, 1] += grow
+    r = start[b] - pred
+    det = s[:, 0, 0] * s[:, 1, 1] - s[:, 0, 1] * s[:, 1, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d2 = (s[:, 1, 1] * r[:, 0] ** 2 - (s[:, 0, 1] + s[:, 1, 0]) * r[:, 0] * r[:, 1] + s[:, 0, 0] * r[:, 1] ** 2) / det
+    return np.where(det > 0.0, d2, np.inf)  # a degenerate prediction gates nothing
+
+
+def _assign(a: np.ndarray, b: np.ndarray, d2: np.ndarray, gate: float, n: int) -> np.ndarray:
+    """Indices of the gated pairs (a, b) that link one-to-one: exact per connected component."""
+    if a.size == 0:
+        return np.zeros(0, dtype=np.intp)
+    graph = coo_matrix((np.ones(a.size), (a, n + b)), shape=(2 * n, 2 * n))
+    _, label = connected_components(graph, directed=False)
+    comp = label[a]
+    single = np.bincount(comp)[comp] == 1  # no conflict: the pair is the assignment
+    chosen = [np.flatnonzero(single)]
+    multi = np.flatnonzero(~single)
+    if multi.size:
+        multi = multi[np.argsort(comp[multi], kind="stable")]
+        for group in np.split(multi, np.flatnonzero(np.diff(comp[multi])) + 1):
+            rows, ri = np.unique(a[group], return_inverse=True)
+            cols, ci = np.unique(b[group], return_inverse=True)
+            m, s = rows.size, cols.size
+            # [[pairs, a unlinked], [b unlinked, 0]]: leaving a fragment unlinked costs gate / 2 per side
+            cost = np.full((m + s, s + m), np.inf)
+            cost[ri, ci] = d2[group]
+            cost[np.arange(m), s + np.arange(m)] = gate / 2.0
+            cost[m + np.arange(s), np.arange(s)] = gate / 2.0
+            cost[m:, s:] = 0.0
+            edge = np.full((m, s), -1)
+            edge[ri, ci] = group
+            r, c = linear_sum_assignment(cost)
+            linked = (r < m) & (c < s)
+            chosen.append(edge[r[linked], c[linked]])
+    return np.concatenate(chosen)
+
+
+def link_fragments(frags: pd.DataFrame, params: LinkParams = LinkParams()) -> pd.DataFrame:
+    """Link fragments into tracks; one output row per input row, in the same order.
+
+    ``frags`` has the columns of ``FRAGMENT_COLUMNS`` (``fragment_summaries`` makes them). Returns
+    ``fragment_id``; ``track_id``, the ids of the fragments of its chain joined by '+' in time
+    order (a fragment that links to nothing keeps its own id); ``prev_fragment_id``, the
+    fragment it continues (missing, NA, for the first of a chain); ``link_d2``, the squared Mahalanobis
+    distance of that link (NaN for the first). The input is not modified.
+    """
+    ids, t_start, t_end, start, end, cov, can_succeed, can_precede = _validated(frags)
+    n = ids.size
+    max_gap_ns = int(round(params.max_gap_s * _NS_PER_S))
+    a, b = _candidates(t_start, t_end, can_succeed, can_precede, max_gap_ns)
+    sensor = frags["sensor"].to_numpy(dtype=object)
+    cls = frags["class"].to_numpy(dtype=object)
+    ok = np.ones(a.size, dtype=bool)
+    if params.same_sensor_only:
+        ok &= sensor[a] == sensor[b]
+    same_class = cls[a] == cls[b]
+    if params.compatible_classes:
+        pairs = {frozenset(p) for p in params.compatible_classes}
+        same_class |= np.fromiter(
+            (frozenset((x, y)) in pairs for x, y in zip(cls[a], cls[b])), dtype=bool, count=a.size
+        )
+    ok &= same_class
+    a, b = a[ok], b[ok]
+    d2 = _mahalanobis2(a, b, t_start, t_end, start, end, cov, params.q_m2ps3, params.start_pos_std_m**2)
+    gate = params.gate_d2
+    inside = d2 <= gate
+    a, b, d2 = a[inside], b[inside], d2[inside]
+    chosen = _assign(a, b, d2, gate, n)
+
+    prev = np.full(n, -1)
+    prev[b[chosen]] = a[chosen]
+    link_d2 = np.full(n, np.nan)
+    link_d2[b[chosen]] = d2[chosen]
+    # chain root of every fragment by pointer jumping (chains are acyclic: each link goes forward in time)
+    root = np.where(prev >= 0, prev, np.arange(n))
+    while True:
+        nxt = root[root]
+        if np.array_equal(nxt, root):
+            break
+        root = nxt
+    order = np.lexsort((t_start, root))
+    joined = pd.Series(ids[order]).groupby(root[order], sort=False).agg("+".join)
+    track_id = joined.reindex(root).to_numpy(dtype=object)
+    prev_id = np.where(prev >= 0, ids[np.maximum(prev, 0)], None)
+    return pd.DataFrame(
+        {"fragment_id": ids, "track_id": track_id, "prev_fragment_id": prev_id, "link_d2": link_d2},
+        index=frags.index,
+    )

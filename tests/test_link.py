@@ -1,0 +1,239 @@
+"""Fragment linking: known small cases, and precision/recall on generated movers with planted gaps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from iu_tracks.errors import ConfigError, InputError
+from iu_tracks.link import FRAGMENT_COLUMNS, LinkParams, fragment_summaries, link_fragments
+from iu_tracks.smooth import SmoothParams, smooth_tracks
+
+T0 = 1_750_000_000 * 10**9  # an arbitrary UTC instant, ns
+S = 10**9
+
+
+def frag(fid, t_start_s, t_end_s, start, end_pos, end_vel, *, cls="vehicle", sensor="cam1", pos_var=0.25, vel_var=0.04):
+    """One fragment row with a diagonal end covariance."""
+    cov = np.diag([pos_var, pos_var, vel_var, vel_var])
+    return {
+        "fragment_id": fid, "sensor": sensor, "class": cls,
+        "t_start_ns": T0 + int(t_start_s * S), "t_end_ns": T0 + int(t_end_s * S),
+        "start_x_m": start[0], "start_y_m": start[1],
+        "end_x_m": end_pos[0], "end_y_m": end_pos[1], "end_vx_mps": end_vel[0], "end_vy_mps": end_vel[1],
+        "end_cov": cov,
+    }
+
+
+def frame(*rows):
+    return pd.DataFrame(list(rows))
+
+
+def track_of(result: pd.DataFrame) -> dict[str, str]:
+    return dict(zip(result["fragment_id"], result["track_id"]))
+
+
+# a mover at 10 m/s east: fragment a ends at x = 100 at t = 10 s; after a 2 s gap it is at x = 120
+A = frag("cam1:3", 0, 10, (0, 0), (100, 0), (10, 0))
+B = frag("cam1:17", 12, 20, (120, 0.5), (200, 0), (10, 0))
+
+
+def test_aligned_fragments_link_in_time_order():
+    out = link_fragments(frame(B, A))  # input order must not matter
+    assert track_of(out) == {"cam1:3": "cam1:3+cam1:17", "cam1:17": "cam1:3+cam1:17"}
+    assert list(out["fragment_id"]) == ["cam1:17", "cam1:3"]  # rows stay in input order
+    assert out.loc[0, "prev_fragment_id"] == "cam1:3" and pd.isna(out.loc[1, "prev_fragment_id"])
+    # residual (0, 0.5); S = 0.25 + 4 * 0.04 + q 8 / 3 + 1 on each axis
+    s = 0.25 + 4 * 0.04 + 8 / 3 + 1.0
+    assert out.loc[0, "link_d2"] == pytest.approx(0.25 / s, rel=1e-12)
+    assert np.isnan(out.loc[1, "link_d2"])
+
+
+def test_chain_of_three():
+    c = frag("cam1:40", 23, 30, (230, 0), (300, 0), (10, 0))
+    out = link_fragments(frame(c, A, B))
+    assert set(out["track_id"]) == {"cam1:3+cam1:17+cam1:40"}
+
+
+def test_far_fragment_does_not_link():
+    far = frag("cam1:17", 12, 20, (120, 40), (200, 40), (10, 0))
+    out = link_fragments(frame(A, far))
+    assert track_of(out) == {"cam1:3": "cam1:3", "cam1:17": "cam1:17"}
+    assert out["prev_fragment_id"].isna().all()
+
+
+def test_class_mismatch_does_not_link_unless_compatible():
+    person = dict(B, **{"class": "person"})
+    assert link_fragments(frame(A, person))["track_id"].tolist() == ["cam1:3", "cam1:17"]
+    params = LinkParams(compatible_classes=(("person", "vehicle"),))
+    assert link_fragments(frame(A, person), params)["track_id"].tolist() == ["cam1:3+cam1:17"] * 2
+
+
+def test_gap_too_long_or_not_positive_does_not_link():
+    late = frag("cam1:17", 17, 25, (170, 0), (250, 0), (10, 0))  # 7 s gap, exactly on the predicted path
+    assert link_fragments(frame(A, late))["track_id"].tolist() == ["cam1:3", "cam1:17"]
+    assert link_fragments(frame(A, late), LinkParams(max_gap_s=7.0))["track_id"].tolist() == ["cam1:3+cam1:17"] * 2
+    touching = frag("cam1:17", 10, 20, (100, 0), (200, 0), (10, 0))  # gap 0: overlap, not a gap
+    assert link_fragments(frame(A, touching))["track_id"].tolist() == ["cam1:3", "cam1:17"]
+
+
+def test_other_sensor_links_only_when_allowed():
+    other = dict(B, fragment_id="cam2:17", sensor="cam2")
+    assert link_fragments(frame(A, other))["track_id"].tolist() == ["cam1:3", "cam2:17"]
+    joined = link_fragments(frame(A, other), LinkParams(same_sensor_only=False))
+    assert joined["track_id"].tolist() == ["cam1:3+cam2:17"] * 2
+
+
+def test_one_to_one_conflict_goes_to_the_lower_cost():
+    near = frag("cam1:17", 12, 20, (120, 0.5), (200, 0), (10, 0))
+    nearer = frag("cam1:18", 12.1, 20, (121, 0.1), (200, 0), (10, 0))
+    out = link_fragments(frame(A, near, nearer))
+    assert track_of(out) == {"cam1:3": "cam1:3+cam1:18", "cam1:18": "cam1:3+cam1:18", "cam1:17": "cam1:17"}
+    # the same with two predecessors competing for one successor
+    a2 = frag("cam1:4", 0, 10, (0, 2), (100, 2), (10, 0))
+    out = link_fragments(frame(A, a2, dict(B, start_y_m=1.6)))
+    assert track_of(out)["cam1:17"] == "cam1:4+cam1:17"
+    assert track_of(out)["cam1:3"] == "cam1:3"
+
+
+def test_assignment_prefers_two_good_links_to_one_best():
+    # b1 is closest to a1, but a2 only fits b1: the assignment links a1-b2 and a2-b1
+    a1 = frag("cam1:1", 0, 10, (0, 0), (100, 0), (10, 0))
+    a2 = frag("cam1:2", 0, 10, (0, 3), (100, 3), (10, 0))
+    b1 = frag("cam1:11", 12, 20, (120, 1.4), (200, 0), (10, 0))
+    b2 = frag("cam1:12", 12, 20, (120, -1.5), (200, 0), (10, 0))
+    got = track_of(link_fragments(frame(a1, a2, b1, b2)))
+    assert got["cam1:1"] == "cam1:1+cam1:12" and got["cam1:2"] == "cam1:2+cam1:11"
+
+
+def test_fragment_without_velocity_is_only_a_successor():
+    blind = dict(A, end_vx_mps=np.nan, end_vy_mps=np.nan, end_cov=np.full((4, 4), np.nan))
+    assert link_fragments(frame(blind, B))["track_id"].tolist() == ["cam1:3", "cam1:17"]
+    single = frag("cam1:17", 12, 12, (120, 0.5), (np.nan, np.nan), (np.nan, np.nan))
+    assert link_fragments(frame(A, single))["track_id"].tolist() == ["cam1:3+cam1:17"] * 2
+
+
+def test_bad_input_is_an_input_error():
+    with pytest.raises(InputError, match="fragment_id 'cam1:3' appear more than once"):
+        link_fragments(frame(A, dict(B, fragment_id="cam1:3")))
+    with pytest.raises(InputError, match="without '\\+'"):
+        link_fragments(frame(A, dict(B, fragment_id="cam1:1+cam1:2")))
+    with pytest.raises(InputError, match="missing column"):
+        link_fragments(frame(A).drop(columns="end_cov"))
+    with pytest.raises(InputError, match="end before they start"):
+        link_fragments(frame(dict(A, t_start_ns=A["t_end_ns"] + 1)))
+    with pytest.raises(InputError, match="t_start_ns has dtype float64"):
+        link_fragments(frame(A).astype({"t_start_ns": float}))
+    with pytest.raises(InputError, match="start_x_m is infinite"):
+        link_fragments(frame(dict(A, start_x_m=np.inf)))
+
+
+def test_params_are_validated():
+    with pytest.raises(ConfigError, match="gate_prob"):
+        LinkParams(gate_prob=1.0)
+    with pytest.raises(ConfigError, match="max_gap_s"):
+        LinkParams(max_gap_s=0)
+    with pytest.raises(ConfigError, match="compatible_classes"):
+        LinkParams(compatible_classes=("car",))
+    with pytest.raises(ConfigError, match="link.toml: unknown key"):
+        LinkParams.from_mapping({"max_gap": 3}, "link.toml")
+    p = LinkParams.from_mapping({"max_gap_s": 3, "compatible_classes": [["car", "truck"]]}, "link.toml")
+    assert p.max_gap_s == 3.0 and p.compatible_classes == (("car", "truck"),)
+    assert LinkParams(gate_prob=0.99).gate_d2 == pytest.approx(-2 * np.log(0.01))
+
+
+def test_input_frame_is_not_modified():
+    f = frame(A, B)
+    before = f.copy(deep=True)
+    link_fragments(f)
+    pd.testing.assert_frame_equal(f, before)
+
+
+# --- generated movers ----------------------------------------------------------------------
+
+
+def movers(rng, n_movers, *, duration_s=60.0, rate_hz=10.0, noise_m=0.5, turn_max=0.05, lanes=0.3):
+    """Movers on straight or gently curving paths; some in a parallel lane 6 m beside another."""
+    dt = 1.0 / rate_hz
+    out = []
+    for m in range(n_movers):
+        vehicle = rng.random() < 0.5
+        speed = rng.uniform(5, 15) if vehicle else rng.uniform(1, 2)
+        heading = rng.uniform(0, 2 * np.pi)
+        turn = rng.uniform(-turn_max, turn_max) if vehicle else rng.uniform(-0.1, 0.1)
+        if out and rng.random() < lanes:  # a distractor: parallel to an earlier mover, offset and shifted in time
+            ref = out[rng.integers(len(out))]
+            heading, turn, speed, vehicle = ref["heading"], ref["turn"], ref["speed"] * rng.uniform(0.9, 1.1), ref["vehicle"]
+            normal = np.array([np.cos(heading), -np.sin(heading)])
+            p0 = ref["p0"] + 6.0 * normal * rng.choice([-1, 1])
+            t_start = ref["t_start"] + rng.uniform(-3, 3)
+        else:
+            p0 = rng.uniform(-300, 300, 2)
+            t_start = rng.uniform(0, 30)
+        n = int(duration_s * rate_hz)
+        t = t_start + dt * np.arange(n)
+        h = heading + turn * (t - t_start)
+        v = np.column_stack((np.sin(h), np.cos(h))) * speed  # heading clockwise from north
+        pos = p0 + np.vstack((np.zeros(2), np.cumsum(v[:-1] * dt, axis=0)))
+        pos = pos + rng.normal(0, noise_m, pos.shape)
+        out.append(dict(t=t, pos=pos, vehicle=vehicle, speed=speed, heading=heading, turn=turn, p0=p0, t_start=t_start))
+    return out
+
+
+def fragmented(rng, ms, *, gap_s=(0.5, 3.0), min_piece_s=3.0, rate_hz=10.0):
+    """Cut every mover at random gaps; rename the pieces; return samples and the true links."""
+    pieces = []
+    truth = set()
+    for m, mover in enumerate(ms):
+        n = mover["t"].size
+        k = 0
+        prev = None
+        while k < n:
+            length = int(rng.uniform(min_piece_s, 3 * min_piece_s) * rate_hz)
+            pieces.append((m, k, min(n, k + length)))
+            if prev is not None:
+                truth.add((prev, len(pieces) - 1))
+            prev = len(pieces) - 1
+            k += length + int(rng.uniform(*gap_s) * rate_hz)
+    names = rng.permutation(len(pieces))
+    rows = {"track": [], "t": [], "x": [], "y": []}
+    for i, (m, lo, hi) in enumerate(pieces):
+        mv = ms[m]
+        rows["track"].append(np.full(hi - lo, names[i]))
+        rows["t"].append(T0 + np.round(mv["t"][lo:hi] * S).astype(np.int64))
+        rows["x"].append(mv["pos"][lo:hi, 0])
+        rows["y"].append(mv["pos"][lo:hi, 1])
+    order = np.argsort(names, kind="stable")  # rows sorted by (track, t)
+    cols = {k: np.concatenate([v[i] for i in order]) for k, v in rows.items()}
+    classes = np.array(["vehicle" if ms[m]["vehicle"] else "person" for m, _, _ in pieces], dtype=object)[order]
+    ids = np.array([f"cam1:{names[i]}" for i in order], dtype=object)
+    name_of = {i: f"cam1:{names[i]}" for i in range(len(pieces))}
+    true_links = {(name_of[a], name_of[b]) for a, b in truth}
+    return cols, ids, classes, true_links
+
+
+def precision_recall(out: pd.DataFrame, true_links: set[tuple[str, str]]) -> tuple[float, float, int]:
+    got = {(p, f) for f, p in zip(out["fragment_id"], out["prev_fragment_id"]) if not pd.isna(p)}
+    hits = len(got & true_links)
+    return hits / max(len(got), 1), hits / max(len(true_links), 1), len(got)
+
+
+def test_generated_movers_precision_recall(capsys):
+    rng = np.random.default_rng(20240611)
+    ms = movers(rng, 120)
+    cols, ids, classes, true_links = fragmented(rng, ms)
+    sm = smooth_tracks(cols["track"], cols["t"], cols["x"], cols["y"], SmoothParams(q_m2ps3=1.0, r_m=0.5))
+    frags = fragment_summaries(ids, np.full(ids.size, "cam1", dtype=object), classes, cols["track"], cols["t"], sm)
+    assert list(frags.columns) == list(FRAGMENT_COLUMNS)
+    out = link_fragments(frags, LinkParams(max_gap_s=4.0, q_m2ps3=1.0, start_pos_std_m=0.5))
+    precision, recall, n_links = precision_recall(out, true_links)
+    with capsys.disabled():
+        print(f"\nlink: {len(ms)} movers, {ids.size} fragments, {len(true_links)} true links, "
+              f"{n_links} made: precision {precision:.3f}, recall {recall:.3f}")
+    assert precision >= 0.9 and recall >= 0.9
+    # every linked track id is its fragments in time order
+    t_start = dict(zip(frags["fragment_id"], frags["t_start_ns"]))
+    for tid in set(out["track_id"]):
+        parts = tid.split("+")
+        assert [t_start[p] for p in parts] == sorted(t_start[p] for p in parts)
