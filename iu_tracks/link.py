@@ -103,20 +103,20 @@ class LinkParams:
 
 
 def fragment_summaries(
-    fragment_id: ArrayLike,
-    sensor: ArrayLike,
-    cls: ArrayLike,
+    fragment_ids: ArrayLike,
+    sensors: ArrayLike,
+    classes: ArrayLike,
     track_index: ArrayLike,
     t_ns: ArrayLike,
     smoothed: Smoothed,
 ) -> pd.DataFrame:
     """One row per track of a ``smooth_tracks`` result, in the columns ``link_fragments`` reads.
 
-    ``fragment_id``, ``sensor``, ``cls``: one value per track, in the order the tracks' runs appear
-    in ``track_index``; ``track_index``, ``t_ns``: the rows given to ``smooth_tracks``. A fragment
-    starts and ends at its first and last sample with a smoothed position; a track with fewer than
-    two measurements has no velocity, so its end state is NaN (it can only be a successor). A track
-    without any measurement has NaN times too and links to nothing.
+    ``fragment_ids``, ``sensors``, ``classes``: one value per track, in the order the tracks' runs
+    appear in ``track_index``; ``track_index``, ``t_ns``: the rows given to ``smooth_tracks``. A
+    fragment starts and ends at its first and last sample with a smoothed position; a track with
+    fewer than two measurements has no velocity, so its end state is NaN (it can only be a
+    successor). A track without any measurement has missing (NA) times and links to nothing.
     """
     track = np.asarray(track_index)
     t = np.asarray(t_ns)
@@ -130,10 +130,12 @@ def fragment_summaries(
     new[1:] = track[1:] != track[:-1]
     starts = np.flatnonzero(new)
     columns = {}
-    for name, values in (("fragment_id", fragment_id), ("sensor", sensor), ("class", cls)):
+    for name, values in (("fragment_id", fragment_ids), ("sensor", sensors), ("class", classes)):
         values = np.asarray(values, dtype=object)
         if values.shape != (starts.size,):
-            raise InputError(f"fragment_summaries: {name} has {values.size} values, expected one per track ({starts.size})")
+            raise InputError(
+                f"fragment_summaries: {name} has {values.size} values, expected one per track ({starts.size})"
+            )
         columns[name] = values
     run = np.cumsum(new) - 1
     est = np.flatnonzero(np.isfinite(smoothed.x_smooth_m))
@@ -148,6 +150,9 @@ def fragment_summaries(
     t_start = np.zeros(starts.size, dtype=np.int64)
     t_end = np.zeros(starts.size, dtype=np.int64)
     t_start[has], t_end[has] = t[first[has]], t[last[has]]
+    if not has.all():  # nullable: a track never measured has no times
+        t_start = pd.arrays.IntegerArray(t_start, ~has)
+        t_end = pd.arrays.IntegerArray(t_end, ~has)
 
     def at(rows: np.ndarray, values: np.ndarray) -> np.ndarray:
         out = np.full(rows.size, np.nan)
@@ -175,10 +180,6 @@ def fragment_summaries(
             "end_cov": list(cov),
         }
     )
-    if not has.all():
-        frame.loc[~has, ["t_start_ns", "t_end_ns"]] = pd.NA
-        frame["t_start_ns"] = frame["t_start_ns"].astype("Int64")
-        frame["t_end_ns"] = frame["t_end_ns"].astype("Int64")
     return frame
 
 
@@ -251,16 +252,22 @@ def _candidates(t_start, t_end, can_succeed, can_precede, max_gap_ns):
 def _mahalanobis2(a, b, t_start, t_end, start, end, cov, q, start_var):
     """Squared Mahalanobis distance of b's start from a's end state predicted over the gap."""
     tau = (t_start[b] - t_end[a]) / _NS_PER_S
-    pred = end[a, :2] + end[a, 2:] * tau[:, None]
-    p = cov[a]
-    s = p[:, :2, :2] + tau[:, None, None] * (p[:, :2, 2:] + p[:, 2:, :2]) + tau[:, None, None] ** 2 * p[:, 2:, 2:]
+    flat = cov.reshape(-1, 16)
+
+    def p(i: int) -> np.ndarray:  # entry i of each pair's end covariance, (x, y, vx, vy) row-major
+        return np.ascontiguousarray(flat[:, i])[a]
+
+    # position block of F P F' + Q over tau
     grow = q * tau**3 / 3.0 + start_var
-    s[:, 0, 0] += grow
-    s[:, 1, 1] += grow
-    r = start[b] - pred
-    det = s[:, 0, 0] * s[:, 1, 1] - s[:, 0, 1] * s[:, 1, 0]
+    tau2 = tau * tau
+    s00 = p(0) + 2.0 * tau * p(2) + tau2 * p(10) + grow
+    s11 = p(5) + 2.0 * tau * p(7) + tau2 * p(15) + grow
+    s01 = p(1) + tau * (p(3) + p(6)) + tau2 * p(11)
+    rx = start[b, 0] - (end[a, 0] + end[a, 2] * tau)
+    ry = start[b, 1] - (end[a, 1] + end[a, 3] * tau)
+    det = s00 * s11 - s01 * s01
     with np.errstate(divide="ignore", invalid="ignore"):
-        d2 = (s[:, 1, 1] * r[:, 0] ** 2 - (s[:, 0, 1] + s[:, 1, 0]) * r[:, 0] * r[:, 1] + s[:, 0, 0] * r[:, 1] ** 2) / det
+        d2 = (s11 * rx * rx - 2.0 * s01 * rx * ry + s00 * ry * ry) / det
     return np.where(det > 0.0, d2, np.inf)  # a degenerate prediction gates nothing
 
 
@@ -307,18 +314,17 @@ def link_fragments(frags: pd.DataFrame, params: LinkParams = LinkParams()) -> pd
     n = ids.size
     max_gap_ns = int(round(params.max_gap_s * _NS_PER_S))
     a, b = _candidates(t_start, t_end, can_succeed, can_precede, max_gap_ns)
-    sensor = frags["sensor"].to_numpy(dtype=object)
-    cls = frags["class"].to_numpy(dtype=object)
     ok = np.ones(a.size, dtype=bool)
     if params.same_sensor_only:
+        sensor, _ = pd.factorize(frags["sensor"], use_na_sentinel=False)
         ok &= sensor[a] == sensor[b]
-    same_class = cls[a] == cls[b]
-    if params.compatible_classes:
-        pairs = {frozenset(p) for p in params.compatible_classes}
-        same_class |= np.fromiter(
-            (frozenset((x, y)) in pairs for x, y in zip(cls[a], cls[b])), dtype=bool, count=a.size
-        )
-    ok &= same_class
+    cls, names = pd.factorize(frags["class"], use_na_sentinel=False)
+    compatible = np.eye(names.size, dtype=bool)
+    code = {name: i for i, name in enumerate(names)}
+    for x, y in params.compatible_classes:
+        if x in code and y in code:
+            compatible[code[x], code[y]] = compatible[code[y], code[x]] = True
+    ok &= compatible[cls[a], cls[b]]
     a, b = a[ok], b[ok]
     d2 = _mahalanobis2(a, b, t_start, t_end, start, end, cov, params.q_m2ps3, params.start_pos_std_m**2)
     gate = params.gate_d2
@@ -337,9 +343,14 @@ def link_fragments(frags: pd.DataFrame, params: LinkParams = LinkParams()) -> pd
         if np.array_equal(nxt, root):
             break
         root = nxt
-    order = np.lexsort((t_start, root))
-    joined = pd.Series(ids[order]).groupby(root[order], sort=False).agg("+".join)
-    track_id = joined.reindex(root).to_numpy(dtype=object)
+    track_id = ids.copy()
+    linked = np.flatnonzero(root != np.arange(n))
+    if linked.size:
+        members = np.union1d(linked, root[linked])  # every fragment of a chain of two or more
+        members = members[np.lexsort((t_start[members], root[members]))]
+        cut = np.flatnonzero(np.diff(root[members])) + 1
+        for chain in np.split(members, cut):  # one join per linked track
+            track_id[chain] = "+".join(ids[chain])
     prev_id = np.where(prev >= 0, ids[np.maximum(prev, 0)], None)
     return pd.DataFrame(
         {"fragment_id": ids, "track_id": track_id, "prev_fragment_id": prev_id, "link_d2": link_d2},

@@ -115,10 +115,13 @@ class NamedQuery:
         lines = [f"{self.name}: {self.answers}"]
         for p in self.params:
             lines.append(f"    --param {p.signature()}: {p.description}")
+        for pname, table, column in self.exists:
+            lines.append(f"    ({pname} must be a {table}.{column} of the store)")
         if self.columns:
             lines.append(f"    columns: {', '.join(self.columns)}")
         for e in self.examples:
             lines.append(f"    e.g. {e}")
+        lines.append(f"    sql: {self.path}")
         return "\n".join(lines)
 
 

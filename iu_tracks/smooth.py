@@ -177,6 +177,9 @@ def _validated(track_index: ArrayLike, t_ns: ArrayLike, x_m: ArrayLike, y_m: Arr
     t = arrays["t_ns"].astype(np.int64, copy=False)
     x = arrays["x_m"].astype(np.float64, copy=False)
     y = arrays["y_m"].astype(np.float64, copy=False)
+    with np.errstate(invalid="ignore"):
+        if np.isfinite(np.add.reduce(x) + np.add.reduce(y)):  # common case: no NaN, no inf anywhere
+            return track, t, x, y
     for name, a in (("x_m", x), ("y_m", y)):
         bad = np.isinf(a)
         if bad.any():

@@ -2,6 +2,7 @@
 -- param: sensor str default=null  only tracks of this sensor
 -- param: class str default=null  only tracks of this class
 -- param: track str default=null  only this track (SENSOR:ID)
+-- param: min_obs int default=1  only tracks with at least this many observations
 -- example: iu-tracks query STORE first_last_sighting --param class=vehicle -o sightings.csv
 -- columns: track_id, sensor, class, first_t, first_x_m, first_y_m, first_lat_deg, first_lon_deg, last_t, last_x_m, last_y_m, last_lat_deg, last_lon_deg, n_obs, duration_s
 WITH sel AS (
@@ -29,4 +30,5 @@ SELECT
 FROM observations o
 JOIN sel ON sel.track_id = o.track_id
 GROUP BY o.track_id
+HAVING count(*) >= $min_obs
 ORDER BY first_t, o.track_id

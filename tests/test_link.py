@@ -50,6 +50,51 @@ def test_aligned_fragments_link_in_time_order():
     assert np.isnan(out.loc[1, "link_d2"])
 
 
+def test_gate_distance_with_a_full_covariance():
+    """link_d2 equals r' S^-1 r with S = H (F P F' + Q) H' + start variance, built with explicit matrices."""
+    rng = np.random.default_rng(11)
+    m = rng.normal(size=(4, 4))
+    cov = m @ m.T * 0.05 + np.eye(4) * 0.01  # correlated across axes too
+    gap = 1.7
+    a = dict(A, end_cov=cov)
+    b = frag("cam1:17", 10 + gap, 20, (117.5, 0.8), (200, 0), (10, 0))
+    p = LinkParams(q_m2ps3=0.8, start_pos_std_m=0.6)
+    out = link_fragments(frame(a, b), p)
+    f = np.eye(4)
+    f[0, 2] = f[1, 3] = gap
+    q1 = np.array([[gap**3 / 3, gap**2 / 2], [gap**2 / 2, gap]]) * p.q_m2ps3
+    q = np.zeros((4, 4))
+    q[np.ix_([0, 2], [0, 2])] = q[np.ix_([1, 3], [1, 3])] = q1
+    pred = f @ np.array([100.0, 0, 10, 0])
+    s = (f @ cov @ f.T + q)[:2, :2] + np.eye(2) * p.start_pos_std_m**2
+    r = np.array([117.5, 0.8]) - pred[:2]
+    assert out.loc[1, "link_d2"] == pytest.approx(r @ np.linalg.solve(s, r), rel=1e-12)
+
+
+def test_fragment_summaries_from_the_smoother():
+    nan = np.nan
+    track = np.array([5, 5, 5, 5, 8, 9, 9])
+    t = T0 + np.array([0, 1, 2, 3, 0, 0, 1]) * S
+    x = np.array([nan, 0.0, 1.0, 2.1, 4.0, nan, nan])
+    y = np.array([nan, 0.0, 0.5, 1.0, 4.0, nan, nan])
+    sm = smooth_tracks(track, t, x, y, SmoothParams(r_m=0.3))
+    out = fragment_summaries(["cam1:5", "cam1:8", "cam1:9"], ["cam1"] * 3, ["car"] * 3, track, t, sm)
+    assert list(out.columns) == list(FRAGMENT_COLUMNS)
+    # starts at the first measurement (row 1), ends at the last sample
+    assert out.loc[0, "t_start_ns"] == T0 + S and out.loc[0, "t_end_ns"] == T0 + 3 * S
+    assert out.loc[0, "start_x_m"] == sm.x_smooth_m[1] and out.loc[0, "end_vx_mps"] == sm.vx_mps[3]
+    c = out.loc[0, "end_cov"]
+    assert c[0, 0] == c[1, 1] == sm.pos_var_m2[3] and c[0, 2] == c[2, 0] == c[1, 3] == sm.pos_vel_cov_m2ps[3]
+    assert c[2, 2] == c[3, 3] == sm.vel_var_m2ps2[3] and c[0, 1] == c[0, 3] == c[2, 3] == 0.0
+    # a lone detection: a start, no end state; a track never measured: no times at all
+    assert out.loc[1, "start_x_m"] == 4.0 and np.isnan(out.loc[1, "end_vx_mps"])
+    assert pd.isna(out.loc[2, "t_start_ns"]) and np.isnan(out.loc[2, "start_x_m"])
+    linked = link_fragments(out)  # the NA row links to nothing and is not an error
+    assert linked["track_id"].tolist() == ["cam1:5", "cam1:8", "cam1:9"]
+    with pytest.raises(InputError, match="sensor has 2 values, expected one per track"):
+        fragment_summaries(["cam1:5", "cam1:8", "cam1:9"], ["cam1"] * 2, ["car"] * 3, track, t, sm)
+
+
 def test_chain_of_three():
     c = frag("cam1:40", 23, 30, (230, 0), (300, 0), (10, 0))
     out = link_fragments(frame(c, A, B))

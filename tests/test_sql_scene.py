@@ -150,12 +150,9 @@ def _insert_events(con, events) -> None:
     con.unregister("ev_df")
 
 
-def _current_snapshot(store: Path) -> int:
-    con = connect(store)
-    try:
-        return con.execute("SELECT id FROM ducklake_current_snapshot('lake')").fetchone()[0]
-    finally:
-        con.close()
+def _mark(con, label: str) -> None:
+    """Label the transaction's snapshot, to find its id afterwards."""
+    con.execute("CALL ducklake_set_commit_message('lake', 'tests', $m)", {"m": label})
 
 
 def build_scene(path: Path) -> Scene:
@@ -177,7 +174,7 @@ def build_scene(path: Path) -> Scene:
                               image=_chip(k, si)))
     obs, tracks, chips = pd.concat(rows, ignore_index=True), pd.DataFrame(trows), pd.DataFrame(crows)
 
-    with writer(store, "test scene: ingest") as con:
+    with writer(store, "test scene: ingest and extract-1") as con:
         con.execute("INSERT INTO sensors (name, kind, added) VALUES ('cam1', 'homography', now()), ('cam2', 'homography', now())")
         for name, (kind, wkt) in OBJECTS.items():
             con.execute(
@@ -190,22 +187,26 @@ def build_scene(path: Path) -> Scene:
             con.unregister("df")
         con.execute("INSERT INTO runs (run_id, kind, started, finished, status) VALUES "
                     "('ingest-1', 'ingest', TIMESTAMPTZ '2026-03-02 12:00:00+00', TIMESTAMPTZ '2026-03-02 12:01:00+00', 'ok')")
-    snaps = {}
-    with writer(store, "test scene: extract-1") as con:
         _insert_events(con, EVENTS_RUN1)
+        _mark(con, "run1")
         con.execute("INSERT INTO runs (run_id, kind, started, finished, status) VALUES "
                     "('extract-1', 'extract', TIMESTAMPTZ '2026-03-02 13:00:00+00', TIMESTAMPTZ '2026-03-02 13:05:00+00', 'ok')")
-    snaps["run1"] = _current_snapshot(store)
     with writer(store, "test scene: extract-2") as con:
         _insert_events(con, EVENTS_RUN2_FIRST)
+        _mark(con, "run2_first")
         con.execute("INSERT INTO runs (run_id, kind, started, finished, status) VALUES "
                     "('extract-2', 'extract', TIMESTAMPTZ '2026-03-02 14:00:00+00', TIMESTAMPTZ '2026-03-02 14:05:00+00', 'ok')")
-    snaps["run2_first"] = _current_snapshot(store)
     with writer(store, "test scene: re-extract-2") as con:
         con.execute("DELETE FROM event_members WHERE event_id IN (SELECT event_id FROM events WHERE run_id = 'extract-2')")
         con.execute("DELETE FROM events WHERE run_id = 'extract-2'")
         _insert_events(con, EVENTS_RUN2_AGAIN)
-    snaps["run2_again"] = _current_snapshot(store)
+        _mark(con, "run2_again")
+    con = connect(store)
+    try:
+        snaps = dict(con.execute(
+            "SELECT commit_message, snapshot_id FROM ducklake_snapshots('lake') WHERE commit_message IS NOT NULL").fetchall())
+    finally:
+        con.close()
     return Scene(store, obs, tracks, chips, snaps)
 
 

@@ -32,7 +32,6 @@ def register(sub):
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="a parameter value (repeat for several); types: int, float, str, timestamp (ISO 8601), bool")
     p.add_argument("--list", action="store_true", help="list the named queries with their parameters and examples")
-    p.add_argument("--show", action="store_true", help="print the query's header and SQL instead of running it")
     p.add_argument("--library", type=Path, action="append", default=None, metavar="DIR",
                    help="a folder of your own .sql queries, searched before the shipped ones (repeatable)")
     add_output_args(p)
@@ -46,7 +45,7 @@ def _library(args):
 
 def run(args) -> int:
     if args.list:
-        if args.name is not None or args.param:
+        if args.store is not None or args.name is not None or args.param:
             raise UsageError("--list takes no query name or parameters (iu-tracks query --list)")
         lib = _library(args)
         sys.stdout.write("\n\n".join(q.describe() for q in lib.values()) + "\n")
@@ -55,18 +54,14 @@ def run(args) -> int:
         raise UsageError("give the store and a query name (iu-tracks query STORE NAME), or --list")
     lib = _library(args)
     q = queries.find(lib, args.name)
-    values = q.bind(queries.parse_assignments(args.param))
-    if args.show:
-        sys.stdout.write(q.path.read_text(encoding="utf-8"))
-        return 0
+    raw = queries.parse_assignments(args.param)
+    q.bind(raw)  # usage errors before the store is opened
     fmt = resolve_format(args.format, args.output)
     if args.max_rows < 1:
         raise UsageError(f"--max-rows {args.max_rows}: expected a positive number of rows")
     session = open_session(args.store, args.as_of)
     try:
-        (stmt,) = parse_statements(session, q.sql)
-        q.check_exists(session.con, values)
-        result = execute(session, stmt, values)
+        result = run_query(session, q, raw)
         n = write_result(result, fmt, args.output, args.max_rows)
         if args.output is not None:
             log.info("%d rows written to %s", n, args.output)
@@ -75,15 +70,20 @@ def run(args) -> int:
     return 0
 
 
+def run_query(session, q: queries.NamedQuery, params: dict[str, str] | None = None):
+    """Run named query `q` with `params` (name -> text, as on the command line) on an open session."""
+    values = q.bind(params or {})
+    (stmt,) = parse_statements(session, q.sql)
+    q.check_exists(session.con, values)
+    return execute(session, stmt, values)
+
+
 def run_named(store, name: str, params: dict[str, str] | None = None, as_of: str | None = None, dirs=None):
     """Run named query `name` on `store` from Python; returns a pyarrow Table."""
-    lib = queries.load_library(dirs)
-    q = queries.find(lib, name)
-    values = q.bind(params or {})
+    q = queries.find(queries.load_library(dirs), name)
+    q.bind(params or {})  # usage errors before the store is opened
     session = open_session(store, as_of)
     try:
-        (stmt,) = parse_statements(session, q.sql)
-        q.check_exists(session.con, values)
-        return execute(session, stmt, values).table()
+        return run_query(session, q, params).table()
     finally:
         session.close()

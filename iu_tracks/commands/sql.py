@@ -200,7 +200,7 @@ def execute(session: Session, stmt, params: dict | None = None) -> Result | None
             return None
         names = [d[0] for d in con.description]
         types = [str(d[1]) for d in con.description]
-        reader = con.fetch_record_batch(BATCH_ROWS)
+        reader = con.to_arrow_reader(BATCH_ROWS)
     except duckdb.Error as exc:
         raise sql_error(exc) from None
     return Result(names, types, reader.schema, _guarded(reader))
@@ -302,11 +302,24 @@ def _storage_type(t):
     return t.storage_type if isinstance(t, pa.ExtensionType) else t
 
 
-def _text_batch(batch, types, blob: str):
+def _is_plain_number(t) -> bool:
     import pyarrow as pa
 
-    cols = [_text_column(batch.column(i), batch.schema.field(i), types[i], blob) for i in range(batch.num_columns)]
-    return pa.RecordBatch.from_arrays(cols, schema=pa.schema([pa.field(f.name, pa.string()) for f in batch.schema]))
+    return pa.types.is_integer(t) or pa.types.is_floating(t) or pa.types.is_boolean(t)
+
+
+def _text_batch(batch, types, blob: str, keep_numbers: bool = False):
+    """`batch` with every column as text (numbers and booleans kept as they are if `keep_numbers`)."""
+    import pyarrow as pa
+
+    cols = []
+    for i in range(batch.num_columns):
+        col = batch.column(i)
+        if keep_numbers and _is_plain_number(col.type):
+            cols.append(col)
+        else:
+            cols.append(_text_column(col, batch.schema.field(i), types[i], blob))
+    return pa.RecordBatch.from_arrays(cols, names=[f.name for f in batch.schema])
 
 
 def _json_rows(batch, types):
@@ -406,20 +419,24 @@ def _write_csv(names, types, batches, out, stream=None) -> int:
     import pyarrow.csv as pacsv
 
     total = 0
-    schema = pa.schema([pa.field(n, pa.string()) for n in names])
+    schema = None
     with (_nullcontext(stream) if stream is not None else _Output(out, binary=False)) as fh:
         buf = io.BytesIO()
-        writer = pacsv.CSVWriter(buf, schema)
+        writer = None
         wrote_any = False
         for batch in batches:
             total += batch.num_rows
-            tb = _text_batch(batch, types, "base64")
+            tb = _text_batch(batch, types, "base64", keep_numbers=True)
+            if writer is None:
+                schema = tb.schema
+                writer = pacsv.CSVWriter(buf, schema)
             writer.write_batch(pa.RecordBatch.from_arrays(tb.columns, schema=schema))
             fh.write(buf.getvalue().decode("utf-8"))
             buf.seek(0)
             buf.truncate()
             wrote_any = True
-        writer.close()
+        if writer is not None:
+            writer.close()
         rest = buf.getvalue().decode("utf-8")
         if not wrote_any and not rest:
             rest = ",".join(json.dumps(n) for n in names) + "\n"

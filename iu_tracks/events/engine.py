@@ -110,20 +110,24 @@ class Events:
         if not self.parts:
             return empty_events()
         ids = self.batch.track_ids
-        rows = []
-        for p in self.parts:
-            n = len(p["t0"])
-            a = ids[p["a"]]
-            b = np.where(p["b"] >= 0, ids[np.maximum(p["b"], 0)], None)
-            members = [[x] if y is None else [x, y] for x, y in zip(a, b)]
-            rows.append(pd.DataFrame({
-                "type": pd.Series([p["type"]] * n, dtype=object), "t_start_ns": p["t0"], "t_end_ns": p["t1"],
-                "track_a": pd.Series(a, dtype=object), "track_b": pd.Series(b, dtype=object),
-                "object": pd.Series(p["obj"], dtype=object), "members": pd.Series(members, dtype=object),
-                "attrs": pd.Series(p["attrs"], dtype=object), "score": p["score"],
-            }))
-        df = pd.concat(rows, ignore_index=True)
-        df = df.sort_values(["t_start_ns", "type", "track_a"], kind="stable").reset_index(drop=True)
+        cat = lambda key: np.concatenate([p[key] for p in self.parts])  # noqa: E731
+        types = np.concatenate([np.full(len(p["t0"]), p["type"], dtype=object) for p in self.parts])
+        t0, t1, a_code, b_code, score = cat("t0"), cat("t1"), cat("a"), cat("b"), cat("score")
+        obj = np.array([o for p in self.parts for o in p["obj"]], dtype=object)
+        attrs = np.array([None] * len(t0), dtype=object)
+        attrs[:] = [x for p in self.parts for x in p["attrs"]]
+        a = ids[a_code]
+        b = np.where(b_code >= 0, ids[np.maximum(b_code, 0)], None)
+        order = np.lexsort((a.astype(str), types.astype(str), t0))
+        a, b = a[order], b[order]
+        members = np.empty(len(order), dtype=object)
+        members[:] = [[x] if y is None else [x, y] for x, y in zip(a, b)]
+        df = pd.DataFrame({
+            "type": pd.Series(types[order], dtype=object), "t_start_ns": t0[order], "t_end_ns": t1[order],
+            "track_a": pd.Series(a, dtype=object), "track_b": pd.Series(b, dtype=object),
+            "object": pd.Series(obj[order], dtype=object), "members": pd.Series(members, dtype=object),
+            "attrs": pd.Series(attrs[order], dtype=object), "score": score[order],
+        })
         return df[EVENT_COLUMNS]
 
 
@@ -265,7 +269,11 @@ def estimate_motion(b: Batch) -> dict:
         with np.errstate(invalid="ignore", divide="ignore"):
             chord = A.wrap_deg(heading[q] - heading[p]) / ((b.t[q] - b.t[p]) / A.NS)
         omega[np.flatnonzero(fill)[ok]] = chord[ok]
-    return {"seg_start": seg_start, "edge": edge, "lo": lo, "hi": hi, "xm": xm, "ym": ym, "vx": vx, "vy": vy,
+    # a window cut by a gap (or a segment's edge) to less than half of its span on one side gives
+    # one-sided, noisier speeds: rules read such a speed as "undecided" (the state holds)
+    thin = ((b.t - b.t[lo]) * 2 < half_ns) | ((b.t[hi] - b.t) * 2 < half_ns)
+    speed_q = np.where(thin, np.nan, speed)
+    return {"seg_start": seg_start, "edge": edge, "thin": thin, "speed_q": speed_q, "lo": lo, "hi": hi, "xm": xm, "ym": ym, "vx": vx, "vy": vy,
             "speed": speed, "heading": heading, "hl": hl, "hr": hr, "omega": omega, "accel": accel}
 
 

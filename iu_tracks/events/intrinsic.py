@@ -37,8 +37,9 @@ def _stop(b, out) -> None:
     sp = m["speed"]
     enabled = b.track_enabled("STOP")[b.code]
     v_stop, v_go = b.sample_param("STOP", "v_stop_mps"), b.sample_param("STOP", "v_go_mps")
-    on = enabled & (sp <= v_stop)
-    off = ~(sp < v_go)  # NaN speed (an isolated sample) is not a stop
+    on = enabled & (m["speed_q"] <= v_stop)
+    # an isolated sample (no speed) is not a stop; a one-sided speed at a gap's edge holds the state
+    off = (m["speed_q"] >= v_go) | np.isnan(sp)
     state = A.hysteresis(on, off, m["seg_start"])
     s, e = A.runs(state, m["seg_start"])
     seg = A.group_ids(m["seg_start"])

@@ -1,7 +1,380 @@
-"""Type II events (track x track): MEET and FOLLOW."""
+"""Type II events (track x track): MEET and FOLLOW.
+
+Tracks are resampled onto one time grid (ticks of `motion.grid_dt_s`, aligned to the UTC epoch so
+that every window of a run sees the same ticks). Candidate pairs come from a spatio-temporal hash
+index, never from all pairs: grid samples are binned into (time bucket, cell x, cell y) keys,
+sorted once, and each occupied cell is joined with its neighbour cells only.
+
+MEET: both tracks slow and within d_meet at the same tick, until they part beyond d_leave or
+either speeds up past v_leave (two thresholds: hysteresis), for at least t_min.
+
+FOLLOW: at tick k, A is within d_path of the path B drew earlier, at a point B passed lag seconds
+ago with lag in [lag_min, lag_max], heading the same way (within angle_max), both moving. Of all
+such B, the one with the smallest lag is A's leader (the nearest track ahead on that path), so a
+column of n movers gives n - 1 FOLLOWs, not every pair. How it differs from look-alikes:
+- side by side: A is closest to B's path where B is now (lag ~ 0 < lag_min): not following;
+- passing in opposite directions: the headings differ by ~180 deg > angle_max: not following;
+- crossing paths: A is near B's path for an instant only, at a large angle: not following;
+- overtaking: A follows B while it trails B within the bounds, and stops when it draws level.
+"""
 
 from __future__ import annotations
 
+import numpy as np
+
+from . import arrays as A
+
+NS = A.NS
+_MASK16 = 0xFFFF
+# half neighbourhood for symmetric pairs (the cell itself is handled apart), full for directed ones
+_HALF = ((1, -1), (1, 0), (1, 1), (0, 1))
+_FULL = tuple((dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1))
+
 
 def extract(b, out) -> None:
-    return None
+    want = [t for t in ("MEET", "FOLLOW") if b.rules.enabled(t)]
+    if not want or b.n_tracks < 2:
+        return
+    enabled = np.zeros(b.n_tracks, bool)
+    for t in want:
+        enabled |= b.track_enabled(t)
+    if enabled.sum() < 2:
+        return
+    g = resample(b, enabled)
+    if len(g["k"]) == 0:
+        return
+    if "MEET" in want:
+        _meet(b, g, out)
+    if "FOLLOW" in want:
+        _follow(b, g, out)
+
+
+def resample(b, track_mask) -> dict:
+    """Grid samples (tick k, position, velocity, speed, track) of every segment of the tracks in mask."""
+    m = b.motion
+    dt = int(round(b.rules.motion.grid_dt_s * NS))
+    seg_start = m["seg_start"]
+    sf = np.flatnonzero(seg_start)
+    sl = np.r_[sf[1:] - 1, b.n - 1]
+    use = track_mask[b.code[sf]]
+    sf, sl = sf[use], sl[use]
+    k0 = -((-b.t[sf]) // dt)  # ceil
+    k1 = b.t[sl] // dt
+    cnt = np.maximum(k1 - k0 + 1, 0)
+    owner, off = A.expand_ranges(np.zeros(len(cnt), np.int64), cnt)
+    k = k0[owner] + off
+    T = k * dt
+    # sample at or before each tick, inside the segment
+    seg = A.group_ids(seg_start)
+    first_t = b.t[np.flatnonzero(seg_start)]
+    key = (seg << 40) + (b.t - first_t[seg]) // 1000
+    sidx = seg[sf][owner]
+    qkey = (sidx << 40) + (T - first_t[sidx]) // 1000
+    j = np.searchsorted(key, qkey, side="right") - 1
+    j = np.clip(j, sf[owner], sl[owner])
+    j2 = np.minimum(j + 1, sl[owner])
+    span = (b.t[j2] - b.t[j]).astype(np.float64)
+    w = np.where(span > 0, (T - b.t[j]) / np.where(span > 0, span, 1.0), 0.0)
+
+    def lerp(v):
+        return v[j] + (v[j2] - v[j]) * w
+
+    vx, vy = np.nan_to_num(lerp(m["vx"])), np.nan_to_num(lerp(m["vy"]))
+    # speed NaN where either neighbour's speed is one-sided (rules then hold their state)
+    return {"k": k, "x": lerp(m["xm"]), "y": lerp(m["ym"]), "vx": vx, "vy": vy,
+            "sp": lerp(m["speed_q"]), "track": b.code[j], "seg": sidx, "dt": dt}
+
+
+def _pack(tb, cx, cy):
+    """(time bucket, cell x, cell y) -> one int64 key; cells wrap at 2**16 (a wrapped neighbour is
+    only an extra candidate, removed by the distance test)."""
+    return (tb << 32) | ((cx & _MASK16) << 16) | (cy & _MASK16)
+
+
+def _cells(x, y, cell):
+    return np.floor(x / cell).astype(np.int64), np.floor(y / cell).astype(np.int64)
+
+
+def _join(src_keys_sorted, src_start, src_cnt, dst_unique, dst_start, dst_cnt, targets):
+    """Member pairs (position in src order, position in dst order) of cells src x the dst cells
+    whose keys are `targets` (one target key per src cell)."""
+    pos = np.searchsorted(dst_unique, targets)
+    pos_c = np.minimum(pos, len(dst_unique) - 1)
+    hit = (pos < len(dst_unique)) & (dst_unique[pos_c] == targets)
+    s = np.flatnonzero(hit)
+    d = pos_c[hit]
+    a, c = src_cnt[s], dst_cnt[d]
+    n = a * c
+    owner, off = A.expand_ranges(np.zeros(len(n), np.int64), n)
+    i = src_start[s][owner] + off // c[owner]
+    j = dst_start[d][owner] + off % c[owner]
+    return i, j
+
+
+def _index(keys):
+    order = np.argsort(keys, kind="stable")
+    ks = keys[order]
+    st = A.group_starts(ks)
+    starts = np.flatnonzero(st)
+    uniq = ks[starts]
+    cnt = np.diff(np.r_[starts, len(ks)])
+    return order, uniq, starts, cnt
+
+
+def same_tick_pairs(k, x, y, cell):
+    """Index pairs (i, j), i != j unordered, of samples at the same tick within `cell` metres."""
+    if len(k) < 2:
+        e = np.zeros(0, np.int64)
+        return e, e
+    kmin = k.min()
+    cx, cy = _cells(x, y, cell)
+    keys = _pack(k - kmin, cx, cy)
+    order, uniq, starts, cnt = _index(keys)
+    tb = (uniq >> 32)
+    ucx = (uniq >> 16) & _MASK16
+    ucy = uniq & _MASK16
+    I, J = [], []
+    # within a cell: i < j
+    i, j = _join(uniq, starts, cnt, uniq, starts, cnt, uniq)
+    keep = i < j
+    I.append(i[keep])
+    J.append(j[keep])
+    for dx, dy in _HALF:
+        i, j = _join(uniq, starts, cnt, uniq, starts, cnt, _pack(tb, ucx + dx, ucy + dy))
+        I.append(i)
+        J.append(j)
+    i = order[np.concatenate(I)]
+    j = order[np.concatenate(J)]
+    d = np.hypot(x[i] - x[j], y[j] - y[i])
+    keep = d <= cell
+    return i[keep], j[keep]
+
+
+def lagged_pairs(k, x, y, cell, lag_ticks, follower, leader):
+    """Directed pairs (f, l): f among `follower` samples, l among `leader` samples, within `cell`
+    metres, with 0 <= k[f] - k[l] <= lag_ticks."""
+    fi = np.flatnonzero(follower)
+    li = np.flatnonzero(leader)
+    if not len(fi) or not len(li):
+        e = np.zeros(0, np.int64)
+        return e, e
+    B = int(lag_ticks) + 1
+    kmin = k.min()
+    cxf, cyf = _cells(x[fi], y[fi], cell)
+    cxl, cyl = _cells(x[li], y[li], cell)
+    fkeys = _pack((k[fi] - kmin) // B, cxf, cyf)
+    lkeys = _pack((k[li] - kmin) // B, cxl, cyl)
+    forder, funiq, fstarts, fcnt = _index(fkeys)
+    lorder, luniq, lstarts, lcnt = _index(lkeys)
+    tb = funiq >> 32
+    ucx = (funiq >> 16) & _MASK16
+    ucy = funiq & _MASK16
+    I, J = [], []
+    for dtb in (0, -1):
+        ok = tb + dtb >= 0
+        for dx, dy in _FULL:
+            tgt = _pack(np.maximum(tb + dtb, 0), ucx + dx, ucy + dy)
+            tgt = np.where(ok, tgt, -1)
+            i, j = _join(funiq, fstarts, fcnt, luniq, lstarts, lcnt, tgt)
+            I.append(i)
+            J.append(j)
+    f = fi[forder[np.concatenate(I)]]
+    l_ = li[lorder[np.concatenate(J)]]
+    lag = k[f] - k[l_]
+    keep = (lag >= 0) & (lag <= lag_ticks)
+    f, l_ = f[keep], l_[keep]
+    d = np.hypot(x[f] - x[l_], y[f] - y[l_])
+    keep = d <= cell
+    return f[keep], l_[keep]
+
+
+def _pair_param(b, section, name, ta, tb):
+    """A pair's parameter: the tracks' own when both resolve to the same profile, else the base set's."""
+    per_track = b.track_param(section, name)
+    base = getattr(b.rules.base(section), name)
+    same = b.profile[ta] == b.profile[tb]
+    return np.where(same, per_track[ta], base)
+
+
+def _pair_runs(pair_key, k, on, off, merge_ticks, min_ticks):
+    """Runs of the hysteresis state of each pair over ticks (absent ticks are off).
+
+    Inputs are sorted by (pair_key, k). Returns (start, end) positions of the runs kept.
+    """
+    gs = A.group_starts(pair_key)
+    gs[1:] |= (k[1:] != k[:-1] + 1)
+    state = A.hysteresis(on, off, gs)
+    s, e = A.runs(state, gs)
+    if not len(s):
+        return s, e
+    # merge runs of the same pair separated by a short gap (measured in ticks)
+    pk = pair_key
+    gap = k[s[1:]] - k[e[:-1]]
+    join = (pk[s[1:]] == pk[e[:-1]]) & (gap <= merge_ticks[s[1:]])
+    keep = np.r_[True, ~join]
+    last = np.r_[np.flatnonzero(keep)[1:] - 1, len(s) - 1]
+    s, e = s[keep], e[last]
+    ok = (k[e] - k[s]) >= min_ticks[s]
+    return s[ok], e[ok]
+
+
+def _meet(b, g, out):
+    dt = g["dt"]
+    ok_track = b.track_enabled("MEET")
+    v_leave_max = float(np.max(b.track_param("MEET", "v_leave_mps")[ok_track], initial=0.0))
+    d_leave_max = float(np.max(b.track_param("MEET", "d_leave_m")[ok_track], initial=0.0))
+    slow = ok_track[g["track"]] & ~(g["sp"] > v_leave_max)
+    si = np.flatnonzero(slow)
+    if len(si) < 2 or d_leave_max <= 0:
+        return
+    i, j = same_tick_pairs(g["k"][si], g["x"][si], g["y"][si], d_leave_max)
+    i, j = si[i], si[j]
+    ti, tj = g["track"][i], g["track"][j]
+    keep = ti != tj
+    i, j, ti, tj = i[keep], j[keep], ti[keep], tj[keep]
+    swap = ti > tj
+    i, j = np.where(swap, j, i), np.where(swap, i, j)
+    ta, tb = g["track"][i], g["track"][j]
+    if not len(i):
+        return
+    pk = ta * b.n_tracks + tb
+    order = np.lexsort((g["k"][i], pk))
+    i, j, ta, tb, pk = i[order], j[order], ta[order], tb[order], pk[order]
+    k = g["k"][i]
+    d = np.hypot(g["x"][i] - g["x"][j], g["y"][i] - g["y"][j])
+    pp = lambda name: _pair_param(b, "MEET", name, ta, tb)  # noqa: E731
+    spa, spb = g["sp"][i], g["sp"][j]
+    v_max, v_leave = pp("v_max_mps"), pp("v_leave_mps")
+    on = (d <= pp("d_meet_m")) & (spa <= v_max) & (spb <= v_max)
+    off = (d > pp("d_leave_m")) | (spa > v_leave) | (spb > v_leave)
+    s, e = _pair_runs(pk, k, on, off, np.floor(pp("merge_gap_s") * NS / dt + 1e-9).astype(np.int64),
+                      np.ceil(pp("t_min_s") * NS / dt - 1e-9).astype(np.int64))
+    if not len(s):
+        return
+    # closest approach within each run
+    n = len(k)
+    run_of = np.full(n, -1)
+    owner, idx = A.expand_ranges(s, e - s + 1)
+    run_of[idx] = owner
+    dd = np.where(run_of >= 0, d, np.inf)
+    order = np.lexsort((dd, run_of))
+    firsts = order[np.searchsorted(run_of[order], np.arange(len(s)))]
+    con = A.cumsum0(on.astype(np.float64))
+    score = (con[e + 1] - con[s]) / (e - s + 1)
+    xm = (g["x"][i] + g["x"][j]) / 2
+    ym = (g["y"][i] + g["y"][j]) / 2
+    attrs = [{"d_min_m": float(d[f]), "x_m": float(xm[f]), "y_m": float(ym[f]),
+              "duration_s": float((k[e_] - k[s_]) * dt) / NS}
+             for f, s_, e_ in zip(firsts, s, e)]
+    out.add("MEET", k[s] * dt, k[e] * dt, ta[s], tb[s], attrs=attrs, score=score)
+
+
+def _follow(b, g, out):
+    dt = g["dt"]
+    ok_track = b.track_enabled("FOLLOW")
+    tp = lambda name: b.track_param("FOLLOW", name)  # noqa: E731
+    v_min_t = tp("v_min_mps")
+    # an undecided speed (NaN, at a gap's edge) counts as moving: the heading test still applies
+    moving = ok_track[g["track"]] & ~(g["sp"] < np.min(v_min_t[ok_track], initial=np.inf))
+    if moving.sum() < 2:
+        return
+    lag_max_s = float(np.max(tp("lag_max_s")[ok_track]))
+    d_path_max = float(np.max(tp("d_path_m")[ok_track]))
+    # grid samples of a fast leader are far apart: reach covers half the spacing on top of d_path
+    sp_hi = float(np.nanquantile(g["sp"][moving], 0.999)) if moving.any() else 0.0
+    reach = d_path_max + 0.5 * min(sp_hi, 60.0) * dt / NS + 0.01
+    lag_ticks = int(np.ceil(lag_max_s * NS / dt)) + 1
+    f, l_ = lagged_pairs(g["k"], g["x"], g["y"], reach, lag_ticks, moving, moving)
+    tf, tl = g["track"][f], g["track"][l_]
+    keep = tf != tl
+    f, l_, tf, tl = f[keep], l_[keep], tf[keep], tl[keep]
+    if not len(f):
+        return
+    # the nearest sample of each leader's path to each follower sample
+    d = np.hypot(g["x"][f] - g["x"][l_], g["y"][f] - g["y"][l_])
+    order = np.lexsort((d, tl, f))
+    f, l_, tf, tl = f[order], l_[order], tf[order], tl[order]
+    first = A.group_starts(f * b.n_tracks + tl)
+    f, l_, tf, tl = f[first], l_[first], tf[first], tl[first]
+    # refine on the leader's path: project onto the grid segments before and after that sample
+    lat, tau = _project(g, f, l_)
+    lag_s = (g["k"][f] * dt - tau) / NS
+    vfx, vfy, vlx, vly = g["vx"][f], g["vy"][f], g["vx"][l_], g["vy"][l_]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cosang = (vfx * vlx + vfy * vly) / (np.hypot(vfx, vfy) * np.hypot(vlx, vly))
+    pp = lambda name: _pair_param(b, "FOLLOW", name, tf, tl)  # noqa: E731
+    v_min = pp("v_min_mps")
+    valid = ((lat <= pp("d_path_m")) & (lag_s >= pp("lag_min_s")) & (lag_s <= pp("lag_max_s"))
+             & (cosang >= np.cos(np.radians(pp("angle_max_deg"))))
+             & ~(g["sp"][f] < v_min) & ~(g["sp"][l_] < v_min))
+    f, l_, tf, tl, lag_s, lat = f[valid], l_[valid], tf[valid], tl[valid], lag_s[valid], lat[valid]
+    if not len(f):
+        return
+    # each follower sample's leader: the valid track with the smallest lag (nearest ahead)
+    order = np.lexsort((lag_s, f))
+    f, l_, tf, tl, lag_s, lat = f[order], l_[order], tf[order], tl[order], lag_s[order], lat[order]
+    first = A.group_starts(f)
+    f, l_, tf, tl, lag_s, lat = f[first], l_[first], tf[first], tl[first], lag_s[first], lat[first]
+    # runs per (follower, leader) over ticks
+    pk = tf * b.n_tracks + tl
+    k = g["k"][f]
+    order = np.lexsort((k, pk))
+    f, tf, tl, lag_s, lat, pk, k = f[order], tf[order], tl[order], lag_s[order], lat[order], pk[order], k[order]
+    on = np.ones(len(f), bool)
+    pp = lambda name: _pair_param(b, "FOLLOW", name, tf, tl)  # noqa: E731
+    s, e = _pair_runs(pk, k, on, ~on, np.floor(pp("merge_gap_s") * NS / dt + 1e-9).astype(np.int64),
+                      np.ceil(pp("t_min_s") * NS / dt - 1e-9).astype(np.int64))
+    if not len(s):
+        return
+    # gap: distance to the leader at the same tick, where the leader has a sample then
+    gap = _same_tick_distance(g, f, tl)
+    cl, cg, cn = A.cumsum0(lag_s), A.cumsum0(np.nan_to_num(gap)), A.cumsum0(np.isfinite(gap).astype(float))
+    cd = A.cumsum0(lat)
+    n_rows = e - s + 1
+    lag_mean = (cl[e + 1] - cl[s]) / n_rows
+    ng = cn[e + 1] - cn[s]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        gap_mean = np.where(ng > 0, (cg[e + 1] - cg[s]) / ng, np.nan)
+    lat_mean = (cd[e + 1] - cd[s]) / n_rows
+    score = n_rows / (k[e] - k[s] + 1)
+    attrs = [{"lag_mean_s": float(a), "gap_mean_m": None if not np.isfinite(c) else float(c),
+              "path_offset_mean_m": float(o), "duration_s": float((k[e_] - k[s_]) * dt) / NS}
+             for a, c, o, s_, e_ in zip(lag_mean, gap_mean, lat_mean, s, e)]
+    out.add("FOLLOW", k[s] * dt, k[e] * dt, tf[s], tl[s], attrs=attrs, score=score)
+
+
+def _project(g, f, l_):
+    """Distance from follower samples to the leader's path near sample l, and the time there (ns)."""
+    n = len(g["k"])
+    px, py = g["x"][f], g["y"][f]
+    best_d = np.hypot(px - g["x"][l_], py - g["y"][l_])
+    best_t = (g["k"][l_] * g["dt"]).astype(np.float64)
+    for step in (-1, 1):
+        o = l_ + step
+        oc = np.clip(o, 0, n - 1)
+        ok = (o >= 0) & (o < n) & (g["seg"][oc] == g["seg"][l_]) & (np.abs(g["k"][oc] - g["k"][l_]) == 1)
+        ax, ay = g["x"][l_], g["y"][l_]
+        bx, by = g["x"][oc], g["y"][oc]
+        ux, uy = bx - ax, by - ay
+        L2 = ux * ux + uy * uy
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = np.clip(((px - ax) * ux + (py - ay) * uy) / L2, 0.0, 1.0)
+        u = np.where(ok & (L2 > 0), u, 0.0)
+        d = np.hypot(px - (ax + u * ux), py - (ay + u * uy))
+        t = g["k"][l_] * g["dt"] + step * u * g["dt"]
+        better = ok & (d < best_d)
+        best_d = np.where(better, d, best_d)
+        best_t = np.where(better, t, best_t)
+    return best_d, best_t
+
+
+def _same_tick_distance(g, f, tl):
+    """Distance from g-sample f to track tl's grid sample at the same tick (NaN if it has none)."""
+    key = g["track"].astype(np.int64) * (1 << 33) + (g["k"] - g["k"].min())
+    # grid samples are sorted by track then tick, so `key` is sorted
+    q = tl.astype(np.int64) * (1 << 33) + (g["k"][f] - g["k"].min())
+    pos = np.searchsorted(key, q)
+    pc = np.minimum(pos, len(key) - 1)
+    hit = key[pc] == q
+    d = np.hypot(g["x"][f] - g["x"][pc], g["y"][f] - g["y"][pc])
+    return np.where(hit, d, np.nan)

@@ -169,26 +169,11 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
         sensor_of = dict(zip(tracks["track_id"], tracks["sensor"]))
         data_end = max((e for _, e in extents.values()), default=NEG)
         active = {s: w for s, w in windows.items() if w[0] <= extents[s][1] and w[1] > extents[s][0] - M}
-        ev = engine.empty_events()
-        n_obs = 0
-        if active:
-            lo = min(w[0] for w in active.values())
-            hi = max(w[1] for w in active.values())
-            L = NEG if lo == NEG else lo - M
-            R = POS if hi == POS else hi + M
-            while True:
-                obs = _read_obs(con, L, R)
-                n_obs = len(obs)
-                step(1)
-                ev = engine.extract(obs, tracks, objects, rules)
-                ev = _owned(ev, sensor_of, active)
-                # an owned event reaching near the right edge of what was read may go on: read more
-                if R == POS or R >= data_end or not len(ev) or ev["t_end_ns"].max() < R - M // 2:
-                    break
-                R = min(POS - 1, R + max(M, 2 * (R - hi)))
+        step(1)
+        ev, n_obs = extract_windows(lambda lo, hi: _read_obs(con, lo, hi), tracks, objects, rules,
+                                    active, sensor_of, data_end)
         step(2)
         deleted = _delete_windows(con, active, incremental)
-        ev = ev.reset_index(drop=True)
         _insert(con, ev, run_id, sensor_of)
         safe = {}
         if incremental:
@@ -214,6 +199,29 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
     step(2)
     return {"run_id": run_id, "window": (_iso(win_lo), _iso(win_hi)), "counts": counts, "rules": rules.sha256,
             **{k: details[k] for k in ("n_events", "n_obs", "deleted", "incremental", "sensors")}}
+
+
+def extract_windows(read_obs, tracks, objects, rules, windows, sensor_of, data_end):
+    """The events owned by `windows` ({sensor: (lo_ns, hi_ns)}), read with margins.
+
+    `read_obs(lo_ns, hi_ns)` returns the observations with lo <= t <= hi (NEG / POS: unbounded),
+    sorted by (track_id, t_ns). While an owned event reaches near the right edge of what was read
+    (it may go on), more is read, up to `data_end`. Returns (events, number of observations read).
+    """
+    if not windows:
+        return engine.empty_events(), 0
+    M = int(rules.margin_s() * NS)
+    lo = min(w[0] for w in windows.values())
+    hi = max(w[1] for w in windows.values())
+    L = NEG if lo == NEG else lo - M
+    R = POS if hi == POS else hi + M
+    while True:
+        obs = read_obs(L, R)
+        ev = engine.extract(obs, tracks, objects, rules)
+        ev = _owned(ev, sensor_of, windows)
+        if R == POS or R >= data_end or not len(ev) or ev["t_end_ns"].max() < R - M // 2:
+            return ev.reset_index(drop=True), len(obs)
+        R = min(POS - 1, R + max(M, 2 * (R - hi)))
 
 
 def _owned(ev: pd.DataFrame, sensor_of: dict, windows: dict) -> pd.DataFrame:

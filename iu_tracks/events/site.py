@@ -10,6 +10,7 @@ two the state holds, so a foot point jittering on an edge does not flicker ENTER
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import shapely
 
 from ..errors import InputError
@@ -43,6 +44,9 @@ def extract(b, objects, out) -> None:
         return
     geoms = _geometries(objects)
     names = objects["name"].astype(str).to_numpy()
+    dup = pd.Index(names)[pd.Index(names).duplicated()]
+    if len(dup):
+        raise InputError(f"site object names must be unique: {dup[0]!r} appears more than once")
     kinds = objects["kind"].astype(object).to_numpy()
     params = {(t, k, p): b.rules.params(t, *b.profiles[p], obj=names[k])
               for t in types for k in range(len(geoms)) for p in range(len(b.profiles))}

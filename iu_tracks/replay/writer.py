@@ -28,14 +28,15 @@ log = logging.getLogger("iu_tracks")
 
 APPLICATION_ID = "iu-tracks"
 
-# --web keeps its recording streams alive (the servers live as long as the stream); stop_serving ends them
-_SERVING: dict[str, rr.RecordingStream] = {}
+# --web keeps its recording streams and sinks alive: the gRPC server stops when either the stream
+# or the Python sink object is dropped. stop_serving ends them.
+_SERVING: dict[str, tuple[rr.RecordingStream, list]] = {}
 
 
 def stop_serving() -> None:
     """Shut down every web viewer / gRPC server that write_replay(web=True) left running."""
     while _SERVING:
-        _, rec = _SERVING.popitem()
+        _, (rec, _sinks_alive) = _SERVING.popitem()
         rec.disconnect()
 
 
@@ -143,7 +144,8 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
                          "selection": {"event": selection.event["event_id"] if selection.event else None,
                                        "tracks": list(selection.tracks)}}
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
-        rec.set_sinks(*_sinks(out, spawn, web, port, lay.params.web_memory_limit, summary))
+        sinks = _sinks(out, spawn, web, port, lay.params.web_memory_limit, summary)
+        rec.set_sinks(*sinks)
         rec.send_recording_name(f"{Path(str(store)).name}"
                                 + (f" {summary['window'][0]} .. {summary['window'][1]}" if window else ""))
         objects = source.read_objects(con)
@@ -201,7 +203,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         if not web:
             rec.disconnect()  # closes the file: footer written
         else:
-            _SERVING[summary["viewer_url"]] = rec
+            _SERVING[summary["viewer_url"]] = (rec, sinks)
             rr.serve_web_viewer(web_port=summary["web_port"], open_browser=False, connect_to=summary["grpc_url"])
     finally:
         con.close()

@@ -179,7 +179,8 @@ def plan(
             phi0 = np.arctan2(*(b_pt - centre)[::-1])
             phis = phi0 + np.linspace(0.0, ang, n + 1)[1:]
             arc_pts = centre + r * np.column_stack([np.cos(phis), np.sin(phis)])
-            arc_len = r * abs(ang)
+            # the chord length of the drawn arc, so that the phases end exactly at the path's end
+            arc_len = float(np.linalg.norm(np.diff(np.vstack([b_pt, arc_pts]), axis=0), axis=1).sum())
             pts.append(arc_pts)
             v_arc = min(v_edge[e], v_edge[j])
             if abs(np.degrees(ang)) >= SLOW_CORNER_DEG:

@@ -36,8 +36,10 @@ COLUMN_SPEED_MPS = (7.0, 9.0)  # convoys and planted followers: a steady speed
 SIDE_ROAD_MPS = 7.0
 AFTER_GATE_MPS = 5.0
 LOT_MPS = 4.0
-TURN_MPS = 4.0  # junction turns; lot corners are taken at LOT_TURN_MPS
-LOT_TURN_MPS = 3.5
+TURN_MPS = 4.0  # corners of SLOW_CORNER_DEG or more (in the lot: the lot speed)
+# Corner radii (shrunk where the edges are short): a 90-degree corner takes 2-3 s.
+VEHICLE_CORNER_M = 6.0
+PERSON_CORNER_M = 2.5
 # Unplanned vehicles in the same lane and direction stay at least this far apart in time.
 HEADWAY_S = 12.0
 _CONFLICT_M = 3.5  # ... within this distance (a lane is 4 m from the opposite one)
@@ -122,27 +124,30 @@ class _Traffic:
         xy = np.column_stack([x + m.offset_m[0], y + m.offset_m[1]])[moving]
         return xy, t[keep][moving], h[moving]
 
+    @staticmethod
+    def _points(xy: np.ndarray, t: np.ndarray, head_deg: np.ndarray) -> np.ndarray:
+        # In the Chebyshev metric a ball of radius _CONFLICT_M is a box: +-_CONFLICT_M metres,
+        # +-HEADWAY_S seconds and heading unit vectors within 0.9 of each other per component
+        # (a heading difference of about 65 degrees or less).
+        h = np.radians(head_deg)
+        k = _CONFLICT_M / 0.9
+        return np.column_stack([xy, t * (_CONFLICT_M / HEADWAY_S), k * np.sin(h), k * np.cos(h)])
+
     def conflicts(self, group: list[Mover], t_lo: float, t_hi: float) -> bool:
+        """Whether a vehicle of `group` would drive where an accepted one drove, in the same
+        direction, less than HEADWAY_S before or after it."""
         if not len(self.t):
             return False
         from scipy.spatial import cKDTree
 
         if self._tree is None:
-            self._tree = cKDTree(np.column_stack([self.xy, self.t * (_CONFLICT_M / HEADWAY_S)]))
+            self._tree = cKDTree(self._points(self.xy, self.t, self.head))
         for m in group:
             xy, t, h = self.samples(m, t_lo, t_hi)
             if not len(t):
                 continue
-            # a box of +-_CONFLICT_M metres and +-HEADWAY_S seconds (Chebyshev metric)
-            pts = np.column_stack([xy, t * (_CONFLICT_M / HEADWAY_S)])
-            hits = self._tree.query_ball_point(pts, r=_CONFLICT_M, p=np.inf)
-            n = np.fromiter((len(x) for x in hits), dtype=np.int64, count=len(hits))
-            if not n.any():
-                continue
-            i = np.repeat(np.arange(len(t)), n)
-            j = np.concatenate([np.asarray(x, dtype=np.int64) for x in hits if x])
-            dh = np.abs((h[i] - self.head[j] + 180.0) % 360.0 - 180.0)
-            if (dh < 60.0).any():
+            d, _ = self._tree.query(self._points(xy, t, h), k=1, p=np.inf, distance_upper_bound=_CONFLICT_M)
+            if np.isfinite(d).any():
                 return True
         return False
 
@@ -233,15 +238,15 @@ def _join(*parts: np.ndarray) -> np.ndarray:
 
 
 def _vehicle(vertices, speeds, *, stops=None, start_moving=True, end_moving=True, initial_wait_s=0.0,
-             final_wait_s=0.0, lot=False) -> Motion:
-    return plan(vertices, speeds, radius_m=3.0 if lot else 6.0, turn_speed_mps=LOT_TURN_MPS if lot else TURN_MPS,
+             final_wait_s=0.0) -> Motion:
+    return plan(vertices, speeds, radius_m=VEHICLE_CORNER_M, turn_speed_mps=TURN_MPS,
                 accel_mps2=VEHICLE_ACCEL_MPS2, decel_mps2=VEHICLE_DECEL_MPS2, stops=stops,
                 start_moving=start_moving, end_moving=end_moving, initial_wait_s=initial_wait_s,
                 final_wait_s=final_wait_s)
 
 
 def _person(vertices, speed, *, stops=None, end_moving=True, final_wait_s=0.0) -> Motion:
-    return plan(vertices, np.full(len(vertices) - 1, speed), radius_m=1.0, turn_speed_mps=speed,
+    return plan(vertices, np.full(len(vertices) - 1, speed), radius_m=PERSON_CORNER_M, turn_speed_mps=speed,
                 accel_mps2=PERSON_ACCEL_MPS2, decel_mps2=PERSON_ACCEL_MPS2, stops=stops,
                 start_moving=True, end_moving=end_moving, final_wait_s=final_wait_s)
 

@@ -8,6 +8,7 @@ never leaves a stale lock); every command that writes does it in one transaction
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import fcntl
 import json
 import os
@@ -42,23 +43,70 @@ def _paths(store: Path) -> tuple[Path, Path]:
     return store / "catalog.sqlite", store / "data"
 
 
-def _raw_connection() -> duckdb.DuckDBPyConnection:
+@dataclass(frozen=True)
+class Location:
+    """Where a store's catalog and data live. Default: both in the store directory (SQLite +
+    Parquet files). Scale-out: the catalog in PostgreSQL (a libpq connection string; passwords
+    come from PGPASSWORD or ~/.pgpass, never from the store's files) and the data under an s3://
+    prefix (credentials from AWS_ACCESS_KEY_ID / AWS_SECRET_ACCESS_KEY)."""
+
+    catalog_dsn: str | None = None      # None: SQLite file in the store directory
+    data_path: str | None = None        # None: the store's data/ folder
+    s3_endpoint: str | None = None      # host:port of an S3-compatible service (None: AWS)
+    s3_region: str = "us-east-1"
+    s3_url_style: str = "vhost"         # "path" for most local S3 services
+    s3_use_ssl: bool = True
+
+    @classmethod
+    def from_meta(cls, meta: dict) -> "Location":
+        return cls(**meta.get("location", {}))
+
+    def to_meta(self) -> dict:
+        return {k: v for k, v in dataclasses.asdict(self).items() if v != getattr(Location(), k)}
+
+    @property
+    def extensions(self) -> tuple[str, ...]:
+        extra = (("postgres",) if self.catalog_dsn else ()) + (("httpfs",) if self.is_s3 else ())
+        return extensions.REQUIRED + extra
+
+    @property
+    def is_s3(self) -> bool:
+        return bool(self.data_path and self.data_path.startswith("s3://"))
+
+
+def _raw_connection(loc: Location = Location()) -> duckdb.DuckDBPyConnection:
     con = duckdb.connect(
         config={"autoinstall_known_extensions": False, "autoload_known_extensions": False}
     )
-    extensions.load(con)
+    extensions.load(con, loc.extensions)
     con.execute("SET TimeZone = 'UTC'")
+    if loc.is_s3:
+        key, secret = os.environ.get("AWS_ACCESS_KEY_ID"), os.environ.get("AWS_SECRET_ACCESS_KEY")
+        if not key or not secret:
+            raise StoreError(f"the store's data is at {loc.data_path}: set AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY")
+        opts = {"KEY_ID": key, "SECRET": secret, "REGION": loc.s3_region, "URL_STYLE": loc.s3_url_style,
+                "USE_SSL": loc.s3_use_ssl}
+        if loc.s3_endpoint:
+            opts["ENDPOINT"] = loc.s3_endpoint
+        body = ", ".join(f"{k} {v}" if isinstance(v, bool) else f"{k} '{_sql_str(str(v))}'" for k, v in opts.items())
+        con.execute(f"CREATE SECRET iu_tracks_s3 (TYPE s3, {body})")
     return con
 
 
-def _attach(con: duckdb.DuckDBPyConnection, store: Path, read_only: bool, as_of: str | None = None) -> None:
+def _attach(con: duckdb.DuckDBPyConnection, store: Path, read_only: bool, as_of: str | None = None,
+            loc: Location = Location()) -> None:
     catalog, data = _paths(store)
-    opts = [f"DATA_PATH '{_sql_str(str(data) + os.sep)}'"]
+    data_path = loc.data_path or (str(data) + os.sep)
+    opts = [f"DATA_PATH '{_sql_str(data_path)}'"]
     if read_only:
         opts.append("READ_ONLY")
     if as_of is not None:
         opts.append(as_of)
-    con.execute(f"ATTACH 'ducklake:sqlite:{_sql_str(str(catalog))}' AS {CATALOG} ({', '.join(opts)})")
+    target = f"postgres:{loc.catalog_dsn}" if loc.catalog_dsn else f"sqlite:{catalog}"
+    try:
+        con.execute(f"ATTACH 'ducklake:{_sql_str(target)}' AS {CATALOG} ({', '.join(opts)})")
+    except duckdb.Error as exc:
+        raise StoreError(f"cannot open the store's catalog ({target.split(' password')[0]}): {exc}") from None
     con.execute(f"USE {CATALOG}")
 
 
@@ -87,9 +135,9 @@ def connect(store, read_only: bool = True, as_of: str | None = None) -> duckdb.D
     only with read_only.
     """
     store = Path(store).resolve()
-    check_store(store)
-    con = _raw_connection()
-    _attach(con, store, read_only, as_of)
+    loc = Location.from_meta(check_store(store))
+    con = _raw_connection(loc)
+    _attach(con, store, read_only, as_of, loc)
     return con
 
 
@@ -150,12 +198,12 @@ def writer(store, command: str | None = None):
     are unreferenced, and the next writer deletes them).
     """
     store = Path(store).resolve()
-    check_store(store)
+    loc = Location.from_meta(check_store(store))
     command = command or " ".join(["iu-tracks", *sys.argv[1:]])
     with WriterLock(store, command):
-        con = _raw_connection()
-        _attach(con, store, read_only=False)
-        _delete_orphans(con)
+        con = _raw_connection(loc)
+        _attach(con, store, read_only=False, loc=loc)
+        _delete_orphans(con, loc)
         con.execute("BEGIN TRANSACTION")
         try:
             yield con
@@ -167,9 +215,18 @@ def writer(store, command: str | None = None):
         con.close()
 
 
-def _delete_orphans(con: duckdb.DuckDBPyConnection) -> None:
-    """Files left by a writer that died before its commit: safe to delete while we hold the lock."""
-    con.execute(f"CALL ducklake_delete_orphaned_files('{CATALOG}', cleanup_all => true)")
+ORPHAN_GRACE_S = 6 * 3600
+
+
+def _delete_orphans(con: duckdb.DuckDBPyConnection, loc: Location) -> None:
+    """Files left by a writer that died before its commit. With the SQLite catalog every writer
+    holds this directory's lock, so all orphans are dead; with a shared PostgreSQL catalog another
+    machine may be writing now, so only files older than any transaction would be are removed."""
+    if loc.catalog_dsn:
+        con.execute(f"CALL ducklake_delete_orphaned_files('{CATALOG}', older_than => now() - to_seconds(?))",
+                    [ORPHAN_GRACE_S])
+    else:
+        con.execute(f"CALL ducklake_delete_orphaned_files('{CATALOG}', cleanup_all => true)")
 
 
 _INIT_LEFTOVERS = {"catalog.sqlite", "catalog.sqlite-wal", "catalog.sqlite-shm", "data", LOCK_FILE}
@@ -186,8 +243,11 @@ def _remove_leftovers(store: Path) -> None:
             p.unlink()
 
 
-def init_store(store, origin: Site, site_id: str = "site") -> Path:
-    """Make a new store at `store` (an empty or missing directory) with every table of the contract."""
+def init_store(store, origin: Site, site_id: str = "site", location: Location = Location()) -> Path:
+    """Make a new store at `store` (an empty or missing directory) with every table of the contract.
+
+    With a PostgreSQL catalog the directory holds only the store's description and lock; the
+    catalog database must not hold another store."""
     store = Path(store).resolve()
     if (store / META_FILE).exists():
         raise StoreError(f"{store} is already an iu-tracks store")
@@ -197,13 +257,19 @@ def init_store(store, origin: Site, site_id: str = "site") -> Path:
             raise StoreError(f"{store} exists and is not empty; give a new directory")
         _remove_leftovers(store)  # an init that died before writing store.json: start again
     catalog, data = _paths(store)
-    data.mkdir(parents=True, exist_ok=True)
-    # WAL: an open reader never blocks the writer's commit, nor the writer a reader
-    with contextlib.closing(sqlite3.connect(catalog)) as db:
-        db.execute("PRAGMA journal_mode=WAL")
+    store.mkdir(parents=True, exist_ok=True)
+    if location.data_path is None:
+        data.mkdir(exist_ok=True)
+    if location.catalog_dsn is None:
+        # WAL: an open reader never blocks the writer's commit, nor the writer a reader
+        with contextlib.closing(sqlite3.connect(catalog)) as db:
+            db.execute("PRAGMA journal_mode=WAL")
     with WriterLock(store, "iu-tracks init"):
-        con = _raw_connection()
-        _attach(con, store, read_only=False)
+        con = _raw_connection(location)
+        _attach(con, store, read_only=False, loc=location)
+        if con.execute("SELECT count(*) FROM duckdb_tables() WHERE database_name = ? AND table_name = 'sites'",
+                       [CATALOG]).fetchone()[0]:
+            raise StoreError("the catalog already holds an iu-tracks store; give an empty database")
         con.execute("BEGIN TRANSACTION")
         for stmt in create_statements(CATALOG):
             con.execute(stmt)
@@ -215,6 +281,7 @@ def init_store(store, origin: Site, site_id: str = "site") -> Path:
         con.close()
         # written last: a store without it is not a store, so a crashed init can be retried
         (store / META_FILE).write_text(
-            json.dumps({"schema_version": SCHEMA_VERSION, "created": time.time()}, indent=1)
+            json.dumps({"schema_version": SCHEMA_VERSION, "created": time.time(), "location": location.to_meta()},
+                       indent=1)
         )
     return store

@@ -129,6 +129,8 @@ class Scene:
         for name, kind, g in self.objects:
             for m in self.movers:
                 d = shapely.distance(g, shapely.points(m.x, m.y))
+                if d.min() > far:
+                    continue
                 inside = d == 0
                 # enter / exit / dwell on the noise-free path
                 ch = np.flatnonzero(np.diff(inside.astype(int)))
@@ -319,4 +321,75 @@ def planted_scene(n_each=6, seed=0) -> Scene:
             elif what == "wcolumn":
                 walker_column(sc, k, ox, oy, t0)
                 k += 2
+    return sc
+
+
+# -- negative cases ------------------------------------------------------------------------------
+
+def passing_cars(sc, k, ox, oy, t0, lane_m=3.5):
+    """Two cars pass each other in opposite lanes: not FOLLOW."""
+    sc.add(mover(f"cam:{k}", "vehicle", t0, (ox, oy), 0, [("cruise", 20, 10.0)], v0=10.0, stop=(0.5, 3.0)))
+    sc.add(mover(f"cam:{k + 1}", "vehicle", t0 + 2, (ox + lane_m, oy + 200), 180, [("cruise", 20, 10.0)], v0=10.0,
+                 stop=(0.5, 3.0)))
+
+
+def side_by_side(sc, k, ox, oy, t0, apart_m=0.7):
+    """Two walkers side by side, with a turn: not FOLLOW (nor MEET: they are moving)."""
+    cmds = [("cruise", 15, 1.3), ("turn", 90, 4), ("cruise", 15, 1.3)]
+    sc.add(mover(f"cam:{k}", "person", t0, (ox, oy), 0, cmds, v0=1.3))
+    sc.add(mover(f"cam:{k + 1}", "person", t0, (ox + apart_m, oy), 0, cmds, v0=1.3))
+
+
+def parked_car_and_walker(sc, k, ox, oy, t0, d_m=20.0):
+    """A parked car and a walker who stops 20 m from it: not MEET."""
+    sc.add(mover(f"cam:{k}", "vehicle", t0, (ox, oy), 0, [("hold", 60)], v0=0.0, stop=(0.5, 3.0)))
+    sc.add(mover(f"cam:{k + 1}", "person", t0 + 5, (ox + d_m - 14.65, oy + d_m * 0), 90,
+                 [("cruise", 10, 1.4), ("ramp", 0, 1.5), ("hold", 20), ("ramp", 1.4, 1.5), ("cruise", 10, 1.4)], v0=1.4))
+
+
+def with_gap(m: Mover, t_from_s: float, t_to_s: float) -> Mover:
+    """Remove the samples of a mover between two times (seconds after its start): a detection gap."""
+    rel = (m.t - m.t[0]) / NS
+    keep = (rel < t_from_s) | (rel > t_to_s)
+    m.t, m.x, m.y, m.speed = m.t[keep], m.x[keep], m.y[keep], m.speed[keep]
+    return m
+
+
+def long_scene(duration_s=7200.0, seed=0) -> Scene:
+    """Scenarios spread over `duration_s`, plus parked cars whose stops span many windows."""
+    rng = np.random.default_rng(seed)
+    sc = Scene()
+    k = 1
+    makers = ["stop", "turn", "speed", "area", "meet", "column", "wcolumn"]
+    n = int(duration_s // 40)
+    for tile in range(n):
+        ox, oy = (tile % 12) * 250.0, (tile // 12 % 12) * 250.0
+        t0 = tile * (duration_s - 120) / n + float(rng.uniform(0, 5))
+        what = makers[tile % len(makers)]
+        if what == "stop":
+            walker_stop(sc, k, ox, oy, t0)
+            k += 1
+        elif what == "turn":
+            walker_turn(sc, k, ox, oy, t0)
+            k += 1
+        elif what == "speed":
+            vehicle_speed(sc, k, ox, oy, t0)
+            k += 1
+        elif what == "area":
+            walker_area(sc, k, ox, oy, t0, f"sq{tile}")
+            k += 1
+        elif what == "meet":
+            meet(sc, k, ox, oy, t0)
+            k += 2
+        elif what == "column":
+            column(sc, k, ox, oy, t0)
+            k += 3
+        else:
+            walker_column(sc, k, ox, oy, t0)
+            k += 2
+    # parked cars: one long STOP each, over many windows
+    for j in range(3):
+        sc.add(mover(f"cam:{k}", "vehicle", 100.0 + 900 * j, (-500.0 - 50 * j, -500.0), 0,
+                     [("hold", duration_s / 2)], v0=0.0, stop=(0.5, 3.0)))
+        k += 1
     return sc

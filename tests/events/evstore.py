@@ -20,11 +20,18 @@ def scene_store(path, scene, rng, **obs_kw):
     return store, obs, tracks
 
 
+def split_by_start(obs, t_split_ns):
+    """Two ingests: the fragments (rows of `obs`) whose linked track starts before / after t_split."""
+    start = obs.groupby("track_id")["t_ns"].transform("min")
+    first = obs[start < t_split_ns]
+    return first, obs[start >= t_split_ns]
+
+
 def _ts(ns):
     return pa.array(np.asarray(ns, np.int64) // 1000, pa.int64()).cast(pa.timestamp("us", tz="UTC"))
 
 
-def write_rows(store, obs, scene, ingest_id=None):
+def write_rows(store, obs, scene, ingest_id=None, objects=True):
     cls = {m.track_id: m.cls for m in scene.movers}
     frag = obs.groupby("fragment", sort=True)
     tr = pd.DataFrame({"track_id": frag["t_ns"].min().index})
@@ -45,11 +52,14 @@ def write_rows(store, obs, scene, ingest_id=None):
         "ingest_id": pa.array([ingest_id] * len(obs), pa.string()),
     })
     with writer(store, "test: write scene") as con:
+        if ingest_id is not None:
+            con.execute("INSERT INTO runs (run_id, kind, started, finished, status) VALUES (?, 'ingest', now(), now(), 'ok')",
+                        [ingest_id])
         con.register("_tr", tracks)
         con.execute("INSERT INTO tracks (track_id, sensor, source_id, class, t_start, t_end, n_obs, linked_id, ingest_id) "
                     "SELECT * FROM _tr")
         con.register("_o", o)
         con.execute("INSERT INTO observations (track_id, sensor, t, x_m, y_m, ingest_id) SELECT * FROM _o")
-        for name, kind, g in scene.objects:
+        for name, kind, g in (scene.objects if objects else []):
             con.execute("INSERT INTO objects (name, kind, geometry) VALUES (?, ?, ST_GeomFromText(?))", [name, kind, g.wkt])
     return store

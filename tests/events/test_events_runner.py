@@ -1,0 +1,158 @@
+"""run_extract on a real store: incremental, idempotent, windowed; and the window logic it uses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import evscenes as S
+import evstore
+from iu_tracks import cli
+from iu_tracks.errors import LockedError
+from iu_tracks.events import runner
+from iu_tracks.events.engine import extract
+from iu_tracks.events.evaluate import evaluate, stored_events
+from iu_tracks.events.rules import load_rules
+from iu_tracks.store import Site, WriterLock, connect, init_store
+
+RULES = load_rules()
+NEG, POS = runner.NEG, runner.POS
+KEY = ["type", "track_a", "track_b", "object", "t_start_ns", "t_end_ns"]
+
+
+def keys(ev: pd.DataFrame) -> list[tuple]:
+    return sorted(tuple(None if (isinstance(v, float) and np.isnan(v)) else v for v in r)
+                  for r in ev[KEY].itertuples(index=False))
+
+
+def reader(obs):
+    t = obs["t_ns"].to_numpy()
+
+    def read(lo, hi):
+        return obs[(t >= lo) & (t <= hi)].reset_index(drop=True)
+    return read
+
+
+@pytest.fixture(scope="module")
+def long_day():
+    sc = S.long_scene(duration_s=7200.0, seed=4)
+    obs, tracks = sc.observations(np.random.default_rng(5), noise_m=0.3, dropout=0.1, fragment_p=0.2)
+    return sc, obs, tracks
+
+
+def test_eight_windows_give_the_events_of_one_run(long_day):
+    """2 h in 8 windows of 15 min: every event exactly once, the same as one run over all of it."""
+    sc, obs, tracks = long_day
+    objects = sc.objects_frame()
+    sensor_of = dict(zip(tracks["track_id"], tracks["sensor"]))
+    end = int(tracks["t_end_ns"].max())
+    whole, _ = runner.extract_windows(reader(obs), tracks, objects, RULES, {"cam": (NEG, POS)}, sensor_of, end)
+    edges = [NEG] + [S.T0 + i * 900 * S.NS for i in range(1, 8)] + [POS]
+    parts = [runner.extract_windows(reader(obs), tracks, objects, RULES, {"cam": (a, b)}, sensor_of, end)[0]
+             for a, b in zip(edges[:-1], edges[1:])]
+    windowed = pd.concat(parts, ignore_index=True)
+    assert len(whole) > 500
+    assert keys(windowed) == keys(whole)
+    # the parked cars' stops span several windows and come out whole, once
+    long_stops = whole[(whole["type"] == "STOP") & (whole["t_end_ns"] - whole["t_start_ns"] > 1800 * S.NS)]
+    assert len(long_stops) == 3
+    # and the engine's own view of the whole agrees
+    assert keys(extract(obs, tracks, objects, RULES)) == keys(whole)
+
+
+def test_window_reads_are_bounded(long_day):
+    """A window reads its margins, not the whole day (the parked cars' long stops excepted)."""
+    sc, obs, tracks = long_day
+    seen = []
+
+    def read(lo, hi):
+        seen.append((lo, hi))
+        return reader(obs)(lo, hi)
+    sensor_of = dict(zip(tracks["track_id"], tracks["sensor"]))
+    w = (S.T0 + 3600 * S.NS, S.T0 + 4500 * S.NS)
+    runner.extract_windows(read, tracks, None, RULES, {"cam": w}, sensor_of, int(tracks["t_end_ns"].max()))
+    M = RULES.margin_s() * S.NS
+    assert seen[0] == (w[0] - M, w[1] + M)
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """A 30 min scene ingested in two parts, extracted incrementally after each."""
+    sc = S.long_scene(duration_s=1800.0, seed=7)
+    obs, tracks = sc.observations(np.random.default_rng(8), noise_m=0.3, dropout=0.1, fragment_p=0.3)
+    path = init_store(tmp_path_factory.mktemp("ev") / "store", Site(48.0, 11.0, 500.0))
+    first, second = evstore.split_by_start(obs, S.T0 + 900 * S.NS)
+    evstore.write_rows(path, first, sc, ingest_id="ingest-1")
+    s1 = runner.run_extract(path)
+    evstore.write_rows(path, second, sc, ingest_id="ingest-2", objects=False)
+    s2 = runner.run_extract(path)
+    con = connect(path)
+    try:
+        ev = stored_events(con)
+        full = con.execute("SELECT * FROM events").fetch_df()
+        members = con.execute("SELECT * FROM event_members").fetch_df()
+        runs = con.execute("SELECT run_id, kind, rules, status, epoch_ns(window_start) AS w0 FROM runs "
+                           "WHERE kind = 'extract' ORDER BY started").fetch_df()
+        wm = con.execute(f"SELECT sensor, epoch_ns(covered_until) AS t FROM {runner.WATERMARK_TABLE}").fetch_df()
+    finally:
+        con.close()
+    return {"sc": sc, "obs": obs, "tracks": tracks, "path": path, "s1": s1, "s2": s2, "ev": ev, "full": full,
+            "members": members, "runs": runs, "wm": wm}
+
+
+def test_incremental_runs_equal_one_extraction(store):
+    """Two ingests, two incremental runs: the events of one extraction over everything, once each."""
+    expect = extract(store["obs"], store["tracks"], store["sc"].objects_frame(), RULES)
+    got = store["ev"]
+    # the store keeps microseconds
+    exp = expect.assign(t_start_ns=expect["t_start_ns"] // 1000 * 1000, t_end_ns=expect["t_end_ns"] // 1000 * 1000)
+    assert keys(got) == keys(exp)
+    assert got["event_id"].is_unique
+    assert sorted(got["event_id"]) == sorted(runner.event_ids(exp))
+    s1, s2 = store["s1"], store["s2"]
+    assert s1["incremental"] and s2["incremental"]
+    # the second run resumed at the first one's watermark (held back by the parked car's stop,
+    # which reached the end of the first ingest's data and so might have gone on)
+    assert s1["window"][0] is None and s2["window"][0] is not None
+    rep = evaluate(got, store["sc"].truth(), types=["STOP", "ENTER", "EXIT", "MEET", "FOLLOW"])
+    assert rep.metrics("ALL")["precision"] >= 0.95 and rep.metrics("ALL")["recall"] >= 0.95
+
+
+def test_stored_rows(store):
+    full, members, runs = store["full"], store["members"], store["runs"]
+    assert (full["sensor"] == "cam").all() and full["run_id"].notna().all()
+    assert len(members) == sum(len(m) for m in full["members"])
+    fol = full[full["type"] == "FOLLOW"].iloc[0]
+    mine = members[members["event_id"] == fol["event_id"]].sort_values("ord")
+    assert list(mine["track_id"]) == [fol["track_a"], fol["track_b"]] and list(mine["role"]) == ["a", "b"]
+    assert len(runs) == 2 and (runs["rules"] == RULES.sha256).all() and (runs["status"] == "ok").all()
+    assert pd.isna(runs["w0"].iloc[0]) and runs["w0"].iloc[1] > 0  # the first run had no watermark yet
+    assert store["wm"]["sensor"].tolist() == ["cam"]
+    attrs = full[full["type"] == "STOP"]["attrs"].iloc[0]
+    assert '"duration_s"' in attrs
+
+
+def test_explicit_windows_rerun_same_ids(store):
+    """Re-running the data in two explicit windows (one through the CLI) replaces events with identical ones."""
+    path = store["path"]
+    mid = S.T0 + 1000 * S.NS
+    runner.run_extract(path, until_ns=mid)
+    iso = str(np.datetime64(mid, "ns").astype("datetime64[us]")) + "Z"
+    assert cli.main(["extract", str(path), "--since", iso, "--quiet"]) == 0
+    con = connect(path)
+    try:
+        again = stored_events(con)
+        n_members = con.execute("SELECT count(*) FROM event_members").fetchone()[0]
+    finally:
+        con.close()
+    assert sorted(again["event_id"]) == sorted(store["ev"]["event_id"])
+    assert keys(again) == keys(store["ev"])
+    assert n_members == len(store["members"])
+
+
+def test_second_writer_fails_and_writes_nothing(store):
+    path = store["path"]
+    with WriterLock(path, "iu-tracks ingest (test holder)"):
+        with pytest.raises(LockedError, match="test holder"):
+            runner.run_extract(path)

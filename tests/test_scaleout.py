@@ -1,0 +1,124 @@
+"""The store at scale: DuckLake catalog in a real PostgreSQL, data on a local S3 endpoint (moto).
+
+PostgreSQL comes from Debian's `postgresql` (.ci/run installs and starts it); the tests make a
+fresh database each. The S3 endpoint is moto's server on a free loopback port.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import uuid
+
+import pytest
+from helpers import IDENTITY_H, run_cli
+
+from iu_tracks.store import connect
+
+PG_SOCKET = os.environ.get("IU_TRACKS_TEST_PG_HOST", "/var/run/postgresql")
+START = "2026-06-01T14:00:00Z"
+
+
+def _psql(sql: str) -> subprocess.CompletedProcess:
+    return subprocess.run(["psql", "-h", PG_SOCKET, "-d", "postgres", "-v", "ON_ERROR_STOP=1", "-c", sql],
+                          capture_output=True, text=True)
+
+
+@pytest.fixture(scope="module")
+def pg_ok():
+    if shutil.which("psql") is None:
+        pytest.skip("PostgreSQL client not installed (.ci/run installs Debian's postgresql)")
+    p = _psql("SELECT 1")
+    if p.returncode != 0:
+        pytest.skip(f"no PostgreSQL server at {PG_SOCKET} for this user: {p.stderr.strip()}")
+    return True
+
+
+@pytest.fixture
+def pg_db(pg_ok):
+    name = f"iu_test_{uuid.uuid4().hex[:10]}"
+    assert _psql(f"CREATE DATABASE {name}").returncode == 0
+    yield f"postgresql:///{name}?host={PG_SOCKET}"
+    _psql(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)")
+
+
+@pytest.fixture(scope="module")
+def s3():
+    moto = shutil.which("moto_server") or os.path.join(os.path.dirname(sys.executable), "moto_server")
+    if not os.path.exists(moto):
+        pytest.skip("moto[server] is not installed (pip install -e '.[test]')")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([moto, "-H", "127.0.0.1", "-p", str(port)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    import boto3
+
+    client = boto3.client("s3", endpoint_url=f"http://127.0.0.1:{port}", aws_access_key_id="test",
+                          aws_secret_access_key="test", region_name="us-east-1")
+    for _ in range(100):
+        try:
+            client.list_buckets()
+            break
+        except Exception:
+            time.sleep(0.1)
+    env = {"AWS_ACCESS_KEY_ID": "test", "AWS_SECRET_ACCESS_KEY": "test"}
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    yield client, f"127.0.0.1:{port}"
+    proc.terminate()
+    proc.wait(10)
+    for k, v in old.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+@pytest.fixture
+def scaled_store(tmp_path, pg_db, s3):
+    client, endpoint = s3
+    bucket = f"lake-{uuid.uuid4().hex[:8]}"
+    client.create_bucket(Bucket=bucket)
+    store = tmp_path / "store"
+    run_cli("init", store, "--origin", "49.8728,8.6512,150", "--catalog", pg_db, "--data", f"s3://{bucket}/site",
+            "--s3-endpoint", endpoint, "--s3-no-ssl", check=0)
+    (tmp_path / "H.txt").write_text(IDENTITY_H)
+    run_cli("sensor", "add", store, "tud", "--homography", tmp_path / "H.txt", check=0)
+    return store, client, bucket
+
+
+def test_contract_forms_on_postgres_and_s3(scaled_store, shared_data, tmp_path):
+    store, client, bucket = scaled_store
+    meta = json.loads((store / "store.json").read_text())
+    assert meta["location"]["catalog_dsn"].startswith("dbname=iu_test_")
+    assert not (store / "catalog.sqlite").exists() and not (store / "data").exists()
+    f = shared_data / "motchallenge-tud" / "TUD-Campus" / "gt.txt"
+    run_cli("ingest", store, f, "--sensor", "tud", "--format", "mot", "--fps", "25", "--start", START, check=0)
+    run_cli("extract", store, check=0)
+    out = tmp_path / "events.csv"
+    run_cli("events", store, "--format", "csv", "-o", out, check=0)
+    con = connect(store)
+    assert con.execute("SELECT count(*) FROM observations").fetchone()[0] == 359
+    n_events = con.execute("SELECT count(*) FROM events").fetchone()[0]
+    assert n_events >= 16 and len(out.read_text().splitlines()) == n_events + 1  # START + END of 8 tracks at least
+    keys = [o["Key"] for o in client.list_objects_v2(Bucket=bucket).get("Contents", [])]
+    assert any(k.startswith("site/") and k.endswith(".parquet") for k in keys)
+    p = run_cli("sql", store, "SELECT count(*) AS n FROM tracks", check=0)
+    assert "8" in p.stdout
+    # the catalog is in PostgreSQL: its DuckLake tables are there
+    dbname = meta["location"]["catalog_dsn"].split()[0].split("=")[1]
+    q = subprocess.run(["psql", "-h", PG_SOCKET, "-d", dbname, "-Atc", "SELECT count(*) FROM ducklake_snapshot"],
+                       capture_output=True, text=True, check=True)
+    assert int(q.stdout) >= 4
+
+
+def test_password_never_lands_in_the_store_description(tmp_path, pg_ok):
+    p = run_cli("init", tmp_path / "s", "--origin", "1,2,3", "--catalog", "postgresql://u:secret@localhost/db")
+    assert p.returncode == 2 and "PGPASSWORD" in p.stderr
+    assert not (tmp_path / "s" / "store.json").exists()
