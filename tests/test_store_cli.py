@@ -89,7 +89,7 @@ def test_sensor_add_rejects_a_singular_homography(store, tmp_path):
     assert p.returncode == 1 and "singular" in p.stderr.lower()
     h.write_text("1 2\n3 4\n")
     p = run_cli("sensor", "add", store, "cam9", "--homography", h)
-    assert p.returncode == 1 and "3x3" in p.stderr
+    assert p.returncode == 1 and "expected 3 numbers per row" in p.stderr
 
 
 def test_objects_import_converts_lon_lat_to_lvcs(store, tmp_path):

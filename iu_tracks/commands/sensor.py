@@ -1,4 +1,5 @@
-"""iu-tracks sensor add STORE NAME --homography H.txt"""
+"""iu-tracks sensor add STORE NAME (--homography H.txt | --camera camera.json | --poses poses.csv |
+--rpc rpc.txt | --ground) [--terrain dem.npy]"""
 
 from __future__ import annotations
 
@@ -6,10 +7,11 @@ import json
 import logging
 from pathlib import Path
 
+from .. import geo
 from ..errors import UsageError
 from ..ingest.pipeline import check_sensor_name
-from ..ingest.sensors import GroundModel, HomographyModel, read_homography_file
-from ..store import writer
+from ..ingest.sensors import GroundModel
+from ..store import site, writer
 from ._util import command_parser
 
 log = logging.getLogger("iu_tracks")
@@ -20,16 +22,28 @@ def register(sub):
                        "iu-tracks sensor add /data/site1 cam1 --homography cam1_H.txt --size 1280x720")
     ss = p.add_subparsers(dest="action", metavar="ACTION", parser_class=type(p))
     a = ss.add_parser("add", help="add (or replace) a sensor and its model",
-                      description="Add a sensor with its image -> ground model. Replaces a sensor of the same name.",
-                      epilog="Example:\n  iu-tracks sensor add /data/site1 cam1 --homography cam1_H.txt",
+                      description="Add a sensor with its image -> ground model (file formats: docs/geo.md). "
+                      "Replaces a sensor of the same name.",
+                      epilog="Examples:\n  iu-tracks sensor add /data/site1 cam1 --homography cam1_H.txt --size 1280x720\n"
+                      "  iu-tracks sensor add /data/site1 ptz --camera ptz.json --terrain dem.npy\n"
+                      "  iu-tracks sensor add /data/site1 uav --poses uav_poses.csv --camera uav_camera.json\n"
+                      "  iu-tracks sensor add /data/site1 sat --rpc scene_rpc.txt --terrain dem.npy\n"
+                      "  iu-tracks sensor add /data/site1 gps --ground",
                       formatter_class=p.formatter_class)
     a.add_argument("store", type=Path)
     a.add_argument("name", help="sensor name (the SENSOR of 'SENSOR:ID' track ids)")
     kind = a.add_mutually_exclusive_group(required=True)
     kind.add_argument("--homography", type=Path, metavar="H.txt",
                       help="3x3 matrix, image pixel -> LVCS ground (x east, y north), metres")
+    kind.add_argument("--poses", type=Path, metavar="poses.csv",
+                      help="a moving camera: a pose per time (intrinsics from --camera)")
+    kind.add_argument("--rpc", type=Path, metavar="rpc.txt", help="RPC00B sensor model")
     kind.add_argument("--ground", action="store_true",
                       help="the sensor reports ground positions itself (LVCS metres or WGS84 lat/lon)")
+    a.add_argument("--camera", type=Path, metavar="camera.json",
+                   help="a frame camera (K, R, t, distortion); with --poses, the intrinsics of the moving camera")
+    a.add_argument("--terrain", type=Path, metavar="dem.npy|dem.tif",
+                   help="terrain the image rays are intersected with (default: the plane z = 0)")
     a.add_argument("--size", metavar="WxH", help="image size in pixels, e.g. 1280x720")
     a.add_argument("--front-px", metavar="U,V",
                    help="a pixel that sees the ground: fixes the homography's sign (default: the image "
@@ -58,19 +72,37 @@ def _front(text):
     return u, v
 
 
+def build_model(args, origin):
+    """The sensor model the arguments describe (an iu_tracks.geo SensorModel or GroundModel)."""
+    if args.ground:
+        return GroundModel()
+    if args.homography:
+        w, h = _size(args.size)
+        front = _front(args.front_px) if args.front_px else ((w / 2, h / 2) if w else None)
+        model = geo.HomographySensor.from_matrix(geo.read_h_txt(args.homography), 0.0, front)
+        if args.terrain:
+            raise UsageError("--terrain needs a camera or RPC model: a homography describes one plane")
+        return model
+    origin_t = (origin.lat0_deg, origin.lon0_deg, origin.h0_m)
+    if args.poses:
+        return geo.load_sensor_model("moving_camera", args.poses, args.terrain, camera_json=args.camera,
+                                     lvcs_origin=origin_t)
+    if args.rpc:
+        return geo.load_sensor_model("rpc", args.rpc, args.terrain, lvcs_origin=origin_t)
+    if args.camera:
+        return geo.load_sensor_model("frame_camera", args.camera, args.terrain)
+    raise UsageError("give one of --homography, --camera, --poses, --rpc or --ground")
+
+
 def run(args) -> int:
     if args.action != "add":
         raise UsageError("expected an action: iu-tracks sensor add STORE NAME --homography H.txt")
     name = check_sensor_name(args.name)
     w, h = _size(args.size)
-    front = _front(args.front_px) if args.front_px else ((w / 2, h / 2) if w else None)
-    if args.ground:
-        model = GroundModel()
-    else:
-        model = HomographyModel(read_homography_file(args.homography), front)
     with writer(args.store) as con:
+        model = build_model(args, site(con))
+        d = model.to_dict(embed_terrain=True)
         con.execute("DELETE FROM sensors WHERE name = ?", [name])
-        con.execute("INSERT INTO sensors VALUES (?, ?, ?, ?, ?, now())",
-                    [name, model.kind, json.dumps(model.to_dict()), w, h])
-    log.info("sensor %s: %s model%s", name, model.kind, f" from {args.homography}" if args.homography else "")
+        con.execute("INSERT INTO sensors VALUES (?, ?, ?, ?, ?, now())", [name, d["kind"], json.dumps(d), w, h])
+    log.info("sensor %s: %s model", name, d["kind"])
     return 0

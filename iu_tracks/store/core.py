@@ -11,6 +11,7 @@ import contextlib
 import dataclasses
 import fcntl
 import json
+import logging
 import os
 import sqlite3
 import sys
@@ -24,6 +25,8 @@ import duckdb
 from ..errors import LockedError, StoreError
 from . import extensions
 from .schema import SCHEMA_VERSION, create_statements
+
+log = logging.getLogger("iu_tracks")
 
 CATALOG = "lake"
 META_FILE = "store.json"
@@ -213,6 +216,26 @@ def writer(store, command: str | None = None):
             raise
         con.execute("COMMIT")
         con.close()
+
+
+def is_conflict(exc: BaseException) -> bool:
+    """A DuckLake commit that lost a race with another writer of a shared (PostgreSQL) catalog."""
+    return isinstance(exc, duckdb.TransactionException) and "conflict" in str(exc).lower()
+
+
+def transact(store, fn, command: str | None = None, attempts: int = 5):
+    """Run `fn(con)` in one writer transaction and return its result. When the commit conflicts
+    with another writer of a shared catalog, the whole transaction is run again (up to `attempts`
+    times): `fn` must read what it needs inside the transaction."""
+    for attempt in range(1, attempts + 1):
+        try:
+            with writer(store, command) as con:
+                return fn(con)
+        except duckdb.TransactionException as exc:
+            if not is_conflict(exc) or attempt == attempts:
+                raise StoreError(f"the commit failed after {attempt} attempt(s): {exc}") from None
+            log.info("commit conflict with another writer; running the transaction again (%d)", attempt)
+            time.sleep(0.05 * 2 ** attempt)
 
 
 ORPHAN_GRACE_S = 6 * 3600
