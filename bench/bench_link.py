@@ -3,11 +3,12 @@ link precision/recall through the real pipeline (smooth_tracks -> fragment_summa
 
 Run: .venv/bin/python bench/bench_link.py
 Target: time per fragment about flat as the fragment count grows (candidates from a time window,
-never all pairs).
+never all pairs). Times are process CPU time (single-threaded), meaningful on a shared, loaded box.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
@@ -60,7 +61,7 @@ def all_pairs_seconds(frags: pd.DataFrame, params: LinkParams) -> float:
     start = frags[["start_x_m", "start_y_m"]].to_numpy()
     end = frags[["end_x_m", "end_y_m", "end_vx_mps", "end_vy_mps"]].to_numpy()
     cov = np.stack(frags["end_cov"].to_numpy())
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     kept = 0
     for lo in range(0, n, 256):
         a = np.repeat(np.arange(lo, min(n, lo + 256)), n)
@@ -69,7 +70,7 @@ def all_pairs_seconds(frags: pd.DataFrame, params: LinkParams) -> float:
         ok = (gap > 0) & (gap <= params.max_gap_s * S)
         d2 = _mahalanobis2(a, b, t_start, t_end, start, end, cov, params.q_m2ps3, params.start_pos_std_m**2)
         kept += int(np.count_nonzero(ok & (d2 <= params.gate_d2)))
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 def movers_fragmented(rng, n_movers, noise_m, gap_s, lanes, rate_hz=10.0, duration_s=60.0):
@@ -116,13 +117,14 @@ def movers_fragmented(rng, n_movers, noise_m, gap_s, lanes, rate_hz=10.0, durati
 def main() -> None:
     rng = np.random.default_rng(0)
     params = LinkParams()
+    print(f"process CPU time; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print("link_fragments cost against fragment count (4 fragments per mover, constant arrival rate):")
     per = []
     for n in (10_000, 20_000, 40_000, 80_000):
         frags = summaries(n, rng)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         out = link_fragments(frags, params)
-        secs = time.perf_counter() - t0
+        secs = time.process_time() - t0
         links = int(out["prev_fragment_id"].notna().sum())
         per.append(secs / n)
         print(f"  {n:>7,} fragments {secs * 1e3:8.1f} ms  {secs / n * 1e6:6.1f} us/fragment  {links:,} links "
@@ -152,9 +154,9 @@ def main() -> None:
 
 
 def time_it(fn) -> float:
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     fn()
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 if __name__ == "__main__":

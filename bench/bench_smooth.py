@@ -1,6 +1,6 @@
 """Batch Kalman + RTS smoother (iu_tracks.smooth) against filterpy run per track, in the same run.
 
-Run: .venv/bin/python bench/bench_smooth.py [--tracks 2000 --length 200 --ref-tracks 20]
+Run: .venv/bin/python bench/bench_smooth.py [--tracks 2000 --length 200 --ref-tracks 20] [--wall]
 Targets: >= 100x per-track filterpy; >= 5 M samples/s at 1 M samples (ingest as a whole must
 reach 1 M observations/s). filterpy is timed on a subset of the tracks and extrapolated per
 track (it is too slow for all of them); both smooth exactly the same samples.
@@ -9,6 +9,7 @@ track (it is too slow for all of them); both smooth exactly the same samples.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 import tracemalloc
@@ -25,13 +26,20 @@ T0 = 1_750_000_000 * 10**9
 
 
 def best_of(fn: Callable[[], object], repeat: int = 3) -> float:
-    """Best wall time (s) of ``repeat`` calls."""
+    """Best time (s) of ``repeat`` calls: process CPU time, or wall time with ``--wall``.
+
+    Single-threaded numpy either way; CPU time keeps the figures meaningful on a shared, loaded box.
+    """
+    clock = time.perf_counter if WALL else time.process_time
     times = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return min(times)
+
+
+WALL = False
 
 
 def peak_bytes(fn: Callable[[], object]) -> int:
@@ -117,7 +125,12 @@ def main() -> None:
     ap.add_argument("--tracks", type=int, default=2000)
     ap.add_argument("--length", type=int, default=200)
     ap.add_argument("--ref-tracks", type=int, default=20, help="tracks smoothed by filterpy (extrapolated)")
+    ap.add_argument("--wall", action="store_true", help="time wall clock instead of process CPU time")
     args = ap.parse_args()
+    global WALL
+    WALL = args.wall
+    print(f"timing {'wall clock' if WALL else 'process CPU time'}; load average {os.getloadavg()[0]:.1f} "
+          f"on {os.cpu_count()} cores")
     rng = np.random.default_rng(0)
     params = SmoothParams(q_m2ps3=0.5, r_m=0.5)
 
@@ -128,12 +141,13 @@ def main() -> None:
     out = smooth_tracks(*data, params)
     track = data[0]
     ref_rows = int(np.count_nonzero(track < args.ref_tracks))
-    t0 = time.perf_counter()
+    clock = time.perf_counter if WALL else time.process_time
+    t0 = clock()
     refs = []
     for k in range(args.ref_tracks):
         sl = slice(k * args.length, (k + 1) * args.length)
         refs.append((sl, *filterpy_track(data[1][sl], data[2][sl], data[3][sl], params.q_m2ps3, params.r_m)))
-    ref_s = (time.perf_counter() - t0) / args.ref_tracks * args.tracks
+    ref_s = (clock() - t0) / args.ref_tracks * args.tracks
     diff = 0.0
     for sl, j, ms in refs:
         got = np.column_stack((out.x_smooth_m[sl], out.vx_mps[sl], out.y_smooth_m[sl], out.vy_mps[sl]))[j:]
@@ -147,7 +161,7 @@ def main() -> None:
     print(f"  max |batch - filterpy| over (x, vx, y, vy) from each track's 2nd measurement: {diff:.2e}")
 
     # 2. throughput at ~1 M samples, and where the time would go without the long-track scans
-    print("batch throughput at ~1 M samples (best of 3):")
+    print("batch throughput at ~1 M samples (best of 3; peak = traced allocation incl. the outputs):")
     uniform = throughput("5,000 tracks x 200", tracks(np.full(5000, 200), rng), params)
     lengths = np.maximum(1, rng.lognormal(np.log(120), 1.0, 20000).astype(np.int64))
     lengths = lengths[np.cumsum(lengths) <= 1_000_000]

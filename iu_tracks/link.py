@@ -28,7 +28,6 @@ from numpy.typing import ArrayLike
 from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.stats import chi2
 
 from iu_tracks.errors import ConfigError, InputError
 from iu_tracks.smooth import Smoothed, check_number, params_from_mapping
@@ -98,8 +97,9 @@ class LinkParams:
 
     @property
     def gate_d2(self) -> float:
-        """The gate on the squared Mahalanobis distance: chi-square 2 dof quantile at ``gate_prob``."""
-        return float(chi2.ppf(self.gate_prob, df=2))
+        """The gate on the squared Mahalanobis distance: the chi-square (2 dof) quantile at
+        ``gate_prob``, which for 2 dof is -2 ln(1 - p)."""
+        return -2.0 * math.log1p(-self.gate_prob)
 
 
 def fragment_summaries(
@@ -199,15 +199,16 @@ def _validated(frags: pd.DataFrame):
     dup = pd.Series(ids).duplicated(keep=False).to_numpy()
     if dup.any():
         raise InputError(f"link_fragments: fragment_id {_listed(np.unique(ids[dup].astype(str)))} appear more than once")
-    times = {}
     for name in ("t_start_ns", "t_end_ns"):
-        col = frags[name]
-        if not pd.api.types.is_integer_dtype(col.dtype):
-            raise InputError(f"link_fragments: {name} has dtype {col.dtype}; expected int64 UTC nanoseconds")
-        times[name] = col.to_numpy(dtype=np.float64, na_value=np.nan)  # NA: no estimate at all
+        if not pd.api.types.is_integer_dtype(frags[name].dtype):
+            raise InputError(f"link_fragments: {name} has dtype {frags[name].dtype}; expected int64 UTC nanoseconds")
+    for name in ("sensor", "class"):
+        absent = frags[name].isna().to_numpy()
+        if absent.any():
+            raise InputError(f"link_fragments: {name} is missing for fragment(s) {_listed(ids[absent])}")
+    known = (frags["t_start_ns"].notna() & frags["t_end_ns"].notna()).to_numpy()  # NA: never estimated
     t_start = frags["t_start_ns"].to_numpy(dtype=np.int64, na_value=0)
     t_end = frags["t_end_ns"].to_numpy(dtype=np.int64, na_value=0)
-    known = ~np.isnan(times["t_start_ns"]) & ~np.isnan(times["t_end_ns"])
     back = known & (t_end < t_start)
     if back.any():
         raise InputError(f"link_fragments: fragment(s) {_listed(ids[back])} end before they start (t_end_ns < t_start_ns)")
@@ -258,8 +259,8 @@ def _mahalanobis2(a, b, t_start, t_end, start, end, cov, q, start_var):
         return np.ascontiguousarray(flat[:, i])[a]
 
     # position block of F P F' + Q over tau
-    grow = q * tau**3 / 3.0 + start_var
     tau2 = tau * tau
+    grow = q * tau2 * tau / 3.0 + start_var
     s00 = p(0) + 2.0 * tau * p(2) + tau2 * p(10) + grow
     s11 = p(5) + 2.0 * tau * p(7) + tau2 * p(15) + grow
     s01 = p(1) + tau * (p(3) + p(6)) + tau2 * p(11)
@@ -307,8 +308,8 @@ def link_fragments(frags: pd.DataFrame, params: LinkParams = LinkParams()) -> pd
     ``frags`` has the columns of ``FRAGMENT_COLUMNS`` (``fragment_summaries`` makes them). Returns
     ``fragment_id``; ``track_id``, the ids of the fragments of its chain joined by '+' in time
     order (a fragment that links to nothing keeps its own id); ``prev_fragment_id``, the
-    fragment it continues (missing, NA, for the first of a chain); ``link_d2``, the squared Mahalanobis
-    distance of that link (NaN for the first). The input is not modified.
+    fragment it continues (missing, NA, for the first of a chain); ``link_d2``, the squared
+    Mahalanobis distance of that link (NaN for the first). The input is not modified.
     """
     ids, t_start, t_end, start, end, cov, can_succeed, can_precede = _validated(frags)
     n = ids.size
@@ -316,9 +317,9 @@ def link_fragments(frags: pd.DataFrame, params: LinkParams = LinkParams()) -> pd
     a, b = _candidates(t_start, t_end, can_succeed, can_precede, max_gap_ns)
     ok = np.ones(a.size, dtype=bool)
     if params.same_sensor_only:
-        sensor, _ = pd.factorize(frags["sensor"], use_na_sentinel=False)
+        sensor, _ = pd.factorize(frags["sensor"])
         ok &= sensor[a] == sensor[b]
-    cls, names = pd.factorize(frags["class"], use_na_sentinel=False)
+    cls, names = pd.factorize(frags["class"])
     compatible = np.eye(names.size, dtype=bool)
     code = {name: i for i, name in enumerate(names)}
     for x, y in params.compatible_classes:

@@ -20,7 +20,7 @@ tracks or observations, and nothing is padded. When only a few long tracks remai
 step costs more in call overhead than it computes, so their remaining steps are solved with
 associative (parallel-prefix) scans instead (Sarkka & Garcia-Fernandez, "Temporal parallelization
 of Bayesian smoothers", IEEE TAC 2021): same model, same answers, log-depth in the track length.
-Memory is about 200 bytes per sample.
+Peak memory is about 160 bytes per sample including the outputs (250 with a very long track).
 """
 
 from __future__ import annotations
@@ -39,10 +39,11 @@ from iu_tracks.errors import ConfigError, InputError
 __all__ = ["SmoothParams", "Smoothed", "smooth_tracks"]
 
 _NS_PER_S = 1e9
-# Hand-over from the per-step loop to the scans: when at most this many tracks are still active
-# and at least this many steps remain. Measured in bench/bench_smooth.py (loop ~40 us per step,
-# scan ~0.5 us per sample).
-_TAIL_WIDTH = 48
+# Hand-over from the per-step loop to the scans: when at most _TAIL_WIDTH tracks are still active
+# and at least _TAIL_MIN_STEPS steps remain. The loop costs ~60 us per step (both passes) whatever
+# its width, the scans ~1.5 us per sample: break-even near 40 tracks; log-normal track lengths
+# run equally fast with any width from 32 to 128 (bench/bench_smooth.py).
+_TAIL_WIDTH = 64
 _TAIL_MIN_STEPS = 64
 _MAX_LISTED = 5
 
@@ -77,7 +78,11 @@ def check_number(owner: str, name: str, value: Any, *, low: float, strict: bool)
 
 @dataclass(frozen=True)
 class SmoothParams:
-    """Parameters of the constant-velocity smoother (``[smooth]`` in an ingest profile)."""
+    """Parameters of the constant-velocity smoother (``[smooth]`` in an ingest profile).
+
+    There is no initial-state parameter: the state starts diffuse (an infinite prior variance,
+    solved exactly from a track's first two measurements), so no initial velocity is assumed.
+    """
 
     q_m2ps3: float = 1.0
     """Spectral density of the white-noise acceleration, m^2/s^3 (> 0). Larger follows manoeuvres."""
@@ -227,20 +232,28 @@ def _runs(track: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _first_two(x: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Row of each track's first and second measurement, -1 where there is none."""
-    missing = np.flatnonzero(np.isnan(x))
-    if missing.size == 0:
-        return starts.copy(), np.where(ends - starts > 1, starts + 1, -1)
-    valid = np.ones(x.size, dtype=bool)
-    valid[missing] = False
-    run = np.repeat(np.arange(starts.size), ends - starts)
-    seen = np.cumsum(valid)
-    seen -= (seen[starts] - valid[starts])[run]  # measurements so far within the track
-    first = np.full(starts.size, -1)
+    valid = ~np.isnan(x)
+    length = ends - starts
+    first = np.where(valid[starts], starts, -1)
     second = np.full(starts.size, -1)
-    rows1 = np.flatnonzero(valid & (seen == 1))
-    rows2 = np.flatnonzero(valid & (seen == 2))
-    first[run[rows1]] = rows1
-    second[run[rows2]] = rows2
+    two = length > 1
+    nxt = starts[two] + 1
+    second[two] = np.where(valid[nxt], nxt, -1)
+    # usually both are a track's first two rows; search the few other tracks
+    odd = np.flatnonzero((first < 0) | (two & (second < 0)))
+    if odd.size:
+        span = length[odd]
+        rows = np.arange(int(span.sum())) + np.repeat(starts[odd] - (np.cumsum(span) - span), span)
+        run = np.repeat(np.arange(odd.size), span)
+        seen = np.cumsum(valid[rows])
+        seen -= (seen - valid[rows])[np.cumsum(span) - span][run]  # measurements so far within the track
+        f = np.full(odd.size, -1)
+        j = np.full(odd.size, -1)
+        at = valid[rows] & (seen == 1)
+        f[run[at]] = rows[at]
+        at = valid[rows] & (seen == 2)
+        j[run[at]] = rows[at]
+        first[odd], second[odd] = f, j
     return first, second
 
 
@@ -308,12 +321,10 @@ def _q_terms(d: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return qa, qb, qc
 
 
-def _predict_cov(a, b, c, d, q, out=None):
-    """F P F' + Q(d) for P = (a, b, c); written into ``out`` = (pa, pb, pc) if given."""
+def _predict_cov(a, b, c, d, q):
+    """F P F' + Q(d) for P = (a, b, c), as (pa, pb, pc)."""
     qa, qb, qc = _q_terms(d, q)
-    if out is None:
-        out = (np.empty_like(a), np.empty_like(a), np.empty_like(a))
-    pa, pb, pc = out
+    pa, pb, pc = np.empty_like(a), np.empty_like(a), np.empty_like(a)
     np.multiply(d, c, out=pc)
     np.add(b, pc, out=pb)  # b + d c
     np.add(b, pb, out=pa)
@@ -332,8 +343,8 @@ class _Core:
     (tracks ranked by core length, longest first); ``perm[p]`` is its input row. ``pos``/``vel``
     (axis, p) start as the measurements, become the filtered and then the smoothed state, with
     covariance (fa, fb, fc) = (var pos, cov pos-vel, var vel). Axis-major (2, p) arrays keep the
-    innermost loop of every numpy operation long; predicted covariances are recomputed in the
-    backward pass rather than stored (less memory, about the same time).
+    innermost loop of every numpy operation long. Nothing but the filtered state is stored between
+    the passes: the backward pass needs only it and the step (``_rts_terms``).
     """
 
     def __init__(self, t, x, y, f, j, e, q, r2):
@@ -389,7 +400,8 @@ class _Core:
         self.vel[:, :n0] /= tau
         self.fa[:n0] = r2
         self.fb[:n0] = r2 / tau
-        self.fc[:n0] = (2.0 * r2 + q * tau**3 / 3.0) / tau**2
+        # (no ** on arrays: numpy's SIMD pow can differ in the last bit from element to element)
+        self.fc[:n0] = (2.0 * r2 + q * tau * tau * tau / 3.0) / (tau * tau)
 
     def forward_backward(self, tail_width: int, tail_min_steps: int) -> None:
         last = self.lmax - 1
@@ -423,7 +435,9 @@ class _Core:
             fa_, fb_, fc_ = fa[cur], fb[cur], fc[cur]
             np.multiply(k2, pb, out=fc_)
             np.subtract(pc, fc_, out=fc_)
-            np.subtract(1.0, k1, out=g)
+            g *= r2  # 1 - k1 = r^2 / S without the cancellation; 1 where nothing was measured
+            if w is not None:
+                g += 1.0 - w[cur]  # adds exactly 0 or 1
             np.multiply(pa, g, out=fa_)
             np.multiply(pb, g, out=fb_)
             # pos[:, cur] holds the measurement until it is replaced by the filtered position
@@ -446,8 +460,7 @@ class _Core:
             nxt = slice(off[k + 1], off[k + 1] + n)
             d = dt[nxt]
             a, b, c = fa[cur], fb[cur], fc[cur]
-            pa, pb, pc = _predict_cov(a, b, c, d, q)
-            e11, e12, e21, e22 = _rts_gain(a, b, c, pa, pb, pc, d)
+            e11, e12, e21, e22, l11, l12, l22 = _rts_terms(a, b, c, d, q)
             p, v = pos[:, cur], vel[:, cur]
             dp = pos[:, nxt] - p
             dp -= v * d
@@ -457,23 +470,21 @@ class _Core:
             dv *= e22
             v += dp
             v += dv
-            # P_s = P + E (P_s,next - P_pred,next) E', D = P_s,next - P_pred,next in (pa, pb, pc)
-            np.subtract(fa[nxt], pa, out=pa)
-            np.subtract(fb[nxt], pb, out=pb)
-            np.subtract(fc[nxt], pc, out=pc)
-            h1 = e11 * pa + e12 * pb  # (E D)_11
-            h2 = e11 * pb + e12 * pc  # (E D)_12
-            a += h1 * e11 + h2 * e12
-            b += h1 * e21 + h2 * e22
-            pa *= e21
-            pc *= e22
-            h1 = e22 * pb + pa  # (E D)_21
-            pb *= e21
-            pb += pc  # (E D)_22
-            h1 *= e21
-            pb *= e22
-            c += h1
-            c += pb
+            # P_s = L + E P_s,next E'
+            sa, sb, sc = fa[nxt], fb[nxt], fc[nxt]
+            h1 = e11 * sa + e12 * sb
+            h2 = e11 * sb + e12 * sc
+            np.multiply(h1, e11, out=a)
+            a += h2 * e12
+            a += l11
+            np.multiply(h1, e21, out=b)
+            b += h2 * e22
+            b += l12
+            h1 = e21 * sa + e22 * sb
+            h2 = e21 * sb + e22 * sc
+            np.multiply(h1, e21, out=c)
+            c += h2 * e22
+            c += l22
 
     def _tail(self, k0: int) -> None:
         """Steps k0.. of the few tracks longer than k0 + 1, by parallel-prefix scans."""
@@ -498,7 +509,9 @@ class _Core:
             wg *= self.w[idx]
         k1 = qa * wg
         k2 = qb * wg
-        a11 = 1.0 - k1
+        a11 = r2 * wg  # 1 - k1 without the cancellation; 1 where nothing was measured
+        if self.w is not None:
+            a11 += 1.0 - self.w[idx]
         a12 = a11 * d
         a21 = -k2
         a22 = 1.0 - k2 * d
@@ -521,24 +534,19 @@ class _Core:
         out = _scan((a11, a12, a21, a22, c11, c12, c22, j11, j12, j22, bp, bv, ep, ev), _filter_combine)
         c11, c12, c22, mp, mv = out[4], out[5], out[6], out[10], out[11]
 
-        # Smoothing elements (E, g, L): E the RTS gain, g = m - E F m, L = P - E F P; E = 0 at the end.
+        # Smoothing elements (E, g, L): E the RTS gain, g = m - E F m, L = cov(x_k | x_k+1, data to k);
+        # the last element of a track is (0, m, P).
         nl = np.flatnonzero(~tail)
         nx = nl + 1
-        a, b, c, dn = c11[nl], c12[nl], c22[nl], d[nx]
-        pa, pb, pc = _predict_cov(a, b, c, dn, q)
+        dn = d[nx]
         e11, e12, e21, e22 = (np.zeros(total) for _ in range(4))
-        e11[nl], e12[nl], e21[nl], e22[nl] = _rts_gain(a, b, c, pa, pb, pc, dn)
+        l11, l12, l22 = c11.copy(), c12.copy(), c22.copy()
+        (e11[nl], e12[nl], e21[nl], e22[nl], l11[nl], l12[nl], l22[nl]) = _rts_terms(c11[nl], c12[nl], c22[nl], dn, q)
         fm = mp[:, nl] + dn * mv[:, nl]
         gp = mp.copy()
         gv = mv.copy()
         gp[:, nl] -= e11[nl] * fm + e12[nl] * mv[:, nl]
         gv[:, nl] -= e21[nl] * fm + e22[nl] * mv[:, nl]
-        l11, l12, l22 = c11.copy(), c12.copy(), c22.copy()
-        u = a + b * dn
-        v = b + c * dn
-        l11[nl] -= u * e11[nl] + b * e12[nl]
-        l12[nl] -= u * e21[nl] + b * e22[nl]
-        l22[nl] -= v * e21[nl] + c * e22[nl]
         rev = tuple(arr[..., ::-1] for arr in (e11, e12, e21, e22, gp, gv, l11, l12, l22))
         out = _scan(rev, _smooth_combine_reversed)
         e11, e12, e21, e22, gp, gv, l11, l12, l22 = (arr[..., ::-1] for arr in out)
@@ -546,16 +554,35 @@ class _Core:
         self.fa[idx], self.fb[idx], self.fc[idx] = l11, l12, l22
 
 
-def _rts_gain(a, b, c, pa, pb, pc, d):
-    """RTS gain E = P F' inv(P_pred) for P = (a, b, c) and P_pred = (pa, pb, pc) of the next step."""
-    idet = 1.0 / (pa * pc - pb * pb)
-    u = a + b * d  # (P F')_11
-    v = b + c * d  # (P F')_21
+def _rts_terms(a, b, c, d, q):
+    """RTS gain E and conditional covariance L of step k given step k + 1, for filtered P = (a, b, c)
+    at k and the step d to k + 1: L = (P^-1 + F' Q^-1 F)^-1, E = L F' Q^-1.
+
+    The information form sums two positive definite matrices where the usual P - E P_pred E'
+    subtracts nearly equal ones (digits are lost when P is large, e.g. right after two
+    measurements close in time); so the smoothed covariance L + E P_s E' stays accurate.
+    """
+    idet = 1.0 / (a * c - b * b)
+    iq = 1.0 / (q * d)
+    g12 = 6.0 * iq / d  # F' Q^-1 F = [[12 / d^3, 6 / d^2], [6 / d^2, 4 / d]] / q
+    g11 = 2.0 * g12 / d
+    s11 = c * idet + g11
+    s12 = g12 - b * idet
+    s22 = a * idet + 4.0 * iq
+    ldet = 1.0 / (s11 * s22 - s12 * s12)
+    l11 = s22 * ldet
+    l12 = -s12 * ldet
+    l22 = s11 * ldet
+    # F' Q^-1 = [[g11, -g12], [g12, -2 / (q d)]]
+    iq *= 2.0
     return (
-        (u * pc - b * pb) * idet,
-        (b * pa - u * pb) * idet,
-        (v * pc - c * pb) * idet,
-        (c * pa - v * pb) * idet,
+        l11 * g11 + l12 * g12,
+        -(l11 * g12 + l12 * iq),
+        l12 * g11 + l22 * g12,
+        -(l12 * g12 + l22 * iq),
+        l11,
+        l12,
+        l22,
     )
 
 
@@ -670,12 +697,12 @@ def _head(core: _Core, t, x, y, f, j, q, r2, outs) -> None:
     mp0, mv0 = core.pos[:, p0], core.vel[:, p0]
     a, b, c = core.fa[p0], core.fb[p0], core.fc[p0]
     # back-prediction x_h = F(t2)^-1 (x_j - w): mean and the noise part G = F^-1 Q F^-T
-    g11 = q * t2**3 / 3.0
-    g12 = -0.5 * q * t2**2
+    g11 = q * t2 * t2 * t2 / 3.0
+    g12 = -0.5 * q * t2 * t2
     g22 = q * t2
     mp = mp0 - t2 * mv0
     # measurement of the first sample seen from h: z_f = pos - t1 vel + noise (r^2 + q t1^3 / 3)
-    s = g11 - 2.0 * t1 * g12 + t1**2 * g22 + r2 + q * t1**3 / 3.0
+    s = g11 - 2.0 * t1 * g12 + t1 * t1 * g22 + r2 + q * t1 * t1 * t1 / 3.0
     k1 = (g11 - t1 * g12) / s
     k2 = (g12 - t1 * g22) / s
     innov = zf - (mp - t1 * mv0)

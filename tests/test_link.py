@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from scipy.stats import chi2
 
 from iu_tracks.errors import ConfigError, InputError
 from iu_tracks.link import FRAGMENT_COLUMNS, LinkParams, fragment_summaries, link_fragments
@@ -170,6 +171,8 @@ def test_bad_input_is_an_input_error():
         link_fragments(frame(dict(A, t_start_ns=A["t_end_ns"] + 1)))
     with pytest.raises(InputError, match="t_start_ns has dtype float64"):
         link_fragments(frame(A).astype({"t_start_ns": float}))
+    with pytest.raises(InputError, match="class is missing for fragment\\(s\\) 'cam1:17'"):
+        link_fragments(frame(A, dict(B, **{"class": None})))
     with pytest.raises(InputError, match="start_x_m is infinite"):
         link_fragments(frame(dict(A, start_x_m=np.inf)))
 
@@ -185,7 +188,8 @@ def test_params_are_validated():
         LinkParams.from_mapping({"max_gap": 3}, "link.toml")
     p = LinkParams.from_mapping({"max_gap_s": 3, "compatible_classes": [["car", "truck"]]}, "link.toml")
     assert p.max_gap_s == 3.0 and p.compatible_classes == (("car", "truck"),)
-    assert LinkParams(gate_prob=0.99).gate_d2 == pytest.approx(-2 * np.log(0.01))
+    for p in (0.5, 0.9, 0.99, 0.999):
+        assert LinkParams(gate_prob=p).gate_d2 == pytest.approx(chi2.ppf(p, df=2), rel=1e-12)
 
 
 def test_input_frame_is_not_modified():

@@ -382,7 +382,7 @@ def test_a_good_header_parses(tmp_path):
     (("n int default=3", "n int maybe"), "expected '-- param: NAME TYPE"),
     (("-- answers: What is it?\n", ""), "exactly one '-- answers"),
     (("-- example: iu-tracks query STORE q --param who=a\n", ""), "at least one '-- example"),
-    (("SELECT $n AS a", "DELETE FROM tracks WHERE $n = 1 RETURNING $n AS a"), "exactly one SELECT"),
+    (("SELECT $n AS a WHERE", "DELETE FROM tracks WHERE $n = 1 AND"), "exactly one SELECT"),
     (("SELECT $n AS a WHERE", "SELECT 1; SELECT $n AS a WHERE"), "exactly one SELECT"),
     (("SELECT $n AS a", "SELECT $1, $n AS a"), "named parameters"),
     (("who in tracks.track_id", "who in tracks.nope"), "naming a store column"),

@@ -102,13 +102,17 @@ def background_image(w: int, h: int) -> bytes:
     return _jpeg(img)
 
 
-def virat_chips(obs: pd.DataFrame, every: int = 12, webp_track: str | None = None) -> pd.DataFrame:
-    """A chip every `every` frames of each track: a small image of the track's colour, JPEG
-    (WebP for `webp_track`). Test data generation, one encode per chip."""
+CHIP_PX = (32, 64)
+
+
+def virat_chips(obs: pd.DataFrame, every: int = 12, webp_track: str | None = None, size=CHIP_PX) -> pd.DataFrame:
+    """A chip every `every` frames of each track: a small image of the track's colour, JPEG at
+    `size` (w, h), or at half the box size if size is None; WebP for `webp_track`. Test data
+    generation, one encode per chip."""
     sub = obs[obs["frame"] % every == 0]
     rows = []
     for r in sub.itertuples(index=False):  # test data only: the replay itself never loops like this
-        cw, ch = max(int(r.box_width_px) // 2, 4), max(int(r.box_height_px) // 2, 4)
+        cw, ch = size or (max(int(r.box_width_px) // 2, 4), max(int(r.box_height_px) // 2, 4))
         seed = abs(hash(r.track_id)) % 255
         img = np.full((ch, cw, 3), (seed, 255 - seed, (seed * 7) % 255), dtype=np.uint8)
         img[: ch // 3, :, :] = 250
@@ -147,7 +151,7 @@ def virat_events(obs: pd.DataFrame) -> pd.DataFrame:
 
 
 def build_virat_store(path: Path, *, chips: bool = True, background: bool = True, objects: bool = True,
-                      second_camera: bool = True) -> dict:
+                      second_camera: bool = True, chip_size=CHIP_PX) -> dict:
     """A store of the VIRAT clip (sensor 'virat', 1280x720 with a homography) and, optionally, the
     TUD-Stadtmitte ground truth as a second camera 'tud' without a background or a model."""
     init_store(path, SITE)
@@ -168,7 +172,7 @@ def build_virat_store(path: Path, *, chips: bool = True, background: bool = True
         if background:
             con.execute("INSERT INTO backgrounds VALUES ('virat', 'jpeg', 1280, 720, ?, NULL, NULL)", [background_image(*VIRAT_SIZE)])
         if chips:
-            ch = virat_chips(obs, webp_track="virat:0")
+            ch = virat_chips(obs, webp_track="virat:0", size=chip_size)
             _insert(con, "chips", ch)
             info["chips"] = ch
         if objects:

@@ -66,6 +66,35 @@ def _chi2_tail(p: float) -> float:
     return -2.0 * np.log(p)
 
 
+# ---- layout ----------------------------------------------------------------------------------------
+
+def _vehicle_routes() -> list[np.ndarray]:
+    fixed = [L.lane_through(True), L.lane_through(False), L.lot_entry(True), L.lot_entry(False),
+             L.lot_exit(True), L.lot_exit(False), L.pickup_loop()]
+    return fixed + [L.aisle_to_stall(L.NB_X, s) for s in L.stalls()] + [L.stall_to_aisle(L.SB_X, s) for s in L.stalls()]
+
+
+def test_layout_keeps_paths_off_boundaries_and_spots_apart():
+    import shapely
+
+    walk = [np.array([L.WALK_NODES[a], L.WALK_NODES[b]]) for a, b in L.WALK_EDGES]
+    for path in walk + _vehicle_routes():
+        line = shapely.LineString(path)
+        for o in L.OBJECTS:
+            boundary = shapely.Polygon(o.ring_m).boundary
+            crossings = len(shapely.get_parts(line.intersection(boundary))) if line.intersects(boundary) else 0
+            # a right-angle crossing spends 2 m within 1 m of the boundary; running along it, more
+            near = line.intersection(boundary.buffer(1.0)).length
+            assert near <= 2.2 * crossings + 1e-9, (path.tolist(), o.name, near, crossings)
+    spots = np.array([L.spot_xy(s) for s in L.WAIT_SPOTS + L.MEET_SPOTS])
+    d = np.hypot(*(spots[:, None] - spots[None]).transpose(2, 0, 1))
+    np.fill_diagonal(d, np.inf)
+    assert d.min() >= 4.0
+    cars = shapely.union_all([shapely.LineString(r) for r in _vehicle_routes()]
+                             + [shapely.Point(L.CURB_X, y) for y in L.CURB_Y])
+    assert shapely.distance(cars, shapely.points(spots)).min() >= 5.0
+
+
 # ---- cameras and boxes ---------------------------------------------------------------------------
 
 def test_cameras_are_oblique_pinholes(cams):
@@ -88,15 +117,14 @@ def test_cameras_are_oblique_pinholes(cams):
 
 def test_cameras_overlap(observed):
     seen = [set(o["mover_id"]) for o in observed.values()]
-    both = seen[0] & seen[1]
-    assert len(both) >= 10, "movers seen by both cameras"
+    assert len(seen[0] & seen[1]) >= 10, "movers seen by both cameras"
     for o in observed.values():
-        # one mover, one camera: tracks never overlap in time
-        t = o.groupby(["mover_id", "linked_id"])["frame"].agg(["min", "max"]).sort_values(["mover_id", "min"])
-        same = t.index.get_level_values(0)
-        prev_max = t["max"].shift(1)
-        ok = (same != pd.Index(same).to_series().shift(1).to_numpy()) | (t["min"].to_numpy() > prev_max.to_numpy())
-        assert ok.all()
+        # within one camera a mover's tracks follow each other, never overlap, with >= 3 s between
+        t = o.groupby(["mover_id", "linked_id"])["frame"].agg(["min", "max"]).reset_index()
+        t = t.sort_values(["mover_id", "min"])
+        prev = t.groupby("mover_id")["max"].shift(1)
+        gap = (t["min"] - prev).dropna()
+        assert len(gap) >= 1 and (gap > 30).all()
 
 
 def test_foot_points_map_to_true_ground(scene, cams, observed):
@@ -259,8 +287,9 @@ _BY_MOVER: dict[int, dict[int, pd.DataFrame]] = {}
 
 def _true(scene, mover: int, k0: int, k1: int) -> pd.DataFrame:
     """The mover's true samples over frames k0..k1 (each mover's rows are consecutive frames)."""
-    by = _BY_MOVER.setdefault(id(scene), {int(m): g for m, g in scene.samples.groupby("mover_id")})
-    g = by[mover]
+    if id(scene) not in _BY_MOVER:
+        _BY_MOVER[id(scene)] = {int(m): g for m, g in scene.samples.groupby("mover_id")}
+    g = _BY_MOVER[id(scene)][mover]
     f0 = int(g["frame"].iloc[0])
     return g.iloc[max(k0 - f0, 0):max(k1 - f0 + 1, 0)]
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from fractions import Fraction
+
 import numpy as np
 import pytest
 from filterpy.common import Q_continuous_white_noise
@@ -17,7 +19,7 @@ S = 10**9
 
 # (tail_width, tail_min_steps) of the batch smoother: the default hand-over, per-step loop only,
 # scans from the second step of every track on.
-PATHS = {"default": (48, 64), "loop": (0, 10**9), "hand-over": (2, 3), "scan": (10**9, 1)}
+PATHS = {"default": (64, 64), "loop": (0, 10**9), "hand-over": (2, 3), "scan": (10**9, 1)}
 
 
 def F4(dt: float) -> np.ndarray:
@@ -82,6 +84,41 @@ def least_squares_track(t_ns, z, q, r):
     return f, (cov @ vec).reshape(m, 2), cov
 
 
+def exact_track(t_ns, z, q, r):
+    """The same posterior as least_squares_track in exact rational arithmetic: (mean, variances)
+    per sample from the first measurement on, one axis."""
+    f = np.flatnonzero(~np.isnan(z))[0]
+    t, z = t_ns[f:], z[f:]
+    m = t.size
+    size = 2 * m
+    q, r2 = Fraction(q), Fraction(r) ** 2
+    info = [[Fraction(0)] * size for _ in range(size)]
+    vec = [Fraction(0)] * size
+    for i in np.flatnonzero(~np.isnan(z)):
+        info[2 * i][2 * i] += 1 / r2
+        vec[2 * i] += Fraction(float(z[i])) / r2
+    for i in range(m - 1):
+        dt = Fraction(int(t[i + 1] - t[i]), 10**9)
+        qi = [[12 / (q * dt**3), -6 / (q * dt**2)], [-6 / (q * dt**2), 4 / (q * dt)]]  # Q(dt)^-1
+        b = [[-1, -dt, 1, 0], [0, -1, 0, 1]]
+        for u in range(4):
+            for v in range(4):
+                info[2 * i + u][2 * i + v] += sum(b[k][u] * qi[k][w] * b[w][v] for k in range(2) for w in range(2))
+    aug = [row + [Fraction(int(i == j)) for j in range(size)] for i, row in enumerate(info)]
+    for col in range(size):  # Gauss-Jordan: the information matrix is positive definite, no pivoting
+        pivot = aug[col][col]
+        aug[col] = [v / pivot for v in aug[col]]
+        for row in range(size):
+            if row != col and aug[row][col]:
+                factor = aug[row][col]
+                aug[row] = [v - factor * w for v, w in zip(aug[row], aug[col])]
+    cov = [row[size:] for row in aug]
+    mean = [sum(cov[i][k] * vec[k] for k in range(size)) for i in range(size)]
+    mean = np.array([[float(mean[2 * i]), float(mean[2 * i + 1])] for i in range(m)])
+    var = np.array([[float(cov[2 * i][2 * i]), float(cov[2 * i][2 * i + 1]), float(cov[2 * i + 1][2 * i + 1])] for i in range(m)])
+    return f, mean, var
+
+
 @st.composite
 def track_sets(draw, max_tracks=6, max_len=40, min_len=1):
     """Random tracks: irregular steps (10 ms .. 3 s), random walks in position, some samples missing."""
@@ -119,10 +156,13 @@ def test_agrees_with_filterpy(path, data):
         j, ms, pm = filterpy_track(t[sl], x[sl], y[sl], p.q_m2ps3, p.r_m)
         got = np.column_stack((out.x_smooth_m[sl], out.vx_mps[sl], out.y_smooth_m[sl], out.vy_mps[sl]))[j:]
         np.testing.assert_allclose(got, ms, rtol=1e-9, atol=1e-9)
+        # filterpy's smoothed covariance P + E (P_s - P_pred) E' subtracts nearly equal matrices when
+        # the first two measurements are close in time: it is off by up to ~1e-7 relative there
+        # (see test_matches_exact_rational_solution), so it checks ours only to 1e-6.
         cov = np.column_stack((out.pos_var_m2[sl], out.pos_vel_cov_m2ps[sl], out.vel_var_m2ps2[sl]))[j:]
         for ax in (0, 2):
             ref = np.column_stack((pm[:, ax, ax], pm[:, ax, ax + 1], pm[:, ax + 1, ax + 1]))
-            np.testing.assert_allclose(cov, ref, rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(cov, ref, rtol=1e-6, atol=1e-9)
         np.testing.assert_allclose(pm[:, 0, 2:], 0.0, atol=1e-12)  # x and y stay uncorrelated
 
 
@@ -143,6 +183,24 @@ def test_whole_track_agrees_with_least_squares(data):
             d = np.diag(cov)
             ref = np.column_stack((d[0::2], np.diag(cov, 1)[0::2], d[1::2]))
             np.testing.assert_allclose(var, ref, rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_matches_exact_rational_solution(seed):
+    """Hard cases: the first two measurements 10-20 ms apart, then long steps, little process noise."""
+    rng = np.random.default_rng(seed)
+    n = 12
+    steps = np.r_[rng.integers(S // 100, S // 50), rng.integers(S // 2, 3 * S, n - 2)]
+    t = T0 + np.r_[0, np.cumsum(steps)]
+    x = np.cumsum(rng.normal(0, 5, n))
+    x[[4, 7]] = np.nan
+    q, r = 0.01, 0.5
+    f, mean, var = exact_track(t, x, q, r)
+    for path in PATHS.values():
+        out = _smooth_tracks(np.zeros(n, dtype=np.int64), t, x, x, SmoothParams(q_m2ps3=q, r_m=r), *path)
+        np.testing.assert_allclose(np.column_stack((out.x_smooth_m, out.vx_mps)), mean, rtol=1e-11, atol=1e-11)
+        got = np.column_stack((out.pos_var_m2, out.pos_vel_cov_m2ps, out.vel_var_m2ps2))
+        np.testing.assert_allclose(got, var, rtol=1e-10, atol=1e-13)
 
 
 @settings(max_examples=30, deadline=None)

@@ -7,8 +7,10 @@ import sys
 from pathlib import Path
 
 from ..cli import EXIT_OK, EXIT_REJECTED
-from ..ingest.pipeline import ingest_file
-from ..ingest.readers import READERS, ReadOptions
+from ..errors import UsageError
+from ..ingest.pipeline import ChipOptions, ingest_file
+from ..ingest.profile import BUILTIN_READERS, shipped_profiles
+from ..ingest.readers import ReadOptions
 from ._util import command_parser, parse_time_ns, progress
 
 log = logging.getLogger("iu_tracks")
@@ -16,39 +18,76 @@ MAX_REJECTS_SHOWN = 100
 
 
 def register(sub):
+    formats = sorted(set(shipped_profiles()) | set(BUILTIN_READERS))
     p = command_parser(
         sub, "ingest", "ingest a tracker's output file into the store (one transaction)",
-        "iu-tracks ingest /data/site1 cam1.txt --sensor cam1 --format mot --fps 10 --start 2026-06-01T14:00:00Z",
-        description="Read, validate, georegister and store a file of tracks. Malformed rows are "
-        "rejected with file:line: reason (exit status 3), the valid rows land. Re-ingesting a "
-        "file adds nothing.")
+        "iu-tracks ingest /data/site1 cam1.txt --sensor cam1 --format mot --fps 10 --start 2026-06-01T14:00:00Z\n"
+        "  iu-tracks ingest /data/site1 cam1.txt --sensor cam1 --format mot --fps 10 --start 2026-06-01T14:00:00Z "
+        "--video cam1.mp4\n"
+        "  iu-tracks ingest /data/port ais.csv --sensor ais --format ais-suez\n"
+        "  iu-tracks ingest /data/site1 tracks.parquet --sensor gps --profile my_tracker.toml",
+        description="Read, validate, georegister, smooth and store a file of tracks, link the sensor's "
+        "fragments in the ingested time range, and (with --video or --frames) cut appearance chips. "
+        "Malformed rows are rejected with file:line: reason (exit status 3), the valid rows land. "
+        "Re-ingesting a file adds nothing. Formats are the profiles in ingest/*.toml (docs/ingest.md).")
     p.add_argument("store", type=Path)
     p.add_argument("files", type=Path, nargs="+", metavar="FILE")
     p.add_argument("--sensor", required=True, help="sensor the file comes from")
-    p.add_argument("--format", required=True, choices=sorted(READERS), help="input format")
-    p.add_argument("--fps", type=float, help="frame rate, frames per second")
+    p.add_argument("--format", metavar="NAME", help=f"input format: {', '.join(formats)}")
+    p.add_argument("--profile", type=Path, metavar="FILE.toml", help="an ingest profile file instead of --format")
+    p.add_argument("--fps", type=float, help="frame rate, frames per second (formats timed by frame number)")
     p.add_argument("--start", help="UTC time of the first frame (MOT frame 1, VIRAT frame 0), ISO 8601")
     p.add_argument("--class", dest="default_class", default="unknown",
-                   help="class of tracks whose format has none (default: unknown)")
+                   help="class of tracks whose format has none (default: the profile's, else unknown)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--video", type=Path, metavar="FILE", help="cut appearance chips from this video")
+    src.add_argument("--frames", type=Path, metavar="DIR", help="cut appearance chips from these frame images (sorted by name)")
+    p.add_argument("--chip-format", choices=("jpeg", "webp"), help="chip encoding (default: the profile's, jpeg)")
+    p.add_argument("--chip-quality", type=int, metavar="Q", help="chip encoder quality 1..100 (default: the profile's, 90)")
+    link = p.add_mutually_exclusive_group()
+    link.add_argument("--link", dest="link", action="store_true", default=None,
+                      help="link the sensor's fragments after the write (the default unless the profile says no)")
+    link.add_argument("--no-link", dest="link", action="store_false", help="do not link fragments")
     return p
 
 
 def run(args) -> int:
+    if not args.format and not args.profile:
+        raise UsageError("give the input format: --format NAME or --profile FILE.toml")
+    if (args.video or args.frames) and len(args.files) != 1:
+        raise UsageError("--video/--frames go with one input file")
+    if args.chip_quality is not None and not 1 <= args.chip_quality <= 100:
+        raise UsageError(f"--chip-quality {args.chip_quality}: expected an integer in 1..100")
     opts = ReadOptions(fps=args.fps, start_ns=parse_time_ns(args.start) if args.start else None,
                        default_class=args.default_class)
+    chips = ChipOptions(args.video, args.frames, args.chip_format, args.chip_quality)
     status = EXIT_OK
     for f in args.files:
-        with progress(args, total=3, desc=f"ingest {f.name}", unit="step") as bar:
-            r = ingest_file(args.store, f, args.sensor, args.format, opts, progress=bar)
-        if r.already:
+        with progress(args, total=6, desc=f"ingest {f.name}", unit="step") as bar:
+            r = ingest_file(args.store, f, args.sensor, args.format, opts, progress=bar, profile=args.profile,
+                            chips=chips, link=args.link)
+        if r.already and not chips.wanted:
             log.info("%s: already ingested for sensor %s; nothing added", f, args.sensor)
+            continue
+        if r.already:
+            log.info("%s: already ingested for sensor %s; %d chips added", f, args.sensor, r.n_chips)
             continue
         for msg in r.rejects[:MAX_REJECTS_SHOWN]:
             print(msg, file=sys.stderr)
         if len(r.rejects) > MAX_REJECTS_SHOWN:
             print(f"... and {len(r.rejects) - MAX_REJECTS_SHOWN} more", file=sys.stderr)
-        log.info("%s: %d rows, %d written (%d tracks), %d rejected%s", f, r.n_rows, r.n_written,
-                 r.n_tracks, r.n_rejected, f"; rejected rows listed in {r.reject_file}" if r.reject_file else "")
+        what = f"{r.n_events} events" if r.n_events or not r.n_tracks else f"{r.n_written} written ({r.n_tracks} tracks)"
+        extra = []
+        if r.n_skipped:
+            extra.append(f"{r.n_skipped} skipped by the profile (" + ", ".join(f"{k}: {v}" for k, v in r.skip_reasons.items()) + ")")
+        if r.n_linked:
+            extra.append(f"{r.n_linked} fragments in linked tracks")
+        if r.n_chips:
+            extra.append(f"{r.n_chips} chips")
+        log.info("%s: %d rows, %s, %d rejected%s%s", f, r.n_rows, what, r.n_rejected,
+                 "".join(f", {e}" for e in extra),
+                 f"; rejected rows listed in {r.reject_file}" if r.reject_file else "")
+        log.debug("%s: timings %s", f, ", ".join(f"{k} {v:.2f} s" for k, v in r.timings.items()))
         if r.rejects:
             status = EXIT_REJECTED
     return status

@@ -32,7 +32,9 @@ def register(sub):
                       formatter_class=p.formatter_class)
     a.add_argument("store", type=Path)
     a.add_argument("name", help="sensor name (the SENSOR of 'SENSOR:ID' track ids)")
-    kind = a.add_mutually_exclusive_group(required=True)
+    # Not required=True: --camera alone is a frame camera but also goes with --poses, so it cannot
+    # be in this group; build_model checks that exactly one model is described.
+    kind = a.add_mutually_exclusive_group()
     kind.add_argument("--homography", type=Path, metavar="H.txt",
                       help="3x3 matrix, image pixel -> LVCS ground (x east, y north), metres")
     kind.add_argument("--poses", type=Path, metavar="poses.csv",
@@ -74,15 +76,21 @@ def _front(text):
 
 def build_model(args, origin):
     """The sensor model the arguments describe (an iu_tracks.geo SensorModel or GroundModel)."""
+    if not (args.homography or args.poses or args.rpc or args.ground or args.camera):
+        raise UsageError("give one of --homography, --camera, --poses (with --camera), --rpc or --ground")
+    if args.camera and (args.homography or args.rpc or args.ground):
+        other = "--homography" if args.homography else "--rpc" if args.rpc else "--ground"
+        raise UsageError(f"--camera describes a frame camera (or, with --poses, a moving camera's intrinsics); "
+                         f"it does not go with {other}")
+    if args.terrain and (args.homography or args.ground):
+        raise UsageError("--terrain needs a camera or RPC model: "
+                         + ("a homography describes one plane" if args.homography else "a --ground sensor has no image model"))
     if args.ground:
         return GroundModel()
     if args.homography:
         w, h = _size(args.size)
         front = _front(args.front_px) if args.front_px else ((w / 2, h / 2) if w else None)
-        model = geo.HomographySensor.from_matrix(geo.read_h_txt(args.homography), 0.0, front)
-        if args.terrain:
-            raise UsageError("--terrain needs a camera or RPC model: a homography describes one plane")
-        return model
+        return geo.HomographySensor.from_matrix(geo.read_h_txt(args.homography), 0.0, front)
     origin_t = (origin.lat0_deg, origin.lon0_deg, origin.h0_m)
     if args.poses:
         return geo.load_sensor_model("moving_camera", args.poses, args.terrain, camera_json=args.camera,

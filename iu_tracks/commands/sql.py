@@ -11,6 +11,7 @@ COPY, EXPORT, INSTALL/LOAD, PREPARE) are refused before anything runs.
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import logging
 import math
@@ -114,12 +115,15 @@ def open_session(store, as_of: str | None = None) -> Session:
     clause = as_of_clause(as_of)
     try:
         con = connect(store, read_only=True, as_of=clause)
-    except duckdb.Error as exc:
+    except (duckdb.Error, StoreError) as exc:
         if "No snapshot found" in str(exc):
+            detail = str(exc).split("Error: ")[-1].strip()
             raise UsageError(
-                f"--as-of {as_of}: the store {store} has no such snapshot ({exc}); list them with: "
+                f"--as-of {as_of}: the store {store} has no such snapshot ({detail}); list them with: "
                 f"iu-tracks sql {store} \"FROM ducklake_snapshots('{CATALOG}')\""
             ) from None
+        if isinstance(exc, StoreError):
+            raise
         raise StoreError(f"cannot open the store {store}: {exc}") from None
     try:
         snap, snap_time = con.execute(
@@ -134,6 +138,7 @@ def open_session(store, as_of: str | None = None) -> Session:
         con.execute(f"USE {CATALOG}")
         files = _data_files(con)
         con.execute("SET allowed_paths = $p", {"p": files or [str(store.resolve() / "no-data-files")]})
+        con.execute("SET enable_progress_bar = false")  # it would write into results sent to stdout
         con.execute("SET enable_external_access = false")
         con.execute("SET lock_configuration = true")
     except BaseException:
@@ -327,21 +332,31 @@ def _json_rows(batch, types):
     import pyarrow as pa
     import pyarrow.compute as pc
 
-    cols = {}
+    cols = []
     for i, field in enumerate(batch.schema):
         arr = _storage(batch.column(i))
         t = arr.type
         if pa.types.is_timestamp(t):
-            cols[field.name] = pc.strftime(arr, format="%Y-%m-%dT%H:%M:%S" + ("Z" if t.tz else "")).to_pylist()
+            cols.append(pc.strftime(arr, format="%Y-%m-%dT%H:%M:%S" + ("Z" if t.tz else "")).to_pylist())
         elif types[i] == "JSON":
-            cols[field.name] = [None if v is None else json.loads(v) for v in arr.to_pylist()]
+            cols.append([None if v is None else json.loads(v) for v in arr.to_pylist()])
         elif pa.types.is_binary(t) or pa.types.is_large_binary(t):
-            cols[field.name] = _text_column(arr, field, types[i], "base64").to_pylist()
+            cols.append(_text_column(arr, field, types[i], "base64").to_pylist())
         else:
-            cols[field.name] = arr.to_pylist()
-    names = list(cols)
-    for values in zip(*(cols[n] for n in names)):
+            cols.append(arr.to_pylist())
+    names = _unique([f.name for f in batch.schema])
+    for values in zip(*cols):
         yield {n: _finite(v) for n, v in zip(names, values)}
+
+
+def _unique(names: list[str]) -> list[str]:
+    """Column names as JSON keys: a repeated name gets a suffix (_2, _3, ...) rather than hiding a column."""
+    seen: dict[str, int] = {}
+    out = []
+    for n in names:
+        seen[n] = seen.get(n, 0) + 1
+        out.append(n if seen[n] == 1 else f"{n}_{seen[n]}")
+    return out
 
 
 class _Output:
@@ -420,7 +435,7 @@ def _write_csv(names, types, batches, out, stream=None) -> int:
 
     total = 0
     schema = None
-    with (_nullcontext(stream) if stream is not None else _Output(out, binary=False)) as fh:
+    with (contextlib.nullcontext(stream) if stream is not None else _Output(out, binary=False)) as fh:
         buf = io.BytesIO()
         writer = None
         wrote_any = False
@@ -444,21 +459,10 @@ def _write_csv(names, types, batches, out, stream=None) -> int:
     return total
 
 
-class _nullcontext:
-    def __init__(self, v):
-        self.v = v
-
-    def __enter__(self):
-        return self.v
-
-    def __exit__(self, *_):
-        return None
-
-
 def _write_json(names, types, batches, out, stream=None) -> int:
     """A JSON array of objects, one per row, streamed one line per row."""
     total = 0
-    with (_nullcontext(stream) if stream is not None else _Output(out, binary=False)) as fh:
+    with (contextlib.nullcontext(stream) if stream is not None else _Output(out, binary=False)) as fh:
         fh.write("[")
         for batch in batches:
             for row in _json_rows(batch, types):
@@ -496,6 +500,8 @@ def resolve_format(fmt: str | None, out: Path | None) -> str:
                 raise UsageError(f"-o {out}: say which format with --format {'|'.join(FORMATS)}")
     if fmt == "parquet" and out is None:
         raise UsageError("--format parquet writes a file: give -o FILE.parquet")
+    if out is not None and not Path(out).parent.is_dir():
+        raise UsageError(f"-o {out}: the folder {Path(out).parent} does not exist")
     return fmt
 
 
@@ -557,6 +563,11 @@ def run_text(session: Session, text: str, fmt: str, out: Path | None, max_rows: 
         raise UsageError("no SQL statement given")
     if (out is not None or (fmt != "table" and stream is None)) and len(stmts) > 1:
         raise UsageError(f"--format {fmt} / -o write one result: give one statement, not {len(stmts)}")
+    for st in stmts:
+        if st.named_parameters:
+            names = ", ".join(f"${n}" for n in sorted(st.named_parameters))
+            raise UsageError(f"the SQL has parameters ({names}) but iu-tracks sql binds none: "
+                             "save it as a named query (queries/*.sql) and run it with iu-tracks query")
     for st in stmts:
         result = execute(session, st)
         if result is None:
@@ -645,6 +656,8 @@ def prompt(session: Session, fmt: str, max_rows: int, reopen, stdin=None, stdout
                 continue
             if not text.endswith(";"):
                 continue
+            if history is not None and len(buf) > 1:
+                _join_history(len(buf))
             buf.clear()
             try:
                 run_text(state["session"], text, state["fmt"], None, max_rows, stream=stdout)
@@ -723,6 +736,17 @@ def _setup_readline():
         pass
     readline.set_history_length(5000)
     return path
+
+
+def _join_history(n: int) -> None:
+    """One history entry for a statement typed over `n` lines, so Up recalls it whole."""
+    import readline
+
+    last = readline.get_current_history_length()
+    lines = [readline.get_history_item(i) for i in range(last - n + 1, last + 1)]
+    for i in range(n):
+        readline.remove_history_item(last - 1 - i)
+    readline.add_history(" ".join(x.strip() for x in lines if x))
 
 
 def _save_history(path: Path) -> None:

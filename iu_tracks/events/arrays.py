@@ -99,12 +99,16 @@ def runs(mask: np.ndarray, group_start: np.ndarray) -> tuple[np.ndarray, np.ndar
     return starts, ends
 
 
-def merge_runs(starts, ends, t_ns, group, gap_ns) -> tuple[np.ndarray, np.ndarray]:
-    """Join consecutive runs of one group whose gap (end to next start) is at most `gap_ns`."""
+def merge_runs(starts, ends, t_ns, group, gap_ns, t_end_ns=None) -> tuple[np.ndarray, np.ndarray]:
+    """Join consecutive runs of one group whose gap (end to next start) is at most `gap_ns`.
+
+    `t_ns` are the elements' start times, `t_end_ns` (default: the same) their end times.
+    """
     if len(starts) < 2:
         return starts, ends
+    te = t_ns if t_end_ns is None else t_end_ns
     g = np.asarray(gap_ns)
-    gap = t_ns[starts[1:]] - t_ns[ends[:-1]]
+    gap = t_ns[starts[1:]] - te[ends[:-1]]
     limit = g if g.ndim == 0 else g[starts[1:]]
     join = (group[starts[1:]] == group[ends[:-1]]) & (gap <= limit)
     keep = np.concatenate(([True], ~join))

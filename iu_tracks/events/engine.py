@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.compute as pc
 
 from ..errors import InputError
 from . import arrays as A
@@ -25,10 +27,14 @@ TRACK_COLUMNS = ["track_id", "sensor", "class", "t_start_ns", "t_end_ns"]
 
 @dataclass
 class Batch:
-    """One extraction's tracks as flat arrays (samples sorted by track, then time) + motion."""
+    """One extraction's tracks as flat arrays of bins (sorted by track, then time) + motion.
 
-    t: np.ndarray            # int64 ns
-    x: np.ndarray            # float64 m: smoothed where finite, else raw
+    A bin pools a track's samples within one epoch-aligned `motion.bin_s` interval: `t` is their
+    mean time, `t_first` / `t_last` the first and last sample's, `w` their count.
+    """
+
+    t: np.ndarray            # int64 ns, mean sample time of the bin
+    x: np.ndarray            # float64 m, mean position (smoothed where finite, else raw)
     y: np.ndarray
     code: np.ndarray         # track code per sample
     track_start: np.ndarray  # bool: first sample of a track
@@ -42,6 +48,10 @@ class Batch:
     profile: np.ndarray      # per track: index into `profiles`
     profiles: list           # (sensor, class)
     rules: RuleSet
+    t_first: np.ndarray = None
+    t_last: np.ndarray = None
+    w: np.ndarray = None
+    n_samples: int = 0
     motion: dict = field(default_factory=dict)
     _cache: dict = field(default_factory=dict)
 
@@ -147,35 +157,59 @@ def _column(df: pd.DataFrame, name: str, what: str) -> pd.Series:
     return df[name]
 
 
+def _track_starts(col: pd.Series) -> np.ndarray:
+    """First-row mask of each run of equal track ids (Arrow-backed strings compared in Arrow)."""
+    n = len(col)
+    if col.isna().any():
+        i = int(np.flatnonzero(col.isna().to_numpy())[0])
+        raise InputError(f"obs row {i} has no track_id")
+    if n < 2:
+        return np.ones(n, bool)
+    try:
+        arr = pa.array(col, from_pandas=True)
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
+        arr = None
+    m = np.empty(n, bool)
+    m[0] = True
+    if arr is not None and (pa.types.is_string(arr.type) or pa.types.is_large_string(arr.type)):
+        m[1:] = pc.not_equal(arr.slice(1), arr.slice(0, n - 1)).to_numpy(zero_copy_only=False)
+    else:
+        v = col.to_numpy(dtype=object)
+        np.not_equal(v[1:], v[:-1], out=m[1:])
+    return m
+
+
 def prepare(obs: pd.DataFrame, tracks: pd.DataFrame, rules: RuleSet) -> Batch:
-    """Check the inputs and lay the samples out as flat arrays; estimate motion."""
+    """Check the inputs, pool each track's samples into time bins, and estimate motion on the bins.
+
+    Bins are `motion.bin_s` long and aligned to the UTC epoch, so every window of a run makes the
+    same bins; a bin holds the count and the sums of its samples, and its first and last sample
+    times (events start and end on those).
+    """
     for c in OBS_COLUMNS:
         _column(obs, c, "obs")
     for c in TRACK_COLUMNS:
         _column(tracks, c, "tracks")
-    tid = obs["track_id"].to_numpy(dtype=object)
     t = obs["t_ns"].to_numpy(dtype=np.int64)
     n = len(t)
-    tstart = A.group_starts(tid)
-    first = np.flatnonzero(tstart)
-    ids = tid[first]
+    tstart = _track_starts(obs["track_id"])
+    first_rows = np.flatnonzero(tstart)
+    ids = np.array(obs["track_id"].iloc[first_rows].tolist(), dtype=object)
     if len(ids) > 1 and not np.all(ids[1:] > ids[:-1]):
         raise InputError("obs must be sorted by (track_id, t_ns): track ids are not in increasing order")
-    code = A.group_ids(tstart)
     if n > 1:
-        back = np.flatnonzero((np.diff(t) < 0) & ~tstart[1:])
+        back = np.flatnonzero((t[1:] < t[:-1]) & ~tstart[1:])
         if len(back):
             i = back[0] + 1
-            raise InputError(f"obs must be sorted by (track_id, t_ns): track {tid[i]!r} goes back in time at row {i}")
-    last = np.r_[first[1:] - 1, n - 1] if n else first
-
+            raise InputError(f"obs must be sorted by (track_id, t_ns): track {obs['track_id'].iloc[i]!r} "
+                             f"goes back in time at row {i}")
     x = _position(obs, "x_smooth_m", "x_m")
     y = _position(obs, "y_smooth_m", "y_m")
     bad = ~(np.isfinite(x) & np.isfinite(y))
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise InputError(f"obs row {i} (track {tid[i]!r}, t_ns {t[i]}) has no finite position (x_m, y_m); "
-                         f"{int(bad.sum())} such rows: drop or repair them before extraction")
+        raise InputError(f"obs row {i} (track {obs['track_id'].iloc[i]!r}, t_ns {t[i]}) has no finite position "
+                         f"(x_m, y_m); {int(bad.sum())} such rows: drop or repair them before extraction")
 
     tr = tracks.drop_duplicates("track_id").set_index("track_id")
     missing = pd.Index(ids).difference(tr.index)
@@ -189,9 +223,27 @@ def prepare(obs: pd.DataFrame, tracks: pd.DataFrame, rules: RuleSet) -> Batch:
     pindex = {k: i for i, k in enumerate(profiles)}
     profile = np.array([pindex[k] for k in prof_keys], dtype=np.int64)
 
-    b = Batch(t=t, x=x, y=y, code=code, track_start=tstart, first=first, last=last, track_ids=ids,
-              sensor=sensor, cls=cls, t_start_ns=tr["t_start_ns"].to_numpy(np.int64),
+    # bins: one pass to find them, one reduceat per sum
+    bin_ns = int(round(rules.motion.bin_s * A.NS))
+    kb = t // bin_ns
+    newb = tstart.copy()
+    if n > 1:
+        newb[1:] |= kb[1:] != kb[:-1]
+    bs = np.flatnonzero(newb)
+    be = np.r_[bs[1:] - 1, n - 1] if n else bs
+    w = np.diff(np.r_[bs, n]).astype(np.float64)
+    off = np.add.reduceat(t - kb * bin_ns, bs) if n else np.zeros(0, np.int64)
+    tb = kb[bs] * bin_ns + np.round(off / w).astype(np.int64)
+    xb = np.add.reduceat(x, bs) / w if n else x
+    yb = np.add.reduceat(y, bs) / w if n else y
+    tstart_b = tstart[bs]
+    first = np.flatnonzero(tstart_b)
+    last = np.r_[first[1:] - 1, len(bs) - 1] if len(bs) else first
+    b = Batch(t=tb, x=xb, y=yb, code=A.group_ids(tstart_b), track_start=tstart_b, first=first, last=last,
+              track_ids=ids, sensor=sensor, cls=cls, t_start_ns=tr["t_start_ns"].to_numpy(np.int64),
               t_end_ns=tr["t_end_ns"].to_numpy(np.int64), profile=profile, profiles=profiles, rules=rules)
+    b.t_first, b.t_last, b.w = t[bs], t[be], w
+    b.n_samples = n
     b.motion = estimate_motion(b)
     return b
 
@@ -201,45 +253,60 @@ def _position(obs: pd.DataFrame, smooth: str, raw: str) -> np.ndarray:
     if smooth in obs.columns:
         s = obs[smooth].to_numpy(dtype=np.float64)
         return np.where(np.isfinite(s), s, r)
-    return r.copy()
+    return r
 
 
 def estimate_motion(b: Batch) -> dict:
-    """Centred-window position, velocity, speed, turn rate and acceleration for every sample.
+    """Centred-window position, velocity, speed, turn rate and acceleration for every bin.
 
-    Velocity is the difference of the mean positions of the half windows before and after the
-    sample over the difference of their mean times (least noisy of the cheap estimators, and
-    never a difference across a gap: windows stay inside a segment).
+    Velocity is the difference of the mean positions of the two halves of the window over the
+    difference of their mean times (means over the samples, bins weighted by their counts); windows
+    never cross a gap longer than motion.gap_max_s.
     """
     n = b.n
+    w = b.w
     gap_ns = b.sample_param("motion", "gap_max_s")
     gap_ns = (np.asarray(gap_ns) * A.NS).astype(np.int64)
-    seg_start = A.segments(b.track_start, b.t, gap_ns)
+    seg_start = b.track_start.copy()
+    if n > 1:
+        g = gap_ns if np.ndim(gap_ns) == 0 else gap_ns[1:]
+        seg_start[1:] |= (b.t_first[1:] - b.t_last[:-1]) > g
     half_ns = (np.asarray(b.sample_param("motion", "window_s")) * (A.NS / 2)).astype(np.int64)
     lo, hi = A.window_bounds(seg_start, b.t, half_ns)
-    i = np.arange(n)
-    x0 = float(b.x.mean()) if n else 0.0
-    y0 = float(b.y.mean()) if n else 0.0
+    x0 = float(b.x[0]) if n else 0.0
+    y0 = float(b.y[0]) if n else 0.0
     t0 = b.t[0] if n else 0
     ts = (b.t - t0) / A.NS
-    cx, cy, ct = A.cumsum0(b.x - x0), A.cumsum0(b.y - y0), A.cumsum0(ts)
-    # the window split in two halves by sample count (at a segment edge the window is one-sided,
-    # and halves split at the sample itself would leave one side with a single noisy sample)
+    cw = A.cumsum0(w)
+    cx, cy, ct = A.cumsum0(w * (b.x - x0)), A.cumsum0(w * (b.y - y0)), A.cumsum0(w * ts)
+
+    # the window split in two halves (at a segment edge the window is one-sided, and halves split
+    # at the bin itself would leave one side with a single noisy bin)
     mid = (lo + hi) // 2
-    xl, yl, tl = A.range_mean(cx, lo, mid), A.range_mean(cy, lo, mid), A.range_mean(ct, lo, mid)
     m1 = np.minimum(mid + 1, hi)
-    xr, yr, tr = A.range_mean(cx, m1, hi), A.range_mean(cy, m1, hi), A.range_mean(ct, m1, hi)
+    hi1, mid1 = hi + 1, mid + 1
+    n_l = cw[mid1] - cw[lo]
+    n_r = cw[hi1] - cw[m1]
+    n_all = cw[hi1] - cw[lo]
+
+    def halves(c):
+        a, m_, z, r = c[lo], c[mid1], c[hi1], c[m1]
+        return (m_ - a) / n_l, (z - r) / n_r, (z - a) / n_all
+
+    xl, xr, xa = halves(cx)
+    yl, yr, ya = halves(cy)
+    tl, tr, ta = halves(ct)
     dt = tr - tl
     with np.errstate(invalid="ignore", divide="ignore"):
         inv = np.where(dt > 0, 1.0 / dt, np.nan)
-        vx = (xr - xl) * inv
-        vy = (yr - yl) * inv
+    vx = (xr - xl) * inv
+    vy = (yr - yl) * inv
     speed = np.hypot(vx, vy)
-    # window mean moved to the sample's own time along the velocity (unbiased at an edge)
-    tw = A.range_mean(ct, lo, hi)
-    shift = np.where(np.isfinite(vx), ts - tw, 0.0)
-    xm = A.range_mean(cx, lo, hi) + x0 + np.nan_to_num(vx) * shift
-    ym = A.range_mean(cy, lo, hi) + y0 + np.nan_to_num(vy) * shift
+    # window mean moved to the bin's own time along the velocity (unbiased at an edge)
+    shift = ts - ta
+    xm = xa + x0 + np.where(np.isfinite(vx), vx * shift, 0.0)
+    ym = ya + y0 + np.where(np.isfinite(vy), vy * shift, 0.0)
+
     # turn rate: heading of the smoothed path before and after the sample
     hl = np.degrees(np.arctan2(xm - xm[lo], ym - ym[lo])) if n else np.zeros(0)
     hr = np.degrees(np.arctan2(xm[hi] - xm, ym[hi] - ym)) if n else np.zeros(0)
@@ -247,7 +314,7 @@ def estimate_motion(b: Batch) -> dict:
     with np.errstate(invalid="ignore", divide="ignore"):
         # only where the window reaches at least 3/4 of the way on both sides: at a track's or a gap's
         # edge one side is too short for a heading
-        full = ((b.t - b.t[lo]) * 4 >= half_ns * 3) & ((b.t[hi] - b.t) * 4 >= half_ns * 3)
+        full = ((b.t - b.t_first[lo]) * 4 >= half_ns * 3) & ((b.t_last[hi] - b.t) * 4 >= half_ns * 3)
         omega = np.where(full & (span > 0), A.wrap_deg(hr - hl) / span, np.nan)
         accel = np.where(hi > lo, (speed[hi] - speed[lo]) / ((b.t[hi] - b.t[lo]) / A.NS), np.nan)
     heading = np.mod(np.degrees(np.arctan2(vx, vy)), 360.0)
@@ -255,7 +322,7 @@ def estimate_motion(b: Batch) -> dict:
     seg = A.group_ids(seg_start)
     sfirst = np.flatnonzero(seg_start)
     slast = np.r_[sfirst[1:] - 1, n - 1] if n else sfirst
-    edge = ((b.t - b.t[sfirst][seg]) < 2 * half_ns) | ((b.t[slast][seg] - b.t) < 2 * half_ns)
+    edge = ((b.t - b.t_first[sfirst][seg]) < 2 * half_ns) | ((b.t_last[slast][seg] - b.t) < 2 * half_ns)
     # inside a segment, where dropout cut the window, the turn rate is the chord rate between the
     # nearest samples that have one (a turn made during a short gap still counts)
     valid = np.isfinite(omega)
@@ -271,10 +338,10 @@ def estimate_motion(b: Batch) -> dict:
         omega[np.flatnonzero(fill)[ok]] = chord[ok]
     # a window cut by a gap (or a segment's edge) to less than half of its span on one side gives
     # one-sided, noisier speeds: rules read such a speed as "undecided" (the state holds)
-    thin = ((b.t - b.t[lo]) * 2 < half_ns) | ((b.t[hi] - b.t) * 2 < half_ns)
+    thin = ((b.t - b.t_first[lo]) * 2 < half_ns) | ((b.t_last[hi] - b.t) * 2 < half_ns)
     speed_q = np.where(thin, np.nan, speed)
-    return {"seg_start": seg_start, "edge": edge, "thin": thin, "speed_q": speed_q, "lo": lo, "hi": hi, "xm": xm, "ym": ym, "vx": vx, "vy": vy,
-            "speed": speed, "heading": heading, "hl": hl, "hr": hr, "omega": omega, "accel": accel}
+    return {"seg_start": seg_start, "edge": edge, "thin": thin, "speed_q": speed_q, "lo": lo, "hi": hi,
+            "xm": xm, "ym": ym, "vx": vx, "vy": vy, "speed": speed, "heading": heading, "hl": hl, "hr": hr, "omega": omega, "accel": accel}
 
 
 def _objects_input(objects: pd.DataFrame | None):

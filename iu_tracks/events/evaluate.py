@@ -136,7 +136,9 @@ def read_truth(path) -> pd.DataFrame:
                     "t_start_ns": t0, "t_end_ns": t1, "track_a": r["track_a"].strip(),
                     "track_b": (r.get("track_b") or "").strip() or None,
                     "object": (r.get("object") or "").strip() or None})
-    return pd.DataFrame(out, columns=["event_id", "type", "t_start_ns", "t_end_ns", "track_a", "track_b", "object"])
+    cols = ["event_id", "type", "t_start_ns", "t_end_ns", "track_a", "track_b", "object"]
+    return pd.DataFrame({c: pd.Series([r[c] for r in out], dtype=np.int64 if c.endswith("_ns") else object)
+                         for c in cols})
 
 
 def _parse_iso(text, path, line, col) -> int:
@@ -260,3 +262,67 @@ def stored_events(con) -> pd.DataFrame:
     """The store's events as an event frame (ns times)."""
     return con.execute("""SELECT event_id, type, epoch_ns(t_start) AS t_start_ns, epoch_ns(t_end) AS t_end_ns,
                                  track_a, track_b, object FROM events ORDER BY t_start, type, track_a""").fetch_df()
+
+
+# VIRAT Release 2.0 event types; 11 and 12 are this engine's ENTER / EXIT of the facility
+VIRAT_EVENT_TYPES = {
+    1: "VIRAT_LOADING", 2: "VIRAT_UNLOADING", 3: "VIRAT_OPEN_TRUNK", 4: "VIRAT_CLOSE_TRUNK",
+    5: "VIRAT_GET_INTO_VEHICLE", 6: "VIRAT_GET_OUT_OF_VEHICLE", 7: "VIRAT_GESTURING", 8: "VIRAT_DIGGING",
+    9: "VIRAT_CARRYING", 10: "VIRAT_RUNNING", 11: "ENTER", 12: "EXIT",
+}
+
+
+def read_virat_truth(mapping_file, fps: float, start_ns: int, sensor: str, facility: str = "facility",
+                     objects_file=None) -> pd.DataFrame:
+    """Truth events from a VIRAT `*.viratdata.mapping.txt` file (frame numbers from 0 at `start_ns`).
+
+    Columns: event_id, type (VIRAT_EVENT_TYPES: entering / exiting a facility are ENTER / EXIT
+    with object `facility`), t_start_ns, t_end_ns, track_a (the person: 'SENSOR:OBJECT_ID'),
+    track_b (a second object, e.g. the vehicle), object. With `objects_file`, track_a is the
+    involved person and track_b another involved object.
+    """
+    path = Path(mapping_file)
+    kinds = _virat_object_types(objects_file) if objects_file else {}
+    rows = []
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as exc:
+        raise InputError(f"VIRAT mapping file {path}: cannot read it ({exc.strerror or exc})") from None
+    for line_no, line in enumerate(lines, start=1):
+        f = line.split()
+        if not f:
+            continue
+        try:
+            eid, etype, _dur, f0, f1, _n = (int(v) for v in f[:6])
+            flags = [int(v) for v in f[6:]]
+        except ValueError:
+            raise InputError(f"VIRAT mapping file {path}, line {line_no}: expected integers "
+                             f"(event_id type duration start_frame end_frame n_objects flags...), got {line!r}") from None
+        if etype not in VIRAT_EVENT_TYPES:
+            raise InputError(f"VIRAT mapping file {path}, line {line_no}: unknown event type {etype}")
+        objs = [j for j, v in enumerate(flags) if v]  # object id = flag column - 7 (1-based) = flag index
+        if not objs:
+            raise InputError(f"VIRAT mapping file {path}, line {line_no}: event {eid} involves no object")
+        objs.sort(key=lambda o: (kinds.get(o, 1) != 1, o))  # the person first
+        typ = VIRAT_EVENT_TYPES[etype]
+        rows.append({"event_id": f"{path.name.split('.')[0]}:{eid}", "type": typ,
+                     "t_start_ns": int(start_ns + round(f0 / fps * NS)), "t_end_ns": int(start_ns + round(f1 / fps * NS)),
+                     "track_a": f"{sensor}:{objs[0]}", "track_b": f"{sensor}:{objs[1]}" if len(objs) > 1 else None,
+                     "object": facility if typ in ("ENTER", "EXIT") else None})
+    cols = ["event_id", "type", "t_start_ns", "t_end_ns", "track_a", "track_b", "object"]
+    return pd.DataFrame({c: pd.Series([r[c] for r in rows], dtype=np.int64 if c.endswith("_ns") else object)
+                         for c in cols})
+
+
+def _virat_object_types(objects_file) -> dict[int, int]:
+    """object id -> VIRAT object type (1 person, 2 car, 3 vehicle, 4 object, 5 bike)."""
+    out = {}
+    for line_no, line in enumerate(Path(objects_file).read_text().splitlines(), start=1):
+        f = line.split()
+        if len(f) < 8:
+            continue
+        try:
+            out.setdefault(int(f[0]), int(f[7]))
+        except ValueError:
+            raise InputError(f"VIRAT objects file {objects_file}, line {line_no}: expected integers, got {line!r}") from None
+    return out

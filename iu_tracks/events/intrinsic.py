@@ -19,15 +19,15 @@ def extract(b, out) -> None:
 
 
 def _start_end(b, out) -> None:
-    for typ, idx, true_t in (("START", b.first, b.t_start_ns), ("END", b.last, b.t_end_ns)):
+    for typ, idx, true_t, times in (("START", b.first, b.t_start_ns, b.t_first), ("END", b.last, b.t_end_ns, b.t_last)):
         if not b.rules.enabled(typ):
             continue
         # only where the samples given reach the track's true first / last sample
-        ok = b.track_enabled(typ) & (b.t[idx] == true_t)
+        ok = b.track_enabled(typ) & (times[idx] == true_t)
         tr = np.flatnonzero(ok)
         i = idx[tr]
         attrs = [{"x_m": float(x), "y_m": float(y)} for x, y in zip(b.motion["xm"][i], b.motion["ym"][i])]
-        out.add(typ, b.t[i], b.t[i], tr, attrs=attrs)
+        out.add(typ, times[i], times[i], tr, attrs=attrs)
 
 
 def _stop(b, out) -> None:
@@ -43,20 +43,71 @@ def _stop(b, out) -> None:
     state = A.hysteresis(on, off, m["seg_start"])
     s, e = A.runs(state, m["seg_start"])
     seg = A.group_ids(m["seg_start"])
-    s, e = A.merge_runs(s, e, b.t, seg, _ns(b.sample_param("STOP", "merge_gap_s")))
-    dur = b.t[e] - b.t[s]
+    radius = b.sample_param("STOP", "radius_m")
+    if np.any(np.asarray(radius) > 0) and len(s):
+        s, e = _extend_runs(b, s, e, seg, radius)
+    s, e = A.merge_runs(s, e, b.t_first, seg, _ns(b.sample_param("STOP", "merge_gap_s")), b.t_last)
+    dur = b.t_last[e] - b.t_first[s]
     keep = dur >= _ns(_at(b.sample_param("STOP", "t_min_s"), s))
     s, e = s[keep], e[keep]
     if not len(s):
         return
     con = A.cumsum0(on.astype(np.float64))
     score = (con[e + 1] - con[s]) / (e - s + 1)
-    cx, cy = A.cumsum0(m["xm"] - m["xm"].mean()), A.cumsum0(m["ym"] - m["ym"].mean())
-    px = A.range_mean(cx, s, e) + m["xm"].mean()
-    py = A.range_mean(cy, s, e) + m["ym"].mean()
+    x0, y0 = m["xm"][0], m["ym"][0]
+    cw = A.cumsum0(b.w)
+    cx, cy = A.cumsum0(b.w * (m["xm"] - x0)), A.cumsum0(b.w * (m["ym"] - y0))
+    nw = cw[e + 1] - cw[s]
+    px = (cx[e + 1] - cx[s]) / nw + x0
+    py = (cy[e + 1] - cy[s]) / nw + y0
     attrs = [{"x_m": float(x), "y_m": float(y), "duration_s": float(d) / NS}
-             for x, y, d in zip(px, py, b.t[e] - b.t[s])]
-    out.add("STOP", b.t[s], b.t[e], b.code[s], attrs=attrs, score=score)
+             for x, y, d in zip(px, py, b.t_last[e] - b.t_first[s])]
+    out.add("STOP", b.t_first[s], b.t_last[e], b.code[s], attrs=attrs, score=score)
+
+
+def _extend_runs(b, s, e, seg, radius):
+    """Grow each run over the neighbouring bins (same segment, not in another run) whose position
+    is within `radius` of the run's mean position: with sparse fixes the speed window blurs the
+    first and last fix of a dwell, which are still at the stop."""
+    n = b.n
+    cw = A.cumsum0(b.w)
+    cx, cy = A.cumsum0(b.w * (b.x - b.x[0])), A.cumsum0(b.w * (b.y - b.y[0]))
+    nw = cw[e + 1] - cw[s]
+    px, py = (cx[e + 1] - cx[s]) / nw + b.x[0], (cy[e + 1] - cy[s]) / nw + b.y[0]
+    r = _at(radius, s) * np.ones(len(s))
+    in_run = np.zeros(n, bool)
+    _, idx = A.expand_ranges(s, e - s + 1)
+    in_run[idx] = True
+    run_at = np.full(n, -1)
+    new_s, new_e = s.copy(), e.copy()
+    for side in ("left", "right"):
+        mark = np.zeros(n, bool)
+        if side == "left":
+            mark[s] = True
+            run_at[:] = -1
+            run_at[s] = np.arange(len(s))
+            owner = A.first_true_after(mark)  # the run a free bin would join on its right
+        else:
+            mark[e] = True
+            run_at[:] = -1
+            run_at[e] = np.arange(len(e))
+            owner = A.last_true_before(mark)
+        ok = (owner >= 0) & (owner < n)
+        rid = np.where(ok, run_at[np.clip(owner, 0, n - 1)], -1)
+        rc = np.maximum(rid, 0)
+        far = np.hypot(b.x - px[rc], b.y - py[rc]) > r[rc]
+        blocker = in_run | (rid < 0) | far | (seg != seg[s[rc]])
+        if side == "left":
+            prev = np.maximum(s - 1, 0)
+            lb = A.last_true_before(blocker)[prev]
+            new_s = np.where(s > 0, np.maximum(lb + 1, 0), s)
+            new_s = np.minimum(new_s, s)
+        else:
+            nxt = np.minimum(e + 1, n - 1)
+            fb = A.first_true_after(blocker)[nxt]
+            new_e = np.where(e < n - 1, np.minimum(fb - 1, n - 1), e)
+            new_e = np.maximum(new_e, e)
+    return new_s, new_e
 
 
 def _turn(b, out) -> None:
@@ -82,7 +133,7 @@ def _turn(b, out) -> None:
         # heading change from the path before the run to the path after it, on the integral's branch
         d = A.wrap_deg(m["hr"][e] - m["hl"][s])
         d = d + 360.0 * np.round((integral - d) / 360.0)
-        dur = b.t[e] - b.t[s]
+        dur = b.t_last[e] - b.t_first[s]
         keep = ((sign * d) >= _at(b.sample_param("TURN", "angle_min_deg"), s)) & (
             dur <= _ns(_at(b.sample_param("TURN", "span_max_s"), s))) & (dur > 0)
         s, e, d = s[keep], e[keep], d[keep]
@@ -92,7 +143,7 @@ def _turn(b, out) -> None:
         attrs = [{"angle_deg": float(a), "heading_from_deg": float(np.mod(h0, 360)),
                   "heading_to_deg": float(np.mod(h1, 360)), "direction": "right" if a > 0 else "left"}
                  for a, h0, h1 in zip(d, m["hl"][s], m["hr"][e])]
-        out.add("TURN", b.t[s], b.t[e], b.code[s], attrs=attrs, score=score)
+        out.add("TURN", b.t_first[s], b.t_last[e], b.code[s], attrs=attrs, score=score)
 
 
 def _speed_change(b, out) -> None:
@@ -113,7 +164,7 @@ def _speed_change(b, out) -> None:
             continue
         v0, v1 = sp[m["lo"][s]], sp[m["hi"][e]]
         dv = v1 - v0
-        dur = b.t[e] - b.t[s]
+        dur = b.t_last[e] - b.t_first[s]
         keep = (sign * dv >= _at(b.sample_param("SPEED_CHANGE", "dv_min_mps"), s)) & (
             dur >= _ns(_at(b.sample_param("SPEED_CHANGE", "t_min_s"), s)))
         s, e, v0, v1, dv = s[keep], e[keep], v0[keep], v1[keep], dv[keep]
@@ -123,7 +174,7 @@ def _speed_change(b, out) -> None:
         kind = "accelerate" if sign > 0 else "decelerate"
         attrs = [{"v_from_mps": float(a), "v_to_mps": float(c), "dv_mps": float(d), "kind": kind}
                  for a, c, d in zip(v0, v1, dv)]
-        out.add("SPEED_CHANGE", b.t[s], b.t[e], b.code[s], attrs=attrs, score=score)
+        out.add("SPEED_CHANGE", b.t_first[s], b.t_last[e], b.code[s], attrs=attrs, score=score)
 
 
 def _ns(seconds):

@@ -92,7 +92,10 @@ def _pack(tb, cx, cy):
 
 
 def _cells(x, y, cell):
-    return np.floor(x / cell).astype(np.int64), np.floor(y / cell).astype(np.int64)
+    # cells a hair wider than the search distance: a pair at exactly `cell` metres (after
+    # rounding) is always in neighbouring cells
+    c = cell * (1 + 1e-9) + 1e-12
+    return np.floor(x / c).astype(np.int64), np.floor(y / c).astype(np.int64)
 
 
 def _join(src_keys_sorted, src_start, src_cnt, dst_unique, dst_start, dst_cnt, targets):

@@ -67,6 +67,8 @@ class Motion:
                         "wider = more robust to position noise, coarser in time", positive=True)
     gap_max_s: float = P(5.0, "s", "a gap between two samples longer than this splits the track into "
                          "segments: no STOP, TURN, MEET or FOLLOW spans it (a gap is not a stop)", positive=True)
+    bin_s: float = P(0.5, "s", "a track's samples are pooled into bins this long (aligned to the UTC epoch) "
+                     "before the rules run: events are resolved to bins, and dense tracks cost little", positive=True)
     grid_dt_s: float = P(0.5, "s", "time step of the common grid tracks are resampled to for Type II "
                          "events (ticks are aligned to the UTC epoch)", positive=True)
 
@@ -97,6 +99,8 @@ class Stop:
     v_go_mps: float = P(0.8, "mps", "a stop ends only when the speed rises to or above this (>= v_stop)")
     t_min_s: float = P(3.0, "s", "shortest stop reported")
     merge_gap_s: float = P(1.0, "s", "two stops of one track closer in time than this are one stop")
+    radius_m: float = P(0.0, "m", "a stop grows over the neighbouring samples within this distance of its "
+                        "position (sparse fixes: the first and last fix of a dwell); 0 = off")
 
 
 @dataclass(frozen=True)
@@ -487,8 +491,9 @@ def _override(ov: Any, base: dict, where: str) -> Override:
         if bad:
             raise ConfigError(f"{where}: an override matching an object can only change Type I sections "
                               f"({', '.join(TYPE_I)}), not {', '.join(bad)}")
-    if "motion" in dict(sections) and "grid_dt_s" in dict(dict(sections)["motion"]):
-        raise ConfigError(f"{where}: motion.grid_dt_s cannot be overridden (one grid for all Type II pairs)")
+    for key in ("grid_dt_s", "bin_s"):
+        if "motion" in dict(sections) and key in dict(dict(sections)["motion"]):
+            raise ConfigError(f"{where}: motion.{key} cannot be overridden (one grid for all tracks)")
     return Override(sensor=match.get("sensor", ()), cls=match.get("class", ()), object=match.get("object", ()),
                     sections=tuple(sections))
 

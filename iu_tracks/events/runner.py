@@ -85,7 +85,8 @@ def _read_tracks(con) -> pd.DataFrame:
 
 
 def _read_obs(con, lo_ns: int, hi_ns: int) -> pd.DataFrame:
-    where, params = [], []
+    """Observations with a ground position in [lo, hi], fragments mapped onto linked ids."""
+    where, params = ["o.x_m IS NOT NULL", "o.y_m IS NOT NULL"], []
     if lo_ns != NEG:
         where.append("o.t >= ?")
         params.append(_ts(lo_ns))
@@ -164,6 +165,9 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
             lo = NEG if since_ns is None else int(since_ns)
             hi = POS if until_ns is None else int(until_ns)
             windows = {s: (lo, hi) for s in extents}
+        no_pos = con.execute("SELECT count(*) FROM observations WHERE x_m IS NULL OR y_m IS NULL").fetchone()[0]
+        if no_pos:
+            log.warning("%d observations have no ground position (x_m, y_m NULL) and take no part in events", no_pos)
         tracks = _read_tracks(con)
         objects = _read_objects(con)
         sensor_of = dict(zip(tracks["track_id"], tracks["sensor"]))
@@ -186,6 +190,7 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
         details = {
             "counts": counts, "n_events": int(len(ev)), "n_obs": int(n_obs), "deleted": int(deleted),
             "incremental": incremental, "rules_source": rules.source, "rules_name": rules.name,
+            "obs_without_position": int(no_pos),
             "sensors": {s: {"from": _iso(w[0]), "to": _iso(w[1]) if not incremental else _iso(extents[s][1]),
                             "final_until": _iso(safe.get(s)) if incremental else None}
                         for s, w in active.items()},
@@ -198,7 +203,7 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
              rules.sha256, " ".join(["iu-tracks", *sys.argv[1:]]), json.dumps(details)])
     step(2)
     return {"run_id": run_id, "window": (_iso(win_lo), _iso(win_hi)), "counts": counts, "rules": rules.sha256,
-            **{k: details[k] for k in ("n_events", "n_obs", "deleted", "incremental", "sensors")}}
+            **{k: details[k] for k in ("n_events", "n_obs", "deleted", "incremental", "sensors", "obs_without_position")}}
 
 
 def extract_windows(read_obs, tracks, objects, rules, windows, sensor_of, data_end):

@@ -156,11 +156,11 @@ def _area(ctx, track_mask, inner, outer, t_dwell, types, out):
     # the crossing: just after the last sample outside the boundary before the "in" state began
     lo = A.last_true_before(~inside)[s]
     enter_pos = np.maximum(lo + 1, bs[s])
-    t_enter = b.t[idx[enter_pos]]
+    t_enter = b.t_first[idx[enter_pos]]
     # ... and just after the last sample inside the boundary before the "out" state
     li = A.last_true_before(inside)[e]
     exit_i = np.minimum(np.where(ended_inside, idx[e], idx[np.maximum(li, s)] + 1), b.n - 1)
-    t_exit = b.t[exit_i]
+    t_exit = b.t_first[exit_i]
     obj = ctx.name
     for typ, ok, t, where in (("ENTER", ~started_inside, t_enter, idx[enter_pos]),
                               ("EXIT", ~ended_inside, t_exit, exit_i)):
@@ -172,8 +172,8 @@ def _area(ctx, track_mask, inner, outer, t_dwell, types, out):
                  for px, py in zip(b.motion["xm"][where[j]], b.motion["ym"][where[j]])]
         out.add(typ, t[j], t[j], code[s][j], obj=[obj] * len(j), attrs=attrs)
     if "DWELL" in types:
-        t0 = np.where(started_inside, b.t[idx[s]], t_enter)
-        t1 = np.where(ended_inside, b.t[idx[e]], t_exit)
+        t0 = np.where(started_inside, b.t_first[idx[s]], t_enter)
+        t1 = np.where(ended_inside, b.t_last[idx[e]], t_exit)
         ok = ((t1 - t0) >= int(round(t_dwell * NS))) & b.track_enabled("DWELL")[code[s]]
         j = np.flatnonzero(ok)
         ci = A.cumsum0(inside.astype(np.float64))
@@ -207,7 +207,7 @@ def _distance(ctx, track_mask, typ, near, far, t_max, out):
         i1 = idx[e] + 1
     i0 = np.clip(i0, 0, b.n - 1)
     i1 = np.clip(i1, 0, b.n - 1)
-    ok &= (b.t[i1] - b.t[i0]) <= int(round(t_max * NS))
+    ok &= (b.t_first[i1] - b.t_last[i0]) <= int(round(t_max * NS))
     ok &= b.track_enabled(typ)[code[s]]
     j = np.flatnonzero(ok)
     if not len(j):
@@ -217,4 +217,4 @@ def _distance(ctx, track_mask, typ, near, far, t_max, out):
     pts1 = shapely.points(b.motion["xm"][i1], b.motion["ym"][i1])
     d0, d1 = shapely.distance(ctx.geom, pts0), shapely.distance(ctx.geom, pts1)
     attrs = [{"object": ctx.name, "kind": ctx.kind, "d_from_m": float(a), "d_to_m": float(c)} for a, c in zip(d0, d1)]
-    out.add(typ, b.t[i0], b.t[i1], code[s][j], obj=[ctx.name] * len(j), attrs=attrs)
+    out.add(typ, b.t_last[i0], b.t_first[i1], code[s][j], obj=[ctx.name] * len(j), attrs=attrs)

@@ -1,11 +1,19 @@
 """Columnar parsing of delimited text with per-line validation (Arrow compute, no per-row Python).
 
-A file is read as one string per line, keeping blank lines so that row i is line i + 1. Each check
-yields a boolean mask of bad rows and a reason; the first failing check of a row is its reason.
+A file is read in blocks of whole lines; each block is one string per line, keeping blank lines so
+that row i of the file is line i + 1. Each check yields a boolean mask of bad rows and a reason;
+the first failing check of a row is its reason.
+
+Two paths give the same rows: a block whose lines all have the expected field count and whose
+numbers all parse (the common case) is converted by Arrow's CSV parser in one call; any other
+block goes through the line-by-line checks below, which name the column, the value and what was
+expected for every bad row.
 """
 
 from __future__ import annotations
 
+import re
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -14,37 +22,90 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
+from ..errors import InputError
+
 # a decimal number, no nan/inf (those get their own reason)
 NUMBER_RE = r"^\s*[-+]?(\d+(\.\d*)?|\.\d+)([eE][-+]?\d+)?\s*$"
-INTEGER_RE = r"^\s*[-+]?\d+(\.0*)?\s*$"
 NONFINITE_RE = r"^\s*[-+]?(nan|inf|infinity)\s*$"
+BOM = b"\xef\xbb\xbf"
+BLOCK_BYTES = 1 << 25  # 32 MiB of text per block: ~700 k MOT lines
 
 
-def read_lines(path: Path) -> pa.StringArray:
-    """Every line of a text file as an Arrow string array (line numbers are index + 1)."""
+def read_lines(source) -> pa.StringArray:
+    """Every line of a text file (a path or an Arrow buffer) as an Arrow string array (line
+    numbers are index + 1). A UTF-8 byte-order mark is dropped."""
+    if isinstance(source, (str, Path)):
+        source = pa.py_buffer(Path(source).read_bytes())
+    if source.size >= 3 and source[:3].to_pybytes() == BOM:
+        source = source[3:]
+    if source.size == 0:
+        return pa.array([], pa.string())
     opts = pacsv.ReadOptions(column_names=["line"], block_size=1 << 24)
     # \x01 does not occur in these text formats: the whole line is one field
     parse = pacsv.ParseOptions(delimiter="\x01", quote_char=False, escape_char=False,
                                ignore_empty_lines=False, newlines_in_values=False)
     conv = pacsv.ConvertOptions(column_types={"line": pa.string()}, strings_can_be_null=False,
                                 quoted_strings_can_be_null=False)
-    table = pacsv.read_csv(path, read_options=opts, parse_options=parse, convert_options=conv)
+    try:
+        table = pacsv.read_csv(pa.BufferReader(source), read_options=opts, parse_options=parse, convert_options=conv)
+    except pa.ArrowInvalid as exc:
+        raise InputError(f"cannot read the file as text: {exc}") from None
     lines = table.column("line").combine_chunks()
     if len(lines) and pc.equal(lines[len(lines) - 1], "").as_py():
         lines = lines[: len(lines) - 1]  # a final newline is not an empty last line
     return lines
 
 
+def iter_line_blocks(path: Path, block_bytes: int = BLOCK_BYTES) -> Iterator[pa.Buffer]:
+    """The file's bytes in blocks that end at a line end (the last block may not), BOM removed."""
+    with open(path, "rb") as f:
+        carry = b""
+        first = True
+        while True:
+            chunk = f.read(block_bytes)
+            if first:
+                if chunk.startswith(BOM):
+                    chunk = chunk[3:]
+                first = False
+            if not chunk:
+                if carry:
+                    yield pa.py_buffer(carry)
+                return
+            data = carry + chunk if carry else chunk
+            cut = data.rfind(b"\n")
+            if cut < 0:
+                carry = data
+                continue
+            carry = data[cut + 1:]
+            yield pa.py_buffer(data[: cut + 1])
+
+
 @dataclass
 class Rejects:
-    """Rejected rows of one file: line numbers and reasons, first reason per line wins."""
+    """Rejected rows of one file: line numbers and reasons, first reason per line wins.
+
+    `blank` marks lines that hold no row (blank, comment or header lines): neither data nor
+    rejects; `skipped` marks rows a profile declares not to be observations (counted, not
+    rejected)."""
 
     n: int
     reason: np.ndarray = field(init=False)
 
     def __post_init__(self):
         self.reason = np.full(self.n, None, dtype=object)
-        self.blank = np.zeros(self.n, dtype=bool)  # blank lines hold no row: neither data nor rejects
+        self.blank = np.zeros(self.n, dtype=bool)
+        self.skipped = np.zeros(self.n, dtype=bool)
+        self.unit = "line"
+
+    @classmethod
+    def concat(cls, parts: list["Rejects"]) -> "Rejects":
+        out = cls(0)
+        out.n = sum(p.n for p in parts)
+        if parts:
+            out.reason = np.concatenate([p.reason for p in parts])
+            out.blank = np.concatenate([p.blank for p in parts])
+            out.skipped = np.concatenate([p.skipped for p in parts])
+        return out
 
     def add(self, bad: np.ndarray, reason) -> None:
         """Mark rows where `bad` is true (and not already rejected) with `reason` (str or array)."""
@@ -54,10 +115,14 @@ class Rejects:
         else:
             self.reason[bad] = np.asarray(reason, dtype=object)[bad]
 
+    def skip(self, mask: np.ndarray) -> None:
+        """Rows the format declares are not observations (e.g. SDD's lost=1): not data, counted."""
+        self.skipped |= np.asarray(mask, dtype=bool) & self.ok
+
     @property
     def ok(self) -> np.ndarray:
         """Rows that are data and not rejected."""
-        return (self.reason == None) & ~self.blank  # noqa: E711 (object array)
+        return (self.reason == None) & ~self.blank & ~self.skipped  # noqa: E711 (object array)
 
     @property
     def rejected(self) -> np.ndarray:
@@ -68,36 +133,51 @@ class Rejects:
         """Rows that hold data, valid or not (blank lines excluded)."""
         return int(self.n - self.blank.sum())
 
+    @property
+    def n_skipped(self) -> int:
+        return int(self.skipped.sum())
+
     def messages(self, file: Path) -> list[str]:
         idx = np.flatnonzero(self.rejected)
         return [f"{file}:{i + 1}: {self.reason[i]}" for i in idx]
 
 
-def split_fields(lines: pa.StringArray, sep: str | None, ncols: tuple[int, ...], rejects: Rejects):
-    """Split each line on `sep` (None: runs of whitespace); rows whose field count is not in
-    `ncols` are rejected. Returns (k, list of k field arrays padded with '') for the most common
-    accepted count k."""
+def field_counts(lines: pa.StringArray, sep: str | None, rejects: Rejects):
+    """(list array of fields, field count per line); blank lines are marked in `rejects`."""
     stripped = pc.utf8_trim_whitespace(lines)
-    blank = pc.equal(stripped, "").to_numpy(zero_copy_only=False)
-    rejects.blank = blank
+    rejects.blank |= pc.equal(stripped, "").to_numpy(zero_copy_only=False)
     if sep is None:
         parts = pc.split_pattern_regex(stripped, r"\s+")
     else:
         parts = pc.split_pattern(lines, sep)
-    counts = pc.list_value_length(parts).to_numpy(zero_copy_only=False)
-    ok_count = np.isin(counts, ncols) & ~blank
-    if ok_count.any():
-        k = int(np.bincount(counts[ok_count]).argmax())
-    else:
-        k = max(ncols)
+    return parts, pc.list_value_length(parts).to_numpy(zero_copy_only=False)
+
+
+def split_fields(lines: pa.StringArray, sep: str | None, ncols: tuple[int, ...], rejects: Rejects,
+                 k: int | None = None):
+    """Split each line on `sep` (None: runs of whitespace); rows whose field count is not `k`
+    (default: the most common accepted count in `ncols`) are rejected. Returns (k, list of k
+    field arrays, trimmed, '' for rejected rows)."""
+    parts, counts = field_counts(lines, sep, rejects)
+    blank = rejects.blank
+    if k is None:
+        ok_count = np.isin(counts, ncols) & ~blank
+        k = int(np.bincount(counts[ok_count]).argmax()) if ok_count.any() else max(ncols)
     bad = ~blank & (counts != k)
     rejects.add(bad, _count_reasons(counts, bad, k))
+    return k, take_fields(parts, counts == k, k)
+
+
+def take_fields(parts: pa.ListArray, good: np.ndarray, k: int) -> list[pa.StringArray]:
+    """Field j of every row whose list has exactly k fields ('' for the other rows)."""
     # every row padded to k fields so the matrix is rectangular; rejected rows are never read
-    safe = pc.if_else(pa.array(counts == k), parts, pa.scalar([""] * k, pa.list_(pa.string())))
+    if good.all():
+        safe = parts
+    else:
+        safe = pc.if_else(pa.array(good), parts, pa.scalar([""] * k, pa.list_(pa.string())))
     flat = pc.list_flatten(safe)
-    idx = np.arange(len(lines), dtype=np.int64) * k
-    cols = [pc.utf8_trim_whitespace(pc.take(flat, pa.array(idx + j))) for j in range(k)]
-    return k, cols
+    idx = np.arange(len(good), dtype=np.int64) * k
+    return [pc.utf8_trim_whitespace(pc.take(flat, pa.array(idx + j))) for j in range(k)]
 
 
 def _count_reasons(counts: np.ndarray, bad: np.ndarray, k: int) -> np.ndarray:
@@ -111,17 +191,38 @@ def _count_reasons(counts: np.ndarray, bad: np.ndarray, k: int) -> np.ndarray:
 
 def number(col: pa.StringArray, name: str, rejects: Rejects, integer: bool = False) -> np.ndarray:
     """Parse a field as float64 (NaN where rejected). Text, empty, nan and inf are rejected with
-    a reason naming the column and the value."""
-    pattern = INTEGER_RE if integer else NUMBER_RE
-    good = pc.match_substring_regex(col, pattern).to_numpy(zero_copy_only=False)
-    nonfinite = pc.match_substring_regex(col, NONFINITE_RE, ignore_case=True).to_numpy(zero_copy_only=False)
-    _reject_values(col, nonfinite & ~good, rejects, f"{name} is not a finite number")
-    _reject_values(col, ~good & ~nonfinite, rejects,
-                   f"{name} is not {'an integer' if integer else 'a number'}")
-    safe = pc.if_else(pa.array(good), col, "0")
-    values = pc.cast(safe, pa.float64()).to_numpy(zero_copy_only=False).copy()
-    values[~good] = np.nan
+    a reason naming the column and the value; with `integer`, so is a non-integral value."""
+    values = _fast_number(col)
+    if values is None:
+        good = pc.match_substring_regex(col, NUMBER_RE).to_numpy(zero_copy_only=False)
+        nonfinite = pc.match_substring_regex(col, NONFINITE_RE, ignore_case=True).to_numpy(zero_copy_only=False)
+        _reject_values(col, nonfinite & ~good, rejects, f"{name} is not a finite number")
+        _reject_values(col, ~good & ~nonfinite, rejects, f"{name} is not a number")
+        safe = pc.if_else(pa.array(good), col, "0")
+        values = pc.cast(safe, pa.float64()).to_numpy(zero_copy_only=False).copy()
+        values[~good] = np.nan
+    if integer:
+        frac = np.isfinite(values) & (values != np.floor(values))
+        _reject_values(col, frac, rejects, f"{name} is not an integer")
+        values[frac] = np.nan
     return values
+
+
+def _fast_number(col: pa.StringArray) -> np.ndarray | None:
+    """The whole column as finite float64 in one cast, or None if any value is not a finite
+    decimal number (then the per-value checks say which)."""
+    try:
+        values = pc.cast(col, pa.float64())
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        return None
+    if values.null_count:
+        return None
+    out = values.to_numpy(zero_copy_only=False)
+    if not np.isfinite(out).all():
+        return None  # nan / inf spelled out: their own reason
+    if pc.any(pc.match_substring_regex(col, r"[xX_]")).as_py():
+        return None  # hex floats and digit separators are not decimal numbers
+    return out.copy()
 
 
 def _reject_values(col, bad: np.ndarray, rejects: Rejects, what: str) -> None:
@@ -145,6 +246,38 @@ def require(bad: np.ndarray, rejects: Rejects, name: str, values: np.ndarray, ex
 
 
 def _fmt(v) -> str:
-    if isinstance(v, float) and v.is_integer():
+    if isinstance(v, (float, np.floating)) and float(v).is_integer():
         return str(int(v))
     return str(v)
+
+
+def fast_numeric_block(buf: pa.Buffer, sep: str, k: int, use: list[int]) -> list[np.ndarray] | None:
+    """Columns `use` (0-based) of a block of `sep`-separated lines as float64, if every line has
+    exactly k fields and every used value is a finite decimal number; else None (the caller
+    checks the block line by line). One Arrow CSV call: the common case costs no per-line work."""
+    names = [f"c{j}" for j in range(k)]
+    types = {names[j]: pa.float64() for j in use}
+    try:
+        table = pacsv.read_csv(
+            pa.BufferReader(buf),
+            read_options=pacsv.ReadOptions(column_names=names, block_size=1 << 24),
+            parse_options=pacsv.ParseOptions(delimiter=sep, quote_char=False, escape_char=False,
+                                              ignore_empty_lines=False, newlines_in_values=False),
+            convert_options=pacsv.ConvertOptions(column_types=types, include_columns=[names[j] for j in use],
+                                                 null_values=[], strings_can_be_null=False))
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        return None
+    out = []
+    for j in use:
+        col = table.column(names[j])
+        if col.null_count:
+            return None
+        a = col.to_numpy()
+        if not np.isfinite(a).all():
+            return None
+        out.append(a)
+    return out
+
+
+def block_has(buf: pa.Buffer, pattern: bytes) -> bool:
+    return re.search(pattern, memoryview(buf)) is not None

@@ -1,18 +1,59 @@
-"""Per-sample motion for a table sorted by (track_id, t_ns): the batch Kalman + RTS smoother."""
+"""Per-sample motion: the batch Kalman + RTS smoother (iu_tracks.smooth) over an ingest's tracks.
+
+The smoother needs each track's rows together and in time order; ingested files are usually in
+time order (MOT: by frame), so rows are gathered into (track, time) order, smoothed in chunks of
+about CHUNK_ROWS rows that never split a track (memory: ~200 bytes a row per chunk), and the
+results scattered back to the input order.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
 
+from ..link import fragment_summaries
 from ..smooth import SmoothParams, smooth_tracks
 
 MOTION_COLUMNS = ("x_smooth_m", "y_smooth_m", "vx_mps", "vy_mps", "speed_mps", "heading_deg")
+CHUNK_ROWS = 1_000_000
+
+
+def smooth_obs(obs, by_track: np.ndarray, params: SmoothParams = SmoothParams(), sensor: str = "",
+               want_summaries: bool = False, chunk_rows: int = CHUNK_ROWS):
+    """Smoothed columns of `obs` (an ingest Obs), aligned with its rows, and (if wanted) one
+    fragment summary per track for the linker (iu_tracks.link.fragment_summaries)."""
+    n = len(obs)
+    out = {c: np.full(n, np.nan) for c in MOTION_COLUMNS}
+    if n == 0:
+        return out, None
+    track = obs.track[by_track]
+    starts = np.flatnonzero(np.r_[True, track[1:] != track[:-1]])
+    ends = np.r_[starts[1:], n]
+    t = obs.cols["t_ns"]
+    x, y = obs.cols["x_m"], obs.cols["y_m"]
+    summaries = []
+    a = 0
+    while a < len(starts):
+        # whole tracks, about chunk_rows rows (one long track may exceed it)
+        b = int(np.searchsorted(starts, starts[a] + chunk_rows, side="left"))
+        b = max(b, a + 1)
+        lo, hi = starts[a], ends[b - 1]
+        rows = by_track[lo:hi]
+        s = smooth_tracks(track[lo:hi], t[rows], x[rows], y[rows], params)
+        for c in MOTION_COLUMNS:
+            out[c][rows] = getattr(s, c)
+        if want_summaries:
+            tr = track[starts[a:b]]
+            summaries.append(fragment_summaries(obs.names[tr], np.full(b - a, sensor, dtype=object),
+                                                obs.track_class[tr], track[lo:hi], t[rows], s))
+        a = b
+    summ = pd.concat(summaries, ignore_index=True) if summaries else None
+    return out, summ
 
 
 def add_motion(obs: pd.DataFrame, params: SmoothParams = SmoothParams()) -> pd.DataFrame:
-    """A copy of `obs` with smoothed position, velocity, speed and heading (see smooth_tracks for
-    what is NaN: e.g. the velocity of a single-sample track)."""
+    """A copy of a DataFrame sorted by (track_id, t_ns) with smoothed position, velocity, speed
+    and heading (see smooth_tracks for what is NaN: e.g. the velocity of a single-sample track)."""
     out = obs.copy()
     if obs.empty:
         for c in MOTION_COLUMNS:

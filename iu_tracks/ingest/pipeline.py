@@ -1,7 +1,13 @@
-"""Ingest one file: read and validate, georegister, derive motion, write in one transaction.
+"""Ingest one file: read and validate, georegister, smooth, write, link, cut chips; one transaction.
 
 Rows already in the store (same track and time) are not written again, and a file whose content
 was ingested before for the same sensor adds nothing: re-running an ingest is safe.
+
+Layout of the work (10 M rows fit in a few GB): the file is parsed in blocks into compact numpy
+columns (about 70 bytes a row); georegistration is one vectorised call; the smoother runs on
+whole tracks in chunks of about a million rows (tracks never split); observations are written in
+time order, in batches, inside the one transaction, so every data file covers a short time span
+and a time window reads few of them. A `kill -9` before the commit leaves the store as it was.
 """
 
 from __future__ import annotations
@@ -10,7 +16,7 @@ import hashlib
 import json
 import logging
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -20,13 +26,17 @@ import pyarrow as pa
 
 from .. import geo
 from ..errors import InputError, UsageError
+from ..store import connect, transact
 from ..store import site as store_site
-from ..store import writer
-from . import motion
-from .readers import ReadOptions, reader
+from . import layout, linking, motion
+from .profile import Profile, find_profile
+from .readers import Parsed, ReadOptions, reader_for
 from .sensors import sensor_model
 
 log = logging.getLogger("iu_tracks")
+
+WRITE_BATCH_ROWS = 2_000_000  # rows per INSERT: one data file (or a few) per batch
+TS = pa.timestamp("us", tz="UTC")
 
 
 @dataclass
@@ -37,10 +47,30 @@ class IngestResult:
     n_valid: int = 0         # rows that passed validation
     n_written: int = 0       # rows written (valid rows not already in the store)
     n_rejected: int = 0
+    n_skipped: int = 0       # rows the profile declares are not observations (e.g. SDD lost=1)
     n_tracks: int = 0
+    n_events: int = 0        # events written (event formats)
+    n_linked: int = 0        # fragments that joined a linked track
+    n_chips: int = 0
     already: bool = False    # the same file was ingested before for this sensor
     rejects: list[str] = field(default_factory=list)
     reject_file: Path | None = None
+    skip_reasons: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ChipOptions:
+    """Where chips come from and how they are encoded (ingest --video/--frames)."""
+
+    video: Path | None = None      # a video file cv2.VideoCapture can read
+    frames: Path | None = None     # or a folder of frame images, sorted by name
+    format: str | None = None      # jpeg | webp (default: the profile's [chips] format)
+    quality: int | None = None     # 1..100 (default: the profile's)
+
+    @property
+    def wanted(self) -> bool:
+        return self.video is not None or self.frames is not None
 
 
 def file_sha256(path: Path) -> str:
@@ -56,53 +86,88 @@ def new_run_id(kind: str) -> str:
     return f"{kind}-{stamp}-{uuid.uuid4().hex[:8]}"
 
 
-def ingest_file(store, path, sensor: str, fmt: str, opts: ReadOptions, command: str | None = None,
-                progress=None) -> IngestResult:
-    """Ingest `path` (format `fmt`) as observations of `sensor`; one transaction."""
+class _Clock:
+    def __init__(self, result: IngestResult, progress):
+        import time
+
+        self._time = time.perf_counter
+        self.t = self._time()
+        self.result, self.progress = result, progress
+
+    def step(self, name: str) -> None:
+        now = self._time()
+        self.result.timings[name] = self.result.timings.get(name, 0.0) + now - self.t
+        self.t = now
+        if self.progress is not None:
+            self.progress.update(1)
+
+
+def ingest_file(store, path, sensor: str, fmt: str | None, opts: ReadOptions, command: str | None = None,
+                progress=None, *, profile=None, chips: ChipOptions = ChipOptions(),
+                link: bool | None = None) -> IngestResult:
+    """Ingest `path` as observations (or events) of `sensor`, read as format `fmt` (a shipped
+    profile or built-in reader) or by `profile` (a Profile or a profile file); one transaction.
+
+    `link`: link the sensor's fragments in the ingested time range (default: the profile's
+    [link] enabled). `chips`: cut appearance chips from a video or frames.
+    """
     path = Path(path).resolve()
     store = Path(store).resolve()
     if not path.is_file():
         raise UsageError(f"input file {path} does not exist")
-    rd = reader(fmt)
+    prof = profile if isinstance(profile, Profile) else find_profile(fmt, profile)
+    rd = reader_for(prof)
+    opts = replace(opts, fps=opts.fps if opts.fps is not None else prof.time.fps,
+                   default_class=opts.default_class if opts.default_class != "unknown" else prof.classes.default)
+    if chips.wanted and rd.produces != "observations":
+        raise UsageError(f"--video/--frames: the {prof.name} format holds events, not boxes to cut chips from")
     result = IngestResult(ingest_id=new_run_id("ingest"), file=path)
+    clock = _Clock(result, progress)
     started = datetime.now(timezone.utc)
     digest = file_sha256(path)
-    with writer(store, command) as con:
-        if con.execute("SELECT count(*) FROM ingests WHERE sha256 = ? AND sensor = ?", [digest, sensor]).fetchone()[0]:
-            result.already = True
-            return result
-        model = sensor_model(con, sensor)
-        origin = store_site(con)
-        parsed = rd.read(path, opts)
-        rows = parsed.rows
-        _reject_duplicates(rows, parsed.rejects)
-        rows = rows[parsed.rejects.ok[rows["line"].to_numpy() - 1]]
-        if progress:
-            progress.update(1)
-        obs = georegister(rows, sensor, model, origin, parsed.rejects)
-        if progress:
-            progress.update(1)
-        result.n_rows = parsed.n_rows
-        result.rejects = parsed.rejects.messages(path)
+    # parse before taking the writer lock (it needs nothing from the store), unless it is known
+    # already that there is nothing to do
+    if _already(store, digest, sensor) and not chips.wanted:
+        result.already = True
+        return result
+    parsed = rd.read(path, opts)
+    clock.step("read")
+    do_link = prof.link.enabled if link is None else link
+
+    def body(con):
+        result.already = bool(con.execute("SELECT count(*) FROM ingests WHERE sha256 = ? AND sensor = ?",
+                                          [digest, sensor]).fetchone()[0])
+        if result.already and not chips.wanted:
+            return
+        layout.ensure(con)
+        if rd.produces == "events":
+            _ingest_events(con, parsed, sensor, path, result)
+        else:
+            _ingest_observations(con, parsed, sensor, prof, path, result, clock, chips, do_link)
+        if result.already:  # a chips-only pass: its own run row, no second ingest row
+            details = {"file": str(path), "sensor": sensor, "format": prof.name, "chips": result.n_chips}
+            con.execute("INSERT INTO runs VALUES (?, 'chips', ?, now(), NULL, NULL, NULL, 'ok', ?, ?)",
+                        [result.ingest_id.replace("ingest-", "chips-", 1), started, command, json.dumps(details)])
+            return
+        result.rejects = parsed.rejects.messages(path) + parsed.extra_rejects
         result.n_rejected = len(result.rejects)
-        result.n_valid = len(obs)
-        obs = motion.add_motion(obs)
-        result.n_written, result.n_tracks = _write(con, obs, result.ingest_id)
-        if progress:
-            progress.update(1)
-        if result.rejects:
-            result.reject_file = store / "rejects" / f"{result.ingest_id}.txt"
-        con.execute(
-            "INSERT INTO ingests VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            [result.ingest_id, str(path), digest, sensor, fmt, result.n_rows, result.n_valid,
-             result.n_rejected, str(result.reject_file) if result.reject_file else None],
-        )
-        details = {"file": str(path), "sensor": sensor, "format": fmt, "rows": result.n_rows,
-                   "valid": result.n_valid, "written": result.n_written, "rejected": result.n_rejected}
-        con.execute(
-            "INSERT INTO runs VALUES (?, 'ingest', ?, now(), NULL, NULL, NULL, ?, ?, ?)",
-            [result.ingest_id, started, "partial" if result.rejects else "ok", command, json.dumps(details)],
-        )
+        result.n_rows = parsed.n_rows
+        result.n_skipped = parsed.n_skipped
+        result.skip_reasons = {k: v for k, v in parsed.skip_reasons.items() if v}
+        result.reject_file = store / "rejects" / f"{result.ingest_id}.txt" if result.rejects else None
+        con.execute("INSERT INTO ingests VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    [result.ingest_id, str(path), digest, sensor, prof.name, result.n_rows, result.n_valid,
+                     result.n_rejected, str(result.reject_file) if result.reject_file else None])
+        details = {"file": str(path), "sensor": sensor, "format": prof.name, "rows": result.n_rows,
+                   "valid": result.n_valid, "written": result.n_written, "rejected": result.n_rejected,
+                   "skipped": result.n_skipped, "skip_reasons": result.skip_reasons, "tracks": result.n_tracks,
+                   "events": result.n_events, "linked_fragments": result.n_linked, "chips": result.n_chips,
+                   "profile": str(prof.path) if prof.path else prof.name}
+        con.execute("INSERT INTO runs VALUES (?, 'ingest', ?, now(), NULL, NULL, NULL, ?, ?, ?)",
+                    [result.ingest_id, started, "partial" if result.rejects else "ok", command, json.dumps(details)])
+
+    transact(store, body, command)
+    clock.step("commit")
     if result.reject_file:
         # after the commit: the reject list describes a run that happened
         result.reject_file.parent.mkdir(exist_ok=True)
@@ -110,22 +175,88 @@ def ingest_file(store, path, sensor: str, fmt: str, opts: ReadOptions, command: 
     return result
 
 
-def _reject_duplicates(rows: pd.DataFrame, rejects) -> None:
-    """Two rows for one (track, time): a repeated identical row is rejected as a duplicate of
-    the first; rows that disagree are all rejected, since which one is right cannot be known."""
-    key = ["source_id", "t_ns"]
-    dup = rows.duplicated(key, keep=False).to_numpy()
-    if not dup.any():
+def _already(store: Path, digest: str, sensor: str) -> bool:
+    con = connect(store)
+    try:
+        return bool(con.execute("SELECT count(*) FROM ingests WHERE sha256 = ? AND sensor = ?",
+                                [digest, sensor]).fetchone()[0])
+    finally:
+        con.close()
+
+
+# -- observations ------------------------------------------------------------------------------
+
+@dataclass
+class Obs:
+    """Valid rows as columns, in input order; `track` indexes `names` ('SENSOR:ID')."""
+
+    track: np.ndarray          # int32 per row
+    names: np.ndarray          # object array, one per track
+    source_ids: np.ndarray     # object array, one per track
+    track_class: np.ndarray    # object array, one per track (the most common class of its rows)
+    cols: dict                 # column name -> numpy array, one value per row
+    line: np.ndarray           # input line of each row
+
+    def __len__(self) -> int:
+        return len(self.track)
+
+
+def _ingest_observations(con, parsed: Parsed, sensor, prof: Profile, path, result: IngestResult, clock,
+                         chips: ChipOptions, do_link: bool) -> None:
+    model = sensor_model(con, sensor)
+    origin = store_site(con)
+    rows = parsed.rows
+    by_track = _reject_duplicates(rows, parsed.rejects)
+    obs, by_track = georegister(rows, sensor, model, origin, parsed.rejects, prof.coords.image_point, by_track)
+    clock.step("georegister")
+    result.n_valid = len(obs)
+    if result.already:  # chips for a file ingested before: no observation is written again
+        from . import chips as chipmod
+
+        result.n_chips = chipmod.cut_chips(con, obs, sensor, parsed.first_frame, chips, prof.chips, result.ingest_id)
+        clock.step("chips")
         return
-    d = rows[dup]
+    smoothed, summaries = motion.smooth_obs(obs, by_track, prof.smooth, sensor, want_summaries=do_link)
+    obs.cols.update(smoothed)
+    clock.step("smooth")
+    result.n_written, result.n_tracks = write_observations(con, obs, sensor, origin, result.ingest_id)
+    clock.step("write")
+    if do_link and result.n_written:
+        t0, t1 = int(obs.cols["t_ns"].min()), int(obs.cols["t_ns"].max())
+        result.n_linked = linking.relink(con, sensor, t0, t1, summaries, prof.link.params, prof.smooth)
+        clock.step("link")
+    if chips.wanted:
+        from . import chips as chipmod
+
+        result.n_chips = chipmod.cut_chips(con, obs, sensor, parsed.first_frame, chips, prof.chips, result.ingest_id)
+        clock.step("chips")
+
+
+def _reject_duplicates(rows: pd.DataFrame, rejects) -> np.ndarray:
+    """Two rows for one (track, time): a repeated identical row is rejected as a duplicate of
+    the first; rows that disagree are all rejected, since which one is right cannot be known.
+    Returns the rows' (track, time) order, which the smoother needs too."""
+    code = rows["source_id"].cat.codes.to_numpy() if len(rows) else np.zeros(0, np.int32)
+    t = rows["t_ns"].to_numpy()
+    order = _track_time_order(code, t)
+    cs, ts = code[order], t[order]
+    same = (cs[1:] == cs[:-1]) & (ts[1:] == ts[:-1])
+    if not same.any():
+        return order
+    dup_pos = np.zeros(len(rows), dtype=bool)
+    dup_pos[1:] |= same
+    dup_pos[:-1] |= same
+    d = rows.iloc[np.sort(order[dup_pos])]  # only the duplicated rows: rare
+    key = ["source_id", "t_ns"]
     value_cols = [c for c in rows.columns if c != "line"]
-    first_line = d.groupby(key, sort=False)["line"].transform("min").to_numpy()
-    n_variants = d.groupby(key, sort=False)[value_cols].transform("nunique").max(axis=1).to_numpy()
+    g = d.groupby(key, sort=False, observed=True)
+    first_line = g["line"].transform("min").to_numpy()
+    n_variants = g[value_cols].transform("nunique").max(axis=1).to_numpy()
     when = d["frame"].map(lambda f: f"frame {f}") if "frame" in d else d["t_ns"].map(_iso_ns)
     bad = np.zeros(rejects.n, dtype=bool)
     reason = np.full(rejects.n, None, dtype=object)
     for ln, first, variants, sid, at in zip(d["line"], first_line, n_variants, d["source_id"], when):
-        # only the duplicated rows: rare, and each needs its own message
+        # only the duplicated rows, each with its own message
         if variants > 1:
             bad[ln - 1] = True
             reason[ln - 1] = f"track {sid} has more than one differing row for {at} (see line {first}); none is kept"
@@ -133,114 +264,292 @@ def _reject_duplicates(rows: pd.DataFrame, rejects) -> None:
             bad[ln - 1] = True
             reason[ln - 1] = f"duplicate of line {first} (track {sid}, {at})"
     rejects.add(bad, reason)
+    return order
+
+
+def _track_time_order(code: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Row order by (track, time), stable: time order first (free when the file is time-sorted,
+    as MOT files are), then a stable sort by track."""
+    if len(t) and not (np.diff(t) >= 0).all():
+        by_time = np.argsort(t, kind="stable")
+        return by_time[np.argsort(code[by_time], kind="stable")]
+    return np.argsort(code, kind="stable")
 
 
 def _iso_ns(t_ns: int) -> str:
     return str(np.datetime64(int(t_ns), "ns").astype("datetime64[us]")) + "Z"
 
 
-def georegister(rows: pd.DataFrame, sensor: str, model, origin, rejects) -> pd.DataFrame:
-    """Rows -> observations in LVCS and WGS84. Image boxes go through their foot point (bottom
-    centre) and the sensor's model; ground rows carry LVCS metres (x_m, y_m[, z_m]) or WGS84
-    (lat_deg, lon_deg[, h_m]). Rows whose point does not reach the ground are rejected."""
+def georegister(rows: pd.DataFrame, sensor: str, model, origin, rejects, image_point: str = "foot",
+                by_track: np.ndarray | None = None) -> tuple[Obs, np.ndarray]:
+    """Valid rows -> observations in the site's LVCS (and the rows' (track, time) order).
+
+    Image boxes go through their foot point (bottom centre; `image_point = 'centre'` for top-down
+    views) and the sensor's model, image points (u_px, v_px) likewise; ground rows carry LVCS
+    metres (x_m, y_m[, z_m]) or WGS84 (lat_deg, lon_deg[, h_m]). Rows whose point does not reach
+    the ground are rejected; so are rows `rejects` marks bad (duplicates)."""
     n = len(rows)
-    nan = np.full(n, np.nan)
-    col = lambda c: rows[c].to_numpy(dtype=np.float64) if c in rows else nan  # noqa: E731
-    u = v = nan
+    col = lambda c: rows[c].to_numpy(dtype=np.float64) if c in rows else None  # noqa: E731
+    t_ns = rows["t_ns"].to_numpy()
+    cols: dict[str, np.ndarray] = {}
     if "box_left_px" in rows:
-        u = col("box_left_px") + 0.5 * col("box_width_px")
-        v = col("box_top_px") + col("box_height_px")
-        xyz = model.image_to_ground(np.column_stack([u, v]), rows["t_ns"].to_numpy())
-        what = lambda i: f"foot point ({u[i]:.1f}, {v[i]:.1f}) px does not reach the ground through sensor {sensor!r}'s model"  # noqa: E731
+        left, top, w, h = col("box_left_px"), col("box_top_px"), col("box_width_px"), col("box_height_px")
+        u = left + 0.5 * w
+        v = top + (h if image_point == "foot" else 0.5 * h)
+        cols.update(box_left_px=left, box_top_px=top, box_width_px=w, box_height_px=h)
+    elif "u_px" in rows:
+        u, v = col("u_px"), col("v_px")
+    else:
+        u = v = None
+    if u is not None:
+        xyz = model.image_to_ground(np.column_stack([u, v]), t_ns)
+        cols.update(u_px=u, v_px=v)
+        what = lambda i: f"image point ({u[i]:.1f}, {v[i]:.1f}) px does not reach the ground through sensor {sensor!r}'s model"  # noqa: E731
     elif "x_m" in rows:
         z = col("z_m") if "z_m" in rows else np.zeros(n)
         xyz = np.column_stack([col("x_m"), col("y_m"), z])
         what = lambda i: f"ground point ({xyz[i, 0]}, {xyz[i, 1]}) m is not finite"  # noqa: E731
     elif "lat_deg" in rows:
-        h = col("h_m") if "h_m" in rows else np.full(n, origin.h0_m)
-        llh_in = np.column_stack([col("lat_deg"), col("lon_deg"), h])
+        h_m = col("h_m") if "h_m" in rows else np.full(n, origin.h0_m)
+        llh_in = np.column_stack([col("lat_deg"), col("lon_deg"), h_m])
         xyz = geo.geodetic_to_lvcs(origin.lat0_deg, origin.lon0_deg, origin.h0_m).apply(llh_in)
+        cols.update(lat_deg=llh_in[:, 0], lon_deg=llh_in[:, 1], h_m=llh_in[:, 2])
         what = lambda i: f"lat/lon ({llh_in[i, 0]}, {llh_in[i, 1]}) does not convert to the site's LVCS"  # noqa: E731
     else:
         raise InputError("the reader produced neither image boxes nor ground positions")
-    ok = np.isfinite(xyz).all(axis=1)
-    if not ok.all():
-        bad = np.flatnonzero(~ok)
-        lines = rows["line"].to_numpy()[bad]
+    reach = np.isfinite(xyz).all(axis=1)
+    lines = rows["line"].to_numpy()
+    if not reach.all():
+        bad = np.flatnonzero(~reach & rejects.ok[lines - 1])
         reason = np.full(rejects.n, None, dtype=object)
-        reason[lines - 1] = [what(i) for i in bad]  # the failing rows only
+        reason[lines[bad] - 1] = [what(i) for i in bad]  # the failing rows only
         mask = np.zeros(rejects.n, dtype=bool)
-        mask[lines - 1] = True
+        mask[lines[bad] - 1] = True
         rejects.add(mask, reason)
-    llh = geo.lvcs_to_geodetic(origin.lat0_deg, origin.lon0_deg, origin.h0_m).apply(xyz[ok])
-    frame = rows["frame"].to_numpy()[ok] if "frame" in rows else np.full(int(ok.sum()), None)
-    out = pd.DataFrame({
-        "track_id": (sensor + ":") + rows["source_id"].astype(str).to_numpy(dtype=object)[ok],
-        "sensor": sensor,
-        "source_id": rows["source_id"].to_numpy()[ok],
-        "class": rows["class"].to_numpy()[ok],
-        "t_ns": rows["t_ns"].to_numpy()[ok],
-        "frame": pd.array(frame, dtype="Int64"),
-        "u_px": u[ok],
-        "v_px": v[ok],
-        "box_left_px": col("box_left_px")[ok],
-        "box_top_px": col("box_top_px")[ok],
-        "box_width_px": col("box_width_px")[ok],
-        "box_height_px": col("box_height_px")[ok],
-        "x_m": xyz[ok, 0], "y_m": xyz[ok, 1], "z_m": xyz[ok, 2],
-        "lat_deg": llh[:, 0], "lon_deg": llh[:, 1], "h_m": llh[:, 2],
-        "quality": col("quality")[ok],
+    keep = rejects.ok[lines - 1] if n else np.zeros(0, bool)
+    cols.update(x_m=xyz[:, 0], y_m=xyz[:, 1], z_m=xyz[:, 2], t_ns=t_ns)
+    if "frame" in rows:
+        cols["frame"] = rows["frame"].to_numpy(np.int64)
+    cols["quality"] = col("quality") if "quality" in rows else np.full(n, np.nan)
+    src = rows["source_id"].cat
+    code = src.codes.to_numpy().astype(np.int32)
+    cls = rows["class"].cat
+    cls_code = cls.codes.to_numpy()
+    if not keep.all():
+        # new positions of the kept rows; the (track, time) order survives the filter
+        newpos = np.cumsum(keep) - 1
+        by_track = newpos[by_track[keep[by_track]]] if by_track is not None else None
+        cols = {k: a[keep] for k, a in cols.items()}
+        code, cls_code, lines = code[keep], cls_code[keep], lines[keep]
+    if by_track is None:
+        by_track = _track_time_order(code, cols["t_ns"])
+    # drop categories no kept row uses: a track is a track only if it has rows
+    used = np.bincount(code, minlength=len(src.categories)) > 0 if len(code) else np.zeros(len(src.categories), bool)
+    remap = np.cumsum(used) - 1
+    code = remap[code].astype(np.int32) if len(code) else code
+    source_ids = np.asarray(src.categories, dtype=object)[used]
+    names = np.array([f"{sensor}:{s}" for s in source_ids], dtype=object)  # one per track
+    track_class = _mode_per_track(code, cls_code, len(names), np.asarray(cls.categories, dtype=object))
+    return Obs(code, names, source_ids, track_class, cols, lines), by_track
+
+
+def _mode_per_track(track: np.ndarray, cls: np.ndarray, n_tracks: int, names: np.ndarray) -> np.ndarray:
+    """The most common class of each track's rows (ties: the first class name in sort order)."""
+    if n_tracks == 0:
+        return np.zeros(0, dtype=object)
+    k = len(names)
+    counts = np.bincount(track.astype(np.int64) * k + cls, minlength=n_tracks * k).reshape(n_tracks, k)
+    order = np.argsort(names.astype(str))
+    best = order[np.argmax(counts[:, order], axis=1)]
+    return names[best]
+
+
+OBS_COLUMNS = ["track_id", "sensor", "t", "frame", "u_px", "v_px", "box_left_px", "box_top_px", "box_width_px",
+               "box_height_px", "x_m", "y_m", "z_m", "lat_deg", "lon_deg", "h_m", "x_smooth_m", "y_smooth_m",
+               "vx_mps", "vy_mps", "speed_mps", "heading_deg", "quality", "ingest_id"]
+
+
+def _float(a: np.ndarray | None, n: int) -> pa.Array:
+    if a is None:
+        return pa.nulls(n, pa.float64())
+    return pa.array(a, pa.float64(), from_pandas=True)  # NaN -> NULL: the store has no NaN
+
+
+def _batch_table(obs: Obs, idx, sensor: str, ingest_id: str, to_geo) -> pa.Table:
+    """Rows `idx` (a slice or an index array) as an Arrow table in the observations' column order."""
+    c = obs.cols
+    take = (lambda a: a[idx]) if not isinstance(idx, slice) else (lambda a: a[idx])
+    track = take(obs.track)
+    n = len(track)
+    names = pa.array(obs.names, pa.string())
+    if "lat_deg" in c:
+        lat, lon, h = take(c["lat_deg"]), take(c["lon_deg"]), take(c["h_m"])
+    else:
+        llh = to_geo.apply(np.column_stack([take(c["x_m"]), take(c["y_m"]), take(c["z_m"])]))
+        lat, lon, h = llh[:, 0], llh[:, 1], llh[:, 2]
+    get = lambda k: take(c[k]) if k in c else None  # noqa: E731
+    t_us = take(c["t_ns"]) // 1000
+    frame = get("frame")
+    arrays = {
+        "track_id": pa.DictionaryArray.from_arrays(pa.array(track, pa.int32()), names),
+        "sensor": pa.DictionaryArray.from_arrays(pa.array(np.zeros(n, np.int32)), pa.array([sensor])),
+        "t": pa.array(t_us, pa.int64()).cast(TS),
+        "frame": pa.array(frame, pa.int64()) if frame is not None else pa.nulls(n, pa.int64()),
+    }
+    for k in OBS_COLUMNS[4:-1]:
+        if k == "lat_deg":
+            arrays[k] = _float(lat, n)
+        elif k == "lon_deg":
+            arrays[k] = _float(lon, n)
+        elif k == "h_m":
+            arrays[k] = _float(h, n)
+        else:
+            arrays[k] = _float(get(k), n)
+    arrays["ingest_id"] = pa.DictionaryArray.from_arrays(pa.array(np.zeros(n, np.int32)), pa.array([ingest_id]))
+    return pa.table(arrays)
+
+
+def write_observations(con, obs: Obs, sensor: str, origin, ingest_id: str,
+                       batch_rows: int = WRITE_BATCH_ROWS) -> tuple[int, int]:
+    """Insert the observations not already in the store, in time order and batches; refresh
+    their tracks. Returns (rows written, tracks touched)."""
+    if len(obs) == 0:
+        return 0, 0
+    t_ns = obs.cols["t_ns"]
+    t0, t1 = int(t_ns.min()) // 1000, int(t_ns.max()) // 1000
+    fresh = np.ones(len(obs), dtype=bool)
+    overlap = con.execute("SELECT count(*) FROM observations WHERE sensor = ? AND t BETWEEN make_timestamptz(?) "
+                          "AND make_timestamptz(?)", [sensor, t0, t1]).fetchone()[0]
+    if overlap:
+        keys = pa.table({"track_id": pa.DictionaryArray.from_arrays(pa.array(obs.track, pa.int32()),
+                                                                     pa.array(obs.names, pa.string())),
+                         "t": pa.array(t_ns // 1000, pa.int64()).cast(TS),
+                         "row": pa.array(np.arange(len(obs), dtype=np.int64))})
+        con.register("iu_new_keys", keys)
+        stored = con.execute("""
+            SELECT n.row FROM iu_new_keys n SEMI JOIN (
+                SELECT track_id, t FROM observations
+                WHERE sensor = ? AND t BETWEEN make_timestamptz(?) AND make_timestamptz(?)) o
+            ON o.track_id = n.track_id AND o.t = n.t""", [sensor, t0, t1]).fetch_arrow_table()
+        con.unregister("iu_new_keys")
+        fresh[stored.column("row").to_numpy()] = False
+    n_fresh = int(fresh.sum())
+    if n_fresh == 0:
+        return 0, 0
+    to_geo = geo.lvcs_to_geodetic(origin.lat0_deg, origin.lon0_deg, origin.h0_m)
+    sorted_t = bool((np.diff(t_ns) >= 0).all())
+    if sorted_t and fresh.all():
+        order = None
+    else:
+        order = np.flatnonzero(fresh)
+        if not sorted_t:
+            order = order[np.argsort(t_ns[order], kind="stable")]
+    for lo in range(0, n_fresh, batch_rows):
+        hi = min(lo + batch_rows, n_fresh)
+        idx = slice(lo, hi) if order is None else order[lo:hi]
+        con.register("iu_batch", _batch_table(obs, idx, sensor, ingest_id, to_geo))
+        con.execute("INSERT INTO observations SELECT * FROM iu_batch")
+        con.unregister("iu_batch")
+    n_tracks = _refresh_tracks(con, obs, fresh, ingest_id)
+    return n_fresh, n_tracks
+
+
+def _refresh_tracks(con, obs: Obs, fresh: np.ndarray, ingest_id: str) -> int:
+    """Track rows of the tracks that got rows: this file's aggregates merged with what the store
+    held for them (an earlier file of the same track)."""
+    k = obs.track[fresh].astype(np.int64)
+    n_tr = len(obs.names)
+    c = obs.cols
+    cnt = np.bincount(k, minlength=n_tr)
+    touched = np.flatnonzero(cnt > 0)
+
+    def agg(values, fn, init):
+        out = np.full(n_tr, init, dtype=values.dtype)
+        fn.at(out, k, values[fresh])
+        return out[touched]
+
+    t = c["t_ns"]
+    new = pa.table({
+        "track_id": pa.array(obs.names[touched], pa.string()),
+        "source_id": pa.array(obs.source_ids[touched], pa.string()),
+        "class": pa.array(obs.track_class[touched], pa.string()),
+        "t_start": pa.array(agg(t, np.minimum, np.iinfo(np.int64).max) // 1000, pa.int64()).cast(TS),
+        "t_end": pa.array(agg(t, np.maximum, np.iinfo(np.int64).min) // 1000, pa.int64()).cast(TS),
+        "n_obs": pa.array(cnt[touched], pa.int64()),
+        "x_min_m": pa.array(agg(c["x_m"], np.fmin, np.inf)),
+        "x_max_m": pa.array(agg(c["x_m"], np.fmax, -np.inf)),
+        "y_min_m": pa.array(agg(c["y_m"], np.fmin, np.inf)),
+        "y_max_m": pa.array(agg(c["y_m"], np.fmax, -np.inf)),
     })
-    return out.sort_values(["track_id", "t_ns"], kind="stable", ignore_index=True)
-
-
-OBS_SQL_COLUMNS = """track_id, sensor, make_timestamptz(t_ns // 1000) AS t, frame, u_px, v_px,
-    box_left_px, box_top_px, box_width_px, box_height_px, x_m, y_m, z_m, lat_deg, lon_deg, h_m,
-    x_smooth_m, y_smooth_m, vx_mps, vy_mps, speed_mps, heading_deg, quality"""
-
-
-def _write(con, obs: pd.DataFrame, ingest_id: str) -> tuple[int, int]:
-    """Insert the observations not already in the store, ordered by time; refresh their tracks."""
-    if obs.empty:
-        return 0, 0
-    con.register("new_obs", pa.Table.from_pandas(obs, preserve_index=False))
-    t0, t1 = int(obs["t_ns"].min()) // 1000, int(obs["t_ns"].max()) // 1000
-    sensor = obs["sensor"].iloc[0]
-    con.execute(f"""
-        CREATE OR REPLACE TEMP TABLE fresh AS
-        SELECT {OBS_SQL_COLUMNS}, ? AS ingest_id, class, source_id FROM new_obs n
-        WHERE NOT EXISTS (
-            SELECT 1 FROM observations o
-            WHERE o.sensor = ? AND o.t BETWEEN make_timestamptz(?) AND make_timestamptz(?)
-              AND o.track_id = n.track_id AND o.t = make_timestamptz(n.t_ns // 1000))
-    """, [ingest_id, sensor, t0, t1])
-    con.unregister("new_obs")
-    n = con.execute("SELECT count(*) FROM temp.fresh").fetchone()[0]
-    if n == 0:
-        return 0, 0
-    con.execute("""INSERT INTO observations
-        SELECT * EXCLUDE (class, source_id) FROM temp.fresh ORDER BY t""")
+    sensor = obs.names[0].split(":", 1)[0] if len(obs.names) else ""
+    con.register("iu_touched", new)
     con.execute("""
-        CREATE OR REPLACE TEMP TABLE touched AS
-        SELECT f.track_id, any_value(f.sensor) AS sensor, any_value(f.source_id) AS source_id,
-               coalesce(any_value(k.class), mode(f.class)) AS class
-        FROM temp.fresh f LEFT JOIN tracks k ON k.track_id = f.track_id
-        GROUP BY f.track_id""")
-    con.execute("DELETE FROM tracks WHERE track_id IN (SELECT track_id FROM temp.touched)")
+        CREATE OR REPLACE TEMP TABLE iu_tracks_new AS
+        SELECT n.track_id, ? AS sensor, n.source_id, coalesce(k.class, n.class) AS class,
+               least(n.t_start, k.t_start) AS t_start, greatest(n.t_end, k.t_end) AS t_end,
+               n.n_obs + coalesce(k.n_obs, 0) AS n_obs,
+               least(n.x_min_m, k.x_min_m) AS x_min_m, greatest(n.x_max_m, k.x_max_m) AS x_max_m,
+               least(n.y_min_m, k.y_min_m) AS y_min_m, greatest(n.y_max_m, k.y_max_m) AS y_max_m,
+               coalesce(k.linked_id, n.track_id) AS linked_id, ?::VARCHAR AS ingest_id
+        FROM iu_touched n LEFT JOIN tracks k ON k.track_id = n.track_id""", [sensor, ingest_id])
+    con.unregister("iu_touched")
+    con.execute("DELETE FROM tracks WHERE track_id IN (SELECT track_id FROM temp.iu_tracks_new)")
+    con.execute("INSERT INTO tracks SELECT * FROM temp.iu_tracks_new")
+    con.execute("DROP TABLE temp.iu_tracks_new")
+    return int(touched.size)
+
+
+# -- events (VIRAT events + mapping) -------------------------------------------------------------
+
+def _ingest_events(con, parsed: Parsed, sensor: str, path: Path, result: IngestResult) -> None:
+    """Annotated events as rows of `events` (type VIRAT_<NAME>), members the mapped objects'
+    tracks. Their `sensor` column is NULL: `extract` replaces the events it derives per sensor and
+    window, and must not delete annotations."""
+    df = parsed.rows
+    result.n_valid = len(df)
+    if df.empty:
+        return
+    members = [[f"{sensor}:{m}" for m in ms] for ms in df["members"]]
+    ids = [_event_id(sensor, path.name, sid, typ, int(t0)) for sid, typ, t0 in
+           zip(df["source_id"], df["type"], df["t_start_ns"])]
+    attrs = [json.dumps({"source": "virat", "sensor": sensor, "clip": path.name.split(".viratdata")[0],
+                         "virat_event_id": int(sid), "virat_event_type": int(vt), "box_px": box,
+                         "start_frame": int(sf), "end_frame": int(ef)})
+             for sid, vt, box, sf, ef in zip(df["source_id"], df["virat_type"], df["box"], df["start_frame"],
+                                             df["end_frame"])]
+    table = pa.table({
+        "event_id": pa.array(ids, pa.string()),
+        "type": pa.array(df["type"].tolist(), pa.string()),
+        "t_start": pa.array(df["t_start_ns"].to_numpy(np.int64) // 1000, pa.int64()).cast(TS),
+        "t_end": pa.array(df["t_end_ns"].to_numpy(np.int64) // 1000, pa.int64()).cast(TS),
+        "track_a": pa.array([m[0] if m else None for m in members], pa.string()),
+        "track_b": pa.array([m[1] if len(m) > 1 else None for m in members], pa.string()),
+        "members": pa.array(members, pa.list_(pa.string())),
+        "attrs": pa.array(attrs, pa.string()),
+    })
+    con.register("iu_events", table)
+    n = con.execute("SELECT count(*) FROM iu_events WHERE event_id NOT IN (SELECT event_id FROM events)").fetchone()[0]
     con.execute("""
-        INSERT INTO tracks
-        SELECT o.track_id, any_value(t.sensor), any_value(t.source_id), any_value(t.class),
-               min(o.t), max(o.t), count(*), min(o.x_m), max(o.x_m), min(o.y_m), max(o.y_m),
-               o.track_id, ?
-        FROM observations o JOIN temp.touched t ON t.track_id = o.track_id
-        GROUP BY o.track_id""", [ingest_id])
-    n_tracks = con.execute("SELECT count(*) FROM temp.touched").fetchone()[0]
-    con.execute("DROP TABLE temp.fresh")
-    con.execute("DROP TABLE temp.touched")
-    return int(n), int(n_tracks)
+        INSERT INTO events (event_id, type, t_start, t_end, track_a, track_b, object, members, attrs, score, sensor, run_id)
+        SELECT event_id, type, t_start, t_end, track_a, track_b, NULL, members, attrs::JSON, NULL, NULL, ?
+        FROM iu_events WHERE event_id NOT IN (SELECT event_id FROM events)""", [result.ingest_id])
+    con.execute("""
+        INSERT INTO event_members
+        SELECT m.event_id, m.track_id, 'member', (m.ord - 1)::INTEGER
+        FROM (SELECT event_id, unnest(members) AS track_id, generate_subscripts(members, 1) AS ord
+              FROM iu_events) m JOIN iu_events e USING (event_id)
+        WHERE e.event_id NOT IN (SELECT event_id FROM event_members)""")
+    con.unregister("iu_events")
+    result.n_events = int(n)
+    result.n_written = int(n)
+
+
+def _event_id(sensor: str, clip: str, source_id, typ: str, t0_ns: int) -> str:
+    key = f"annotation|{sensor}|{clip.split('.viratdata')[0]}|{source_id}|{typ}|{t0_ns}"
+    return hashlib.sha1(key.encode()).hexdigest()[:16]
 
 
 def check_sensor_name(name: str) -> str:
-    if not name or ":" in name or "/" in name or name.strip() != name:
-        raise InputError(f"sensor name {name!r}: expected a non-empty name without ':', '/' or surrounding spaces")
+    if not name or ":" in name or "/" in name or "+" in name or name.strip() != name:
+        raise InputError(f"sensor name {name!r}: expected a non-empty name without ':', '/', '+' or surrounding spaces")
     return name

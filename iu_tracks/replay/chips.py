@@ -6,7 +6,13 @@ rerun cannot draw several images in one entity, so a camera gets a few chip *slo
 current box (scale box/chip, then translate to the box corner). Tracks that never overlap in time
 share a slot (lanes.pack); a slot is cleared when its track ends. The image rows come at chip
 times, the transform rows at observation times: latest-at keeps the newest chip in the moving box.
-Chips are fetched in small streamed batches, so their bytes never pile up in memory.
+
+rerun 0.41 plays an entity's EncodedImage rows as an image-sequence video: the rows must arrive
+in time order (chips are fetched in time-ordered batches, which also keeps their bytes small in
+memory), their size should not change (the viewer warns once per slot when it does) and WebP
+sequences do not play. So chips go through unchanged (zero-copy) when they are JPEG or PNG, and
+are re-encoded to `replay.chip_px` when the layout asks for it -- the one place where replay
+calls a codec per chip, because image codecs have no batch form.
 """
 
 from __future__ import annotations
@@ -23,35 +29,57 @@ from .lanes import pack
 from .scene import DRAW_CHIPS, media_type
 from .source import Scene
 
-CHIP_BATCH_ROWS = 2048
+CHIP_BATCH_ROWS = 4096
+PASSTHROUGH = {"image/jpeg", "image/png"}
+
+
+def reencode(images: pa.Array, size: tuple[int, int]) -> pa.Array:
+    """Decode each chip, resize it to `size` (w, h) and encode it as JPEG (codec calls per chip)."""
+    import cv2
+
+    out = []
+    for blob in images.to_pylist():  # a codec call per chip: no batch form exists (see module doc)
+        img = cv2.imdecode(np.frombuffer(blob, np.uint8), cv2.IMREAD_COLOR) if blob else None
+        if img is None:
+            out.append(None)
+            continue
+        img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])
+        out.append(buf.tobytes() if ok else None)
+    return pa.array(out, type=pa.binary())
 
 
 class ChipSlots:
     """Slot assignment of the window's tracks that have chips, and the logging of their chips."""
 
-    def __init__(self, rec: rr.RecordingStream, con, scene: Scene, max_slots: int, messages: list[str]):
+    def __init__(self, rec: rr.RecordingStream, con, scene: Scene, max_slots: int, chip_px, messages: list[str]):
         self.rec = rec
         self.con = con
         self.scene = scene
+        self.chip_px = chip_px
         self.messages = messages
         self.n_images = 0
+        self.n_reencoded = 0
         self.n_poses = 0
-        self.skipped_format: dict[str, int] = {}
+        self.skipped: dict[str, int] = {}
+        self.sizes: set[tuple[int, int]] = set()
         self.slot_paths: set[str] = set()
         self.selected_paths: set[str] = set()
         tw = source.tracks_with_chips(con, scene.window, list(scene.sensors))
         ids = np.array(tw.column("track_id").to_pylist(), dtype=object)
         sensors = np.array(tw.column("sensor").to_pylist(), dtype=object)
-        s = np.maximum(tw.column("t_start_ns").to_numpy(), scene.window.start_ns)
+        t_start = tw.column("t_start_ns").to_numpy()
+        s = np.maximum(t_start, scene.window.start_ns)
         e = np.minimum(tw.column("t_end_ns").to_numpy(), scene.window.end_ns)
         slot = np.full(len(ids), -1, dtype=np.int64)
         for name in np.unique(sensors).tolist():  # per sensor
             m = sensors == name
             if scene.sensors.get(name) is None or not scene.sensors[name].n_boxes:
                 continue
-            slot[m] = pack(s[m], e[m], max_slots if max_slots > 0 else 0)
+            slot[m] = pack(s[m], e[m], max_slots)
         placed = slot >= 0
-        n_out = int((~placed).sum())
+        camera = np.array([bool(scene.sensors.get(x) and scene.sensors[x].n_boxes) for x in sensors.tolist()], dtype=bool)
+        n_out = int((~placed & camera).sum())
         if n_out:
             messages.append(f"{n_out} tracks with chips get no pasted chip: more than replay.chip_slots = {max_slots} "
                             "were in view at once (raise it in the layout)")
@@ -59,8 +87,12 @@ class ChipSlots:
         self.track_sensor = sensors[placed]
         self.track_slot = slot[placed]
         self.track_end = e[placed]
+        # a track still on at the window's end keeps its chip, as its box keeps its last frame
+        self.ends_inside = (tw.column("t_end_ns").to_numpy() < scene.window.end_ns)[placed]
         self.lookup = pa.array(self.track_ids.tolist(), type=pa.utf8())
-        self.selected = [t for t in scene.selection.tracks if t in set(ids.tolist())]
+        self.started_before = pa.array(ids[t_start < scene.window.start_ns].tolist(), type=pa.utf8())
+        chip_tracks = set(ids.tolist())
+        self.selected = [t for t in scene.selection.tracks if t in chip_tracks]
         self.selected_arr = pa.array(self.selected, type=pa.utf8())
         source.set_chip_tracks(con, sorted(set(self.track_ids.tolist()) | set(self.selected)))
         self._clear_slots()
@@ -75,24 +107,29 @@ class ChipSlots:
 
     def _clear_slots(self) -> None:
         """A Clear on a slot right after each of its tracks ends, so no stale chip lingers."""
-        if not len(self.track_ids):
+        for sensor, slot in set(zip(self.track_sensor.tolist(), self.track_slot.tolist())):  # per slot
+            self.slot_paths.add(self._slot_path(sensor, slot))
+        m = self.ends_inside
+        if not m.any():
             return
-        key = np.char.add(self.track_sensor.astype(str), np.char.add("\x00", self.track_slot.astype(str)))
-        order = np.lexsort((self.track_end, key))
-        key, end = key[order], self.track_end[order]
-        sensor, slot = self.track_sensor[order], self.track_slot[order]
+        key = np.char.add(self.track_sensor[m].astype(str), np.char.add("\x00", self.track_slot[m].astype(str)))
+        order = np.lexsort((self.track_end[m], key))
+        key, end = key[order], self.track_end[m][order]
+        sensor, slot = self.track_sensor[m][order], self.track_slot[m][order]
         bounds = np.r_[np.flatnonzero(np.r_[True, key[1:] != key[:-1]]), len(key)]
         for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):  # per slot
             path = self._slot_path(sensor[a], slot[a])
-            self.slot_paths.add(path)
             self.rec.send_columns(path, C.time_columns(end[a:b] + 1), rr.Clear.columns(is_recursive=np.zeros(b - a, dtype=bool)))
 
     def _place_selected(self) -> None:
         """The selected tracks' chip entities side by side (a static offset each)."""
         if not self.selected:
             return
-        row = self.con.execute("SELECT max(width_px) FROM chips WHERE list_contains(?, track_id)", [self.selected]).fetchone()
-        step = float((row[0] or 64) + 8)
+        if self.chip_px is not None:
+            width = self.chip_px[0]
+        else:
+            width = self.con.execute("SELECT max(width_px) FROM chips WHERE list_contains(?, track_id)", [self.selected]).fetchone()[0]
+        step = float((width or 64) + 8)
         for i, tid in enumerate(self.selected):  # the few selected tracks
             path = E.selection_chip(tid)
             self.selected_paths.add(path)
@@ -102,18 +139,19 @@ class ChipSlots:
         if not self.active:
             return
         if len(self.track_ids):
-            self._log_poses(source.read_chip_poses(self.con, lo_us, hi_us))
+            self._log_poses(source.read_chip_poses(self.con, lo_us, hi_us, with_chip_size=self.chip_px is None))
         if first:
+            # what each slot shows at the start: the track's newest earlier chip, just before the window
             before = source.read_chips_before(self.con, lo_us)
-            t = pc.max_element_wise(before.column("t_ns"), pa.scalar(self.scene.window.start_ns, pa.int64()))
+            before = before.filter(pc.is_in(before.column("track_id"), value_set=self.started_before))
+            t = pa.array(np.full(before.num_rows, self.scene.window.start_ns - 1, dtype=np.int64))
             self._log_images(before.set_column(before.schema.get_field_index("t_ns"), "t_ns", t))
-        for batch in source.stream_chips(self.con, lo_us, hi_us, CHIP_BATCH_ROWS):
-            if batch.num_rows:
-                self._log_images(pa.Table.from_batches([batch]))
+        for a, b in source.plan_chip_batches(self.con, lo_us, hi_us, CHIP_BATCH_ROWS):  # in time order
+            self._log_images(source.read_chips(self.con, a, b))
 
     def _slots_of(self, ids: pa.Array) -> np.ndarray:
-        idx = pc.index_in(ids, value_set=self.lookup).to_numpy(zero_copy_only=False)
-        return np.where(np.isnan(idx.astype(float)), -1, idx).astype(np.int64)
+        idx = pc.index_in(ids, value_set=self.lookup)
+        return pc.fill_null(idx, -1).to_numpy().astype(np.int64)
 
     def _by_slot(self, table: pa.Table):
         """(path, row indices in time order) for each slot present in `table`."""
@@ -141,10 +179,13 @@ class ChipSlots:
             sub = poses.take(pa.array(rows))
             left, top = sub.column("box_left_px").to_numpy(), sub.column("box_top_px").to_numpy()
             w, h = sub.column("box_width_px").to_numpy(), sub.column("box_height_px").to_numpy()
-            cw = sub.column("chip_width_px").to_numpy(zero_copy_only=False).astype(float)
-            ch = sub.column("chip_height_px").to_numpy(zero_copy_only=False).astype(float)
-            cw = np.where(np.isfinite(cw) & (cw > 0), cw, w)
-            ch = np.where(np.isfinite(ch) & (ch > 0), ch, h)
+            if self.chip_px is None:
+                cw = pc.fill_null(sub.column("chip_width_px"), 0).to_numpy().astype(float)
+                ch = pc.fill_null(sub.column("chip_height_px"), 0).to_numpy().astype(float)
+                cw = np.where(cw > 0, cw, w)
+                ch = np.where(ch > 0, ch, h)
+            else:
+                cw, ch = float(self.chip_px[0]), float(self.chip_px[1])
             frame = sub.column("frame")
             times = C.time_columns(sub.column("t_ns").to_numpy(), frame.to_numpy() if frame.null_count == 0 else None)
             one = np.arange(len(rows) + 1, dtype=np.int32)
@@ -154,26 +195,46 @@ class ChipSlots:
             ])
             self.n_poses += len(rows)
 
-    def _media(self, table: pa.Table) -> tuple[pa.Table, pa.Array]:
-        fmts = table.column("format").to_pylist()
-        types = [media_type(f) for f in fmts]
-        ok = np.array([m is not None for m in types], dtype=bool)
+    def _prepare(self, table: pa.Table) -> pa.Table:
+        """Media types; chips re-encoded to chip_px where asked; those rerun cannot play counted out."""
+        reason = np.array([str(f) for f in table.column("format").to_pylist()], dtype=object)
+        types = np.array([media_type(f) or "" for f in reason.tolist()], dtype=object)
+        if self.chip_px is not None:
+            w = pc.fill_null(table.column("width_px"), 0).to_numpy()
+            h = pc.fill_null(table.column("height_px"), 0).to_numpy()
+            redo = ~((w == self.chip_px[0]) & (h == self.chip_px[1]) & (types == "image/jpeg"))
+            if redo.any():
+                images = pc.cast(table.column("image").combine_chunks(), pa.binary())
+                new = reencode(images.filter(pa.array(redo)), self.chip_px)
+                failed = pc.is_null(new).to_numpy(zero_copy_only=False)
+                table = table.set_column(table.schema.get_field_index("image"), "image",
+                                         pc.replace_with_mask(images, pa.array(redo), new))
+                types[redo] = np.where(failed, "", "image/jpeg")
+                reason[np.flatnonzero(redo)[failed]] = "undecodable"
+                self.n_reencoded += int((~failed).sum())
+        ok = np.isin(types, list(PASSTHROUGH))
         if not ok.all():
-            for f, m in zip(fmts, types):  # only the rejected chips' formats
-                if m is None:
-                    self.skipped_format[str(f)] = self.skipped_format.get(str(f), 0) + 1
+            for r, n in zip(*np.unique(reason[~ok], return_counts=True)):
+                self.skipped[str(r)] = self.skipped.get(str(r), 0) + int(n)
             table = table.filter(pa.array(ok))
-            types = [m for m in types if m is not None]
-        return table, pa.array(types, type=pa.utf8())
+            types = types[ok]
+        if table.num_rows:
+            if self.chip_px is None:
+                wh = np.column_stack([pc.fill_null(table.column("width_px"), 0).to_numpy(),
+                                      pc.fill_null(table.column("height_px"), 0).to_numpy()])
+                self.sizes.update(map(tuple, np.unique(wh, axis=0).tolist()))
+            else:
+                self.sizes.add(tuple(self.chip_px))
+        return table.append_column("media_type", pa.array(types.tolist(), type=pa.utf8()))
 
-    def _send_images(self, path: str, sub: pa.Table, mtypes: pa.Array) -> None:
+    def _send_images(self, path: str, sub: pa.Table) -> None:
         frame = sub.column("frame")
         times = C.time_columns(sub.column("t_ns").to_numpy(), frame.to_numpy() if frame.null_count == 0 else None)
         n = sub.num_rows
         one = np.arange(n + 1, dtype=np.int32)
         self.rec.send_columns(path, times, [
             C.column(rr.EncodedImage.descriptor_blob(), C.blobs(sub.column("image")), one),
-            C.column(rr.EncodedImage.descriptor_media_type(), mtypes, one),
+            C.column(rr.EncodedImage.descriptor_media_type(), sub.column("media_type").combine_chunks(), one),
             C.column(rr.EncodedImage.descriptor_draw_order(), pa.array(np.full(n, DRAW_CHIPS, np.float32)), one),
         ])
         self.n_images += n
@@ -181,23 +242,24 @@ class ChipSlots:
     def _log_images(self, table: pa.Table) -> None:
         if table.num_rows == 0:
             return
-        table, mtypes = self._media(table)
+        table = self._prepare(table)
         if table.num_rows == 0:
             return
-        table = table.append_column("media_type", mtypes)
         for path, rows in self._by_slot(table):
-            sub = table.take(pa.array(rows))
-            self._send_images(path, sub, sub.column("media_type").combine_chunks())
+            self._send_images(path, table.take(pa.array(rows)))
         if self.selected:
-            sel = pc.is_in(table.column("track_id"), value_set=self.selected_arr).to_numpy(zero_copy_only=False)
-            if sel.any():
-                sub = table.filter(pa.array(sel))
+            sel = pc.is_in(table.column("track_id"), value_set=self.selected_arr)
+            if pc.any(sel).as_py():
+                sub = table.filter(sel)
                 ids = np.array(sub.column("track_id").to_pylist(), dtype=object)
                 for tid in np.unique(ids).tolist():  # the few selected tracks
-                    one = sub.filter(pa.array(ids == tid)).sort_by("t_ns")
-                    self._send_images(E.selection_chip(tid), one, one.column("media_type").combine_chunks())
+                    self._send_images(E.selection_chip(tid), sub.filter(pa.array(ids == tid)).sort_by("t_ns"))
 
     def finish(self) -> None:
-        if self.skipped_format:
-            kinds = ", ".join(f"{k} ({v})" for k, v in sorted(self.skipped_format.items()))
-            self.messages.append(f"chips in formats rerun does not decode were not logged: {kinds}")
+        if self.skipped:
+            kinds = ", ".join(f"{k} ({v})" for k, v in sorted(self.skipped.items()))
+            hint = " (set replay.chip_px = [w, h] in the layout to re-encode them)" if self.chip_px is None else ""
+            self.messages.append(f"chips rerun cannot play were not logged: {kinds}{hint}")
+        if self.chip_px is None and len(self.sizes) > 1:
+            self.messages.append(f"the chips come in {len(self.sizes)} sizes: the viewer warns once per chip slot that the "
+                                 "image stream changed size (harmless; store chips at one size, or set replay.chip_px)")

@@ -29,11 +29,29 @@ class ReplayParams:
     max_gap_s: float = 3.0  # no trail segment across a sampling gap longer than this
     hold_s: float | None = None  # None = "auto": latest frame for cameras, 1.5 intervals otherwise
     chip_slots: int = 64  # most chips pasted at once per camera
+    chip_px: tuple[int, int] | None = None  # None = "store": chips as stored; (w, h) = re-encoded to that size
     window_rows: int = 250_000  # observations per streamed window
     selection_pad_s: float = 5.0  # margin around a selected event / track
     min_event_s: float = 1.0  # shortest event bar on the timeline
     footprint_max_range_m: float = 2000.0  # cut of an oblique camera's ground footprint
     web_memory_limit: str = "2GiB"  # data the --web gRPC server buffers for late viewers
+
+
+def _hex(table: dict[str, str]) -> dict[str, int]:
+    return {k: int(v[1:], 16) << 8 | 0xFF for k, v in table.items()}
+
+
+# the standard colours; a layout's [style.class_colors] / [style.event_colors] add to or replace them
+DEFAULT_CLASS_COLORS = _hex({
+    "person": "#e6194b", "pedestrian": "#e6194b", "vehicle": "#4363d8", "car": "#4363d8", "bus": "#000075",
+    "truck": "#469990", "vessel": "#4363d8", "bicycle": "#3cb44b", "biker": "#3cb44b", "skater": "#bfef45",
+    "cart": "#911eb4", "object": "#a9a9a9", "unknown": "#9e9e9e",
+})
+DEFAULT_EVENT_COLORS = _hex({
+    "START": "#aaffc3", "END": "#808080", "STOP": "#e6194b", "TURN": "#f58231", "SPEED_CHANGE": "#ffe119",
+    "ENTER": "#3cb44b", "EXIT": "#9a6324", "DWELL": "#911eb4", "APPROACH": "#42d4f4", "DEPART": "#469990",
+    "MEET": "#f032e6", "FOLLOW": "#4363d8", "CONVOY": "#000075",
+})
 
 
 @dataclass(frozen=True)
@@ -51,8 +69,8 @@ class Style:
     object_color: int = 0xF58231FF
     footprint_color: int = 0x42D4F4FF
     map_provider: str = "OpenStreetMap"
-    class_colors: dict[str, int] = field(default_factory=dict)
-    event_colors: dict[str, int] = field(default_factory=dict)
+    class_colors: dict[str, int] = field(default_factory=lambda: dict(DEFAULT_CLASS_COLORS))
+    event_colors: dict[str, int] = field(default_factory=lambda: dict(DEFAULT_EVENT_COLORS))
 
     def class_color(self, cls: str) -> int:
         return self.class_colors.get(cls, self.class_colors.get(cls.lower(), _palette(cls, self.default_class_color)))
@@ -163,6 +181,14 @@ def _params(path: Path, t: dict) -> ReplayParams:
         kw["footprint_max_range_m"] = _number(path, "replay.footprint_max_range_m", t["footprint_max_range_m"], minimum=0.0, strict=True)
     if "chip_slots" in t:
         kw["chip_slots"] = _number(path, "replay.chip_slots", t["chip_slots"], minimum=0, integer=True)
+    if "chip_px" in t:
+        v = t["chip_px"]
+        if v == "store":
+            kw["chip_px"] = None
+        elif (isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool) and 2 <= x <= 4096 for x in v)):
+            kw["chip_px"] = (int(v[0]), int(v[1]))
+        else:
+            raise ConfigError(f"{path}: replay.chip_px = {v!r}; expected \"store\" or [width, height] in pixels (2..4096)")
     if "window_rows" in t:
         kw["window_rows"] = _number(path, "replay.window_rows", t["window_rows"], minimum=1, integer=True)
     if "hold_s" in t:
@@ -212,7 +238,9 @@ def _style(path: Path, t: dict) -> Style:
             table = t[key]
             if not isinstance(table, dict):
                 raise ConfigError(f"{path}: style.{key} must be a table of name = '#rrggbb'")
-            kw[key] = {str(k): parse_color(path, f"style.{key}.{k}", v) for k, v in table.items()}
+            base = dict(DEFAULT_CLASS_COLORS if key == "class_colors" else DEFAULT_EVENT_COLORS)
+            base.update({str(k): parse_color(path, f"style.{key}.{k}", v) for k, v in table.items()})
+            kw[key] = base
     return Style(**kw)
 
 

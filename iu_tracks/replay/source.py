@@ -354,24 +354,29 @@ def read_observations(con, lo_us: int, hi_us: int, sensors, lookback_s: float) -
 # column track_id) instead of binding a list: a join stays linear in the number of tracks.
 CHIP_TRACKS = "_iu_replay_chip_tracks"
 
-_CHIP_POSE_SQL = f"""
+_POSE_SQL = f"""
 SELECT o.sensor, o.track_id, epoch_ns(o.t) AS t_ns, o.frame, o.box_left_px, o.box_top_px, o.box_width_px,
-       o.box_height_px, c.width_px AS chip_width_px, c.height_px AS chip_height_px
+       o.box_height_px{{chip_cols}}
 FROM (SELECT o.* FROM observations o SEMI JOIN {CHIP_TRACKS} k ON k.track_id = o.track_id
       WHERE o.t >= make_timestamptz(?) AND o.t < make_timestamptz(?) AND o.box_left_px IS NOT NULL) o
-ASOF JOIN (SELECT c.track_id, c.t, c.width_px, c.height_px FROM chips c SEMI JOIN {CHIP_TRACKS} k ON k.track_id = c.track_id
-           WHERE c.t < make_timestamptz(?)) c
-  ON c.track_id = o.track_id AND c.t <= o.t
+{{chip_join}}
 """
+_POSE_ASOF = f"""ASOF JOIN (SELECT c.track_id, c.t, c.width_px, c.height_px FROM chips c SEMI JOIN {CHIP_TRACKS} k
+                          ON k.track_id = c.track_id WHERE c.t < make_timestamptz(?)) c
+  ON c.track_id = o.track_id AND c.t <= o.t"""
 
 
 def set_chip_tracks(con, tracks: list[str]) -> None:
     con.register(CHIP_TRACKS, pa.table({"track_id": pa.array(tracks, type=pa.utf8())}))
 
 
-def read_chip_poses(con, lo_us: int, hi_us: int) -> pa.Table:
-    """Box and current chip size of every observation of the chip tracks that has a chip to paste."""
-    return con.execute(_CHIP_POSE_SQL, [lo_us, hi_us, hi_us]).fetch_arrow_table()
+def read_chip_poses(con, lo_us: int, hi_us: int, with_chip_size: bool) -> pa.Table:
+    """Boxes of the chip tracks' observations in [lo_us, hi_us); with the size of the chip shown
+    at that instant (the track's newest chip, ASOF) when chips are pasted at their stored size."""
+    if with_chip_size:
+        sql = _POSE_SQL.format(chip_cols=", c.width_px AS chip_width_px, c.height_px AS chip_height_px", chip_join=_POSE_ASOF)
+        return con.execute(sql, [lo_us, hi_us, hi_us]).fetch_arrow_table()
+    return con.execute(_POSE_SQL.format(chip_cols="", chip_join=""), [lo_us, hi_us]).fetch_arrow_table()
 
 
 _CHIP_SQL = f"""
@@ -380,6 +385,7 @@ FROM (SELECT c.* FROM chips c SEMI JOIN {CHIP_TRACKS} k ON k.track_id = c.track_
       WHERE c.t >= make_timestamptz(?) AND c.t < make_timestamptz(?) AND c.image IS NOT NULL) c
 LEFT JOIN (SELECT track_id, t, frame FROM observations
            WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?)) o ON o.track_id = c.track_id AND o.t = c.t
+ORDER BY c.t, c.track_id
 """
 
 _CHIP_BEFORE_SQL = f"""
@@ -391,10 +397,33 @@ QUALIFY row_number() OVER (PARTITION BY c.track_id ORDER BY c.t DESC) = 1
 """
 
 
-def stream_chips(con, lo_us: int, hi_us: int, batch_rows: int) -> pa.RecordBatchReader:
-    """Encoded chips of the chip tracks taken in [lo_us, hi_us), with their observation's frame,
-    streamed in batches of `batch_rows` (unordered: the recording sorts by time)."""
-    return con.execute(_CHIP_SQL, [lo_us, hi_us, lo_us, hi_us]).fetch_record_batch(batch_rows)
+def plan_chip_batches(con, lo_us: int, hi_us: int, max_rows: int) -> list[tuple[int, int]]:
+    """Time-ordered sub-windows of [lo_us, hi_us) holding about `max_rows` chips each: a rerun
+    image stream must arrive in time order, and a batch's image bytes stay small."""
+    span = hi_us - lo_us
+    bucket = max(1, -(-span // 4096))
+    rows = con.execute(
+        f"SELECT (epoch_us(c.t) - ?) // ? AS b, count(*) FROM chips c SEMI JOIN {CHIP_TRACKS} k ON k.track_id = c.track_id "
+        "WHERE c.t >= make_timestamptz(?) AND c.t < make_timestamptz(?) GROUP BY b ORDER BY b",
+        [lo_us, bucket, lo_us, hi_us],
+    ).fetchall()
+    out = []
+    start, acc = None, 0
+    for b, n in rows:  # over time buckets, not chips
+        if start is None:
+            start = lo_us + b * bucket
+        if acc and acc + n > max_rows:
+            out.append((start, lo_us + b * bucket))
+            start, acc = lo_us + b * bucket, 0
+        acc += n
+    if start is not None:
+        out.append((start, hi_us))
+    return out
+
+
+def read_chips(con, lo_us: int, hi_us: int) -> pa.Table:
+    """Encoded chips of the chip tracks taken in [lo_us, hi_us), in time order, with their frame."""
+    return con.execute(_CHIP_SQL, [lo_us, hi_us, lo_us, hi_us]).fetch_arrow_table()
 
 
 def read_chips_before(con, lo_us: int) -> pa.Table:

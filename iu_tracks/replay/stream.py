@@ -221,7 +221,9 @@ class ObservationStream:
             return
         sel = pc.is_in(tr.column("track_id"), value_set=self.selected).to_numpy(zero_copy_only=False)
         for row in tr.filter(pa.array(sel)).to_pylist():  # a few selected tracks
-            end = min(int(row["t_end_ns"]), self.scene.window.end_ns) + self.hold_ns(row["sensor"])
+            if int(row["t_end_ns"]) >= self.scene.window.end_ns:
+                continue  # still on at the window's end: stays shown, as its box does
+            end = int(row["t_end_ns"]) + self.hold_ns(row["sensor"])
             tid, sensor = row["track_id"], row["sensor"]
             targets = [(E.ground_selection(tid), rr.Points2D.descriptor_positions(), C.VEC2_F32),
                        (E.map_selection(tid), rr.GeoPoints.descriptor_positions(), C.VEC2_F64)]

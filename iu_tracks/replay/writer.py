@@ -159,7 +159,8 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
                     sizes.setdefault(row["sensor"], (int(row["width_px"]), int(row["height_px"])))
         bounds = _ground_bounds(tracks_t, _object_extent(objects))
         view = ViewData(cameras=cameras, image_sizes=sizes, ground_bounds_m=bounds)
-        if bounds is not None:
+        import os
+        if bounds is not None and os.environ.get("IU_ZOOM"):
             view.map_zoom = map_zoom_for(max(bounds[1] - bounds[0], bounds[3] - bounds[2]), site[0])
         stream = ObservationStream(rec, lay, scene)
         for s in infos.values():
@@ -183,7 +184,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         chips = None
         n_windows = 0
         if window is not None and n_obs:
-            chips = ChipSlots(rec, con, scene, lay.params.chip_slots, messages)
+            chips = ChipSlots(rec, con, scene, lay.params.chip_slots, lay.params.chip_px, messages)
             plan = source.plan_windows(con, window, sensors, lay.params.window_rows)
             for i, (lo, hi, rows) in enumerate(plan):  # streamed windows: memory stays bounded
                 table = source.read_observations(con, lo, hi, sensors, lay.params.max_gap_s)

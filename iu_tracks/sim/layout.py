@@ -3,7 +3,8 @@
 x is east, y north, origin at the site centre; the site is 200 m x 150 m
 (x in [-100, 100], y in [-75, 75]). Right-hand traffic. Every route is a polyline of grid-aligned
 edges, so a corner is either a 90-degree TURN or a straight continuation: nothing planted sits
-near the TURN angle threshold.
+near the TURN angle threshold. No path runs along an object's boundary (they cross boundaries
+at right angles, or keep at least 2 m away), so ENTER / EXIT never chatter.
 """
 
 from __future__ import annotations
@@ -77,9 +78,9 @@ WALK_NODES: dict[str, tuple[float, float]] = {
     "ss_w": (-100.0, -57.0), "ss_plaza": (-55.0, -57.0), "ss_e": (100.0, -57.0),
     "pz_s": (-55.0, -30.0), "pz_c": (-55.0, -7.0), "pz_n": (-55.0, 15.0),
     "pz_w": (-80.0, -7.0), "pz_e": (-30.0, -7.0), "west_edge": (-100.0, -7.0),
-    "ent_1": (-55.0, 20.0), "ent_2": (-67.0, 20.0), "door": (-67.0, 34.0),
+    "ent_1": (-55.0, 20.0), "ent_2": (-67.0, 20.0), "door": (-67.0, 33.0),
     "fp_s": (FOOTPATH_X, -7.0), "fp_10": (FOOTPATH_X, 10.0), "fp_n": (FOOTPATH_X, 58.0),
-    "north_edge": (FOOTPATH_X, 75.0), "ent_e": (-30.0, 20.0),
+    "north_edge": (FOOTPATH_X, 75.0), "ent_e": (-26.0, 20.0), "pz_e2": (-26.0, -7.0),
 }
 WALK_EDGES: tuple[tuple[str, str], ...] = (
     ("sw_w", "sw_plaza"), ("sw_plaza", "sw_foot"), ("sw_foot", "sw_side_w"),
@@ -87,14 +88,14 @@ WALK_EDGES: tuple[tuple[str, str], ...] = (
     ("ss_w", "ss_plaza"), ("ss_plaza", "ss_e"), ("ss_plaza", "sw_plaza"),
     ("sw_plaza", "pz_s"), ("pz_s", "pz_c"), ("pz_c", "pz_n"), ("pz_w", "pz_c"), ("pz_c", "pz_e"),
     ("west_edge", "pz_w"), ("pz_n", "ent_1"), ("ent_1", "ent_2"), ("ent_2", "door"),
-    ("ent_1", "ent_e"), ("ent_e", "pz_e"),
-    ("pz_e", "fp_s"), ("fp_s", "sw_foot"), ("fp_s", "fp_10"), ("fp_10", "fp_n"), ("fp_n", "north_edge"),
+    ("ent_1", "ent_e"), ("ent_e", "pz_e2"),
+    ("pz_e", "pz_e2"), ("pz_e2", "fp_s"), ("fp_s", "sw_foot"), ("fp_s", "fp_10"), ("fp_10", "fp_n"), ("fp_n", "north_edge"),
 )
 # Where people appear and disappear (site edges and the building door).
 WALK_TERMINALS = ("sw_w", "sw_e", "ss_w", "ss_e", "west_edge", "door", "north_edge")
 
 # Waiting spots (people standing alone) and meeting points (two people together): on footpath
-# edges, at least 6 m apart and at least 6 m from anything a vehicle can occupy.
+# edges, at least 4 m apart and at least 5 m from anything a vehicle can occupy.
 WAIT_SPOTS: tuple[tuple[str, str, float], ...] = (
     # (edge from, edge to, fraction along the edge)
     ("pz_s", "pz_c", 0.3), ("pz_s", "pz_c", 0.75), ("pz_c", "pz_n", 0.35), ("pz_c", "pz_n", 0.8),
@@ -104,7 +105,7 @@ WAIT_SPOTS: tuple[tuple[str, str, float], ...] = (
 )
 MEET_SPOTS: tuple[tuple[str, str, float], ...] = (
     ("pz_w", "pz_c", 0.75), ("pz_c", "pz_e", 0.2), ("pz_c", "pz_e", 0.8), ("pz_s", "pz_c", 0.55),
-    ("pz_c", "pz_n", 0.6), ("ent_e", "pz_e", 0.5), ("sw_w", "sw_plaza", 0.6), ("ent_1", "ent_e", 0.2),
+    ("pz_c", "pz_n", 0.6), ("ent_e", "pz_e2", 0.5), ("sw_w", "sw_plaza", 0.6), ("ent_1", "ent_e", 0.2),
 )
 
 

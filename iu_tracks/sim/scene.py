@@ -29,8 +29,8 @@ ASPECT = {"person": 0.41, "vehicle": 2.0}
 # Kinematics.
 PERSON_SPEED_MPS = (1.0, 1.6)
 PERSON_ACCEL_MPS2 = 1.0
-VEHICLE_ACCEL_MPS2 = 2.0
-VEHICLE_DECEL_MPS2 = 2.5
+VEHICLE_ACCEL_MPS2 = 1.5  # comfortable: a speed change of 3-6 m/s takes 2-4 s
+VEHICLE_DECEL_MPS2 = 1.5
 ROAD_SPEED_MPS = (7.0, 13.0)
 COLUMN_SPEED_MPS = (7.0, 9.0)  # convoys and planted followers: a steady speed
 SIDE_ROAD_MPS = 7.0
@@ -87,9 +87,6 @@ class Scene:
         """UTC ns of 0-based frame indices: start + frame / fps, rounded to the nanosecond."""
         return self.start_ns + np.round(np.asarray(frame, dtype=np.float64) * (1e9 / self.fps)).astype(np.int64)
 
-    def mover_class(self) -> dict[int, str]:
-        return {m.mover_id: m.cls for m in self.movers}
-
 
 def _iso_to_ns(text: str) -> int:
     from datetime import datetime, timezone
@@ -110,7 +107,6 @@ class _Traffic:
         self.xy = np.zeros((0, 2))
         self.t = np.zeros(0)
         self.head = np.zeros(0)
-        self.owner = np.zeros(0, dtype=np.int64)
         self._tree = None
 
     @staticmethod
@@ -157,7 +153,6 @@ class _Traffic:
             self.xy = np.vstack([self.xy, xy])
             self.t = np.r_[self.t, t]
             self.head = np.r_[self.head, h]
-            self.owner = np.r_[self.owner, np.full(len(t), m.mover_id)]
         self._tree = None
 
 
@@ -313,18 +308,17 @@ def make_scene(
         lags = rng.uniform(*FOLLOW_LAG_S, size=n - 1)
         verts = L.lane_through(eastbound)
         motion = _vehicle(verts, np.full(len(verts) - 1, v))
-        # the leader is on the road while both cameras can see it: mid-scene
         base_id = new_id()
 
         def build():
-            t0 = rng.uniform(20.0, T - 60.0)
+            t0 = rng.uniform(20.0, T - 60.0)  # mid-scene: the whole column is on site within it
             t = t0 + np.r_[0.0, np.cumsum(lags)]
             lat = rng.uniform(-0.3, 0.3, size=n)
             return [Mover(base_id + k, "vehicle", role, float(t[k]), motion, (0.0, float(lat[k])), g) for k in range(n)]
 
         grp = place(build)
         if grp is None:
-            dropped["convoy"] = dropped.get("convoy", 0) + n
+            dropped[role] = dropped.get(role, 0) + n
             return False
         movers.extend(grp)
         ids = [m.mover_id for m in grp]  # leader first
@@ -445,8 +439,10 @@ def make_scene(
             continue
         movers.extend(grp)
 
-    # through traffic, some with a mid-road change of cruise speed
-    for _ in range(vc["through"]):
+    # through traffic, some with a mid-road change of cruise speed: the rest of n_vehicles (it
+    # also stands in for vehicles of other roles that could not be placed)
+    n_through = max(0, n_vehicles - len(movers))
+    for _ in range(n_through):
         eastbound = bool(rng.integers(2))
         verts = L.lane_through(eastbound)
         v1 = rng.uniform(*ROAD_SPEED_MPS)
@@ -564,7 +560,9 @@ def make_scene(
             ids.append(pid)
         planted.append({"group": g, "type": "SIDE_BY_SIDE", "members": tuple(ids), "attrs": {"gap_m": round(float(gap), 3)}})
 
-    for _ in range(pc["walker"]):
+    # walkers: the rest of n_people (standing in for people of other roles that could not be placed)
+    n_walkers = max(0, n_people - sum(m.cls == "person" for m in movers))
+    for _ in range(n_walkers):
         origin, dest = two_terminals()
         verts = L.walk_route(origin, dest)
         motion = _person(verts, rng.uniform(*PERSON_SPEED_MPS))

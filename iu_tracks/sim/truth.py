@@ -102,7 +102,9 @@ def world_events(scene: Scene, rules: TruthRules = TruthRules()) -> pd.DataFrame
             t_in, t_out = mo.time_at(np.array([arc.s_in_m, arc.s_out_m])) + m.t_begin_s
             k0, k1 = int(np.ceil(t_in * fps - 1e-9)), int(np.floor(t_out * fps + 1e-9))
             if k0 >= 0 and k1 <= last and k1 >= k0:
-                add("TURN", k0, k1, m.mover_id, attrs={"angle_deg": round(arc.angle_deg, 1)})
+                # heading change clockwise (the heading convention): a left turn is negative
+                add("TURN", k0, k1, m.mover_id, attrs={"angle_deg": round(-arc.angle_deg, 1),
+                                                       "direction": "left" if arc.angle_deg > 0 else "right"})
         for t0, t1, v0, v1 in mo.speed_changes():
             if min(v0, v1) < rules.speed_change_floor_mps or abs(v1 - v0) < rules.speed_change_min_mps:
                 continue
@@ -151,7 +153,6 @@ def world_events(scene: Scene, rules: TruthRules = TruthRules()) -> pd.DataFrame
     # planted pairs and groups
     by_mover = {int(m): (a, b) for m, a, b in _group_bounds(mid)}
     movers = {m.mover_id: m for m in scene.movers}
-    link_rows: dict[int, list[dict]] = {}
     for p in scene.planted.itertuples(index=False):
         if p.type == "MEET":
             a, b = p.members
@@ -178,7 +179,6 @@ def world_events(scene: Scene, rules: TruthRules = TruthRules()) -> pd.DataFrame
             for k0, k1 in _frame_runs(fa, ok):
                 if (k1 - k0) / fps >= rules.follow_min_s:
                     add("FOLLOW", k0, k1, a, b, group=p.group, attrs=dict(p.attrs))
-                    link_rows.setdefault(p.group, []).append(rows[-1])
         elif p.type == "PICKUP":
             veh, per = p.members
             if per not in by_mover or veh not in by_mover:
@@ -375,7 +375,9 @@ def camera_events(scene: Scene, camera: Camera, obs: pd.DataFrame, world: pd.Dat
 
 
 def _iso(t_ns: np.ndarray) -> np.ndarray:
-    return np.char.add(np.datetime_as_string(np.asarray(t_ns, dtype="datetime64[ns]").astype("datetime64[us]"), unit="us"), "Z")
+    """ISO 8601 UTC with 'Z', rounded to the microsecond (as the store keeps times)."""
+    us = (np.asarray(t_ns, dtype=np.int64) + 500) // 1000
+    return np.char.add(np.datetime_as_string(us.astype("datetime64[us]"), unit="us"), "Z")
 
 
 def truth_events(scene: Scene, cameras, observations: dict[str, pd.DataFrame] | None = None,

@@ -355,13 +355,13 @@ def with_gap(m: Mover, t_from_s: float, t_to_s: float) -> Mover:
     return m
 
 
-def long_scene(duration_s=7200.0, seed=0) -> Scene:
-    """Scenarios spread over `duration_s`, plus parked cars whose stops span many windows."""
+def long_scene(duration_s=7200.0, seed=0, spacing_s=40.0) -> Scene:
+    """Scenarios every `spacing_s` over `duration_s`, plus parked cars whose stops span many windows."""
     rng = np.random.default_rng(seed)
     sc = Scene()
     k = 1
     makers = ["stop", "turn", "speed", "area", "meet", "column", "wcolumn"]
-    n = int(duration_s // 40)
+    n = int(duration_s // spacing_s)
     for tile in range(n):
         ox, oy = (tile % 12) * 250.0, (tile // 12 % 12) * 250.0
         t0 = tile * (duration_s - 120) / n + float(rng.uniform(0, 5))

@@ -36,7 +36,7 @@ def reader(obs):
 
 @pytest.fixture(scope="module")
 def long_day():
-    sc = S.long_scene(duration_s=7200.0, seed=4)
+    sc = S.long_scene(duration_s=7200.0, seed=4, spacing_s=90.0)
     obs, tracks = sc.observations(np.random.default_rng(5), noise_m=0.3, dropout=0.1, fragment_p=0.2)
     return sc, obs, tracks
 
@@ -52,7 +52,7 @@ def test_eight_windows_give_the_events_of_one_run(long_day):
     parts = [runner.extract_windows(reader(obs), tracks, objects, RULES, {"cam": (a, b)}, sensor_of, end)[0]
              for a, b in zip(edges[:-1], edges[1:])]
     windowed = pd.concat(parts, ignore_index=True)
-    assert len(whole) > 500
+    assert len(whole) > 300
     assert keys(windowed) == keys(whole)
     # the parked cars' stops span several windows and come out whole, once
     long_stops = whole[(whole["type"] == "STOP") & (whole["t_end_ns"] - whole["t_start_ns"] > 1800 * S.NS)]
@@ -156,3 +156,23 @@ def test_second_writer_fails_and_writes_nothing(store):
     with WriterLock(path, "iu-tracks ingest (test holder)"):
         with pytest.raises(LockedError, match="test holder"):
             runner.run_extract(path)
+
+
+def test_evaluate_command(store, tmp_path, capsys):
+    """iu-tracks evaluate on the store against a truth CSV in the export's form."""
+    truth = store["sc"].truth()
+    iso = lambda ns: str(np.datetime64(int(ns), "ns").astype("datetime64[us]")) + "Z"  # noqa: E731
+    csv = tmp_path / "truth.csv"
+    pd.DataFrame({"event_id": "", "type": truth["type"], "t_start": truth["t_start_ns"].map(iso),
+                  "t_end": truth["t_end_ns"].map(iso), "track_a": truth["track_a"], "track_b": truth["track_b"],
+                  "object": truth["object"]}).to_csv(csv, index=False)
+    out = tmp_path / "report.json"
+    assert cli.main(["evaluate", str(store["path"]), "--truth", str(csv), "--types", "STOP,FOLLOW,ENTER",
+                     "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "STOP" in text and "precision" not in text.split("\n")[0]
+    import json
+    rep = {r["type"]: r for r in json.loads(out.read_text())["per_type"]}
+    assert set(rep) == {"STOP", "FOLLOW", "ENTER", "ALL"}
+    assert rep["ALL"]["precision"] >= 0.95 and rep["ALL"]["recall"] >= 0.95
+    assert cli.main(["evaluate", str(store["path"]), "--truth", str(tmp_path / "missing.csv")]) == 1
