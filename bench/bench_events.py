@@ -127,20 +127,19 @@ def bench_pairs(quick):
         area = float(np.sqrt(400.0 * n_tracks))
         obs, tracks = walkers(n_tracks, 60.0, 10, area, seed=n_tracks)
         b = engine.prepare(obs, tracks, rules)
-
-        def run():
-            out = engine.Events(b)
-            pairs.extract(b, out)
-            return out
-
-        t, out = best(run, repeat=2)
+        every = np.ones(b.n_tracks, bool)
+        t_grid, g = best(lambda: pairs.resample(b, every), repeat=2)
+        t_meet, _ = best(lambda: pairs._meet(b, g, engine.Events(b)), repeat=2)
+        t_fol, _ = best(lambda: pairs._follow(b, g, engine.Events(b)), repeat=2)
+        out = engine.Events(b)
+        pairs.extract(b, out)
         n_ev = sum(len(p["t0"]) for p in out.parts)
+        t = t_grid + t_meet + t_fol
         cost = t / len(obs) * 1e9
         base_cost = base_cost or cost
-        line = (f"   {n_tracks:>6,} tracks, {len(obs):>9,} obs: {t:6.3f} s, {n_ev:>5} events, "
-                f"{cost:6.1f} ns/obs = {cost / base_cost:4.2f}x the 1k cost per obs")
+        line = (f"   {n_tracks:>6,} tracks, {len(obs):>9,} obs: {t:6.3f} s (grid {t_grid:.3f}, MEET {t_meet:.3f}, "
+                f"FOLLOW {t_fol:.3f}), {n_ev:>5} events, {cost:6.1f} ns/obs = {cost / base_cost:4.2f}x the 1k cost per obs")
         if n_tracks == 5000:
-            g = pairs.resample(b, np.ones(b.n_tracks, bool))
             all_ticks = np.unique(g["k"])
             sample = all_ticks[:: max(1, len(all_ticks) // 12)]
             tb, _ = best(lambda: all_pairs_same_tick(g, sample), repeat=1)
@@ -148,11 +147,12 @@ def bench_pairs(quick):
             lag_ticks = int(rules.base("FOLLOW").lag_max_s / rules.motion.grid_dt_s)
             mid = all_ticks[len(all_ticks) // 2: len(all_ticks) // 2 + 2]
             tf, _ = best(lambda: all_pairs_lagged(g, mid, lag_ticks), repeat=1)
-            t_fol = tf * len(all_ticks) / len(mid)
-            line += (f"\n          all-pairs baseline, same tick (MEET's candidates; {len(sample)} of {len(all_ticks)} ticks "
-                     f"timed): {t_all:8.1f} s -> the index is {t_all / t:5.0f}x faster"
-                     f"\n          all-pairs baseline, same tick + lags 0..{lag_ticks} ticks (MEET + FOLLOW; {len(mid)} ticks "
-                     f"timed): {t_all + t_fol:8.1f} s -> the index is {(t_all + t_fol) / t:5.0f}x faster")
+            t_lag = tf * len(all_ticks) / len(mid)
+            line += (f"\n          MEET candidates, all pairs at each tick ({len(sample)} of {len(all_ticks)} ticks timed, "
+                     f"scaled): {t_all:8.1f} s vs the index's MEET {t_meet:.3f} s -> {t_all / t_meet:6.0f}x"
+                     f"\n          FOLLOW candidates, all pairs over lags 0..{lag_ticks} ticks ({len(mid)} ticks timed, "
+                     f"scaled): {t_lag:8.1f} s vs the index's FOLLOW {t_fol:.3f} s -> {t_lag / t_fol:6.0f}x"
+                     f"\n          Type II as a whole: {t_all + t_lag:8.1f} s vs {t:.3f} s -> {(t_all + t_lag) / t:6.0f}x")
         print(line)
 
 

@@ -12,6 +12,7 @@ time window saves.
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import statistics
 import sys
@@ -190,35 +191,44 @@ def main(argv=None) -> int:
     lib = queries.load_library()
 
     def timed(fn):
+        """Median wall time and median process CPU time (all threads) over the repeats."""
         fn()  # warm-up: the first run also reads the files from disk
-        times = []
+        walls, cpus = [], []
         for _ in range(args.repeat):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             out = fn()
-            times.append(time.perf_counter() - t0)
-        return statistics.median(times), out
+            walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
+        timed.cpu = statistics.median(cpus)
+        return statistics.median(walls), out
 
     base_s, _ = timed(lambda: con.execute("SELECT count(*), sum(x_m), sum(y_m) FROM observations").fetchone())
+    base_cpu = timed.cpu
     win_s, _ = timed(lambda: con.execute(
         "SELECT count(*), sum(x_m), sum(y_m) FROM observations WHERE t >= $a AND t < $b",
         {"a": w0.replace("Z", "+00:00"), "b": w1.replace("Z", "+00:00")}).fetchone())
 
+    threads = con.execute("SELECT current_setting('threads')").fetchone()[0]
     print(f"\nstore: {n_obs:,} observations, {n_ev:,} events ({store})")
+    print(f"machine: {os.cpu_count()} cores, DuckDB threads {threads}, load average at start {os.getloadavg()[0]:.1f} "
+          "(wall times inflate with load; 'cpu/thr' = process CPU time / threads, the wall time an idle machine would give)")
     print(f"session open (extensions, attach, pin, sandbox): {t_open * 1000:.0f} ms")
     print(f"baseline full scan of observations: {base_s * 1000:.1f} ms; the same over a 10-min window: "
           f"{win_s * 1000:.1f} ms (ratio {win_s / base_s:.3f})\n")
-    print(f"{'query':<22} {'params':<48} {'rows':>7} {'median ms':>10} {'target':>7}  ok   vs full scan")
+    print(f"{'query':<22} {'params':<44} {'rows':>7} {'wall ms':>8} {'cpu/thr':>8} {'target':>7}  ok   vs scan")
     failures = 0
     for name, params, window in cases:
         q = lib[name]
         secs, n = timed(lambda: run_query(session, q, params).table().num_rows)
+        cpu = timed.cpu / threads
         target = 0.1 if window else 1.0
         ok = secs < target
         failures += not ok
         shown = ",".join(f"{k}={v}" for k, v in params.items())
-        print(f"{name:<22} {shown[:48]:<48} {n:>7} {secs * 1000:>10.1f} {target * 1000:>6.0f}  {'yes' if ok else 'NO ':<4} {secs / base_s:>6.2f}x")
+        print(f"{name:<22} {shown[:44]:<44} {n:>7} {secs * 1000:>8.1f} {cpu * 1000:>8.1f} {target * 1000:>6.0f}  "
+              f"{'yes' if ok else 'NO ':<4} {timed.cpu / base_cpu:>5.2f}x")
     session.close()
-    print(f"\n{len(cases) - failures}/{len(cases)} within target")
+    print(f"\n{len(cases) - failures}/{len(cases)} within target (wall time); load average at end {os.getloadavg()[0]:.1f}")
     return 0
 
 

@@ -1,26 +1,42 @@
 -- answers: How fast do movers of each class go: the distribution of observed speeds per class?
+--   Percentiles are of speeds rounded to bin_mps: the p-th is the smallest rounded speed with at
+--   least p % of the samples at or below it. Mean and max are of the unrounded speeds.
 -- param: start timestamp default=null  only samples at or after this time
 -- param: end timestamp default=null  only samples before this time
 -- param: class str default=null  only this class
 -- param: min_speed_mps float default=0  ignore samples slower than this (e.g. 0.3 to leave out standing)
+-- param: bin_mps float default=0.01  resolution of the percentiles, m/s
 -- example: iu-tracks query STORE speed_distribution
 -- example: iu-tracks query STORE speed_distribution --param min_speed_mps=0.3 --param class=vehicle
--- columns: class, n_obs, n_tracks, mean_mps, p10_mps, p50_mps, p90_mps, max_mps
+-- columns: class, n_obs, mean_mps, p10_mps, p50_mps, p90_mps, max_mps
 WITH s AS (
-    SELECT coalesce(tr.class, 'unknown') AS class, o.track_id, o.speed_mps
+    SELECT coalesce(tr.class, 'unknown') AS class, o.speed_mps AS v
     FROM observations o
     LEFT JOIN tracks tr ON tr.track_id = o.track_id
     WHERE o.speed_mps IS NOT NULL AND o.speed_mps >= $min_speed_mps
       AND ($start IS NULL OR o.t >= $start)
       AND ($end IS NULL OR o.t < $end)
 ),
-q AS (
-    SELECT class, count(*) AS n_obs, count(DISTINCT track_id) AS n_tracks, avg(speed_mps) AS mean_mps,
-           quantile_cont(speed_mps, [0.1, 0.5, 0.9]) AS p, max(speed_mps) AS max_mps
+h AS (  -- a histogram: one pass, no sort of the samples
+    SELECT class, CAST(round(v / CASE WHEN $bin_mps > 0 THEN $bin_mps ELSE error('--param bin_mps must be > 0') END) AS BIGINT) AS b, count(*) AS n, sum(v) AS sum_v, max(v) AS max_v
     FROM s
     WHERE $class IS NULL OR class = $class
-    GROUP BY class
+    GROUP BY ALL
+),
+c AS (
+    SELECT *,
+           sum(n) OVER (PARTITION BY class ORDER BY b ROWS UNBOUNDED PRECEDING) AS at_or_below,
+           sum(n) OVER (PARTITION BY class) AS total
+    FROM h
 )
-SELECT class, n_obs, n_tracks, mean_mps, p[1] AS p10_mps, p[2] AS p50_mps, p[3] AS p90_mps, max_mps
-FROM q
+SELECT
+    class,
+    any_value(total) AS n_obs,
+    sum(sum_v) / any_value(total) AS mean_mps,
+    round(min(b) FILTER (WHERE at_or_below * 100 >= total * 10) * $bin_mps, 9) AS p10_mps,
+    round(min(b) FILTER (WHERE at_or_below * 100 >= total * 50) * $bin_mps, 9) AS p50_mps,
+    round(min(b) FILTER (WHERE at_or_below * 100 >= total * 90) * $bin_mps, 9) AS p90_mps,
+    max(max_v) AS max_mps
+FROM c
+GROUP BY class
 ORDER BY class

@@ -18,7 +18,7 @@ from test_sql_scene import EVENTS, INJECTION, OBJECTS, T0, at, scene_for
 from iu_tracks import cli, queries
 from iu_tracks.commands.query import run_query
 from iu_tracks.commands.sql import open_session
-from iu_tracks.errors import ConfigError, UsageError
+from iu_tracks.errors import ConfigError, IuTracksError, UsageError
 
 LIB = queries.load_library()
 S0 = "2026-03-02T08:00:00Z"
@@ -229,20 +229,32 @@ def test_track_geojson_is_the_stored_path_in_time_order(session, scene):
     assert rows(session, "track_geojson", track="cam2:9", start="2026-03-03T00:00:00Z") == []
 
 
-def test_speed_distribution_matches_numpy_quantiles(session, scene):
+def _percentile_of_rounded(v: np.ndarray, p: int, bin_mps: float) -> float:
+    """The smallest rounded speed with at least p % of the samples at or below it (integer arithmetic)."""
+    r = np.sort(np.round(v / bin_mps))
+    k = -(-len(r) * p // 100)  # ceil(n p / 100): the k-th smallest
+    return round(r[k - 1] * bin_mps, 9)
+
+
+@pytest.mark.parametrize("min_speed, bin_mps", [(0.0, 0.01), (0.3, 0.01), (0.0, 0.25)])
+def test_speed_distribution_matches_numpy(session, scene, min_speed, bin_mps):
     o = scene.obs.merge(scene.tracks[["track_id", "class"]], on="track_id")
-    for min_speed in (0.0, 0.3):
-        got = {r["class"]: r for r in rows(session, "speed_distribution", min_speed_mps=min_speed)}
-        sel = o[o.speed_mps >= min_speed]
-        assert set(got) == set(sel["class"])
-        for cls, g in sel.groupby("class"):
-            r = got[cls]
-            v = g.speed_mps.to_numpy()
-            assert (r["n_obs"], r["n_tracks"]) == (len(v), g.track_id.nunique())
-            assert r["mean_mps"] == pytest.approx(v.mean())
-            assert [r["p10_mps"], r["p50_mps"], r["p90_mps"]] == pytest.approx(np.quantile(v, [0.1, 0.5, 0.9]))
-            assert r["max_mps"] == v.max()
+    got = {r["class"]: r for r in rows(session, "speed_distribution", min_speed_mps=min_speed, bin_mps=bin_mps)}
+    sel = o[o.speed_mps >= min_speed]
+    assert set(got) == set(sel["class"])
+    for cls, g in sel.groupby("class"):
+        r, v = got[cls], g.speed_mps.to_numpy()
+        assert r["n_obs"] == len(v) and r["mean_mps"] == pytest.approx(v.mean()) and r["max_mps"] == v.max()
+        assert [r["p10_mps"], r["p50_mps"], r["p90_mps"]] == [_percentile_of_rounded(v, p, bin_mps) for p in (10, 50, 90)]
+
+
+def test_speed_distribution_planted_values(session):
+    got = {r["class"]: r for r in rows(session, "speed_distribution")}
+    # person: cam1:1 cycles 0.9 / 1.0 / 1.1, cam2:7 walks at 1.0, cam2:9 at 1.2
+    assert (got["person"]["p10_mps"], got["person"]["p50_mps"], got["person"]["p90_mps"]) == (0.9, 1.0, 1.2)
     assert rows(session, "speed_distribution", min_speed_mps=0.3, **{"class": "vehicle"})[0]["p10_mps"] == 5.0
+    with pytest.raises(IuTracksError, match="bin_mps must be > 0"):
+        rows(session, "speed_distribution", bin_mps=0)
 
 
 def test_first_last_sighting_matches_the_planted_tracks(session, scene):

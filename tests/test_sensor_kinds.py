@@ -8,14 +8,15 @@ MOT boxes whose foot point is that pixel, the model is written in its documented
 file has a foot point that cannot reach the ground: ingest exits 3, names that row as
 `file:line: reason` on stderr, and lands every other row.
 
-All cases share one store (one sensor each) to keep the number of CLI processes small.
+The cases share two stores (one sensor each), worked on in parallel (see the `runs` fixture).
 """
 
 from __future__ import annotations
 
 import json
 import re
-from dataclasses import dataclass
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -261,13 +262,6 @@ CASES = {
 }
 
 
-@pytest.fixture(scope="module")
-def kinds_store(tmp_path_factory) -> Path:
-    s = tmp_path_factory.mktemp("kinds") / "store"
-    run_cli("init", s, "--origin", ",".join(map(str, ORIGIN)), check=0)
-    return s
-
-
 def write_mot(path: Path, case: Case, uv: np.ndarray, rng) -> int:
     """MOT rows whose box foot point (left + w/2, top + h) is uv; returns the bad row's line number."""
     w = rng.choice([16.0, 24.0, 40.0], len(uv))
@@ -281,35 +275,100 @@ def write_mot(path: Path, case: Case, uv: np.ndarray, rng) -> int:
     return bad_line
 
 
-@pytest.mark.parametrize("name", list(CASES))
-def test_ingest_georegisters_through_every_sensor_kind(kinds_store, tmp_path, name):
+@dataclass
+class Run:
+    case: Case
+    uv: np.ndarray              # the truth's pixels at the observation times
+    mot: Path
+    bad_line: int
+    store: Path | None = None
+    procs: list = field(default_factory=list)  # (args, CompletedProcess): init, sensor add, ingest
+    rows: list | None = None    # the sensor's stored observations
+    image_size_px: tuple | None = None  # the sensors table's image_width_px, image_height_px
+
+
+def prepare(name: str, folder: Path) -> Run:
     build, terrain = CASES[name]
     rng = np.random.default_rng([SEED, list(CASES).index(name)])
-    case = build(tmp_path, rng, terrain)
+    case = build(folder, rng, terrain)
+    uv = case.model.ground_to_image(case.truth, frame_t_ns(case.frame))
+    mot = folder / f"{name}.txt"
+    bad_line = write_mot(mot, case, uv, rng) if np.isfinite(uv).all() else 0
+    return Run(case, uv, mot, bad_line)
+
+
+def sensor_name(name: str) -> str:
+    return name.replace("-", "_")
+
+
+def run_group(store: Path, group: dict[str, Run]) -> None:
+    """The real CLI on one store: init, then sensor add + ingest per case; then read what landed."""
+    init = ("init", store, "--origin", ",".join(map(str, ORIGIN)))
+    p_init = run_cli(*init)
+    for name, run in group.items():
+        run.store = store
+        run.procs.append((init, p_init))
+        if p_init.returncode != 0:
+            continue
+        sensor = sensor_name(name)
+        add = ("sensor", "add", store, sensor, *run.case.sensor_args)
+        run.procs.append((add, run_cli(*add)))
+        if run.procs[-1][1].returncode == 0:
+            ingest = ("ingest", store, run.mot, "--sensor", sensor, "--format", "mot", "--fps", FPS, "--start", START)
+            run.procs.append((ingest, run_cli(*ingest)))
+    if p_init.returncode == 0:
+        con = connect(store)
+        for name, run in group.items():
+            run.rows = con.execute("""SELECT track_id, frame, epoch_us(t), u_px, v_px, x_m, y_m, z_m, lat_deg, lon_deg, h_m
+                                      FROM observations WHERE sensor = ? ORDER BY frame, track_id""",
+                                   [sensor_name(name)]).fetchall()
+            run.image_size_px = con.execute("SELECT image_width_px, image_height_px FROM sensors WHERE name = ?",
+                                            [sensor_name(name)]).fetchone()
+        con.close()
+
+
+@pytest.fixture(scope="module")
+def runs(request, tmp_path_factory) -> dict[str, Run]:
+    """Every selected case through the CLI. The CLI processes (~2-4 s of CPU each, mostly imports)
+    are this file's cost: the cases share two stores (fewer `init`s; one sensor per case), worked
+    on in parallel, one per core (a store has one writer at a time)."""
+    names = [it.callspec.params["name"] for it in request.session.items
+             if it.originalname == "test_ingest_georegisters_through_every_sensor_kind" and hasattr(it, "callspec")] or list(CASES)
+    prepared = {n: prepare(n, tmp_path_factory.mktemp(n)) for n in dict.fromkeys(names)}
+    todo = [n for n, r in prepared.items() if r.bad_line]
+    groups = [{n: prepared[n] for n in todo[k::2]} for k in range(2)]
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        futures = [pool.submit(run_group, tmp_path_factory.mktemp("store") / "store", g) for g in groups if g]
+    for f in futures:
+        f.result()
+    return prepared
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_ingest_georegisters_through_every_sensor_kind(runs, name):
+    run = runs[name]
+    case, uv, mot, terrain = run.case, run.uv, run.mot, CASES[name][1]
     t_ns = frame_t_ns(case.frame)
-    uv = case.model.ground_to_image(case.truth, t_ns)
     # the scene is well posed: every truth point is seen inside the image, the bad pixel is not
     assert np.isfinite(uv).all()
     if case.image_size:
         assert (uv >= 0).all() and (uv[:, 0] < case.image_size[0]).all() and (uv[:, 1] < case.image_size[1]).all()
     assert np.isnan(case.model.image_to_ground(np.array([case.bad_uv]), frame_t_ns([BAD_FRAME]))).all()
 
-    sensor = name.replace("-", "_")
-    mot = tmp_path / f"{sensor}.txt"
-    bad_line = write_mot(mot, case, uv, rng)
-    run_cli("sensor", "add", kinds_store, sensor, *case.sensor_args, check=0)
-    p = run_cli("ingest", kinds_store, mot, "--sensor", sensor, "--format", "mot", "--fps", FPS, "--start", START, check=3)
-
+    assert [p.returncode for _, p in run.procs] == [0, 0, 3], "\n".join(
+        f"{args}: exit {p.returncode}\n{p.stderr}" for args, p in run.procs)
+    p = run.procs[-1][1]
     # exactly one rejected row, reported as file:line: reason, the reason naming the pixel
     reported = [ln for ln in p.stderr.splitlines() if re.match(rf"{re.escape(str(mot.resolve()))}:\d+: ", ln)]
     assert len(reported) == 1, p.stderr
-    assert reported[0].startswith(f"{mot.resolve()}:{bad_line}: "), reported[0]
+    assert reported[0].startswith(f"{mot.resolve()}:{run.bad_line}: "), reported[0]
     assert f"({case.bad_uv[0]:.1f}, {case.bad_uv[1]:.1f})" in reported[0] and "ground" in reported[0], reported[0]
 
-    con = connect(kinds_store)
-    got = con.execute("""SELECT track_id, frame, epoch_us(t), u_px, v_px, x_m, y_m, z_m, lat_deg, lon_deg, h_m
-                         FROM observations WHERE sensor = ? ORDER BY frame, track_id""", [sensor]).fetchall()
-    con.close()
+    # the image size is kept: from --size (homography) or camera.json; an RPC has none
+    assert run.image_size_px == (tuple(case.image_size) if case.image_size else (None, None))
+
+    sensor = sensor_name(name)
+    got = run.rows
     assert len(got) == len(case.truth)  # every other row landed, the bad one did not
     key = {(f"{sensor}:{i}", int(f)): k for k, (i, f) in enumerate(zip(case.track, case.frame))}
     idx = np.array([key[(r[0], r[1])] for r in got])
@@ -325,8 +384,25 @@ def test_ingest_georegisters_through_every_sensor_kind(kinds_store, tmp_path, na
     else:
         np.testing.assert_array_equal(xyz[:, 2], 0.0)
     llh = geo.lvcs_to_geodetic(*ORIGIN).apply(case.truth[idx])
-    # degrees of lat/lon within tol_m on the ground (radius of curvature > 6.33e6 m everywhere)
+    # degrees of lat/lon: both radii of curvature are below 6.4e6 m, so this is within tol_m on the ground
     tol_deg = np.degrees(case.tol_m / 6.4e6)
     assert np.abs(vals[:, 6] - llh[:, 0]).max() <= tol_deg
     assert np.abs(vals[:, 7] - llh[:, 1]).max() * np.cos(np.radians(ORIGIN[0])) <= tol_deg
     assert np.abs(vals[:, 8] - llh[:, 2]).max() <= case.tol_m
+
+
+@pytest.mark.parametrize("extra", [
+    [],                                                   # no model at all
+    ["--camera", "c.json", "--rpc", "r.txt"],             # --camera only goes alone or with --poses
+    ["--camera", "c.json", "--homography", "H.txt"],
+    ["--ground", "--terrain", "dem.npy"],                 # a ground sensor has no rays to intersect
+    ["--homography", "H.txt", "--terrain", "dem.npy"],
+])
+def test_sensor_add_refuses_arguments_that_describe_no_single_model(extra):
+    from iu_tracks.cli import build_parser
+    from iu_tracks.commands.sensor import build_model
+    from iu_tracks.errors import UsageError
+
+    args = build_parser().parse_args(["sensor", "add", "STORE", "s", *extra])
+    with pytest.raises(UsageError, match="give one of|does not go with|--terrain needs"):
+        build_model(args, None)

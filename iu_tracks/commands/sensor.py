@@ -46,10 +46,11 @@ def register(sub):
                    help="a frame camera (K, R, t, distortion); with --poses, the intrinsics of the moving camera")
     a.add_argument("--terrain", type=Path, metavar="dem.npy|dem.tif",
                    help="terrain the image rays are intersected with (default: the plane z = 0)")
-    a.add_argument("--size", metavar="WxH", help="image size in pixels, e.g. 1280x720")
+    a.add_argument("--size", metavar="WxH", help="image size in pixels, e.g. 1280x720 (default for a camera: "
+                   "camera.json's image_size)")
     a.add_argument("--front-px", metavar="U,V",
                    help="a pixel that sees the ground: fixes the homography's sign (default: the image "
-                   "centre when --size is given, else pixel 0,0)")
+                   "centre when --size is given, else the side where H[2].(u, v, 1) > 0; docs/geo.md)")
     from ..cli import add_common
 
     add_common(a)
@@ -102,6 +103,16 @@ def build_model(args, origin):
     raise UsageError("give one of --homography, --camera, --poses, --rpc or --ground")
 
 
+def _image_size(args, d, w, h):
+    """The image size to store: --size, else a camera model's own image_size (camera.json)."""
+    own = d.get("image_size")
+    if own is None:
+        return w, h
+    if w is not None and (w, h) != tuple(own):
+        raise UsageError(f"--size {args.size}: the camera's image_size is {own[0]}x{own[1]}")
+    return int(own[0]), int(own[1])
+
+
 def run(args) -> int:
     if args.action != "add":
         raise UsageError("expected an action: iu-tracks sensor add STORE NAME --homography H.txt")
@@ -110,6 +121,7 @@ def run(args) -> int:
     with writer(args.store) as con:
         model = build_model(args, site(con))
         d = model.to_dict(embed_terrain=True)
+        w, h = _image_size(args, d, w, h)
         con.execute("DELETE FROM sensors WHERE name = ?", [name])
         con.execute("INSERT INTO sensors VALUES (?, ?, ?, ?, ?, now())", [name, d["kind"], json.dumps(d), w, h])
     log.info("sensor %s: %s model", name, d["kind"])

@@ -145,3 +145,36 @@ def first_true_after(mask: np.ndarray) -> np.ndarray:
 def wrap_deg(a: np.ndarray) -> np.ndarray:
     """Angles wrapped to (-180, 180]."""
     return 180.0 - np.mod(180.0 - a, 360.0)
+
+
+def bin_window_bounds(seg_start: np.ndarray, kbin: np.ndarray, w) -> tuple[np.ndarray, np.ndarray]:
+    """For each bin, the first and last index of its segment with |kbin - kbin[i]| <= w (inclusive).
+
+    `kbin` (int64, increasing within a segment) are epoch bin numbers. Where a segment's bins are
+    contiguous the answer is i -+ w clipped to the segment: checked in a few vectorised passes,
+    with a binary search only for the bins where it fails (a bin missing nearby).
+    """
+    n = len(kbin)
+    if n == 0:
+        e = np.zeros(0, np.int64)
+        return e, e
+    seg = group_ids(seg_start)
+    sf = np.flatnonzero(seg_start)
+    sl = np.r_[sf[1:] - 1, n - 1]
+    i = np.arange(n)
+    w = np.asarray(w, np.int64)
+    lo = np.maximum(i - w, sf[seg])
+    hi = np.minimum(i + w, sl[seg])
+    # valid iff lo's bin is in the window and the one before it (in the segment) is not
+    kl = kbin[lo]
+    ok_lo = (kl >= kbin - w) & ((lo == sf[seg]) | (kbin[np.maximum(lo - 1, 0)] < kbin - w))
+    kh = kbin[hi]
+    ok_hi = (kh <= kbin + w) & ((hi == sl[seg]) | (kbin[np.minimum(hi + 1, n - 1)] > kbin + w))
+    bad = ~(ok_lo & ok_hi)
+    if bad.any():
+        key = (seg << _SEG_SHIFT) + (kbin - kbin[sf][seg])
+        j = np.flatnonzero(bad)
+        wj = w if w.ndim == 0 else w[j]
+        lo[j] = np.searchsorted(key, key[j] - wj, side="left")
+        hi[j] = np.searchsorted(key, key[j] + wj, side="right") - 1
+    return lo, hi

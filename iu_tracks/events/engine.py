@@ -272,7 +272,9 @@ def estimate_motion(b: Batch) -> dict:
         g = gap_ns if np.ndim(gap_ns) == 0 else gap_ns[1:]
         seg_start[1:] |= (b.t_first[1:] - b.t_last[:-1]) > g
     half_ns = (np.asarray(b.sample_param("motion", "window_s")) * (A.NS / 2)).astype(np.int64)
-    lo, hi = A.window_bounds(seg_start, b.t, half_ns)
+    # the window: the bins within +- half a window of bin numbers (epoch bins: window-independent)
+    bin_ns = int(round(b.rules.motion.bin_s * A.NS))
+    lo, hi = A.bin_window_bounds(seg_start, b.t_first // bin_ns, np.maximum(half_ns // bin_ns, 1))
     x0 = float(b.x[0]) if n else 0.0
     y0 = float(b.y[0]) if n else 0.0
     t0 = b.t[0] if n else 0
@@ -307,15 +309,17 @@ def estimate_motion(b: Batch) -> dict:
     xm = xa + x0 + np.where(np.isfinite(vx), vx * shift, 0.0)
     ym = ya + y0 + np.where(np.isfinite(vy), vy * shift, 0.0)
 
-    # turn rate: heading of the smoothed path before and after the sample
-    hl = np.degrees(np.arctan2(xm - xm[lo], ym - ym[lo])) if n else np.zeros(0)
-    hr = np.degrees(np.arctan2(xm[hi] - xm, ym[hi] - ym)) if n else np.zeros(0)
+    # turn rate: the angle from the path's direction before the bin to the one after it
+    # (clockwise positive, as headings are), over the time between the windows' centres
+    lx, ly = xm - xm[lo], ym - ym[lo]
+    rx, ry = xm[hi] - xm, ym[hi] - ym
+    turn = np.degrees(np.arctan2(lx * ry - ly * rx, lx * rx + ly * ry)) * -1.0
     span = (b.t[hi] - b.t[lo]) / (2 * A.NS)
     with np.errstate(invalid="ignore", divide="ignore"):
         # only where the window reaches at least 3/4 of the way on both sides: at a track's or a gap's
         # edge one side is too short for a heading
         full = ((b.t - b.t_first[lo]) * 4 >= half_ns * 3) & ((b.t_last[hi] - b.t) * 4 >= half_ns * 3)
-        omega = np.where(full & (span > 0), A.wrap_deg(hr - hl) / span, np.nan)
+        omega = np.where(full & (span > 0), turn / span, np.nan)
         accel = np.where(hi > lo, (speed[hi] - speed[lo]) / ((b.t[hi] - b.t[lo]) / A.NS), np.nan)
     heading = np.mod(np.degrees(np.arctan2(vx, vy)), 360.0)
     # within a window of a segment's first or last sample: estimates there are one-sided
@@ -341,7 +345,7 @@ def estimate_motion(b: Batch) -> dict:
     thin = ((b.t - b.t_first[lo]) * 2 < half_ns) | ((b.t_last[hi] - b.t) * 2 < half_ns)
     speed_q = np.where(thin, np.nan, speed)
     return {"seg_start": seg_start, "edge": edge, "thin": thin, "speed_q": speed_q, "lo": lo, "hi": hi,
-            "xm": xm, "ym": ym, "vx": vx, "vy": vy, "speed": speed, "heading": heading, "hl": hl, "hr": hr, "omega": omega, "accel": accel}
+            "xm": xm, "ym": ym, "vx": vx, "vy": vy, "speed": speed, "heading": heading, "omega": omega, "accel": accel}
 
 
 def _objects_input(objects: pd.DataFrame | None):

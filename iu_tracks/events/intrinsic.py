@@ -116,7 +116,10 @@ def _turn(b, out) -> None:
     m = b.motion
     w = m["omega"]
     enabled = b.track_enabled("TURN")[b.code]
-    moving = enabled & (m["speed"] >= b.sample_param("TURN", "v_min_mps"))
+    sq = m["speed_q"]
+    moving = enabled & A.hysteresis(sq >= b.sample_param("TURN", "v_min_mps"),
+                                    (sq < b.sample_param("TURN", "v_hold_mps")) | np.isnan(m["speed"]),
+                                    m["seg_start"])
     r_on, r_off = b.sample_param("TURN", "rate_on_degps"), b.sample_param("TURN", "rate_off_degps")
     dts = np.r_[np.diff(b.t), 0] / NS
     cw = A.cumsum0(np.nan_to_num(w) * dts)
@@ -131,18 +134,22 @@ def _turn(b, out) -> None:
             continue
         integral = cw[e] - cw[s]  # turn rate integrated over the run, sign kept
         # heading change from the path before the run to the path after it, on the integral's branch
-        d = A.wrap_deg(m["hr"][e] - m["hl"][s])
+        # headings of the path before the run and after it (smoothed positions, window ends)
+        lo, hi = m["lo"][s], m["hi"][e]
+        h0 = np.degrees(np.arctan2(m["xm"][s] - m["xm"][lo], m["ym"][s] - m["ym"][lo]))
+        h1 = np.degrees(np.arctan2(m["xm"][hi] - m["xm"][e], m["ym"][hi] - m["ym"][e]))
+        d = A.wrap_deg(h1 - h0)
         d = d + 360.0 * np.round((integral - d) / 360.0)
         dur = b.t_last[e] - b.t_first[s]
         keep = ((sign * d) >= _at(b.sample_param("TURN", "angle_min_deg"), s)) & (
             dur <= _ns(_at(b.sample_param("TURN", "span_max_s"), s))) & (dur > 0)
-        s, e, d = s[keep], e[keep], d[keep]
+        s, e, d, h0, h1 = s[keep], e[keep], d[keep], h0[keep], h1[keep]
         if not len(s):
             continue
         score = np.minimum(1.0, np.abs(d) / (2 * _at(b.sample_param("TURN", "angle_min_deg"), s)) + 0.5)
         attrs = [{"angle_deg": float(a), "heading_from_deg": float(np.mod(h0, 360)),
                   "heading_to_deg": float(np.mod(h1, 360)), "direction": "right" if a > 0 else "left"}
-                 for a, h0, h1 in zip(d, m["hl"][s], m["hr"][e])]
+                 for a, h0, h1 in zip(d, h0, h1)]
         out.add("TURN", b.t_first[s], b.t_last[e], b.code[s], attrs=attrs, score=score)
 
 
@@ -165,8 +172,9 @@ def _speed_change(b, out) -> None:
         v0, v1 = sp[m["lo"][s]], sp[m["hi"][e]]
         dv = v1 - v0
         dur = b.t_last[e] - b.t_first[s]
+        floor = _at(b.sample_param("SPEED_CHANGE", "v_floor_mps"), s)
         keep = (sign * dv >= _at(b.sample_param("SPEED_CHANGE", "dv_min_mps"), s)) & (
-            dur >= _ns(_at(b.sample_param("SPEED_CHANGE", "t_min_s"), s)))
+            dur >= _ns(_at(b.sample_param("SPEED_CHANGE", "t_min_s"), s))) & (np.minimum(v0, v1) >= floor)
         s, e, v0, v1, dv = s[keep], e[keep], v0[keep], v1[keep], dv[keep]
         if not len(s):
             continue

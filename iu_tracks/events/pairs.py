@@ -153,15 +153,20 @@ def same_tick_pairs(k, x, y, cell):
     return i[keep], j[keep]
 
 
-def lagged_pairs(k, x, y, cell, lag_ticks, follower, leader):
+def lagged_pairs(k, x, y, cell, lag_ticks, follower, leader, parts=1):
     """Directed pairs (f, l): f among `follower` samples, l among `leader` samples, within `cell`
-    metres, with 0 <= k[f] - k[l] <= lag_ticks."""
+    metres, with 0 <= k[f] - k[l] <= lag_ticks.
+
+    Time buckets are a `parts`-th of the lag window, so a follower's bucket is joined with the
+    `parts` + 1 buckets that can hold its leaders (finer buckets cut the candidates that the lag
+    test drops, at the cost of more joins: 1 was the fastest in bench/bench_events.py).
+    """
     fi = np.flatnonzero(follower)
     li = np.flatnonzero(leader)
+    e = np.zeros(0, np.int64)
     if not len(fi) or not len(li):
-        e = np.zeros(0, np.int64)
         return e, e
-    B = int(lag_ticks) + 1
+    B = max(1, -(-(int(lag_ticks) + 1) // parts))
     kmin = k.min()
     cxf, cyf = _cells(x[fi], y[fi], cell)
     cxl, cyl = _cells(x[li], y[li], cell)
@@ -169,26 +174,25 @@ def lagged_pairs(k, x, y, cell, lag_ticks, follower, leader):
     lkeys = _pack((k[li] - kmin) // B, cxl, cyl)
     forder, funiq, fstarts, fcnt = _index(fkeys)
     lorder, luniq, lstarts, lcnt = _index(lkeys)
+    fs, ls = fi[forder], li[lorder]  # samples in key order
     tb = funiq >> 32
     ucx = (funiq >> 16) & _MASK16
     ucy = funiq & _MASK16
-    I, J = [], []
-    for dtb in (0, -1):
+    F, L = [], []
+    back = -(-int(lag_ticks) // B)  # buckets before the follower's that can hold its leaders
+    for dtb in range(0, -back - 1, -1):
         ok = tb + dtb >= 0
         for dx, dy in _FULL:
-            tgt = _pack(np.maximum(tb + dtb, 0), ucx + dx, ucy + dy)
-            tgt = np.where(ok, tgt, -1)
+            tgt = np.where(ok, _pack(np.maximum(tb + dtb, 0), ucx + dx, ucy + dy), -1)
             i, j = _join(funiq, fstarts, fcnt, luniq, lstarts, lcnt, tgt)
-            I.append(i)
-            J.append(j)
-    f = fi[forder[np.concatenate(I)]]
-    l_ = li[lorder[np.concatenate(J)]]
-    lag = k[f] - k[l_]
-    keep = (lag >= 0) & (lag <= lag_ticks)
-    f, l_ = f[keep], l_[keep]
-    d = np.hypot(x[f] - x[l_], y[f] - y[l_])
-    keep = d <= cell
-    return f[keep], l_[keep]
+            f, l_ = fs[i], ls[j]
+            lag = k[f] - k[l_]
+            keep = (lag >= 0) & (lag <= lag_ticks)
+            f, l_ = f[keep], l_[keep]
+            keep = np.hypot(x[f] - x[l_], y[f] - y[l_]) <= cell
+            F.append(f[keep])
+            L.append(l_[keep])
+    return np.concatenate(F), np.concatenate(L)
 
 
 def _pair_param(b, section, name, ta, tb):
@@ -289,16 +293,27 @@ def _follow(b, g, out):
     lag_ticks = int(np.ceil(lag_max_s * NS / dt)) + 1
     f, l_ = lagged_pairs(g["k"], g["x"], g["y"], reach, lag_ticks, moving, moving)
     tf, tl = g["track"][f], g["track"][l_]
-    keep = tf != tl
+    # only the parts of B's path heading A's way can be followed (the loosest angle of any pair)
+    cos_min = float(np.cos(np.radians(np.max(tp("angle_max_deg")[ok_track]))))
+    vfx, vfy, vlx, vly = g["vx"][f], g["vy"][f], g["vx"][l_], g["vy"][l_]
+    dot = vfx * vlx + vfy * vly
+    keep = (tf != tl) & ~(dot < cos_min * np.hypot(vfx, vfy) * np.hypot(vlx, vly))
     f, l_, tf, tl = f[keep], l_[keep], tf[keep], tl[keep]
     if not len(f):
         return
-    # the nearest sample of each leader's path to each follower sample
+    # the nearest sample of each leader's path to each follower sample: one sort on (f, leader),
+    # then the first minimum of each group
     d = np.hypot(g["x"][f] - g["x"][l_], g["y"][f] - g["y"][l_])
-    order = np.lexsort((d, tl, f))
-    f, l_, tf, tl = f[order], l_[order], tf[order], tl[order]
-    first = A.group_starts(f * b.n_tracks + tl)
-    f, l_, tf, tl = f[first], l_[first], tf[first], tl[first]
+    key = f * b.n_tracks + tl
+    order = np.argsort(key, kind="stable")
+    key, d = key[order], d[order]
+    gs = np.flatnonzero(A.group_starts(key))
+    dmin = np.minimum.reduceat(d, gs)
+    gid = np.repeat(np.arange(len(gs)), np.diff(np.r_[gs, len(key)]))
+    hit = np.flatnonzero(d == dmin[gid])
+    hit = hit[A.group_starts(gid[hit])]  # the first of equal minima
+    sel = order[hit]
+    f, l_, tf, tl = f[sel], l_[sel], tf[sel], tl[sel]
     # refine on the leader's path: project onto the grid segments before and after that sample
     lat, tau = _project(g, f, l_)
     lag_s = (g["k"][f] * dt - tau) / NS

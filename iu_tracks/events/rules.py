@@ -112,8 +112,9 @@ class Turn:
     angle_min_deg: float = P(45.0, "deg", "smallest total heading change reported", positive=True)
     rate_on_degps: float = P(12.0, "degps", "a turn begins when the turn rate reaches this", positive=True)
     rate_off_degps: float = P(6.0, "degps", "a turn ends when the turn rate falls below this (<= rate_on)")
-    v_min_mps: float = P(0.8, "mps", "the mover must be at least this fast throughout (no TURN across a stop)",
-                         positive=True)
+    v_min_mps: float = P(0.8, "mps", "the mover counts as moving from this speed on ...", positive=True)
+    v_hold_mps: float = P(0.6, "mps", "... until it is slower than this (<= v_min); it must be moving "
+                          "throughout (no TURN across a stop)")
     span_max_s: float = P(15.0, "s", "longest turn: a slower heading drift is not a TURN", positive=True)
 
 
@@ -127,6 +128,8 @@ class SpeedChange:
     accel_off_mps2: float = P(0.3, "mps2", "it ends when |acceleration| falls below this (<= accel_on)")
     dv_min_mps: float = P(2.0, "mps", "smallest total change of speed reported", positive=True)
     t_min_s: float = P(1.0, "s", "shortest speed change reported")
+    v_floor_mps: float = P(0.0, "mps", "both ends at least this fast (e.g. 1: slowing into or leaving a STOP "
+                           "is then not a SPEED_CHANGE); 0 = any")
 
 
 @dataclass(frozen=True)
@@ -440,6 +443,7 @@ def _example(spellings: dict) -> str:
 _ORDER = [
     ("STOP", "v_stop_mps", "v_go_mps", False),
     ("TURN", "rate_off_degps", "rate_on_degps", False),
+    ("TURN", "v_hold_mps", "v_min_mps", False),
     ("SPEED_CHANGE", "accel_off_mps2", "accel_on_mps2", False),
     ("APPROACH", "d_near_m", "d_far_m", True),
     ("DEPART", "d_near_m", "d_far_m", True),

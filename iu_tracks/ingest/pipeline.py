@@ -26,7 +26,7 @@ import pyarrow as pa
 
 from .. import geo
 from ..errors import InputError, UsageError
-from ..store import connect, transact
+from ..store import transact
 from ..store import site as store_site
 from . import layout, linking, motion
 from .profile import Profile, find_profile
@@ -125,13 +125,6 @@ def ingest_file(store, path, sensor: str, fmt: str | None, opts: ReadOptions, co
     clock = _Clock(result, progress)
     started = datetime.now(timezone.utc)
     digest = file_sha256(path)
-    # parse before taking the writer lock (it needs nothing from the store), unless it is known
-    # already that there is nothing to do
-    if _already(store, digest, sensor) and not chips.wanted:
-        result.already = True
-        return result
-    parsed = rd.read(path, opts)
-    clock.step("read")
     do_link = prof.link.enabled if link is None else link
 
     def body(con):
@@ -139,6 +132,9 @@ def ingest_file(store, path, sensor: str, fmt: str | None, opts: ReadOptions, co
                                           [digest, sensor]).fetchone()[0])
         if result.already and not chips.wanted:
             return
+        clock.step("open")
+        parsed = rd.read(path, opts)
+        clock.step("read")
         layout.ensure(con)
         if rd.produces == "events":
             _ingest_events(con, parsed, sensor, path, result)
@@ -173,15 +169,6 @@ def ingest_file(store, path, sensor: str, fmt: str | None, opts: ReadOptions, co
         result.reject_file.parent.mkdir(exist_ok=True)
         result.reject_file.write_text("\n".join(result.rejects) + "\n")
     return result
-
-
-def _already(store: Path, digest: str, sensor: str) -> bool:
-    con = connect(store)
-    try:
-        return bool(con.execute("SELECT count(*) FROM ingests WHERE sha256 = ? AND sensor = ?",
-                                [digest, sensor]).fetchone()[0])
-    finally:
-        con.close()
 
 
 # -- observations ------------------------------------------------------------------------------
@@ -251,15 +238,16 @@ def _reject_duplicates(rows: pd.DataFrame, rejects) -> np.ndarray:
     value_cols = [c for c in rows.columns if c != "line"]
     g = d.groupby(key, sort=False, observed=True)
     first_line = g["line"].transform("min").to_numpy()
+    all_lines = g["line"].transform(lambda s: ", ".join(map(str, sorted(s)))).to_numpy()
     n_variants = g[value_cols].transform("nunique").max(axis=1).to_numpy()
     when = d["frame"].map(lambda f: f"frame {f}") if "frame" in d else d["t_ns"].map(_iso_ns)
     bad = np.zeros(rejects.n, dtype=bool)
     reason = np.full(rejects.n, None, dtype=object)
-    for ln, first, variants, sid, at in zip(d["line"], first_line, n_variants, d["source_id"], when):
+    for ln, first, lines, variants, sid, at in zip(d["line"], first_line, all_lines, n_variants, d["source_id"], when):
         # only the duplicated rows, each with its own message
         if variants > 1:
             bad[ln - 1] = True
-            reason[ln - 1] = f"track {sid} has more than one differing row for {at} (see line {first}); none is kept"
+            reason[ln - 1] = f"track {sid} has more than one differing row for {at} (lines {lines}); none is kept"
         elif ln != first:
             bad[ln - 1] = True
             reason[ln - 1] = f"duplicate of line {first} (track {sid}, {at})"

@@ -238,9 +238,25 @@ def _lookup(table: dict[int, str]):
     return apply
 
 
+VIRAT_CLIP_RE = re.compile(r"^VIRAT_S_(\d{6}_\d{2})_\d+_\d+\.viratdata\.")
+
+
+def virat_clip(path: Path) -> str | None:
+    """'010000_03' of VIRAT_S_010000_03_000442_000528.viratdata.*.txt (None for other names)."""
+    m = VIRAT_CLIP_RE.match(Path(path).name)
+    return m[1] if m else None
+
+
+def virat_track_id(clip: str | None, object_id) -> str:
+    """Object ids are unique within a clip only: tracks are named CLIP.ID, so several clips of a
+    scene can share one sensor ('v0100:010000_03.5')."""
+    return f"{clip}.{int(object_id)}" if clip else str(int(object_id))
+
+
 class ViratReader:
     """VIRAT Release 2.0 `*.viratdata.objects.txt`: whitespace-separated
-    `object_id duration frame bbox_left bbox_top bbox_w bbox_h object_type`, frames 0-based."""
+    `object_id duration frame bbox_left bbox_top bbox_w bbox_h object_type`, frames 0-based.
+    Track ids are CLIP.OBJECT_ID (see virat_track_id) when the file has VIRAT's clip name."""
 
     name = "virat"
     produces = "observations"
@@ -262,7 +278,12 @@ class ViratReader:
         ok = rejects.ok
         cls = _lookup(VIRAT_CLASSES)(code[ok])
         quality = np.full(len(lines), np.nan)
-        return _parsed(rejects, ok, frame, self.first_frame, ident, left, top, width, height, quality, cls, opts)
+        parsed = _parsed(rejects, ok, frame, self.first_frame, ident, left, top, width, height, quality, cls, opts)
+        clip = virat_clip(path)
+        if clip:
+            sid = parsed.rows["source_id"].cat
+            parsed.rows["source_id"] = sid.rename_categories([virat_track_id(clip, c) for c in sid.categories])
+        return parsed
 
 
 def _parsed(rejects, ok, frame, first_frame, ident, left, top, width, height, quality, cls, opts) -> Parsed:
@@ -311,6 +332,7 @@ class ViratEventsReader:
 
     def read(self, path: Path, opts: ReadOptions) -> Parsed:
         ev_path, map_path = _virat_pair(path)
+        clip = virat_clip(path)
         per_file: dict[Path, Rejects] = {}
         events = self._events(ev_path, per_file) if ev_path else None
         mapping = self._mapping(map_path, per_file) if map_path else None
@@ -326,7 +348,8 @@ class ViratEventsReader:
             src = e or m
             rows.append({"line": src["line"], "source_id": str(eid), "type": "VIRAT_" + VIRAT_EVENTS[src["type"]],
                          "start_frame": src["start"], "end_frame": src["end"],
-                         "members": m["objects"] if m else [], "box": e["box"] if e else None,
+                         "members": [virat_track_id(clip, o) for o in m["objects"]] if m else [],
+                         "box": e["box"] if e else None,
                          "virat_type": src["type"]})
         df = pd.DataFrame(rows, columns=["line", "source_id", "type", "start_frame", "end_frame", "members", "box",
                                          "virat_type"])
@@ -441,8 +464,8 @@ def _group_events(v, rj) -> dict:
 
 # -- UCY spline annotations ----------------------------------------------------------------------
 
-VSP_HEADER_RE = r"^\s*(\d+)\s*-\s*(the number of splines|Num of control points)\s*$"
-VSP_POINT_RE = r"^\s*(\S+)\s+(\S+)\s+(\S+)\s+(\S+)\s*-\s*\(2D point, m_id\)\s*$"
+VSP_HEADER_RE = r"^\s*(?P<n>\d+)\s*-\s*(?P<what>the number of splines|Num of control points)\s*$"
+VSP_POINT_RE = r"^\s*(?P<x>\S+)\s+(?P<y>\S+)\s+(?P<frame>\S+)\s+(?P<gaze>\S+)\s*-\s*\(2D point, m_id\)\s*$"
 
 
 class VspReader:
@@ -737,7 +760,7 @@ class TableReader:
         for i, s in enumerate(p.skip):
             skip_reasons[s.reason] = int((v[f"skip{i}"] & rejects.skipped).sum())
         ok = rejects.ok
-        rows = {"line": np.flatnonzero(ok) + 1, "source_id": categorical(pc.filter(v["id"], pa.array(ok)))}
+        rows = {"line": np.flatnonzero(ok) + 1, "source_id": _integral_ids(categorical(pc.filter(v["id"], pa.array(ok))))}
         if p.time.base == "frame":
             f = v["frame"][ok].astype(np.int64)
             rows["frame"] = f
@@ -752,7 +775,7 @@ class TableReader:
         rows["quality"] = quality[ok]
         rows["class"] = cls_arr[ok] if not isinstance(cls_arr, pd.Categorical) else cls_arr[ok]
         df = pd.DataFrame(rows, copy=False)
-        return Parsed(rows=df, rejects=rejects, n_rows=rejects.n_data - rejects.n_skipped,
+        return Parsed(rows=df, rejects=rejects, n_rows=rejects.n_data,
                       first_frame=p.time.first_frame if p.time.base == "frame" or "frame" in v else None,
                       n_skipped=rejects.n_skipped, skip_reasons=skip_reasons)
 
@@ -776,6 +799,27 @@ class TableReader:
         cats = sorted(set(final))
         lut = np.array([cats.index(f) for f in final], dtype=np.int32)
         return pd.Categorical.from_codes(lut[cat.codes], pd.Index(cats, dtype=object))
+
+
+def _integral_ids(cat: pd.Categorical) -> pd.Categorical:
+    """Ids written as numbers with a fraction or exponent ('1.0000000e+00', as in ETH/UCY obsmat)
+    read as the integer they are ('1'); other ids ('0042', 'A7') stay as written."""
+    names = np.asarray(cat.categories, dtype=object)
+    if not len(names):
+        return cat
+    s = pd.Series(names, dtype=object)
+    numeric = s.str.fullmatch(r"[-+]?(\d+\.\d*|\d*\.\d+|\d+(\.\d*)?[eE][-+]?\d+)").fillna(False).to_numpy(bool)
+    if not numeric.any():
+        return cat
+    val = pd.to_numeric(s[numeric], errors="coerce").to_numpy(np.float64)
+    whole = np.isfinite(val) & (val == np.floor(val)) & (np.abs(val) < 2**53)
+    new = names.copy()
+    idx = np.flatnonzero(numeric)[whole]
+    new[idx] = [str(int(x)) for x in val[whole]]
+    uniq, inv = np.unique(new.astype(str), return_inverse=True)
+    if len(uniq) != len(new):  # '1' and '1.0' are one id
+        return pd.Categorical.from_codes(inv[cat.codes].astype(np.int32), pd.Index(uniq.astype(object), dtype=object))
+    return pd.Categorical.from_codes(cat.codes, pd.Index(new, dtype=object))
 
 
 def _concat_any(parts):

@@ -8,17 +8,15 @@ panel on its interval.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
-import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 from rerun.encodings import AbsoluteTimeRange
 
 from . import entities as E
 from .layout import Layout
-from .source import NS_PER_S, Scene
+from .source import Scene
 
 
 @dataclass
@@ -28,7 +26,6 @@ class ViewData:
     cameras: list[str]  # camera sensors, in view order
     image_sizes: dict[str, tuple[int, int]] = field(default_factory=dict)
     ground_bounds_m: tuple[float, float, float, float] | None = None  # x0, x1, y0, y1 (LVCS)
-    map_zoom: float | None = None
     trails: dict[str, float | None] = field(default_factory=dict)  # entity -> frames per s (None: no frame timeline)
     holds: dict[str, tuple[float, float | None]] = field(default_factory=dict)  # entity -> (hold_s, fps)
 
@@ -57,9 +54,9 @@ def _views(layout: Layout, name: str, data: ViewData) -> list:
     spec = layout.views[name]
     p = layout.params
     if spec.kind == "map":
-        kw = {"zoom": data.map_zoom} if data.map_zoom else {}
+        # no zoom: the map view fits its data
         return [rrb.MapView(origin=E.MAP, name=spec.name, background=layout.style.map_provider,
-                            overrides=_overrides(E.MAP, data, p.trail_s), **kw)]
+                            overrides=_overrides(E.MAP, data, p.trail_s))]
     if spec.kind == "ground":
         kw = {}
         if data.ground_bounds_m is not None:
@@ -118,10 +115,3 @@ def build(layout: Layout, scene: Scene, data: ViewData) -> rrb.Blueprint:
         panel["play_state"] = "paused"
     return rrb.Blueprint(*root, rrb.TimePanel(**panel), rrb.SelectionPanel(state="collapsed"),
                          auto_layout=False, auto_views=False)
-
-
-def map_zoom_for(span_m: float, lat_deg: float) -> float:
-    """A web-map zoom level that fits `span_m` metres in about 600 screen pixels."""
-    span_m = max(span_m, 20.0)
-    z = math.log2(156543.03 * math.cos(math.radians(lat_deg)) * 600.0 / span_m)
-    return float(np.clip(z, 2.0, 19.0))

@@ -85,7 +85,6 @@ def segments(x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray, dty
 
 def strips(x: np.ndarray, y: np.ndarray, lengths: np.ndarray, dtype=np.float32) -> pa.Array:
     """Line strips of `lengths[i]` consecutive points each."""
-    child = F32 if dtype == np.float32 else F64
     flat = vec2(x, y, dtype=dtype)
     offs = pa.array(offsets_from_lengths(np.asarray(lengths)))
     return pa.ListArray.from_arrays(offs, flat, type=STRIP2_F32 if dtype == np.float32 else STRIP2_F64)

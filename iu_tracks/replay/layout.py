@@ -33,7 +33,7 @@ class ReplayParams:
     window_rows: int = 250_000  # observations per streamed window
     selection_pad_s: float = 5.0  # margin around a selected event / track
     min_event_s: float = 1.0  # shortest event bar on the timeline
-    footprint_max_range_m: float = 2000.0  # cut of an oblique camera's ground footprint
+    footprint_max_range_m: float = 300.0  # cut of an oblique camera's ground footprint
     web_memory_limit: str = "2GiB"  # data the --web gRPC server buffers for late viewers
 
 

@@ -6,12 +6,10 @@ Small tables, but still columnar: one send per entity, arrays from Arrow / shape
 
 from __future__ import annotations
 
-import json
 import logging
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 import rerun as rr
 import shapely
 
@@ -431,7 +429,7 @@ def log_info(rec: rr.RecordingStream, scene: Scene, store: str, messages: list[s
         if ev.get("attrs"):
             lines.append(f"attributes: `{ev['attrs']}`")
     elif sel.tracks:
-        lines += ["", f"## Selected tracks", ", ".join(f"`{t}`" for t in sel.tracks)]
+        lines += ["", "## Selected tracks", ", ".join(f"`{t}`" for t in sel.tracks)]
     if messages:
         lines += ["", "## Notes"] + [f"- {m}" for m in messages]
     rec.log(f"{E.INFO}/replay", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)

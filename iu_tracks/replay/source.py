@@ -130,7 +130,7 @@ def find_event(con, event_id: str) -> dict:
     ).fetchone()
     if row is None:
         n = con.execute("SELECT count(*) FROM events").fetchone()[0]
-        hint = "the store has no events; run iu-tracks extract first" if n == 0 else f"the store has {n} events; list them with iu-tracks events STORE --format csv -o -"
+        hint = "the store has no events; run iu-tracks extract first" if n == 0 else f"the store has {n} events; list them with: iu-tracks sql STORE \"SELECT event_id, type, t_start FROM events\""
         raise InputError(f"event {event_id!r} is not in the store ({hint})")
     keys = ("event_id", "type", "t_start_ns", "t_end_ns", "track_a", "track_b", "object", "members", "attrs", "sensor")
     return dict(zip(keys, row))
@@ -208,7 +208,7 @@ def read_sensors(con, window: Window | None, sensors) -> dict[str, SensorInfo]:
         clause, params = _sensor_clause(sensors, "sensor")
         for r in con.execute(
             "SELECT sensor, count(*), count(box_left_px), count(frame), min(frame), max(frame), "
-            "epoch_ns(min(t) FILTER (frame IS NOT NULL)), epoch_ns(max(t) FILTER (frame IS NOT NULL)) "
+            "1000 * min(epoch_us(t)), 1000 * max(epoch_us(t)) "
             f"FROM observations WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?){clause} GROUP BY sensor",
             [window.lo_us, window.hi_us, *params],
         ).fetchall():
@@ -262,7 +262,7 @@ def read_tracks(con, window: Window, sensors) -> pa.Table:
         "epoch_ns(t_end) AS t_end_ns, n_obs, x_min_m, x_max_m, y_min_m, y_max_m FROM tracks "
         f"WHERE t_start < make_timestamptz(?) AND t_end >= make_timestamptz(?){clause} ORDER BY sensor, t_start, track_id",
         [window.hi_us, window.lo_us, *params],
-    ).fetch_arrow_table()
+    ).to_arrow_table()
 
 
 def read_events(con, window: Window, sensors) -> pa.Table:
@@ -276,13 +276,13 @@ def read_events(con, window: Window, sensors) -> pa.Table:
         "object, members, CAST(attrs AS VARCHAR) AS attrs, score, sensor FROM events "
         f"WHERE t_start < make_timestamptz(?) AND t_end >= make_timestamptz(?){clause} ORDER BY t_start, event_id",
         [window.hi_us, window.lo_us, *params],
-    ).fetch_arrow_table()
+    ).to_arrow_table()
 
 
 def read_objects(con) -> pa.Table:
     return con.execute(
         "SELECT name, kind, ST_AsWKB(geometry) AS wkb, ST_AsWKB(geometry_wgs84) AS wkb_wgs84 FROM objects ORDER BY name"
-    ).fetch_arrow_table()
+    ).to_arrow_table()
 
 
 def read_backgrounds(con, sensors) -> pa.Table:
@@ -291,7 +291,7 @@ def read_backgrounds(con, sensors) -> pa.Table:
         "SELECT sensor, format, width_px, height_px, image, epoch_ns(t_from) AS t_from_ns FROM backgrounds "
         f"WHERE image IS NOT NULL{clause} ORDER BY sensor, t_from NULLS FIRST",
         params,
-    ).fetch_arrow_table()
+    ).to_arrow_table()
 
 
 def plan_windows(con, window: Window, sensors, max_rows: int) -> list[tuple[int, int, int]]:
@@ -324,30 +324,20 @@ def plan_windows(con, window: Window, sensors, max_rows: int) -> list[tuple[int,
 
 
 _OBS_SQL = """
-WITH o AS (
-  SELECT o.track_id, o.sensor, COALESCE(tr.class, 'unknown') AS class, epoch_ns(o.t) AS t_ns, o.frame,
-         o.box_left_px, o.box_top_px, o.box_width_px, o.box_height_px, o.x_m, o.y_m, o.lat_deg, o.lon_deg
-  FROM observations o LEFT JOIN tracks tr ON tr.track_id = o.track_id
-  WHERE o.t >= make_timestamptz(?) AND o.t < make_timestamptz(?){clause}
-)
-SELECT *, LAG(t_ns) OVER w AS prev_t_ns, LAG(x_m) OVER w AS prev_x_m, LAG(y_m) OVER w AS prev_y_m,
-       LAG(lat_deg) OVER w AS prev_lat_deg, LAG(lon_deg) OVER w AS prev_lon_deg
-FROM o
-WINDOW w AS (PARTITION BY track_id ORDER BY t_ns)
-QUALIFY t_ns >= ?
-ORDER BY sensor, class, t_ns, track_id
+SELECT track_id, sensor, epoch_ns(t) AS t_ns, frame, box_left_px, box_top_px, box_width_px, box_height_px,
+       x_m, y_m, lat_deg, lon_deg
+FROM observations
+WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?){clause}
 """
 
 
 def read_observations(con, lo_us: int, hi_us: int, sensors, lookback_s: float) -> pa.Table:
-    """Observations with lo_us <= t < hi_us, sorted by sensor, class, time, track, each with its
-    track's previous sample (within `lookback_s` before the window) for the trail segments."""
-    clause, params = _sensor_clause(sensors, "o.sensor")
+    """Observations with lo_us - lookback_s <= t < hi_us, in no particular order: the rows before
+    lo_us are each track's previous samples, for the trail segments (stream.py sorts in numpy,
+    which is cheaper than a SQL window function and ORDER BY)."""
+    clause, params = _sensor_clause(sensors, "sensor")
     look_us = int(math.ceil(lookback_s * 1e6))
-    return con.execute(
-        _OBS_SQL.format(clause=clause),
-        [lo_us - look_us, hi_us, *params, lo_us * NS_PER_US],
-    ).fetch_arrow_table()
+    return con.execute(_OBS_SQL.format(clause=clause), [lo_us - look_us, hi_us, *params]).to_arrow_table()
 
 
 # The chip queries join a registered Arrow table of the tracks that matter (CHIP_TRACKS: one
@@ -375,8 +365,8 @@ def read_chip_poses(con, lo_us: int, hi_us: int, with_chip_size: bool) -> pa.Tab
     at that instant (the track's newest chip, ASOF) when chips are pasted at their stored size."""
     if with_chip_size:
         sql = _POSE_SQL.format(chip_cols=", c.width_px AS chip_width_px, c.height_px AS chip_height_px", chip_join=_POSE_ASOF)
-        return con.execute(sql, [lo_us, hi_us, hi_us]).fetch_arrow_table()
-    return con.execute(_POSE_SQL.format(chip_cols="", chip_join=""), [lo_us, hi_us]).fetch_arrow_table()
+        return con.execute(sql, [lo_us, hi_us, hi_us]).to_arrow_table()
+    return con.execute(_POSE_SQL.format(chip_cols="", chip_join=""), [lo_us, hi_us]).to_arrow_table()
 
 
 _CHIP_SQL = f"""
@@ -423,12 +413,12 @@ def plan_chip_batches(con, lo_us: int, hi_us: int, max_rows: int) -> list[tuple[
 
 def read_chips(con, lo_us: int, hi_us: int) -> pa.Table:
     """Encoded chips of the chip tracks taken in [lo_us, hi_us), in time order, with their frame."""
-    return con.execute(_CHIP_SQL, [lo_us, hi_us, lo_us, hi_us]).fetch_arrow_table()
+    return con.execute(_CHIP_SQL, [lo_us, hi_us, lo_us, hi_us]).to_arrow_table()
 
 
 def read_chips_before(con, lo_us: int) -> pa.Table:
     """Each chip track's newest chip before lo_us: what its slot shows when the replay starts."""
-    return con.execute(_CHIP_BEFORE_SQL, [lo_us]).fetch_arrow_table()
+    return con.execute(_CHIP_BEFORE_SQL, [lo_us]).to_arrow_table()
 
 
 def tracks_with_chips(con, window: Window, sensors) -> pa.Table:
@@ -439,7 +429,7 @@ def tracks_with_chips(con, window: Window, sensors) -> pa.Table:
         f"AND EXISTS (SELECT 1 FROM chips c WHERE c.track_id = tr.track_id AND c.t < make_timestamptz(?)){clause} "
         "ORDER BY tr.sensor, tr.t_start, tr.track_id",
         [window.hi_us, window.lo_us, window.hi_us, *params],
-    ).fetch_arrow_table()
+    ).to_arrow_table()
 
 
 def count_chips(con, window: Window, sensors) -> int:

@@ -1,12 +1,14 @@
 """Observations, one streamed window at a time, into the batched mover entities.
 
-A window arrives sorted by sensor, class, time and track. Each (sensor, class) slice becomes one
-`send_columns` per entity: one row per instant, the instants' tracks as instances. Per entity:
-    camera boxes    /cameras/S/boxes/C              Boxes2D, label = track id without 'S:'
-    ground          /ground/lvcs/tracks/S/C/positions Points2D, LVCS metres, label = track id
-    ground trails   /ground/lvcs/tracks/S/C/trails    LineStrips2D, one segment per sample
-    map             /map/tracks/S/C/positions        GeoPoints (lat, lon)
-    map trails      /map/tracks/S/C/trails           GeoLineStrings, one segment per sample
+A window is read unsorted (plus each track's samples shortly before it) and arranged in numpy:
+track ids are dictionary-encoded, each sample finds its track's previous sample by one lexsort,
+and rows are ordered by sensor, class, time and track. Each (sensor, class) slice becomes one
+`send_columns` per entity, one row per instant, the instant's tracks as instances:
+    camera boxes    /cameras/S/boxes/C                 Boxes2D, label = track id without 'S:'
+    ground          /ground/lvcs/tracks/S/C/positions  Points2D, LVCS metres, label = track id
+    ground trails   /ground/lvcs/tracks/S/C/trails     LineStrips2D, one segment per sample
+    map             /map/tracks/S/C/positions          GeoPoints (lat, lon)
+    map trails      /map/tracks/S/C/trails             GeoLineStrings, one segment per sample
 A trail is drawn as one segment from a track's previous sample to each sample (none across a
 gap longer than max_gap_s); the views show the segments of the last trail_s seconds.
 """
@@ -25,24 +27,61 @@ from . import entities as E
 from .layout import Layout
 from .source import NS_PER_S, Scene
 
+NO_TIME = np.iinfo(np.int64).min
+NUMERIC = ("box_left_px", "box_top_px", "box_width_px", "box_height_px", "x_m", "y_m", "lat_deg", "lon_deg")
 
-def _np(table: pa.Table, name: str, dtype=np.float64, fill=np.nan) -> np.ndarray:
-    col = table.column(name)
+
+def _f64(col) -> np.ndarray:
     if col.null_count:
-        col = pc.fill_null(col, fill)
-    return col.to_numpy().astype(dtype, copy=False)
+        col = pc.fill_null(col, np.nan)
+    return col.to_numpy().astype(np.float64, copy=False)
 
 
-def _valid(table: pa.Table, *names: str) -> np.ndarray | None:
-    """Rows where every column is non-null; None when that is every row."""
-    mask = None
-    for name in names:
-        col = table.column(name)
-        if col.null_count == 0:
-            continue
-        m = pc.is_valid(col).to_numpy(zero_copy_only=False)
-        mask = m if mask is None else mask & m
-    return mask
+class Arranged:
+    """One window as numpy columns in replay order, with each row's previous sample of its track."""
+
+    def __init__(self, raw: pa.Table, lo_ns: int, class_of):
+        tid = pc.dictionary_encode(raw.column("track_id").combine_chunks())
+        code = tid.indices.to_numpy(zero_copy_only=False).astype(np.int64)
+        self.track_names = tid.dictionary  # track id per code
+        t = raw.column("t_ns").to_numpy()
+        # each row's previous sample of the same track (rows before lo_ns included)
+        by_track = np.lexsort((t, code))
+        same = code[by_track[1:]] == code[by_track[:-1]]
+        prev = np.full(len(t), -1, dtype=np.int64)
+        prev[by_track[1:][same]] = by_track[:-1][same]
+        keep = np.flatnonzero(t >= lo_ns)
+        sen = pc.dictionary_encode(raw.column("sensor").combine_chunks())
+        self.sensor_names = sen.dictionary.to_pylist()
+        sensor_code = sen.indices.to_numpy(zero_copy_only=False).astype(np.int64)
+        self.class_names, cls_of_track = class_of(self.track_names)
+        cls_code = cls_of_track[code]
+        order = keep[np.lexsort((code[keep], t[keep], cls_code[keep], sensor_code[keep]))]
+        self.n = len(order)
+        self.code = code[order]
+        self.t_ns = t[order]
+        self.sensor = sensor_code[order]
+        self.cls = cls_code[order]
+        frame = raw.column("frame")
+        self.frame = pc.fill_null(frame, -1).to_numpy().astype(np.int64)[order] if frame.null_count < len(frame) else None
+        self.frame_complete = frame.null_count == 0
+        cols = {name: _f64(raw.column(name)) for name in NUMERIC}
+        self.col = {name: v[order] for name, v in cols.items()}
+        p = prev[order]
+        has = p >= 0
+        safe = np.where(has, p, 0)
+        self.prev_t = np.where(has, t[safe], NO_TIME)
+        for name in ("x_m", "y_m", "lat_deg", "lon_deg"):
+            self.col["prev_" + name] = np.where(has, cols[name][safe], np.nan)
+
+    def slices(self):
+        """(sensor, class, start, stop) of each (sensor, class) run of rows."""
+        if self.n == 0:
+            return
+        change = np.r_[True, (self.sensor[1:] != self.sensor[:-1]) | (self.cls[1:] != self.cls[:-1])]
+        bounds = np.r_[np.flatnonzero(change), self.n]
+        for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):  # per (sensor, class)
+            yield self.sensor_names[self.sensor[a]], self.class_names[self.cls[a]], a, b
 
 
 class ObservationStream:
@@ -57,22 +96,27 @@ class ObservationStream:
         self.selected = pa.array(list(scene.selection.tracks), type=pa.utf8())
         self.max_gap_ns = int(layout.params.max_gap_s * NS_PER_S)
         self.frame_notes: set[str] = set()
+        tr = scene.tracks
+        self._track_ids = tr.column("track_id").combine_chunks() if tr.num_rows else pa.array([], pa.utf8())
+        classes = tr.column("class").to_pylist() if tr.num_rows else []
+        self._class_names = sorted(set(classes) | {"unknown"})
+        index = {c: i for i, c in enumerate(self._class_names)}
+        self._track_class = np.array([index[c] for c in classes] + [index["unknown"]], dtype=np.int64)
 
-    def log_window(self, table: pa.Table) -> int:
-        n = table.num_rows
-        if n == 0:
+    def _class_of(self, names: pa.Array):
+        """Class code for each track id (its tracks row; 'unknown' without one)."""
+        at = pc.fill_null(pc.index_in(names, value_set=self._track_ids), len(self._track_class) - 1)
+        return self._class_names, self._track_class[at.to_numpy().astype(np.int64)]
+
+    def log_window(self, raw: pa.Table, lo_ns: int) -> int:
+        if raw.num_rows == 0:
             return 0
-        sensor = table.column("sensor").combine_chunks()
-        cls = table.column("class").combine_chunks()
-        change = np.zeros(n, dtype=bool)
-        change[0] = True
-        if n > 1:
-            change[1:] = (pc.not_equal(sensor.slice(1), sensor.slice(0, n - 1)).to_numpy(zero_copy_only=False)
-                          | pc.not_equal(cls.slice(1), cls.slice(0, n - 1)).to_numpy(zero_copy_only=False))
-        bounds = np.r_[np.flatnonzero(change), n]
-        for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):  # per (sensor, class) slice
-            self._slice(sensor[a].as_py(), cls[a].as_py(), table.slice(a, b - a))
-        return n
+        w = Arranged(raw, lo_ns, self._class_of)
+        for sensor, cls, a, b in w.slices():
+            self._slice(w, sensor, cls, a, b)
+        if len(self.selected):
+            self._highlight(w)
+        return w.n
 
     def _send(self, path: str, times: list, lengths: np.ndarray, comps: list[tuple[rr.ComponentDescriptor, pa.Array]]) -> None:
         offs = C.offsets_from_lengths(lengths)
@@ -80,130 +124,111 @@ class ObservationStream:
         self.instances[path] += int(offs[-1])
         self.rows[path] += len(lengths)
 
-    def _slice(self, sensor: str, cls: str, t: pa.Table) -> None:
+    def _times(self, w: Arranged, sensor: str, idx: np.ndarray) -> list:
+        if w.frame is not None and w.frame_complete:
+            return C.time_columns(w.t_ns[idx], w.frame[idx])
+        if w.frame is not None and (w.frame[idx] >= 0).any():
+            self.frame_notes.add(sensor)
+        return C.time_columns(w.t_ns[idx])
+
+    def _slice(self, w: Arranged, sensor: str, cls: str, a: int, b: int) -> None:
         info = self.scene.sensors.get(sensor)
-        t_ns = t.column("t_ns").to_numpy()
+        t_ns = w.t_ns[a:b]
+        col = {k: v[a:b] for k, v in w.col.items()}
         starts = C.group_starts(t_ns)
-        times_ns = t_ns[starts]
-        frame = t.column("frame")
-        if frame.null_count == 0:
-            times = C.time_columns(times_ns, frame.to_numpy()[starts])
-        else:
-            if frame.null_count < len(frame) and sensor not in self.frame_notes:
-                self.frame_notes.add(sensor)
-            times = C.time_columns(times_ns)
-        track = t.column("track_id").combine_chunks()
-        everyone = np.ones(t.num_rows, dtype=bool)
+        times = self._times(w, sensor, a + starts)
+        n = b - a
+        all_rows = np.diff(np.r_[starts, n])
+        labels = w.track_names.take(pa.array(w.code[a:b]))
 
-        def lengths_of(mask):
-            return np.diff(np.r_[starts, t.num_rows]) if mask is None else C.counts_per_group(mask, starts)
+        def lengths(mask):
+            return all_rows if mask is None else C.counts_per_group(mask, starts)
 
-        def pick(arr: np.ndarray, mask):
+        def valid(*names):
+            m = np.ones(n, dtype=bool)
+            for name in names:
+                m &= np.isfinite(col[name])
+            return None if m.all() else m
+
+        def pick(arr, mask):
             return arr if mask is None else arr[mask]
 
-        def pick_pa(arr: pa.Array, mask):
+        def pick_pa(arr, mask):
             return arr if mask is None else arr.filter(pa.array(mask))
 
-        # camera boxes
         if info is not None and info.n_boxes:
-            m = _valid(t, "box_left_px", "box_top_px", "box_width_px", "box_height_px")
+            m = valid("box_left_px", "box_top_px", "box_width_px", "box_height_px")
             if m is None or m.any():
-                left, top = pick(_np(t, "box_left_px"), m), pick(_np(t, "box_top_px"), m)
-                w, h = pick(_np(t, "box_width_px"), m), pick(_np(t, "box_height_px"), m)
-                labels = pc.utf8_slice_codeunits(pick_pa(track, m), start=len(sensor) + 1)
-                self._send(E.camera_boxes(sensor, cls), times, lengths_of(m), [
-                    (rr.Boxes2D.descriptor_centers(), C.vec2(left + w / 2, top + h / 2)),
-                    (rr.Boxes2D.descriptor_half_sizes(), C.vec2(w / 2, h / 2)),
-                    (rr.Boxes2D.descriptor_labels(), labels),
+                left, top = pick(col["box_left_px"], m), pick(col["box_top_px"], m)
+                bw, bh = pick(col["box_width_px"], m), pick(col["box_height_px"], m)
+                self._send(E.camera_boxes(sensor, cls), times, lengths(m), [
+                    (rr.Boxes2D.descriptor_centers(), C.vec2(left + bw / 2, top + bh / 2)),
+                    (rr.Boxes2D.descriptor_half_sizes(), C.vec2(bw / 2, bh / 2)),
+                    (rr.Boxes2D.descriptor_labels(), pc.utf8_slice_codeunits(pick_pa(labels, m), start=len(sensor) + 1)),
                 ])
-        # ground plane (LVCS metres) and map (WGS84)
-        x, y = _np(t, "x_m"), _np(t, "y_m")
-        m = _valid(t, "x_m", "y_m")
-        if m is None or m.any():
-            self._send(E.ground_positions(sensor, cls), times, lengths_of(m), [
-                (rr.Points2D.descriptor_positions(), C.vec2(pick(x, m), pick(y, m))),
-                (rr.Points2D.descriptor_labels(), pick_pa(track, m)),
-            ])
-            prev_t = _np(t, "prev_t_ns", np.int64, fill=np.iinfo(np.int64).min)
-            seg = (m if m is not None else everyone) & (t_ns - prev_t <= self.max_gap_ns) & (prev_t != np.iinfo(np.int64).min)
-            pm = _valid(t, "prev_x_m", "prev_y_m")
-            if pm is not None:
-                seg &= pm
+        gap_ok = (w.prev_t[a:b] != NO_TIME) & (t_ns - w.prev_t[a:b] <= self.max_gap_ns)
+        for (x, y, paths, dtype) in (
+            ("x_m", "y_m", (E.ground_positions, E.ground_trails), np.float32),
+            ("lat_deg", "lon_deg", (E.map_positions, E.map_trails), np.float64),
+        ):
+            m = valid(x, y)
+            if m is not None and not m.any():
+                continue
+            pos_path, trail_path = paths[0](sensor, cls), paths[1](sensor, cls)
+            if dtype == np.float32:
+                comps = [(rr.Points2D.descriptor_positions(), C.vec2(pick(col[x], m), pick(col[y], m))),
+                         (rr.Points2D.descriptor_labels(), pick_pa(labels, m))]
+            else:
+                comps = [(rr.GeoPoints.descriptor_positions(), C.vec2(pick(col[x], m), pick(col[y], m), dtype=np.float64))]
+            self._send(pos_path, times, lengths(m), comps)
+            seg = gap_ok & np.isfinite(col["prev_" + x]) & np.isfinite(col["prev_" + y])
+            if m is not None:
+                seg &= m
             if seg.any():
-                px, py = _np(t, "prev_x_m"), _np(t, "prev_y_m")
-                self._send(E.ground_trails(sensor, cls), times, lengths_of(seg), [
-                    (rr.LineStrips2D.descriptor_strips(), C.segments(px[seg], py[seg], x[seg], y[seg])),
-                ])
-        lat, lon = _np(t, "lat_deg"), _np(t, "lon_deg")
-        m = _valid(t, "lat_deg", "lon_deg")
-        if m is None or m.any():
-            self._send(E.map_positions(sensor, cls), times, lengths_of(m), [
-                (rr.GeoPoints.descriptor_positions(), C.vec2(pick(lat, m), pick(lon, m), dtype=np.float64)),
-            ])
-            prev_t = _np(t, "prev_t_ns", np.int64, fill=np.iinfo(np.int64).min)
-            seg = (m if m is not None else everyone) & (t_ns - prev_t <= self.max_gap_ns) & (prev_t != np.iinfo(np.int64).min)
-            pm = _valid(t, "prev_lat_deg", "prev_lon_deg")
-            if pm is not None:
-                seg &= pm
-            if seg.any():
-                plat, plon = _np(t, "prev_lat_deg"), _np(t, "prev_lon_deg")
-                self._send(E.map_trails(sensor, cls), times, lengths_of(seg), [
-                    (rr.GeoLineStrings.descriptor_line_strings(), C.segments(plat[seg], plon[seg], lat[seg], lon[seg], dtype=np.float64)),
-                ])
-        if len(self.selected):
-            self._highlight(sensor, t, track, t_ns, info)
+                desc = rr.LineStrips2D.descriptor_strips() if dtype == np.float32 else rr.GeoLineStrings.descriptor_line_strings()
+                self._send(trail_path, times, lengths(seg), [
+                    (desc, C.segments(col["prev_" + x][seg], col["prev_" + y][seg], col[x][seg], col[y][seg], dtype=dtype))])
 
-    def _highlight(self, sensor: str, t: pa.Table, track: pa.Array, t_ns: np.ndarray, info) -> None:
-        """The selected tracks' own entities: a sample row each, and an empty row where a run ends."""
-        sel = pc.is_in(track, value_set=self.selected).to_numpy(zero_copy_only=False)
-        if not sel.any():
-            return
-        sub = t.filter(pa.array(sel))
-        sub = sub.sort_by([("track_id", "ascending"), ("t_ns", "ascending")])
-        ids = sub.column("track_id").combine_chunks()
-        tns = sub.column("t_ns").to_numpy()
-        prev_t = _np(sub, "prev_t_ns", np.int64, fill=np.iinfo(np.int64).min)
-        hold_ns = self.hold_ns(sensor)
-        bounds = np.r_[np.flatnonzero(np.r_[True, pc.not_equal(ids.slice(1), ids.slice(0, len(ids) - 1)).to_numpy(zero_copy_only=False)]), len(ids)] \
-            if len(ids) > 1 else np.array([0, len(ids)])
-        for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):  # per selected track (a few)
-            tid = ids[a].as_py()
-            s = sub.slice(a, b - a)
-            tt, pt = tns[a:b], prev_t[a:b]
-            # a run ends before a sample whose previous one is more than max_gap_s back
-            gap = (pt != np.iinfo(np.int64).min) & (tt - pt > self.max_gap_ns)
-            clear_t = pt[gap] + hold_ns
-            frame = s.column("frame")
-            times = C.time_columns(tt, frame.to_numpy() if frame.null_count == 0 else None)
-            one = np.ones(b - a, dtype=np.int64)
-            label = pa.array([tid] * (b - a), type=pa.utf8())
+    def _highlight(self, w: Arranged) -> None:
+        """The selected tracks' own entities: a row per sample, an empty row where a run ends."""
+        sel_code = np.flatnonzero(pc.is_in(w.track_names, value_set=self.selected).to_numpy(zero_copy_only=False))
+        for code in sel_code.tolist():  # the few selected tracks
+            rows = np.flatnonzero(w.code == code)  # already in time order
+            if not len(rows):
+                continue
+            tid = w.track_names[code].as_py()
+            sensor = w.sensor_names[w.sensor[rows[0]]]
+            info = self.scene.sensors.get(sensor)
+            tt, pt = w.t_ns[rows], w.prev_t[rows]
+            gap = (pt != NO_TIME) & (tt - pt > self.max_gap_ns)
+            clear_t = pt[gap] + self.hold_ns(sensor)
+            times = self._times(w, sensor, rows)
+            one = np.ones(len(rows), dtype=np.int64)
+            label = pa.array([tid] * len(rows), type=pa.utf8())
+            c = {k: v[rows] for k, v in w.col.items()}
             groups = []
-            if info is not None and info.n_boxes:
-                m = _valid(s, "box_left_px", "box_width_px")
-                if m is None:
-                    left, top, w, h = (_np(s, c) for c in ("box_left_px", "box_top_px", "box_width_px", "box_height_px"))
-                    groups.append((E.camera_selection(sensor, tid), [
-                        (rr.Boxes2D.descriptor_centers(), C.vec2(left + w / 2, top + h / 2)),
-                        (rr.Boxes2D.descriptor_half_sizes(), C.vec2(w / 2, h / 2)),
-                        (rr.Boxes2D.descriptor_labels(), pc.utf8_slice_codeunits(label, start=len(sensor) + 1)),
-                    ], rr.Boxes2D.descriptor_centers()))
-            if _valid(s, "x_m", "y_m") is None:
+            if info is not None and info.n_boxes and np.isfinite(c["box_left_px"]).all():
+                left, top, bw, bh = c["box_left_px"], c["box_top_px"], c["box_width_px"], c["box_height_px"]
+                groups.append((E.camera_selection(sensor, tid), [
+                    (rr.Boxes2D.descriptor_centers(), C.vec2(left + bw / 2, top + bh / 2)),
+                    (rr.Boxes2D.descriptor_half_sizes(), C.vec2(bw / 2, bh / 2)),
+                    (rr.Boxes2D.descriptor_labels(), pc.utf8_slice_codeunits(label, start=len(sensor) + 1)),
+                ]))
+            if np.isfinite(c["x_m"]).all() and np.isfinite(c["y_m"]).all():
                 groups.append((E.ground_selection(tid), [
-                    (rr.Points2D.descriptor_positions(), C.vec2(_np(s, "x_m"), _np(s, "y_m"))),
-                    (rr.Points2D.descriptor_labels(), label),
-                ], rr.Points2D.descriptor_positions()))
-            if _valid(s, "lat_deg", "lon_deg") is None:
+                    (rr.Points2D.descriptor_positions(), C.vec2(c["x_m"], c["y_m"])),
+                    (rr.Points2D.descriptor_labels(), label)]))
+            if np.isfinite(c["lat_deg"]).all() and np.isfinite(c["lon_deg"]).all():
                 groups.append((E.map_selection(tid), [
-                    (rr.GeoPoints.descriptor_positions(), C.vec2(_np(s, "lat_deg"), _np(s, "lon_deg"), dtype=np.float64)),
-                ], rr.GeoPoints.descriptor_positions()))
-            for path, comps, main in groups:
+                    (rr.GeoPoints.descriptor_positions(), C.vec2(c["lat_deg"], c["lon_deg"], dtype=np.float64))]))
+            for path, comps in groups:
                 self._send(path, times, one, comps)
                 if len(clear_t):
-                    empty = np.zeros(len(clear_t), dtype=np.int64)
-                    self._send(path, C.time_columns(clear_t), empty, [(main, pa.array([], type=comps[0][1].type))])
+                    desc, arr = comps[0]
+                    self._send(path, C.time_columns(clear_t), np.zeros(len(clear_t), dtype=np.int64), [(desc, arr.slice(0, 0))])
 
     def hold_ns(self, sensor: str) -> int:
-        """How long a position stays shown after its sample (0: until the next instant)."""
+        """How long a position stays shown after its sample (cameras: one frame)."""
         p = self.layout.params
         info = self.scene.sensors.get(sensor)
         if p.hold_s is not None:
@@ -215,21 +240,19 @@ class ObservationStream:
         return NS_PER_S
 
     def end_highlights(self) -> None:
-        """Empty the highlights after each selected track's last sample in the window."""
+        """Empty the highlights after each selected track's last sample, if it ends in the window."""
         tr = self.scene.tracks
         if not len(self.selected) or tr.num_rows == 0:
             return
-        sel = pc.is_in(tr.column("track_id"), value_set=self.selected).to_numpy(zero_copy_only=False)
-        for row in tr.filter(pa.array(sel)).to_pylist():  # a few selected tracks
+        sel = pc.is_in(tr.column("track_id"), value_set=self.selected)
+        for row in tr.filter(sel).to_pylist():  # a few selected tracks
             if int(row["t_end_ns"]) >= self.scene.window.end_ns:
                 continue  # still on at the window's end: stays shown, as its box does
             end = int(row["t_end_ns"]) + self.hold_ns(row["sensor"])
             tid, sensor = row["track_id"], row["sensor"]
             targets = [(E.ground_selection(tid), rr.Points2D.descriptor_positions(), C.VEC2_F32),
-                       (E.map_selection(tid), rr.GeoPoints.descriptor_positions(), C.VEC2_F64)]
-            info = self.scene.sensors.get(sensor)
-            if info is not None and info.n_boxes:
-                targets.append((E.camera_selection(sensor, tid), rr.Boxes2D.descriptor_centers(), C.VEC2_F32))
+                       (E.map_selection(tid), rr.GeoPoints.descriptor_positions(), C.VEC2_F64),
+                       (E.camera_selection(sensor, tid), rr.Boxes2D.descriptor_centers(), C.VEC2_F32)]
             for path, desc, typ in targets:
                 if self.rows[path]:
                     self._send(path, C.time_columns(np.array([end])), np.zeros(1, dtype=np.int64), [(desc, pa.array([], type=typ))])

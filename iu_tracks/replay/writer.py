@@ -18,7 +18,7 @@ from ..errors import UsageError
 from . import entities as E
 from . import scene as S
 from . import source
-from .blueprint import ViewData, build, map_zoom_for
+from .blueprint import ViewData, build
 from .chips import ChipSlots
 from .layout import Layout, load_layout
 from .source import Scene
@@ -159,9 +159,6 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
                     sizes.setdefault(row["sensor"], (int(row["width_px"]), int(row["height_px"])))
         bounds = _ground_bounds(tracks_t, _object_extent(objects))
         view = ViewData(cameras=cameras, image_sizes=sizes, ground_bounds_m=bounds)
-        import os
-        if bounds is not None and os.environ.get("IU_ZOOM"):
-            view.map_zoom = map_zoom_for(max(bounds[1] - bounds[0], bounds[3] - bounds[2]), site[0])
         stream = ObservationStream(rec, lay, scene)
         for s in infos.values():
             fps = s.frame_per_s
@@ -188,7 +185,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
             plan = source.plan_windows(con, window, sensors, lay.params.window_rows)
             for i, (lo, hi, rows) in enumerate(plan):  # streamed windows: memory stays bounded
                 table = source.read_observations(con, lo, hi, sensors, lay.params.max_gap_s)
-                stream.log_window(table)
+                stream.log_window(table, lo * 1000)
                 del table
                 chips.log_window(lo, hi, first=(i == 0))
                 n_windows += 1

@@ -140,3 +140,17 @@ def test_motion_known_answer():
     assert np.allclose(m["heading"][inner], np.degrees(np.arctan2(3, -4)) % 360, atol=1e-9)
     assert b.n == 24 and b.w.sum() == 300  # 0.5 s bins of 12 or 13 samples
     assert np.allclose(m["xm"], 10 + vx * (b.t - t[0]) / 1e9, atol=1e-6)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.integers(1, 4), min_size=1, max_size=60), st.integers(0, 6), st.integers(1, 5))
+def test_bin_window_bounds_brute_force(steps, w, nseg):
+    kbin = np.cumsum(np.array(steps, np.int64))
+    gs = np.zeros(len(kbin), bool)
+    gs[:: max(1, len(kbin) // nseg)] = True
+    gs[0] = True
+    lo, hi = A.bin_window_bounds(gs, kbin, w)
+    seg = A.group_ids(gs)
+    for i in range(len(kbin)):
+        inside = [j for j in range(len(kbin)) if seg[j] == seg[i] and abs(kbin[j] - kbin[i]) <= w]
+        assert lo[i] == min(inside) and hi[i] == max(inside)

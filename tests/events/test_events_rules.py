@@ -122,3 +122,10 @@ def test_values_round_trip(t, v, d):
                             "MEET": {"d_meet_m": d, "d_leave_m": 2 * d}})
     assert rs.base("STOP").t_min_s == t and rs.base("STOP").v_stop_mps == v
     assert rs.base("MEET").d_leave_m == 2 * d
+
+
+def test_builtin_defaults_are_the_default_set():
+    """A rule set that leaves a key out gets the value of events/default.toml."""
+    shipped = R.load_rules()
+    bare = R.rules_from_dict({})
+    assert dict(shipped.sections) == dict(bare.sections)

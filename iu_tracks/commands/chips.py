@@ -1,0 +1,90 @@
+"""iu-tracks chips STORE TRACK_ID [--start ISO --end ISO] -o DIR"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import re
+from pathlib import Path
+
+from ..errors import InputError, UsageError
+from ..store import connect
+from ._util import command_parser, iso_from_ns, parse_time_ns
+
+log = logging.getLogger("iu_tracks")
+EXTENSIONS = {"jpeg": "jpg", "webp": "webp", "png": "png"}
+
+
+def register(sub):
+    p = command_parser(
+        sub, "chips", "export a track's appearance chips as image files",
+        "iu-tracks chips /data/site1 cam1:17 --start 2026-06-01T14:00:00Z --end 2026-06-01T14:00:10Z -o chips/",
+        description="Write the chips of TRACK_ID (a fragment 'SENSOR:ID' or a linked track "
+        "'SENSOR:ID+SENSOR:ID2', whose fragments' chips are all written) taken in [--start, --end] "
+        "to DIR, one image per chip named TRACK_T.EXT (characters other than letters, digits, '.', "
+        "'-' and '_' become '_'), plus index.csv (file, track_id, t, width_px, height_px, format). "
+        "Only the chips of the window are read.")
+    p.add_argument("store", type=Path)
+    p.add_argument("track_id", metavar="TRACK_ID")
+    p.add_argument("--start", help="first chip time, ISO 8601 (default: the track's start)")
+    p.add_argument("--end", help="last chip time, ISO 8601 (default: the track's end)")
+    p.add_argument("-o", "--output", type=Path, required=True, metavar="DIR", help="directory for the images (made if missing)")
+    return p
+
+
+def safe_name(text: str) -> str:
+    """A file name from data: only [A-Za-z0-9._-], never a path or a dot file."""
+    s = re.sub(r"[^A-Za-z0-9._-]", "_", text)
+    s = re.sub(r"\.{2,}", "_", s)
+    return ("_" + s) if s.startswith(".") or not s else s
+
+
+def fragments(con, track_id: str) -> list[str]:
+    """The fragments of a linked track (or the track itself)."""
+    rows = con.execute("SELECT track_id FROM tracks WHERE linked_id = ? OR track_id = ? ORDER BY t_start",
+                       [track_id, track_id]).fetchall()
+    if rows:
+        return [r[0] for r in rows]
+    return [t for t in track_id.split("+") if t]
+
+
+def read_chips(con, tracks: list[str], lo_us: int | None, hi_us: int | None):
+    """(track_id, t_us, format, width, height, image) of the tracks' chips in [lo, hi], by time."""
+    where, params = ["track_id IN (SELECT unnest(?::VARCHAR[]))"], [tracks]
+    if lo_us is not None:
+        where.append("t >= make_timestamptz(?)")
+        params.append(lo_us)
+    if hi_us is not None:
+        where.append("t <= make_timestamptz(?)")
+        params.append(hi_us)
+    return con.execute(f"SELECT track_id, epoch_us(t), format, width_px, height_px, image FROM chips "
+                       f"WHERE {' AND '.join(where)} ORDER BY t, track_id", params).fetchall()
+
+
+def run(args) -> int:
+    lo = parse_time_ns(args.start) // 1000 if args.start else None
+    hi = parse_time_ns(args.end) // 1000 if args.end else None
+    if lo is not None and hi is not None and hi < lo:
+        raise UsageError(f"--end {args.end} is before --start {args.start}")
+    con = connect(args.store)
+    tracks = fragments(con, args.track_id)
+    known = con.execute("SELECT count(*) FROM tracks WHERE track_id IN (SELECT unnest(?::VARCHAR[]))", [tracks]).fetchone()[0]
+    if not known:
+        raise InputError(f"track {args.track_id!r} is not in the store")
+    chips = read_chips(con, tracks, lo, hi)
+    out = args.output
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"-o {out}: exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    index = []
+    for track, t_us, fmt, w, h, image in chips:  # one file per chip
+        stamp = iso_from_ns(t_us * 1000).replace("-", "").replace(":", "")
+        name = safe_name(f"{track}_{stamp}") + "." + EXTENSIONS.get(fmt, "bin")
+        (out / name).write_bytes(image)
+        index.append((name, track, iso_from_ns(t_us * 1000), w, h, fmt))
+    with open(out / "index.csv", "w", newline="") as f:
+        wr = csv.writer(f, lineterminator="\n")
+        wr.writerow(["file", "track_id", "t", "width_px", "height_px", "format"])
+        wr.writerows(index)
+    log.info("%d chips of %s written to %s", len(index), args.track_id, out)
+    return 0

@@ -1,0 +1,119 @@
+"""Extraction on a Dask cluster: the run's windows split by sensor and time, one task each.
+
+Each task opens the store read-only on its worker (DuckLake: it reads the Parquet files
+directly), extracts the events its partition owns with the same margins as a local run, and
+returns them as an Arrow table; the run gathers them and commits once, in the process that holds
+the writer lock. Dask is an optional dependency (`pip install 'dask[distributed]'`).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+
+from ..errors import MissingDependencyError, UsageError
+
+NS = 1_000_000_000
+NEG, POS = np.iinfo(np.int64).min, np.iinfo(np.int64).max
+
+
+def _dask():
+    try:
+        import distributed
+    except ImportError:
+        raise MissingDependencyError("the dask executor needs dask: pip install 'dask[distributed]'") from None
+    return distributed
+
+
+@dataclass(frozen=True)
+class DaskExecutor:
+    """Where and how to run: a scheduler address, or a LocalCluster of `workers` processes."""
+
+    scheduler: str | None = None
+    workers: int = 2
+    partition_s: float = 3600.0  # length of a time partition, seconds
+
+    def __post_init__(self):
+        if self.scheduler is None and self.workers < 1:
+            raise UsageError(f"--workers {self.workers}: expected at least 1")
+        if not self.partition_s > 0:
+            raise UsageError(f"partition length {self.partition_s} s: expected > 0")
+
+    def client(self):
+        d = _dask()
+        if self.scheduler:
+            return d.Client(self.scheduler), None
+        cluster = d.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                 dashboard_address=None, silence_logs=40)
+        return d.Client(cluster), cluster
+
+
+def partitions(windows: dict, extents: dict, partition_s: float) -> list[dict]:
+    """{sensor: (lo, hi)} -> one {sensor: (a, b)} per partition of at most partition_s, covering
+    each sensor's window where it has data (NEG / POS ends are clipped to the data)."""
+    step = int(partition_s * NS)
+    out = []
+    for s, (lo, hi) in sorted(windows.items()):
+        d0, d1 = extents[s]
+        a = d0 if lo == NEG else max(lo, d0 - step)
+        b = d1 + 1 if hi == POS else hi
+        edges = list(range(a, b, step)) + [b]
+        for i, (x, y) in enumerate(zip(edges[:-1], edges[1:])):
+            x = lo if i == 0 else x          # keep the open ends open: ownership is unchanged
+            y = hi if i == len(edges) - 2 else y
+            out.append({s: (x, y)})
+    return out
+
+
+def events_to_arrow(ev: pd.DataFrame) -> pa.Table:
+    out = ev.copy()
+    out["attrs"] = [json.dumps(a, sort_keys=True) for a in ev["attrs"]]  # per event, not per observation
+    return pa.Table.from_pandas(out, preserve_index=False)
+
+
+def events_from_arrow(t: pa.Table) -> pd.DataFrame:
+    ev = t.to_pandas()
+    ev["attrs"] = [json.loads(a) for a in ev["attrs"]]
+    ev["members"] = [list(m) for m in ev["members"]]
+    return ev
+
+
+def _task(store, rules_path, part, tracks, objects, sensor_of, data_end):
+    from ..store import connect
+    from .rules import load_rules
+    from .runner import _read_obs, extract_windows
+
+    con = connect(store, read_only=True)
+    rules = load_rules(rules_path)
+    ev, n = extract_windows(lambda lo, hi: _read_obs(con, lo, hi), tracks, objects, rules, part, sensor_of, data_end)
+    con.close()
+    return events_to_arrow(ev), n
+
+
+def dask_extract(executor: DaskExecutor, store, rules_path, windows, extents, tracks, objects, sensor_of, data_end):
+    """Events of `windows`, computed on the cluster; the same events as a local run."""
+    from . import engine
+
+    parts = partitions(windows, extents, executor.partition_s)
+    if not parts:
+        return engine.empty_events(), 0
+    client, cluster = executor.client()
+    try:
+        shared = client.scatter([tracks, objects, sensor_of], broadcast=True)
+        futures = [client.submit(_task, str(store), rules_path, p, *shared, data_end, pure=False, retries=2)
+                   for p in parts]
+        results = client.gather(futures)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    tables = [t for t, _ in results if t.num_rows]
+    n_obs = sum(n for _, n in results)
+    if not tables:
+        return engine.empty_events(), n_obs
+    ev = events_from_arrow(pa.concat_tables(tables, promote_options="default"))
+    return ev, n_obs
