@@ -156,14 +156,21 @@ def bench_pairs(quick):
         print(line)
 
 
+def calibrate() -> str:
+    """How fast this machine is right now: a plain numpy pass, to read the figures against."""
+    v = np.random.default_rng(0).random(10_000_000)
+    t, _ = best(lambda: np.cumsum(v), repeat=5)
+    return f"numpy cumsum of 10M float64: {t * 1e3:.0f} ms (~1 ns per element on an idle core)"
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="smaller sizes")
     args = ap.parse_args()
-    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cpus")
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cpus; {calibrate()}")
     bench_intrinsic(args.quick)
     bench_pairs(args.quick)
-    print(f"load average {os.getloadavg()[0]:.1f}")
+    print(f"load average {os.getloadavg()[0]:.1f}; {calibrate()}")
 
 
 if __name__ == "__main__":

@@ -7,11 +7,14 @@ WGS84 positions, no chips) is written once, then:
 1. store -> .rrd: `write_replay(store, out=...)` for the whole window of N observations (default
    1 million), observations per second, end to end (DuckDB read, grouping, Arrow building,
    send_columns, file written and closed).
-2. Baseline A, bare send_columns: the very component arrays the replay sends (boxes, ground
+   Printed with the phases (opening the store, the scene, streaming the observations, closing
+   the file): opening the store (DuckDB loading its extensions) is a fixed cost per process.
+2. Baseline A, bare send_columns: the very column batches the replay sends (boxes, ground
    points and trail segments, map points and trail segments), built beforehand in memory, sent
-   with rr.send_columns to an .rrd file. Ratio 1 / A is the replay's overhead.
-3. Baseline B, the per-row path: the same data logged with rr.log one row (one instant of one
-   entity) at a time, on a subset of the frames, extrapolated to all rows (printed as such).
+   with rr.send_columns to an .rrd file and closed. Replay / A is the replay's efficiency.
+3. Baseline B, the per-row path: the same data logged with rr.log one observation at a time
+   (an entity per track, a call per view), timed on the first --rows observations and
+   extrapolated to all of them (printed as such).
 4. Peak memory of a replay of a --big window (default 10 million observations), measured in a
    fresh subprocess with resource.getrusage (ru_maxrss) and tracemalloc (Python heap peak).
 Times are the best of --repeat runs; the machine's load average is printed with them.
@@ -114,9 +117,7 @@ def best(f, repeat: int):
 
 
 def bare_arrays(store: Path):
-    """Everything the replay sends per entity, read and built before timing: (path, times, comps)."""
-    import rerun as rr
-
+    """Every column batch the replay sends for the observations, read and built before timing."""
     from iu_tracks.replay import source
     from iu_tracks.replay.layout import load_layout
     from iu_tracks.replay.source import Scene
@@ -125,8 +126,9 @@ def bare_arrays(store: Path):
     lay = load_layout()
     con = source.connect(store)
     window, selection = source.resolve_window(con, None, None, None, None, None, 0.0)
-    infos = source.read_sensors(con, window, None)
-    scene = Scene(window=window, selection=selection, sensors=infos, tracks=source.read_tracks(con, window, None),
+    tracks = source.read_tracks(con, window, None)
+    infos = source.read_sensors(con, window, None, tracks)
+    scene = Scene(window=window, selection=selection, sensors=infos, tracks=tracks,
                   events=source.read_events(con, window, None), n_obs=0, site=source.read_site(con))
     sends = []
 
@@ -138,7 +140,7 @@ def bare_arrays(store: Path):
     for lo, hi, _ in source.plan_windows(con, window, None, lay.params.window_rows):
         stream.log_window(source.read_observations(con, lo, hi, None, lay.params.max_gap_s), lo * 1000)
     con.close()
-    return sends, rr
+    return sends, None
 
 
 def send_bare(sends, out: Path) -> None:
@@ -152,37 +154,39 @@ def send_bare(sends, out: Path) -> None:
     rec.disconnect()
 
 
-def per_row(sends, out: Path, max_rows: int) -> tuple[float, int, int]:
-    """rr.log one row at a time for the first `max_rows` rows of each entity's sends."""
+def per_row(store: Path, out: Path, max_obs: int) -> tuple[float, int]:
+    """The naive path: one rr.log call per observation and view (box, ground point and trail
+    segment, map point and trail segment), one entity per track; timed on the first `max_obs`
+    observations (time order), to be extrapolated."""
     import rerun as rr
 
-    from iu_tracks.replay.columns import Batch
+    from iu_tracks.replay import source
 
+    con = source.connect(store)
+    df = con.execute(
+        "SELECT track_id, epoch_ns(t) AS t_ns, frame, box_left_px, box_top_px, box_width_px, box_height_px, x_m, y_m, "
+        "lat_deg, lon_deg FROM observations ORDER BY t, track_id LIMIT ?", [max_obs]).df()
+    con.close()
     rec = rr.RecordingStream("bench-rows", recording_id="rows")
     rec.save(str(out))
-    n_rows = n_inst = 0
+    last: dict[str, tuple] = {}
     t = time.perf_counter()
-    budget = max_rows
-    for path, times, cols in sends:
-        tcol = times[0].as_arrow_array().cast("int64").to_numpy()
-        fcol = times[1].as_arrow_array().to_numpy() if len(times) > 1 else None
-        lists = [c.as_arrow_array() for c in cols]
-        descs = [c.component_descriptor() for c in cols]
-        for i in range(min(len(tcol), budget)):  # the per-row path being measured
-            rec.set_time("time", timestamp=np.datetime64(int(tcol[i]), "ns"))
-            if fcol is not None:
-                rec.set_time("frame", sequence=int(fcol[i]))
-            batches = [rr.DescribedComponentBatch(Batch(lst[i].values), d) for lst, d in zip(lists, descs)]
-            rec.log(path, batches)
-            n_rows += 1
-            n_inst += len(lists[0][i].values)
-        budget -= min(len(tcol), budget)
-        if budget <= 0:
-            break
+    for r in df.itertuples(index=False):  # the per-row path being measured
+        rec.set_time("time", timestamp=np.datetime64(int(r.t_ns), "ns"))
+        rec.set_time("frame", sequence=int(r.frame))
+        tid = r.track_id.replace(":", "_")
+        rec.log(f"cameras/cam/{tid}", rr.Boxes2D(array=[[r.box_left_px, r.box_top_px, r.box_width_px, r.box_height_px]],
+                                                 array_format=rr.Box2DFormat.XYWH, labels=[r.track_id]))
+        rec.log(f"ground/{tid}/position", rr.Points2D([[r.x_m, r.y_m]], labels=[r.track_id]))
+        rec.log(f"map/{tid}/position", rr.GeoPoints(lat_lon=[[r.lat_deg, r.lon_deg]]))
+        p = last.get(tid)
+        if p is not None:
+            rec.log(f"ground/{tid}/trail", rr.LineStrips2D([[[p[0], p[1]], [r.x_m, r.y_m]]]))
+            rec.log(f"map/{tid}/trail", rr.GeoLineStrings(lat_lon=[[[p[2], p[3]], [r.lat_deg, r.lon_deg]]]))
+        last[tid] = (r.x_m, r.y_m, r.lat_deg, r.lon_deg)
     rec.flush()
-    dt = time.perf_counter() - t
     rec.disconnect()
-    return dt, n_rows, n_inst
+    return time.perf_counter() - t, len(df)
 
 
 _MEM_CHILD = """
@@ -211,7 +215,7 @@ def main() -> int:
     ap.add_argument("--obs", type=int, default=1_000_000)
     ap.add_argument("--big", type=int, default=10_000_000)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--rows", type=int, default=3000, help="rows for the per-row baseline")
+    ap.add_argument("--rows", type=int, default=5000, help="observations timed for the per-row baseline")
     ap.add_argument("--keep", type=Path, help="keep the stores here (reused when present)")
     a = ap.parse_args()
     if a.quick:
@@ -229,24 +233,37 @@ def main() -> int:
         from iu_tracks.replay import write_replay
 
         out = tmp / "replay.rrd"
-        dt, summary = best(lambda: write_replay(store, out=out), a.repeat)
+        runs = []
+        for _ in range(a.repeat):
+            c0 = time.process_time()
+            summary = write_replay(store, out=out)
+            runs.append((summary["seconds"], time.process_time() - c0, summary))
+        dt, cpu, summary = min(runs, key=lambda r: r[0])
         n = summary["n_observations"]
         assert summary["n_boxes"] == n, (summary["n_boxes"], n)
-        size = out.stat().st_size
-        replay_rate = n / dt
-        print(f"1. store -> .rrd   {n:,} obs ({summary['windows']} streamed windows, {len(summary['entities'])} entities) "
-              f"in {dt:.2f} s = {replay_rate / 1e6:.2f} M obs/s, {size / 1e6:.0f} MB")
+        ph = summary["phase_seconds"]
+        stream_s = ph["observations"] + ph["close"]
+        print(f"1. store -> .rrd: {n:,} observations ({summary['windows']} streamed windows, {len(summary['entities'])} entities, "
+              f"{out.stat().st_size / 1e6:.0f} MB) in {dt:.2f} s wall, {cpu:.2f} s CPU: {n / dt / 1e6:.2f} M obs/s end to end")
+        print(f"   phases: {', '.join(f'{k} {v:.2f} s' for k, v in ph.items())}; streaming (observations + close) "
+              f"{stream_s:.2f} s = {n / stream_s / 1e6:.2f} M obs/s")
         sends, _ = bare_arrays(store)
-        dt_bare, _ = best(lambda: send_bare(sends, tmp / "bare.rrd"), a.repeat)
-        bare_rate = n / dt_bare
-        print(f"2. bare send_columns of the same arrays: {dt_bare:.2f} s = {bare_rate / 1e6:.2f} M obs/s; "
-              f"replay / bare = {replay_rate / bare_rate:.0%}")
-        dt_rows, n_rows, n_inst = per_row(sends, tmp / "rows.rrd", a.rows)
-        total_rows = sum(len(s[1][0].as_arrow_array()) for s in sends)
-        est = dt_rows / n_rows * total_rows
-        print(f"3. per-row rr.log: {n_rows:,} rows ({n_inst:,} instances) in {dt_rows:.2f} s; extrapolated to all "
-              f"{total_rows:,} rows: {est:.1f} s = {n / est / 1e6:.3f} M obs/s; replay / per-row = {replay_rate / (n / est):.0f}x")
+        bare = []
+        for _ in range(a.repeat):
+            c0, t0 = time.process_time(), time.perf_counter()
+            send_bare(sends, tmp / "bare.rrd")
+            bare.append((time.perf_counter() - t0, time.process_time() - c0))
+        dt_bare, cpu_bare = min(bare)
+        print(f"2. bare send_columns of the same {sum(1 for _ in sends)} column batches (built beforehand): {dt_bare:.2f} s wall, "
+              f"{cpu_bare:.2f} s CPU = {n / dt_bare / 1e6:.2f} M obs/s")
+        print(f"   replay / bare throughput: streaming {dt_bare / stream_s:.0%}, end to end {dt_bare / dt:.0%} "
+              f"(CPU time: {cpu_bare / cpu:.0%})")
         del sends
+        dt_rows, n_rows = per_row(store, tmp / "rows.rrd", a.rows)
+        est = dt_rows / n_rows * n
+        print(f"3. per-row rr.log (one call per observation and view, an entity per track): {n_rows:,} observations in "
+              f"{dt_rows:.2f} s, extrapolated to {n:,}: {est:.0f} s = {n / est / 1e6:.4f} M obs/s; "
+              f"replay is {est / dt:.0f}x faster end to end ({est / stream_s:.0f}x streaming)")
         big = base / f"store-{a.big}"
         if not (big / "store.json").exists():
             t = time.perf_counter()

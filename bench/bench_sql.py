@@ -39,6 +39,7 @@ def generate(store: Path, n_obs: int, n_events: int) -> None:
     init_store(store, ORIGIN)
     p = {"n_tracks": n_tracks, "per": OBS_PER_TRACK, "spacing": spacing_us, "lat0": ORIGIN.lat0_deg, "lon0": ORIGIN.lon0_deg}
     with writer(store, "bench_sql generate") as con:
+        con.execute("SET enable_progress_bar = false")
         con.execute("INSERT INTO sensors (name, kind, added) VALUES ('cam1', 'homography', now()), ('cam2', 'homography', now())")
         # a track: sensor by parity, class by k % 10, start in [-500, 500]^2, constant velocity
         con.execute("""
@@ -104,8 +105,8 @@ def generate(store: Path, n_obs: int, n_events: int) -> None:
                    CASE WHEN type = 'CONVOY' THEN [a, b, c] WHEN type IN ('MEET', 'FOLLOW') THEN [a, b] ELSE [a] END AS members,
                    CASE type
                        WHEN 'STOP' THEN json_object('x_m', x, 'y_m', y, 'duration_s', dur_us / 1e6)
-                       WHEN 'MEET' THEN json_object('min_distance_m', 0.5 + (i % 40) / 10.0)
-                       WHEN 'FOLLOW' THEN json_object('mean_lag_s', 1.0 + (i % 5))
+                       WHEN 'MEET' THEN json_object('d_min_m', 0.5 + (i % 40) / 10.0, 'x_m', x, 'y_m', y, 'duration_s', dur_us / 1e6)
+                       WHEN 'FOLLOW' THEN json_object('lag_mean_s', 1.0 + (i % 5), 'duration_s', dur_us / 1e6)
                        ELSE NULL END AS attrs,
                    0.5 + (i % 50) / 100.0 AS score, split_part(a, ':', 1) AS sensor,
                    'extract-' || (hour(t_start) // 3) AS run_id
@@ -131,7 +132,7 @@ def generate(store: Path, n_obs: int, n_events: int) -> None:
 
 
 def cached_store(n_obs: int, n_events: int, fresh: bool) -> Path:
-    root = Path(tempfile.gettempdir()) / "iu_tracks_bench_sql" / f"v1-{n_obs}-{n_events}"
+    root = Path(tempfile.gettempdir()) / "iu_tracks_bench_sql" / f"v2-{n_obs}-{n_events}"
     done = root / "done"
     if fresh and root.exists():
         shutil.rmtree(root)
@@ -185,7 +186,7 @@ def main(argv=None) -> int:
         ("event_chips", dict(event_id=event_id, per_track="3"), False),
         ("speed_distribution", {}, False),
         ("first_last_sighting", {}, False),
-        ("first_last_sighting", dict(sensor="cam1", **{"class": "bicycle"}), False),
+        ("first_last_sighting", dict(sensor="cam2", **{"class": "bicycle"}), False),
         ("run_events", dict(run_id="extract-4"), False),
     ]
     lib = queries.load_library()

@@ -296,16 +296,18 @@ def load_query(path: Path) -> NamedQuery:
     return NamedQuery(name, path, answers[0], tuple(params), examples, columns, sql, tuple(exists))
 
 
+_PARSER: list = []  # one in-memory DuckDB connection, made on first use, to parse query bodies
+
+
 def _check_one_select(path: Path, sql: str) -> None:
     import duckdb
 
-    con = duckdb.connect()
+    if not _PARSER:
+        _PARSER.append(duckdb.connect())
     try:
-        stmts = con.extract_statements(sql)
+        stmts = _PARSER[0].extract_statements(sql)
     except duckdb.Error as exc:
         raise ConfigError(f"{path}: the SQL does not parse: {exc}") from None
-    finally:
-        con.close()
     if len(stmts) != 1 or stmts[0].type != duckdb.StatementType.SELECT:
         raise ConfigError(f"{path}: a named query is exactly one SELECT statement")
 

@@ -18,8 +18,10 @@ first), so step k of all tracks is one contiguous slice and its predecessor is t
 the forward and backward passes loop over the step index (the longest track's length), never over
 tracks or observations, and nothing is padded. When only a few long tracks remain, looping per
 step costs more in call overhead than it computes, so their remaining steps are solved with
-associative (parallel-prefix) scans instead (Sarkka & Garcia-Fernandez, "Temporal parallelization
-of Bayesian smoothers", IEEE TAC 2021): same model, same answers, log-depth in the track length.
+associative (parallel-prefix) scans instead: filtered covariances by the filtering elements of
+Sarkka & Garcia-Fernandez ("Temporal parallelization of Bayesian smoothers", IEEE TAC 2021),
+filtered means by an affine scan over the gains, the RTS pass by its smoothing elements. Same
+model, same answers (to ~1e-13), log-depth in the track length.
 Peak memory is about 160 bytes per sample including the outputs (250 with a very long track).
 """
 
@@ -41,7 +43,7 @@ __all__ = ["SmoothParams", "Smoothed", "smooth_tracks"]
 _NS_PER_S = 1e9
 # Hand-over from the per-step loop to the scans: when at most _TAIL_WIDTH tracks are still active
 # and at least _TAIL_MIN_STEPS steps remain. The loop costs ~60 us per step (both passes) whatever
-# its width, the scans ~1.5 us per sample: break-even near 40 tracks; log-normal track lengths
+# its width, the scans ~1.1 us per sample: break-even near 55 tracks; log-normal track lengths
 # run equally fast with any width from 32 to 128 (bench/bench_smooth.py).
 _TAIL_WIDTH = 64
 _TAIL_MIN_STEPS = 64
@@ -503,7 +505,9 @@ class _Core:
         qa, qb, qc = _q_terms(d, q)
         z = self.pos[:, idx]
 
-        # Filtering elements (A, b, C, eta, J) of the paper, per step: predict + update.
+        # Filtered covariances: the paper's filtering elements (A, C, J) per step (predict + update);
+        # their b and eta parts would give the means too, but lose digits when measurements are
+        # precise, so the means follow from the gains by an affine scan below.
         wg = 1.0 / (qa + r2)
         if self.w is not None:
             wg *= self.w[idx]
@@ -521,18 +525,34 @@ class _Core:
         j11 = wg.copy()
         j12 = d * wg
         j22 = d * j12
-        bp = k1 * z
-        bv = k2 * z
-        ep = wg * z
-        ev = j12 * z
         # a track's first element is its filtered state at step k0: absorbing (A = 0, J = 0)
         h = idx[head]
-        for arr in (a11, a12, a21, a22, j11, j12, j22, ep, ev):
-            arr[..., head] = 0.0
-        bp[:, head], bv[:, head] = self.pos[:, h], self.vel[:, h]
+        for arr in (a11, a12, a21, a22, j11, j12, j22):
+            arr[head] = 0.0
         c11[head], c12[head], c22[head] = self.fa[h], self.fb[h], self.fc[h]
-        out = _scan((a11, a12, a21, a22, c11, c12, c22, j11, j12, j22, bp, bv, ep, ev), _filter_combine)
-        c11, c12, c22, mp, mv = out[4], out[5], out[6], out[10], out[11]
+        c11, c12, c22 = _scan((a11, a12, a21, a22, c11, c12, c22, j11, j12, j22), _cov_combine)[4:7]
+
+        # Filtered means: m_k = (I - K H) F m_k-1 + K z_k, an affine recursion, by an affine scan.
+        nh = np.flatnonzero(~head)
+        pa, pb, _ = _predict_cov(c11[nh - 1], c12[nh - 1], c22[nh - 1], d[nh], q)
+        g = 1.0 / (pa + r2)
+        if self.w is not None:
+            g *= self.w[idx[nh]]
+        m11, m12, m21, m22 = (np.zeros(total) for _ in range(4))
+        m11[nh] = r2 * g
+        if self.w is not None:
+            m11[nh] += 1.0 - self.w[idx[nh]]
+        m12[nh] = m11[nh] * d[nh]
+        g1 = pa * g
+        g2 = pb * g
+        m21[nh] = -g2
+        m22[nh] = 1.0 - g2 * d[nh]
+        up = np.empty((2, total))
+        uv = np.empty((2, total))
+        up[:, nh] = g1 * z[:, nh]
+        uv[:, nh] = g2 * z[:, nh]
+        up[:, head], uv[:, head] = self.pos[:, h], self.vel[:, h]
+        mp, mv = _scan((m11, m12, m21, m22, up, uv), _affine_combine)[4:6]
 
         # Smoothing elements (E, g, L): E the RTS gain, g = m - E F m, L = cov(x_k | x_k+1, data to k);
         # the last element of a track is (0, m, P).
@@ -605,10 +625,11 @@ def _scan(elems: tuple[np.ndarray, ...], op: Callable) -> tuple[np.ndarray, ...]
     return out
 
 
-def _filter_combine(left, right):
-    """(A, b, C, eta, J)_i (+) (A, b, C, eta, J)_j, i before j (Sarkka & Garcia-Fernandez, Lemma 8)."""
-    a11, a12, a21, a22, c11, c12, c22, j11, j12, j22, bp, bv, ep, ev = left
-    A11, A12, A21, A22, C11, C12, C22, J11, J12, J22, Bp, Bv, Ep, Ev = right
+def _cov_combine(left, right):
+    """(A, C, J)_i (+) (A, C, J)_j, i before j: the covariance part of the filtering elements of
+    Sarkka & Garcia-Fernandez (2021, Lemma 8); C of a prefix is the filtered covariance."""
+    a11, a12, a21, a22, c11, c12, c22, j11, j12, j22 = left
+    A11, A12, A21, A22, C11, C12, C22, J11, J12, J22 = right
     # M = (I + C_i J_j)^-1
     g11 = 1.0 + c11 * J11 + c12 * J12
     g12 = c11 * J12 + c12 * J22
@@ -616,7 +637,7 @@ def _filter_combine(left, right):
     g22 = 1.0 + c12 * J12 + c22 * J22
     idet = 1.0 / (g11 * g22 - g12 * g21)
     m11, m12, m21, m22 = g22 * idet, -g12 * idet, -g21 * idet, g11 * idet
-    # T = A_j M
+    # T = A_j M; A = T A_i
     t11 = A11 * m11 + A12 * m21
     t12 = A11 * m12 + A12 * m22
     t21 = A21 * m11 + A22 * m21
@@ -625,11 +646,6 @@ def _filter_combine(left, right):
     n12 = t11 * a12 + t12 * a22
     n21 = t21 * a11 + t22 * a21
     n22 = t21 * a12 + t22 * a22
-    # b = T (b_i + C_i eta_j) + b_j
-    up = bp + c11 * Ep + c12 * Ev
-    uv = bv + c12 * Ep + c22 * Ev
-    nbp = t11 * up + t12 * uv + Bp
-    nbv = t21 * up + t22 * uv + Bv
     # C = T C_i A_j' + C_j
     x11 = t11 * c11 + t12 * c12
     x12 = t11 * c12 + t12 * c22
@@ -638,17 +654,11 @@ def _filter_combine(left, right):
     nc11 = x11 * A11 + x12 * A12 + C11
     nc12 = x11 * A21 + x12 * A22 + C12
     nc22 = x21 * A21 + x22 * A22 + C22
-    # Y = A_i' M' = (M A_i)'
+    # Y = A_i' M' = (M A_i)'; J = Y J_j A_i + J_i
     y11 = m11 * a11 + m12 * a21
     y21 = m11 * a12 + m12 * a22
     y12 = m21 * a11 + m22 * a21
     y22 = m21 * a12 + m22 * a22
-    # eta = Y (eta_j - J_j b_i) + eta_i
-    wp = Ep - (J11 * bp + J12 * bv)
-    wv = Ev - (J12 * bp + J22 * bv)
-    nep = y11 * wp + y12 * wv + ep
-    nev = y21 * wp + y22 * wv + ev
-    # J = Y J_j A_i + J_i
     z11 = y11 * J11 + y12 * J12
     z12 = y11 * J12 + y12 * J22
     z21 = y21 * J11 + y22 * J12
@@ -656,7 +666,21 @@ def _filter_combine(left, right):
     nj11 = z11 * a11 + z12 * a21 + j11
     nj12 = z11 * a12 + z12 * a22 + j12
     nj22 = z21 * a12 + z22 * a22 + j22
-    return (n11, n12, n21, n22, nc11, nc12, nc22, nj11, nj12, nj22, nbp, nbv, nep, nev)
+    return (n11, n12, n21, n22, nc11, nc12, nc22, nj11, nj12, nj22)
+
+
+def _affine_combine(left, right):
+    """x -> M_i x + u_i, then x -> M_j x + u_j: (M_j M_i, M_j u_i + u_j); u per axis, (2, n)."""
+    a11, a12, a21, a22, up, uv = left
+    b11, b12, b21, b22, vp, vv = right
+    return (
+        b11 * a11 + b12 * a21,
+        b11 * a12 + b12 * a22,
+        b21 * a11 + b22 * a21,
+        b21 * a12 + b22 * a22,
+        b11 * up + b12 * uv + vp,
+        b21 * up + b22 * uv + vv,
+    )
 
 
 def _smooth_combine_reversed(later, earlier):

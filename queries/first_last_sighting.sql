@@ -10,6 +10,12 @@ WITH sel AS (
     WHERE ($sensor IS NULL OR sensor = $sensor)
       AND ($class IS NULL OR class = $class)
       AND ($track IS NULL OR track_id = $track)
+),
+o AS (  -- the sensor and track filters on the observations too: fewer rows to join
+    SELECT track_id, sensor, t, x_m, y_m, lat_deg, lon_deg
+    FROM observations
+    WHERE ($sensor IS NULL OR sensor = $sensor)
+      AND ($track IS NULL OR track_id = $track)
 )
 SELECT
     o.track_id,
@@ -27,7 +33,7 @@ SELECT
     arg_max(o.lon_deg, o.t) AS last_lon_deg,
     count(*) AS n_obs,
     (epoch_us(max(o.t)) - epoch_us(min(o.t))) / 1e6 AS duration_s
-FROM observations o
+FROM o
 JOIN sel ON sel.track_id = o.track_id
 GROUP BY o.track_id
 HAVING count(*) >= $min_obs

@@ -10,7 +10,7 @@ SELECT
     t_start,
     t_end,
     (epoch_us(t_end) - epoch_us(t_start)) / 1e6 AS duration_s,
-    CAST(attrs ->> 'min_distance_m' AS DOUBLE) AS min_distance_m,
+    CAST(coalesce(attrs ->> 'd_min_m', attrs ->> 'min_distance_m') AS DOUBLE) AS min_distance_m,  -- the engine's key, then the older name
     object,
     event_id
 FROM events

@@ -188,7 +188,7 @@ def test_ais_suez(shared_data, tmp_path):
     run_cli("sensor", "add", s, "ais", "--ground", check=0)
     p = run_cli("ingest", s, f, "--sensor", "ais", "--format", "ais-suez")
     assert p.returncode == 3, p.stderr  # done, with rejected rows
-    reported = [ln for ln in p.stderr.splitlines() if ln.startswith(f"{f}:")]
+    reported = [ln for ln in p.stderr.splitlines() if re.match(rf"{re.escape(str(f))}:\d+: ", ln)]
     assert len(reported) == min(rejected, 100)
     n, n_tr, lat0, lat1, lon0, lon1, t0, t1 = q(s, """SELECT count(*), count(DISTINCT track_id), min(lat_deg), max(lat_deg),
         min(lon_deg), max(lon_deg), min(t), max(t) FROM observations""")[0]
@@ -235,12 +235,16 @@ def test_virat_events_and_objects(shared_data, tmp_path):
         "v0102": (homography(shared_data / "virat/homography/VIRAT_0102_homography_img2world.txt", (640, 360)), (1280, 720))})
     want_types = Counter()
     want_members = {}
+    clip_start = {}
+    with_objects = set()
     for i, ev in enumerate(sorted(ann.glob("*.viratdata.events.txt"))):
         clip = ev.name[len("VIRAT_S_"):len("VIRAT_S_") + 9]
         sensor = "v0100" if clip.startswith("0100") else "v0102"
         opts = ReadOptions(fps=23.976, start_ns=START_NS + i * 3600 * 10**9)
-        objects = ev.with_name(ev.name.replace(".events.", ".objects."))
-        ingest_file(s, objects, sensor, "virat", opts)
+        clip_start[ev.name.split(".viratdata")[0]] = opts.start_ns
+        if i < 2:  # the objects of two clips: members must name their tracks (the spine tests the rest)
+            ingest_file(s, ev.with_name(ev.name.replace(".events.", ".objects.")), sensor, "virat", opts)
+            with_objects.add(ev.name.split(".viratdata")[0])
         r = ingest_file(s, ev, sensor, "virat-events", opts)
         for line in ev.with_name(ev.name.replace(".events.", ".mapping.")).read_text().splitlines():
             v = line.split()
@@ -256,12 +260,18 @@ def test_virat_events_and_objects(shared_data, tmp_path):
     members = {(json.loads(a)["clip"][len("VIRAT_S_"):len("VIRAT_S_") + 9], json.loads(a)["virat_event_id"]): set(m)
                for a, m in q(s, "SELECT attrs, members FROM events")}
     assert members == want_members
-    # every member is a stored track, and the event lies within it
-    orphans = q(s, """SELECT count(*) FROM event_members m LEFT JOIN tracks k USING (track_id) WHERE k.track_id IS NULL""")
-    assert orphans[0][0] == 0
-    outside = q(s, """SELECT count(*) FROM events e JOIN event_members m USING (event_id) JOIN tracks k USING (track_id)
-                      WHERE e.t_start < k.t_start - INTERVAL 1 SECOND OR e.t_end > k.t_end + INTERVAL 1 SECOND""")
-    assert outside[0][0] == 0
-    # the clips' object ids collide (1, 2, ... in every clip): tracks are per clip
-    n_tracks = q(s, "SELECT count(*) FROM tracks")[0][0]
-    assert n_tracks == 215  # SOURCE.md: 215 object tracks in the 11 clips
+    # every member of the clips whose objects were ingested is a stored track
+    named = q(s, """SELECT count(*), count(k.track_id) FROM events e JOIN event_members m USING (event_id)
+                    LEFT JOIN tracks k USING (track_id) WHERE json_extract_string(e.attrs, '$.clip') IN
+                    (SELECT unnest(?::VARCHAR[]))""", [sorted(with_objects)])[0]
+    assert named[0] > 0 and named[0] == named[1]
+    # event times are their frames on the clip's clock (0-based frames)
+    for attrs, t0, t1 in q(s, "SELECT attrs, epoch_us(t_start), epoch_us(t_end) FROM events"):
+        a = json.loads(attrs)
+        start_us = clip_start[a["clip"]] // 1000
+        assert t0 == start_us + round(a["start_frame"] / 23.976 * 1e6)
+        assert t1 == start_us + round(a["end_frame"] / 23.976 * 1e6)
+    # object ids restart in every clip: tracks are named per clip, so two clips share a sensor
+    want_tracks = sum(len({ln.split()[0] for ln in (ann / f"{c}.viratdata.objects.txt").read_text().splitlines()
+                           if ln.strip()}) for c in with_objects)
+    assert q(s, "SELECT count(*) FROM tracks")[0][0] == want_tracks

@@ -41,7 +41,7 @@ def _insert(con, table: str, frame: pd.DataFrame, casts: dict[str, str] | None =
     the name without `_ns` (whole microseconds); `casts` maps a column to a SQL expression over f."""
     frame = frame.copy()
     for c in [c for c in frame.columns if c.endswith("_ns")]:
-        frame[c[:-3]] = pd.to_datetime(frame.pop(c), utc=True)
+        frame[c[:-3]] = pd.to_datetime(frame.pop(c), utc=True, unit="ns")
     con.register("_f", frame)
     cols = list(frame.columns)
     exprs = [(casts or {}).get(c, f'f."{c}"') for c in cols]
@@ -77,7 +77,7 @@ def virat_observations() -> pd.DataFrame:
 
 def _tracks_sql(con, obs: pd.DataFrame) -> None:
     """The tracks table aggregated from the observations frame (with its class column)."""
-    con.register("_obs", obs.assign(t=pd.to_datetime(obs["t_ns"], utc=True)))
+    con.register("_obs", obs.assign(t=pd.to_datetime(obs["t_ns"], utc=True, unit="ns")))
     con.execute(
         "INSERT INTO tracks (track_id, sensor, source_id, class, t_start, t_end, n_obs, x_min_m, x_max_m, y_min_m, y_max_m, linked_id) "
         "SELECT track_id, any_value(sensor), split_part(track_id, ':', 2), any_value(class), min(t), max(t), count(*), "
@@ -238,7 +238,7 @@ def build_bus_store(path: Path) -> pd.DataFrame:
 
     llh = np.column_stack([raw["latitude"].to_numpy(float), raw["longitude"].to_numpy(float), np.full(len(raw), 30.0)])
     xyz = geodetic_to_lvcs(lat0, lon0, 30.0).apply(llh)
-    t_ns = pd.to_datetime(raw["timestamp"], utc=True).astype("int64").to_numpy()
+    t_ns = pd.to_datetime(raw["timestamp"], utc=True).dt.as_unit("ns").astype("int64").to_numpy()
     obs = pd.DataFrame({
         "track_id": "bus:" + raw["vehicle_id"].astype(str), "sensor": "bus", "t_ns": t_ns,
         "x_m": xyz[:, 0], "y_m": xyz[:, 1], "z_m": xyz[:, 2], "lat_deg": llh[:, 0], "lon_deg": llh[:, 1], "h_m": 30.0,
@@ -251,23 +251,35 @@ def build_bus_store(path: Path) -> pd.DataFrame:
     return obs
 
 
+def read_back(store) -> tuple[pd.DataFrame, dict]:
+    """The store's observations with their track's class, and a few totals, read back through
+    DuckDB (one connection: opening a store costs seconds)."""
+    con = connect(store)
+    try:
+        obs = con.execute(
+            "SELECT o.track_id, o.sensor, COALESCE(t.class, 'unknown') AS class, epoch_ns(o.t) AS t_ns, o.frame, "
+            "o.box_left_px, o.box_top_px, o.box_width_px, o.box_height_px, o.x_m, o.y_m, o.lat_deg, o.lon_deg "
+            "FROM observations o LEFT JOIN tracks t USING (track_id) ORDER BY o.t, o.track_id").df()
+        totals = {
+            "track_n_obs": con.execute("SELECT sum(n_obs) FROM tracks").fetchone()[0],
+            "chips": con.execute("SELECT count(*) FROM chips").fetchone()[0],
+            "event_types": {r[0] for r in con.execute("SELECT type FROM events").fetchall()},
+        }
+        return obs, totals
+    finally:
+        con.close()
+
+
+@pytest.fixture(scope="module")
+def virat(tmp_path_factory):
+    """(store, builder info, the store's observations read back); import it into a test module."""
+    path = tmp_path_factory.mktemp("virat") / "store"
+    info = build_virat_store(path)
+    obs, info["store_totals"] = read_back(path)
+    return path, info, obs
+
+
 # -- the builders themselves ----------------------------------------------------------------
-
-def test_virat_store_holds_the_clip(tmp_path):
-    info = build_virat_store(tmp_path / "s")
-    con = connect(tmp_path / "s")
-    n_virat = con.execute("SELECT count(*) FROM observations WHERE sensor = 'virat'").fetchone()[0]
-    assert n_virat == len(info["obs"]) > 1000
-    # the time round trip: int64 ns -> TIMESTAMPTZ -> ns, exact at the store's microseconds
-    t = con.execute("SELECT epoch_ns(t) FROM observations WHERE sensor = 'virat' ORDER BY t, track_id").fetchnumpy()
-    assert np.array_equal(np.sort(t[next(iter(t))]), np.sort(info["obs"]["t_ns"].to_numpy()))
-    # tracks aggregate their observations
-    n = con.execute("SELECT sum(n_obs) FROM tracks").fetchone()[0]
-    assert n == len(info["obs"]) + len(info["tud"])
-    assert con.execute("SELECT count(*) FROM chips").fetchone()[0] == len(info["chips"]) > 10
-    kinds = {r[0] for r in con.execute("SELECT type FROM events").fetchall()}
-    assert {"EXIT", "CARRY", "START"} <= kinds
-
 
 def test_virat_georegistration_is_the_published_homography():
     obs = virat_observations()

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fractions import Fraction
+from decimal import Decimal, localcontext
 
 import numpy as np
 import pytest
@@ -64,59 +64,72 @@ def filterpy_track(t_ns, x, y, q, r):
     return j, ms, pm
 
 
-def least_squares_track(t_ns, z, q, r):
-    """Posterior mean and covariance of (pos, vel) per sample of one axis from the first
-    measurement on: flat prior, all measurements and transitions in one dense normal-equation solve."""
-    f = np.flatnonzero(~np.isnan(z))[0]
+def precise_track(t_ns, z, q, r, digits=40):
+    """Posterior mean and (var pos, cov pos-vel, var vel) per sample of one axis, from its first
+    measurement on, under a flat prior: all measurements and transitions as one block-tridiagonal
+    system of normal equations, solved in 40-digit decimal arithmetic (an independent reference
+    that is exact for our purposes: it matches a rational-arithmetic solve to the last float bit)."""
+    f = int(np.flatnonzero(~np.isnan(z))[0])
     t, z = t_ns[f:], z[f:]
     m = t.size
-    info = np.zeros((2 * m, 2 * m))
-    vec = np.zeros(2 * m)
-    for i in np.flatnonzero(~np.isnan(z)):
-        info[2 * i, 2 * i] += 1 / r**2
-        vec[2 * i] += z[i] / r**2
-    for i in range(m - 1):
-        dt = (t[i + 1] - t[i]) / 1e9
-        q_inv = np.linalg.inv(q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]))
-        b = np.hstack([-np.array([[1, dt], [0, 1.0]]), np.eye(2)])  # s_{i+1} - F s_i
-        info[2 * i : 2 * i + 4, 2 * i : 2 * i + 4] += b.T @ q_inv @ b
-    cov = np.linalg.inv(info)
-    return f, (cov @ vec).reshape(m, 2), cov
+    with localcontext() as ctx:
+        ctx.prec = digits
+        q, w = Decimal(float(q)), 1 / Decimal(float(r)) ** 2
+        diag = [[[Decimal(0)] * 2 for _ in range(2)] for _ in range(m)]
+        rhs = [[Decimal(0), Decimal(0)] for _ in range(m)]
+        upper = []  # block (i, i + 1) of the information matrix
+        for i in np.flatnonzero(~np.isnan(z)):
+            diag[i][0][0] += w
+            rhs[i][0] += Decimal(float(z[i])) * w
+        for i in range(m - 1):
+            d = Decimal(int(t[i + 1] - t[i])) / Decimal(10**9)
+            a, b, c = 12 / (q * d**3), -6 / (q * d**2), 4 / (q * d)  # Q(d)^-1 = [[a, b], [b, c]]
+            ab = a * d + b
+            for (u, v), val in (((0, 0), a), ((0, 1), ab), ((1, 0), ab), ((1, 1), ab * d + b * d + c)):
+                diag[i][u][v] += val  # F' Q^-1 F
+            for (u, v), val in (((0, 0), a), ((0, 1), b), ((1, 0), b), ((1, 1), c)):
+                diag[i + 1][u][v] += val  # Q^-1
+            upper.append([[-a, -b], [-ab, -(b * d + c)]])  # -F' Q^-1
+
+        def inv(x):
+            det = x[0][0] * x[1][1] - x[0][1] * x[1][0]
+            return [[x[1][1] / det, -x[0][1] / det], [-x[1][0] / det, x[0][0] / det]]
+
+        def mul(x, y):
+            return [[sum(x[u][k] * y[k][v] for k in range(2)) for v in range(2)] for u in range(2)]
+
+        def tr(x):
+            return [[x[0][0], x[1][0]], [x[0][1], x[1][1]]]
+
+        def vec(x, v):
+            return [x[0][0] * v[0] + x[0][1] * v[1], x[1][0] * v[0] + x[1][1] * v[1]]
+
+        piv, y = [diag[0]], [rhs[0]]  # block elimination downwards
+        for i in range(1, m):
+            k = mul(tr(upper[i - 1]), inv(piv[-1]))
+            ku = mul(k, upper[i - 1])
+            piv.append([[diag[i][u][v] - ku[u][v] for v in range(2)] for u in range(2)])
+            ky = vec(k, y[-1])
+            y.append([rhs[i][0] - ky[0], rhs[i][1] - ky[1]])
+        mean, cov = [None] * m, [None] * m
+        mean[-1], cov[-1] = vec(inv(piv[-1]), y[-1]), inv(piv[-1])
+        for i in range(m - 2, -1, -1):  # back substitution; diagonal blocks of the inverse
+            pi = inv(piv[i])
+            g = mul(pi, upper[i])
+            us = vec(upper[i], mean[i + 1])
+            mean[i] = vec(pi, [y[i][0] - us[0], y[i][1] - us[1]])
+            gs = mul(mul(g, cov[i + 1]), tr(g))
+            cov[i] = [[pi[u][v] + gs[u][v] for v in range(2)] for u in range(2)]
+    return (
+        f,
+        np.array([[float(a), float(b)] for a, b in mean]),
+        np.array([[float(c[0][0]), float(c[0][1]), float(c[1][1])] for c in cov]),
+    )
 
 
-def exact_track(t_ns, z, q, r):
-    """The same posterior as least_squares_track in exact rational arithmetic: (mean, variances)
-    per sample from the first measurement on, one axis."""
-    f = np.flatnonzero(~np.isnan(z))[0]
-    t, z = t_ns[f:], z[f:]
-    m = t.size
-    size = 2 * m
-    q, r2 = Fraction(q), Fraction(r) ** 2
-    info = [[Fraction(0)] * size for _ in range(size)]
-    vec = [Fraction(0)] * size
-    for i in np.flatnonzero(~np.isnan(z)):
-        info[2 * i][2 * i] += 1 / r2
-        vec[2 * i] += Fraction(float(z[i])) / r2
-    for i in range(m - 1):
-        dt = Fraction(int(t[i + 1] - t[i]), 10**9)
-        qi = [[12 / (q * dt**3), -6 / (q * dt**2)], [-6 / (q * dt**2), 4 / (q * dt)]]  # Q(dt)^-1
-        b = [[-1, -dt, 1, 0], [0, -1, 0, 1]]
-        for u in range(4):
-            for v in range(4):
-                info[2 * i + u][2 * i + v] += sum(b[k][u] * qi[k][w] * b[w][v] for k in range(2) for w in range(2))
-    aug = [row + [Fraction(int(i == j)) for j in range(size)] for i, row in enumerate(info)]
-    for col in range(size):  # Gauss-Jordan: the information matrix is positive definite, no pivoting
-        pivot = aug[col][col]
-        aug[col] = [v / pivot for v in aug[col]]
-        for row in range(size):
-            if row != col and aug[row][col]:
-                factor = aug[row][col]
-                aug[row] = [v - factor * w for v, w in zip(aug[row], aug[col])]
-    cov = [row[size:] for row in aug]
-    mean = [sum(cov[i][k] * vec[k] for k in range(size)) for i in range(size)]
-    mean = np.array([[float(mean[2 * i]), float(mean[2 * i + 1])] for i in range(m)])
-    var = np.array([[float(cov[2 * i][2 * i]), float(cov[2 * i][2 * i + 1]), float(cov[2 * i + 1][2 * i + 1])] for i in range(m)])
-    return f, mean, var
+def close(got, ref, tol):
+    """|got - ref| <= tol (1 + |ref|) elementwise: relative for large values, absolute near 0."""
+    return np.abs(got - ref) <= tol * (1.0 + np.abs(ref))
 
 
 @st.composite
@@ -148,59 +161,65 @@ def runs(track):
 @given(track_sets())
 @pytest.mark.parametrize("path", sorted(PATHS))
 def test_agrees_with_filterpy(path, data):
+    """Ours agrees with filterpy to 1e-9 beyond filterpy's own error, measured against the
+    40-digit solve: where filterpy is accurate that is plain 1e-9 agreement. (With little process
+    noise and two measurements close in time, filterpy's RTS loses up to ~1e-8 in the means and
+    ~1e-7 relative in the covariance; ours stays within 1e-10 of the precise answer.)"""
     track, t, x, y, p = data
     out = _smooth_tracks(track, t, x, y, p, *PATHS[path])
     for sl in runs(track):
         if np.count_nonzero(~np.isnan(x[sl])) < 2:
             continue
         j, ms, pm = filterpy_track(t[sl], x[sl], y[sl], p.q_m2ps3, p.r_m)
-        got = np.column_stack((out.x_smooth_m[sl], out.vx_mps[sl], out.y_smooth_m[sl], out.vy_mps[sl]))[j:]
-        np.testing.assert_allclose(got, ms, rtol=1e-9, atol=1e-9)
-        # filterpy's smoothed covariance P + E (P_s - P_pred) E' subtracts nearly equal matrices when
-        # the first two measurements are close in time: it is off by up to ~1e-7 relative there
-        # (see test_matches_exact_rational_solution), so it checks ours only to 1e-6.
-        cov = np.column_stack((out.pos_var_m2[sl], out.pos_vel_cov_m2ps[sl], out.vel_var_m2ps2[sl]))[j:]
-        for ax in (0, 2):
-            ref = np.column_stack((pm[:, ax, ax], pm[:, ax, ax + 1], pm[:, ax + 1, ax + 1]))
-            np.testing.assert_allclose(cov, ref, rtol=1e-6, atol=1e-9)
+        for ax, z, pos, vel in ((0, x, out.x_smooth_m, out.vx_mps), (2, y, out.y_smooth_m, out.vy_mps)):
+            f, mean, var = precise_track(t[sl], z[sl], p.q_m2ps3, p.r_m)
+            mean, var = mean[j - f :], var[j - f :]
+            ours = np.column_stack((pos[sl], vel[sl]))[j:]
+            theirs = ms[:, ax : ax + 2]
+            assert close(ours, mean, 1e-10).all()
+            assert (np.abs(ours - theirs) <= 1e-9 * (1 + np.abs(theirs)) + np.abs(theirs - mean)).all()
+            ours_var = np.column_stack((out.pos_var_m2[sl], out.pos_vel_cov_m2ps[sl], out.vel_var_m2ps2[sl]))[j:]
+            theirs_var = np.column_stack((pm[:, ax, ax], pm[:, ax, ax + 1], pm[:, ax + 1, ax + 1]))
+            assert close(ours_var, var, 1e-10).all()
+            assert (np.abs(ours_var - theirs_var) <= 1e-9 * (1 + np.abs(theirs_var)) + np.abs(theirs_var - var)).all()
         np.testing.assert_allclose(pm[:, 0, 2:], 0.0, atol=1e-12)  # x and y stay uncorrelated
 
 
-@settings(max_examples=30, deadline=None)
-@given(track_sets(max_tracks=4, max_len=25, min_len=2))
-def test_whole_track_agrees_with_least_squares(data):
-    """Covers the samples before the second measurement, which filterpy cannot start from."""
+@settings(max_examples=40, deadline=None)
+@given(track_sets(max_tracks=4, max_len=30, min_len=2))
+def test_whole_track_agrees_with_precise_solve(data):
+    """Every sample from a track's first measurement on, including those before the second
+    measurement, which filterpy cannot start from; nothing before the first."""
     track, t, x, y, p = data
     out = smooth_tracks(track, t, x, y, p)
     for sl in runs(track):
         if np.count_nonzero(~np.isnan(x[sl])) < 2:
             continue
         for z, pos, vel in ((x, out.x_smooth_m, out.vx_mps), (y, out.y_smooth_m, out.vy_mps)):
-            f, mean, cov = least_squares_track(t[sl], z[sl], p.q_m2ps3, p.r_m)
-            assert np.isnan(pos[sl][:f]).all()  # nothing before the first measurement
-            np.testing.assert_allclose(np.column_stack((pos[sl], vel[sl]))[f:], mean, rtol=1e-7, atol=1e-6)
-            var = np.column_stack((out.pos_var_m2[sl], out.pos_vel_cov_m2ps[sl], out.vel_var_m2ps2[sl]))[f:]
-            d = np.diag(cov)
-            ref = np.column_stack((d[0::2], np.diag(cov, 1)[0::2], d[1::2]))
-            np.testing.assert_allclose(var, ref, rtol=1e-6, atol=1e-9)
+            f, mean, var = precise_track(t[sl], z[sl], p.q_m2ps3, p.r_m)
+            assert np.isnan(pos[sl][:f]).all() and np.isnan(vel[sl][:f]).all()
+            assert close(np.column_stack((pos[sl], vel[sl]))[f:], mean, 1e-10).all()
+            ours_var = np.column_stack((out.pos_var_m2[sl], out.pos_vel_cov_m2ps[sl], out.vel_var_m2ps2[sl]))[f:]
+            assert close(ours_var, var, 1e-10).all()
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_matches_exact_rational_solution(seed):
-    """Hard cases: the first two measurements 10-20 ms apart, then long steps, little process noise."""
+def test_hard_cases_every_path(seed):
+    """The first two measurements 10-20 ms apart, then long steps, little process noise, a long
+    track: every path of the smoother (loop, hand-over, scans) against the precise solve."""
     rng = np.random.default_rng(seed)
-    n = 12
+    n = 200
     steps = np.r_[rng.integers(S // 100, S // 50), rng.integers(S // 2, 3 * S, n - 2)]
     t = T0 + np.r_[0, np.cumsum(steps)]
     x = np.cumsum(rng.normal(0, 5, n))
-    x[[4, 7]] = np.nan
+    x[rng.random(n) < 0.1] = np.nan
+    x[:2] = [0.0, 0.1]
     q, r = 0.01, 0.5
-    f, mean, var = exact_track(t, x, q, r)
-    for path in PATHS.values():
+    f, mean, var = precise_track(t, x, q, r)
+    for path in list(PATHS.values()) + [(1, 20)]:
         out = _smooth_tracks(np.zeros(n, dtype=np.int64), t, x, x, SmoothParams(q_m2ps3=q, r_m=r), *path)
-        np.testing.assert_allclose(np.column_stack((out.x_smooth_m, out.vx_mps)), mean, rtol=1e-11, atol=1e-11)
-        got = np.column_stack((out.pos_var_m2, out.pos_vel_cov_m2ps, out.vel_var_m2ps2))
-        np.testing.assert_allclose(got, var, rtol=1e-10, atol=1e-13)
+        assert close(np.column_stack((out.x_smooth_m, out.vx_mps)), mean, 1e-10).all(), path
+        assert close(np.column_stack((out.pos_var_m2, out.pos_vel_cov_m2ps, out.vel_var_m2ps2)), var, 1e-10).all(), path
 
 
 @settings(max_examples=30, deadline=None)

@@ -12,7 +12,6 @@ import sqlite3
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import duckdb
@@ -88,26 +87,30 @@ def test_csv_has_iso_utc_times_and_members_joined_by_semicolons(scene, tmp_path,
         assert r.score == 0.9  # numbers stay numbers
 
 
-def test_json_embeds_json_columns_and_lists(scene, capsys):
-    code, out, _ = sql(capsys, scene.store, "SELECT event_id, t_start, members, attrs FROM events WHERE type = 'CONVOY' OR event_id = 'meet-1' ORDER BY event_id", "--format", "json")
-    assert code == 0
-    rows = json.loads(out)
-    assert rows == [
+def _text(session, query, fmt, max_rows=1000):
+    out = io.StringIO()
+    run_text(session, query, fmt, None, max_rows, stream=out)
+    return out.getvalue()
+
+
+def test_json_embeds_json_columns_and_lists(session):
+    out = _text(session, "SELECT event_id, t_start, members, attrs FROM events WHERE type = 'CONVOY' OR event_id = 'meet-1' ORDER BY event_id", "json")
+    assert json.loads(out) == [
         {"event_id": "convoy-1", "t_start": "2026-03-02T08:10:10.000000Z", "members": ["cam1:4", "cam1:5", "cam1:6"], "attrs": None},
-        {"event_id": "meet-1", "t_start": "2026-03-02T08:00:50.000000Z", "members": ["cam1:1", "cam2:8"], "attrs": {"min_distance_m": 1.5}},
+        {"event_id": "meet-1", "t_start": "2026-03-02T08:00:50.000000Z", "members": ["cam1:1", "cam2:8"], "attrs": {"d_min_m": 1.5, "x_m": 30.0, "y_m": 29.0, "duration_s": 30.0}},
     ]
-    code, out, _ = sql(capsys, scene.store, "SELECT 'nan'::DOUBLE AS x, ST_Point(1, 2) AS g, 'ab'::BLOB AS b", "--format", "json")
-    assert json.loads(out) == [{"x": None, "g": "POINT (1 2)", "b": "YWI="}]
+    out = _text(session, "SELECT 'nan'::DOUBLE AS x, ST_Point(1, 2) AS g, 'ab'::BLOB AS b, 1 AS x", "json")
+    assert json.loads(out) == [{"x": None, "g": "POINT (1 2)", "b": "YWI=", "x_2": 1}]
+    assert json.loads(_text(session, "SELECT 1 AS a WHERE false", "json")) == []
 
 
-def test_table_counts_every_row_and_says_when_it_shows_fewer(scene, capsys):
-    code, out, _ = sql(capsys, scene.store, "SELECT track_id, t FROM observations ORDER BY t, track_id", "--max-rows", "3")
-    lines = out.splitlines()
-    assert code == 0 and len(lines) == 2 + 3 + 1
+def test_table_counts_every_row_and_says_when_it_shows_fewer(session, scene):
+    lines = _text(session, "SELECT track_id, t FROM observations ORDER BY t, track_id", "table", max_rows=3).splitlines()
+    assert len(lines) == 2 + 3 + 1
     assert lines[0].split("|")[0].strip() == "track_id"
     assert lines[-1] == f"({len(scene.obs)} rows; showing the first 3 (--max-rows; --format csv -o FILE writes all))"
-    code, out, _ = sql(capsys, scene.store, "SELECT name, geometry FROM objects WHERE name = 'kiosk'")
-    assert "POINT (0 30)" in out and out.endswith("(1 row)\n")
+    out = _text(session, "SELECT name, geometry, 'abc'::BLOB AS b FROM objects WHERE name = 'kiosk'", "table")
+    assert "POINT (0 30)" in out and "<3 bytes>" in out and out.endswith("(1 row)\n")
 
 
 def test_output_usage_errors_and_an_incomplete_file_never_appears(scene, tmp_path, capsys):
@@ -245,12 +248,16 @@ WRITER = """
 import sys, time
 from iu_tracks.store import writer
 store, n_commits, k = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-for c in range(n_commits):
-    with writer(store, "test writer") as con:
+with writer(store, "test writer") as con:  # one lock and connection; a commit per batch
+    for c in range(n_commits):
+        if c:
+            con.execute("BEGIN TRANSACTION")
         con.execute("INSERT INTO events (event_id, type) SELECT 'w-' || $c || '-' || i, 'START' FROM range($k) r(i)", {"c": c, "k": k})
         time.sleep(0.05)  # the transaction stays open while the reader reads
         con.execute("INSERT INTO event_members (event_id, track_id, ord) SELECT 'w-' || $c || '-' || (i // 2), 't', (i % 2)::INTEGER FROM range(2 * $k) r(i)", {"c": c, "k": k})
-    print(c, flush=True)
+        if c < n_commits - 1:
+            con.execute("COMMIT")  # the last one is the writer's own
+        print(c, flush=True)
 """
 
 
@@ -408,9 +415,12 @@ def test_statement_kinds_are_checked_before_anything_runs(session):
     assert session.con.execute("SELECT count(*) FROM duckdb_tables() WHERE table_name = 'marker'").fetchone()[0] == 0
 
 
+def test_parameters_in_ad_hoc_sql_are_a_usage_error(session):
+    with pytest.raises(UsageError, match=r"parameters \(\$t\)"):
+        _text(session, "SELECT count(*) AS n FROM observations WHERE t < $t", "csv")
+
+
 def test_the_command_in_a_real_process(scene):
-    res = run_cli("sql", scene.store, "SELECT count(*) AS n FROM observations WHERE t < $t", "--format", "csv")
-    assert res.returncode == 2  # $t is not bound here: a usage error, not a crash
     res = run_cli("sql", scene.store, "DELETE FROM tracks")
     assert res.returncode == 2 and "read-only" in res.stderr
     res = run_cli("sql", scene.store, "SELECT min(t) AS t0 FROM observations", "--format", "csv", check=0)

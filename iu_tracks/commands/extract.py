@@ -23,6 +23,13 @@ def register(sub):
     p.add_argument("--rules", type=Path, default=None, help="rule set TOML (default: the shipped events/default.toml)")
     p.add_argument("--since", default=None, help="window start, ISO 8601 UTC (e.g. 2026-01-02T00:00:00Z)")
     p.add_argument("--until", default=None, help="window end (exclusive), ISO 8601 UTC")
+    p.add_argument("--executor", choices=["local", "dask"], default="local",
+                   help="compute in this process (default) or on a Dask cluster (pip install 'dask[distributed]')")
+    p.add_argument("--scheduler", metavar="tcp://HOST:8786", help="with --executor dask: a running scheduler")
+    p.add_argument("--workers", type=int, default=2, metavar="N",
+                   help="with --executor dask and no --scheduler: a local cluster of N worker processes (default 2)")
+    p.add_argument("--partition-s", type=float, default=3600.0, metavar="S",
+                   help="with --executor dask: length of a time partition, seconds (default 3600)")
     return p
 
 
@@ -33,13 +40,21 @@ def run(args) -> int:
     until = parse_time_ns(args.until) if args.until else None
     if since is not None and until is not None and until <= since:
         raise UsageError(f"--until {args.until} must be after --since {args.since}")
+    executor = None
+    if args.executor == "dask":
+        from ..events.distributed import DaskExecutor
+
+        executor = DaskExecutor(scheduler=args.scheduler, workers=args.workers, partition_s=args.partition_s)
+    elif args.scheduler:
+        raise UsageError("--scheduler needs --executor dask")
     with progress(args, total=3, desc="extract", unit="step") as bar:
         def report(stage, done, total):
             bar.set_description(f"extract: {stage}")
             bar.n = done
             bar.refresh()
 
-        summary = run_extract(args.store, rules_path=args.rules, since_ns=since, until_ns=until, progress=report)
+        summary = run_extract(args.store, rules_path=args.rules, since_ns=since, until_ns=until, progress=report,
+                              executor=executor)
     if not args.quiet:
         lo, hi = summary["window"]
         print(f"run {summary['run_id']}: {summary['n_events']} events from {summary['n_obs']} observations "

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 NS = 1_000_000_000
-_SEG_SHIFT = 40  # window keys: segment << 40 | microseconds since the segment's first sample
+_SEG_SHIFT = 40  # search keys: segment << 40 | position within the segment
 
 
 def group_starts(codes: np.ndarray) -> np.ndarray:
@@ -26,45 +26,12 @@ def group_ids(starts_mask: np.ndarray) -> np.ndarray:
     return np.cumsum(starts_mask, dtype=np.int64) - 1
 
 
-def segments(track_start: np.ndarray, t_ns: np.ndarray, gap_max_ns) -> np.ndarray:
-    """Segment-start mask: a new track, or a gap longer than `gap_max_ns` (scalar or per sample)."""
-    seg = track_start.copy()
-    if len(t_ns) > 1:
-        dt = np.diff(t_ns)
-        g = gap_max_ns if np.isscalar(gap_max_ns) else gap_max_ns[1:]
-        seg[1:] |= dt > g
-    return seg
-
-
-def window_bounds(seg_start: np.ndarray, t_ns: np.ndarray, half_ns) -> tuple[np.ndarray, np.ndarray]:
-    """For each sample, the first and last index of its segment within +- half_ns of it (inclusive)."""
-    n = len(t_ns)
-    if n == 0:
-        e = np.zeros(0, np.int64)
-        return e, e
-    seg = group_ids(seg_start)
-    first = np.flatnonzero(seg_start)
-    rel_us = (t_ns - t_ns[first][seg]) // 1000
-    if rel_us.max(initial=0) >= (1 << _SEG_SHIFT) or seg[-1] >= (1 << (62 - _SEG_SHIFT)):
-        raise ValueError("a track segment longer than 12 days or more than 4M segments in one batch")
-    key = (seg << _SEG_SHIFT) + rel_us
-    h_us = np.asarray(half_ns) // 1000
-    lo = np.searchsorted(key, key - h_us, side="left")
-    hi = np.searchsorted(key, key + h_us, side="right") - 1
-    return lo, hi
-
-
 def cumsum0(v: np.ndarray) -> np.ndarray:
     """Cumulative sum with a leading 0, so sum(v[a:b+1]) = c[b+1] - c[a]."""
     c = np.empty(len(v) + 1, dtype=np.float64)
     c[0] = 0.0
     np.cumsum(v, out=c[1:])
     return c
-
-
-def range_mean(c: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Mean of v[lo..hi] (inclusive) from cumsum0(v)."""
-    return (c[hi + 1] - c[lo]) / (hi - lo + 1)
 
 
 def hysteresis(on: np.ndarray, off: np.ndarray, group_start: np.ndarray) -> np.ndarray:

@@ -47,6 +47,10 @@ class DaskExecutor:
         d = _dask()
         if self.scheduler:
             return d.Client(self.scheduler), None
+        import logging
+
+        for name in ("distributed", "bokeh", "tornado"):
+            logging.getLogger(name).setLevel(logging.ERROR)
         cluster = d.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                  dashboard_address=None, silence_logs=40)
         return d.Client(cluster), cluster
@@ -69,16 +73,30 @@ def partitions(windows: dict, extents: dict, partition_s: float) -> list[dict]:
     return out
 
 
+STRING_COLUMNS = ("type", "track_a", "track_b", "object")
+
+
 def events_to_arrow(ev: pd.DataFrame) -> pa.Table:
-    out = ev.copy()
-    out["attrs"] = [json.dumps(a, sort_keys=True) for a in ev["attrs"]]  # per event, not per observation
-    return pa.Table.from_pandas(out, preserve_index=False)
+    """The engine's events as Arrow: attrs as JSON text, missing actors/objects as nulls."""
+    cols = {}
+    for c in ev.columns:
+        if c in STRING_COLUMNS:
+            cols[c] = pa.array([v if isinstance(v, str) else None for v in ev[c]], pa.string())
+        elif c == "attrs":
+            cols[c] = pa.array([json.dumps(a, sort_keys=True) for a in ev[c]], pa.string())
+        elif c == "members":
+            cols[c] = pa.array([list(m) for m in ev[c]], pa.list_(pa.string()))
+        else:
+            cols[c] = pa.array(ev[c].to_numpy())
+    return pa.table(cols)
 
 
 def events_from_arrow(t: pa.Table) -> pd.DataFrame:
     ev = t.to_pandas()
-    ev["attrs"] = [json.loads(a) for a in ev["attrs"]]
-    ev["members"] = [list(m) for m in ev["members"]]
+    for c in STRING_COLUMNS:  # as the engine makes them: None, not NaN, where there is none
+        ev[c] = pd.Series(t.column(c).to_pylist(), dtype=object, index=ev.index)
+    ev["attrs"] = [json.loads(a) for a in t.column("attrs").to_pylist()]
+    ev["members"] = t.column("members").to_pylist()
     return ev
 
 

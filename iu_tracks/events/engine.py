@@ -8,7 +8,8 @@ a few vectorised passes (hysteresis, runs, merges) over flat arrays sorted by (t
 
 from __future__ import annotations
 
-import dataclasses
+import contextlib
+import gc
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -119,6 +120,10 @@ class Events:
     def frame(self) -> pd.DataFrame:
         if not self.parts:
             return empty_events()
+        with _gc_paused():
+            return self._frame()
+
+    def _frame(self) -> pd.DataFrame:
         ids = self.batch.track_ids
         cat = lambda key: np.concatenate([p[key] for p in self.parts])  # noqa: E731
         types = np.concatenate([np.full(len(p["t0"]), p["type"], dtype=object) for p in self.parts])
@@ -128,10 +133,11 @@ class Events:
         attrs[:] = [x for p in self.parts for x in p["attrs"]]
         a = ids[a_code]
         b = np.where(b_code >= 0, ids[np.maximum(b_code, 0)], None)
-        order = np.lexsort((a.astype(str), types.astype(str), t0))
+        # track codes follow the sorted track ids, so sorting codes sorts ids
+        _, type_rank = np.unique(types.astype(str), return_inverse=True)
+        order = np.lexsort((a_code, type_rank, t0))
         a, b = a[order], b[order]
-        members = np.empty(len(order), dtype=object)
-        members[:] = [[x] if y is None else [x, y] for x, y in zip(a, b)]
+        members = [[x] if y is None else [x, y] for x, y in zip(a, b)]
         df = pd.DataFrame({
             "type": pd.Series(types[order], dtype=object), "t_start_ns": t0[order], "t_end_ns": t1[order],
             "track_a": pd.Series(a, dtype=object), "track_b": pd.Series(b, dtype=object),
@@ -139,6 +145,19 @@ class Events:
             "attrs": pd.Series(attrs[order], dtype=object), "score": score[order],
         })
         return df[EVENT_COLUMNS]
+
+
+@contextlib.contextmanager
+def _gc_paused():
+    """Pause the cyclic GC: making one small dict or list per event would have it walk every
+    object the caller holds (millions of track id strings) again and again."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def empty_events() -> pd.DataFrame:
@@ -366,15 +385,12 @@ def extract(obs: pd.DataFrame, tracks: pd.DataFrame, objects: pd.DataFrame | Non
         return empty_events()
     from . import intrinsic, pairs, site
 
-    b = prepare(obs, tracks, rules)
-    out = Events(b)
-    intrinsic.extract(b, out)
-    objs = _objects_input(objects)
-    if objs is not None:
-        site.extract(b, objs, out)
-    pairs.extract(b, out)
-    return out.frame()
-
-
-def replace_params(p, **kw):
-    return dataclasses.replace(p, **kw)
+    with _gc_paused():
+        b = prepare(obs, tracks, rules)
+        out = Events(b)
+        intrinsic.extract(b, out)
+        objs = _objects_input(objects)
+        if objs is not None:
+            site.extract(b, objs, out)
+        pairs.extract(b, out)
+        return out.frame()

@@ -140,12 +140,14 @@ def _incremental_starts(con, rules_sha: str, sensors) -> dict[str, int]:
     return out
 
 
-def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=None) -> dict:
+def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=None, executor=None) -> dict:
     """Extract the events of a window of the store (all of it by default, incrementally) and store them.
 
     `since_ns` / `until_ns` (int64 UTC ns) give an explicit window [since, until) for every
     sensor; with neither, each sensor resumes from its watermark. `progress(stage, done, total)`
-    is called as the run goes. Returns a summary: run_id, window, counts by type, and more.
+    is called as the run goes. `executor` (a `distributed.DaskExecutor`) computes the windows'
+    events on a Dask cluster instead of in this process; the run still commits once, here.
+    Returns a summary: run_id, window, counts by type, and more.
     """
     rules = load_rules(rules_path)
     M = int(rules.margin_s() * NS)
@@ -174,8 +176,14 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
         data_end = max((e for _, e in extents.values()), default=NEG)
         active = {s: w for s, w in windows.items() if w[0] <= extents[s][1] and w[1] > extents[s][0] - M}
         step(1)
-        ev, n_obs = extract_windows(lambda lo, hi: _read_obs(con, lo, hi), tracks, objects, rules,
-                                    active, sensor_of, data_end)
+        if executor is None:
+            ev, n_obs = extract_windows(lambda lo, hi: _read_obs(con, lo, hi), tracks, objects, rules,
+                                        active, sensor_of, data_end)
+        else:
+            from .distributed import dask_extract
+
+            ev, n_obs = dask_extract(executor, store, rules_path, active, extents, tracks, objects,
+                                     sensor_of, data_end)
         step(2)
         deleted = _delete_windows(con, active, incremental)
         _insert(con, ev, run_id, sensor_of)

@@ -201,7 +201,7 @@ def _have_chips(con, obs, sensor: str) -> np.ndarray:
     con.register("iu_chip_keys", keys)
     got = con.execute("""SELECT k.row FROM iu_chip_keys k SEMI JOIN (SELECT track_id, t FROM chips WHERE sensor = ?
                          AND t BETWEEN make_timestamptz(?) AND make_timestamptz(?)) c
-                         ON c.track_id = k.track_id AND c.t = k.t""", [sensor, lo, hi]).fetch_arrow_table()
+                         ON c.track_id = k.track_id AND c.t = k.t""", [sensor, lo, hi]).to_arrow_table()
     con.unregister("iu_chip_keys")
     have[got.column("row").to_numpy()] = True
     return have

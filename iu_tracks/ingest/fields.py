@@ -12,7 +12,6 @@ expected for every bad row.
 
 from __future__ import annotations
 
-import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -50,10 +49,7 @@ def read_lines(source) -> pa.StringArray:
         table = pacsv.read_csv(pa.BufferReader(source), read_options=opts, parse_options=parse, convert_options=conv)
     except pa.ArrowInvalid as exc:
         raise InputError(f"cannot read the file as text: {exc}") from None
-    lines = table.column("line").combine_chunks()
-    if len(lines) and pc.equal(lines[len(lines) - 1], "").as_py():
-        lines = lines[: len(lines) - 1]  # a final newline is not an empty last line
-    return lines
+    return table.column("line").combine_chunks()  # one string per physical line (a final newline adds none)
 
 
 def iter_line_blocks(path: Path, block_bytes: int = BLOCK_BYTES) -> Iterator[pa.Buffer]:
@@ -267,6 +263,9 @@ def fast_numeric_block(buf: pa.Buffer, sep: str, k: int, use: list[int]) -> list
                                                  null_values=[], strings_can_be_null=False))
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
         return None
+    n_lines = count_lines(buf)
+    if table.num_rows != n_lines:
+        return None  # a blank line (Arrow's CSV reader may fold it away): the line numbers must hold
     out = []
     for j in use:
         col = table.column(names[j])
@@ -279,5 +278,8 @@ def fast_numeric_block(buf: pa.Buffer, sep: str, k: int, use: list[int]) -> list
     return out
 
 
-def block_has(buf: pa.Buffer, pattern: bytes) -> bool:
-    return re.search(pattern, memoryview(buf)) is not None
+def count_lines(buf: pa.Buffer) -> int:
+    """Lines in a block: its newlines, plus a last line without one."""
+    data = memoryview(buf)
+    n = data.tobytes().count(b"\n") if len(data) else 0
+    return n + (1 if len(data) and data[-1] != 10 else 0)

@@ -418,7 +418,7 @@ def write_observations(con, obs: Obs, sensor: str, origin, ingest_id: str,
             SELECT n.row FROM iu_new_keys n SEMI JOIN (
                 SELECT track_id, t FROM observations
                 WHERE sensor = ? AND t BETWEEN make_timestamptz(?) AND make_timestamptz(?)) o
-            ON o.track_id = n.track_id AND o.t = n.t""", [sensor, t0, t1]).fetch_arrow_table()
+            ON o.track_id = n.track_id AND o.t = n.t""", [sensor, t0, t1]).to_arrow_table()
         con.unregister("iu_new_keys")
         fresh[stored.column("row").to_numpy()] = False
     n_fresh = int(fresh.sum())

@@ -684,9 +684,11 @@ class TableReader:
                 parts = [_unquote_arr(text(index[key]))] + [_unquote_arr(text(index[f"id#{j}"]))
                                                             for j in range(1, len(p.columns.refs["id"]))]
                 parts = [pc.utf8_trim_whitespace(x) for x in parts]
+                for j, part in enumerate(parts):  # every part of a multi-column id must be there
+                    ref = p.columns.refs["id"][j]
+                    empty = pc.equal(pc.utf8_length(part), 0).to_numpy(zero_copy_only=False)
+                    rj.add(empty, f"id (column {ref!r}) is empty" if isinstance(ref, str) else f"id (column {ref}) is empty")
                 ident = parts[0] if len(parts) == 1 else pc.binary_join_element_wise(*parts, p.columns.id_separator)
-                empty = pc.equal(pc.utf8_length(ident), 0).to_numpy(zero_copy_only=False)
-                rj.add(empty, f"{self._label('id')} is empty")
                 out[key] = ident
             elif key == "class":
                 out[key] = pc.utf8_trim_whitespace(_unquote_arr(text(index[key])))
@@ -714,7 +716,7 @@ class TableReader:
         con = duckdb.connect()
         con.execute("SET TimeZone = 'UTC'")
         tbl = pa.table({"s": s})
-        res = con.execute("SELECT epoch_us(TRY_CAST(s AS TIMESTAMPTZ)) FROM tbl").fetch_arrow_table().column(0)
+        res = con.execute("SELECT epoch_us(TRY_CAST(s AS TIMESTAMPTZ)) FROM tbl").to_arrow_table().column(0)
         con.close()
         bad = res.is_null().to_numpy(zero_copy_only=False)
         _reject_text(s, bad, rj, f"{label} is not an ISO 8601 time")

@@ -194,7 +194,9 @@ def _iso(t_ns: int) -> str:
     return str(np.datetime64(int(t_ns), "ns").astype("datetime64[us]")) + "Z"
 
 
-def read_sensors(con, window: Window | None, sensors) -> dict[str, SensorInfo]:
+def read_sensors(con, window: Window | None, sensors, tracks: pa.Table | None = None) -> dict[str, SensorInfo]:
+    """The sensors of the replay with their observation counts in the window; classes and typical
+    sampling intervals come from `tracks` (read_tracks), so this costs one scan of observations."""
     clause, params = _sensor_clause(sensors, "name")
     rows = con.execute(
         f"SELECT name, kind, CAST(model_json AS VARCHAR), image_width_px, image_height_px FROM sensors WHERE true{clause} ORDER BY name",
@@ -213,18 +215,14 @@ def read_sensors(con, window: Window | None, sensors) -> dict[str, SensorInfo]:
             [window.lo_us, window.hi_us, *params],
         ).fetchall():
             stats[r[0]] = r
-        for sensor, cls in con.execute(
-            "SELECT DISTINCT sensor, COALESCE(class, 'unknown') FROM tracks "
-            f"WHERE t_start < make_timestamptz(?) AND t_end >= make_timestamptz(?){clause} ORDER BY 1, 2",
-            [window.hi_us, window.lo_us, *params],
-        ).fetchall():
-            classes.setdefault(sensor, []).append(cls)
-        for sensor, med in con.execute(
-            "SELECT sensor, median((epoch(t_end) - epoch(t_start)) / (n_obs - 1)) FROM tracks "
-            f"WHERE n_obs > 1 AND t_start < make_timestamptz(?) AND t_end >= make_timestamptz(?){clause} GROUP BY sensor",
-            [window.hi_us, window.lo_us, *params],
-        ).fetchall():
-            if med is not None and med > 0:
+    if tracks is not None and tracks.num_rows:
+        df = tracks.select(["sensor", "class", "t_start_ns", "t_end_ns", "n_obs"]).to_pandas()
+        for sensor, cls in df[["sensor", "class"]].drop_duplicates().sort_values(["sensor", "class"]).itertuples(index=False):
+            classes.setdefault(sensor, []).append(cls)  # a row per (sensor, class)
+        many = df[df["n_obs"] > 1]
+        step = (many["t_end_ns"] - many["t_start_ns"]) / 1e9 / (many["n_obs"] - 1)
+        for sensor, med in step.groupby(many["sensor"]).median().items():
+            if med > 0:
                 interval[sensor] = float(med)
     out: dict[str, SensorInfo] = {}
     for name in sorted(set(meta) | set(stats) | set(classes)):
@@ -340,6 +338,36 @@ def read_observations(con, lo_us: int, hi_us: int, sensors, lookback_s: float) -
     return con.execute(_OBS_SQL.format(clause=clause), [lo_us - look_us, hi_us, *params]).to_arrow_table()
 
 
+def iter_observations(con, plan: list[tuple[int, int, int]], sensors, lookback_s: float):
+    """(lo_us, hi_us, rows, table) per planned window, the next window read ahead on a second
+    cursor in a thread (DuckDB releases the GIL), so reading overlaps logging; two windows at
+    most are in memory."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    if not plan:
+        return
+    cur = con.cursor()
+    cur.execute(f"USE {_catalog()}")
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="replay-read") as pool:
+        nxt = pool.submit(read_observations, cur, plan[0][0], plan[0][1], sensors, lookback_s)
+        try:
+            for i, (lo, hi, rows) in enumerate(plan):
+                table = nxt.result()
+                if i + 1 < len(plan):
+                    nxt = pool.submit(read_observations, cur, plan[i + 1][0], plan[i + 1][1], sensors, lookback_s)
+                yield lo, hi, rows, table
+                del table
+        finally:
+            nxt.cancel()
+            cur.close()
+
+
+def _catalog() -> str:
+    from ..store import CATALOG
+
+    return CATALOG
+
+
 # The chip queries join a registered Arrow table of the tracks that matter (CHIP_TRACKS: one
 # column track_id) instead of binding a list: a join stays linear in the number of tracks.
 CHIP_TRACKS = "_iu_replay_chip_tracks"
@@ -430,14 +458,6 @@ def tracks_with_chips(con, window: Window, sensors) -> pa.Table:
         "ORDER BY tr.sensor, tr.t_start, tr.track_id",
         [window.hi_us, window.lo_us, window.hi_us, *params],
     ).to_arrow_table()
-
-
-def count_chips(con, window: Window, sensors) -> int:
-    clause, params = _sensor_clause(sensors, "sensor")
-    return int(con.execute(
-        f"SELECT count(*) FROM chips WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?){clause}",
-        [window.lo_us, window.hi_us, *params],
-    ).fetchone()[0])
 
 
 def read_site(con) -> tuple[float, float, float]:

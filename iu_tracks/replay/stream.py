@@ -38,30 +38,37 @@ def _f64(col) -> np.ndarray:
 
 
 class Arranged:
-    """One window as numpy columns in replay order, with each row's previous sample of its track."""
+    """One window as numpy columns in replay order, with each row's previous sample of its track.
+
+    Sorting is on integers only: rows arrive nearly in time order (a stable sort of that is
+    almost free), tracks are dictionary codes, and a track's sensor and class are looked up once
+    per track, not per row.
+    """
 
     def __init__(self, raw: pa.Table, lo_ns: int, class_of):
         tid = pc.dictionary_encode(raw.column("track_id").combine_chunks())
-        code = tid.indices.to_numpy(zero_copy_only=False).astype(np.int64)
+        code = tid.indices.to_numpy(zero_copy_only=False)
         self.track_names = tid.dictionary  # track id per code
         t = raw.column("t_ns").to_numpy()
-        # each row's previous sample of the same track (rows before lo_ns included)
-        by_track = np.lexsort((t, code))
+        by_time = np.argsort(t, kind="stable")
+        by_track = by_time[np.argsort(code[by_time], kind="stable")]  # by track, then time
         same = code[by_track[1:]] == code[by_track[:-1]]
         prev = np.full(len(t), -1, dtype=np.int64)
         prev[by_track[1:][same]] = by_track[:-1][same]
-        keep = np.flatnonzero(t >= lo_ns)
-        sen = pc.dictionary_encode(raw.column("sensor").combine_chunks())
+        # per track (code): its sensor (from its first row) and class (from the tracks table)
+        first_row = by_track[np.r_[True, ~same]]
+        sen = pc.dictionary_encode(raw.column("sensor").combine_chunks().take(pa.array(first_row)))
         self.sensor_names = sen.dictionary.to_pylist()
-        sensor_code = sen.indices.to_numpy(zero_copy_only=False).astype(np.int64)
-        self.class_names, cls_of_track = class_of(self.track_names)
-        cls_code = cls_of_track[code]
-        order = keep[np.lexsort((code[keep], t[keep], cls_code[keep], sensor_code[keep]))]
+        sensor_of = sen.indices.to_numpy(zero_copy_only=False).astype(np.int64)
+        self.class_names, class_of_code = class_of(self.track_names)
+        group_of = sensor_of * len(self.class_names) + class_of_code
+        keep = by_time[t[by_time] >= lo_ns]
+        order = keep[np.argsort(group_of[code[keep]], kind="stable")]  # by sensor, class, then time
         self.n = len(order)
         self.code = code[order]
         self.t_ns = t[order]
-        self.sensor = sensor_code[order]
-        self.cls = cls_code[order]
+        self.sensor = sensor_of[self.code]
+        self.cls = class_of_code[self.code]
         frame = raw.column("frame")
         self.frame = pc.fill_null(frame, -1).to_numpy().astype(np.int64)[order] if frame.null_count < len(frame) else None
         self.frame_complete = frame.null_count == 0

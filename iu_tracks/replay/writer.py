@@ -119,17 +119,18 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
     if out is None and not spawn and not web:
         raise UsageError("say where the replay goes: out=FILE.rrd (-o), spawn=True (--spawn) or web=True (--web)")
     con = source.connect(store)
+    phase = {"open_store": time.perf_counter() - t_begin}
     try:
         sensors = source.check_sensors(con, sensors)
         window, selection = source.resolve_window(con, start_ns, end_ns, sensors, tracks, event_id, lay.params.selection_pad_s)
         site = source.read_site(con)
-        infos = source.read_sensors(con, window, sensors)
         if window is not None:
             tracks_t = source.read_tracks(con, window, sensors)
             events_t = source.read_events(con, window, sensors)
         else:
             tracks_t = _empty_table(["track_id", "sensor", "class"])
             events_t = _empty_table(["event_id", "type"])
+        infos = source.read_sensors(con, window, sensors, tracks_t if window is not None else None)
         n_obs = sum(s.n_obs for s in infos.values())
         messages: list[str] = []
         scene = Scene(window=window, selection=selection, sensors=infos, tracks=tracks_t, events=events_t,
@@ -180,11 +181,12 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
 
         chips = None
         n_windows = 0
+        phase["scene"] = time.perf_counter() - t_begin - sum(phase.values())
         if window is not None and n_obs:
             chips = ChipSlots(rec, con, scene, lay.params.chip_slots, lay.params.chip_px, messages)
             plan = source.plan_windows(con, window, sensors, lay.params.window_rows)
-            for i, (lo, hi, rows) in enumerate(plan):  # streamed windows: memory stays bounded
-                table = source.read_observations(con, lo, hi, sensors, lay.params.max_gap_s)
+            windows = source.iter_observations(con, plan, sensors, lay.params.max_gap_s)
+            for i, (lo, hi, rows, table) in enumerate(windows):  # streamed windows: memory stays bounded
                 stream.log_window(table, lo * 1000)
                 del table
                 chips.log_window(lo, hi, first=(i == 0))
@@ -196,6 +198,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         if stream.frame_notes:
             messages.append(f"sensors {', '.join(sorted(stream.frame_notes))} have frame numbers on some observations only: "
                             "their rows are on the time timeline only")
+        phase["observations"] = time.perf_counter() - t_begin - sum(phase.values())
         S.log_info(rec, scene, str(store), messages)
         rec.flush()
         if not web:
@@ -221,5 +224,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         "entities": sorted(set(stream.instances) | (chips.slot_paths | chips.selected_paths if chips else set())),
         "messages": messages,
         "seconds": round(time.perf_counter() - t_begin, 3),
+        "phase_seconds": {k: round(v, 3) for k, v in
+                          {**phase, "close": time.perf_counter() - t_begin - sum(phase.values())}.items()},
     })
     return summary

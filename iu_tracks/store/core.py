@@ -83,6 +83,7 @@ def _raw_connection(loc: Location = Location()) -> duckdb.DuckDBPyConnection:
     )
     extensions.load(con, loc.extensions)
     con.execute("SET TimeZone = 'UTC'")
+    con.execute("SET enable_progress_bar = false")
     if loc.is_s3:
         key, secret = os.environ.get("AWS_ACCESS_KEY_ID"), os.environ.get("AWS_SECRET_ACCESS_KEY")
         if not key or not secret:
@@ -101,6 +102,8 @@ def _attach(con: duckdb.DuckDBPyConnection, store: Path, read_only: bool, as_of:
     catalog, data = _paths(store)
     data_path = loc.data_path or (str(data) + os.sep)
     opts = [f"DATA_PATH '{_sql_str(data_path)}'"]
+    if loc.data_path is None:
+        opts.append("OVERRIDE_DATA_PATH true")  # data/ is wherever the store directory is now: stores move
     if read_only:
         opts.append("READ_ONLY")
     if as_of is not None:

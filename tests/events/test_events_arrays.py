@@ -53,20 +53,6 @@ def test_runs_match_reference(rows):
     assert list(zip(s.tolist(), e.tolist())) == ref
 
 
-@settings(max_examples=100, deadline=None)
-@given(st.lists(st.integers(1, 30), min_size=1, max_size=40), st.integers(0, 2000), st.integers(1, 5))
-def test_window_bounds_brute_force(steps, half_ms, nseg):
-    t = np.cumsum(np.array(steps, np.int64) * 100_000_000)
-    gs = np.zeros(len(t), bool)
-    gs[:: max(1, len(t) // nseg)] = True
-    gs[0] = True
-    lo, hi = A.window_bounds(gs, t, half_ms * 1_000_000)
-    seg = A.group_ids(gs)
-    for i in range(len(t)):
-        inside = [j for j in range(len(t)) if seg[j] == seg[i] and abs(t[j] - t[i]) <= half_ms * 1_000_000]
-        assert lo[i] == min(inside) and hi[i] == max(inside)
-
-
 def test_merge_runs():
     t = np.arange(20) * 1_000_000_000
     grp = np.r_[np.zeros(10, int), np.ones(10, int)]

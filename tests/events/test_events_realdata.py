@@ -5,7 +5,6 @@ from __future__ import annotations
 import warnings
 from datetime import timedelta
 
-import numpy as np
 import pandas as pd
 import pytest
 

@@ -1,0 +1,410 @@
+"""Replay (issue 7): recordings of real-data stores, checked with rerun's own reader and CLI.
+
+Every recording here passes `rerun rrd verify`; its contents are read back with
+rerun.chunk.RrdReader and compared with the store (counts, values, times), never with what the
+replay code believes it wrote.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pytest
+import rerun as rr
+from rerun.chunk import RrdReader
+
+from iu_tracks.cli import main as cli_main
+from iu_tracks.replay import write_replay
+
+from helpers import run_cli
+from test_replay_store import CHIP_PX, T0_NS, build_bus_store, virat  # noqa: F401 (virat: a fixture)
+
+RERUN = Path(sys.executable).parent / "rerun"
+REPO = Path(__file__).resolve().parents[1]
+
+
+class Recording:
+    """A recording read back with rerun's reader: component rows per entity, static apart."""
+
+    def __init__(self, path: Path, store: str = "recording"):
+        reader = RrdReader(path)
+        entry = reader.recordings()[0] if store == "recording" else reader.blueprints()[0]
+        self.temporal: dict[str, list[pa.RecordBatch]] = defaultdict(list)
+        self.static: dict[str, list[pa.RecordBatch]] = defaultdict(list)
+        for ch in reader.stream(store=entry):
+            (self.static if ch.is_static else self.temporal)[ch.entity_path].append(ch.to_record_batch())
+
+    @property
+    def entities(self) -> set[str]:
+        return set(self.temporal) | set(self.static)
+
+    def rows(self, entity: str, comp: str) -> tuple[np.ndarray, list]:
+        """(time ns, component value) of the rows that carry `comp`, in time order."""
+        times, values = [], []
+        for rb in self.temporal.get(entity, []):
+            if comp not in rb.schema.names:
+                continue
+            col = rb.column(comp)
+            ok = pc.is_valid(col).to_numpy(zero_copy_only=False)
+            t = rb.column("time").cast(pa.int64()).to_numpy()
+            times.append(t[ok])
+            values += [v for v, k in zip(col.to_pylist(), ok) if k]
+        if not times:
+            return np.zeros(0, dtype=np.int64), []
+        t = np.concatenate(times)
+        order = np.argsort(t, kind="stable")
+        return t[order], [values[i] for i in order]
+
+    def instances(self, entity: str, comp: str) -> int:
+        return sum(len(v) for v in self.rows(entity, comp)[1])
+
+    def static_value(self, entity: str, comp: str):
+        for rb in self.static.get(entity, []):
+            if comp in rb.schema.names:
+                return rb.column(comp).to_pylist()[0]
+        return None
+
+    def under(self, prefix: str) -> list[str]:
+        return sorted(e for e in self.entities if e.startswith(prefix))
+
+
+def verify(path: Path) -> None:
+    p = subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120,
+                       env={"RERUN_ANALYTICS": "false", "PATH": "/usr/bin:/bin"})
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "verified without error" in p.stdout + p.stderr
+
+
+@pytest.fixture(scope="module")
+def default_replay(virat, tmp_path_factory):
+    store = virat[0]
+    out = tmp_path_factory.mktemp("rrd") / "replay.rrd"
+    summary = write_replay(store, out=out)
+    return out, summary, Recording(out)
+
+
+# -- the test store itself (test_replay_store.py builds it from the real data) --------------
+
+def test_the_virat_test_store_holds_the_clip(virat):
+    path, info, obs = virat
+    virat_obs = obs[obs["sensor"] == "virat"]
+    assert len(virat_obs) == len(info["obs"]) > 1000
+    # the time round trip: int64 ns -> TIMESTAMPTZ -> ns, exact at the store's microseconds
+    assert np.array_equal(np.sort(virat_obs["t_ns"].to_numpy()), np.sort(info["obs"]["t_ns"].to_numpy()))
+    totals = info["store_totals"]
+    assert totals["track_n_obs"] == len(info["obs"]) + len(info["tud"]) == len(obs)
+    assert totals["chips"] == len(info["chips"]) > 10
+    assert {"EXIT", "CARRY", "START"} <= totals["event_types"]
+
+
+# -- the default replay of the VIRAT clip (+ TUD-Stadtmitte as a second camera) ---------------
+
+def test_recording_verifies_and_has_a_blueprint(default_replay):
+    out, summary, rec = default_replay
+    verify(out)
+    bp = Recording(out, store="blueprint")
+    kinds = []
+    for entity, batches in bp.temporal.items():
+        for rb in batches:
+            if "ViewBlueprint:class_identifier" in rb.schema.names:
+                kinds += [v[0] for v in rb.column("ViewBlueprint:class_identifier").to_pylist() if v]
+    # map, ground, 2 cameras, chips (all 2D but the map), state timeline, text log, info page
+    assert sorted(kinds) == sorted(["Map", "2D", "2D", "2D", "2D", "StateTimeline", "TextLog", "TextDocument"])
+    # the trails look back trail_s on the time timeline (and in frames on the frame timeline)
+    ranges = [rb.column("VisibleTimeRanges:ranges").to_pylist()[0] for e, bs in bp.temporal.items()
+              for rb in bs if "VisibleTimeRanges:ranges" in rb.schema.names and e.endswith("/trails/visualizers")]
+    assert ranges and all(r[0] == {"timeline": "time", "range": {"start": -30 * 10**9, "end": 0}} for r in ranges)
+
+
+def test_entities_are_batched_per_sensor_and_class(default_replay, virat):
+    out, summary, rec = default_replay
+    obs = virat[2]
+    pairs = sorted(set(zip(obs["sensor"], obs["class"])))
+    boxes = rec.under("/cameras/")
+    assert sorted(e for e in boxes if "/boxes/" in e) == sorted(f"/cameras/{s}/boxes/{c}" for s, c in pairs)
+    for s, c in pairs:
+        for e in (f"/ground/lvcs/tracks/{s}/{c}/positions", f"/ground/lvcs/tracks/{s}/{c}/trails",
+                  f"/map/tracks/{s}/{c}/positions", f"/map/tracks/{s}/{c}/trails"):
+            assert e in rec.entities, e
+    # far fewer entities than tracks: nothing is one entity per track
+    n_tracks = obs["track_id"].nunique()
+    movers = [e for e in rec.entities if e.startswith(("/map/tracks/", "/ground/lvcs/tracks/")) or "/boxes/" in e]
+    assert len(movers) == 5 * len(pairs) < n_tracks
+    assert summary["n_chip_slots"] <= 64 and len(rec.under("/cameras/virat/chips/")) == summary["n_chip_slots"]
+
+
+def test_one_box_instance_per_observation_and_one_row_per_instant(default_replay, virat):
+    out, summary, rec = default_replay
+    obs = virat[2]
+    assert summary["n_observations"] == len(obs) == summary["n_boxes"]
+    for (s, c), grp in obs.groupby(["sensor", "class"]):
+        e = f"/cameras/{s}/boxes/{c}"
+        t, centers = rec.rows(e, "Boxes2D:centers")
+        assert sum(len(v) for v in centers) == len(grp)
+        assert np.array_equal(t, np.unique(grp["t_ns"])), "one row per instant, no instant split or lost"
+        for e2, comp in ((f"/ground/lvcs/tracks/{s}/{c}/positions", "Points2D:positions"),
+                         (f"/map/tracks/{s}/{c}/positions", "GeoPoints:positions")):
+            assert rec.instances(e2, comp) == len(grp)
+
+
+def test_box_values_labels_and_frames_round_trip(default_replay, virat):
+    out, summary, rec = default_replay
+    obs = virat[2][virat[2]["sensor"] == "virat"]
+    t, centers = rec.rows("/cameras/virat/boxes/person", "Boxes2D:centers")
+    _, halves = rec.rows("/cameras/virat/boxes/person", "Boxes2D:half_sizes")
+    _, labels = rec.rows("/cameras/virat/boxes/person", "Boxes2D:labels")
+    person = obs[obs["class"] == "person"]
+    for k in (0, len(t) // 2, len(t) - 1):
+        at = person[person["t_ns"] == t[k]].copy()
+        got = {lab: (c, h) for lab, c, h in zip(labels[k], centers[k], halves[k])}
+        assert set(got) == {tid.split(":", 1)[1] for tid in at["track_id"]}
+        for r in at.itertuples():
+            c, h = got[r.track_id.split(":", 1)[1]]
+            np.testing.assert_allclose(c, [r.box_left_px + r.box_width_px / 2, r.box_top_px + r.box_height_px / 2], rtol=1e-6)
+            np.testing.assert_allclose(h, [r.box_width_px / 2, r.box_height_px / 2], rtol=1e-6)
+    # the frame timeline carries the camera's frame numbers
+    rb = rec.temporal["/cameras/virat/boxes/person"][0]
+    frames = dict(zip(rb.column("time").cast(pa.int64()).to_numpy(), rb.column("frame").to_numpy()))
+    sample = person.drop_duplicates("t_ns").iloc[::50]
+    assert all(frames[r.t_ns] == r.frame for r in sample.itertuples() if r.t_ns in frames)
+    # ground positions in LVCS metres and map positions in degrees, as stored
+    _, gpos = rec.rows("/ground/lvcs/tracks/virat/person/positions", "Points2D:positions")
+    _, glab = rec.rows("/ground/lvcs/tracks/virat/person/positions", "Points2D:labels")
+    _, mpos = rec.rows("/map/tracks/virat/person/positions", "GeoPoints:positions")
+    at = person[person["t_ns"] == t[0]].set_index("track_id")
+    for lab, p, m in zip(glab[0], gpos[0], mpos[0]):
+        np.testing.assert_allclose(p, at.loc[lab, ["x_m", "y_m"]].to_numpy(float), rtol=1e-6, atol=1e-4)
+        np.testing.assert_allclose(m, at.loc[lab, ["lat_deg", "lon_deg"]].to_numpy(float), rtol=0, atol=1e-12)
+
+
+def test_trails_are_one_segment_per_sample_with_a_recent_predecessor(default_replay, virat):
+    out, summary, rec = default_replay
+    obs = virat[2].sort_values(["track_id", "t_ns"])
+    prev_t = obs.groupby("track_id")["t_ns"].shift(1)
+    expect = obs[(obs["t_ns"] - prev_t) <= 3.0e9].groupby(["sensor", "class"]).size()
+    for (s, c), n in expect.items():
+        _, strips = rec.rows(f"/ground/lvcs/tracks/{s}/{c}/trails", "LineStrips2D:strips")
+        assert sum(len(v) for v in strips) == n
+        assert all(len(seg) == 2 for row in strips for seg in row)
+        assert rec.instances(f"/map/tracks/{s}/{c}/trails", "GeoLineStrings:line_strings") == n
+
+
+def test_events_are_state_bars_and_log_lines(default_replay, virat):
+    out, summary, rec = default_replay
+    events = virat[1]["events"]
+    lanes = rec.under("/timeline/events/")
+    starts = []
+    for e in lanes:
+        t, states = rec.rows(e, "StateChange:state")
+        starts += [s[0] for s in states if s]
+        # each lane alternates: a state, then a reset (an empty row) before the next state
+        assert all(bool(a) != bool(b) for a, b in zip(states, states[1:]))
+        colors = rec.static_value(e, "StateConfiguration:colors")
+        kind = e.split("/")[3]
+        assert colors and len(set(colors)) == 1, "one colour per event type"
+    assert sorted(starts) == sorted(events["event_id"])
+    t, text = rec.rows("/events", "TextLog:text")
+    _, level = rec.rows("/events", "TextLog:level")
+    assert len(text) == len(events)
+    for ev in events.itertuples():
+        line = [x[0] for x in text if ev.event_id in x[0]]
+        assert len(line) == 1 and ev.type in line[0]
+    assert sorted(v[0] for v in level) == sorted(events["type"])
+    assert kind  # the lanes are named by type
+
+
+def test_track_extents_pack_into_non_overlapping_lanes(default_replay, virat):
+    out, summary, rec = default_replay
+    obs = virat[2]
+    seen = {}
+    for e in rec.under("/timeline/tracks/"):
+        t, states = rec.rows(e, "StateChange:state")
+        open_at = None
+        for ti, s in zip(t, states):
+            if s:
+                assert open_at is None, f"{e}: two tracks overlap in one lane"
+                open_at, tid = ti, s[0]
+            else:
+                seen[tid] = (open_at, ti)
+                open_at = None
+        if open_at is not None:
+            seen[tid] = (open_at, None)
+    extent = obs.groupby("track_id")["t_ns"].agg(["min", "max"])
+    assert set(seen) == set(extent.index)
+    for tid, (a, b) in seen.items():
+        assert a == extent.loc[tid, "min"]
+        assert b is None or b >= extent.loc[tid, "max"]
+
+
+def test_chips_are_encoded_images_pasted_into_their_boxes(default_replay, virat):
+    out, summary, rec = default_replay
+    chips = virat[1]["chips"]
+    jpeg = chips[chips["format"] == "jpeg"]
+    blobs, types = [], []
+    for e in rec.under("/cameras/virat/chips/"):
+        _, b = rec.rows(e, "EncodedImage:blob")
+        _, m = rec.rows(e, "EncodedImage:media_type")
+        blobs += [bytes(v[0]) for v in b]
+        types += [v[0] for v in m]
+        _, scale = rec.rows(e, "Transform3D:scale")
+        assert scale, f"{e} has no placement"
+    assert set(types) == {"image/jpeg"}
+    # every JPEG chip of the clip, byte for byte (zero-copy); the WebP track's chips are left out, with a note
+    assert sorted(blobs) == sorted(bytes(b) for b in jpeg["image"])
+    assert summary["n_chips"] == len(jpeg)
+    assert any("webp" in m for m in summary["messages"])
+    img = cv2.imdecode(np.frombuffer(blobs[0], np.uint8), cv2.IMREAD_COLOR)
+    assert img.shape[:2] == (CHIP_PX[1], CHIP_PX[0])
+    # a placement maps the chip onto its box: scale = box / chip, translation = box corner
+    obs = virat[2][virat[2]["sensor"] == "virat"]
+    e = rec.under("/cameras/virat/chips/")[0]
+    t, tr = rec.rows(e, "Transform3D:translation")
+    _, sc = rec.rows(e, "Transform3D:scale")
+    row = obs[obs["t_ns"] == t[0]]
+    match = row[np.isclose(row["box_left_px"], tr[0][0][0]) & np.isclose(row["box_top_px"], tr[0][0][1])]
+    assert len(match) >= 1
+    np.testing.assert_allclose(sc[0][0][:2], [match.iloc[0].box_width_px / CHIP_PX[0], match.iloc[0].box_height_px / CHIP_PX[1]], rtol=1e-6)
+
+
+def test_scene_objects_footprints_and_background(default_replay):
+    out, summary, rec = default_replay
+    labels = rec.static_value("/ground/lvcs/objects", "LineStrips2D:labels")
+    assert labels.count("lot") == 2  # the lot's outline and its hole
+    assert rec.static_value("/ground/lvcs/objects/points", "Points2D:labels") == ["facility"]
+    assert rec.static_value("/map/objects", "GeoLineStrings:line_strings")
+    assert summary["footprints"] == ["virat"]  # tud has no sensor model
+    foot = rec.static_value("/ground/lvcs/sensors/virat/footprint", "LineStrips2D:strips")[0]
+    assert np.allclose(foot[0], foot[-1]) and len(foot) > 4
+    bg = rec.static_value("/cameras/virat/background", "EncodedImage:blob")
+    assert cv2.imdecode(np.frombuffer(bytes(bg[0]), np.uint8), cv2.IMREAD_COLOR).shape[:2] == (720, 1280)
+    assert "/cameras/tud/background" not in rec.entities
+    assert any("'tud' has no background" in m for m in summary["messages"])
+
+
+# -- selections, windows, other stores --------------------------------------------------------
+
+def test_event_selection_opens_on_its_window_with_actors_highlighted(virat, tmp_path):
+    store, info, all_obs = virat
+    ev = info["events"].query("type == 'CARRY'").iloc[0]
+    layout = tmp_path / "l.toml"
+    layout.write_text(f"[replay]\nselection_pad_s = 2.0\nchip_px = [{CHIP_PX[0]}, {CHIP_PX[1]}]\n")
+    out = tmp_path / "event.rrd"
+    s = write_replay(store, out=out, event_id=ev.event_id, layout=layout)
+    verify(out)
+    rec = Recording(out)
+    lo, hi = int(ev.t_start_ns) - 2 * 10**9, int(ev.t_end_ns) + 2 * 10**9
+    assert s["window"] == [str(np.datetime64(lo, "ns").astype("datetime64[us]")) + "Z",
+                           str(np.datetime64(hi, "ns").astype("datetime64[us]")) + "Z"]
+    obs = all_obs[(all_obs["t_ns"] >= lo) & (all_obs["t_ns"] <= hi)]
+    assert s["n_observations"] == len(obs) == s["n_boxes"]
+    actor = ev.members[0]
+    mine = obs[obs["track_id"] == actor]
+    part = rr.escape_entity_path_part(actor)
+    assert rec.instances(f"/ground/lvcs/selection/{part}", "Points2D:positions") == len(mine)
+    assert rec.instances(f"/map/selection/{part}", "GeoPoints:positions") == len(mine)
+    assert rec.instances(f"/cameras/virat/selection/{part}", "Boxes2D:centers") == len(mine)
+    assert rec.static_value(f"/ground/lvcs/selection/{part}", "Points2D:colors") == [0xFFE000FF]
+    # its chips beside the views, re-encoded to chip_px; the time panel selects the event
+    _, chip = rec.rows(f"/selection/chips/{part}", "EncodedImage:blob")
+    assert chip and cv2.imdecode(np.frombuffer(bytes(chip[0][0]), np.uint8), cv2.IMREAD_COLOR).shape[:2] == (CHIP_PX[1], CHIP_PX[0])
+    bp = Recording(out, store="blueprint")
+    sel = [rb.column("TimePanelBlueprint:time_selection").to_pylist()[0] for bs in bp.temporal.values() for rb in bs
+           if "TimePanelBlueprint:time_selection" in rb.schema.names]
+    assert sel == [[{"min": ev.t_start_ns, "max": ev.t_end_ns}]]
+    assert not any("webp" in m for m in s["messages"])  # re-encoded, so shown
+
+
+def test_a_sensor_without_background_and_chips(virat, tmp_path):
+    out = tmp_path / "tud.rrd"
+    s = write_replay(virat[0], out=out, sensors=["tud"])
+    verify(out)
+    rec = Recording(out)
+    assert s["cameras"] == ["tud"] and s["n_chips"] == 0 and s["n_boxes"] == s["n_observations"] == len(virat[1]["tud"])
+    assert not rec.under("/cameras/virat") and not rec.under("/cameras/tud/chips")
+    assert any("no background" in m for m in s["messages"])
+
+
+def test_an_empty_window_is_a_valid_recording_with_a_note(virat, tmp_path):
+    out = tmp_path / "empty.rrd"
+    s = write_replay(virat[0], out=out, start_ns=T0_NS + 3600 * 10**9, end_ns=T0_NS + 7200 * 10**9)
+    verify(out)
+    rec = Recording(out)
+    assert s["n_observations"] == 0 and s["n_boxes"] == 0 and s["windows"] == 0
+    assert any("no observations between" in m for m in s["messages"])
+    assert not [e for e in rec.temporal if "/boxes/" in e or "/tracks/" in e]
+    assert "/info/replay" in rec.entities
+
+
+def test_streamed_windows_give_the_same_recording(virat, default_replay, tmp_path):
+    layout = tmp_path / "small.toml"
+    layout.write_text("[replay]\nwindow_rows = 700\nchip_slots = 64\n")
+    out = tmp_path / "small.rrd"
+    s = write_replay(virat[0], out=out, layout=layout)
+    base = default_replay[1]
+    assert s["windows"] >= 5 > base["windows"]
+    assert s["instances"] == base["instances"]  # trails included: predecessors cross window edges
+    assert s["n_chips"] == base["n_chips"]
+    rec = Recording(out)
+    t, _ = rec.rows("/cameras/virat/boxes/person", "Boxes2D:centers")
+    assert len(t) == len(np.unique(t)), "an instant was split between two windows"
+
+
+def test_a_ground_tracker_replays_on_the_map_with_held_positions(tmp_path):
+    obs = build_bus_store(tmp_path / "bus")
+    out = tmp_path / "bus.rrd"
+    s = write_replay(tmp_path / "bus", out=out)
+    verify(out)
+    rec = Recording(out)
+    assert s["cameras"] == [] and s["n_boxes"] == 0 and s["n_observations"] == len(obs)
+    assert rec.instances("/map/tracks/bus/bus/positions", "GeoPoints:positions") == len(obs)
+    # asynchronous samples: positions stay shown ~1.5 sampling intervals (a visible time range)
+    bp = Recording(out, store="blueprint")
+    holds = [rb.column("VisibleTimeRanges:ranges").to_pylist()[0][0]["range"]["start"] for e, bs in bp.temporal.items()
+             for rb in bs if "VisibleTimeRanges:ranges" in rb.schema.names and e.endswith("positions/visualizers")]
+    assert holds and all(-10**12 < h < -10**9 for h in holds)
+
+
+# -- the command line ---------------------------------------------------------------------------
+
+def test_cli_writes_a_replay_and_says_how_to_open_it(virat, tmp_path):
+    out = tmp_path / "cli.rrd"
+    p = run_cli("replay", virat[0], "--track", "virat:3", "-o", out, check=0, timeout=300)
+    assert f"rerun {out}" in p.stdout and "Traceback" not in p.stderr
+    verify(out)
+    assert "/ground/lvcs/selection/" + rr.escape_entity_path_part("virat:3") in Recording(out).entities
+
+
+@pytest.mark.parametrize("args, code, text", [
+    (["--event", "no-such-event"], 1, "event 'no-such-event' is not in the store"),
+    (["--track", "virat:999"], 1, "track 'virat:999' is not in the store"),
+    (["--sensor", "nope"], 1, "sensor 'nope' is not in the store"),
+    (["--start", "yesterday"], 2, "not an ISO 8601 time"),
+    (["--start", "2026-01-02T04:00:00Z", "--end", "2026-01-02T03:00:00Z"], 2, "ends before it starts"),
+    (["--port", "9999"], 2, "--port goes with --web or --spawn"),
+    (["--layout", "no-such-layout"], 1, "neither a file nor a shipped layout"),
+])
+def test_cli_errors_are_clear(virat, tmp_path, capsys, args, code, text):
+    out = tmp_path / "x.rrd"
+    assert cli_main(["replay", str(virat[0]), *args, "-o", str(out)]) == code
+    err = capsys.readouterr().err
+    assert text in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_cli_needs_one_output(virat, capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli_main(["replay", str(virat[0])])
+    assert exc.value.code == 2 and "one of the arguments -o/--output --spawn --web is required" in capsys.readouterr().err
+
+
+def test_summary_is_json(default_replay):
+    json.dumps(default_replay[1])
+    assert REPO.is_dir()
