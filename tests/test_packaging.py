@@ -49,5 +49,6 @@ def test_a_missing_extension_names_the_package(monkeypatch):
 
     from iu_tracks.errors import MissingDependencyError
 
-    with pytest.raises(MissingDependencyError, match="pip install 'duckdb-extension-httpfs==1.5.5'"):
-        extensions.extension_file("httpfs")
+    monkeypatch.setitem(extensions.EXTENSIONS, "nosuch", ("duckdb-extension-nosuch", "nosuch"))
+    with pytest.raises(MissingDependencyError, match="pip install 'duckdb-extension-nosuch==1.5.5'"):
+        extensions.extension_file("nosuch")

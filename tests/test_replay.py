@@ -25,7 +25,7 @@ from iu_tracks.cli import main as cli_main
 from iu_tracks.replay import write_replay
 
 from helpers import run_cli
-from test_replay_store import CHIP_PX, T0_NS, build_bus_store, virat  # noqa: F401 (virat: a fixture)
+from test_replay_store import CHIP_PX, T0_NS, add_moving_camera, build_bus_store, virat  # noqa: F401 (virat: a fixture)
 
 RERUN = Path(sys.executable).parent / "rerun"
 REPO = Path(__file__).resolve().parents[1]
@@ -357,19 +357,35 @@ def test_streamed_windows_give_the_same_recording(virat, default_replay, tmp_pat
     assert len(t) == len(np.unique(t)), "an instant was split between two windows"
 
 
-def test_a_ground_tracker_replays_on_the_map_with_held_positions(tmp_path):
-    obs = build_bus_store(tmp_path / "bus")
+def test_a_ground_tracker_and_a_moving_camera(tmp_path):
+    store = tmp_path / "bus"
+    obs = build_bus_store(store)
+    t0 = int(obs["t_ns"].min())
+    drone = add_moving_camera(store, t0)
     out = tmp_path / "bus.rrd"
-    s = write_replay(tmp_path / "bus", out=out)
+    s = write_replay(store, out=out)
     verify(out)
     rec = Recording(out)
-    assert s["cameras"] == [] and s["n_boxes"] == 0 and s["n_observations"] == len(obs)
+    assert s["cameras"] == ["drone"] and s["n_boxes"] == len(drone["obs"])
+    assert s["n_observations"] == len(obs) + len(drone["obs"])
     assert rec.instances("/map/tracks/bus/bus/positions", "GeoPoints:positions") == len(obs)
-    # asynchronous samples: positions stay shown ~1.5 sampling intervals (a visible time range)
+    assert not rec.under("/cameras/bus")
+    # asynchronous bus samples stay shown ~1.5 sampling intervals (a visible time range on their entities)
     bp = Recording(out, store="blueprint")
-    holds = [rb.column("VisibleTimeRanges:ranges").to_pylist()[0][0]["range"]["start"] for e, bs in bp.temporal.items()
-             for rb in bs if "VisibleTimeRanges:ranges" in rb.schema.names and e.endswith("positions/visualizers")]
-    assert holds and all(-10**12 < h < -10**9 for h in holds)
+    holds = {e: rb.column("VisibleTimeRanges:ranges").to_pylist()[0][0]["range"]["start"] for e, bs in bp.temporal.items()
+             for rb in bs if "VisibleTimeRanges:ranges" in rb.schema.names and e.endswith("positions/visualizers")}
+    assert holds and all("/bus/" in e and -10**12 < h < -10**9 for e, h in holds.items())
+    # the drone: a footprint per pose (moving over the ground as the poses do), and its trajectory
+    t, strips = rec.rows("/ground/lvcs/sensors/drone/footprint", "LineStrips2D:strips")
+    assert np.array_equal(t, drone["t_pose"])
+    centre_x = np.array([np.mean(np.array(st[0])[:-1, 0]) for st in strips])
+    np.testing.assert_allclose(centre_x, drone["centres"][:, 0], atol=0.5)  # nadir: centred under the camera
+    # 640 x 480 px at f = 500 px from 50 m: 64 m x 48 m on the ground
+    fp = np.array(strips[0][0])
+    assert np.ptp(fp[:, 0]) == pytest.approx(64.0, abs=0.1) and np.ptp(fp[:, 1]) == pytest.approx(48.0, abs=0.1)
+    traj = np.array(rec.static_value("/ground/lvcs/sensors/drone/trajectory", "LineStrips2D:strips")[0])
+    np.testing.assert_allclose(traj, drone["centres"][:, :2], atol=1e-3)
+    assert rec.rows("/map/sensors/drone/footprint", "GeoLineStrings:line_strings")[1]
 
 
 # -- the command line ---------------------------------------------------------------------------

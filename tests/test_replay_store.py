@@ -279,6 +279,34 @@ def virat(tmp_path_factory):
     return path, info, obs
 
 
+def add_moving_camera(store: Path, t0_ns: int, duration_s: int = 120) -> dict:
+    """A nadir drone camera ('drone', a moving_camera model from iu_tracks.geo) flying east at
+    50 m over the site's origin, poses every 10 s, with two tracks seen every second: boxes whose
+    foot points go through the model at their own instant."""
+    from iu_tracks.geo import MovingCameraSensor, PoseSeries
+
+    t_pose = t0_ns + np.arange(0, duration_s + 1, 10, dtype=np.int64) * 10**9
+    centres = np.column_stack([-60.0 + 1.0 * (t_pose - t0_ns) / 1e9, np.zeros(len(t_pose)), np.full(len(t_pose), 50.0)])
+    R = np.tile(np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]]), (len(t_pose), 1, 1))  # looking straight down
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    model = MovingCameraSensor(K, np.zeros(5), PoseSeries.from_matrices(t_pose, centres, R), 0.0, (640, 480))
+    t = t0_ns + np.arange(0, duration_s, 1, dtype=np.int64) * 10**9
+    rows = []
+    for k, (u0, v0) in enumerate([(200.0, 300.0), (420.0, 150.0)]):  # two tracks
+        u = u0 + np.arange(len(t)) * 0.5
+        v = np.full(len(t), v0)
+        xyz = model.image_to_ground(np.column_stack([u, v]), t)
+        rows.append(pd.DataFrame({"track_id": f"drone:{k}", "sensor": "drone", "t_ns": t, "frame": np.arange(len(t)),
+                                  "box_left_px": u - 10, "box_top_px": v - 40, "box_width_px": 20.0, "box_height_px": 40.0,
+                                  "x_m": xyz[:, 0], "y_m": xyz[:, 1], "class": "vehicle"}))
+    obs = pd.concat(rows, ignore_index=True).sort_values(["t_ns", "track_id"]).reset_index(drop=True)
+    with writer(store, "test") as con:
+        con.execute("INSERT INTO sensors VALUES ('drone', 'moving_camera', ?, 640, 480, now())", [json.dumps(model.to_dict())])
+        _insert(con, "observations", obs.drop(columns=["class"]))
+        _tracks_sql(con, obs)
+    return {"obs": obs, "t_pose": t_pose, "centres": centres}
+
+
 # -- the builders themselves ----------------------------------------------------------------
 
 def test_virat_georegistration_is_the_published_homography():

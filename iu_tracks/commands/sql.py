@@ -78,20 +78,6 @@ def _literal(s: str) -> str:
     return "'" + s.replace("'", "''") + "'"
 
 
-def attach_statement(con: duckdb.DuckDBPyConnection, snapshot: int | None = None) -> str:
-    """The ATTACH statement that opens this connection's store read-only (at `snapshot` if given)."""
-    row = con.execute(
-        "SELECT path, options FROM duckdb_databases() WHERE database_name = $c", {"c": CATALOG}
-    ).fetchone()
-    if row is None:
-        raise StoreError("the connection has no store attached")
-    path, options = row
-    opts = [f"DATA_PATH {_literal(options['data_path'])}", "READ_ONLY"]
-    if snapshot is not None:
-        opts.append(f"SNAPSHOT_VERSION {int(snapshot)}")
-    return f"ATTACH {_literal('ducklake:' + path)} AS {CATALOG} ({', '.join(opts)})"
-
-
 def _data_files(con: duckdb.DuckDBPyConnection) -> list[str]:
     """Every data and delete file of every table at the attached snapshot."""
     tables = con.execute(
@@ -109,7 +95,7 @@ def _data_files(con: duckdb.DuckDBPyConnection) -> list[str]:
 
 def open_session(store, as_of: str | None = None) -> Session:
     """Open `store` read-only at snapshot `as_of` (a number or an ISO time; default: the latest)."""
-    from ..store import connect
+    from ..store import attach_statement, connect
 
     store = Path(store)
     clause = as_of_clause(as_of)
@@ -131,7 +117,7 @@ def open_session(store, as_of: str | None = None) -> Session:
             f"WHERE snapshot_id = (SELECT id FROM ducklake_current_snapshot({_literal(CATALOG)}))"
         ).fetchone()
         # pin: re-attach at that very snapshot, so a writer committing meanwhile changes nothing we see
-        attach = attach_statement(con, snap)
+        attach = attach_statement(store, read_only=True, as_of=f"SNAPSHOT_VERSION {int(snap)}")
         con.execute("USE memory")
         con.execute(f"DETACH {CATALOG}")
         con.execute(attach)
@@ -580,7 +566,7 @@ def run_text(session: Session, text: str, fmt: str, out: Path | None, max_rows: 
 
 def attach_lines(session: Session) -> str:
     """SQL that opens the store from any DuckDB 1.5.5 client (e.g. the DuckDB CLI), read-only."""
-    from ..store import extensions
+    from ..store import attach_statement, extensions
 
     lines = [f"-- open the store {Path(session.store).resolve()} with DuckDB {duckdb.__version__} (read-only)"]
     for name in extensions.REQUIRED:
@@ -589,7 +575,8 @@ def attach_lines(session: Session) -> str:
         lines.append(f"LOAD {load_name};")
     lines.append("SET TimeZone = 'UTC';")
     pinned = session.snapshot if session.as_of is not None else None
-    lines.append(attach_statement(session.con, pinned) + ";")
+    lines.append(attach_statement(session.store, read_only=True,
+                                  as_of=None if pinned is None else f"SNAPSHOT_VERSION {int(pinned)}") + ";")
     lines.append(f"USE {CATALOG};")
     return "\n".join(lines) + "\n"
 

@@ -97,8 +97,13 @@ def _raw_connection(loc: Location = Location()) -> duckdb.DuckDBPyConnection:
     return con
 
 
-def _attach(con: duckdb.DuckDBPyConnection, store: Path, read_only: bool, as_of: str | None = None,
-            loc: Location = Location()) -> None:
+def attach_statement(store, read_only: bool = True, as_of: str | None = None,
+                     location: Location | None = None) -> str:
+    """The ATTACH statement that opens `store` as catalog `lake` (for this process or any DuckDB
+    client with the ducklake and sqlite/postgres extensions loaded). `as_of` is a DuckLake
+    snapshot option, e.g. "SNAPSHOT_VERSION 3"."""
+    store = Path(store).resolve()
+    loc = location if location is not None else Location.from_meta(check_store(store))
     catalog, data = _paths(store)
     data_path = loc.data_path or (str(data) + os.sep)
     opts = [f"DATA_PATH '{_sql_str(data_path)}'"]
@@ -109,10 +114,15 @@ def _attach(con: duckdb.DuckDBPyConnection, store: Path, read_only: bool, as_of:
     if as_of is not None:
         opts.append(as_of)
     target = f"postgres:{loc.catalog_dsn}" if loc.catalog_dsn else f"sqlite:{catalog}"
+    return f"ATTACH 'ducklake:{_sql_str(target)}' AS {CATALOG} ({', '.join(opts)})"
+
+
+def _attach(con: duckdb.DuckDBPyConnection, store: Path, read_only: bool, as_of: str | None = None,
+            location: Location | None = None) -> None:
     try:
-        con.execute(f"ATTACH 'ducklake:{_sql_str(target)}' AS {CATALOG} ({', '.join(opts)})")
+        con.execute(attach_statement(store, read_only, as_of, location))
     except duckdb.Error as exc:
-        raise StoreError(f"cannot open the store's catalog ({target.split(' password')[0]}): {exc}") from None
+        raise StoreError(f"cannot open the store {store}: {exc}") from None
     con.execute(f"USE {CATALOG}")
 
 
@@ -143,7 +153,7 @@ def connect(store, read_only: bool = True, as_of: str | None = None) -> duckdb.D
     store = Path(store).resolve()
     loc = Location.from_meta(check_store(store))
     con = _raw_connection(loc)
-    _attach(con, store, read_only, as_of, loc)
+    _attach(con, store, read_only, as_of)
     return con
 
 
@@ -208,7 +218,7 @@ def writer(store, command: str | None = None):
     command = command or " ".join(["iu-tracks", *sys.argv[1:]])
     with WriterLock(store, command):
         con = _raw_connection(loc)
-        _attach(con, store, read_only=False, loc=loc)
+        _attach(con, store, read_only=False)
         _delete_orphans(con, loc)
         con.execute("BEGIN TRANSACTION")
         try:
@@ -292,7 +302,7 @@ def init_store(store, origin: Site, site_id: str = "site", location: Location = 
             db.execute("PRAGMA journal_mode=WAL")
     with WriterLock(store, "iu-tracks init"):
         con = _raw_connection(location)
-        _attach(con, store, read_only=False, loc=location)
+        _attach(con, store, read_only=False, location=location)
         if con.execute("SELECT count(*) FROM duckdb_tables() WHERE database_name = ? AND table_name = 'sites'",
                        [CATALOG]).fetchone()[0]:
             raise StoreError("the catalog already holds an iu-tracks store; give an empty database")
