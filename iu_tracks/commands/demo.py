@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from ..errors import UsageError
+from ..resources import folder
 from ._util import command_parser, progress
 
 log = logging.getLogger("iu_tracks")
@@ -80,7 +81,9 @@ def run(args) -> int:
             _check(_step(["ingest", store, s.mot_path, "--sensor", s.name, "--format", "mot",
                           "--fps", s.fps, "--start", s.start_iso]), "ingest")
         done("ingest")
-        _check(_step(["extract", store]), "extract")
+        # the rule set whose thresholds are the simulator's definitions of its planted events
+        rules = folder("events") / "sim.toml"
+        _check(_step(["extract", store, "--rules", rules]), "extract")
         done("extract")
         exports = {fmt: out / f"events.{fmt}" for fmt in ("csv", "parquet", "json")}
         for fmt, path in exports.items():
@@ -117,7 +120,7 @@ def _summary(con, out, store, site, exports, report, replay_path, seconds, args)
     w(f"tracks        {n_tracks} from {n_sensors} cameras ({', '.join(f'{c}: {n}' for c, n in by_class)})\n")
     w(f"observations  {n_obs}\n")
     w(f"events        {sum(n for _, n in by_type)}: " + ", ".join(f"{t} {n}" for t, n in by_type) + "\n\n")
-    w("against the planted truth " + f"(temporal IoU >= {report.iou:g}, point events within {report.point_tol_s:g} s):\n")
+    w("against the planted truth, with the rule set events/sim.toml " + f"(temporal IoU >= {report.iou:g}, point events within {report.point_tol_s:g} s):\n")
     w(f"  {'type':<13}{'truth':>7}{'found':>7}{'precision':>11}{'recall':>8}\n")
     for r in report.per_type.itertuples():
         w(f"  {r.type:<13}{r.n_truth:>7}{r.n_pred:>7}{r.precision:>11.3f}{r.recall:>8.3f}\n")

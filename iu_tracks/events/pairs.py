@@ -195,6 +195,16 @@ def lagged_pairs(k, x, y, cell, lag_ticks, follower, leader, parts=1):
     return np.concatenate(F), np.concatenate(L)
 
 
+def _pairable(b, ta, tb):
+    """Candidate pairs kept: two different tracks, of one sensor unless [type2] same_sensor_only is off
+    (a mover seen by two cameras has a track in each at the same place: it would pair with itself)."""
+    keep = ta != tb
+    if b.rules.base("type2").same_sensor_only:
+        _, code = np.unique(np.asarray(b.sensor, dtype=str), return_inverse=True)  # per track, small
+        keep &= code[ta] == code[tb]
+    return keep
+
+
 def _pair_param(b, section, name, ta, tb):
     """A pair's parameter: the tracks' own when both resolve to the same profile, else the base set's."""
     per_track = b.track_param(section, name)
@@ -237,7 +247,7 @@ def _meet(b, g, out):
     i, j = same_tick_pairs(g["k"][si], g["x"][si], g["y"][si], d_leave_max)
     i, j = si[i], si[j]
     ti, tj = g["track"][i], g["track"][j]
-    keep = ti != tj
+    keep = _pairable(b, ti, tj)
     i, j, ti, tj = i[keep], j[keep], ti[keep], tj[keep]
     swap = ti > tj
     i, j = np.where(swap, j, i), np.where(swap, i, j)
@@ -297,7 +307,7 @@ def _follow(b, g, out):
     cos_min = float(np.cos(np.radians(np.max(tp("angle_max_deg")[ok_track]))))
     vfx, vfy, vlx, vly = g["vx"][f], g["vy"][f], g["vx"][l_], g["vy"][l_]
     dot = vfx * vlx + vfy * vly
-    keep = (tf != tl) & ~(dot < cos_min * np.hypot(vfx, vfy) * np.hypot(vlx, vly))
+    keep = _pairable(b, tf, tl) & ~(dot < cos_min * np.hypot(vfx, vfy) * np.hypot(vlx, vly))
     f, l_, tf, tl = f[keep], l_[keep], tf[keep], tl[keep]
     if not len(f):
         return

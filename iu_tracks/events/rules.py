@@ -223,10 +223,18 @@ class Run:
                         positive=True)
 
 
+@dataclass(frozen=True)
+class Type2:
+    """How Type II (track x track) candidate pairs are formed."""
+
+    same_sensor_only: bool = flag(True, "pair only tracks of the same sensor (a mover seen by two cameras has a "
+                                  "track in each, at the same place: it would MEET or FOLLOW itself)")
+
+
 SECTIONS: dict[str, type] = {
     "motion": Motion, "START": Start, "END": End, "STOP": Stop, "TURN": Turn, "SPEED_CHANGE": SpeedChange,
     "ENTER": Enter, "EXIT": Exit, "DWELL": Dwell, "APPROACH": Approach, "DEPART": Depart,
-    "MEET": Meet, "FOLLOW": Follow, "run": Run,
+    "MEET": Meet, "FOLLOW": Follow, "type2": Type2, "run": Run,
 }
 EVENT_TYPES = tuple(k for k in SECTIONS if k.isupper())
 TYPE_I = ("ENTER", "EXIT", "DWELL", "APPROACH", "DEPART")
@@ -400,7 +408,7 @@ _QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([A-Z
 
 
 def _value(key: str, value: Any, f, where: str):
-    if key == "enabled":
+    if key == "enabled" or isinstance(f.default, bool):  # a flag
         if not isinstance(value, bool):
             raise ConfigError(f"{where}: expected true or false, got {value!r}")
         return value

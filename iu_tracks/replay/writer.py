@@ -190,6 +190,9 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
                 stream.log_window(table, lo * 1000)
                 del table
                 chips.log_window(lo, hi, first=(i == 0))
+                # backpressure: the sink writes this window before the next is logged (the next is
+                # being read meanwhile), so memory stays about one window whatever the sink's speed
+                rec.flush()
                 n_windows += 1
                 if progress is not None:
                     progress(rows)

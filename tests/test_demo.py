@@ -1,0 +1,80 @@
+"""`iu-tracks demo`: a generated site through every contract form, checked against the files it made."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from helpers import run_cli
+
+from iu_tracks.events.evaluate import evaluate, read_truth, stored_events
+from iu_tracks.store import connect
+
+EXPORT_COLUMNS = ["event_id", "type", "t_start", "t_end", "track_a", "track_b", "object", "members"]
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo") / "d"
+    p = run_cli("demo", out, "--minutes", "3", "--seed", "1", check=0, timeout=1200)
+    return out, p
+
+
+def test_demo_prints_a_summary_and_writes_its_files(demo):
+    out, p = demo
+    for f in ("store/store.json", "events.csv", "events.parquet", "events.json", "site/truth.csv",
+              "site/objects.geojson"):
+        assert (out / f).is_file(), f
+    for word in ("tracks", "observations", "events", "precision", "recall", str(out / "store"), "next:"):
+        assert word in p.stdout, word
+    # a second run replaces the demo's own directory
+    p2 = run_cli("demo", out, "--minutes", "3", "--seed", "1", "--no-replay", check=0, timeout=1200)
+    assert "observations" in p2.stdout
+
+
+def test_every_valid_mot_row_landed(demo):
+    out, _ = demo
+    con = connect(out / "store")
+    for mot in sorted((out / "site").glob("*.mot.txt")):
+        sensor = mot.name.split(".")[0]
+        rows = np.loadtxt(mot, delimiter=",", ndmin=2)
+        n = con.execute("SELECT count(*) FROM observations WHERE sensor = ?", [sensor]).fetchone()[0]
+        assert n == len(rows) > 1000
+        ids = con.execute("SELECT count(DISTINCT track_id) FROM observations WHERE sensor = ?", [sensor]).fetchone()[0]
+        assert ids == len(np.unique(rows[:, 1]))
+
+
+def test_exports_follow_the_contract(demo):
+    out, _ = demo
+    n = connect(out / "store").execute("SELECT count(*) FROM events").fetchone()[0]
+    with open(out / "events.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0])[:8] == EXPORT_COLUMNS and len(rows) == n > 100
+    assert all(r["t_start"].endswith("Z") and r["t_end"] >= r["t_start"] for r in rows)
+    assert all(":" in r["track_a"] for r in rows)
+    follows = [r for r in rows if r["type"] == "FOLLOW"]
+    assert follows and all(r["members"] == f"{r['track_a']};{r['track_b']}" for r in follows)
+    js = json.loads((out / "events.json").read_text())
+    assert len(js) == n and isinstance(js[0]["members"], list) and isinstance(js[0]["attrs"], dict)
+    pt = pq.read_table(out / "events.parquet")
+    assert pt.num_rows == n and str(pt.schema.field("t_start").type).startswith("timestamp")
+
+
+def test_the_spine_events_are_found(demo):
+    out, _ = demo
+    report = evaluate(stored_events(connect(out / "store")), read_truth(out / "site" / "truth.csv"))
+    for typ in ("START", "END", "STOP", "ENTER", "EXIT"):
+        m = report.metrics(typ)
+        assert m["n_truth"] > 0, typ
+        assert m["recall"] >= 0.85 and m["precision"] >= 0.85, (typ, m)
+
+
+def test_sql_on_the_demo_store(demo):
+    out, _ = demo
+    p = run_cli("sql", out / "store", "SELECT count(*) AS n FROM tracks WHERE class = 'vehicle'", "--format", "csv",
+                check=0)
+    n = connect(out / "store").execute("SELECT count(*) FROM tracks WHERE class = 'vehicle'").fetchone()[0]
+    assert p.stdout.splitlines()[-1].strip() == str(n)
