@@ -139,6 +139,7 @@ def bare_arrays(store: Path):
     stream = ObservationStream(Capture(), lay, scene)
     for lo, hi, _ in source.plan_windows(con, window, None, lay.params.window_rows):
         stream.log_window(source.read_observations(con, lo, hi, None, lay.params.max_gap_s), lo * 1000)
+    stream.send_prepared()
     con.close()
     return sends, None
 
@@ -205,8 +206,23 @@ print(json.dumps({{"seconds": dt, "n": s["n_observations"], "windows": s["window
 
 def memory_run(store: Path, out: Path) -> dict:
     code = _MEM_CHILD.format(repo=str(Path(__file__).resolve().parents[1]), store=str(store), out=str(out))
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    if p.returncode != 0:
+        raise RuntimeError(f"the memory run failed ({p.returncode}):\n{p.stderr[-3000:]}")
     return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def _memory(a, base: Path, tmp: Path) -> int:
+    big = base / f"store-{a.big}"
+    if not (big / "store.json").exists():
+        t = time.perf_counter()
+        build_store(big, a.big)
+        print(f"built a store of {a.big:,} observations in {time.perf_counter() - t:.1f} s")
+    m = memory_run(big, tmp / "big.rrd")
+    print(f"4. memory: a {m['n']:,}-observation window ({m['windows']} streamed windows) in {m['seconds']:.1f} s "
+          f"= {m['n'] / m['seconds'] / 1e6:.2f} M obs/s; peak RSS {m['maxrss_kb'] / 1024:.0f} MiB, "
+          f"Python heap peak (tracemalloc) {m['py_peak'] / 2**20:.0f} MiB; limit 2048 MiB")
+    return 0
 
 
 def main() -> int:
@@ -217,6 +233,7 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--rows", type=int, default=5000, help="observations timed for the per-row baseline")
     ap.add_argument("--keep", type=Path, help="keep the stores here (reused when present)")
+    ap.add_argument("--memory-only", action="store_true", help="only the memory run (4.)")
     a = ap.parse_args()
     if a.quick:
         a.obs, a.big, a.repeat = 200_000, 1_000_000, 1
@@ -226,6 +243,8 @@ def main() -> int:
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; rerun-sdk {__import__('rerun').__version__}")
     try:
         store = base / f"store-{a.obs}"
+        if a.memory_only:
+            return _memory(a, base, tmp)
         if not (store / "store.json").exists():
             t = time.perf_counter()
             build_store(store, a.obs)
@@ -264,15 +283,7 @@ def main() -> int:
         print(f"3. per-row rr.log (one call per observation and view, an entity per track): {n_rows:,} observations in "
               f"{dt_rows:.2f} s, extrapolated to {n:,}: {est:.0f} s = {n / est / 1e6:.4f} M obs/s; "
               f"replay is {est / dt:.0f}x faster end to end ({est / stream_s:.0f}x streaming)")
-        big = base / f"store-{a.big}"
-        if not (big / "store.json").exists():
-            t = time.perf_counter()
-            build_store(big, a.big)
-            print(f"built a store of {a.big:,} observations in {time.perf_counter() - t:.1f} s")
-        m = memory_run(big, tmp / "big.rrd")
-        print(f"4. memory: a {m['n']:,}-observation window ({m['windows']} streamed windows) in {m['seconds']:.1f} s "
-              f"= {m['n'] / m['seconds'] / 1e6:.2f} M obs/s; peak RSS {m['maxrss_kb'] / 1024:.0f} MiB, "
-              f"Python heap peak {m['py_peak'] / 2**20:.0f} MiB (limit 2048 MiB)")
+        _memory(a, base, tmp)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0

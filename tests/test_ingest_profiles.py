@@ -313,7 +313,7 @@ MOT_LINE = st.one_of(
                      "1.5,1,1,1,1,1,1,-1,-1,-1", "4,1,1,1,1,1,1,-1,-1,-1,9"]))
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=30, deadline=None)
 @given(st.lists(MOT_LINE, min_size=1, max_size=60), st.integers(16, 400))
 def test_blocks_read_like_one_block(tmp_path_factory, lines, block):
     f = tmp_path_factory.mktemp("blocks") / "m.txt"

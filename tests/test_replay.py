@@ -25,7 +25,7 @@ from iu_tracks.cli import main as cli_main
 from iu_tracks.replay import write_replay
 
 from helpers import run_cli
-from test_replay_store import CHIP_PX, T0_NS, add_moving_camera, build_bus_store, virat  # noqa: F401 (virat: a fixture)
+from test_replay_store import CHIP_PX, T0_NS, build_bus_store, virat  # noqa: F401 (virat: a fixture)
 
 RERUN = Path(sys.executable).parent / "rerun"
 REPO = Path(__file__).resolve().parents[1]
@@ -359,9 +359,7 @@ def test_streamed_windows_give_the_same_recording(virat, default_replay, tmp_pat
 
 def test_a_ground_tracker_and_a_moving_camera(tmp_path):
     store = tmp_path / "bus"
-    obs = build_bus_store(store)
-    t0 = int(obs["t_ns"].min())
-    drone = add_moving_camera(store, t0)
+    obs, drone = build_bus_store(store, drone=True)
     out = tmp_path / "bus.rrd"
     s = write_replay(store, out=out)
     verify(out)
@@ -413,6 +411,30 @@ def test_cli_errors_are_clear(virat, tmp_path, capsys, args, code, text):
     err = capsys.readouterr().err
     assert text in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_spawn_without_a_display_says_so(virat, capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert cli_main(["replay", str(virat[0]), "--spawn"]) == 2
+    err = capsys.readouterr().err
+    assert "no display" in err and "--web" in err
+
+
+def test_a_failed_replay_leaves_no_partial_file_and_keeps_the_old_one(virat, tmp_path, monkeypatch):
+    from iu_tracks.replay import stream
+
+    out = tmp_path / "keep.rrd"
+    out.write_bytes(b"an earlier recording")
+
+    def broken(self, raw, lo_ns):
+        raise RuntimeError("disk on fire")
+
+    monkeypatch.setattr(stream.ObservationStream, "prepare_window", broken)
+    with pytest.raises(RuntimeError, match="disk on fire"):
+        write_replay(virat[0], out=out)
+    assert out.read_bytes() == b"an earlier recording"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.rrd"]
 
 
 def test_cli_needs_one_output(virat, capsys):

@@ -10,6 +10,7 @@ images (the real video is not in the snapshot).
 from __future__ import annotations
 
 import json
+import zlib
 from pathlib import Path
 
 import cv2
@@ -113,7 +114,7 @@ def virat_chips(obs: pd.DataFrame, every: int = 12, webp_track: str | None = Non
     rows = []
     for r in sub.itertuples(index=False):  # test data only: the replay itself never loops like this
         cw, ch = size or (max(int(r.box_width_px) // 2, 4), max(int(r.box_height_px) // 2, 4))
-        seed = abs(hash(r.track_id)) % 255
+        seed = zlib.crc32(r.track_id.encode()) % 255  # stable across runs (str hash is salted)
         img = np.full((ch, cw, 3), (seed, 255 - seed, (seed * 7) % 255), dtype=np.uint8)
         img[: ch // 3, :, :] = 250
         fmt = "webp" if r.track_id == webp_track else "jpeg"
@@ -227,8 +228,10 @@ def insert_objects(con, obs: pd.DataFrame) -> None:
     con.unregister("_o")
 
 
-def build_bus_store(path: Path) -> pd.DataFrame:
-    """Liverpool route 14 bus GPS (an asynchronous ground tracker, no boxes, no frames)."""
+def build_bus_store(path: Path, drone: bool = False):
+    """Liverpool route 14 bus GPS (an asynchronous ground tracker, no boxes, no frames); with
+    `drone`, also a moving camera over the site (add_moving_camera). Returns the bus observations
+    (and the drone's, with drone)."""
     src = need_data(SHARED / "bods-liverpool-bus" / "route14_outbound.csv")
     raw = pd.read_csv(src)
     raw = raw.drop_duplicates(["vehicle_id", "timestamp"])
@@ -248,7 +251,8 @@ def build_bus_store(path: Path) -> pd.DataFrame:
         con.execute("INSERT INTO sensors VALUES ('bus', 'ground', NULL, NULL, NULL, now())")
         _insert(con, "observations", obs.drop(columns=["class"]))
         _tracks_sql(con, obs)
-    return obs
+        flying = add_moving_camera(con, int(obs["t_ns"].min())) if drone else None
+    return (obs, flying) if drone else obs
 
 
 def read_back(store) -> tuple[pd.DataFrame, dict]:
@@ -279,7 +283,7 @@ def virat(tmp_path_factory):
     return path, info, obs
 
 
-def add_moving_camera(store: Path, t0_ns: int, duration_s: int = 120) -> dict:
+def add_moving_camera(con, t0_ns: int, duration_s: int = 120) -> dict:
     """A nadir drone camera ('drone', a moving_camera model from iu_tracks.geo) flying east at
     50 m over the site's origin, poses every 10 s, with two tracks seen every second: boxes whose
     foot points go through the model at their own instant."""
@@ -300,10 +304,9 @@ def add_moving_camera(store: Path, t0_ns: int, duration_s: int = 120) -> dict:
                                   "box_left_px": u - 10, "box_top_px": v - 40, "box_width_px": 20.0, "box_height_px": 40.0,
                                   "x_m": xyz[:, 0], "y_m": xyz[:, 1], "class": "vehicle"}))
     obs = pd.concat(rows, ignore_index=True).sort_values(["t_ns", "track_id"]).reset_index(drop=True)
-    with writer(store, "test") as con:
-        con.execute("INSERT INTO sensors VALUES ('drone', 'moving_camera', ?, 640, 480, now())", [json.dumps(model.to_dict())])
-        _insert(con, "observations", obs.drop(columns=["class"]))
-        _tracks_sql(con, obs)
+    con.execute("INSERT INTO sensors VALUES ('drone', 'moving_camera', ?, 640, 480, now())", [json.dumps(model.to_dict())])
+    _insert(con, "observations", obs.drop(columns=["class"]))
+    _tracks_sql(con, obs)
     return {"obs": obs, "t_pose": t_pose, "centres": centres}
 
 

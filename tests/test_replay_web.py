@@ -29,6 +29,7 @@ from test_replay_store import build_virat_store
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
 REPO = Path(__file__).resolve().parents[1]
+LOADED = 40.0  # pixel spread of the views once the replay is in (an empty viewer: ~20, a blank page: ~0)
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update", "--disable-sync",
                  "--enable-unsafe-swiftshader", "--use-angle=swiftshader"]
 
@@ -95,7 +96,7 @@ def test_web_viewer_shows_the_replay(tmp_path):
         errors, blocked = [], []
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page = browser.new_page(viewport={"width": 1024, "height": 640})
 
             def route(r):
                 if _local(r.request.url):
@@ -108,20 +109,16 @@ def test_web_viewer_shows_the_replay(tmp_path):
             page.on("console", lambda m: m.type == "error" and errors.append(m.text))
             page.on("pageerror", lambda e: errors.append(f"page error: {e}"))
             page.goto(url, wait_until="load", timeout=120_000)
-            # wait for the recording: the views fill in (background, boxes, timeline) and settle
+            # wait for the recording: the empty viewer's panels spread ~20 grey levels; with the
+            # replay's background, boxes, trails and bars the views spread 60+
             t_end = time.monotonic() + 150
-            prev, busy = None, 0.0
-            while time.monotonic() < t_end:
-                time.sleep(4)
+            busy = 0.0
+            while time.monotonic() < t_end and busy <= LOADED:
+                time.sleep(3)
                 page.screenshot(path=str(shot), timeout=120_000)
-                img = cv2.imread(str(shot))
-                views = img[60:620, 200:1280]
-                busy = _busy(views)
-                if prev is not None and busy > 25 and np.abs(views.astype(int) - prev.astype(int)).mean() < 1.0:
-                    break
-                prev = views
+                busy = _busy(cv2.imread(str(shot))[60:520, 200:1024])
             browser.close()
-        assert busy > 25, f"the screenshot {shot} looks blank (pixel spread {busy:.1f})"
+        assert busy > LOADED, f"the screenshot {shot} shows no replay (pixel spread {busy:.1f}, expected > {LOADED})"
         ours = [e for e in errors if not (
             "net::ERR_BLOCKED_BY_CLIENT" in e or "Failed to fetch" in e or "walkers::io::fetch" in e)]
         assert not ours, f"console errors: {ours}"

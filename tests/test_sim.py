@@ -529,8 +529,117 @@ def test_plan_is_kinematically_sound(steps, speeds, stop_at, stop_s):
     np.testing.assert_allclose([x[0], y[0]], P[-1], atol=1e-6)
     # the speed is the derivative of the arc length
     mid = (s[1:] - s[:-1]) / np.diff(tau)
-    np.testing.assert_allclose(mid, (v[1:] + v[:-1]) / 2, atol=0.02 * max(speeds) + 1e-6)
+    # the speed is piecewise linear: over a step with a change of acceleration da inside, the mean
+    # speed and the mean of the ends differ by up to |da| dt / 8 (the short-edge fallback ramps of
+    # `plan` are steep, so a kink between two of them can exceed a fixed tolerance)
+    kink = float(np.abs(np.diff(np.r_[0.0, m.a_mps2, 0.0])).max()) * (tau[1] - tau[0]) / 8.0
+    np.testing.assert_allclose(mid, (v[1:] + v[:-1]) / 2, atol=0.02 * max(speeds) + kink + 1e-6)
     # a planned stop is a standstill at that vertex, as long as asked
     if stops:
         still = [b - a for a, b in m.standstills()]
         assert any(abs(d - stop_s) < 1e-9 for d in still)
+
+
+# ---- FOLLOW truth: complete, by the definition, for every pair -----------------------------------
+
+def _brute_follow_seconds(scene, rules) -> pd.DataFrame:
+    """(a, b, second) of each 1 Hz tick where mover a follows mover b by the definition, found with
+    no index: per follower tick, every moving sample of every other mover in the last
+    follow_lag_max_s + 2 s, heading a's way; per leader its nearest sample; lag in bounds; the smallest
+    lag wins."""
+    s = scene.samples
+    s = s[s["class"].isin(rules.follow_classes) & (s["speed_mps"] >= rules.follow_min_speed_mps)]
+    m, fr = s["mover_id"].to_numpy(), s["frame"].to_numpy()
+    x, y = s["x_m"].to_numpy(), s["y_m"].to_numpy()
+    h = np.radians(s["heading_deg"].to_numpy())
+    hx, hy = np.sin(h), np.cos(h)
+    cos_max = np.cos(np.radians(rules.follow_angle_max_deg))
+    rows = []
+    lag_max = int((rules.follow_lag_max_s + 2.0) * scene.fps)  # the nearest point must not be the window's edge
+    for k in range(0, scene.n_frames, int(scene.fps)):
+        fi = np.flatnonzero(fr == k)
+        li = np.flatnonzero((fr <= k) & (fr >= k - lag_max))
+        if not len(fi) or not len(li):
+            continue
+        d = np.hypot(x[fi, None] - x[None, li], y[fi, None] - y[None, li])
+        ok = (m[fi, None] != m[None, li]) & (hx[fi, None] * hx[None, li] + hy[fi, None] * hy[None, li] >= cos_max)
+        d = np.where(ok, d, np.inf)
+        # per leader mover (columns grouped by mover): its nearest sample, and the lag there
+        o = np.argsort(m[li], kind="stable")
+        d, lm, lag = d[:, o], m[li][o], (k - fr[li][o]) / scene.fps
+        starts = np.flatnonzero(np.r_[True, lm[1:] != lm[:-1]])
+        dmin = np.minimum.reduceat(d, starts, axis=1)
+        width = np.diff(np.r_[starts, len(lm)])
+        at_min = d == np.repeat(dmin, width, axis=1)
+        lag_at = np.minimum.reduceat(np.where(at_min, lag[None, :], np.inf), starts, axis=1)
+        valid = (dmin <= rules.follow_max_m) & (lag_at >= rules.follow_lag_min_s) & (lag_at <= rules.follow_lag_max_s)
+        lag_v = np.where(valid, lag_at, np.inf)
+        r = np.flatnonzero(valid.any(axis=1))
+        lead = lm[starts][np.argmin(lag_v[r], axis=1)]
+        rows += [(int(a), int(b), k // int(scene.fps)) for a, b in zip(m[fi][r], lead)]
+    return pd.DataFrame(rows, columns=["a", "b", "sec"])
+
+
+@pytest.mark.parametrize("classes", [("vehicle",), ("person", "vehicle")])
+def test_follow_truth_is_every_pair_that_meets_the_definition(scene, classes):
+    import dataclasses
+
+    from iu_tracks.sim.truth import world_events
+
+    rules = dataclasses.replace(RULES, follow_classes=classes)
+    world = world_events(scene, rules)
+    fol = world[world["type"] == "FOLLOW"]
+    brute = _brute_follow_seconds(scene, rules)
+    hits = {(a, b): set(g["sec"]) for (a, b), g in brute.groupby(["a", "b"])}
+    covered: dict[tuple[int, int], set[int]] = {}
+    for e in fol.itertuples():
+        secs = set(range(-(-e.k_start // 10), e.k_end // 10 + 1))
+        got = hits.get((e.a, e.b), set())
+        # frame-exact truth against 1 Hz brute force: all but the edge seconds agree
+        assert len(secs & got) >= len(secs) - 2, (e.a, e.b, e.k_start, e.k_end)
+        covered.setdefault((e.a, e.b), set()).update(secs)
+    # every brute-force run of >= follow_min_s + 2 consecutive seconds is in the truth
+    for (a, b), secs in hits.items():
+        v = np.array(sorted(secs))
+        brk = np.flatnonzero(np.diff(v) != 1)
+        for r in np.split(v, brk + 1):
+            if len(r) - 1 >= rules.follow_min_s + 2:
+                assert len(set(r) & covered.get((a, b), set())) >= len(r) - 2, (a, b, r[0], r[-1])
+    people = set(scene.samples.loc[scene.samples["class"] == "person", "mover_id"])
+    n_people = int(fol["a"].isin(people).sum())
+    if "person" in classes:
+        assert n_people > 0  # walkers on the footpaths follow each other by the definition
+        side = {tuple(sorted(p.members)) for p in scene.planted.itertuples() if p.type == "SIDE_BY_SIDE"}
+        assert not {tuple(sorted(p)) for p in zip(fol["a"], fol["b"])} & side
+    else:
+        assert n_people == 0
+
+
+def test_type2_pairs_stay_within_one_sensor():
+    """A person standing in two cameras' overlap has a track in each, at one place: not a MEET
+    (the truth is per camera) unless [type2] same_sensor_only is turned off."""
+    from iu_tracks.events.engine import extract
+    from iu_tracks.events.rules import load_rules, rules_from_dict
+
+    t = np.arange(0, 30_000_000_000, 100_000_000, dtype=np.int64) + 1_780_000_000_000_000_000
+    rng = np.random.default_rng(0)
+    obs = pd.concat([pd.DataFrame({"track_id": tid, "t_ns": t, "x_m": x0 + rng.normal(0, 0.05, len(t)),
+                                   "y_m": rng.normal(0, 0.05, len(t))})
+                     for tid, x0 in (("cam1:1", 0.0), ("cam1:2", 1.0), ("cam2:1", 0.1))], ignore_index=True)
+    tracks = pd.DataFrame({"track_id": ["cam1:1", "cam1:2", "cam2:1"], "sensor": ["cam1", "cam1", "cam2"],
+                           "class": "person", "t_start_ns": t[0], "t_end_ns": t[-1]})
+    def meets(same_sensor_only):
+        rules = rules_from_dict({"type2": {"same_sensor_only": same_sensor_only}})
+        ev = extract(obs, tracks, None, rules)
+        m = ev[ev["type"] == "MEET"]
+        return {tuple(sorted(p)) for p in zip(m["track_a"], m["track_b"])}
+
+    assert load_rules().base("type2").same_sensor_only  # the shipped default
+    assert meets(True) == {("cam1:1", "cam1:2")}
+    assert meets(False) == {("cam1:1", "cam1:2"), ("cam1:1", "cam2:1"), ("cam1:2", "cam2:1")}
+    from iu_tracks.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="same_sensor_only"):
+        rules_from_dict({"type2": {"same_sensor_only": "yes"}})
+    with pytest.raises(ConfigError, match=r"\[type2\] cannot be overridden"):
+        rules_from_dict({"override": [{"sensor": "cam1", "type2": {"same_sensor_only": False}}]})

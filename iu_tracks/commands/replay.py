@@ -27,8 +27,9 @@ def register(sub):
     p.add_argument("store", type=Path, help="the store directory")
     p.add_argument("--start", help="window start, ISO 8601 UTC (e.g. 2026-01-02T03:04:05Z)")
     p.add_argument("--end", help="window end, ISO 8601 UTC (included)")
-    p.add_argument("--sensor", action="append", metavar="S", help="replay only this sensor (repeatable)")
-    p.add_argument("--track", action="append", metavar="ID", help="highlight this track, SENSOR:ID; opens on its extent (repeatable)")
+    p.add_argument("--sensor", action="extend", nargs="+", metavar="S", help="replay only these sensors")
+    p.add_argument("--track", action="extend", nargs="+", metavar="ID",
+                   help="highlight these tracks (SENSOR:ID); the replay opens on their extent")
     p.add_argument("--event", metavar="ID", help="open on this event's window with its actors highlighted")
     p.add_argument("--layout", metavar="FILE", help="a replay layout (replay/*.toml) or a shipped layout's name, e.g. review")
     out = p.add_mutually_exclusive_group(required=True)

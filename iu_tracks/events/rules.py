@@ -241,7 +241,7 @@ TYPE_I = ("ENTER", "EXIT", "DWELL", "APPROACH", "DEPART")
 TYPE_II = ("MEET", "FOLLOW")
 INTRINSIC = ("START", "END", "STOP", "TURN", "SPEED_CHANGE")
 MATCH_KEYS = ("sensor", "class", "object")
-TOP_KEYS = ("name", "description", "override")
+TOP_KEYS = ("name", "description", "override", "composite", "include")
 
 
 @dataclass(frozen=True)
@@ -267,6 +267,7 @@ class RuleSet:
     sha256: str
     sections: tuple  # ((section name, params), ...) in SECTIONS order
     overrides: tuple = ()
+    composites: tuple = ()  # composite_rules.Composite, ... (recognised over the primitive events)
 
     def base(self, section: str):
         return dict(self.sections)[section]
@@ -304,6 +305,8 @@ class RuleSet:
             for f in dataclasses.fields(p):
                 if f.name.endswith("_s"):
                     need.append(2.0 * getattr(p, f.name))
+        for c in self.composites:
+            need += [2.0 * c.window_s, 2.0 * c.max_gap_s, 2.0 * c.t_min_s]
         return max(need)
 
     def all_params(self):
@@ -334,6 +337,31 @@ def load_rules(path=None) -> RuleSet:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"rule set {path}: not valid TOML: {exc}") from None
+    inc = data.pop("include", None)
+    if inc is not None:
+        # `include = ["composites.toml"]`: [composite.*] definitions from files beside this one
+        if isinstance(inc, str):
+            inc = [inc]
+        if not (isinstance(inc, list) and all(isinstance(i, str) for i in inc)):
+            raise ConfigError(f"rule set {path}: include must be a file name or a list of them, got {inc!r}")
+        merged = dict(data.get("composite", {}))
+        for name in inc:
+            sub = path.parent / name
+            try:
+                extra = tomllib.loads(sub.read_text(encoding="utf-8"))
+            except OSError as exc:
+                raise ConfigError(f"rule set {path}: include {name!r}: cannot read {sub} ({exc.strerror or exc})") from None
+            except tomllib.TOMLDecodeError as exc:
+                raise ConfigError(f"rule set {path}: include {name!r}: not valid TOML: {exc}") from None
+            bad = [k for k in extra if k != "composite"]
+            if bad:
+                raise ConfigError(f"rule set {path}: include {name!r}: only [composite.*] tables may be included, "
+                                  f"found {bad[0]!r}")
+            for k, v in extra.get("composite", {}).items():
+                if k in merged:
+                    raise ConfigError(f"rule set {path}: composite {k} is defined twice (in {name!r})")
+                merged[k] = v
+        data["composite"] = merged
     return rules_from_dict(data, source=str(path))
 
 
@@ -363,6 +391,12 @@ def rules_from_dict(data: dict, source: str = "<dict>") -> RuleSet:
         raise ConfigError(f"{where}: 'override' must be an array of tables ([[override]]), got {raw_ov!r}")
     for i, ov in enumerate(raw_ov):
         overrides.append(_override(ov, base, f"{where}: override #{i + 1}"))
+    from .composite_rules import canon as _canon_composite, parse_composites
+
+    if "include" in data:
+        raise ConfigError(f"{where}: include is resolved by load_rules (a file path); give the definitions "
+                          f"as [composite.*] here")
+    composites = parse_composites(data.get("composite", {}), where, EVENT_TYPES)
     canon = {
         "sections": {sec: _canon(p) for sec, p in sections},
         "overrides": [
@@ -370,8 +404,11 @@ def rules_from_dict(data: dict, source: str = "<dict>") -> RuleSet:
              "sections": {s: dict(ch) for s, ch in o.sections}} for o in overrides
         ],
     }
+    if composites:  # absent for a set without composites: its hash is unchanged
+        canon["composites"] = [_canon_composite(c) for c in composites]
     sha = hashlib.sha256(json.dumps(canon, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
-    return RuleSet(name=name, source=source, sha256=sha, sections=tuple(sections), overrides=tuple(overrides))
+    return RuleSet(name=name, source=source, sha256=sha, sections=tuple(sections), overrides=tuple(overrides),
+                   composites=composites)
 
 
 def _canon(p) -> dict:
@@ -486,8 +523,8 @@ def _override(ov: Any, base: dict, where: str) -> Override:
                 raise ConfigError(f"{where}: {key} must be a name or a list of names, got {value!r}")
             match[key] = tuple(vals)
         elif key in SECTIONS:
-            if key == "run":
-                raise ConfigError(f"{where}: [run] cannot be overridden (one runner per store)")
+            if key in ("run", "type2"):
+                raise ConfigError(f"{where}: [{key}] cannot be overridden (it applies to the whole rule set)")
             if not isinstance(value, dict):
                 raise ConfigError(f"{where}: {key} must be a table, got {value!r}")
             changes = _section_values(SECTIONS[key], value, f"{where} [{key}]")

@@ -27,7 +27,7 @@ import pandas as pd
 import pyarrow as pa
 
 from ..store import writer
-from . import engine
+from . import composite, engine
 from .rules import load_rules
 
 log = logging.getLogger("iu_tracks")
@@ -176,14 +176,17 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
         data_end = max((e for _, e in extents.values()), default=NEG)
         active = {s: w for s, w in windows.items() if w[0] <= extents[s][1] and w[1] > extents[s][0] - M}
         step(1)
+        read = []
         if executor is None:
             ev, n_obs = extract_windows(lambda lo, hi: _read_obs(con, lo, hi), tracks, objects, rules,
-                                        active, sensor_of, data_end)
+                                        active, sensor_of, data_end, context=read)
         else:
             from .distributed import dask_extract
 
             ev, n_obs = dask_extract(executor, store, rules_path, active, extents, tracks, objects,
                                      sensor_of, data_end)
+        if rules.composites and len(ev):
+            ev = _with_composites(con, ev, read[0] if read else None, tracks, rules, active, sensor_of)
         step(2)
         deleted = _delete_windows(con, active, incremental)
         _insert(con, ev, run_id, sensor_of)
@@ -214,12 +217,14 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
             **{k: details[k] for k in ("n_events", "n_obs", "deleted", "incremental", "sensors", "obs_without_position")}}
 
 
-def extract_windows(read_obs, tracks, objects, rules, windows, sensor_of, data_end):
+def extract_windows(read_obs, tracks, objects, rules, windows, sensor_of, data_end, context=None):
     """The events owned by `windows` ({sensor: (lo_ns, hi_ns)}), read with margins.
 
     `read_obs(lo_ns, hi_ns)` returns the observations with lo <= t <= hi (NEG / POS: unbounded),
     sorted by (track_id, t_ns). While an owned event reaches near the right edge of what was read
     (it may go on), more is read, up to `data_end`. Returns (events, number of observations read).
+    `context`, a list, receives every primitive event of the last read, margins included (the
+    composites' context).
     """
     if not windows:
         return engine.empty_events(), 0
@@ -231,10 +236,67 @@ def extract_windows(read_obs, tracks, objects, rules, windows, sensor_of, data_e
     while True:
         obs = read_obs(L, R)
         ev = engine.extract(obs, tracks, objects, rules)
+        if context is not None:
+            context[:] = [ev]
         ev = _owned(ev, sensor_of, windows)
         if R == POS or R >= data_end or not len(ev) or ev["t_end_ns"].max() < R - M // 2:
             return ev.reset_index(drop=True), len(obs)
         R = min(POS - 1, R + max(M, 2 * (R - hi)))
+
+
+def _with_composites(con, ev, read, tracks, rules, windows, sensor_of) -> pd.DataFrame:
+    """The run's primitive events plus the composites it owns, recognised over them, the
+    primitive events of the run's margins (`read`, when extracted here) and the stored primitive
+    events of earlier runs within the margin of the windows (a convoy that began in the previous
+    window, or goes on into the next one already extracted)."""
+    ctx = _stored_context(con, rules, windows)
+    parts = [x for x in (ev, read, ctx) if x is not None and len(x)]
+    base = pd.concat(parts, ignore_index=True) if len(parts) > 1 else ev
+    if len(parts) > 1:  # an event both read again and stored once
+        base = base.drop_duplicates(["type", "track_a", "track_b", "object", "t_start_ns"]).reset_index(drop=True)
+    comp = composite.recognise(base, dict(zip(tracks["track_id"], tracks["class"])), rules)
+    comp = _owned(comp, sensor_of, windows)
+    if not len(comp):
+        return ev
+    return pd.concat([ev, comp], ignore_index=True)
+
+
+def _stored_context(con, rules, windows) -> pd.DataFrame:
+    """Stored primitive events outside the run's windows, within `margin` of them."""
+    M = int(rules.margin_s() * NS)
+    skip = [c.type for c in rules.composites]
+    parts = []
+    for s, (lo, hi) in windows.items():
+        cond, params = ["sensor = ?", "NOT list_contains(?, type)"], [s, skip]
+        inside = []
+        if lo != NEG:
+            cond.append("t_end >= ?")
+            params.append(_ts(lo - M))
+            inside.append("t_start >= ?")
+            params_in = [_ts(lo)]
+        else:
+            params_in = []
+        if hi != POS:
+            cond.append("t_start <= ?")
+            params.append(_ts(hi + M))
+            inside.append("t_start < ?")
+            params_in.append(_ts(hi))
+        if not inside:
+            continue  # the window is everything: nothing outside it
+        q = (f"SELECT type, epoch_ns(t_start) AS t_start_ns, epoch_ns(t_end) AS t_end_ns, track_a, track_b, "
+             f"object, members, CAST(attrs AS VARCHAR) AS attrs, score FROM events "
+             f"WHERE {' AND '.join(cond)} AND NOT ({' AND '.join(inside)})")
+        parts.append(con.execute(q, params + params_in).fetch_df())
+    if not parts:
+        return engine.empty_events()
+    df = pd.concat(parts, ignore_index=True)
+    if not len(df):
+        return engine.empty_events()
+    df["members"] = [list(m) for m in df["members"]]
+    df["attrs"] = [json.loads(a) if a else {} for a in df["attrs"]]
+    df["t_start_ns"] = df["t_start_ns"].astype(np.int64)
+    df["t_end_ns"] = df["t_end_ns"].astype(np.int64)
+    return df[engine.EVENT_COLUMNS]
 
 
 def _owned(ev: pd.DataFrame, sensor_of: dict, windows: dict) -> pd.DataFrame:
@@ -291,11 +353,18 @@ def _insert(con, ev: pd.DataFrame, run_id: str, sensor_of: dict) -> None:
                 "attrs::JSON, score, sensor, run_id FROM _new_events")
     con.unregister("_new_events")
     eids, tids, roles, ords = [], [], [], []
-    for eid, members in zip(ids, ev["members"]):
+    for eid, members, attrs in zip(ids, ev["members"], ev["attrs"]):
+        named = attrs.get("roles") if isinstance(attrs, dict) else None  # composites name their roles
         for k, m in enumerate(members):
             eids.append(eid)
             tids.append(m)
-            roles.append("a" if k == 0 else ("b" if k == 1 else "member"))
+            roles.append(named[k] if named and k < len(named) else ("a" if k == 0 else ("b" if k == 1 else "member")))
+            ords.append(k)
+        support = attrs.get("support") if isinstance(attrs, dict) and named else None
+        for k, sid in enumerate(support or (), start=len(members)):
+            eids.append(eid)
+            tids.append(sid)  # a supporting primitive event's id (role 'support')
+            roles.append("support")
             ords.append(k)
     mem = pa.table({"event_id": pa.array(eids, pa.string()), "track_id": pa.array(tids, pa.string()),
                     "role": pa.array(roles, pa.string()), "ord": pa.array(ords, pa.int32())})

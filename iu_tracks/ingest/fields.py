@@ -53,27 +53,31 @@ def read_lines(source) -> pa.StringArray:
 
 
 def iter_line_blocks(path: Path, block_bytes: int = BLOCK_BYTES) -> Iterator[pa.Buffer]:
-    """The file's bytes in blocks that end at a line end (the last block may not), BOM removed."""
+    """The file's bytes in blocks that end at a line end (the last block may not), BOM removed.
+    Each block is read straight into its own buffer (one copy: the kernel's)."""
     with open(path, "rb") as f:
         carry = b""
         first = True
         while True:
-            chunk = f.read(block_bytes)
+            buf = bytearray(len(carry) + block_bytes)
+            buf[: len(carry)] = carry
+            n = f.readinto(memoryview(buf)[len(carry):])
+            end = len(carry) + n
+            start = 0
             if first:
-                if chunk.startswith(BOM):
-                    chunk = chunk[3:]
                 first = False
-            if not chunk:
-                if carry:
-                    yield pa.py_buffer(carry)
+                if buf[:3] == BOM:
+                    start = 3
+            if n == 0:
+                if end > start:
+                    yield pa.py_buffer(memoryview(buf)[start:end])
                 return
-            data = carry + chunk if carry else chunk
-            cut = data.rfind(b"\n")
+            cut = buf.rfind(b"\n", start, end)
             if cut < 0:
-                carry = data
+                carry = bytes(buf[start:end])
                 continue
-            carry = data[cut + 1:]
-            yield pa.py_buffer(data[: cut + 1])
+            carry = bytes(buf[cut + 1:end])
+            yield pa.py_buffer(memoryview(buf)[start:cut + 1])
 
 
 @dataclass
@@ -89,27 +93,29 @@ class Rejects:
 
     def __post_init__(self):
         self.reason = np.full(self.n, None, dtype=object)
+        self.bad = np.zeros(self.n, dtype=bool)  # rejected: reason is set
         self.blank = np.zeros(self.n, dtype=bool)
         self.skipped = np.zeros(self.n, dtype=bool)
-        self.unit = "line"
 
     @classmethod
     def concat(cls, parts: list["Rejects"]) -> "Rejects":
         out = cls(0)
         out.n = sum(p.n for p in parts)
         if parts:
-            out.reason = np.concatenate([p.reason for p in parts])
-            out.blank = np.concatenate([p.blank for p in parts])
-            out.skipped = np.concatenate([p.skipped for p in parts])
+            for name in ("reason", "bad", "blank", "skipped"):
+                setattr(out, name, np.concatenate([getattr(p, name) for p in parts]))
         return out
 
     def add(self, bad: np.ndarray, reason) -> None:
         """Mark rows where `bad` is true (and not already rejected) with `reason` (str or array)."""
         bad = np.asarray(bad, dtype=bool) & self.ok
+        if not bad.any():
+            return
         if np.isscalar(reason) or isinstance(reason, str):
             self.reason[bad] = reason
         else:
             self.reason[bad] = np.asarray(reason, dtype=object)[bad]
+        self.bad |= bad
 
     def skip(self, mask: np.ndarray) -> None:
         """Rows the format declares are not observations (e.g. SDD's lost=1): not data, counted."""
@@ -118,11 +124,11 @@ class Rejects:
     @property
     def ok(self) -> np.ndarray:
         """Rows that are data and not rejected."""
-        return (self.reason == None) & ~self.blank & ~self.skipped  # noqa: E711 (object array)
+        return ~(self.bad | self.blank | self.skipped)
 
     @property
     def rejected(self) -> np.ndarray:
-        return self.reason != None  # noqa: E711
+        return self.bad.copy()
 
     @property
     def n_data(self) -> int:
@@ -263,9 +269,9 @@ def fast_numeric_block(buf: pa.Buffer, sep: str, k: int, use: list[int]) -> list
                                                  null_values=[], strings_can_be_null=False))
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
         return None
-    n_lines = count_lines(buf)
-    if table.num_rows != n_lines:
-        return None  # a blank line (Arrow's CSV reader may fold it away): the line numbers must hold
+    if _ends_blank(buf):
+        return None  # Arrow's CSV reader folds a blank last line away: the line numbers must hold
+    # (a blank line elsewhere has one field, so the read above failed)
     out = []
     for j in use:
         col = table.column(names[j])
@@ -278,8 +284,6 @@ def fast_numeric_block(buf: pa.Buffer, sep: str, k: int, use: list[int]) -> list
     return out
 
 
-def count_lines(buf: pa.Buffer) -> int:
-    """Lines in a block: its newlines, plus a last line without one."""
-    data = memoryview(buf)
-    n = data.tobytes().count(b"\n") if len(data) else 0
-    return n + (1 if len(data) and data[-1] != 10 else 0)
+def _ends_blank(buf: pa.Buffer) -> bool:
+    tail = buf[max(buf.size - 4, 0):].to_pybytes()
+    return tail.endswith(b"\n\n") or tail.endswith(b"\n\r\n") or tail in (b"\n", b"\r\n")

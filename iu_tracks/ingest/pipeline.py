@@ -12,10 +12,12 @@ and a time window reads few of them. A `kill -9` before the commit leaves the st
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
@@ -29,13 +31,14 @@ from ..errors import InputError, UsageError
 from ..store import transact
 from ..store import site as store_site
 from . import layout, linking, motion
+from .parquet import TableWriter
 from .profile import Profile, find_profile
 from .readers import Parsed, ReadOptions, reader_for
 from .sensors import sensor_model
 
 log = logging.getLogger("iu_tracks")
 
-WRITE_BATCH_ROWS = 2_000_000  # rows per INSERT: one data file (or a few) per batch
+WRITE_BATCH_ROWS = 1_000_000  # rows per data file (~100 MB): a short time span each
 TS = pa.timestamp("us", tz="UTC")
 
 
@@ -56,7 +59,8 @@ class IngestResult:
     rejects: list[str] = field(default_factory=list)
     reject_file: Path | None = None
     skip_reasons: dict = field(default_factory=dict)
-    timings: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)  # wall seconds per step
+    cpu: dict = field(default_factory=dict)      # CPU seconds per step (all threads)
 
 
 @dataclass(frozen=True)
@@ -87,17 +91,20 @@ def new_run_id(kind: str) -> str:
 
 
 class _Clock:
+    """Wall and CPU seconds per step (result.timings, result.cpu)."""
+
     def __init__(self, result: IngestResult, progress):
         import time
 
-        self._time = time.perf_counter
-        self.t = self._time()
+        self._time, self._cpu = time.perf_counter, time.process_time
+        self.t, self.c = self._time(), self._cpu()
         self.result, self.progress = result, progress
 
     def step(self, name: str) -> None:
-        now = self._time()
+        now, cpu = self._time(), self._cpu()
         self.result.timings[name] = self.result.timings.get(name, 0.0) + now - self.t
-        self.t = now
+        self.result.cpu[name] = self.result.cpu.get(name, 0.0) + cpu - self.c
+        self.t, self.c = now, cpu
         if self.progress is not None:
             self.progress.update(1)
 
@@ -124,10 +131,14 @@ def ingest_file(store, path, sensor: str, fmt: str | None, opts: ReadOptions, co
     result = IngestResult(ingest_id=new_run_id("ingest"), file=path)
     clock = _Clock(result, progress)
     started = datetime.now(timezone.utc)
-    digest = file_sha256(path)
+    # the content hash runs beside the store's opening (hashlib releases the GIL)
+    hasher = ThreadPoolExecutor(1)
+    digest_f = hasher.submit(file_sha256, path)
+    hasher.shutdown(wait=False)
     do_link = prof.link.enabled if link is None else link
 
     def body(con):
+        digest = digest_f.result()
         result.already = bool(con.execute("SELECT count(*) FROM ingests WHERE sha256 = ? AND sensor = ?",
                                           [digest, sensor]).fetchone()[0])
         if result.already and not chips.wanted:
@@ -183,6 +194,7 @@ class Obs:
     track_class: np.ndarray    # object array, one per track (the most common class of its rows)
     cols: dict                 # column name -> numpy array, one value per row
     line: np.ndarray           # input line of each row
+    by_track: np.ndarray | None = None  # row order by (track, time)
 
     def __len__(self) -> int:
         return len(self.track)
@@ -203,8 +215,17 @@ def _ingest_observations(con, parsed: Parsed, sensor, prof: Profile, path, resul
         result.n_chips = chipmod.cut_chips(con, obs, sensor, parsed.first_frame, chips, prof.chips, result.ingest_id)
         clock.step("chips")
         return
-    smoothed, summaries = motion.smooth_obs(obs, by_track, prof.smooth, sensor, want_summaries=do_link)
-    obs.cols.update(smoothed)
+    # WGS84 of every row, in a thread while the smoother runs (it needs only the LVCS positions;
+    # numpy's large-array maths releases the GIL, the smoother's per-step loop holds it)
+    geo_pool = ThreadPoolExecutor(1)
+    llh = geo_pool.submit(_wgs84, obs, origin) if "lat_deg" not in obs.cols else None
+    try:
+        smoothed, summaries = motion.smooth_obs(obs, by_track, prof.smooth, sensor, want_summaries=do_link)
+        obs.cols.update(smoothed)
+        if llh is not None:
+            obs.cols.update(llh.result())
+    finally:
+        geo_pool.shutdown(wait=True)
     clock.step("smooth")
     result.n_written, result.n_tracks = write_observations(con, obs, sensor, origin, result.ingest_id)
     clock.step("write")
@@ -260,7 +281,14 @@ def _track_time_order(code: np.ndarray, t: np.ndarray) -> np.ndarray:
     as MOT files are), then a stable sort by track."""
     if len(t) and not (np.diff(t) >= 0).all():
         by_time = np.argsort(t, kind="stable")
-        return by_time[np.argsort(code[by_time], kind="stable")]
+        return by_time[_stable_argsort(code[by_time])]
+    return _stable_argsort(code)
+
+
+def _stable_argsort(code: np.ndarray) -> np.ndarray:
+    # numpy's stable sort is a radix sort for 16-bit keys: linear, for files of < 65536 tracks
+    if len(code) and 0 <= code.min() and code.max() < 1 << 16:
+        return np.argsort(code.astype(np.uint16), kind="stable")
     return np.argsort(code, kind="stable")
 
 
@@ -315,7 +343,10 @@ def georegister(rows: pd.DataFrame, sensor: str, model, origin, rejects, image_p
         mask[lines[bad] - 1] = True
         rejects.add(mask, reason)
     keep = rejects.ok[lines - 1] if n else np.zeros(0, bool)
-    cols.update(x_m=xyz[:, 0], y_m=xyz[:, 1], z_m=xyz[:, 2], t_ns=t_ns)
+    # contiguous columns: the smoother and the writer read them whole
+    cols.update(x_m=np.ascontiguousarray(xyz[:, 0]), y_m=np.ascontiguousarray(xyz[:, 1]),
+                z_m=np.ascontiguousarray(xyz[:, 2]), t_ns=t_ns)
+    del xyz
     if "frame" in rows:
         cols["frame"] = rows["frame"].to_numpy(np.int64)
     cols["quality"] = col("quality") if "quality" in rows else np.full(n, np.nan)
@@ -338,7 +369,7 @@ def georegister(rows: pd.DataFrame, sensor: str, model, origin, rejects, image_p
     source_ids = np.asarray(src.categories, dtype=object)[used]
     names = np.array([f"{sensor}:{s}" for s in source_ids], dtype=object)  # one per track
     track_class = _mode_per_track(code, cls_code, len(names), np.asarray(cls.categories, dtype=object))
-    return Obs(code, names, source_ids, track_class, cols, lines), by_track
+    return Obs(code, names, source_ids, track_class, cols, lines, by_track), by_track
 
 
 def _mode_per_track(track: np.ndarray, cls: np.ndarray, n_tracks: int, names: np.ndarray) -> np.ndarray:
@@ -352,15 +383,37 @@ def _mode_per_track(track: np.ndarray, cls: np.ndarray, n_tracks: int, names: np
     return names[best]
 
 
+def _wgs84(obs: Obs, origin, chunk: int = 1 << 20) -> dict[str, np.ndarray]:
+    """lat_deg, lon_deg, h_m of every row from its LVCS position (exact, iu_tracks.geo)."""
+    to_geo = geo.lvcs_to_geodetic(origin.lat0_deg, origin.lon0_deg, origin.h0_m)
+    c = obs.cols
+    n = len(obs)
+    out = {k: np.empty(n) for k in ("lat_deg", "lon_deg", "h_m")}
+    for lo in range(0, n, chunk):  # chunks: the (N, 3) temporaries stay small
+        hi = min(lo + chunk, n)
+        llh = to_geo.apply(np.column_stack([c["x_m"][lo:hi], c["y_m"][lo:hi], c["z_m"][lo:hi]]))
+        out["lat_deg"][lo:hi], out["lon_deg"][lo:hi], out["h_m"][lo:hi] = llh[:, 0], llh[:, 1], llh[:, 2]
+    return out
+
+
 OBS_COLUMNS = ["track_id", "sensor", "t", "frame", "u_px", "v_px", "box_left_px", "box_top_px", "box_width_px",
                "box_height_px", "x_m", "y_m", "z_m", "lat_deg", "lon_deg", "h_m", "x_smooth_m", "y_smooth_m",
                "vx_mps", "vy_mps", "speed_mps", "heading_deg", "quality", "ingest_id"]
 
 
 def _float(a: np.ndarray | None, n: int) -> pa.Array:
+    """float64 column -> Arrow, NaN as NULL (the store has no NaN); the values are not copied."""
     if a is None:
         return pa.nulls(n, pa.float64())
-    return pa.array(a, pa.float64(), from_pandas=True)  # NaN -> NULL: the store has no NaN
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    nan = np.isnan(a)
+    k = int(np.count_nonzero(nan))
+    if k == 0:
+        return pa.array(a)
+    if k == n:
+        return pa.nulls(n, pa.float64())
+    valid = pa.py_buffer(np.packbits(~nan, bitorder="little"))
+    return pa.Array.from_buffers(pa.float64(), n, [valid, pa.py_buffer(a)], null_count=k)
 
 
 def _batch_table(obs: Obs, idx, sensor: str, ingest_id: str, to_geo) -> pa.Table:
@@ -432,12 +485,16 @@ def write_observations(con, obs: Obs, sensor: str, origin, ingest_id: str,
         order = np.flatnonzero(fresh)
         if not sorted_t:
             order = order[np.argsort(t_ns[order], kind="stable")]
-    for lo in range(0, n_fresh, batch_rows):
-        hi = min(lo + batch_rows, n_fresh)
-        idx = slice(lo, hi) if order is None else order[lo:hi]
-        con.register("iu_batch", _batch_table(obs, idx, sensor, ingest_id, to_geo))
-        con.execute("INSERT INTO observations SELECT * FROM iu_batch")
-        con.unregister("iu_batch")
+    out = TableWriter(con, "observations", row_group_rows=layout.OBS_ROW_GROUP_ROWS)
+    try:
+        for lo in range(0, n_fresh, batch_rows):
+            hi = min(lo + batch_rows, n_fresh)
+            idx = slice(lo, hi) if order is None else order[lo:hi]
+            out.write(functools.partial(_batch_table, obs, idx, sensor, ingest_id, to_geo), n_rows=hi - lo)
+    except BaseException:
+        out.abort()
+        raise
+    out.close()
     n_tracks = _refresh_tracks(con, obs, fresh, ingest_id)
     return n_fresh, n_tracks
 
@@ -445,30 +502,29 @@ def write_observations(con, obs: Obs, sensor: str, origin, ingest_id: str,
 def _refresh_tracks(con, obs: Obs, fresh: np.ndarray, ingest_id: str) -> int:
     """Track rows of the tracks that got rows: this file's aggregates merged with what the store
     held for them (an earlier file of the same track)."""
-    k = obs.track[fresh].astype(np.int64)
-    n_tr = len(obs.names)
+    order = obs.by_track if obs.by_track is not None else np.argsort(obs.track, kind="stable")
+    if not fresh.all():
+        order = order[fresh[order]]
+    track = obs.track[order]
+    starts = np.flatnonzero(np.r_[True, track[1:] != track[:-1]])  # rows sorted by (track, t)
+    touched = track[starts]
+    cnt = np.diff(np.r_[starts, len(order)])
     c = obs.cols
-    cnt = np.bincount(k, minlength=n_tr)
-    touched = np.flatnonzero(cnt > 0)
-
-    def agg(values, fn, init):
-        out = np.full(n_tr, init, dtype=values.dtype)
-        fn.at(out, k, values[fresh])
-        return out[touched]
-
-    t = c["t_ns"]
+    t = c["t_ns"][order]
+    x, y = c["x_m"][order], c["y_m"][order]
     new = pa.table({
         "track_id": pa.array(obs.names[touched], pa.string()),
         "source_id": pa.array(obs.source_ids[touched], pa.string()),
         "class": pa.array(obs.track_class[touched], pa.string()),
-        "t_start": pa.array(agg(t, np.minimum, np.iinfo(np.int64).max) // 1000, pa.int64()).cast(TS),
-        "t_end": pa.array(agg(t, np.maximum, np.iinfo(np.int64).min) // 1000, pa.int64()).cast(TS),
-        "n_obs": pa.array(cnt[touched], pa.int64()),
-        "x_min_m": pa.array(agg(c["x_m"], np.fmin, np.inf)),
-        "x_max_m": pa.array(agg(c["x_m"], np.fmax, -np.inf)),
-        "y_min_m": pa.array(agg(c["y_m"], np.fmin, np.inf)),
-        "y_max_m": pa.array(agg(c["y_m"], np.fmax, -np.inf)),
+        "t_start": pa.array(np.minimum.reduceat(t, starts) // 1000, pa.int64()).cast(TS),
+        "t_end": pa.array(np.maximum.reduceat(t, starts) // 1000, pa.int64()).cast(TS),
+        "n_obs": pa.array(cnt, pa.int64()),
+        "x_min_m": pa.array(np.fmin.reduceat(x, starts)),
+        "x_max_m": pa.array(np.fmax.reduceat(x, starts)),
+        "y_min_m": pa.array(np.fmin.reduceat(y, starts)),
+        "y_max_m": pa.array(np.fmax.reduceat(y, starts)),
     })
+    del t, x, y
     sensor = obs.names[0].split(":", 1)[0] if len(obs.names) else ""
     con.register("iu_touched", new)
     con.execute("""

@@ -112,7 +112,7 @@ def _check_frame(frame, rejects: Rejects, first_frame: int, name="frame") -> Non
 
 def _first_field_count(buf: pa.Buffer, sep: bytes | None) -> int | None:
     """Fields in the first non-blank line of a block (None if the block has none)."""
-    for raw in memoryview(buf).tobytes().split(b"\n", 64)[:64]:
+    for raw in buf[: min(buf.size, 1 << 16)].to_pybytes().split(b"\n", 64)[:64]:
         s = raw.strip()
         if s:
             return len(s.split(sep)) if sep is not None else len(s.split())
@@ -157,6 +157,8 @@ class MotReader:
                 k = k0 if k0 in self.NCOLS else None
             use = self._use(k) if k else None
             fast = fast_numeric_block(buf, ",", k, use) if k else None
+            if fast is not None and not all(_integral(fast[j]) for j in self._integer_positions(k)):
+                fast = None  # a fractional frame or id: the per-line path words its reason
             if fast is not None:
                 cols = dict(zip(self._names(k), fast))
                 rj = Rejects(len(fast[0]))
@@ -180,6 +182,11 @@ class MotReader:
         return list(range(6)) + ([6] if k >= 7 else []) + ([7] if k == 9 else [])
 
     @staticmethod
+    def _integer_positions(k: int) -> list[int]:
+        """Positions in the used columns of frame, id (and class in the 9-column form)."""
+        return [0, 1] + ([7] if k == 9 else [])
+
+    @staticmethod
     def _names(k: int) -> list[str]:
         return ["frame", "id", "left", "top", "width", "height"] + (["conf"] if k >= 7 else []) + \
             (["class"] if k == 9 else [])
@@ -196,16 +203,13 @@ class MotReader:
 
     def _finish(self, cols, rejects: Rejects, k: int, opts: ReadOptions) -> Parsed:
         n = rejects.n
-        frame, ident = cols["frame"], cols["id"]
-        _check_integral(frame, "frame", rejects)
-        _check_integral(ident, "id", rejects)
+        frame, ident = cols["frame"], cols["id"]  # integral: checked per block on either path
         _check_frame(frame, rejects, self.first_frame)
         require(ident < 0, rejects, "id", ident, ">= 0")
         _check_boxes(cols["width"], cols["height"], rejects)
         quality = cols.get("conf", np.full(n, np.nan))
         if k == 9:
             code = cols["class"]
-            _check_integral(code, "class", rejects)
             lut = _lookup(MOT_CLASSES)
             known = np.isin(code, list(MOT_CLASSES))
             require(~known & np.isfinite(code), rejects, "class", code, f"a MOTChallenge class id in {sorted(MOT_CLASSES)}")
@@ -216,6 +220,10 @@ class MotReader:
             cls = constant_class(int(ok.sum()), opts.default_class)
         return _parsed(rejects, ok, frame, self.first_frame, ident, cols["left"], cols["top"], cols["width"],
                        cols["height"], quality, cls, opts)
+
+
+def _integral(values: np.ndarray) -> bool:
+    return bool((values == np.floor(values)).all())
 
 
 def _check_integral(values: np.ndarray, name: str, rejects: Rejects) -> None:
@@ -287,17 +295,19 @@ class ViratReader:
 
 
 def _parsed(rejects, ok, frame, first_frame, ident, left, top, width, height, quality, cls, opts) -> Parsed:
-    f = frame[ok].astype(np.int64)
+    every = bool(ok.all())
+    sel = (lambda a: a) if every else (lambda a: a[ok])  # noqa: E731 (no copy when every row is good)
+    f = sel(frame).astype(np.int64)
     rows = pd.DataFrame({
-        "line": np.flatnonzero(ok) + 1,
-        "source_id": categorical(ident[ok]),
+        "line": np.arange(1, len(ok) + 1) if every else np.flatnonzero(ok) + 1,
+        "source_id": categorical(sel(ident)),
         "frame": f,
         "t_ns": frame_times_ns(f, first_frame, opts),
-        "box_left_px": left[ok],
-        "box_top_px": top[ok],
-        "box_width_px": width[ok],
-        "box_height_px": height[ok],
-        "quality": quality[ok],
+        "box_left_px": sel(left),
+        "box_top_px": sel(top),
+        "box_width_px": sel(width),
+        "box_height_px": sel(height),
+        "quality": sel(quality),
         "class": cls,
     }, copy=False)
     return Parsed(rows=rows, rejects=rejects, n_rows=rejects.n_data, first_frame=first_frame)
@@ -689,6 +699,9 @@ class TableReader:
                     empty = pc.equal(pc.utf8_length(part), 0).to_numpy(zero_copy_only=False)
                     rj.add(empty, f"id (column {ref!r}) is empty" if isinstance(ref, str) else f"id (column {ref}) is empty")
                 ident = parts[0] if len(parts) == 1 else pc.binary_join_element_wise(*parts, p.columns.id_separator)
+                plus = pc.match_substring(ident, "+").to_numpy(zero_copy_only=False)
+                _reject_text(ident, plus, rj, f"{self._label('id')} contains '+', which joins the fragments of a "
+                             "linked track")
                 out[key] = ident
             elif key == "class":
                 out[key] = pc.utf8_trim_whitespace(_unquote_arr(text(index[key])))

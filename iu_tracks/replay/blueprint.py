@@ -113,5 +113,6 @@ def build(layout: Layout, scene: Scene, data: ViewData) -> rrb.Blueprint:
         t0, t1 = sel.interval_ns
         panel["time_selection"] = AbsoluteTimeRange(rr.TimeInt(nanos=int(t0)), rr.TimeInt(nanos=int(t1)))
         panel["play_state"] = "paused"
-    return rrb.Blueprint(*root, rrb.TimePanel(**panel), rrb.SelectionPanel(state="collapsed"),
-                         auto_layout=False, auto_views=False)
+    # the side panels start collapsed: the views get the room (the viewer's menu brings them back)
+    return rrb.Blueprint(*root, rrb.TimePanel(**panel), rrb.BlueprintPanel(state="collapsed"),
+                         rrb.SelectionPanel(state="collapsed"), auto_layout=False, auto_views=False)

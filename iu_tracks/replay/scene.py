@@ -6,8 +6,6 @@ Small tables, but still columnar: one send per entity, arrays from Arrow / shape
 
 from __future__ import annotations
 
-import logging
-
 import numpy as np
 import pyarrow as pa
 import rerun as rr
@@ -18,8 +16,6 @@ from . import entities as E
 from .lanes import pack
 from .layout import Layout
 from .source import NS_PER_S, Scene, SensorInfo, Window, _iso
-
-log = logging.getLogger("iu_tracks")
 
 MEDIA_TYPES = {"jpeg": "image/jpeg", "jpg": "image/jpeg", "png": "image/png", "webp": "image/webp"}
 
@@ -302,7 +298,7 @@ def log_footprints(rec: rr.RecordingStream, scene: Scene, layout: Layout, sizes:
 
 # -- timeline: track extents and events as state lanes; the event log ---------------------------
 
-def _lanes(rec: rr.RecordingStream, path_of, group: str, ids: np.ndarray, labels: list[str], colors: np.ndarray,
+def _lanes(rec: rr.RecordingStream, path_of, ids: np.ndarray, labels: list[str], colors: np.ndarray,
            start_ns: np.ndarray, end_ns: np.ndarray, max_lanes: int | None = None) -> tuple[int, int]:
     """Intervals as state bars packed into lanes; returns (lanes, intervals left out)."""
     lane = pack(start_ns, end_ns, max_lanes)
@@ -357,7 +353,7 @@ def log_track_lanes(rec: rr.RecordingStream, scene: Scene, layout: Layout) -> in
         labels = [x[prefix:] if x.startswith(name + ":") else x for x in ids[m].tolist()]
         colors = np.array([st.class_color(c) for c in np.unique(cls[m]).tolist()], dtype=np.uint32)
         col = colors[np.searchsorted(np.unique(cls[m]), cls[m])]
-        lanes, _ = _lanes(rec, lambda k, name=name: E.track_lane(name, k), name, ids[m], labels, col, s[m], e[m])
+        lanes, _ = _lanes(rec, lambda k, name=name: E.track_lane(name, k), ids[m], labels, col, s[m], e[m])
         n += lanes
     return n
 
@@ -400,7 +396,7 @@ def log_events(rec: rr.RecordingStream, scene: Scene, layout: Layout) -> int:
         colors = np.full(int(m.sum()), st.event_color(kind), dtype=np.uint32)
         labels = [x.split(": ", 1)[1].split(" [", 1)[0] or kind for x in np.array(text, dtype=object)[m].tolist()]
         labels = [f"{kind} {lab}" for lab in labels]
-        _lanes(rec, lambda k, kind=kind: E.event_lane(kind, k), kind, ids[m], labels, colors, s[m], e[m])
+        _lanes(rec, lambda k, kind=kind: E.event_lane(kind, k), ids[m], labels, colors, s[m], e[m])
     # the log: one row per event at its start (events sorted by start)
     when = np.maximum(t0, scene.window.start_ns)
     one = np.arange(len(when) + 1, dtype=np.int32)

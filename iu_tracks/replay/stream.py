@@ -75,11 +75,25 @@ class Arranged:
         cols = {name: _f64(raw.column(name)) for name in NUMERIC}
         self.col = {name: v[order] for name, v in cols.items()}
         p = prev[order]
-        has = p >= 0
-        safe = np.where(has, p, 0)
-        self.prev_t = np.where(has, t[safe], NO_TIME)
+        none = p < 0
+        p[none] = 0
+        self.prev_t = t[p]
+        self.prev_t[none] = NO_TIME
         for name in ("x_m", "y_m", "lat_deg", "lon_deg"):
-            self.col["prev_" + name] = np.where(has, cols[name][safe], np.nan)
+            v = cols[name][p]
+            v[none] = np.nan
+            self.col["prev_" + name] = v
+        self._short: dict[str, pa.Array] = {}
+
+    def labels(self, a: int, b: int, prefix: str | None = None) -> pa.Array:
+        """Track ids of rows a..b, without `prefix` + ':' if given (cut once per track, not per row)."""
+        names = self.track_names
+        if prefix is not None:
+            if prefix not in self._short:
+                cut = pc.starts_with(names, pattern=prefix + ":")
+                self._short[prefix] = pc.if_else(cut, pc.utf8_slice_codeunits(names, start=len(prefix) + 1), names)
+            names = self._short[prefix]
+        return names.take(pa.array(self.code[a:b]))
 
     def slices(self):
         """(sensor, class, start, stop) of each (sensor, class) run of rows."""
@@ -103,6 +117,7 @@ class ObservationStream:
         self.selected = pa.array(list(scene.selection.tracks), type=pa.utf8())
         self.max_gap_ns = int(layout.params.max_gap_s * NS_PER_S)
         self.frame_notes: set[str] = set()
+        self._pending: list = []
         tr = scene.tracks
         self._track_ids = tr.column("track_id").combine_chunks() if tr.num_rows else pa.array([], pa.utf8())
         classes = tr.column("class").to_pylist() if tr.num_rows else []
@@ -116,6 +131,14 @@ class ObservationStream:
         return self._class_names, self._track_class[at.to_numpy().astype(np.int64)]
 
     def log_window(self, raw: pa.Table, lo_ns: int) -> int:
+        """Arrange, build and send one window."""
+        n = self.prepare_window(raw, lo_ns)
+        self.send_prepared()
+        return n
+
+    def prepare_window(self, raw: pa.Table, lo_ns: int) -> int:
+        """Arrange one window and build its columns (send them with send_prepared): building the
+        next window can overlap the sink writing the previous one."""
         if raw.num_rows == 0:
             return 0
         w = Arranged(raw, lo_ns, self._class_of)
@@ -125,9 +148,14 @@ class ObservationStream:
             self._highlight(w)
         return w.n
 
+    def send_prepared(self) -> None:
+        pending, self._pending = self._pending, []
+        for path, times, cols in pending:
+            self.rec.send_columns(path, times, cols)
+
     def _send(self, path: str, times: list, lengths: np.ndarray, comps: list[tuple[rr.ComponentDescriptor, pa.Array]]) -> None:
         offs = C.offsets_from_lengths(lengths)
-        self.rec.send_columns(path, times, [C.column(d, a, offs) for d, a in comps])
+        self._pending.append((path, times, [C.column(d, a, offs) for d, a in comps]))
         self.instances[path] += int(offs[-1])
         self.rows[path] += len(lengths)
 
@@ -146,7 +174,7 @@ class ObservationStream:
         times = self._times(w, sensor, a + starts)
         n = b - a
         all_rows = np.diff(np.r_[starts, n])
-        labels = w.track_names.take(pa.array(w.code[a:b]))
+        labels = w.labels(a, b)
 
         def lengths(mask):
             return all_rows if mask is None else C.counts_per_group(mask, starts)
@@ -171,7 +199,7 @@ class ObservationStream:
                 self._send(E.camera_boxes(sensor, cls), times, lengths(m), [
                     (rr.Boxes2D.descriptor_centers(), C.vec2(left + bw / 2, top + bh / 2)),
                     (rr.Boxes2D.descriptor_half_sizes(), C.vec2(bw / 2, bh / 2)),
-                    (rr.Boxes2D.descriptor_labels(), pc.utf8_slice_codeunits(pick_pa(labels, m), start=len(sensor) + 1)),
+                    (rr.Boxes2D.descriptor_labels(), pick_pa(w.labels(a, b, prefix=sensor), m)),
                 ])
         gap_ok = (w.prev_t[a:b] != NO_TIME) & (t_ns - w.prev_t[a:b] <= self.max_gap_ns)
         for (x, y, paths, dtype) in (
@@ -263,3 +291,4 @@ class ObservationStream:
             for path, desc, typ in targets:
                 if self.rows[path]:
                     self._send(path, C.time_columns(np.array([end])), np.zeros(1, dtype=np.int64), [(desc, pa.array([], type=typ))])
+        self.send_prepared()

@@ -5,6 +5,8 @@ web viewer. The recording is regenerated from the store, never the source of tru
 from __future__ import annotations
 
 import logging
+import os
+import sys
 import time
 import urllib.parse
 import uuid
@@ -14,7 +16,7 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
-from ..errors import UsageError
+from ..errors import IuTracksError, UsageError
 from . import entities as E
 from . import scene as S
 from . import source
@@ -76,15 +78,12 @@ def _object_extent(objects: pa.Table) -> np.ndarray | None:
     return np.concatenate([b[:, :2], b[:, 2:]])
 
 
-def _sinks(out, spawn: bool, web: bool, port: int | None, memory_limit: str, summary: dict) -> list:
+def _sinks(rec: rr.RecordingStream, out, spawn: bool, web: bool, port: int | None, memory_limit: str, summary: dict) -> list:
     sinks = []
     if out is not None:
-        out = Path(out)
-        if out.suffix != ".rrd":
-            raise UsageError(f"-o {out}: the recording file must end in .rrd")
-        if not out.parent.is_dir():
-            raise UsageError(f"-o {out}: the folder {out.parent} does not exist")
-        sinks.append(rr.FileSink(str(out)))
+        # written beside the target and renamed when complete: a failed replay leaves no partial
+        # file and an existing one untouched
+        sinks.append(rr.FileSink(str(_partial(Path(out)))))
         summary["out"] = str(out)
     if web:
         web_port = int(port) if port is not None else 9090
@@ -96,10 +95,34 @@ def _sinks(out, spawn: bool, web: bool, port: int | None, memory_limit: str, sum
         summary["viewer_url"] = f"http://127.0.0.1:{web_port}/?url={urllib.parse.quote(server.uri, safe='')}"
     if spawn:
         viewer_port = int(port) if (port is not None and not web) else 9876
-        rr.spawn(port=viewer_port, connect=False, hide_welcome_screen=True)
+        exe = Path(sys.executable).parent / "rerun"  # the venv's viewer, even when PATH lacks the venv
+        rr.spawn(port=viewer_port, connect=False, hide_welcome_screen=True, recording=rec,
+                 executable_path=str(exe) if exe.is_file() else None)
+        if not _listening(viewer_port, wait_s=10.0):
+            raise IuTracksError(f"the rerun viewer did not start (nothing listens on port {viewer_port}); "
+                                "see its messages above, or use -o FILE.rrd or --web")
         sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{viewer_port}/proxy"))
         summary["spawned_viewer"] = f"rerun+http://127.0.0.1:{viewer_port}/proxy"
     return sinks
+
+
+def _partial(out: Path) -> Path:
+    return out.with_name(f".{out.stem}.partial.rrd")
+
+
+def _listening(port: int, wait_s: float) -> bool:
+    """Whether something accepts TCP connections on localhost:port within wait_s seconds."""
+    import socket
+
+    end = time.monotonic() + wait_s
+    while True:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return True
+        except OSError:
+            if time.monotonic() > end:
+                return False
+            time.sleep(0.2)
 
 
 def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, tracks=None, event_id=None,
@@ -118,6 +141,15 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
     lay: Layout = load_layout(layout)
     if out is None and not spawn and not web:
         raise UsageError("say where the replay goes: out=FILE.rrd (-o), spawn=True (--spawn) or web=True (--web)")
+    if out is not None:
+        out = Path(out)
+        if out.suffix != ".rrd":
+            raise UsageError(f"-o {out}: the recording file must end in .rrd")
+        if not out.parent.is_dir():
+            raise UsageError(f"-o {out}: the folder {out.parent} does not exist")
+    if spawn and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise UsageError("--spawn opens a window, and there is no display here (DISPLAY / WAYLAND_DISPLAY unset): "
+                         "use -o FILE.rrd or --web")
     con = source.connect(store)
     phase = {"open_store": time.perf_counter() - t_begin}
     try:
@@ -145,76 +177,95 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
                          "selection": {"event": selection.event["event_id"] if selection.event else None,
                                        "tracks": list(selection.tracks)}}
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
-        sinks = _sinks(out, spawn, web, port, lay.params.web_memory_limit, summary)
+        sinks = _sinks(rec, out, spawn, web, port, lay.params.web_memory_limit, summary)
         rec.set_sinks(*sinks)
-        rec.send_recording_name(f"{Path(str(store)).name}"
-                                + (f" {summary['window'][0]} .. {summary['window'][1]}" if window else ""))
-        objects = source.read_objects(con)
-        backgrounds = source.read_backgrounds(con, sensors)
-        # the blueprint first, so a live viewer lays the data out as it arrives
-        cameras = [s.name for s in infos.values() if s.is_camera]
-        sizes = {s.name: (s.width_px, s.height_px) for s in infos.values() if s.width_px and s.height_px}
-        if backgrounds.num_rows:
-            for row in backgrounds.select(["sensor", "width_px", "height_px"]).to_pylist():
-                if row["width_px"] and row["height_px"]:
-                    sizes.setdefault(row["sensor"], (int(row["width_px"]), int(row["height_px"])))
-        bounds = _ground_bounds(tracks_t, _object_extent(objects))
-        view = ViewData(cameras=cameras, image_sizes=sizes, ground_bounds_m=bounds)
-        stream = ObservationStream(rec, lay, scene)
-        for s in infos.values():
-            fps = s.frame_per_s
-            for cls in s.classes:
-                view.trails[E.map_trails(s.name, cls)] = fps
-                view.trails[E.ground_trails(s.name, cls)] = fps
-                if not fps:  # a ground tracker: samples at their own times, shown for hold_s
-                    hold_s = stream.hold_ns(s.name) / 1e9
-                    view.holds[E.map_positions(s.name, cls)] = (hold_s, None)
-                    view.holds[E.ground_positions(s.name, cls)] = (hold_s, None)
-        rec.send_blueprint(build(lay, scene, view))
-
-        S.log_styles(rec, scene, lay)
-        n_objects = S.log_objects(rec, objects, site, lay)
-        S.log_backgrounds(rec, backgrounds, scene, messages)
-        footprints = S.log_footprints(rec, scene, lay, sizes, messages) if window is not None else []
-        n_lanes = S.log_track_lanes(rec, scene, lay) if window is not None else 0
-        n_events = S.log_events(rec, scene, lay) if window is not None else 0
-
-        chips = None
-        n_windows = 0
-        phase["scene"] = time.perf_counter() - t_begin - sum(phase.values())
-        if window is not None and n_obs:
-            chips = ChipSlots(rec, con, scene, lay.params.chip_slots, lay.params.chip_px, messages)
-            plan = source.plan_windows(con, window, sensors, lay.params.window_rows)
-            windows = source.iter_observations(con, plan, sensors, lay.params.max_gap_s)
-            for i, (lo, hi, rows, table) in enumerate(windows):  # streamed windows: memory stays bounded
-                stream.log_window(table, lo * 1000)
-                del table
-                chips.log_window(lo, hi, first=(i == 0))
-                # backpressure: the sink writes this window before the next is logged (the next is
-                # being read meanwhile), so memory stays about one window whatever the sink's speed
-                rec.flush()
-                n_windows += 1
-                if progress is not None:
-                    progress(rows)
-            stream.end_highlights()
-            chips.finish()
-        if stream.frame_notes:
-            messages.append(f"sensors {', '.join(sorted(stream.frame_notes))} have frame numbers on some observations only: "
-                            "their rows are on the time timeline only")
-        phase["observations"] = time.perf_counter() - t_begin - sum(phase.values())
-        S.log_info(rec, scene, str(store), messages)
-        rec.flush()
+        try:
+            result = _log(rec, con, lay, scene, sensors, progress, phase, t_begin, str(store))
+        except BaseException:
+            rec.disconnect()
+            if out is not None:
+                _partial(out).unlink(missing_ok=True)
+            raise
         if not web:
             rec.disconnect()  # closes the file: footer written
+            if out is not None:
+                os.replace(_partial(out), out)
         else:
             _SERVING[summary["viewer_url"]] = (rec, sinks)
             rr.serve_web_viewer(web_port=summary["web_port"], open_browser=False, connect_to=summary["grpc_url"])
     finally:
         con.close()
-    box_entities = sorted(p for p in stream.instances if "/boxes/" in p)
+    summary.update(result)
     summary.update({
-        "n_boxes": sum(stream.instances[p] for p in box_entities),
-        "n_tracks": tracks_t.num_rows,
+        "messages": messages,
+        "seconds": round(time.perf_counter() - t_begin, 3),
+        "phase_seconds": {k: round(v, 3) for k, v in
+                          {**phase, "close": time.perf_counter() - t_begin - sum(phase.values())}.items()},
+    })
+    return summary
+
+
+def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progress, phase: dict,
+         t_begin: float, store: str) -> dict:
+    """Everything into the recording: the blueprint, the scene, then the observations by window."""
+    infos, window, messages = scene.sensors, scene.window, scene.messages
+    rec.send_recording_name(Path(store).name + (f" {source._iso(window.start_ns)} .. {source._iso(window.end_ns)}" if window else ""))
+    objects = source.read_objects(con)
+    backgrounds = source.read_backgrounds(con, sensors)
+    # the blueprint first, so a live viewer lays the data out as it arrives
+    cameras = [s.name for s in infos.values() if s.is_camera]
+    sizes = {s.name: (s.width_px, s.height_px) for s in infos.values() if s.width_px and s.height_px}
+    if backgrounds.num_rows:
+        for row in backgrounds.select(["sensor", "width_px", "height_px"]).to_pylist():
+            if row["width_px"] and row["height_px"]:
+                sizes.setdefault(row["sensor"], (int(row["width_px"]), int(row["height_px"])))
+    view = ViewData(cameras=cameras, image_sizes=sizes, ground_bounds_m=_ground_bounds(scene.tracks, _object_extent(objects)))
+    stream = ObservationStream(rec, lay, scene)
+    for s in infos.values():
+        for cls in s.classes:
+            view.trails[E.map_trails(s.name, cls)] = s.frame_per_s
+            view.trails[E.ground_trails(s.name, cls)] = s.frame_per_s
+            if not s.frame_per_s:  # a ground tracker: samples at their own times, shown for hold_s
+                hold_s = stream.hold_ns(s.name) / 1e9
+                view.holds[E.map_positions(s.name, cls)] = (hold_s, None)
+                view.holds[E.ground_positions(s.name, cls)] = (hold_s, None)
+    rec.send_blueprint(build(lay, scene, view))
+
+    S.log_styles(rec, scene, lay)
+    n_objects = S.log_objects(rec, objects, scene.site, lay)
+    S.log_backgrounds(rec, backgrounds, scene, messages)
+    footprints = S.log_footprints(rec, scene, lay, sizes, messages) if window is not None else []
+    n_lanes = S.log_track_lanes(rec, scene, lay) if window is not None else 0
+    n_events = S.log_events(rec, scene, lay) if window is not None else 0
+    phase["scene"] = time.perf_counter() - t_begin - sum(phase.values())
+
+    chips = None
+    n_windows = 0
+    if window is not None and scene.n_obs:
+        chips = ChipSlots(rec, con, scene, lay.params.chip_slots, lay.params.chip_px, messages)
+        plan = source.plan_windows(con, window, sensors, lay.params.window_rows)
+        for i, (lo, hi, rows, table) in enumerate(source.iter_observations(con, plan, sensors, lay.params.max_gap_s)):
+            stream.prepare_window(table, lo * 1000)  # while the sink still writes the previous window
+            del table
+            # backpressure: the previous window is written before this one is sent (the next one is
+            # being read meanwhile), so memory stays a couple of windows whatever the sink's speed
+            rec.flush()
+            stream.send_prepared()
+            chips.log_window(lo, hi, first=(i == 0))
+            n_windows += 1
+            if progress is not None:
+                progress(rows)
+        stream.end_highlights()
+        chips.finish()
+    if stream.frame_notes:
+        messages.append(f"sensors {', '.join(sorted(stream.frame_notes))} have frame numbers on some observations only: "
+                        "their rows are on the time timeline only")
+    phase["observations"] = time.perf_counter() - t_begin - sum(phase.values())
+    S.log_info(rec, scene, store, messages)
+    rec.flush()
+    return {
+        "n_boxes": sum(n for p, n in stream.instances.items() if "/boxes/" in p),
+        "n_tracks": scene.tracks.num_rows,
         "n_events": n_events,
         "n_objects": n_objects,
         "n_chips": chips.n_images if chips else 0,
@@ -225,9 +276,4 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         "windows": n_windows,
         "instances": dict(sorted(stream.instances.items())),
         "entities": sorted(set(stream.instances) | (chips.slot_paths | chips.selected_paths if chips else set())),
-        "messages": messages,
-        "seconds": round(time.perf_counter() - t_begin, 3),
-        "phase_seconds": {k: round(v, 3) for k, v in
-                          {**phase, "close": time.perf_counter() - t_begin - sum(phase.values())}.items()},
-    })
-    return summary
+    }

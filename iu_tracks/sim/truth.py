@@ -2,10 +2,11 @@
 
 Nothing here runs the project's event engine. The world-level events come from two sources:
 the plans (TURN from the rounded corners, SPEED_CHANGE from the acceleration phases, and the
-planted MEET, FOLLOW, CONVOY, PICKUP groups) and the geometry of the true paths (STOP from the
-planned speed, ENTER / EXIT / DWELL / APPROACH / DEPART from the true positions against the
-objects, the MEET and FOLLOW intervals of the planted groups). Each world event is then mapped to
-each camera's tracks with the visibility rules of `TruthRules` (docs/sim.md).
+planted MEET, CONVOY, PICKUP groups) and the geometry of the true paths (STOP from the planned
+speed, ENTER / EXIT / DWELL / APPROACH / DEPART from the true positions against the objects, the
+MEET intervals of the planted pairs, and FOLLOW for every pair of movers that meets its
+definition, planted or not). Each world event is then mapped to each camera's tracks with the
+visibility rules of `TruthRules` (docs/sim.md).
 """
 
 from __future__ import annotations
@@ -39,6 +40,10 @@ class TruthRules:
     follow_max_m: float = 3.0  # ... within this distance of B's path ...
     follow_min_speed_mps: float = 1.0  # ... both moving ...
     follow_min_s: float = 5.0  # ... for at least this long
+    follow_classes: tuple = ("vehicle",)  # ... between movers of these classes (docs/sim.md: why not people) ...
+    follow_angle_max_deg: float = 35.0  # ... heading B's way there (opposite directions are not following)
+    follow_step_s: float = 0.2  # FOLLOW is evaluated at follower ticks this far apart ...
+    follow_path_step_m: float = 0.5  # ... against the leader's path thinned to one sample per this much arc
     convoy_min_members: int = 3  # CONVOY: a chain of FOLLOWs with this many vehicles ...
     convoy_gap_s: float = 5.0  # ... consecutive links overlapping or within this gap ...
     convoy_min_s: float = 5.0  # ... spanning at least this long
@@ -152,7 +157,6 @@ def world_events(scene: Scene, rules: TruthRules = TruthRules()) -> pd.DataFrame
 
     # planted pairs and groups
     by_mover = {int(m): (a, b) for m, a, b in _group_bounds(mid)}
-    movers = {m.mover_id: m for m in scene.movers}
     for p in scene.planted.itertuples(index=False):
         if p.type == "MEET":
             a, b = p.members
@@ -164,21 +168,6 @@ def world_events(scene: Scene, rules: TruthRules = TruthRules()) -> pd.DataFrame
             for k0, k1 in _frame_runs(fa, ok):
                 if (k1 - k0) / fps >= rules.meet_min_s:
                     add("MEET", k0, k1, a, b, group=p.group, attrs=dict(p.attrs))
-        elif p.type == "FOLLOW":
-            a, b = p.members  # a follows b
-            fa, fb, ia, ib = _common(by_mover, fr, a, b)
-            if not len(fa):
-                continue
-            ma, mb = movers[a], movers[b]
-            s_a, _ = ma.motion.state(fa / fps - ma.t_begin_s)
-            t_b_there = mb.motion.time_at(s_a) + mb.t_begin_s
-            lag = fa / fps - t_b_there
-            off = np.hypot(ma.offset_m[0] - mb.offset_m[0], ma.offset_m[1] - mb.offset_m[1])
-            ok = ((lag >= rules.follow_lag_min_s) & (lag <= rules.follow_lag_max_s) & (off <= rules.follow_max_m)
-                  & (speed[ia] >= rules.follow_min_speed_mps) & (speed[ib] >= rules.follow_min_speed_mps))
-            for k0, k1 in _frame_runs(fa, ok):
-                if (k1 - k0) / fps >= rules.follow_min_s:
-                    add("FOLLOW", k0, k1, a, b, group=p.group, attrs=dict(p.attrs))
         elif p.type == "PICKUP":
             veh, per = p.members
             if per not in by_mover or veh not in by_mover:
@@ -192,11 +181,109 @@ def world_events(scene: Scene, rules: TruthRules = TruthRules()) -> pd.DataFrame
             if not len(after):
                 continue
             add("PICKUP", k_gone, fr[va + after[0]], veh, per, group=p.group)
+    # FOLLOW: every pair that meets the definition on the true paths, planted or not
+    planted_follow = {tuple(map(int, p.members)): (int(p.group), dict(p.attrs))
+                      for p in scene.planted.itertuples(index=False) if p.type == "FOLLOW"}
+    for a, b, k0, k1, lag in _follows(s, rules, fps):
+        group, attrs = planted_follow.get((a, b), (-1, {}))
+        add("FOLLOW", k0, k1, a, b, group=group, attrs=attrs | {"lag_mean_s": round(lag, 2)})
     for p in scene.planted.itertuples(index=False):
         if p.type == "CONVOY":
             add("CONVOY", -1, -1, p.members[0], members=p.members, group=p.group, attrs=dict(p.attrs))
     df = pd.DataFrame(rows, columns=["type", "k_start", "k_end", "a", "b", "object", "members", "group", "attrs"])
     return df
+
+
+def _follows(s: pd.DataFrame, rules: TruthRules, fps: float) -> list[tuple[int, int, int, int, float]]:
+    """(a, b, first frame, last frame, mean lag s) of every FOLLOW on the true paths, all pairs of
+    movers of `follow_classes`.
+
+    At each follower tick (every `follow_step_s`), mover A follows mover B when the point of B's
+    path (its last follow_lag_max_s + 2 s) nearest A is within follow_max_m of A and B passed it
+    follow_lag_min_s..follow_lag_max_s earlier (side by side, the nearest point is B now: lag ~0),
+    heading A's way (within follow_angle_max_deg), both at least follow_min_speed_mps there;
+    of all such B, the one with the smallest lag is A's leader (the nearest one ahead). Runs of
+    consecutive ticks with one leader lasting >= follow_min_s are the FOLLOWs. B's path is its
+    true samples thinned to one per `follow_path_step_m` of arc; candidates come from a k-d tree
+    over (x, y, t) (Chebyshev box: d in x and y, the lag window in t), never from all pairs.
+    """
+    from scipy.spatial import cKDTree
+
+    mid = s["mover_id"].to_numpy()
+    fr = s["frame"].to_numpy()
+    x, y = s["x_m"].to_numpy(), s["y_m"].to_numpy()
+    moving = ((s["speed_mps"].to_numpy() >= rules.follow_min_speed_mps)
+              & s["class"].isin(rules.follow_classes).to_numpy())
+    h = np.radians(s["heading_deg"].to_numpy())
+    hx, hy = np.sin(h), np.cos(h)
+    t = fr / fps
+    same = np.r_[False, mid[1:] == mid[:-1]]
+    step = np.where(same, np.hypot(np.diff(x, prepend=x[0]), np.diff(y, prepend=y[0])), 0.0)
+    arc = np.cumsum(step)
+    cell = np.floor(arc / rules.follow_path_step_m).astype(np.int64)
+    new_cell = ~same | (cell != np.r_[-1, cell[:-1]])
+    lead = np.flatnonzero(moving & new_cell)
+    stride = max(1, int(round(rules.follow_step_s * fps)))
+    foll = np.flatnonzero(moving & (fr % stride == 0))
+    if not len(lead) or not len(foll):
+        return []
+    d = rules.follow_max_m
+    # B's path over lags 0..lag_max + 2 s: its point nearest A sets the lag (side by side: ~0, too
+    # small; a nearest point at the search window's edge would only be the edge)
+    c = w = 0.5 * (rules.follow_lag_max_s + 2.0)
+    lt = cKDTree(np.c_[x[lead] / d, y[lead] / d, (t[lead] + c) / w])
+    F, L = [], []
+    for part in np.array_split(foll, max(1, len(foll) // 50_000)):
+        ft = cKDTree(np.c_[x[part] / d, y[part] / d, t[part] / w])
+        pairs = ft.sparse_distance_matrix(lt, 1.0, p=np.inf, output_type="ndarray")
+        fi, li = part[pairs["i"]], lead[pairs["j"]]
+        keep = ((mid[fi] != mid[li]) & (np.hypot(x[fi] - x[li], y[fi] - y[li]) <= d)
+                & (hx[fi] * hx[li] + hy[fi] * hy[li] >= np.cos(np.radians(rules.follow_angle_max_deg))))
+        F.append(fi[keep])
+        L.append(li[keep])
+    fi, li = np.concatenate(F), np.concatenate(L)
+    lag = t[fi] - t[li]
+    ok = (lag >= 0) & (lag <= rules.follow_lag_max_s + 2.0)
+    fi, li, lag = fi[ok], li[ok], lag[ok]
+    if not len(fi):
+        return []
+    # the point of each leader's path nearest A stands for that leader; then the leader nearest ahead
+    dist = np.hypot(x[fi] - x[li], y[fi] - y[li])
+    o = np.lexsort((dist, mid[li], fi))
+    fi, li, lag = fi[o], li[o], lag[o]
+    first = np.r_[True, (fi[1:] != fi[:-1]) | (mid[li][1:] != mid[li][:-1])]
+    fi, li = fi[first], li[first]
+    # refine to the nearest of B's every-frame samples around the thinned one (frame-exact lag)
+    reach = int(np.ceil(rules.follow_path_step_m / max(rules.follow_min_speed_mps / fps, 1e-9)))
+    best, bd = li.copy(), dist[o][first]
+    cos_max = np.cos(np.radians(rules.follow_angle_max_deg))
+    for off in range(-reach, reach + 1):
+        j = np.clip(li + off, 0, len(mid) - 1)
+        dj = np.hypot(x[fi] - x[j], y[fi] - y[j])
+        ok = ((mid[j] == mid[li]) & moving[j] & (t[j] <= t[fi]) & (dj < bd)
+              & (hx[fi] * hx[j] + hy[fi] * hy[j] >= cos_max))
+        best, bd = np.where(ok, j, best), np.where(ok, dj, bd)
+    li = best
+    lag = t[fi] - t[li]
+    ok = (lag >= rules.follow_lag_min_s) & (lag <= rules.follow_lag_max_s) & (bd <= d)
+    fi, li, lag = fi[ok], li[ok], lag[ok]
+    if not len(fi):
+        return []
+    o = np.lexsort((lag, fi))
+    fi, li, lag = fi[o], li[o], lag[o]
+    first = np.r_[True, fi[1:] != fi[:-1]]
+    fi, li, lag = fi[first], li[first], lag[first]
+    # runs of consecutive ticks per (follower, leader)
+    a, b = mid[fi], mid[li]
+    o = np.lexsort((fr[fi], b, a))
+    a, b, k, lag = a[o], b[o], fr[fi][o], lag[o]
+    brk = np.r_[True, (a[1:] != a[:-1]) | (b[1:] != b[:-1]) | (k[1:] != k[:-1] + stride)]
+    i0 = np.flatnonzero(brk)
+    i1 = np.r_[i0[1:] - 1, len(a) - 1]
+    long = (k[i1] - k[i0]) / fps >= rules.follow_min_s
+    mean_lag = np.add.reduceat(lag, i0) / (i1 - i0 + 1)
+    return [(int(a[p]), int(b[p]), int(k[p]), int(k[q]), float(m))
+            for p, q, m in zip(i0[long], i1[long], mean_lag[long])]
 
 
 def _group_bounds(mid: np.ndarray):
@@ -285,8 +372,11 @@ def camera_events(scene: Scene, camera: Camera, obs: pd.DataFrame, world: pd.Dat
         emit("START", ct.t_first[t], ct.t_first[t], [t], [m])
         emit("END", ct.t_last[t], ct.t_last[t], [t], [m])
 
-    def visible_whole(m, k0, k1):
+    def visible_whole(m, k0, k1, span=False):
+        """The mover's track seeing >= frac of [k0, k1] (span: and existing over all of it), or -1."""
         tr, n = ct.best(m, k0, k1)
+        if span and tr >= 0 and not (ct.t_first[tr] <= k0 and ct.t_last[tr] >= k1):
+            return -1
         return tr if tr >= 0 and n >= frac * (k1 - k0 + 1) else -1
 
     def clip(ms, k0, k1):
@@ -322,7 +412,9 @@ def camera_events(scene: Scene, camera: Camera, obs: pd.DataFrame, world: pd.Dat
             if e.type == "FOLLOW":
                 follows.setdefault(e.group, []).append(out[-1] | {"_a": ms[0], "_b": ms[1]})
         elif kind == "whole":
-            tr = visible_whole(ms[0], e.k_start, e.k_end)
+            # both ends are part of the definition (from far to near; into and out of a ramp or
+            # an arc): a camera that lost the mover before the end has not seen the event
+            tr = visible_whole(ms[0], e.k_start, e.k_end, span=True)
             if tr >= 0:
                 emit(e.type, e.k_start, e.k_end, [tr], ms, e.object, e.attrs, e.group)
         elif kind == "point":

@@ -1,0 +1,142 @@
+"""Composite recognition over a day of primitive events (>= 1 million), generated as a DataFrame.
+
+    python bench/bench_composite.py [--events 1200000] [--seed 0]
+
+A day at a busy site: 30k vehicle and 60k person tracks with their START / END, STOPs, TURNs,
+SPEED_CHANGEs, ENTER / EXIT, MEETs and FOLLOWs at random places and times, plus planted convoys
+(columns of 3-6 vehicles: chained FOLLOWs) and planted pick-ups (a person's END beside a
+vehicle's STOP). Prints the recognition time per composite type, the total, the events per second,
+and a baseline measured in the same run (sorting the event frame by time, and a numpy pass), so
+figures from a loaded machine can be compared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from iu_tracks.events import composite  # noqa: E402
+from iu_tracks.events.rules import load_rules  # noqa: E402
+from iu_tracks.resources import folder  # noqa: E402
+
+NS = 1_000_000_000
+T0 = 1_767_225_600 * NS
+DAY = 86_400
+
+
+def day_of_events(n_target: int, rng) -> tuple[pd.DataFrame, dict, int, int]:
+    nv, np_ = 30_000, 60_000
+    veh = np.array([f"cam{i % 8}:v{i}" for i in range(nv)], dtype=object)
+    per = np.array([f"cam{i % 8}:p{i}" for i in range(np_)], dtype=object)
+    classes = {**{v: "vehicle" for v in veh}, **{p: "person" for p in per}}
+    parts = []
+
+    def add(typ, t0, dur, a, b=None, x=None, y=None):
+        n = len(t0)
+        t0 = (T0 + t0 * NS).astype(np.int64)
+        t1 = t0 + (dur * NS).astype(np.int64)
+        if x is None:
+            attrs = [{} for _ in range(n)]
+        else:
+            attrs = [{"x_m": float(u), "y_m": float(w)} for u, w in zip(x, y)]
+        members = [[p] if b is None else [p, q] for p, q in zip(a, b if b is not None else a)]
+        parts.append(pd.DataFrame({"type": typ, "t_start_ns": t0, "t_end_ns": t1, "track_a": a,
+                                   "track_b": b if b is not None else None, "object": None,
+                                   "members": members, "attrs": attrs, "score": 1.0}))
+
+    xy = lambda n: (rng.uniform(-1000, 1000, n), rng.uniform(-1000, 1000, n))  # noqa: E731
+    allt = np.r_[veh, per]
+    ts = rng.uniform(0, DAY - 600, len(allt))
+    add("START", ts, np.zeros(len(allt)), allt, None, *xy(len(allt)))
+    add("END", ts + rng.uniform(30, 600, len(allt)), np.zeros(len(allt)), allt, None, *xy(len(allt)))
+    rest = n_target - 2 * len(allt)
+    share = {"STOP": 0.15, "TURN": 0.3, "SPEED_CHANGE": 0.15, "ENTER": 0.12, "EXIT": 0.12, "MEET": 0.04, "FOLLOW": 0.12}
+    for typ, f in share.items():
+        n = int(rest * f)
+        if typ == "FOLLOW":
+            a, b = veh[rng.integers(0, nv, n)], veh[rng.integers(0, nv, n)]
+            add(typ, rng.uniform(0, DAY, n), rng.uniform(5, 60, n), a, b)
+        elif typ == "MEET":
+            a, b = per[rng.integers(0, np_, n)], per[rng.integers(0, np_, n)]
+            add(typ, rng.uniform(0, DAY, n), rng.uniform(10, 120, n), a, b, *xy(n))
+        else:
+            who = allt[rng.integers(0, len(allt), n)]
+            add(typ, rng.uniform(0, DAY, n), rng.uniform(0, 60, n) if typ not in ("ENTER", "EXIT") else np.zeros(n),
+                who, None, *xy(n))
+    # planted convoys: chains of FOLLOWs among fresh vehicles
+    n_conv = 400
+    cv = 0
+    for i in range(n_conv):
+        k = int(rng.integers(3, 7))
+        ids = np.array([f"cam{i % 8}:c{cv + j}" for j in range(k)], dtype=object)
+        cv += k
+        for c in ids:
+            classes[c] = "vehicle"
+        t = rng.uniform(0, DAY - 300)
+        add("FOLLOW", t + np.arange(1, k) * 3.0, np.full(k - 1, 60.0), ids[1:], ids[:-1])
+    # planted pick-ups
+    n_pick = 300
+    pv = np.array([f"cam{i % 8}:pv{i}" for i in range(n_pick)], dtype=object)
+    pp = np.array([f"cam{i % 8}:pp{i}" for i in range(n_pick)], dtype=object)
+    classes.update({v: "vehicle" for v in pv})
+    classes.update({p: "person" for p in pp})
+    t = rng.uniform(0, DAY - 300, n_pick)
+    x, y = xy(n_pick)
+    add("STOP", t, np.full(n_pick, 20.0), pv, None, x, y)
+    add("END", t + 10, np.zeros(n_pick), pp, None, x + 2, y)
+    ev = pd.concat(parts, ignore_index=True).sort_values("t_start_ns", kind="stable").reset_index(drop=True)
+    return ev, classes, n_conv, n_pick
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--events", type=int, default=1_200_000)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    rng = np.random.default_rng(args.seed)
+    t = time.perf_counter()
+    ev, classes, n_conv, n_pick = day_of_events(args.events, rng)
+    print(f"load average {os.getloadavg()[0]:.1f}; generated {len(ev):,} primitive events "
+          f"({ev['type'].nunique()} types) in {time.perf_counter() - t:.1f} s")
+    rules = load_rules(folder("events") / "sim.toml")  # a rule set that includes events/composites.toml
+
+    # baselines in the same run
+    t = time.perf_counter()
+    ev.sort_values(["track_a", "t_start_ns"], kind="stable")
+    t_sort = time.perf_counter() - t
+    big = np.random.default_rng(1).random(10_000_000)
+    t = time.perf_counter()
+    np.cumsum(big)
+    t_np = time.perf_counter() - t
+
+    per_type = {}
+    for c in rules.composites:
+        one = type(rules)(name=rules.name, source=rules.source, sha256=rules.sha256, sections=rules.sections,
+                          overrides=rules.overrides, composites=(c,))
+        t = time.perf_counter()
+        out = composite.recognise(ev, classes, one)
+        per_type[c.type] = (time.perf_counter() - t, len(out))
+    t = time.perf_counter()
+    out = composite.recognise(ev, classes, rules)
+    total = time.perf_counter() - t
+    print(f"baseline: sort of the event frame by (track, time) {t_sort:.2f} s; numpy cumsum of 10M {t_np * 1e3:.0f} ms")
+    for k, (s, n) in per_type.items():
+        print(f"  {k:<11} {s:6.2f} s   {n:6d} recognised")
+    counts = out["type"].value_counts().to_dict()
+    print(f"all composites over {len(ev):,} events: {total:.2f} s ({len(ev) / total / 1e6:.2f} M events/s; "
+          f"{total / t_sort:.1f}x the sort)  target < 30 s")
+    print(f"planted: {n_conv} convoys -> {counts.get('CONVOY', 0)} CONVOY; {n_pick} pick-ups -> "
+          f"{counts.get('PICKUP', 0)} PICKUP")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,409 @@
+"""Composite events over primitive events: `recognise(events, classes, rules)`, pure and columnar.
+
+Two forms (definitions in `events/composites.toml`, parsed by `composite_rules`):
+- chain (CONVOY): FOLLOW events that share a track within `max_gap_s` of each other are joined
+  (a pandas self-join on the actors, then connected components); each component is a candidate
+  column, whose members are ordered by their depth behind the leader; the column is a CONVOY
+  while at least `min_members` consecutive positions are linked, breaks up to `max_gap_s`
+  bridged, for at least `t_min_s`.
+- pattern (PICKUP, DROPOFF, RENDEZVOUS, ESCORT): the bound events are joined in DuckDB (equal
+  actors, or a time window and a position box), each constraint is a vectorised test over the
+  candidate rows, and a row is recognised when `require` constraints (the required ones among
+  them) hold. Its score is the share of the constraints that hold.
+Every composite carries its supporting primitive events (`attrs.support`, their event ids as the
+store makes them) and its actors' roles (`attrs.roles`, aligned with `members`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+
+import numpy as np
+import pandas as pd
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from .composite_rules import Composite, Constraint
+
+NS = 1_000_000_000
+TICK_NS = NS // 2  # time step of a chain's membership timeline
+
+
+def recognise(ev: pd.DataFrame, classes: dict, rules) -> pd.DataFrame:
+    """The composites of `rules` over the primitive events `ev` (the engine's columns).
+
+    `classes` maps track_id -> mover class (a role's classes test it). Returns rows in the
+    engine's columns; `ev` is not modified.
+    """
+    from .engine import EVENT_COLUMNS, empty_events
+
+    parts = []
+    if len(ev) == 0 or not rules.composites:
+        return empty_events()
+    for c in rules.composites:
+        out = _chain(ev, classes, c) if c.kind == "chain" else _pattern(ev, classes, c)
+        if len(out):
+            parts.append(out)
+    if not parts:
+        return empty_events()
+    df = pd.concat(parts, ignore_index=True)
+    df = df.sort_values(["t_start_ns", "type", "track_a"], kind="stable").reset_index(drop=True)
+    return df[EVENT_COLUMNS]
+
+
+def support_ids(ev: pd.DataFrame) -> np.ndarray:
+    """The store's event id of each event (runner.event_ids without its duplicate suffix)."""
+    out = []
+    for typ, members, obj, t0 in zip(ev["type"], ev["members"], ev["object"], ev["t_start_ns"]):
+        key = f"{typ}|{';'.join(members)}|{obj if isinstance(obj, str) else ''}|{int(t0) // 1000}"
+        out.append(hashlib.sha256(key.encode()).hexdigest()[:24])
+    return np.array(out, dtype=object)
+
+
+def _iso(ns: int) -> str:
+    return str(np.datetime64(int(ns), "ns").astype("datetime64[ms]")) + "Z"
+
+
+def _class_ok(tracks: pd.Series, classes: dict, allowed: tuple) -> np.ndarray:
+    if not allowed:
+        return np.ones(len(tracks), bool)
+    return np.array(tracks.map(classes).isin(allowed).to_numpy(), dtype=bool)
+
+
+# -- chains (CONVOY) -------------------------------------------------------------------------
+
+def _chain(ev: pd.DataFrame, classes: dict, c: Composite) -> pd.DataFrame:
+    f = ev[ev["type"].to_numpy() == c.relation]
+    if len(f):
+        f = f[_class_ok(f["track_a"], classes, c.classes) & _class_ok(f["track_b"], classes, c.classes)]
+    if len(f) < c.min_members - 1:
+        return pd.DataFrame()
+    f = f.reset_index(drop=True)
+    n = len(f)
+    gap = int(c.max_gap_s * NS)
+    t0 = f["t_start_ns"].to_numpy(np.int64)
+    t1 = f["t_end_ns"].to_numpy(np.int64)
+    # links: two FOLLOWs sharing a track (either side), their intervals within max_gap
+    side = pd.DataFrame({"i": np.r_[np.arange(n), np.arange(n)],
+                         "track": np.r_[f["track_a"].to_numpy(object), f["track_b"].to_numpy(object)]})
+    pairs = side.merge(side, on="track")
+    i, j = pairs["i_x"].to_numpy(), pairs["i_y"].to_numpy()
+    keep = (i < j) & (t0[j] <= t1[i] + gap) & (t0[i] <= t1[j] + gap)
+    i, j = i[keep], j[keep]
+    g = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    ncomp, label = connected_components(g, directed=False)
+    sizes = np.bincount(label, minlength=ncomp)
+    sid = None
+    rows = []
+    for comp in np.flatnonzero(sizes >= c.min_members - 1):  # a loop over candidate columns (few)
+        idx = np.flatnonzero(label == comp)
+        sub = f.iloc[idx]
+        for r in _chain_episodes(sub, c):
+            if sid is None:
+                sid = support_ids(f)
+            r["attrs"]["support"] = [str(s) for s in sid[idx[r.pop("_support")]]]
+            rows.append(r)
+    return pd.DataFrame(rows)
+
+
+def _depths(a: np.ndarray, b: np.ndarray) -> dict:
+    """Depth of each track behind the column's head: 0 for tracks that follow nobody here."""
+    lead = {}
+    for x, y in zip(a, b):
+        lead.setdefault(x, set()).add(y)
+    tracks = set(a) | set(b)
+    depth = {t: 0 for t in tracks if t not in lead}
+    frontier = list(depth)
+    followers = {}
+    for x, y in zip(a, b):
+        followers.setdefault(y, set()).add(x)
+    while frontier:
+        nxt = []
+        for t in frontier:
+            for x in followers.get(t, ()):
+                if x not in depth:
+                    depth[x] = depth[t] + 1
+                    nxt.append(x)
+        frontier = nxt
+    for t in tracks:  # a cycle (overtaking back and forth): place it after its leaders
+        depth.setdefault(t, 1 + min((depth.get(y, 0) for y in lead.get(t, ())), default=0))
+    return depth
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, end) index runs where mask is true."""
+    m = np.r_[False, mask, False].astype(np.int8)
+    d = np.diff(m)
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+def _chain_episodes(sub: pd.DataFrame, c: Composite) -> list[dict]:
+    a = sub["track_a"].to_numpy(object)
+    b = sub["track_b"].to_numpy(object)
+    t0 = sub["t_start_ns"].to_numpy(np.int64)
+    t1 = sub["t_end_ns"].to_numpy(np.int64)
+    depth = _depths(a, b)
+    gap = int(c.max_gap_s * NS)
+    base = t0.min() // TICK_NS
+    k0 = t0 // TICK_NS - base
+    k1 = t1 // TICK_NS - base
+    K = int(k1.max() + 2)
+    # per track, the ticks where it takes part in a FOLLOW of this component (as either side):
+    # tracks of one column are distinct vehicles at any instant (a mover's fragments do not
+    # overlap in time), so their count is the column's length
+    names, code = np.unique(np.r_[a, b].astype(str), return_inverse=True)
+    ca, cb = code[: len(a)], code[len(a):]
+    diff = np.zeros((len(names), K + 1), np.int32)
+    for cc in (ca, cb):
+        np.add.at(diff, (cc, k0), 1)
+        np.add.at(diff, (cc, k1 + 1), -1)
+    n_s = (np.cumsum(diff, axis=1)[:, :K] > 0).sum(axis=0)
+    runs = _runs(n_s >= c.min_members)
+    # breaks of up to max_gap (a member lost, a fragment not yet tied back) do not end the convoy
+    merged = []
+    for s, e in runs:
+        if merged and (s - merged[-1][1]) * TICK_NS <= gap:
+            merged[-1] = (merged[-1][0], e)
+        else:
+            merged.append((s, e))
+    out = []
+    for s2, e2 in merged:
+        ts, te = (base + s2) * TICK_NS, (base + e2) * TICK_NS
+        ts = max(ts, int(t0.min()))
+        te = min(te, int(t1.max()))
+        if te - ts < c.t_min_s * NS:
+            continue
+        inside = (t0 <= te) & (t1 >= ts)
+        mem = {}
+        for x, y, p, q in zip(a[inside], b[inside], t0[inside], t1[inside]):
+            for tr, dp in ((x, depth[x]), (y, depth[y])):
+                lo, hi = mem.get(tr, (p, q, dp))[:2]
+                mem[tr] = (min(lo, p), max(hi, q), dp)
+        order = sorted(mem, key=lambda t: (mem[t][2], mem[t][0], t))
+        heads = [t for t in order if mem[t][2] == 0]
+        leader = max(heads, key=lambda t: (min(mem[t][1], te) - max(mem[t][0], ts), t)) if heads else order[0]
+        order.remove(leader)
+        order.insert(0, leader)
+        joined = [{"track": t, "joined": _iso(max(mem[t][0], ts)), "left": _iso(min(mem[t][1], te)),
+                   "position": int(mem[t][2])} for t in order]
+        score = float(np.mean(n_s[s2:e2] >= c.min_members))  # the share of the episode held without a break
+        out.append({
+            "type": c.type, "t_start_ns": int(ts), "t_end_ns": int(te), "track_a": leader, "track_b": None,
+            "object": None, "members": order, "score": score,
+            "attrs": {"n_members": len(order), "max_column": int(n_s[s2:e2].max()),
+                      "duration_s": (te - ts) / NS, "membership": joined,
+                      "roles": ["leader"] + ["follower"] * (len(order) - 1)},
+            "_support": np.flatnonzero(inside),
+        })
+    return out
+
+
+# -- patterns ---------------------------------------------------------------------------------
+
+def _xy(attrs: pd.Series) -> tuple[np.ndarray, np.ndarray]:
+    """attrs x_m / y_m of the selected events (NaN where absent)."""
+    x = np.array([a.get("x_m", np.nan) if isinstance(a, dict) else np.nan for a in attrs], dtype=np.float64)
+    y = np.array([a.get("y_m", np.nan) if isinstance(a, dict) else np.nan for a in attrs], dtype=np.float64)
+    return x, y
+
+
+def _bound_table(ev: pd.DataFrame, classes: dict, c: Composite, bnd) -> pd.DataFrame:
+    m = ev["type"].to_numpy() == bnd.type
+    sel = ev[m]
+    ok = _class_ok(sel["track_a"], classes, c.role_classes(bnd.actor))
+    if bnd.other:
+        ok &= sel["track_b"].notna().to_numpy() & _class_ok(sel["track_b"], classes, c.role_classes(bnd.other))
+    sel = sel[ok]
+    idx = np.flatnonzero(m)[ok]
+    x, y = _xy(sel["attrs"])
+    return pd.DataFrame({"i": idx, "t0": sel["t_start_ns"].to_numpy(np.int64),
+                         "t1": sel["t_end_ns"].to_numpy(np.int64), "a": sel["track_a"].astype(object).to_numpy(),
+                         "b": sel["track_b"].astype(object).to_numpy() if bnd.other else None, "x": x, "y": y})
+
+
+def _join(tables: dict, c: Composite) -> pd.DataFrame:
+    """Candidate bindings: one row per combination of bound events (index columns i_LABEL)."""
+    import duckdb
+
+    con = duckdb.connect()
+    try:
+        for lab, t in tables.items():
+            con.register(f"e_{lab}", t)
+        first = c.events[0]
+        W = int(c.window_s * NS)
+        near = [k for k in c.constraints if k.relation == "near" and k.required]
+        sql = [f'SELECT "{first.label}".i AS "i_{first.label}"']
+        frm = [f'e_{first.label} AS "{first.label}"']
+        seen = [first]
+        for bnd in c.events[1:]:
+            L = bnd.label
+            sql.append(f'"{L}".i AS "i_{L}"')
+            cond = []
+            for prev in seen:
+                for my_col, my_role in (("a", bnd.actor), ("b", bnd.other)):
+                    if my_role is None:
+                        continue
+                    for p_col, p_role in (("a", prev.actor), ("b", prev.other)):
+                        if p_role is None:
+                            continue
+                        op = "=" if my_role == p_role else "<>"
+                        cond.append(f'"{L}".{my_col} {op} "{prev.label}".{p_col}')
+            same_actor = any(r in (p.actor, p.other) for p in seen for r in (bnd.actor, bnd.other) if r)
+            if not same_actor:
+                cond.append(f'"{L}".t0 <= "{first.label}".t1 + {W}')
+                cond.append(f'"{L}".t1 >= "{first.label}".t0 - {W}')
+                for k in near:  # a position box from a required `near` between this event and an earlier one
+                    ends = {k.a.split(".")[0], k.b.split(".")[0]}
+                    if L in ends and (ends - {L}) <= {p.label for p in seen} and len(ends) == 2:
+                        o = (ends - {L}).pop()
+                        cond.append(f'abs("{L}".x - "{o}".x) <= {k.d_max_m}')
+                        cond.append(f'abs("{L}".y - "{o}".y) <= {k.d_max_m}')
+            else:
+                cond.append(f'"{L}".t0 <= "{first.label}".t1 + {W}')
+                cond.append(f'"{L}".t1 >= "{first.label}".t0 - {W}')
+            join = "LEFT JOIN" if bnd.optional else "JOIN"
+            frm.append(f'{join} e_{L} AS "{L}" ON ' + " AND ".join(cond))
+            seen.append(bnd)
+        q = "SELECT " + ", ".join(s.replace("SELECT ", "") for s in sql) + " FROM " + " ".join(frm)
+        return con.execute(q).fetch_df()
+    finally:
+        con.close()
+
+
+def _ref(cols: dict, ref: str):
+    """(start, end) ns arrays (float, NaN = missing) of an event or one of its ends."""
+    lab, _, end = ref.partition(".")
+    t0, t1 = cols[lab]["t0"], cols[lab]["t1"]
+    if end == "start":
+        return t0, t0
+    if end == "end":
+        return t1, t1
+    return t0, t1
+
+
+def _holds(k: Constraint, cols: dict) -> np.ndarray:
+    a0, a1 = _ref(cols, k.a)
+    b0, b1 = _ref(cols, k.b)
+    tol = k.tolerance_s * NS
+    with np.errstate(invalid="ignore"):
+        if k.relation == "before":
+            g = b0 - a1
+            r = (g >= k.min_s * NS - tol) & (g <= k.max_s * NS + tol if math.isfinite(k.max_s) else np.isfinite(g))
+        elif k.relation == "meets":
+            r = np.abs(a1 - b0) <= tol
+        elif k.relation == "overlaps":
+            r = (a0 <= b0 + tol) & (b0 <= a1 + tol) & (a1 <= b1 + tol)
+        elif k.relation == "during":
+            r = (b0 - tol <= a0) & (a1 <= b1 + tol)
+        elif k.relation == "starts":
+            r = (np.abs(a0 - b0) <= tol) & (a1 <= b1 + tol)
+        elif k.relation == "finishes":
+            r = (np.abs(a1 - b1) <= tol) & (a0 >= b0 - tol)
+        elif k.relation == "equals":
+            r = (np.abs(a0 - b0) <= tol) & (np.abs(a1 - b1) <= tol)
+        elif k.relation == "intersects":
+            r = (a0 <= b1 + tol) & (b0 <= a1 + tol)
+        else:  # near
+            la, lb = k.a.split(".")[0], k.b.split(".")[0]
+            d = np.hypot(cols[la]["x"] - cols[lb]["x"], cols[la]["y"] - cols[lb]["y"])
+            r = d <= k.d_max_m
+    return np.asarray(r, bool)
+
+
+def _pattern(ev: pd.DataFrame, classes: dict, c: Composite) -> pd.DataFrame:
+    tables = {b.label: _bound_table(ev, classes, c, b) for b in c.events}
+    if any(len(tables[b.label]) == 0 for b in c.events if not b.optional):
+        return pd.DataFrame()
+    cand = _join(tables, c)
+    if not len(cand):
+        return pd.DataFrame()
+    cols = {}
+    for b in c.events:
+        t = tables[b.label].set_index("i")
+        ii = cand[f"i_{b.label}"]
+        present = ii.notna().to_numpy()
+        ii = ii.fillna(-1).to_numpy(np.int64)
+        got = t.reindex(ii)
+        cols[b.label] = {
+            "i": ii, "present": present,
+            "t0": np.where(present, got["t0"].to_numpy(np.float64), np.nan),
+            "t1": np.where(present, got["t1"].to_numpy(np.float64), np.nan),
+            "x": got["x"].to_numpy(np.float64), "y": got["y"].to_numpy(np.float64),
+            "a": got["a"].to_numpy(object), "b": got["b"].to_numpy(object) if b.other else None,
+        }
+    n = len(cand)
+    held = np.zeros((len(c.constraints), n), bool)
+    for q, k in enumerate(c.constraints):
+        held[q] = _holds(k, cols)
+    req = np.array([k.required for k in c.constraints], bool)
+    need = c.require or len(c.constraints)
+    ok = held[req].all(axis=0) & (held.sum(axis=0) >= need) if len(c.constraints) else np.ones(n, bool)
+    # the roles' tracks
+    role_track = {}
+    for b in c.events:
+        for role, col in ((b.actor, "a"), (b.other, "b")):
+            if role and role not in role_track and not b.optional:
+                role_track[role] = cols[b.label][col]
+    if c.interval[0] in ("union", "intersection"):
+        s = np.vstack([cols[lab]["t0"] for lab in c.interval[1:]])
+        e = np.vstack([cols[lab]["t1"] for lab in c.interval[1:]])
+        ts, te = (s.min(0), e.max(0)) if c.interval[0] == "union" else (s.max(0), e.min(0))
+    else:
+        ts = _ref(cols, c.interval[0])[0]
+        te = _ref(cols, c.interval[1])[1]
+    with np.errstate(invalid="ignore"):
+        ok &= (te - ts) >= c.t_min_s * NS
+    if c.symmetric:
+        ok &= role_track[c.track_a].astype(str) < role_track[c.track_b].astype(str)
+    sel = np.flatnonzero(ok)
+    if not len(sel):
+        return pd.DataFrame()
+    score = held[:, sel].mean(axis=0) if len(c.constraints) else np.ones(len(sel))
+    res = pd.DataFrame({"ts": ts[sel].astype(np.int64), "te": te[sel].astype(np.int64), "score": score,
+                        "row": sel})
+    roles = [r for r, _ in c.roles]
+    order = [c.track_a] + ([c.track_b] if c.track_b else []) + [r for r in roles if r not in (c.track_a, c.track_b)]
+    for r in order:
+        res[f"r_{r}"] = role_track[r][sel]
+    # one composite per episode of the same actors: overlapping candidates (or closer than
+    # max_gap) are merged; the best-scoring one gives the interval's constraints
+    keys = [f"r_{r}" for r in order]
+    res = res.sort_values(keys + ["ts", "te"], kind="stable").reset_index(drop=True)
+    same = np.ones(len(res), bool)
+    for k in keys:
+        v = res[k].to_numpy(object)
+        same[1:] &= v[1:] == v[:-1]
+    same[0] = False
+    te_v = res["te"].to_numpy(np.int64)
+    grp = np.cumsum(~same)
+    run_max = pd.Series(te_v).groupby(grp).cummax().to_numpy()
+    prev_max = np.r_[np.iinfo(np.int64).min, run_max[:-1]]
+    new = ~same | (res["ts"].to_numpy(np.int64) > prev_max + int(c.max_gap_s * NS))
+    res["ep"] = np.cumsum(new)
+    agg = res.groupby("ep").agg(ts=("ts", "min"), te=("te", "max"), score=("score", "max"))
+    best = res.loc[res.groupby("ep")["score"].idxmax()].set_index("ep")
+    sid = support_ids(ev.iloc[np.unique(np.concatenate([cols[b.label]["i"][sel][cols[b.label]["present"][sel]]
+                                                         for b in c.events]))])
+    sid_of = dict(zip(np.unique(np.concatenate([cols[b.label]["i"][sel][cols[b.label]["present"][sel]]
+                                                for b in c.events])), sid))
+    rows = []
+    members_of_ep = res.groupby("ep")["row"].apply(list)
+    for ep, r in agg.iterrows():  # a loop over recognised episodes (few)
+        bst = best.loc[ep]
+        tracks = [bst[f"r_{x}"] for x in order]
+        sup, sup_types = [], []
+        for row in members_of_ep[ep]:
+            for b in c.events:
+                i = cols[b.label]["i"][row]
+                if cols[b.label]["present"][row] and sid_of[i] not in sup:
+                    sup.append(str(sid_of[i]))
+                    sup_types.append(b.label)
+        hb = held[:, int(bst["row"])]
+        attrs = {"roles": list(order), "support": sup, "support_labels": sup_types,
+                 "constraints": {f"{k.relation}({k.a},{k.b})": bool(h) for k, h in zip(c.constraints, hb)},
+                 "duration_s": (int(r["te"]) - int(r["ts"])) / NS}
+        rows.append({"type": c.type, "t_start_ns": int(r["ts"]), "t_end_ns": int(r["te"]), "track_a": tracks[0],
+                     "track_b": tracks[1] if c.track_b else None, "object": None, "members": tracks,
+                     "attrs": attrs, "score": float(r["score"])})
+    return pd.DataFrame(rows)

@@ -1,0 +1,95 @@
+"""Bulk writes: Arrow batches as Parquet files written by pyarrow, registered in the ingest's
+transaction with DuckLake's `ducklake_add_data_files`.
+
+Why: DuckDB's Parquet writer behind `INSERT` runs one thread and encodes about 0.8 M observation
+rows per CPU-second; pyarrow's encodes about 4 M, and two files are written at once (pyarrow
+releases the GIL), overlapping the next batch's preparation (bench/bench_ingest.py). The files go
+into the table's own data directory; DuckLake reads their footers for the file statistics that
+prune time windows, and owns them from the commit on (compaction may merge them).
+
+Safety is DuckLake's: a file is part of the store only once the transaction that registered it
+commits. A writer killed before its commit leaves unregistered files, which the next writer
+deletes (store.core removes orphans when it opens). A store whose data lives in object storage
+(s3://) gets plain INSERTs instead.
+"""
+
+from __future__ import annotations
+
+import uuid
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from ..store import CATALOG
+
+ROW_GROUP_ROWS = 122_880
+
+
+def local_table_dir(con, table: str) -> Path | None:
+    """The directory new data files of `table` go to, or None when the data path is not local."""
+    row = con.execute(f"SELECT value FROM ducklake_options('{CATALOG}') WHERE option_name = 'data_path'").fetchone()
+    if row is None or "://" in row[0]:
+        return None
+    return Path(row[0]) / "main" / table
+
+
+class TableWriter:
+    """Write Arrow tables into `table` of the open transaction: as Parquet files in background
+    threads (local stores) or with INSERT (others). `close()` registers the files, in order."""
+
+    def __init__(self, con, table: str, threads: int = 2, row_group_rows: int = ROW_GROUP_ROWS,
+                 dictionary=("track_id", "sensor", "ingest_id")):
+        self.con, self.table = con, table
+        self.dir = local_table_dir(con, table)
+        self.row_group_rows = row_group_rows
+        self.dictionary = list(dictionary)
+        self.pending = []
+        self.pool = ThreadPoolExecutor(threads) if self.dir is not None else None
+        self.threads = threads
+        self.rows = 0
+
+    def _write(self, batch) -> Path:
+        if callable(batch):
+            batch = batch()
+        path = self.dir / f"iu-{uuid.uuid4()}.parquet"
+        pq.write_table(batch, path, compression="snappy", row_group_size=self.row_group_rows,
+                       use_dictionary=[c for c in self.dictionary if c in batch.column_names], write_statistics=True)
+        return path
+
+    def write(self, batch, n_rows: int | None = None) -> None:
+        """Write an Arrow table, or a callable making one (built in the writer's thread, so the
+        next batch's preparation overlaps this one's encoding)."""
+        self.rows += n_rows if n_rows is not None else batch.num_rows
+        if self.pool is None:
+            if callable(batch):
+                batch = batch()
+            self.con.register("iu_batch", batch)
+            self.con.execute(f"INSERT INTO {self.table} SELECT * FROM iu_batch")
+            self.con.unregister("iu_batch")
+            return
+        self.dir.mkdir(parents=True, exist_ok=True)
+        # at most `threads` batches in flight: memory stays at a few batches
+        while len([f for f in self.pending if not f.done()]) >= self.threads:
+            next(f for f in self.pending if not f.done()).result()
+        self.pending.append(self.pool.submit(self._write, batch))
+
+    def abort(self) -> None:
+        """Stop after an error: the files written so far are never registered (orphans, which
+        the next writer deletes)."""
+        if self.pool is not None:
+            for f in self.pending:
+                f.cancel()
+            self.pool.shutdown(wait=True)
+
+    def close(self) -> int:
+        """Wait for the files and register them in the transaction; returns the rows written."""
+        if self.pool is not None:
+            try:
+                paths = [f.result() for f in self.pending]
+            finally:
+                self.pool.shutdown(wait=True)
+            for p in paths:
+                self.con.execute(f"CALL ducklake_add_data_files('{CATALOG}', ?, ?)", [self.table, str(p)])
+        return self.rows
