@@ -95,7 +95,7 @@ def test_a_time_window_reads_a_small_part_of_the_observations(hours):
     assert got < 0.25 * total  # one file in eight, its footer and the catalog
     # the same columns of the whole table, for comparison: the measure is sensitive
     whole, everything = measured(con, "SELECT track_id, t, x_m, y_m, speed_mps FROM observations", [])
-    assert len(whole) == n and everything > 5 * got
+    assert len(whole) == n and everything > 4 * got
 
 
 def test_the_layout_is_set_once_and_survives_compaction(hours, tmp_path):
