@@ -170,7 +170,14 @@ def bench_chips(work: Path, n_chips: int, queries: int = 200) -> None:
     t_ns = START_NS + frame * (10**9 // fps)
     names = np.array([f"cam:{k}" for k in range(n_tracks)], dtype=object)
     obs = Obs(track, names, names, np.array(["person"] * n_tracks, dtype=object), {"t_ns": t_ns}, np.arange(len(track)))
-    pool = [rng.bytes(int(n)) for n in rng.integers(900, 2100, 4096)]  # distinct incompressible blobs
+    sizes = rng.integers(900, 2100, len(track))
+
+    def blobs(rows):  # distinct incompressible blobs, like JPEG chips (regenerated per store)
+        r = np.random.default_rng(int(rows.start))
+        data = r.bytes(int(sizes[rows.start:rows.stop].sum()))
+        ends = np.cumsum(sizes[rows.start:rows.stop])
+        return [data[a:b] for a, b in zip(np.r_[0, ends[:-1]], ends)]
+
     stores = {}
     for variant in ("layout", "baseline"):
         s = new_store(work / f"chips_{variant}")
@@ -178,18 +185,21 @@ def bench_chips(work: Path, n_chips: int, queries: int = 200) -> None:
         with writer(s, "bench") as con:
             if variant == "layout":
                 layout.ensure(con)
-                for lo in range(0, len(track), chipmod.SLAB_CHIPS):  # as ingest writes them
-                    rows = range(lo, min(lo + chipmod.SLAB_CHIPS, len(track)))
-                    chipmod._flush(con, obs, "cam", "jpeg", [(r, 32, 64, 0, pool[r % 4096]) for r in rows])
-            else:
-                tbl = pa.table({"track_id": pa.array(names[track].astype(str)),
-                                "t": pa.array(t_ns // 1000, pa.int64()).cast(pa.timestamp("us", tz="UTC")),
-                                "sensor": pa.array(["cam"] * len(track)), "format": pa.array(["jpeg"] * len(track)),
-                                "width_px": pa.array(np.full(len(track), 32, np.int32)),
-                                "height_px": pa.array(np.full(len(track), 64, np.int32)),
-                                "image": pa.array([pool[r % 4096] for r in range(len(track))], pa.binary())})
+            for lo in range(0, len(track), chipmod.SLAB_CHIPS):  # time slabs, as ingest writes them
+                rows = range(lo, min(lo + chipmod.SLAB_CHIPS, len(track)))
+                if variant == "layout":  # sorted by (track, t), small row groups
+                    chipmod._flush(con, obs, "cam", "jpeg", [(r, 32, 64, 0, b) for r, b in zip(rows, blobs(rows))])
+                    continue
+                idx = np.arange(rows.start, rows.stop)  # baseline: time order, DuckDB's default row groups
+                tbl = pa.table({"track_id": pa.array(names[track[idx]].astype(str)),
+                                "t": pa.array(t_ns[idx] // 1000, pa.int64()).cast(pa.timestamp("us", tz="UTC")),
+                                "sensor": pa.array(["cam"] * len(idx)), "format": pa.array(["jpeg"] * len(idx)),
+                                "width_px": pa.array(np.full(len(idx), 32, np.int32)),
+                                "height_px": pa.array(np.full(len(idx), 64, np.int32)),
+                                "image": pa.array(blobs(rows), pa.binary())})
                 con.register("c", tbl)
                 con.execute("INSERT INTO chips SELECT * FROM c")
+                con.unregister("c")
         size = sum(Path(f).stat().st_size for (f,) in connect(s).execute(
             f"SELECT data_file FROM ducklake_list_files('{CATALOG}', 'chips')").fetchall())
         stores[variant] = (s, size)
@@ -238,7 +248,8 @@ def bench_window(work: Path, rows_per_hour: int, windows: int = 50) -> None:
     n = con.execute("SELECT count(*) FROM observations").fetchone()[0]
     con.close()
     variants = {"time-ordered (ingest)": s}
-    # baselines: the same rows in track order, per hour; and DuckLake partitioning by hour
+    # baselines: the day in track order in one INSERT (a bulk load without the layout); and
+    # DuckLake partitioning by hour (hourly INSERTs into a PARTITIONED BY table)
     for name in ("track order", "partitioned by hour"):
         b = new_store(work / ("day_" + name.split()[0]))
         src = connect(s)
@@ -246,14 +257,19 @@ def bench_window(work: Path, rows_per_hour: int, windows: int = 50) -> None:
         with writer(b, "bench") as w:
             if name.startswith("partitioned"):
                 w.execute("ALTER TABLE observations SET PARTITIONED BY (year(t), month(t), day(t), hour(t))")
-            for h in range(24):
-                lo = START_NS // 1000 + h * 3_600_000_000
-                part = src.execute("SELECT * FROM observations WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?)"
-                                   + (" ORDER BY track_id, t" if name == "track order" else " ORDER BY t"),
-                                   [lo, lo + 3_600_000_000]).to_arrow_table()
-                w.register("p", part)
+                for h in range(24):
+                    lo = START_NS // 1000 + h * 3_600_000_000
+                    part = src.execute("SELECT * FROM observations WHERE t >= make_timestamptz(?) AND "
+                                       "t < make_timestamptz(?) ORDER BY t", [lo, lo + 3_600_000_000]).to_arrow_table()
+                    w.register("p", part)
+                    w.execute("INSERT INTO observations SELECT * FROM p")
+                    w.unregister("p")
+            else:
+                day = src.execute("SELECT * FROM observations ORDER BY track_id, t").to_arrow_table()
+                w.register("p", day)
                 w.execute("INSERT INTO observations SELECT * FROM p")
                 w.unregister("p")
+                del day
         src.close()
         print(f"   {name}: written with INSERT in {time.perf_counter() - t0:.0f} s")
         variants[name] = b

@@ -353,3 +353,58 @@ def test_a_clean_block_and_a_dirty_block_agree(tmp_path):
             assert list(a.rows[c]) == list(b.rows[c])
         else:
             assert np.array_equal(a.rows[c].to_numpy(), b.rows[c].to_numpy()), c
+
+
+# -- [smooth] reaches the smoother ------------------------------------------------------------------
+
+def test_profile_smooth_parameters_reach_the_smoother(tmp_path):
+    """A noisy straight walk through two profiles that differ only in [smooth]: the stored
+    smoothed positions are exactly iu_tracks.smooth's for each parameter set, and differ."""
+    from iu_tracks.smooth import SmoothParams, smooth_tracks
+
+    rng = np.random.default_rng(4)
+    t_s = np.arange(200) * 0.5
+    x, y = 1.2 * t_s + rng.normal(0, 0.4, 200), 0.3 * t_s + rng.normal(0, 0.4, 200)
+    data = tmp_path / "walk.csv"
+    data.write_text("id,t,x,y\n" + "".join(f"w,{a},{float(b)!r},{float(c)!r}\n" for a, b, c in zip(t_s, x, y)))
+    got = {}
+    for name, r_m in (("tight", 0.01), ("loose", 2.0)):
+        prof = tmp_path / f"{name}.toml"
+        prof.write_text(f"""
+[source]
+kind = "csv"
+header = true
+[columns]
+id = "id"
+time = "t"
+x_m = "x"
+y_m = "y"
+[time]
+base = "epoch_s"
+[coords]
+frame = "lvcs"
+[smooth]
+q_m2ps3 = 0.5
+r_m = {r_m}
+[link]
+enabled = false
+""")
+        s = tmp_path / name
+        init_store(s, Site(49.87, 8.65, 100.0))
+        with writer(s, "test") as con:
+            con.execute("INSERT INTO sensors VALUES ('g', 'ground', '{\"kind\": \"ground\"}', NULL, NULL, now())")
+        ingest_file(s, data, "g", None, ReadOptions(), profile=prof)
+        xs = np.array([r[0] for r in connect(s).execute("SELECT x_smooth_m FROM observations ORDER BY t").fetchall()])
+        ref = smooth_tracks(np.zeros(200, np.int64), (t_s * 1e9).astype(np.int64), x, y, SmoothParams(q_m2ps3=0.5, r_m=r_m))
+        assert np.allclose(xs, ref.x_smooth_m, rtol=0, atol=1e-9)
+        got[name] = xs
+    assert np.abs(got["tight"] - x).max() < 0.05 < np.abs(got["loose"] - x).mean()
+
+
+def test_an_unknown_format_is_a_usage_error(tmp_path):
+    s = tmp_path / "s"
+    run_cli("init", s, "--origin", "0,0,0", check=0)
+    f = tmp_path / "a.txt"
+    f.write_text("1,1,1,1,1,1,1,-1,-1,-1\n")
+    p = run_cli("ingest", s, f, "--sensor", "x", "--format", "nmea")
+    assert p.returncode == 2 and "--format 'nmea'" in p.stderr and "obsmat" in p.stderr

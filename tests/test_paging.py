@@ -148,7 +148,18 @@ def test_one_tracks_chips_in_a_window_read_a_small_part(tmp_path):
     assert [r[1] for r in got] == [lo_us + k * 100_000 for k in range(101)]
     assert {r[0] for r in got} == {"cam:7"}
     print(f"\none track's 10 s of chips: {read / total:.1%} of {total / 1e6:.1f} MB of chip files read")
-    assert read < 0.1 * total
+    assert read < 0.15 * total  # one 1024-chip row group of 24 000, the filter columns, the catalog
+    # the same chips in one time-ordered INSERT, without the layout: the query reads far more
+    base = store_with_sensor(tmp_path / "base")
+    src = connect(store).execute("SELECT * FROM chips ORDER BY t").to_arrow_table()
+    with writer(base, "test") as w:
+        w.register("c", src)
+        w.execute("INSERT INTO chips SELECT * FROM c")
+    bcon = connect(base)
+    bcon.execute("SET enable_external_file_cache = false")
+    before = bytes_read()
+    assert read_chips(bcon, ["cam:7"], lo_us, lo_us + 10_000_000) == got
+    assert bytes_read() - before > 3 * read
 
 
 if __name__ == "__main__":  # pragma: no cover

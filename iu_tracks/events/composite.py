@@ -202,10 +202,24 @@ def _chain_episodes(sub: pd.DataFrame, c: Composite) -> list[dict]:
 # -- patterns ---------------------------------------------------------------------------------
 
 def _xy(attrs: pd.Series) -> tuple[np.ndarray, np.ndarray]:
-    """attrs x_m / y_m of the selected events (NaN where absent)."""
-    x = np.array([a.get("x_m", np.nan) if isinstance(a, dict) else np.nan for a in attrs], dtype=np.float64)
-    y = np.array([a.get("y_m", np.nan) if isinstance(a, dict) else np.nan for a in attrs], dtype=np.float64)
-    return x, y
+    """attrs x_m / y_m of the selected events (NaN where absent), converted by Arrow in one pass."""
+    import pyarrow as pa
+
+    try:
+        st = pa.array(attrs.tolist(), from_pandas=True)
+        out = []
+        for k in ("x_m", "y_m"):
+            if pa.types.is_struct(st.type) and st.type.get_field_index(k) >= 0:
+                f = st.field(k).cast(pa.float64())
+                out.append(np.asarray(f.to_numpy(zero_copy_only=False), dtype=np.float64))
+            else:
+                out.append(np.full(len(attrs), np.nan))
+        return out[0], out[1]
+    except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError):
+        # attributes of mixed kinds under one key: read them one by one
+        x = np.array([a.get("x_m", np.nan) if isinstance(a, dict) else np.nan for a in attrs], dtype=np.float64)
+        y = np.array([a.get("y_m", np.nan) if isinstance(a, dict) else np.nan for a in attrs], dtype=np.float64)
+        return x, y
 
 
 def _bound_table(ev: pd.DataFrame, classes: dict, c: Composite, bnd) -> pd.DataFrame:
@@ -383,10 +397,8 @@ def _pattern(ev: pd.DataFrame, classes: dict, c: Composite) -> pd.DataFrame:
     res["ep"] = np.cumsum(new)
     agg = res.groupby("ep").agg(ts=("ts", "min"), te=("te", "max"), score=("score", "max"))
     best = res.loc[res.groupby("ep")["score"].idxmax()].set_index("ep")
-    sid = support_ids(ev.iloc[np.unique(np.concatenate([cols[b.label]["i"][sel][cols[b.label]["present"][sel]]
-                                                         for b in c.events]))])
-    sid_of = dict(zip(np.unique(np.concatenate([cols[b.label]["i"][sel][cols[b.label]["present"][sel]]
-                                                for b in c.events])), sid))
+    used = np.unique(np.concatenate([cols[b.label]["i"][sel][cols[b.label]["present"][sel]] for b in c.events]))
+    sid_of = dict(zip(used, support_ids(ev.iloc[used])))  # ids of the supporting events only
     rows = []
     members_of_ep = res.groupby("ep")["row"].apply(list)
     for ep, r in agg.iterrows():  # a loop over recognised episodes (few)

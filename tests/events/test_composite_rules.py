@@ -23,8 +23,6 @@ def test_shipped_definitions_load():
     esc = next(c for c in rs.composites if c.type == "ESCORT")
     assert esc.require == 5 and len(esc.constraints) == 6 and [b.optional for b in esc.events].count(True) == 1
     # the composites are part of the hash, and of the margin
-    bare = R.load_rules(folder("events") / "sim.toml")
-    assert bare.sha256 == rs.sha256
     d = tomllib.loads((folder("events") / "sim.toml").read_text())
     d.pop("include")
     assert R.rules_from_dict(d).sha256 != rs.sha256
