@@ -196,6 +196,7 @@ u1,1,2026-06-01T10:00:02Z,49.8702,8.6502,0.9,car,ok
 "u3",2,"2026-06-01 12:00:00,49.89,8.67,2.0,car,ok
 
 "u3",2,2026-06-01 12:00:01.5,49.8901,8.6701,2.0,car,ok
+"u+4",1,2026-06-01 12:00:00,49.88,8.66,1.2,ped,ok
 """
 CSV_BAD = {
     7: "lat_deg (column 'lat') is not a number: 'abc'",
@@ -205,6 +206,7 @@ CSV_BAD = {
     11: "class (column 'kind') = bike (expected one of car, ped",
     12: "too few columns: 7 (expected 8, as the rest of the file)",
     15: "unbalanced quotes",
+    18: "(expected no '+', which joins the fragments of a linked track)",
 }
 
 
@@ -229,7 +231,7 @@ def test_csv_profile_rows_and_rejects(tmp_path):
     for ln, why in CSV_BAD.items():
         assert why in got[ln] and got[ln].startswith(f"{data}:{ln}: ")
     assert (r.n_skipped, r.skip_reasons) == (1, {"no fix": 1})
-    assert r.n_rows == 14 and r.n_valid == 14 - len(CSV_BAD) - 1  # header, comment and blank lines hold no row
+    assert r.n_rows == 15 and r.n_valid == 15 - len(CSV_BAD) - 1  # header, comment and blank lines hold no row
     con = connect(s)
     rows = con.execute("SELECT track_id, epoch_us(t), lat_deg, lon_deg, quality FROM observations ORDER BY track_id, t").fetchall()
     t12 = 1780308000 * 10**6  # 2026-06-01T12:00:00 at +02:00 is 10:00:00Z
@@ -408,3 +410,37 @@ def test_an_unknown_format_is_a_usage_error(tmp_path):
     f.write_text("1,1,1,1,1,1,1,-1,-1,-1\n")
     p = run_cli("ingest", s, f, "--sensor", "x", "--format", "nmea")
     assert p.returncode == 2 and "--format 'nmea'" in p.stderr and "obsmat" in p.stderr
+
+
+# -- every reader reports its bad rows by line ----------------------------------------------------
+
+BAD_FILES = {
+    "mot": ("m.txt", "1,1,10,10,5,5,1,-1,-1,-1\n1,2,x,10,5,5,1,-1,-1,-1\n", {2: "bb_left is not a number: 'x'"}),
+    "virat": ("VIRAT_S_000001_00_000000_000010.viratdata.objects.txt",
+              "1 5 0 10 10 5 5 1\n2 5 0 10 10 5 5 9\n3 5 -1 10 10 5 5 1\n",
+              {2: "object_type = 9", 3: "frame = -1"}),
+    "virat-events": ("VIRAT_S_000001_00_000000_000010.viratdata.mapping.txt",
+                     "1 9 10 0 9 1 0 1\n2 13 10 0 9 1 1 0\n3 9 10 5 2 1 1 0\n4 9 10 0 9 2 1 0\n",
+                     {2: "event_type = 13", 3: "end_frame = 2 (expected >= start_frame)",
+                      4: "n_objects = 2 (expected the number of object flags set to 1"}),
+    "vsp": ("a.vsp", "2 - the number of splines\n2 - Num of control points\n1 2 0 90 - (2D point, m_id)\n"
+            "3 4 25 90 - (2D point, m_id)\n3 - Num of control points\n1 2 x 90 - (2D point, m_id)\njunk\n",
+            {5: "Num of control points = 3", 6: "frame is not a number: 'x'", 7: "expected 'N - Num of control points'"}),
+}
+
+
+@pytest.mark.parametrize("fmt", sorted(BAD_FILES))
+def test_every_builtin_reader_reports_bad_rows_by_line(tmp_path, fmt):
+    from iu_tracks.ingest.profile import find_profile
+    from iu_tracks.ingest.readers import reader_for
+
+    name, text, want = BAD_FILES[fmt]
+    f = tmp_path / name
+    f.write_text(text)
+    parsed = reader_for(find_profile(fmt)).read(f, ReadOptions(fps=10, start_ns=START_NS))
+    msgs = parsed.rejects.messages(f) + parsed.extra_rejects
+    got = {int(m.split(":")[1]): m for m in msgs}
+    assert set(got) == set(want), msgs
+    for ln, why in want.items():
+        assert why in got[ln]
+    assert len(parsed.rows) >= 1  # the good rows still come through

@@ -50,7 +50,9 @@ def fragments(con, track_id: str) -> list[str]:
 
 def read_chips(con, tracks: list[str], lo_us: int | None, hi_us: int | None):
     """(track_id, t_us, format, width, height, image) of the tracks' chips in [lo, hi], by time."""
-    where, params = ["track_id IN (SELECT unnest(?::VARCHAR[]))"], [tracks]
+    # one bound parameter per fragment: a constant IN list is pushed into the Parquet scan (row
+    # groups pruned by their track_id range, the images read for the matching rows only)
+    where, params = [f"track_id IN ({', '.join('?' * len(tracks))})"], list(tracks)
     if lo_us is not None:
         where.append("t >= make_timestamptz(?)")
         params.append(lo_us)

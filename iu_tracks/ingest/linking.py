@@ -27,10 +27,13 @@ EDGE_S = 10.0  # stored fragments are re-smoothed from this much of each end (th
 
 
 def relink(con, sensor: str, t0_ns: int, t1_ns: int, new: pd.DataFrame | None, params: LinkParams,
-           smooth: SmoothParams) -> int:
+           smooth: SmoothParams, border_px: float = 0.0, new_edges: pd.DataFrame | None = None) -> int:
     """Link the sensor's fragments overlapping [t0 - max_gap, t1 + max_gap]; `new` are the
-    fragment summaries the ingest computed for its own tracks. Returns how many fragments of the
-    window belong to a linked track (a chain of two or more)."""
+    fragment summaries the ingest computed for its own tracks. With `border_px` (and the
+    sensor's image size) a fragment whose last box ends within border_px of the image edge left
+    the view and continues into nothing; one whose first box starts there entered it (`new_edges`:
+    track_id, first_edge_px, last_edge_px of the ingest's tracks). Returns how many fragments of
+    the window belong to a linked track (a chain of two or more)."""
     gap = int(params.max_gap_s * NS_PER_S)
     lo_us, hi_us = (t0_ns - gap) // 1000, (t1_ns + gap) // 1000
     stored = con.execute("""
@@ -40,6 +43,8 @@ def relink(con, sensor: str, t0_ns: int, t1_ns: int, new: pd.DataFrame | None, p
     if stored.empty:
         return 0
     frags = _summaries(con, sensor, stored, new, smooth)
+    if border_px > 0:
+        _leave_the_view(con, sensor, frags, border_px, new_edges)
     links = link_fragments(frags, params)
     in_window = set(frags["fragment_id"])
     new_edges = [(p, f) for p, f in zip(links["prev_fragment_id"], links["fragment_id"]) if isinstance(p, str)]
@@ -102,6 +107,34 @@ def _summaries(con, sensor: str, stored: pd.DataFrame, new: pd.DataFrame | None,
     for c in ("t_start_ns", "t_end_ns"):
         frags[c] = frags[c].astype("Int64")
     return frags
+
+
+def _leave_the_view(con, sensor: str, frags: pd.DataFrame, border_px: float, new_edges: pd.DataFrame | None) -> None:
+    """Fragments that end (start) at the image edge: no successor (predecessor) across that end."""
+    size = con.execute("SELECT image_width_px, image_height_px FROM sensors WHERE name = ?", [sensor]).fetchone()
+    if not size or not size[0] or not size[1]:
+        return
+    w, h = size
+    edges = new_edges if new_edges is not None else pd.DataFrame(columns=["track_id", "first_edge_px", "last_edge_px"])
+    have = set(edges["track_id"])
+    missing = [f for f in frags["fragment_id"] if f not in have]
+    if missing:
+        more = con.execute(f"""
+            SELECT track_id,
+                   arg_min(least(box_left_px, box_top_px, {w} - box_left_px - box_width_px,
+                                 {h} - box_top_px - box_height_px), t) AS first_edge_px,
+                   arg_max(least(box_left_px, box_top_px, {w} - box_left_px - box_width_px,
+                                 {h} - box_top_px - box_height_px), t) AS last_edge_px
+            FROM observations WHERE sensor = ? AND track_id IN (SELECT unnest(?::VARCHAR[])) GROUP BY track_id""",
+                           [sensor, missing]).fetch_df()
+        edges = pd.concat([edges, more], ignore_index=True)
+    e = edges.set_index("track_id").reindex(frags["fragment_id"])
+    gone = (e["last_edge_px"] <= border_px).fillna(False).to_numpy(bool)
+    came = (e["first_edge_px"] <= border_px).fillna(False).to_numpy(bool)
+    for c in ("end_x_m", "end_y_m", "end_vx_mps", "end_vy_mps"):
+        frags.loc[gone, c] = np.nan
+    for c in ("start_x_m", "start_y_m"):
+        frags.loc[came, c] = np.nan
 
 
 def _starts(con, nodes: list[str], stored: pd.DataFrame) -> dict[str, int]:

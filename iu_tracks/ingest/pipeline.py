@@ -126,15 +126,20 @@ def ingest_file(store, path, sensor: str, fmt: str | None, opts: ReadOptions, co
     rd = reader_for(prof)
     opts = replace(opts, fps=opts.fps if opts.fps is not None else prof.time.fps,
                    default_class=opts.default_class if opts.default_class != "unknown" else prof.classes.default)
-    if chips.wanted and rd.produces != "observations":
-        raise UsageError(f"--video/--frames: the {prof.name} format holds events, not boxes to cut chips from")
+    boxes = prof.reader in ("mot", "virat") or (prof.reader == "table" and "box_left_px" in prof.columns
+                                                 and "frame" in prof.columns)
+    if chips.wanted and not boxes:
+        raise UsageError(f"--video/--frames: the {prof.name} format has no image boxes with frame numbers "
+                         "to cut chips from")
     result = IngestResult(ingest_id=new_run_id("ingest"), file=path)
     clock = _Clock(result, progress)
     started = datetime.now(timezone.utc)
-    # the content hash runs beside the store's opening (hashlib releases the GIL)
-    hasher = ThreadPoolExecutor(1)
-    digest_f = hasher.submit(file_sha256, path)
-    hasher.shutdown(wait=False)
+    # the content hash and the parse run while the store opens (both need nothing from it, and
+    # hashlib, Arrow and numpy release the GIL); a file found to be ingested already is dropped
+    early = ThreadPoolExecutor(2)
+    digest_f = early.submit(file_sha256, path)
+    parsed_f = early.submit(rd.read, path, opts)
+    early.shutdown(wait=False)
     do_link = prof.link.enabled if link is None else link
 
     def body(con):
@@ -142,9 +147,10 @@ def ingest_file(store, path, sensor: str, fmt: str | None, opts: ReadOptions, co
         result.already = bool(con.execute("SELECT count(*) FROM ingests WHERE sha256 = ? AND sensor = ?",
                                           [digest, sensor]).fetchone()[0])
         if result.already and not chips.wanted:
+            parsed_f.cancel()
             return
         clock.step("open")
-        parsed = rd.read(path, opts)
+        parsed = parsed_f.result()
         clock.step("read")
         layout.ensure(con)
         if rd.produces == "events":
@@ -231,13 +237,33 @@ def _ingest_observations(con, parsed: Parsed, sensor, prof: Profile, path, resul
     clock.step("write")
     if do_link and result.n_written:
         t0, t1 = int(obs.cols["t_ns"].min()), int(obs.cols["t_ns"].max())
-        result.n_linked = linking.relink(con, sensor, t0, t1, summaries, prof.link.params, prof.smooth)
+        result.n_linked = linking.relink(con, sensor, t0, t1, summaries, prof.link.params, prof.smooth,
+                                         prof.link.border_px, _edges(con, obs, sensor))
         clock.step("link")
     if chips.wanted:
         from . import chips as chipmod
 
         result.n_chips = chipmod.cut_chips(con, obs, sensor, parsed.first_frame, chips, prof.chips, result.ingest_id)
         clock.step("chips")
+
+
+def _edges(con, obs: Obs, sensor: str) -> pd.DataFrame | None:
+    """Distance of each track's first and last box to the image edge, px (None: no boxes or no size)."""
+    size = con.execute("SELECT image_width_px, image_height_px FROM sensors WHERE name = ?", [sensor]).fetchone()
+    c = obs.cols
+    if "box_left_px" not in c or not size or not size[0] or not size[1] or not len(obs):
+        return None
+    w, h = size
+    order = obs.by_track
+    track = obs.track[order]
+    starts = np.flatnonzero(np.r_[True, track[1:] != track[:-1]])
+    ends = np.r_[starts[1:], len(order)] - 1
+
+    def edge(rows):
+        left, top = c["box_left_px"][rows], c["box_top_px"][rows]
+        return np.minimum.reduce([left, top, w - left - c["box_width_px"][rows], h - top - c["box_height_px"][rows]])
+    return pd.DataFrame({"track_id": obs.names[track[starts]], "first_edge_px": edge(order[starts]),
+                         "last_edge_px": edge(order[ends])})
 
 
 def _reject_duplicates(rows: pd.DataFrame, rejects) -> np.ndarray:

@@ -226,6 +226,9 @@ class LinkSpec:
 
     enabled: bool = opt(True, "", "link the sensor's fragments in the ingested time range")
     params: LinkParams = opt(LinkParams(), "", "the linker's parameters (iu_tracks.link.LinkParams)")
+    border_px: float = opt(5.0, "px", "a fragment whose last (first) box comes this close to the image edge "
+                           "left (entered) the view: it continues no fragment across that end (0: off; needs the "
+                           "sensor's image size)")
 
 
 @dataclass(frozen=True)
@@ -330,7 +333,9 @@ def profile_from_dict(data: dict, source: str, name: str = "") -> Profile:
     if "compatible_classes" in link_raw and isinstance(link_raw["compatible_classes"], list):
         link_raw["compatible_classes"] = tuple(tuple(p) if isinstance(p, list) else p
                                                for p in link_raw["compatible_classes"])
-    link = LinkSpec(enabled, LinkParams.from_mapping(link_raw, f"{source} [link]"))
+    border = link_raw.pop("border_px", 5.0)
+    _positive(f"{source} [link]", "border_px", border, strict=False)
+    link = LinkSpec(enabled, LinkParams.from_mapping(link_raw, f"{source} [link]"), float(border))
     chips = _table(ChipsSpec, data.get("chips", {}), f"{source} [chips]")
     chips.check(f"{source} [chips]")
     prof = Profile(name=top.get("name") or name, description=top.get("description", ""), reader=reader,

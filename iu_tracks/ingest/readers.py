@@ -499,11 +499,10 @@ class VspReader:
         rj.add(~is_head & ~is_point & ~rj.blank, "expected 'N - Num of control points' or "
                "'x y frame gaze - (2D point, m_id)'")
         # header lines hold no observation: checked, then counted as blank
-        kind = pc.struct_field(head, [1]) if is_head.any() else None
-        count = np.where(is_head, pd.to_numeric(pd.Series(pc.struct_field(head, [0]).to_pylist()), errors="coerce"), np.nan) \
-            if is_head.any() else np.full(len(lines), np.nan)
-        is_spline = is_head & (np.asarray(kind.to_pylist(), dtype=object) == "Num of control points") if kind is not None \
-            else np.zeros(len(lines), bool)
+        count = pc.cast(pc.fill_null(pc.struct_field(head, [0]), "0"), pa.float64()).to_numpy(zero_copy_only=False)
+        count = np.where(is_head, count, np.nan)
+        is_spline = is_head & pc.fill_null(pc.equal(pc.struct_field(head, [1]), "Num of control points"),
+                                           False).to_numpy(zero_copy_only=False)
         spline = np.cumsum(is_spline)
         fields = [pc.struct_field(point, [j]) for j in range(4)] if is_point.any() else None
         cols = {}
@@ -699,9 +698,6 @@ class TableReader:
                     empty = pc.equal(pc.utf8_length(part), 0).to_numpy(zero_copy_only=False)
                     rj.add(empty, f"id (column {ref!r}) is empty" if isinstance(ref, str) else f"id (column {ref}) is empty")
                 ident = parts[0] if len(parts) == 1 else pc.binary_join_element_wise(*parts, p.columns.id_separator)
-                plus = pc.match_substring(ident, "+").to_numpy(zero_copy_only=False)
-                _reject_text(ident, plus, rj, f"{self._label('id')} contains '+', which joins the fragments of a "
-                             "linked track")
                 out[key] = ident
             elif key == "class":
                 out[key] = pc.utf8_trim_whitespace(_unquote_arr(text(index[key])))
@@ -774,8 +770,13 @@ class TableReader:
         skip_reasons = {}
         for i, s in enumerate(p.skip):
             skip_reasons[s.reason] = int((v[f"skip{i}"] & rejects.skipped).sum())
+        ids = _integral_ids(categorical(v["id"]))
+        plus = np.array(["+" in str(c) for c in ids.categories], dtype=bool)  # one per distinct id
+        if plus.any():
+            require(plus[ids.codes], rejects, self._label("id"), np.asarray(ids.categories, dtype=object)[ids.codes],
+                    "no '+', which joins the fragments of a linked track")
         ok = rejects.ok
-        rows = {"line": np.flatnonzero(ok) + 1, "source_id": _integral_ids(categorical(pc.filter(v["id"], pa.array(ok))))}
+        rows = {"line": np.flatnonzero(ok) + 1, "source_id": _compact(ids[ok])}
         if p.time.base == "frame":
             f = v["frame"][ok].astype(np.int64)
             rows["frame"] = f
@@ -835,6 +836,11 @@ def _integral_ids(cat: pd.Categorical) -> pd.Categorical:
     if len(uniq) != len(new):  # '1' and '1.0' are one id
         return pd.Categorical.from_codes(inv[cat.codes].astype(np.int32), pd.Index(uniq.astype(object), dtype=object))
     return pd.Categorical.from_codes(cat.codes, pd.Index(new, dtype=object))
+
+
+def _compact(cat: pd.Categorical) -> pd.Categorical:
+    """Drop the categories no row uses (rejected rows' ids)."""
+    return cat.remove_unused_categories()
 
 
 def _concat_any(parts):
