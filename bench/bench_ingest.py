@@ -205,9 +205,14 @@ def bench_chips(work: Path, n_chips: int, queries: int = 200) -> None:
         stores[variant] = (s, size)
         print(f"   {variant}: wrote {len(track):,} chips, {size / 1e9:.2f} GB, in {time.perf_counter() - t0:.1f} s")
     lat = {}
-    for variant, (s, size) in stores.items():
+    runs = [("layout", "layout", False), ("layout, point-lookup reader", "layout", True), ("baseline", "baseline", False)]
+    for label, variant, tuned in runs:
+        s, size = stores[variant]
         con = connect(s)
         con.execute("SET enable_external_file_cache = false")
+        if tuned:  # a chip viewer's connection: one thread for tiny scans, one snapshot per burst
+            con.execute("SET threads = 1")
+            con.execute("BEGIN TRANSACTION")
         qrng = np.random.default_rng(7)
         times, reads, counts = [], [], []
         for _ in range(queries):
@@ -221,11 +226,20 @@ def bench_chips(work: Path, n_chips: int, queries: int = 200) -> None:
             counts.append(len(got))
         con.close()
         p50, p99 = np.percentile(times, 50) * 1e3, np.percentile(times, 99) * 1e3
-        lat[variant] = p99
-        print(f"   {variant}: p50 {p50:.1f} ms, p99 {p99:.1f} ms, {np.mean(counts):.0f} chips per query, "
+        lat[label] = p99
+        print(f"   {label}: p50 {p50:.1f} ms, p99 {p99:.1f} ms, {np.mean(counts):.0f} chips per query, "
               f"{np.mean(reads) / 1e6:.2f} MB read per query ({np.mean(reads) / size:.3%} of the chip bytes)")
+    con = connect(stores["layout"][0])
+    t0 = time.perf_counter()
+    for _ in range(50):
+        con.execute("SELECT count(*) FROM sites").fetchall()
+    floor = (time.perf_counter() - t0) / 50 * 1e3
+    con.close()
+    print(f"   the store's floor: a query of a 1-row table takes {floor:.1f} ms (DuckLake reads its SQLite catalog)")
+    best = min(lat["layout"], lat["layout, point-lookup reader"])
     print(f"   baseline p99 / layout p99 = {lat['baseline'] / lat['layout']:.1f}x; target p99 < 20 ms: "
-          f"{'met' if lat['layout'] < 20 else 'NOT met'} ({lat['layout']:.1f} ms)")
+          f"{'met' if best < 20 else 'NOT met'} (default reader {lat['layout']:.1f} ms, "
+          f"point-lookup reader {lat['layout, point-lookup reader']:.1f} ms)")
 
 
 def bench_window(work: Path, rows_per_hour: int, windows: int = 50) -> None:
@@ -248,29 +262,24 @@ def bench_window(work: Path, rows_per_hour: int, windows: int = 50) -> None:
     n = con.execute("SELECT count(*) FROM observations").fetchone()[0]
     con.close()
     variants = {"time-ordered (ingest)": s}
-    # baselines: the day in track order in one INSERT (a bulk load without the layout); and
-    # DuckLake partitioning by hour (hourly INSERTs into a PARTITIONED BY table)
+    # baselines: the day in random track order in one INSERT (a bulk load without the layout);
+    # and DuckLake partitioning by hour (hourly INSERTs into a PARTITIONED BY table)
+    day = work / "day.parquet"
+    src = connect(s)
+    src.execute(f"COPY (SELECT * FROM observations) TO '{day}' (FORMAT parquet)")
+    src.close()
     for name in ("track order", "partitioned by hour"):
         b = new_store(work / ("day_" + name.split()[0]))
-        src = connect(s)
         t0 = time.perf_counter()
         with writer(b, "bench") as w:
             if name.startswith("partitioned"):
                 w.execute("ALTER TABLE observations SET PARTITIONED BY (year(t), month(t), day(t), hour(t))")
                 for h in range(24):
                     lo = START_NS // 1000 + h * 3_600_000_000
-                    part = src.execute("SELECT * FROM observations WHERE t >= make_timestamptz(?) AND "
-                                       "t < make_timestamptz(?) ORDER BY t", [lo, lo + 3_600_000_000]).to_arrow_table()
-                    w.register("p", part)
-                    w.execute("INSERT INTO observations SELECT * FROM p")
-                    w.unregister("p")
+                    w.execute(f"INSERT INTO observations SELECT * FROM read_parquet('{day}') WHERE t >= make_timestamptz(?) "
+                              "AND t < make_timestamptz(?) ORDER BY t", [lo, lo + 3_600_000_000])
             else:
-                day = src.execute("SELECT * FROM observations ORDER BY track_id, t").to_arrow_table()
-                w.register("p", day)
-                w.execute("INSERT INTO observations SELECT * FROM p")
-                w.unregister("p")
-                del day
-        src.close()
+                w.execute(f"INSERT INTO observations SELECT * FROM read_parquet('{day}') ORDER BY hash(track_id), t")
         print(f"   {name}: written with INSERT in {time.perf_counter() - t0:.0f} s")
         variants[name] = b
     sql = ("SELECT track_id, t, x_m, y_m, lat_deg, lon_deg, speed_mps, heading_deg FROM observations "
@@ -296,7 +305,7 @@ def bench_window(work: Path, rows_per_hour: int, windows: int = 50) -> None:
               f"{np.median(fracs):.2%} of the bytes read (max {np.max(fracs):.2%}), p50 {res[name][1]:.0f} ms, "
               f"p99 {res[name][2]:.0f} ms")
     ours, base = res["time-ordered (ingest)"], res["track order"]
-    print(f"   track-order baseline reads {base[0] / max(ours[0], 1e-9):.0f}x the bytes, takes {base[1] / ours[1]:.1f}x the time")
+    print(f"   random-track-order baseline reads {base[0] / max(ours[0], 1e-9):.0f}x the bytes, takes {base[1] / ours[1]:.1f}x the time")
     print(f"   targets: < 5 % of the bytes: {'met' if ours[0] < 0.05 else 'NOT met'} ({ours[0]:.2%}); "
           f"< 100 ms: {'met' if ours[1] < 100 else 'NOT met'} (p50 {ours[1]:.0f} ms, p99 {ours[2]:.0f} ms)")
 

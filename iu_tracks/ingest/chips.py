@@ -142,10 +142,27 @@ def cut_chips(con, obs, sensor: str, first_frame: int | None, opts, spec, ingest
     bg_idx = np.unique(np.linspace(0, last, k).round().astype(np.int64))
     need = np.union1d(np.unique(frame_of_row), bg_idx)
     bounds = np.searchsorted(frame_of_row, need, side="left"), np.searchsorted(frame_of_row, need, side="right")
+    samples: list[tuple[int, np.ndarray]] = []  # the background's frames
+    out = chip_writer(con)
+    try:
+        written, outside = _cut(src, need, rows, bounds, cols, size, sensor, bg_idx, samples, con, obs, fmt, quality, out)
+    except BaseException:
+        out.abort()
+        raise
+    out.close()
+    shape = samples[0][1].shape if samples else None
+    if outside and shape is not None:
+        log.info("%d boxes lie wholly outside the %dx%d frames: no chip for them", outside, shape[1], shape[0])
+    if samples:
+        _background(con, obs, index, sensor, samples, fmt, quality)
+    return written
+
+
+def _cut(src, need, rows, bounds, cols, size, sensor, bg_idx, samples, con, obs, fmt, quality, out):
+    """Decode the frames `need`, cut and encode the boxes of `rows`; returns (chips, boxes outside)."""
+    buf: list[tuple[int, int, int, int, bytes]] = []
     lefts, tops = cols["box_left_px"], cols["box_top_px"]
     rights, bottoms = lefts + cols["box_width_px"], tops + cols["box_height_px"]
-    buf: list[tuple[int, int, int, int, bytes]] = []
-    samples = []
     written = outside = 0
     shape = None
     for j, (fi, img) in enumerate(src.frames(need)):
@@ -167,14 +184,10 @@ def cut_chips(con, obs, sensor: str, first_frame: int | None, opts, spec, ingest
                 continue
             buf.append((int(r), x1 - x0, y1 - y0, 0, encode(img[y0:y1, x0:x1], fmt, quality)))
         if len(buf) >= SLAB_CHIPS:
-            written += _flush(con, obs, sensor, fmt, buf)
+            written += _flush(con, obs, sensor, fmt, buf, out)
             buf = []
-    written += _flush(con, obs, sensor, fmt, buf)
-    if outside:
-        log.info("%d boxes lie wholly outside the %dx%d frames: no chip for them", outside, shape[1], shape[0])
-    if samples:
-        _background(con, obs, index, sensor, samples, fmt, quality)
-    return written
+    written += _flush(con, obs, sensor, fmt, buf, out)
+    return written, outside
 
 
 def _sampled(obs, index: np.ndarray, every: int) -> np.ndarray:
@@ -207,8 +220,18 @@ def _have_chips(con, obs, sensor: str) -> np.ndarray:
     return have
 
 
-def _flush(con, obs, sensor: str, fmt: str, buf) -> int:
-    """One slab of chips, sorted by (track_id, t), as one INSERT."""
+def chip_writer(con):
+    """Chips go to Parquet files of their own (pyarrow: DuckDB's writer makes row groups of at least
+    2048 rows, ~3 MB of images; a window of one track needs a few hundred KB)."""
+    from .layout import CHIP_ROW_GROUP_ROWS
+    from .parquet import TableWriter
+
+    return TableWriter(con, "chips", threads=1, row_group_rows=CHIP_ROW_GROUP_ROWS, dictionary=("track_id", "sensor", "format"))
+
+
+def _flush(con, obs, sensor: str, fmt: str, buf, out=None) -> int:
+    """One slab of chips, sorted by (track_id, t), as one data file (written by `out`, a
+    chip_writer of the transaction; without one, a file of its own, registered at once)."""
     if not buf:
         return 0
     rows = np.array([b[0] for b in buf], dtype=np.int64)
@@ -224,9 +247,12 @@ def _flush(con, obs, sensor: str, fmt: str, buf) -> int:
         "height_px": pa.array(np.array([b[2] for b in buf], np.int32)[order]),
         "image": pa.array([buf[i][4] for i in order], pa.binary()),
     })
-    con.register("iu_chips", table)
-    con.execute("INSERT INTO chips SELECT * FROM iu_chips")
-    con.unregister("iu_chips")
+    if out is None:
+        w = chip_writer(con)
+        w.write(table)
+        w.close()
+    else:
+        out.write(table)
     return len(rows)
 
 

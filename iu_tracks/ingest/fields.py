@@ -253,12 +253,21 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def fast_numeric_block(buf: pa.Buffer, sep: str, k: int, use: list[int]) -> list[np.ndarray] | None:
+def fast_numeric_block(buf: pa.Buffer, sep: str, k: int, use: list[int], ints: tuple[int, ...] = ()) -> list[np.ndarray] | None:
     """Columns `use` (0-based) of a block of `sep`-separated lines as float64, if every line has
     exactly k fields and every used value is a finite decimal number; else None (the caller
-    checks the block line by line). One Arrow CSV call: the common case costs no per-line work."""
+    checks the block line by line). One Arrow CSV call: the common case costs no per-line work.
+    Columns `ints` are tried as integers first (faster to parse), then as numbers."""
+    if ints:
+        out = _fast_numeric_block(buf, sep, k, use, ints)
+        if out is not None:
+            return out
+    return _fast_numeric_block(buf, sep, k, use, ())
+
+
+def _fast_numeric_block(buf, sep, k, use, ints):
     names = [f"c{j}" for j in range(k)]
-    types = {names[j]: pa.float64() for j in use}
+    types = {names[j]: (pa.int64() if j in ints else pa.float64()) for j in use}
     try:
         table = pacsv.read_csv(
             pa.BufferReader(buf),
@@ -278,7 +287,9 @@ def fast_numeric_block(buf: pa.Buffer, sep: str, k: int, use: list[int]) -> list
         if col.null_count:
             return None
         a = col.to_numpy()
-        if not np.isfinite(a).all():
+        if a.dtype.kind == "i":
+            a = a.astype(np.float64)  # the readers' columns are float64 (NaN where rejected)
+        elif not np.isfinite(a).all():
             return None
         out.append(a)
     return out

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from ..store import CATALOG
 
-CHIP_ROW_GROUP_ROWS = 1024       # ~1-4 MB of encoded chips per row group
+CHIP_ROW_GROUP_ROWS = 1024       # ~1.5 MB of chips per row group, ~20 per file: bytes vs per-row-group costs
 OBS_ROW_GROUP_ROWS = 122_880     # DuckDB's default; ~10 MB of observation columns
 OPTIONS = {
     "chips": {"parquet_row_group_size": CHIP_ROW_GROUP_ROWS, "sort_on_insert": False},

@@ -32,6 +32,11 @@ def smooth_obs(obs, by_track: np.ndarray, params: SmoothParams = SmoothParams(),
     t = obs.cols["t_ns"]
     x, y = obs.cols["x_m"], obs.cols["y_m"]
     summaries = []
+    n_tr = len(obs.names)
+    # per-track extents, from the gathered chunks (the tracks table needs them): free here
+    aggs = {"n": np.zeros(n_tr, np.int64), "t0": np.zeros(n_tr, np.int64), "t1": np.zeros(n_tr, np.int64),
+            "x0": np.full(n_tr, np.nan), "x1": np.full(n_tr, np.nan), "y0": np.full(n_tr, np.nan),
+            "y1": np.full(n_tr, np.nan)}
     a = 0
     while a < len(starts):
         # whole tracks, about chunk_rows rows (one long track may exceed it)
@@ -39,15 +44,22 @@ def smooth_obs(obs, by_track: np.ndarray, params: SmoothParams = SmoothParams(),
         b = max(b, a + 1)
         lo, hi = starts[a], ends[b - 1]
         rows = by_track[lo:hi]
-        s = smooth_tracks(track[lo:hi], t[rows], x[rows], y[rows], params)
+        tc, xc, yc = t[rows], x[rows], y[rows]
+        s = smooth_tracks(track[lo:hi], tc, xc, yc, params)
+        tr, st = track[starts[a:b]], starts[a:b] - lo
+        aggs["n"][tr] = ends[a:b] - starts[a:b]
+        aggs["t0"][tr], aggs["t1"][tr] = tc[st], tc[ends[a:b] - 1 - lo]  # rows are in time order
+        aggs["x0"][tr], aggs["x1"][tr] = np.fmin.reduceat(xc, st), np.fmax.reduceat(xc, st)
+        aggs["y0"][tr], aggs["y1"][tr] = np.fmin.reduceat(yc, st), np.fmax.reduceat(yc, st)
         for c in MOTION_COLUMNS:
             out[c][rows] = getattr(s, c)
         if want_summaries:
             tr = track[starts[a:b]]
             summaries.append(fragment_summaries(obs.names[tr], np.full(b - a, sensor, dtype=object),
-                                                obs.track_class[tr], track[lo:hi], t[rows], s))
+                                                obs.track_class[tr], track[lo:hi], tc, s))
         a = b
     summ = pd.concat(summaries, ignore_index=True) if summaries else None
+    obs.track_aggs = aggs
     return out, summ
 
 

@@ -25,6 +25,11 @@ import pyarrow.parquet as pq
 from ..store import CATALOG
 
 ROW_GROUP_ROWS = 122_880
+# high-entropy float columns (positions, smoothed motion): snappy gains ~0 % on them and costs
+# a third of the encoding time, so they are stored plain; everything else is snappy
+PLAIN = frozenset({"x_m", "y_m", "lat_deg", "lon_deg", "h_m", "x_smooth_m", "y_smooth_m", "vx_mps", "vy_mps",
+                   "speed_mps", "heading_deg", "image"})  # chips' images are JPEG/WebP already
+NO_STATS = frozenset({"image"})
 
 
 def local_table_dir(con, table: str) -> Path | None:
@@ -54,8 +59,12 @@ class TableWriter:
         if callable(batch):
             batch = batch()
         path = self.dir / f"iu-{uuid.uuid4()}.parquet"
-        pq.write_table(batch, path, compression="snappy", row_group_size=self.row_group_rows,
-                       use_dictionary=[c for c in self.dictionary if c in batch.column_names], write_statistics=True)
+        comp = {c: ("none" if c in PLAIN else "snappy") for c in batch.column_names}
+        # statistics prune row groups, but not by an image: min/max of blobs would bloat the
+        # footers and DuckLake's catalog (it copies every file's column statistics)
+        stats = [c for c in batch.column_names if c not in NO_STATS]
+        pq.write_table(batch, path, compression=comp, row_group_size=self.row_group_rows,
+                       use_dictionary=[c for c in self.dictionary if c in batch.column_names], write_statistics=stats)
         return path
 
     def write(self, batch, n_rows: int | None = None) -> None:

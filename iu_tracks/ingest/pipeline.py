@@ -201,6 +201,7 @@ class Obs:
     cols: dict                 # column name -> numpy array, one value per row
     line: np.ndarray           # input line of each row
     by_track: np.ndarray | None = None  # row order by (track, time)
+    track_aggs: dict | None = None      # per track: n, t0, t1, x0, x1, y0, y1 (set by the smoother)
 
     def __len__(self) -> int:
         return len(self.track)
@@ -528,29 +529,36 @@ def write_observations(con, obs: Obs, sensor: str, origin, ingest_id: str,
 def _refresh_tracks(con, obs: Obs, fresh: np.ndarray, ingest_id: str) -> int:
     """Track rows of the tracks that got rows: this file's aggregates merged with what the store
     held for them (an earlier file of the same track)."""
-    order = obs.by_track if obs.by_track is not None else np.argsort(obs.track, kind="stable")
-    if not fresh.all():
-        order = order[fresh[order]]
-    track = obs.track[order]
-    starts = np.flatnonzero(np.r_[True, track[1:] != track[:-1]])  # rows sorted by (track, t)
-    touched = track[starts]
-    cnt = np.diff(np.r_[starts, len(order)])
-    c = obs.cols
-    t = c["t_ns"][order]
-    x, y = c["x_m"][order], c["y_m"][order]
+    if obs.track_aggs is not None and fresh.all():  # every row written: the smoother's extents
+        g = obs.track_aggs
+        touched = np.flatnonzero(g["n"] > 0)
+        cnt, t0, t1 = g["n"][touched], g["t0"][touched], g["t1"][touched]
+        x0, x1, y0, y1 = (g[k][touched] for k in ("x0", "x1", "y0", "y1"))
+    else:
+        order = obs.by_track if obs.by_track is not None else np.argsort(obs.track, kind="stable")
+        if not fresh.all():
+            order = order[fresh[order]]
+        track = obs.track[order]
+        starts = np.flatnonzero(np.r_[True, track[1:] != track[:-1]])  # rows sorted by (track, t)
+        touched = track[starts]
+        cnt = np.diff(np.r_[starts, len(order)])
+        c = obs.cols
+        t = c["t_ns"][order]
+        x, y = c["x_m"][order], c["y_m"][order]
+        t0, t1 = np.minimum.reduceat(t, starts), np.maximum.reduceat(t, starts)
+        x0, x1 = np.fmin.reduceat(x, starts), np.fmax.reduceat(x, starts)
+        y0, y1 = np.fmin.reduceat(y, starts), np.fmax.reduceat(y, starts)
+        del t, x, y
     new = pa.table({
         "track_id": pa.array(obs.names[touched], pa.string()),
         "source_id": pa.array(obs.source_ids[touched], pa.string()),
         "class": pa.array(obs.track_class[touched], pa.string()),
-        "t_start": pa.array(np.minimum.reduceat(t, starts) // 1000, pa.int64()).cast(TS),
-        "t_end": pa.array(np.maximum.reduceat(t, starts) // 1000, pa.int64()).cast(TS),
+        "t_start": pa.array(t0 // 1000, pa.int64()).cast(TS),
+        "t_end": pa.array(t1 // 1000, pa.int64()).cast(TS),
         "n_obs": pa.array(cnt, pa.int64()),
-        "x_min_m": pa.array(np.fmin.reduceat(x, starts)),
-        "x_max_m": pa.array(np.fmax.reduceat(x, starts)),
-        "y_min_m": pa.array(np.fmin.reduceat(y, starts)),
-        "y_max_m": pa.array(np.fmax.reduceat(y, starts)),
+        "x_min_m": _float(x0, len(touched)), "x_max_m": _float(x1, len(touched)),
+        "y_min_m": _float(y0, len(touched)), "y_max_m": _float(y1, len(touched)),
     })
-    del t, x, y
     sensor = obs.names[0].split(":", 1)[0] if len(obs.names) else ""
     con.register("iu_touched", new)
     con.execute("""

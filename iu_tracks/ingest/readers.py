@@ -156,7 +156,7 @@ class MotReader:
                     continue
                 k = k0 if k0 in self.NCOLS else None
             use = self._use(k) if k else None
-            fast = fast_numeric_block(buf, ",", k, use) if k else None
+            fast = fast_numeric_block(buf, ",", k, use, ints=tuple(self._integer_positions(k))) if k else None
             if fast is not None and not all(_integral(fast[j]) for j in self._integer_positions(k)):
                 fast = None  # a fractional frame or id: the per-line path words its reason
             if fast is not None:
