@@ -4,8 +4,9 @@
 
 A day at a busy site: 30k vehicle and 60k person tracks with their START / END, STOPs, TURNs,
 SPEED_CHANGEs, ENTER / EXIT, MEETs and FOLLOWs at random places and times, plus planted convoys
-(columns of 3-6 vehicles: chained FOLLOWs) and planted pick-ups (a person's END beside a
-vehicle's STOP). Prints the recognition time per composite type, the total, the events per second,
+(columns of 3-6 vehicles: chained FOLLOWs), planted pick-ups (a person's END beside a
+vehicle's STOP) and planted walking pairs (two people's STARTs and ENDs together: GROUP), over
+the composites of the default rule set (what a plain `iu-tracks extract` recognises). Prints the recognition time per composite type, the total, the events per second,
 and a baseline measured in the same run (sorting the event frame by time, and a numpy pass), so
 figures from a loaded machine can be compared.
 """
@@ -25,7 +26,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from iu_tracks.events import composite  # noqa: E402
 from iu_tracks.events.rules import load_rules  # noqa: E402
-from iu_tracks.resources import folder  # noqa: E402
 
 NS = 1_000_000_000
 T0 = 1_767_225_600 * NS
@@ -92,21 +92,36 @@ def day_of_events(n_target: int, rng) -> tuple[pd.DataFrame, dict, int, int]:
     x, y = xy(n_pick)
     add("STOP", t, np.full(n_pick, 20.0), pv, None, x, y)
     add("END", t + 10, np.zeros(n_pick), pp, None, x + 2, y)
+    # planted walking pairs
+    n_group = 300
+    ga = np.array([f"cam{i % 8}:ga{i}" for i in range(n_group)], dtype=object)
+    gb = np.array([f"cam{i % 8}:gb{i}" for i in range(n_group)], dtype=object)
+    classes.update({p: "person" for p in np.r_[ga, gb]})
+    t = rng.uniform(0, DAY - 300, n_group)
+    d = rng.uniform(10, 100, n_group)
+    x, y = xy(n_group)
+    add("START", t, np.zeros(n_group), ga, None, x, y)
+    add("START", t + 0.8, np.zeros(n_group), gb, None, x + 0.7, y)
+    add("END", t + d, np.zeros(n_group), ga, None, x + 50, y)
+    add("END", t + d + 0.4, np.zeros(n_group), gb, None, x + 50.7, y)
     ev = pd.concat(parts, ignore_index=True).sort_values("t_start_ns", kind="stable").reset_index(drop=True)
-    return ev, classes, n_conv, n_pick
+    return ev, classes, n_conv, n_pick, n_group
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--events", type=int, default=1_200_000)
+    ap.add_argument("--events", type=int, default=1_200_000, help="primitive events (default 1.2 M; --quick: 300 k)")
+    ap.add_argument("--quick", action="store_true", help="a quarter of the day's events, for development")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
+    if args.quick:
+        args.events = 300_000
     rng = np.random.default_rng(args.seed)
     t = time.perf_counter()
-    ev, classes, n_conv, n_pick = day_of_events(args.events, rng)
+    ev, classes, n_conv, n_pick, n_group = day_of_events(args.events, rng)
     print(f"load average {os.getloadavg()[0]:.1f}; generated {len(ev):,} primitive events "
           f"({ev['type'].nunique()} types) in {time.perf_counter() - t:.1f} s")
-    rules = load_rules(folder("events") / "sim.toml")  # a rule set that includes events/composites.toml
+    rules = load_rules()  # the default set: it includes events/composites.toml
 
     # baselines in the same run
     t = time.perf_counter()
@@ -134,7 +149,7 @@ def main(argv=None) -> int:
     print(f"all composites over {len(ev):,} events: {total:.2f} s ({len(ev) / total / 1e6:.2f} M events/s; "
           f"{total / t_sort:.1f}x the sort)  target < 30 s")
     print(f"planted: {n_conv} convoys -> {counts.get('CONVOY', 0)} CONVOY; {n_pick} pick-ups -> "
-          f"{counts.get('PICKUP', 0)} PICKUP")
+          f"{counts.get('PICKUP', 0)} PICKUP; {n_group} walking pairs -> {counts.get('GROUP', 0)} GROUP")
     return 0
 
 

@@ -78,3 +78,27 @@ def test_sql_on_the_demo_store(demo):
                 check=0)
     n = connect(out / "store").execute("SELECT count(*) FROM tracks WHERE class = 'vehicle'").fetchone()[0]
     assert p.stdout.splitlines()[-1].strip() == str(n)
+
+
+def test_the_summary_shows_composites_found_against_planted(demo):
+    """The composites line: each composite of the rule set, planted ones scored against the truth file."""
+    import re
+
+    from iu_tracks.events.rules import load_rules
+    from iu_tracks.resources import folder
+
+    out, p = demo
+    line = next(x for x in p.stdout.splitlines() if x.startswith("composites"))
+    truth = read_truth(out / "site" / "truth.csv")
+    stored = dict(connect(out / "store").execute("SELECT type, count(*) FROM events GROUP BY type").fetchall())
+    types = [c.type for c in load_rules(folder("events") / "sim.toml").composites]
+    assert "CONVOY" in types
+    for typ in types:
+        planted = int((truth["type"] == typ).sum())
+        if planted:
+            m = re.search(rf"{typ} (\d+) of (\d+) planted found \((\d+) found in all\)", line)
+            assert m and int(m.group(2)) == planted and int(m.group(3)) == stored.get(typ, 0), (typ, line)
+            assert int(m.group(1)) >= 0.8 * planted, (typ, line)
+        else:
+            assert f"{typ} {stored.get(typ, 0)} found (none planted)" in line, (typ, line)
+    assert (truth["type"] == "CONVOY").sum() > 0  # the 3-minute site plants convoys

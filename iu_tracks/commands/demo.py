@@ -108,6 +108,21 @@ def _check(status: int, what: str) -> None:
         raise IuTracksError(f"the demo's {what} step failed (exit status {status})")
 
 
+def _composite_line(report, counts: dict) -> str:
+    """Composites (events/composites.toml) found against planted: the simulator plants CONVOY and
+    PICKUP; the others are counted, with no truth to score them against."""
+    from ..events.rules import load_rules
+
+    parts = []
+    for c in load_rules(folder("events") / "sim.toml").composites:
+        m = report.metrics(c.type) if (report.per_type["type"] == c.type).any() else None
+        if m is not None and m["n_truth"]:
+            parts.append(f"{c.type} {m['tp']} of {m['n_truth']} planted found ({m['n_pred']} found in all)")
+        else:
+            parts.append(f"{c.type} {counts.get(c.type, 0)} found (none planted)")
+    return "composites    " + ", ".join(parts)
+
+
 def _summary(con, out, store, site, exports, report, replay_path, seconds, args) -> None:
     if args.quiet:
         return
@@ -124,6 +139,7 @@ def _summary(con, out, store, site, exports, report, replay_path, seconds, args)
     w(f"  {'type':<13}{'truth':>7}{'found':>7}{'precision':>11}{'recall':>8}\n")
     for r in report.per_type.itertuples():
         w(f"  {r.type:<13}{r.n_truth:>7}{r.n_pred:>7}{r.precision:>11.3f}{r.recall:>8.3f}\n")
+    w("\n" + _composite_line(report, dict(by_type)) + "\n")
     w(f"\nstore         {store}\n")
     w(f"site files    {site.objects_geojson.parent}  (homographies, MOT files, objects, truth)\n")
     w("events        " + "  ".join(str(p) for p in exports.values()) + "\n")

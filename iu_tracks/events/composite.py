@@ -6,7 +6,7 @@ Two forms (definitions in `events/composites.toml`, parsed by `composite_rules`)
   column, whose members are ordered by their depth behind the leader; the column is a CONVOY
   while at least `min_members` consecutive positions are linked, breaks up to `max_gap_s`
   bridged, for at least `t_min_s`.
-- pattern (PICKUP, DROPOFF, RENDEZVOUS, ESCORT): the bound events are joined in DuckDB (equal
+- pattern (PICKUP, DROPOFF, RENDEZVOUS, ESCORT, GROUP): the bound events are joined in DuckDB (equal
   actors, or a time window and a position box), each constraint is a vectorised test over the
   candidate rows, and a row is recognised when `require` constraints (the required ones among
   them) hold. Its score is the share of the constraints that hold.
@@ -41,8 +41,9 @@ def recognise(ev: pd.DataFrame, classes: dict, rules) -> pd.DataFrame:
     parts = []
     if len(ev) == 0 or not rules.composites:
         return empty_events()
+    pre = _Prepared(ev, classes)
     for c in rules.composites:
-        out = _chain(ev, classes, c) if c.kind == "chain" else _pattern(ev, classes, c)
+        out = _chain(pre, c) if c.kind == "chain" else _pattern(pre, c)
         if len(out):
             parts.append(out)
     if not parts:
@@ -50,6 +51,45 @@ def recognise(ev: pd.DataFrame, classes: dict, rules) -> pd.DataFrame:
     df = pd.concat(parts, ignore_index=True)
     df = df.sort_values(["t_start_ns", "type", "track_a"], kind="stable").reset_index(drop=True)
     return df[EVENT_COLUMNS]
+
+
+class _Prepared:
+    """The event frame as numpy arrays, read once for every definition: tracks as integer codes
+    (`names[code]`; -1 = none), their classes, the rows of each type, positions per type."""
+
+    def __init__(self, ev: pd.DataFrame, classes: dict):
+        self.ev = ev
+        n = len(ev)
+        self.t0 = ev["t_start_ns"].to_numpy(np.int64)
+        self.t1 = ev["t_end_ns"].to_numpy(np.int64)
+        code, names = pd.factorize(pd.Series(np.r_[ev["track_a"].to_numpy(object), ev["track_b"].to_numpy(object)],
+                                             dtype=object), use_na_sentinel=True)
+        self.names = np.array([str(t) for t in names], dtype=object)
+        self.a, self.b = code[:n].astype(np.int64), code[n:].astype(np.int64)
+        rank = np.empty(len(self.names), np.int64)
+        rank[np.argsort(self.names, kind="stable")] = np.arange(len(self.names))
+        self.rank = rank  # name order of each code (symmetric roles keep track_a < track_b)
+        self.cls = np.array([classes.get(t) for t in self.names], dtype=object)
+        tc, tn = pd.factorize(pd.Series(ev["type"].to_numpy(object), dtype=object))
+        order = np.argsort(tc, kind="stable")
+        bounds = np.searchsorted(tc[order], np.arange(len(tn) + 1))
+        self._rows = {str(t): order[bounds[k]:bounds[k + 1]] for k, t in enumerate(tn)}
+        self._xy = {}
+
+    def rows(self, typ: str) -> np.ndarray:
+        return self._rows.get(typ, np.zeros(0, np.int64))
+
+    def class_ok(self, code: np.ndarray, allowed: tuple) -> np.ndarray:
+        if not allowed:
+            return np.ones(len(code), bool)
+        ok = np.isin(self.cls, list(allowed))
+        return (code >= 0) & ok[np.maximum(code, 0)]
+
+    def xy(self, typ: str):
+        """x_m, y_m of the events of `typ` (aligned with rows(typ)), read once per type."""
+        if typ not in self._xy:
+            self._xy[typ] = _xy(self.ev["attrs"].iloc[self.rows(typ)])
+        return self._xy[typ]
 
 
 def support_ids(ev: pd.DataFrame) -> np.ndarray:
@@ -65,28 +105,20 @@ def _iso(ns: int) -> str:
     return str(np.datetime64(int(ns), "ns").astype("datetime64[ms]")) + "Z"
 
 
-def _class_ok(tracks: pd.Series, classes: dict, allowed: tuple) -> np.ndarray:
-    if not allowed:
-        return np.ones(len(tracks), bool)
-    return np.array(tracks.map(classes).isin(allowed).to_numpy(), dtype=bool)
-
-
 # -- chains (CONVOY) -------------------------------------------------------------------------
 
-def _chain(ev: pd.DataFrame, classes: dict, c: Composite) -> pd.DataFrame:
-    f = ev[ev["type"].to_numpy() == c.relation]
-    if len(f):
-        f = f[_class_ok(f["track_a"], classes, c.classes) & _class_ok(f["track_b"], classes, c.classes)]
-    if len(f) < c.min_members - 1:
+def _chain(pre: _Prepared, c: Composite) -> pd.DataFrame:
+    rows_f = pre.rows(c.relation)
+    rows_f = rows_f[pre.class_ok(pre.a[rows_f], c.classes) & pre.class_ok(pre.b[rows_f], c.classes)
+                    & (pre.b[rows_f] >= 0)]
+    if len(rows_f) < c.min_members - 1:
         return pd.DataFrame()
-    f = f.reset_index(drop=True)
-    n = len(f)
+    n = len(rows_f)
     gap = int(c.max_gap_s * NS)
-    t0 = f["t_start_ns"].to_numpy(np.int64)
-    t1 = f["t_end_ns"].to_numpy(np.int64)
+    t0, t1 = pre.t0[rows_f], pre.t1[rows_f]
+    fa, fb = pre.a[rows_f], pre.b[rows_f]
     # links: two FOLLOWs sharing a track (either side), their intervals within max_gap
-    side = pd.DataFrame({"i": np.r_[np.arange(n), np.arange(n)],
-                         "track": np.r_[f["track_a"].to_numpy(object), f["track_b"].to_numpy(object)]})
+    side = pd.DataFrame({"i": np.r_[np.arange(n), np.arange(n)], "track": np.r_[fa, fb]})
     pairs = side.merge(side, on="track")
     i, j = pairs["i_x"].to_numpy(), pairs["i_y"].to_numpy()
     keep = (i < j) & (t0[j] <= t1[i] + gap) & (t0[i] <= t1[j] + gap)
@@ -94,15 +126,19 @@ def _chain(ev: pd.DataFrame, classes: dict, c: Composite) -> pd.DataFrame:
     g = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
     ncomp, label = connected_components(g, directed=False)
     sizes = np.bincount(label, minlength=ncomp)
-    sid = None
     rows = []
-    for comp in np.flatnonzero(sizes >= c.min_members - 1):  # a loop over candidate columns (few)
-        idx = np.flatnonzero(label == comp)
-        sub = f.iloc[idx]
-        for r in _chain_episodes(sub, c):
-            if sid is None:
-                sid = support_ids(f)
-            r["attrs"]["support"] = [str(s) for s in sid[idx[r.pop("_support")]]]
+    big = np.flatnonzero(sizes >= c.min_members - 1)
+    in_big = np.isin(label, big)
+    cand = np.flatnonzero(in_big)
+    cand = cand[np.argsort(label[cand], kind="stable")]
+    cuts = np.searchsorted(label[cand], big)
+    for q, comp in enumerate(big):  # a loop over candidate columns (few)
+        idx = cand[cuts[q]:cuts[q + 1] if q + 1 < len(cuts) else len(cand)]
+        for r in _chain_episodes(pre.names[fa[idx]], pre.names[fb[idx]], t0[idx], t1[idx], c):
+            k = idx[r.pop("_support")]
+            sid = support_ids(pre.ev.iloc[rows_f[k]])
+            o = np.lexsort((sid.astype(str), t0[k]))  # in time order, whatever the input's order
+            r["attrs"]["support"] = [str(x) for x in sid[o]]
             rows.append(r)
     return pd.DataFrame(rows)
 
@@ -138,11 +174,7 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
 
 
-def _chain_episodes(sub: pd.DataFrame, c: Composite) -> list[dict]:
-    a = sub["track_a"].to_numpy(object)
-    b = sub["track_b"].to_numpy(object)
-    t0 = sub["t_start_ns"].to_numpy(np.int64)
-    t1 = sub["t_end_ns"].to_numpy(np.int64)
+def _chain_episodes(a: np.ndarray, b: np.ndarray, t0: np.ndarray, t1: np.ndarray, c: Composite) -> list[dict]:
     depth = _depths(a, b)
     gap = int(c.max_gap_s * NS)
     base = t0.min() // TICK_NS
@@ -222,18 +254,19 @@ def _xy(attrs: pd.Series) -> tuple[np.ndarray, np.ndarray]:
         return x, y
 
 
-def _bound_table(ev: pd.DataFrame, classes: dict, c: Composite, bnd) -> pd.DataFrame:
-    m = ev["type"].to_numpy() == bnd.type
-    sel = ev[m]
-    ok = _class_ok(sel["track_a"], classes, c.role_classes(bnd.actor))
+def _bound_table(pre: _Prepared, c: Composite, bnd) -> pd.DataFrame:
+    """The events a binding may take: rows `i` of the frame (ascending), times, track codes, position."""
+    rows = pre.rows(bnd.type)
+    ok = pre.class_ok(pre.a[rows], c.role_classes(bnd.actor))
     if bnd.other:
-        ok &= sel["track_b"].notna().to_numpy() & _class_ok(sel["track_b"], classes, c.role_classes(bnd.other))
-    sel = sel[ok]
-    idx = np.flatnonzero(m)[ok]
-    x, y = _xy(sel["attrs"])
-    return pd.DataFrame({"i": idx, "t0": sel["t_start_ns"].to_numpy(np.int64),
-                         "t1": sel["t_end_ns"].to_numpy(np.int64), "a": sel["track_a"].astype(object).to_numpy(),
-                         "b": sel["track_b"].astype(object).to_numpy() if bnd.other else None, "x": x, "y": y})
+        ok &= pre.class_ok(pre.b[rows], c.role_classes(bnd.other)) & (pre.b[rows] >= 0)
+    x, y = pre.xy(bnd.type)
+    idx = rows[ok]
+    o = np.argsort(idx, kind="stable")
+    idx = idx[o]
+    return pd.DataFrame({"i": idx, "t0": pre.t0[idx], "t1": pre.t1[idx], "a": pre.a[idx],
+                         "b": pre.b[idx] if bnd.other else np.full(len(idx), -1, np.int64),
+                         "x": x[ok][o], "y": y[ok][o]})
 
 
 def _join(tables: dict, c: Composite) -> pd.DataFrame:
@@ -325,8 +358,9 @@ def _holds(k: Constraint, cols: dict) -> np.ndarray:
     return np.asarray(r, bool)
 
 
-def _pattern(ev: pd.DataFrame, classes: dict, c: Composite) -> pd.DataFrame:
-    tables = {b.label: _bound_table(ev, classes, c, b) for b in c.events}
+def _pattern(pre: _Prepared, c: Composite) -> pd.DataFrame:
+    ev = pre.ev
+    tables = {b.label: _bound_table(pre, c, b) for b in c.events}
     if any(len(tables[b.label]) == 0 for b in c.events if not b.optional):
         return pd.DataFrame()
     cand = _join(tables, c)
@@ -334,17 +368,21 @@ def _pattern(ev: pd.DataFrame, classes: dict, c: Composite) -> pd.DataFrame:
         return pd.DataFrame()
     cols = {}
     for b in c.events:
-        t = tables[b.label].set_index("i")
+        t = tables[b.label]
+        ti = t["i"].to_numpy(np.int64)
         ii = cand[f"i_{b.label}"]
         present = ii.notna().to_numpy()
         ii = ii.fillna(-1).to_numpy(np.int64)
-        got = t.reindex(ii)
+        pos = np.clip(np.searchsorted(ti, ii), 0, max(len(ti) - 1, 0))  # ti is ascending
+
+        def take(col, missing, dtype):
+            v = t[col].to_numpy(dtype)
+            return np.where(present, v[pos], missing) if len(v) else np.full(len(ii), missing, dtype)
         cols[b.label] = {
             "i": ii, "present": present,
-            "t0": np.where(present, got["t0"].to_numpy(np.float64), np.nan),
-            "t1": np.where(present, got["t1"].to_numpy(np.float64), np.nan),
-            "x": got["x"].to_numpy(np.float64), "y": got["y"].to_numpy(np.float64),
-            "a": got["a"].to_numpy(object), "b": got["b"].to_numpy(object) if b.other else None,
+            "t0": take("t0", np.nan, np.float64), "t1": take("t1", np.nan, np.float64),
+            "x": take("x", np.nan, np.float64), "y": take("y", np.nan, np.float64),
+            "a": take("a", -1, np.int64), "b": take("b", -1, np.int64) if b.other else None,
         }
     n = len(cand)
     held = np.zeros((len(c.constraints), n), bool)
@@ -369,7 +407,7 @@ def _pattern(ev: pd.DataFrame, classes: dict, c: Composite) -> pd.DataFrame:
     with np.errstate(invalid="ignore"):
         ok &= (te - ts) >= c.t_min_s * NS
     if c.symmetric:
-        ok &= role_track[c.track_a].astype(str) < role_track[c.track_b].astype(str)
+        ok &= pre.rank[role_track[c.track_a]] < pre.rank[role_track[c.track_b]]
     sel = np.flatnonzero(ok)
     if not len(sel):
         return pd.DataFrame()
@@ -403,14 +441,15 @@ def _pattern(ev: pd.DataFrame, classes: dict, c: Composite) -> pd.DataFrame:
     members_of_ep = res.groupby("ep")["row"].apply(list)
     for ep, r in agg.iterrows():  # a loop over recognised episodes (few)
         bst = best.loc[ep]
-        tracks = [bst[f"r_{x}"] for x in order]
-        sup, sup_types = [], []
+        tracks = [str(pre.names[int(bst[f"r_{x}"])]) for x in order]
+        sup = {}
         for row in members_of_ep[ep]:
             for b in c.events:
                 i = cols[b.label]["i"][row]
                 if cols[b.label]["present"][row] and sid_of[i] not in sup:
-                    sup.append(str(sid_of[i]))
-                    sup_types.append(b.label)
+                    sup[str(sid_of[i])] = (int(cols[b.label]["t0"][row]), b.label)
+        order_s = sorted(sup, key=lambda x: (sup[x][0], x))  # in time order, whatever the input's order
+        sup, sup_types = order_s, [sup[x][1] for x in order_s]
         hb = held[:, int(bst["row"])]
         attrs = {"roles": list(order), "support": sup, "support_labels": sup_types,
                  "constraints": {f"{k.relation}({k.a},{k.b})": bool(h) for k, h in zip(c.constraints, hb)},

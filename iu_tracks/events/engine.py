@@ -52,6 +52,7 @@ class Batch:
     t_first: np.ndarray = None
     t_last: np.ndarray = None
     w: np.ndarray = None
+    kbin: np.ndarray = None  # epoch bin number of each bin (t_first // bin_s)
     n_samples: int = 0
     motion: dict = field(default_factory=dict)
     _cache: dict = field(default_factory=dict)
@@ -244,14 +245,14 @@ def prepare(obs: pd.DataFrame, tracks: pd.DataFrame, rules: RuleSet) -> Batch:
 
     # bins: one pass to find them, one reduceat per sum
     bin_ns = int(round(rules.motion.bin_s * A.NS))
-    kb = t // bin_ns
+    kb, rem = np.divmod(t, bin_ns)  # one pass for the bin number and the offset in it
     newb = tstart.copy()
     if n > 1:
         newb[1:] |= kb[1:] != kb[:-1]
     bs = np.flatnonzero(newb)
     be = np.r_[bs[1:] - 1, n - 1] if n else bs
     w = np.diff(np.r_[bs, n]).astype(np.float64)
-    off = np.add.reduceat(t - kb * bin_ns, bs) if n else np.zeros(0, np.int64)
+    off = np.add.reduceat(rem, bs) if n else np.zeros(0, np.int64)
     tb = kb[bs] * bin_ns + np.round(off / w).astype(np.int64)
     xb = np.add.reduceat(x, bs) / w if n else x
     yb = np.add.reduceat(y, bs) / w if n else y
@@ -261,7 +262,7 @@ def prepare(obs: pd.DataFrame, tracks: pd.DataFrame, rules: RuleSet) -> Batch:
     b = Batch(t=tb, x=xb, y=yb, code=A.group_ids(tstart_b), track_start=tstart_b, first=first, last=last,
               track_ids=ids, sensor=sensor, cls=cls, t_start_ns=tr["t_start_ns"].to_numpy(np.int64),
               t_end_ns=tr["t_end_ns"].to_numpy(np.int64), profile=profile, profiles=profiles, rules=rules)
-    b.t_first, b.t_last, b.w = t[bs], t[be], w
+    b.t_first, b.t_last, b.w, b.kbin = t[bs], t[be], w, kb[bs]
     b.n_samples = n
     b.motion = estimate_motion(b)
     return b
@@ -275,7 +276,30 @@ def _position(obs: pd.DataFrame, smooth: str, raw: str) -> np.ndarray:
     return r
 
 
-def estimate_motion(b: Batch) -> dict:
+class Motion(dict):
+    """The motion estimates per bin. Position, velocity and speed are computed at once; heading,
+    turn rate (with `edge`) and acceleration on first use, since only TURN, SPEED_CHANGE and
+    FOLLOW read them (a STOP-only rule set does not pay for them)."""
+
+    def __init__(self, t: np.ndarray, t_first: np.ndarray, t_last: np.ndarray, base: dict):
+        super().__init__(base)
+        # the bins' times, not the batch: the batch holds this dict, and a cycle would keep both
+        # alive until the cyclic GC runs
+        self._times = (t, t_first, t_last)
+
+    def __missing__(self, key):
+        if key == "heading":
+            self["heading"] = np.mod(np.degrees(np.arctan2(self["vx"], self["vy"])), 360.0)
+        elif key in ("omega", "edge"):
+            self.update(_turn_rate(self, *self._times))
+        elif key == "accel":
+            self["accel"] = _acceleration(self, self._times[0])
+        else:
+            raise KeyError(key)
+        return self[key]
+
+
+def estimate_motion(b: Batch) -> Motion:
     """Centred-window position, velocity, speed, turn rate and acceleration for every bin.
 
     Velocity is the difference of the mean positions of the two halves of the window over the
@@ -293,7 +317,8 @@ def estimate_motion(b: Batch) -> dict:
     half_ns = (np.asarray(b.sample_param("motion", "window_s")) * (A.NS / 2)).astype(np.int64)
     # the window: the bins within +- half a window of bin numbers (epoch bins: window-independent)
     bin_ns = int(round(b.rules.motion.bin_s * A.NS))
-    lo, hi = A.bin_window_bounds(seg_start, b.t_first // bin_ns, np.maximum(half_ns // bin_ns, 1))
+    kbin = b.kbin if b.kbin is not None else b.t_first // bin_ns
+    lo, hi = A.bin_window_bounds(seg_start, kbin, np.maximum(half_ns // bin_ns, 1))
     x0 = float(b.x[0]) if n else 0.0
     y0 = float(b.y[0]) if n else 0.0
     t0 = b.t[0] if n else 0
@@ -327,25 +352,40 @@ def estimate_motion(b: Batch) -> dict:
     shift = ts - ta
     xm = xa + x0 + np.where(np.isfinite(vx), vx * shift, 0.0)
     ym = ya + y0 + np.where(np.isfinite(vy), vy * shift, 0.0)
+    # a window cut by a gap (or a segment's edge) to less than half of its span on one side gives
+    # one-sided, noisier speeds: rules read such a speed as "undecided" (the state holds)
+    thin = ((b.t - b.t_first[lo]) * 2 < half_ns) | ((b.t_last[hi] - b.t) * 2 < half_ns)
+    speed_q = np.where(thin, np.nan, speed)
+    return Motion(b.t, b.t_first, b.t_last, {"seg_start": seg_start, "thin": thin, "speed_q": speed_q, "lo": lo, "hi": hi,
+                      "xm": xm, "ym": ym, "vx": vx, "vy": vy, "speed": speed, "half_ns": half_ns})
 
+
+def _acceleration(m: Motion, t: np.ndarray) -> np.ndarray:
+    lo, hi, speed = m["lo"], m["hi"], m["speed"]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(hi > lo, (speed[hi] - speed[lo]) / ((t[hi] - t[lo]) / A.NS), np.nan)
+
+
+def _turn_rate(m: Motion, t: np.ndarray, t_first: np.ndarray, t_last: np.ndarray) -> dict:
+    n = len(t)
+    lo, hi, xm, ym, half_ns, seg_start = m["lo"], m["hi"], m["xm"], m["ym"], m["half_ns"], m["seg_start"]
+    heading = m["heading"]
     # turn rate: the angle from the path's direction before the bin to the one after it
     # (clockwise positive, as headings are), over the time between the windows' centres
     lx, ly = xm - xm[lo], ym - ym[lo]
     rx, ry = xm[hi] - xm, ym[hi] - ym
     turn = np.degrees(np.arctan2(lx * ry - ly * rx, lx * rx + ly * ry)) * -1.0
-    span = (b.t[hi] - b.t[lo]) / (2 * A.NS)
+    span = (t[hi] - t[lo]) / (2 * A.NS)
     with np.errstate(invalid="ignore", divide="ignore"):
         # only where the window reaches at least 3/4 of the way on both sides: at a track's or a gap's
         # edge one side is too short for a heading
-        full = ((b.t - b.t_first[lo]) * 4 >= half_ns * 3) & ((b.t_last[hi] - b.t) * 4 >= half_ns * 3)
+        full = ((t - t_first[lo]) * 4 >= half_ns * 3) & ((t_last[hi] - t) * 4 >= half_ns * 3)
         omega = np.where(full & (span > 0), turn / span, np.nan)
-        accel = np.where(hi > lo, (speed[hi] - speed[lo]) / ((b.t[hi] - b.t[lo]) / A.NS), np.nan)
-    heading = np.mod(np.degrees(np.arctan2(vx, vy)), 360.0)
     # within a window of a segment's first or last sample: estimates there are one-sided
     seg = A.group_ids(seg_start)
     sfirst = np.flatnonzero(seg_start)
     slast = np.r_[sfirst[1:] - 1, n - 1] if n else sfirst
-    edge = ((b.t - b.t_first[sfirst][seg]) < 2 * half_ns) | ((b.t_last[slast][seg] - b.t) < 2 * half_ns)
+    edge = ((t - t_first[sfirst][seg]) < 2 * half_ns) | ((t_last[slast][seg] - t) < 2 * half_ns)
     # inside a segment, where dropout cut the window, the turn rate is the chord rate between the
     # nearest samples that have one (a turn made during a short gap still counts)
     valid = np.isfinite(omega)
@@ -357,14 +397,9 @@ def estimate_motion(b: Batch) -> dict:
         p, q = np.where(ok, p, 0), np.where(ok, q, 0)
         ok &= seg[p] == seg[q]
         with np.errstate(invalid="ignore", divide="ignore"):
-            chord = A.wrap_deg(heading[q] - heading[p]) / ((b.t[q] - b.t[p]) / A.NS)
+            chord = A.wrap_deg(heading[q] - heading[p]) / ((t[q] - t[p]) / A.NS)
         omega[np.flatnonzero(fill)[ok]] = chord[ok]
-    # a window cut by a gap (or a segment's edge) to less than half of its span on one side gives
-    # one-sided, noisier speeds: rules read such a speed as "undecided" (the state holds)
-    thin = ((b.t - b.t_first[lo]) * 2 < half_ns) | ((b.t_last[hi] - b.t) * 2 < half_ns)
-    speed_q = np.where(thin, np.nan, speed)
-    return {"seg_start": seg_start, "edge": edge, "thin": thin, "speed_q": speed_q, "lo": lo, "hi": hi,
-            "xm": xm, "ym": ym, "vx": vx, "vy": vy, "speed": speed, "heading": heading, "omega": omega, "accel": accel}
+    return {"omega": omega, "edge": edge}
 
 
 def _objects_input(objects: pd.DataFrame | None):

@@ -82,6 +82,8 @@ def group_figures(rules=None) -> pd.DataFrame:
             hit = {tuple(sorted((a, b))) for a, b in zip(e["track_a"], e["track_b"])}
             row[f"group_{typ}"] = len(grp & hit) / max(1, len(grp))
             row[f"other_{typ}"] = len(non & hit) / max(1, len(non))
+        row["n_group_hit"] = len(grp & hit)  # pairs with a MEET or a FOLLOW (the last typ)
+        row["n_other_hit"] = len(non & hit)
         rows.append(row)
     return pd.DataFrame(rows)
 

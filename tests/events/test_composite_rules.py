@@ -17,7 +17,11 @@ SHIPPED = tomllib.loads((folder("events") / "composites.toml").read_text())
 def test_shipped_definitions_load():
     rs = R.load_rules(folder("events") / "sim.toml")
     types = {c.type for c in rs.composites}
-    assert types == {"CONVOY", "PICKUP", "DROPOFF", "RENDEZVOUS", "ESCORT"}
+    assert types == {"CONVOY", "PICKUP", "DROPOFF", "RENDEZVOUS", "ESCORT", "GROUP"}
+    # the default rule set (a plain `iu-tracks extract`) recognises the same composites
+    assert R.load_rules().composites == rs.composites
+    grp = next(c for c in rs.composites if c.type == "GROUP")
+    assert grp.symmetric and grp.role_classes("p1") == ("person",) and len(grp.constraints) == 4
     conv = next(c for c in rs.composites if c.type == "CONVOY")
     assert conv.kind == "chain" and conv.min_members == 3 and conv.classes == ("vehicle",)
     esc = next(c for c in rs.composites if c.type == "ESCORT")

@@ -195,6 +195,30 @@ def test_truncated_tracks_have_no_start_or_end():
     assert not ev["type"].isin(["START", "END"]).any()
 
 
+@pytest.mark.parametrize("alone", ["STOP", "TURN", "SPEED_CHANGE", "FOLLOW"])
+def test_a_rule_alone_gives_its_events_of_the_whole_set(planted, alone):
+    """With every other type off (as the benchmarks run STOP alone), a type's events are exactly
+    those of the whole rule set: the motion estimates a rule reads do not depend on which other
+    rules ran (heading, turn rate and acceleration are computed on first use)."""
+    import tomllib
+
+    from iu_tracks.events.rules import default_path
+
+    sc, ev, obs, tracks = planted
+    data = tomllib.loads(default_path().read_text())  # the default set, its overrides included
+    data.pop("include", None)
+    for t in ALL_TYPES:
+        if t != alone:
+            data.setdefault(t, {})["enabled"] = False
+    only = rules_from_dict(data, source="default.toml, one type")
+    got = extract(obs, tracks, sc.objects_frame(), only)
+    assert set(got["type"]) == {alone}
+    want = ev[ev["type"] == alone].reset_index(drop=True)
+    assert len(want) >= 6
+    pd.testing.assert_frame_equal(got.drop(columns=["attrs", "members"]), want.drop(columns=["attrs", "members"]))
+    assert list(got["attrs"]) == list(want["attrs"])
+
+
 def test_pure_and_does_not_mutate(planted):
     sc, ev, obs, tracks = planted
     o, t = obs.copy(deep=True), tracks.copy(deep=True)

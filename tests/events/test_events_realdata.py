@@ -25,13 +25,23 @@ def test_eth_ucy_group_pairs():
     following in the geometric sense. What must hold: standing together is rare among strangers.
     """
     fig = RD.group_figures()
-    with pd.option_context("display.width", 200):
+    with pd.option_context("display.width", 250):
         print("\n" + fig.round(3).to_string(index=False))
     assert len(fig) == 4 and (fig["group_pairs"] > 0).all()
     assert (fig["group_MEET"] >= fig["other_MEET"]).all()
     assert (fig["other_MEET"] < 0.02).all()
     s3 = fig[fig["sequence"] == "students03"].iloc[0]
     assert s3["group_MEET"] > 10 * s3["other_MEET"]
+    # floors and ceilings a little off the figures measured with events/default.toml (session 2:
+    # group pairs with a MEET or FOLLOW eth 9 / 168, hotel 1 / 40, zara01 5 / 73, students03 99 / 174;
+    # non-group pairs with one 0.034, 0.019, 0.083, 0.019): a change to the rules or the engine
+    # that loses the groups found, or makes strangers meet, fails here
+    by = fig.set_index("sequence")
+    floor = {"eth": 7, "hotel": 1, "zara01": 4, "students03": 85}
+    ceiling = {"eth": 0.05, "hotel": 0.03, "zara01": 0.11, "students03": 0.03}
+    for seq in floor:
+        assert by.loc[seq, "n_group_hit"] >= floor[seq], (seq, by.loc[seq, "n_group_hit"])
+        assert by.loc[seq, "other_MEET|FOLLOW"] <= ceiling[seq], (seq, by.loc[seq, "other_MEET|FOLLOW"])
 
 
 def test_bus_stops_against_movingpandas():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -10,7 +12,7 @@ import evscenes as S
 import evstore
 from iu_tracks import cli
 from iu_tracks.errors import LockedError
-from iu_tracks.events import runner
+from iu_tracks.events import composite, runner
 from iu_tracks.events.engine import extract
 from iu_tracks.events.evaluate import evaluate, stored_events
 from iu_tracks.events.rules import load_rules
@@ -24,6 +26,13 @@ KEY = ["type", "track_a", "track_b", "object", "t_start_ns", "t_end_ns"]
 def keys(ev: pd.DataFrame) -> list[tuple]:
     return sorted(tuple(None if (isinstance(v, float) and np.isnan(v)) else v for v in r)
                   for r in ev[KEY].itertuples(index=False))
+
+
+def one_extraction(obs, tracks, objects) -> pd.DataFrame:
+    """The engine over everything at once, and the composites recognised over its events."""
+    prim = extract(obs, tracks, objects, RULES)
+    comp = composite.recognise(prim, dict(zip(tracks["track_id"], tracks["class"])), RULES)
+    return pd.concat([prim, comp], ignore_index=True)
 
 
 def reader(obs):
@@ -102,9 +111,11 @@ def store(tmp_path_factory):
 
 
 def test_incremental_runs_equal_one_extraction(store):
-    """Two ingests, two incremental runs: the events of one extraction over everything, once each."""
-    expect = extract(store["obs"], store["tracks"], store["sc"].objects_frame(), RULES)
+    """Two ingests, two incremental runs: the events of one extraction over everything (the
+    default rule set's composites included), once each."""
+    expect = one_extraction(store["obs"], store["tracks"], store["sc"].objects_frame())
     got = store["ev"]
+    assert RULES.composites and (expect["type"] == "CONVOY").sum() >= 3  # the scene's 3-car columns
     # the store keeps microseconds
     exp = expect.assign(t_start_ns=expect["t_start_ns"] // 1000 * 1000, t_end_ns=expect["t_end_ns"] // 1000 * 1000)
     assert keys(got) == keys(exp)
@@ -122,7 +133,17 @@ def test_incremental_runs_equal_one_extraction(store):
 def test_stored_rows(store):
     full, members, runs = store["full"], store["members"], store["runs"]
     assert (full["sensor"] == "cam").all() and full["run_id"].notna().all()
-    assert len(members) == sum(len(m) for m in full["members"])
+    actors = members[members["role"] != "support"]
+    assert len(actors) == sum(len(m) for m in full["members"])
+    # a composite's supporting primitive events: its attrs.support, each a stored event
+    comp = full[full["type"].isin([c.type for c in RULES.composites])]
+    support = members[members["role"] == "support"]
+    assert len(comp) and set(support["event_id"]) == set(comp["event_id"])
+    assert len(support) == sum(len(json.loads(a)["support"]) for a in comp["attrs"])
+    assert set(support["track_id"]) <= set(full["event_id"])
+    conv = comp[comp["type"] == "CONVOY"].iloc[0]
+    mine = actors[actors["event_id"] == conv["event_id"]].sort_values("ord")
+    assert list(mine["track_id"]) == list(conv["members"]) and mine["role"].iloc[0] == "leader"
     fol = full[full["type"] == "FOLLOW"].iloc[0]
     mine = members[members["event_id"] == fol["event_id"]].sort_values("ord")
     assert list(mine["track_id"]) == [fol["track_a"], fol["track_b"]] and list(mine["role"]) == ["a", "b"]
@@ -149,6 +170,43 @@ def test_explicit_windows_rerun_same_ids(store):
     assert sorted(again["event_id"]) == sorted(store["ev"]["event_id"])
     assert keys(again) == keys(store["ev"])
     assert n_members == len(store["members"])
+
+
+def test_windows_cut_through_composites(store, tmp_path):
+    """Windows whose edges fall inside composites (a convoy whose first FOLLOW lies in one window
+    and the convoy itself in the next) give the composites of one run: whole, once, same ids."""
+    import shutil
+
+    ev, full = store["ev"], store["full"]
+    start = dict(zip(ev["event_id"], ev["t_start_ns"]))
+    cuts = []
+    for _, c in full[full["type"] == "CONVOY"].iloc[::2].iterrows():
+        first = min(start[s] for s in json.loads(c["attrs"])["support"])
+        t0 = int(ev.loc[ev["event_id"] == c["event_id"], "t_start_ns"].iloc[0])
+        if first < t0:  # the cut leaves a supporting FOLLOW before the window that owns the convoy
+            cuts.append(int(first + (t0 - first) // 2))
+    assert len(cuts) >= 2
+    cuts = sorted(cuts)[:2]  # two edges, three runs: each edge inside a convoy
+    path = tmp_path / "store"
+    shutil.copytree(store["path"], path)
+    edges = [None, *cuts, None]
+    for a, b in zip(edges[:-1], edges[1:]):
+        runner.run_extract(path, since_ns=a, until_ns=b)
+    q = ("SELECT event_id, members, score, CAST(attrs AS VARCHAR) FROM events WHERE type IN ("
+         + ",".join(f"'{c.type}'" for c in RULES.composites) + ") ORDER BY event_id")
+    con = connect(path)
+    try:
+        again = stored_events(con)
+        got = con.execute(q).fetchall()
+    finally:
+        con.close()
+    assert keys(again) == keys(ev)
+    assert sorted(again["event_id"]) == sorted(ev["event_id"])
+    con = connect(store["path"])
+    try:
+        assert got == con.execute(q).fetchall()  # members, score, support and membership alike
+    finally:
+        con.close()
 
 
 def test_second_writer_fails_and_writes_nothing(store):
