@@ -116,14 +116,14 @@ def best(f, repeat: int):
     return min(ts), out
 
 
-def bare_arrays(store: Path):
+def bare_arrays(store: Path, layout: str | None = None):
     """Every column batch the replay sends for the observations, read and built before timing."""
     from iu_tracks.replay import source
     from iu_tracks.replay.layout import load_layout
     from iu_tracks.replay.source import Scene
     from iu_tracks.replay.stream import ObservationStream
 
-    lay = load_layout()
+    lay = load_layout(layout)
     con = source.connect(store)
     window, selection = source.resolve_window(con, None, None, None, None, None, 0.0)
     tracks = source.read_tracks(con, window, None)
@@ -137,6 +137,7 @@ def bare_arrays(store: Path):
             sends.append((path, times, cols))
 
     stream = ObservationStream(Capture(), lay, scene)
+    source.set_track_codes(con, tracks)
     for lo, hi, _ in source.plan_windows(con, window, None, lay.params.window_rows):
         stream.log_window(source.read_observations(con, lo, hi, None, lay.params.max_gap_s), lo * 1000)
     stream.send_prepared()
@@ -193,19 +194,21 @@ def per_row(store: Path, out: Path, max_obs: int) -> tuple[float, int]:
 _MEM_CHILD = """
 import json, resource, sys, time, tracemalloc
 sys.path.insert(0, {repo!r})
-tracemalloc.start()
+if {trace!r}:
+    tracemalloc.start()
 from iu_tracks.replay import write_replay
 t = time.perf_counter()
-s = write_replay({store!r}, out={out!r})
+s = write_replay({store!r}, out={out!r}, layout={layout!r})
 dt = time.perf_counter() - t
-cur, peak = tracemalloc.get_traced_memory()
+cur, peak = tracemalloc.get_traced_memory() if {trace!r} else (0, 0)
 print(json.dumps({{"seconds": dt, "n": s["n_observations"], "windows": s["windows"], "py_peak": peak,
                   "maxrss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}}))
 """
 
 
-def memory_run(store: Path, out: Path) -> dict:
-    code = _MEM_CHILD.format(repo=str(Path(__file__).resolve().parents[1]), store=str(store), out=str(out))
+def memory_run(store: Path, out: Path, layout: str | None, trace: bool) -> dict:
+    code = _MEM_CHILD.format(repo=str(Path(__file__).resolve().parents[1]), store=str(store), out=str(out),
+                             layout=layout, trace=trace)
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     if p.returncode != 0:
         raise RuntimeError(f"the memory run failed ({p.returncode}):\n{p.stderr[-3000:]}")
@@ -218,10 +221,10 @@ def _memory(a, base: Path, tmp: Path) -> int:
         t = time.perf_counter()
         build_store(big, a.big)
         print(f"built a store of {a.big:,} observations in {time.perf_counter() - t:.1f} s")
-    m = memory_run(big, tmp / "big.rrd")
+    m = memory_run(big, tmp / "big.rrd", a.layout, a.tracemalloc)
+    heap = f", Python heap peak (tracemalloc, slows the run) {m['py_peak'] / 2**20:.0f} MiB" if a.tracemalloc else ""
     print(f"4. memory: a {m['n']:,}-observation window ({m['windows']} streamed windows) in {m['seconds']:.1f} s "
-          f"= {m['n'] / m['seconds'] / 1e6:.2f} M obs/s; peak RSS {m['maxrss_kb'] / 1024:.0f} MiB, "
-          f"Python heap peak (tracemalloc) {m['py_peak'] / 2**20:.0f} MiB; limit 2048 MiB")
+          f"= {m['n'] / m['seconds'] / 1e6:.2f} M obs/s; peak RSS {m['maxrss_kb'] / 1024:.0f} MiB{heap}; limit 2048 MiB")
     return 0
 
 
@@ -234,12 +237,18 @@ def main() -> int:
     ap.add_argument("--rows", type=int, default=5000, help="observations timed for the per-row baseline")
     ap.add_argument("--keep", type=Path, help="keep the stores here (reused when present)")
     ap.add_argument("--memory-only", action="store_true", help="only the memory run (4.)")
+    ap.add_argument("--window-rows", type=int, help="replay.window_rows (default: the default layout's)")
+    ap.add_argument("--tracemalloc", action="store_true", help="also trace the Python heap in the memory run (slow)")
     a = ap.parse_args()
     if a.quick:
         a.obs, a.big, a.repeat = 200_000, 1_000_000, 1
     tmp = Path(tempfile.mkdtemp(prefix="bench-replay-"))
     base = a.keep or tmp
     base.mkdir(parents=True, exist_ok=True)
+    a.layout = None
+    if a.window_rows:
+        a.layout = str(tmp / "bench.toml")
+        Path(a.layout).write_text(f"[replay]\nwindow_rows = {a.window_rows}\n")
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; rerun-sdk {__import__('rerun').__version__}")
     try:
         store = base / f"store-{a.obs}"
@@ -255,7 +264,7 @@ def main() -> int:
         runs = []
         for _ in range(a.repeat):
             c0 = time.process_time()
-            summary = write_replay(store, out=out)
+            summary = write_replay(store, out=out, layout=a.layout)
             runs.append((summary["seconds"], time.process_time() - c0, summary))
         dt, cpu, summary = min(runs, key=lambda r: r[0])
         n = summary["n_observations"]
@@ -265,8 +274,10 @@ def main() -> int:
         print(f"1. store -> .rrd: {n:,} observations ({summary['windows']} streamed windows, {len(summary['entities'])} entities, "
               f"{out.stat().st_size / 1e6:.0f} MB) in {dt:.2f} s wall, {cpu:.2f} s CPU: {n / dt / 1e6:.2f} M obs/s end to end")
         print(f"   phases: {', '.join(f'{k} {v:.2f} s' for k, v in ph.items())}; streaming (observations + close) "
-              f"{stream_s:.2f} s = {n / stream_s / 1e6:.2f} M obs/s")
-        sends, _ = bare_arrays(store)
+              f"{stream_s:.2f} s = {n / stream_s / 1e6:.2f} M obs/s; without opening the store (a fixed cost "
+              f"per process) {n / (dt - ph['open_store']) / 1e6:.2f} M obs/s")
+        print(f"   observation stages (main thread): {', '.join(f'{k} {v:.2f} s' for k, v in summary['stage_seconds'].items())}")
+        sends, _ = bare_arrays(store, a.layout)
         bare = []
         for _ in range(a.repeat):
             c0, t0 = time.process_time(), time.perf_counter()

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 import pytest
@@ -446,3 +447,76 @@ def test_cli_needs_one_output(virat, capsys):
 def test_summary_is_json(default_replay):
     json.dumps(default_replay[1])
     assert REPO.is_dir()
+
+
+# -- the observation stream's arrangement on rows as a store may hold them ---------------------
+
+def _scrambled_store(path: Path, orphan: int = 5):
+    """A camera's 12 tracks over 200 frames at 25 fps in three classes, with random dropouts and
+    one track absent for 4 s (a gap longer than max_gap_s), inserted in three batches of
+    shuffled rows (so a scan is not in time order), and track `orphan` missing from the tracks
+    table. Returns the observations (class 'unknown' for the orphan)."""
+    from iu_tracks.store import Site, init_store, writer
+    from test_replay_store import _insert, _tracks_sql
+
+    rng = np.random.default_rng(7)
+    f = np.repeat(np.arange(200), 12)
+    k = np.tile(np.arange(12), 200)
+    keep = (rng.random(len(f)) > 0.15) & ~((k == 3) & (f >= 50) & (f < 150))
+    f, k = f[keep], k[keep]
+    n = len(f)
+    x, y = rng.normal(0, 20, n), rng.normal(0, 20, n)
+    obs = pd.DataFrame({
+        "track_id": "cam:" + pd.Series(k).astype(str), "sensor": "cam", "t_ns": T0_NS + f * 40_000_000, "frame": f + 1,
+        "box_left_px": rng.uniform(0, 600, n), "box_top_px": rng.uniform(0, 400, n),
+        "box_width_px": rng.uniform(5, 60, n), "box_height_px": rng.uniform(5, 90, n),
+        "x_m": x, "y_m": y, "z_m": 0.0, "lat_deg": 48.1 + y * 1e-5, "lon_deg": 11.5 + x * 1e-5, "h_m": 500.0,
+        "class": np.array(["person", "car", "bicycle"])[k % 3],
+    })
+    obs.loc[k == orphan, "class"] = "unknown"
+    init_store(path, Site(48.1, 11.5, 500.0))
+    with writer(path, "test") as con:
+        con.execute("INSERT INTO sensors VALUES ('cam', 'camera', NULL, 1280, 720, now())")
+        for part in np.array_split(rng.permutation(n), 3):
+            _insert(con, "observations", obs.iloc[part].drop(columns=["class"]))
+        _tracks_sql(con, obs[k != orphan])
+    return obs
+
+
+def test_scrambled_rows_and_a_track_missing_from_the_tracks_table(tmp_path):
+    from iu_tracks.store import connect
+
+    store = tmp_path / "scrambled"
+    obs = _scrambled_store(store)
+    con = connect(store)
+    t_scan = con.execute("SELECT epoch_ns(t) FROM observations").fetchnumpy()["epoch_ns(t)"]
+    con.close()
+    assert (np.diff(t_scan) < 0).any(), "the store's scan is out of time order, as the test needs"
+    layout = tmp_path / "small.toml"
+    layout.write_text("[replay]\nwindow_rows = 400\n")
+    out = tmp_path / "scrambled.rrd"
+    s = write_replay(store, out=out, layout=layout)
+    verify(out)
+    rec = Recording(out)
+    assert s["windows"] >= 4 and s["n_observations"] == s["n_boxes"] == len(obs)
+    prev_t = obs.sort_values("t_ns").groupby("track_id")["t_ns"].shift(1)
+    trail = obs[(obs["t_ns"] - prev_t.reindex(obs.index)) <= 3.0e9]
+    for cls, grp in obs.groupby("class"):  # the orphan's rows are kept, under class 'unknown'
+        t, centers = rec.rows(f"/cameras/cam/boxes/{cls}", "Boxes2D:centers")
+        _, labels = rec.rows(f"/cameras/cam/boxes/{cls}", "Boxes2D:labels")
+        assert np.array_equal(t, np.unique(grp["t_ns"])), "one row per instant, in time order"
+        assert sum(len(v) for v in centers) == len(grp)
+        for i in (0, len(t) // 2, len(t) - 1):  # each instant's boxes are its observations
+            at = grp[grp["t_ns"] == t[i]]
+            got = dict(zip(labels[i], centers[i]))
+            assert set(got) == {tid.split(":")[1] for tid in at["track_id"]}
+            for r in at.itertuples():
+                np.testing.assert_allclose(got[r.track_id.split(":")[1]],
+                                           [r.box_left_px + r.box_width_px / 2, r.box_top_px + r.box_height_px / 2], rtol=1e-6)
+        _, strips = rec.rows(f"/ground/lvcs/tracks/cam/{cls}/trails", "LineStrips2D:strips")
+        assert sum(len(v) for v in strips) == (trail["class"] == cls).sum()
+        # a segment joins a track's sample to its previous one: the segment's end is a position of that instant
+        _, pos = rec.rows(f"/ground/lvcs/tracks/cam/{cls}/positions", "Points2D:positions")
+        ends = {tuple(np.round(seg[1], 3)) for row in strips for seg in row}
+        assert ends <= {tuple(np.round(p, 3)) for row in pos for p in row}
+    assert rec.instances("/map/tracks/cam/unknown/positions", "GeoPoints:positions") == (obs["class"] == "unknown").sum()

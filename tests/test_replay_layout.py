@@ -192,6 +192,31 @@ def test_vec2_and_segments_equal_the_sdk_columns(pts):
     assert geo.equals(_column_array(rr.GeoLineStrings.columns(line_strings=lines), "GeoLineStrings:line_strings"))
 
 
+boxes_xywh = st.lists(st.tuples(st.floats(-1e4, 1e4, width=32), st.floats(-1e4, 1e4, width=32),
+                                st.floats(0.5, 1e3, width=32), st.floats(0.5, 1e3, width=32)), min_size=1, max_size=30)
+
+
+@settings(max_examples=60, deadline=None)
+@given(boxes_xywh)
+def test_boxes_equal_the_sdk_columns(rows):
+    b = np.array(rows, dtype=np.float64)
+    one = np.arange(len(b) + 1, dtype=np.int32)
+    centers, halves = C.boxes(b[:, 0], b[:, 1], b[:, 2], b[:, 3])
+    sdk = rr.Boxes2D.columns(centers=(b[:, :2] + b[:, 2:] / 2).astype(np.float32), half_sizes=(b[:, 2:] / 2).astype(np.float32))
+    assert C.column(rr.Boxes2D.descriptor_centers(), centers, one).as_arrow_array().equals(_column_array(sdk, "Boxes2D:centers"))
+    assert C.column(rr.Boxes2D.descriptor_half_sizes(), halves, one).as_arrow_array().equals(_column_array(sdk, "Boxes2D:half_sizes"))
+
+
+def test_all_finite_finds_any_nan_or_inf():
+    a = np.arange(10.0)
+    assert C.all_finite(a, a[::-1])
+    for bad in (np.nan, np.inf, -np.inf):
+        b = a.copy()
+        b[7] = bad
+        assert not C.all_finite(a, b)
+    assert C.all_finite(np.array([1.7e308, 1.7e308]))  # the sum overflows; every value is finite
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.lists(st.binary(min_size=1, max_size=64), min_size=1, max_size=12))
 def test_blobs_share_the_bytes_and_equal_the_sdk_column(data):

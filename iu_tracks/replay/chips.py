@@ -52,7 +52,9 @@ def reencode(images: pa.Array, size: tuple[int, int]) -> pa.Array:
 class ChipSlots:
     """Slot assignment of the window's tracks that have chips, and the logging of their chips."""
 
-    def __init__(self, rec: rr.RecordingStream, con, scene: Scene, max_slots: int, chip_px, messages: list[str]):
+    def __init__(self, rec: rr.RecordingStream, con, scene: Scene, max_slots: int, chip_px, messages: list[str],
+                 with_chips: pa.Table | None = None):
+        """`with_chips`: source.tracks_with_chips of the scene, if read already (else read here)."""
         self.rec = rec
         self.con = con
         self.scene = scene
@@ -65,7 +67,7 @@ class ChipSlots:
         self.sizes: set[tuple[int, int]] = set()
         self.slot_paths: set[str] = set()
         self.selected_paths: set[str] = set()
-        tw = source.tracks_with_chips(con, scene.window, list(scene.sensors))
+        tw = with_chips if with_chips is not None else source.tracks_with_chips(con, scene.window, list(scene.sensors))
         ids = np.array(tw.column("track_id").to_pylist(), dtype=object)
         sensors = np.array(tw.column("sensor").to_pylist(), dtype=object)
         t_start = tw.column("t_start_ns").to_numpy()

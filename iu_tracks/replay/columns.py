@@ -61,6 +61,29 @@ def vec2(x: np.ndarray, y: np.ndarray, dtype=np.float32) -> pa.Array:
     return pa.FixedSizeListArray.from_arrays(pa.array(xy.ravel(), type=child), type=_fsl(child, 2))
 
 
+def boxes(left: np.ndarray, top: np.ndarray, width: np.ndarray, height: np.ndarray) -> tuple[pa.Array, pa.Array]:
+    """XYWH boxes -> (centers, half sizes) as Boxes2D's FixedSizeList<2, float32>, written into
+    the float32 outputs (one float64 temporary per axis; each value rounded to float32 once)."""
+    n = len(left)
+    c = np.empty((n, 2), dtype=np.float32)
+    h = np.empty((n, 2), dtype=np.float32)
+    for k, (lo, size) in enumerate(((left, width), (top, height))):
+        half = np.multiply(size, 0.5)
+        h[:, k] = half
+        np.add(lo, half, out=c[:, k], casting="same_kind")
+    return (pa.FixedSizeListArray.from_arrays(pa.array(c.ravel(), type=F32), type=VEC2_F32),
+            pa.FixedSizeListArray.from_arrays(pa.array(h.ravel(), type=F32), type=VEC2_F32))
+
+
+def all_finite(*arrays: np.ndarray) -> bool:
+    """Whether every value of the float arrays is finite: a sum per array (NaN and inf propagate),
+    checked element-wise only if a sum is not finite (which an overflow alone could also cause)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        if all(np.isfinite(np.add.reduce(a, dtype=np.float64)) for a in arrays):
+            return True
+    return all(bool(np.isfinite(a).all()) for a in arrays)
+
+
 def vec3(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> pa.Array:
     xyz = np.empty((len(x), 3), dtype=np.float32)
     xyz[:, 0] = x

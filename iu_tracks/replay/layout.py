@@ -30,7 +30,7 @@ class ReplayParams:
     hold_s: float | None = None  # None = "auto": latest frame for cameras, 1.5 intervals otherwise
     chip_slots: int = 64  # most chips pasted at once per camera
     chip_px: tuple[int, int] | None = None  # None = "store": chips as stored; (w, h) = re-encoded to that size
-    window_rows: int = 500_000  # observations per streamed window
+    window_rows: int = 250_000  # observations per streamed window
     selection_pad_s: float = 5.0  # margin around a selected event / track
     min_event_s: float = 1.0  # shortest event bar on the timeline
     footprint_max_range_m: float = 300.0  # cut of an oblique camera's ground footprint

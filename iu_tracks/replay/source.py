@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import duckdb
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from ..errors import InputError, StoreError
 
@@ -194,9 +195,11 @@ def _iso(t_ns: int) -> str:
     return str(np.datetime64(int(t_ns), "ns").astype("datetime64[us]")) + "Z"
 
 
-def read_sensors(con, window: Window | None, sensors, tracks: pa.Table | None = None) -> dict[str, SensorInfo]:
+def read_sensors(con, window: Window | None, sensors, tracks: pa.Table | None = None,
+                 scan: "WindowScan | None" = None) -> dict[str, SensorInfo]:
     """The sensors of the replay with their observation counts in the window; classes and typical
-    sampling intervals come from `tracks` (read_tracks), so this costs one scan of observations."""
+    sampling intervals come from `tracks` (read_tracks), the counts from `scan` (scan_window; made
+    here without it), so this costs one scan of observations, shared with plan_windows."""
     clause, params = _sensor_clause(sensors, "name")
     rows = con.execute(
         f"SELECT name, kind, CAST(model_json AS VARCHAR), image_width_px, image_height_px FROM sensors WHERE true{clause} ORDER BY name",
@@ -207,14 +210,7 @@ def read_sensors(con, window: Window | None, sensors, tracks: pa.Table | None = 
     classes: dict[str, list[str]] = {}
     interval: dict[str, float] = {}
     if window is not None:
-        clause, params = _sensor_clause(sensors, "sensor")
-        for r in con.execute(
-            "SELECT sensor, count(*), count(box_left_px), count(frame), min(frame), max(frame), "
-            "1000 * min(epoch_us(t)), 1000 * max(epoch_us(t)) "
-            f"FROM observations WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?){clause} GROUP BY sensor",
-            [window.lo_us, window.hi_us, *params],
-        ).fetchall():
-            stats[r[0]] = r
+        stats = (scan if scan is not None else scan_window(con, window, sensors)).per_sensor()
     if tracks is not None and tracks.num_rows:
         df = tracks.select(["sensor", "class", "t_start_ns", "t_end_ns", "n_obs"]).to_pandas()
         for sensor, cls in df[["sensor", "class"]].drop_duplicates().sort_values(["sensor", "class"]).itertuples(index=False):
@@ -292,74 +288,170 @@ def read_backgrounds(con, sensors) -> pa.Table:
     ).to_arrow_table()
 
 
-def plan_windows(con, window: Window, sensors, max_rows: int) -> list[tuple[int, int, int]]:
-    """Streamed windows (lo_us, hi_us exclusive, rows) of about `max_rows` observations each.
+@dataclass(frozen=True)
+class WindowScan:
+    """One scan of the window's observations: counts per sensor and time bucket (the grid that
+    plan_windows cuts on), with what read_sensors needs per sensor."""
 
-    Cut on a grid of time buckets so a window boundary never splits one instant; a bucket
-    holding more than `max_rows` rows stays whole.
-    """
+    window: Window
+    bucket_us: int
+    table: pa.Table  # sensor, b, n, n_boxes, n_frames, frame_min, frame_max, t_min_us, t_max_us
+
+    def per_sensor(self) -> dict[str, tuple]:
+        """sensor -> (sensor, rows, boxes, frames, min frame, max frame, min t ns, max t ns)."""
+        if self.table.num_rows == 0:
+            return {}
+        agg = self.table.group_by("sensor").aggregate([
+            ("n", "sum"), ("n_boxes", "sum"), ("n_frames", "sum"), ("frame_min", "min"), ("frame_max", "max"),
+            ("t_min_us", "min"), ("t_max_us", "max")])
+        out = {}
+        for r in agg.to_pylist():  # a row per sensor
+            out[r["sensor"]] = (r["sensor"], r["n_sum"], r["n_boxes_sum"], r["n_frames_sum"], r["frame_min_min"],
+                                r["frame_max_max"], 1000 * r["t_min_us_min"], 1000 * r["t_max_us_max"])
+        return out
+
+    def plan(self, max_rows: int) -> list[tuple[int, int, int]]:
+        """Streamed windows (lo_us, hi_us exclusive, rows) of about `max_rows` observations each,
+        cut on the bucket grid so a window boundary never splits one instant; a bucket holding
+        more than `max_rows` rows stays whole."""
+        if self.table.num_rows == 0:
+            return []
+        b_all = self.table.column("b").to_numpy(zero_copy_only=False).astype(np.int64)
+        b, inverse = np.unique(b_all, return_inverse=True)
+        n = np.bincount(inverse, weights=self.table.column("n").to_numpy(zero_copy_only=False)).astype(np.int64)
+        lo_us, bucket = self.window.lo_us, self.bucket_us
+        out = []
+        lo_b, acc = int(b[0]), 0
+        for i in range(len(b)):  # over time buckets (<= 20000), not observations
+            if acc and acc + n[i] > max_rows:
+                out.append((lo_us + lo_b * bucket, lo_us + int(b[i]) * bucket, acc))
+                lo_b, acc = int(b[i]), 0
+            acc += int(n[i])
+        out.append((lo_us + lo_b * bucket, self.window.hi_us, acc))
+        return out
+
+
+def scan_window(con, window: Window, sensors) -> WindowScan:
     span = window.hi_us - window.lo_us
     bucket = max(1, -(-span // 20_000))
     clause, params = _sensor_clause(sensors, "sensor")
-    rows = con.execute(
-        f"SELECT (epoch_us(t) - ?) // ? AS b, count(*) FROM observations "
-        f"WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?){clause} GROUP BY b ORDER BY b",
+    table = con.execute(
+        "SELECT sensor, (epoch_us(t) - ?) // ? AS b, count(*) AS n, count(box_left_px) AS n_boxes, count(frame) AS n_frames, "
+        "min(frame) AS frame_min, max(frame) AS frame_max, min(epoch_us(t)) AS t_min_us, max(epoch_us(t)) AS t_max_us "
+        f"FROM observations WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?){clause} GROUP BY sensor, b",
         [window.lo_us, bucket, window.lo_us, window.hi_us, *params],
-    ).fetchall()
-    if not rows:
-        return []
-    b = np.array([r[0] for r in rows], dtype=np.int64)
-    n = np.array([r[1] for r in rows], dtype=np.int64)
-    out = []
-    lo_b, acc = int(b[0]), 0
-    for i in range(len(b)):  # over time buckets (<= 20000), not observations
-        if acc and acc + n[i] > max_rows:
-            out.append((window.lo_us + lo_b * bucket, window.lo_us + int(b[i]) * bucket, acc))
-            lo_b, acc = int(b[i]), 0
-        acc += int(n[i])
-    out.append((window.lo_us + lo_b * bucket, window.hi_us, acc))
-    return out
+    ).to_arrow_table()
+    return WindowScan(window, bucket, table)
 
 
-_OBS_SQL = """
-SELECT track_id, sensor, epoch_ns(t) AS t_ns, frame, box_left_px, box_top_px, box_width_px, box_height_px,
-       x_m, y_m, lat_deg, lon_deg
-FROM observations
-WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?){clause}
+def plan_windows(con, window: Window, sensors, max_rows: int) -> list[tuple[int, int, int]]:
+    """Streamed windows of about `max_rows` observations each (WindowScan.plan)."""
+    return scan_window(con, window, sensors).plan(max_rows)
+
+
+# Each observation's track comes as an integer code (its row in the registered TRACK_CODES
+# table of the window's tracks), joined in DuckDB: no track id or sensor string crosses into
+# Python per row. A row whose track is not in that table (a store whose tracks table misses it)
+# keeps its id and sensor as strings, so nothing is dropped (nor its trail across window edges).
+TRACK_CODES = "_iu_replay_track_codes"
+
+_OBS_SQL = f"""
+SELECT k.code, CASE WHEN k.code IS NULL THEN o.track_id END AS orphan_track,
+       CASE WHEN k.code IS NULL THEN o.sensor END AS orphan_sensor,
+       epoch_ns(o.t) AS t_ns, o.frame, o.box_left_px, o.box_top_px, o.box_width_px, o.box_height_px,
+       o.x_m, o.y_m, o.lat_deg, o.lon_deg
+FROM observations o LEFT JOIN {TRACK_CODES} k ON k.track_id = o.track_id
+WHERE o.t >= make_timestamptz(?) AND o.t < make_timestamptz(?){{clause}}
 """
+
+
+def track_codes(tracks: pa.Table) -> tuple[pa.Array, np.ndarray]:
+    """(unique track ids, the tracks row of each): code i is the track ids[i]."""
+    if tracks.num_rows == 0:
+        return pa.array([], type=pa.utf8()), np.zeros(0, dtype=np.int64)
+    enc = pc.dictionary_encode(tracks.column("track_id").combine_chunks().cast(pa.utf8()))
+    _, first = np.unique(enc.indices.to_numpy(zero_copy_only=False), return_index=True)
+    return enc.dictionary, first
+
+
+def set_track_codes(con, tracks: pa.Table) -> None:
+    """Register the window's tracks as TRACK_CODES (track_id, code) on `con` for read_observations."""
+    ids, _ = track_codes(tracks)
+    con.register(TRACK_CODES, pa.table({"track_id": ids, "code": pa.array(np.arange(len(ids), dtype=np.int32))}))
 
 
 def read_observations(con, lo_us: int, hi_us: int, sensors, lookback_s: float) -> pa.Table:
     """Observations with lo_us - lookback_s <= t < hi_us, in no particular order: the rows before
     lo_us are each track's previous samples, for the trail segments (stream.py sorts in numpy,
-    which is cheaper than a SQL window function and ORDER BY)."""
-    clause, params = _sensor_clause(sensors, "sensor")
+    which is cheaper than a SQL window function and ORDER BY). Needs set_track_codes on `con`."""
+    clause, params = _sensor_clause(sensors, "o.sensor")
     look_us = int(math.ceil(lookback_s * 1e6))
     return con.execute(_OBS_SQL.format(clause=clause), [lo_us - look_us, hi_us, *params]).to_arrow_table()
 
 
-def iter_observations(con, plan: list[tuple[int, int, int]], sensors, lookback_s: float):
-    """(lo_us, hi_us, rows, table) per planned window, the next window read ahead on a second
-    cursor in a thread (DuckDB releases the GIL), so reading overlaps logging; two windows at
-    most are in memory."""
-    from concurrent.futures import ThreadPoolExecutor
+class ObservationReader:
+    """The planned windows' observations, read ahead on a cursor of their own in a thread (DuckDB
+    releases the GIL): the first window is read as soon as this is made (while the scene is
+    logged), each next one while the previous is being logged; two windows at most are in
+    memory. Iterate for (lo_us, hi_us, rows, table); close() when done (also after an error).
+    `tracks` are the window's tracks (read_tracks): they give the track codes."""
 
-    if not plan:
-        return
+    def __init__(self, con, plan: list[tuple[int, int, int]], sensors, lookback_s: float, tracks: pa.Table):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.plan, self.sensors, self.lookback_s = plan, sensors, lookback_s
+        self._cur = self._pool = self._next = None
+        if not plan:
+            return
+        self._cur = cursor(con)
+        set_track_codes(self._cur, tracks)
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="replay-read")
+        self._next = self._submit(0)
+
+    def _submit(self, i: int):
+        lo, hi, _ = self.plan[i]
+        return self._pool.submit(read_observations, self._cur, lo, hi, self.sensors, self.lookback_s)
+
+    def __iter__(self):
+        for i, (lo, hi, rows) in enumerate(self.plan):
+            table = self._next.result()
+            self._next = self._submit(i + 1) if i + 1 < len(self.plan) else None
+            yield lo, hi, rows, table
+            del table
+
+    def close(self) -> None:
+        if self._pool is None:
+            return
+        if self._next is not None:
+            self._next.cancel()
+        self._pool.shutdown(wait=True)
+        self._cur.close()
+        self._pool = None
+
+
+def iter_observations(con, plan: list[tuple[int, int, int]], sensors, lookback_s: float, tracks: pa.Table):
+    """(lo_us, hi_us, rows, table) per planned window (ObservationReader, closed at the end)."""
+    reader = ObservationReader(con, plan, sensors, lookback_s, tracks)
+    try:
+        yield from reader
+    finally:
+        reader.close()
+
+
+def cursor(con):
+    """A new cursor on the store's connection, on the store's catalog (for another thread)."""
     cur = con.cursor()
     cur.execute(f"USE {_catalog()}")
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="replay-read") as pool:
-        nxt = pool.submit(read_observations, cur, plan[0][0], plan[0][1], sensors, lookback_s)
-        try:
-            for i, (lo, hi, rows) in enumerate(plan):
-                table = nxt.result()
-                if i + 1 < len(plan):
-                    nxt = pool.submit(read_observations, cur, plan[i + 1][0], plan[i + 1][1], sensors, lookback_s)
-                yield lo, hi, rows, table
-                del table
-        finally:
-            nxt.cancel()
-            cur.close()
+    return cur
+
+
+def on_cursor(con, fn, *args):
+    """fn(cursor, *args) on a cursor of its own: lets scene queries run in threads at once."""
+    cur = cursor(con)
+    try:
+        return fn(cur, *args)
+    finally:
+        cur.close()
 
 
 def _catalog() -> str:

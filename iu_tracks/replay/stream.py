@@ -1,8 +1,9 @@
 """Observations, one streamed window at a time, into the batched mover entities.
 
-A window is read unsorted (plus each track's samples shortly before it) and arranged in numpy:
-track ids are dictionary-encoded, each sample finds its track's previous sample by one lexsort,
-and rows are ordered by sensor, class, time and track. Each (sensor, class) slice becomes one
+A window is read in the store's scan order (plus each track's samples shortly before it), each
+row's track as an integer code (source.TRACK_CODES), and arranged in numpy: each sample finds its
+track's previous sample by one stable integer sort, and rows are ordered by sensor, class and
+time (the scan's own order within an instant). Each (sensor, class) slice becomes one
 `send_columns` per entity, one row per instant, the instant's tracks as instances:
     camera boxes    /cameras/S/boxes/C                 Boxes2D, label = track id without 'S:'
     ground          /ground/lvcs/tracks/S/C/positions  Points2D, LVCS metres, label = track id
@@ -31,69 +32,143 @@ NO_TIME = np.iinfo(np.int64).min
 NUMERIC = ("box_left_px", "box_top_px", "box_width_px", "box_height_px", "x_m", "y_m", "lat_deg", "lon_deg")
 
 
+def _one(col) -> pa.Array:
+    """A table column as one Arrow array (no copy when it is one chunk, as DuckDB returns a window)."""
+    if isinstance(col, pa.ChunkedArray):
+        return col.chunk(0) if col.num_chunks == 1 else col.combine_chunks()
+    return col
+
+
 def _f64(col) -> np.ndarray:
-    if col.null_count:
-        col = pc.fill_null(col, np.nan)
-    return col.to_numpy().astype(np.float64, copy=False)
+    """A numeric column as float64 numpy, nulls as NaN; zero-copy for a float64 column without nulls
+    (read-only then: nothing here writes into it)."""
+    arr = _one(col)
+    if arr.null_count:
+        arr = pc.fill_null(arr, np.nan)
+    return arr.to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
+
+
+def _sort_key(codes: np.ndarray, n: int) -> np.ndarray:
+    """Small non-negative codes in the narrowest integer type: numpy's stable sort of 8/16-bit
+    integers is a radix sort (linear), of wider ones a merge sort."""
+    if n <= 2**15:
+        return codes.astype(np.int16, copy=False)
+    return codes
+
+
+class TrackIndex:
+    """The replay's tracks by code (source.track_codes), built once per replay: each track's id,
+    its label in a camera view (the id without its 'SENSOR:' prefix), sensor and class."""
+
+    def __init__(self, tracks: pa.Table):
+        from .source import track_codes
+
+        self.ids, first = track_codes(tracks)
+        rows = tracks.take(pa.array(first)) if len(first) else tracks
+        sensors = pc.fill_null(rows.column("sensor").combine_chunks().cast(pa.utf8()), "") if len(first) else pa.array([], pa.utf8())
+        classes = pc.fill_null(rows.column("class").combine_chunks().cast(pa.utf8()), "unknown") if len(first) else pa.array([], pa.utf8())
+        self.class_names = sorted(set(pc.unique(classes).to_pylist()) | {"unknown"})
+        self.sensor_names = sorted(set(pc.unique(sensors).to_pylist()))
+        self.cls = _codes_in(classes, self.class_names)
+        self.sensor = _codes_in(sensors, self.sensor_names)
+        self.short = _short_labels(self.ids, sensors)
+
+
+def _codes_in(values: pa.Array, names: list[str]) -> np.ndarray:
+    """Position of each value in `names` (all present)."""
+    return pc.index_in(values, value_set=pa.array(names, type=pa.utf8())).to_numpy(zero_copy_only=False).astype(np.int64)
+
+
+def _short_labels(ids: pa.Array, sensors: pa.Array) -> pa.Array:
+    """Track ids without their 'SENSOR:' prefix, where they have it (a pass per sensor, not per row)."""
+    out = ids
+    for sensor in pc.unique(sensors).to_pylist():
+        cut = pc.and_(pc.equal(sensors, sensor), pc.starts_with(ids, pattern=f"{sensor}:"))
+        out = pc.if_else(cut, pc.utf8_slice_codeunits(ids, start=len(sensor) + 1), out)
+    return out
 
 
 class Arranged:
     """One window as numpy columns in replay order, with each row's previous sample of its track.
 
-    Sorting is on integers only: rows arrive nearly in time order (a stable sort of that is
-    almost free), tracks are dictionary codes, and a track's sensor and class are looked up once
-    per track, not per row.
+    Sorting is on integers only: rows come nearly in time order (a stable sort of sorted runs is
+    almost linear; skipped when sorted), tracks are integer codes from the store (a radix sort
+    groups them when they fit 16 bits), and a track's sensor, class and labels are looked up
+    per track, not per row. Rows are ordered by (sensor, class), then time.
     """
 
-    def __init__(self, raw: pa.Table, lo_ns: int, class_of):
-        tid = pc.dictionary_encode(raw.column("track_id").combine_chunks())
-        code = tid.indices.to_numpy(zero_copy_only=False)
-        self.track_names = tid.dictionary  # track id per code
-        t = raw.column("t_ns").to_numpy()
-        by_time = np.argsort(t, kind="stable")
-        by_track = by_time[np.argsort(code[by_time], kind="stable")]  # by track, then time
-        same = code[by_track[1:]] == code[by_track[:-1]]
-        prev = np.full(len(t), -1, dtype=np.int64)
-        prev[by_track[1:][same]] = by_track[:-1][same]
-        # per track (code): its sensor (from its first row) and class (from the tracks table)
-        first_row = by_track[np.r_[True, ~same]]
-        sen = pc.dictionary_encode(raw.column("sensor").combine_chunks().take(pa.array(first_row)))
-        self.sensor_names = sen.dictionary.to_pylist()
-        sensor_of = sen.indices.to_numpy(zero_copy_only=False).astype(np.int64)
-        self.class_names, class_of_code = class_of(self.track_names)
-        group_of = sensor_of * len(self.class_names) + class_of_code
-        keep = by_time[t[by_time] >= lo_ns]
-        order = keep[np.argsort(group_of[code[keep]], kind="stable")]  # by sensor, class, then time
-        self.n = len(order)
-        self.code = code[order]
-        self.t_ns = t[order]
+    def __init__(self, raw: pa.Table, lo_ns: int, tracks: TrackIndex):
+        t = _one(raw.column("t_ns")).to_numpy()
+        n_all = len(t)
+        by_time = None if n_all < 2 or bool((t[1:] >= t[:-1]).all()) else np.argsort(t, kind="stable")
+        code_col = _one(raw.column("code"))
+        n_known = len(tracks.ids)
+        self.track_names, self.short_names = tracks.ids, tracks.short
+        self.sensor_names, self.class_names = list(tracks.sensor_names), tracks.class_names
+        sensor_of, class_of = tracks.sensor, tracks.cls
+        if code_col.null_count:  # rows of tracks missing from the tracks table: coded after the known ones
+            code = pc.fill_null(code_col, -1).to_numpy(zero_copy_only=False).astype(np.int64)
+            orphan = np.flatnonzero(code < 0)
+            enc = pc.dictionary_encode(_one(raw.column("orphan_track")).take(pa.array(orphan)))
+            local = enc.indices.to_numpy(zero_copy_only=False).astype(np.int64)
+            code[orphan] = n_known + local
+            _, first = np.unique(local, return_index=True)
+            o_sensors = pc.fill_null(_one(raw.column("orphan_sensor")).take(pa.array(orphan[first])).cast(pa.utf8()), "")
+            new = sorted(set(pc.unique(o_sensors).to_pylist()) - set(self.sensor_names))
+            self.sensor_names += new
+            self.track_names = pa.concat_arrays([tracks.ids, enc.dictionary.cast(pa.utf8())])
+            self.short_names = pa.concat_arrays([tracks.short, _short_labels(enc.dictionary.cast(pa.utf8()), o_sensors)])
+            sensor_of = np.concatenate([sensor_of, _codes_in(o_sensors, self.sensor_names)])
+            class_of = np.concatenate([class_of, np.full(len(first), self.class_names.index("unknown"), dtype=np.int64)])
+        else:
+            code = code_col.to_numpy(zero_copy_only=False)
+        n_codes = len(self.track_names)
+        tt = t if by_time is None else t[by_time]  # time positions: the rows in time order
+        ct = code if by_time is None else code[by_time]
+        by_track = np.argsort(_sort_key(ct, n_codes), kind="stable")  # by track, then time
+        same = ct[by_track[1:]] == ct[by_track[:-1]]
+        prev_pos = np.full(n_all, -1, dtype=np.int64)
+        prev_pos[by_track[1:][same]] = by_track[:-1][same]
+        group_of = sensor_of * len(self.class_names) + class_of
+        start = int(np.searchsorted(tt, lo_ns, side="left"))  # rows before lo_ns are predecessors only
+        g = group_of[ct[start:]]
+        pos = None  # one (sensor, class) group: the time order is the replay order
+        if len(g) and g.min() != g.max():
+            pos = start + np.argsort(_sort_key(g, int(g.max()) + 1), kind="stable")  # by group, then time
+        self.n = n_all - start
+
+        def arranged(a: np.ndarray) -> np.ndarray:
+            """Time-position array -> replay order (a view when nothing moves)."""
+            return a[start:] if pos is None else a[pos]
+
+        if by_time is None:  # the raw row of each replay row: a slice (views, no copies) if nothing moves
+            rows = slice(start, n_all) if pos is None else pos
+        else:
+            rows = arranged(by_time)
+        self.code = arranged(ct)
+        self.t_ns = arranged(tt)
         self.sensor = sensor_of[self.code]
-        self.cls = class_of_code[self.code]
-        frame = raw.column("frame")
-        self.frame = pc.fill_null(frame, -1).to_numpy().astype(np.int64)[order] if frame.null_count < len(frame) else None
+        self.cls = class_of[self.code]
+        frame = _one(raw.column("frame"))
+        self.frame = None
+        if frame.null_count < len(frame):
+            filled = pc.fill_null(frame, -1) if frame.null_count else frame
+            self.frame = filled.to_numpy(zero_copy_only=False).astype(np.int64, copy=False)[rows]
         self.frame_complete = frame.null_count == 0
-        cols = {name: _f64(raw.column(name)) for name in NUMERIC}
-        self.col = {name: v[order] for name, v in cols.items()}
-        p = prev[order]
+        self.col = {name: _f64(raw.column(name))[rows] for name in NUMERIC}
+        p = arranged(prev_pos)
         none = p < 0
-        p[none] = 0
-        self.prev_t = t[p]
+        p_raw = np.where(none, 0, p) if by_time is None else by_time[np.where(none, 0, p)]
+        self.prev_t = t[p_raw]
         self.prev_t[none] = NO_TIME
         for name in ("x_m", "y_m", "lat_deg", "lon_deg"):
-            v = cols[name][p]
+            v = _f64(raw.column(name))[p_raw]
             v[none] = np.nan
             self.col["prev_" + name] = v
-        self._short: dict[str, pa.Array] = {}
 
-    def labels(self, a: int, b: int, prefix: str | None = None) -> pa.Array:
-        """Track ids of rows a..b, without `prefix` + ':' if given (cut once per track, not per row)."""
-        names = self.track_names
-        if prefix is not None:
-            if prefix not in self._short:
-                cut = pc.starts_with(names, pattern=prefix + ":")
-                self._short[prefix] = pc.if_else(cut, pc.utf8_slice_codeunits(names, start=len(prefix) + 1), names)
-            names = self._short[prefix]
-        return names.take(pa.array(self.code[a:b]))
+    def labels(self, a: int, b: int, short: bool = False) -> pa.Array:
+        """Track ids of rows a..b; `short`: without their 'SENSOR:' prefix (camera labels)."""
+        return (self.short_names if short else self.track_names).take(pa.array(self.code[a:b]))
 
     def slices(self):
         """(sensor, class, start, stop) of each (sensor, class) run of rows."""
@@ -118,17 +193,7 @@ class ObservationStream:
         self.max_gap_ns = int(layout.params.max_gap_s * NS_PER_S)
         self.frame_notes: set[str] = set()
         self._pending: list = []
-        tr = scene.tracks
-        self._track_ids = tr.column("track_id").combine_chunks() if tr.num_rows else pa.array([], pa.utf8())
-        classes = tr.column("class").to_pylist() if tr.num_rows else []
-        self._class_names = sorted(set(classes) | {"unknown"})
-        index = {c: i for i, c in enumerate(self._class_names)}
-        self._track_class = np.array([index[c] for c in classes] + [index["unknown"]], dtype=np.int64)
-
-    def _class_of(self, names: pa.Array):
-        """Class code for each track id (its tracks row; 'unknown' without one)."""
-        at = pc.fill_null(pc.index_in(names, value_set=self._track_ids), len(self._track_class) - 1)
-        return self._class_names, self._track_class[at.to_numpy().astype(np.int64)]
+        self.tracks = TrackIndex(scene.tracks)
 
     def log_window(self, raw: pa.Table, lo_ns: int) -> int:
         """Arrange, build and send one window."""
@@ -141,7 +206,7 @@ class ObservationStream:
         next window can overlap the sink writing the previous one."""
         if raw.num_rows == 0:
             return 0
-        w = Arranged(raw, lo_ns, self._class_of)
+        w = Arranged(raw, lo_ns, self.tracks)
         for sensor, cls, a, b in w.slices():
             self._slice(w, sensor, cls, a, b)
         if len(self.selected):
@@ -180,10 +245,13 @@ class ObservationStream:
             return all_rows if mask is None else C.counts_per_group(mask, starts)
 
         def valid(*names):
+            """None when every row has finite values (the usual case, checked without a mask), else the mask."""
+            if C.all_finite(*(col[name] for name in names)):
+                return None
             m = np.ones(n, dtype=bool)
             for name in names:
                 m &= np.isfinite(col[name])
-            return None if m.all() else m
+            return m
 
         def pick(arr, mask):
             return arr if mask is None else arr[mask]
@@ -196,10 +264,11 @@ class ObservationStream:
             if m is None or m.any():
                 left, top = pick(col["box_left_px"], m), pick(col["box_top_px"], m)
                 bw, bh = pick(col["box_width_px"], m), pick(col["box_height_px"], m)
+                centers, halves = C.boxes(left, top, bw, bh)
                 self._send(E.camera_boxes(sensor, cls), times, lengths(m), [
-                    (rr.Boxes2D.descriptor_centers(), C.vec2(left + bw / 2, top + bh / 2)),
-                    (rr.Boxes2D.descriptor_half_sizes(), C.vec2(bw / 2, bh / 2)),
-                    (rr.Boxes2D.descriptor_labels(), pick_pa(w.labels(a, b, prefix=sensor), m)),
+                    (rr.Boxes2D.descriptor_centers(), centers),
+                    (rr.Boxes2D.descriptor_half_sizes(), halves),
+                    (rr.Boxes2D.descriptor_labels(), pick_pa(w.labels(a, b, short=True), m)),
                 ])
         gap_ok = (w.prev_t[a:b] != NO_TIME) & (t_ns - w.prev_t[a:b] <= self.max_gap_ns)
         for (x, y, paths, dtype) in (

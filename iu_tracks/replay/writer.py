@@ -10,6 +10,7 @@ import sys
 import time
 import urllib.parse
 import uuid
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -152,18 +153,33 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
                          "use -o FILE.rrd or --web")
     con = source.connect(store)
     phase = {"open_store": time.perf_counter() - t_begin}
+    # the scene's queries run at once, each on a cursor of its own (DuckDB releases the GIL), and
+    # the first observation window is read while the scene is logged
+    pool = ThreadPoolExecutor(max_workers=3, thread_name_prefix="replay-scene")
+    reader = with_chips_f = None
     try:
         sensors = source.check_sensors(con, sensors)
         window, selection = source.resolve_window(con, start_ns, end_ns, sensors, tracks, event_id, lay.params.selection_pad_s)
-        site = source.read_site(con)
+
+        def query(fn, *args):
+            return pool.submit(source.on_cursor, con, fn, *args)
+
+        site_f, objects_f, backgrounds_f = query(source.read_site), query(source.read_objects), query(source.read_backgrounds, sensors)
         if window is not None:
-            tracks_t = source.read_tracks(con, window, sensors)
-            events_t = source.read_events(con, window, sensors)
+            tracks_f, events_f = query(source.read_tracks, window, sensors), query(source.read_events, window, sensors)
+            scan_f = query(source.scan_window, window, sensors)
+            tracks_t = tracks_f.result()
+            infos = source.read_sensors(con, window, sensors, tracks_t, scan=scan_f.result())
+            events_t = events_f.result()
         else:
             tracks_t = _empty_table(["track_id", "sensor", "class"])
             events_t = _empty_table(["event_id", "type"])
-        infos = source.read_sensors(con, window, sensors, tracks_t if window is not None else None)
+            infos = source.read_sensors(con, window, sensors, None)
+        site = site_f.result()
         n_obs = sum(s.n_obs for s in infos.values())
+        if window is not None and n_obs:
+            with_chips_f = query(source.tracks_with_chips, window, list(infos))
+            reader = source.ObservationReader(con, scan_f.result().plan(lay.params.window_rows), sensors, lay.params.max_gap_s, tracks_t)
         messages: list[str] = []
         scene = Scene(window=window, selection=selection, sensors=infos, tracks=tracks_t, events=events_t,
                       n_obs=n_obs, site=site, messages=messages)
@@ -180,7 +196,8 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         sinks = _sinks(rec, out, spawn, web, port, lay.params.web_memory_limit, summary)
         rec.set_sinks(*sinks)
         try:
-            result = _log(rec, con, lay, scene, sensors, progress, phase, t_begin, str(store))
+            result = _log(rec, con, lay, scene, sensors, progress, phase, t_begin, str(store),
+                          objects_f.result(), backgrounds_f.result(), reader, with_chips_f)
         except BaseException:
             rec.disconnect()
             if out is not None:
@@ -194,6 +211,9 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
             _SERVING[summary["viewer_url"]] = (rec, sinks)
             rr.serve_web_viewer(web_port=summary["web_port"], open_browser=False, connect_to=summary["grpc_url"])
     finally:
+        if reader is not None:
+            reader.close()
+        pool.shutdown(wait=True, cancel_futures=True)
         con.close()
     summary.update(result)
     summary.update({
@@ -206,12 +226,11 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
 
 
 def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progress, phase: dict,
-         t_begin: float, store: str) -> dict:
+         t_begin: float, store: str, objects: pa.Table, backgrounds: pa.Table,
+         reader: source.ObservationReader | None, with_chips: Future | None) -> dict:
     """Everything into the recording: the blueprint, the scene, then the observations by window."""
     infos, window, messages = scene.sensors, scene.window, scene.messages
     rec.send_recording_name(Path(store).name + (f" {source._iso(window.start_ns)} .. {source._iso(window.end_ns)}" if window else ""))
-    objects = source.read_objects(con)
-    backgrounds = source.read_backgrounds(con, sensors)
     # the blueprint first, so a live viewer lays the data out as it arrives
     cameras = [s.name for s in infos.values() if s.is_camera]
     sizes = {s.name: (s.width_px, s.height_px) for s in infos.values() if s.width_px and s.height_px}
@@ -241,20 +260,36 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
 
     chips = None
     n_windows = 0
+    stages: dict[str, float] = {}  # where the observations' time goes (summary["stage_seconds"])
     if window is not None and scene.n_obs:
-        chips = ChipSlots(rec, con, scene, lay.params.chip_slots, lay.params.chip_px, messages)
-        plan = source.plan_windows(con, window, sensors, lay.params.window_rows)
-        for i, (lo, hi, rows, table) in enumerate(source.iter_observations(con, plan, sensors, lay.params.max_gap_s)):
+        chips = ChipSlots(rec, con, scene, lay.params.chip_slots, lay.params.chip_px, messages,
+                          with_chips.result() if with_chips is not None else None)
+        windows = iter(reader)
+        clock = time.perf_counter()
+
+        def lap(stage: str) -> None:
+            nonlocal clock
+            now = time.perf_counter()
+            stages[stage] = stages.get(stage, 0.0) + now - clock
+            clock = now
+
+        for i, (lo, hi, rows, table) in enumerate(windows):
+            lap("read_wait")  # blocked on the store: its reads run ahead in a thread
             stream.prepare_window(table, lo * 1000)  # while the sink still writes the previous window
             del table
+            lap("arrange_and_build")
             # backpressure: the previous window is written before this one is sent (the next one is
             # being read meanwhile), so memory stays a couple of windows whatever the sink's speed
             rec.flush()
+            lap("sink_wait")
             stream.send_prepared()
+            lap("send_columns")
             chips.log_window(lo, hi, first=(i == 0))
+            lap("chips")
             n_windows += 1
             if progress is not None:
                 progress(rows)
+        lap("read_wait")
         stream.end_highlights()
         chips.finish()
     if stream.frame_notes:
@@ -262,8 +297,11 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
                         "their rows are on the time timeline only")
     phase["observations"] = time.perf_counter() - t_begin - sum(phase.values())
     S.log_info(rec, scene, store, messages)
+    clock = time.perf_counter()
     rec.flush()
+    stages["final_sink_wait"] = time.perf_counter() - clock
     return {
+        "stage_seconds": {k: round(v, 3) for k, v in stages.items()},
         "n_boxes": sum(n for p, n in stream.instances.items() if "/boxes/" in p),
         "n_tracks": scene.tracks.num_rows,
         "n_events": n_events,
