@@ -1,17 +1,21 @@
 """Benchmark of the SQL layer: every named query on a store of 10 million observations and 1 million
 events, through the same read-only, snapshot-pinned session `iu-tracks query` uses.
 
-    python bench/bench_sql.py [--obs 10000000] [--events 1000000] [--repeat 3] [--fresh]
+    python bench/bench_sql.py [--quick] [--obs 10000000] [--events 1000000] [--repeat 3] [--fresh]
 
-The store is generated in DuckDB SQL (vectorised: no Python loop per row) and cached under the
-temp directory, keyed by its size. Targets: each named query < 1 s; window queries < 100 ms. The
-baseline, measured in the same run, is a full scan of observations: the ratio shows what the
-time window saves.
+The store is generated in DuckDB SQL (vectorised: no Python loop per row), its observations
+written by ingest's own Parquet writer in ingest's layout (per 3-hour slab and sensor, time
+order, `iu_tracks.ingest.layout` options), and cached under the temp directory keyed by a layout
+version and its size (~1 min to build at full size, once). Targets: each named query < 1 s;
+window queries < 100 ms. Baselines measured in the same run: a full scan of observations (column
+'vs scan'), and for each query rewritten for speed its previous SQL (section 'before/after':
+same answer, checked, and the time ratio).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
 import shutil
 import statistics
@@ -25,12 +29,33 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from iu_tracks import queries  # noqa: E402
 from iu_tracks.commands.query import run_query  # noqa: E402
 from iu_tracks.commands.sql import open_session  # noqa: E402
+from iu_tracks.ingest import layout  # noqa: E402
+from iu_tracks.ingest.parquet import TableWriter  # noqa: E402
+from iu_tracks.ingest.pipeline import OBS_COLUMNS, TS, WRITE_BATCH_ROWS  # noqa: E402
 from iu_tracks.store import Site, init_store, writer  # noqa: E402
 
 ORIGIN = Site(48.137, 11.575, 519.0)
 DAY = "2026-03-02 00:00:00+00"
 OBS_PER_TRACK = 500  # 50 s at 10 Hz
 CHUNKS = 8  # observations land in this many inserts (like a day of 3-hourly ingests)
+GENERATOR_VERSION = 3  # bump when generate() changes what it writes
+
+
+def _as_ingest_writes(rows):
+    """Arrow rows in the observations' column order and types, as ingest hands them to its writer."""
+    import pyarrow as pa
+
+    cols = {}
+    for name in OBS_COLUMNS:
+        if name not in rows.column_names:
+            cols[name] = pa.nulls(rows.num_rows, pa.float64())
+        elif name in ("track_id", "sensor", "ingest_id"):
+            cols[name] = rows.column(name).combine_chunks().dictionary_encode()
+        elif name == "t":
+            cols[name] = rows.column(name).cast(TS)
+        else:
+            cols[name] = rows.column(name)
+    return pa.table(cols)
 
 
 def generate(store: Path, n_obs: int, n_events: int) -> None:
@@ -55,26 +80,35 @@ def generate(store: Path, n_obs: int, n_events: int) -> None:
                    radians((hash(k * 13 + 5) % 360)::DOUBLE) AS dir
             FROM range($n_tracks) r(k)
         """, {k: p[k] for k in ("spacing", "n_tracks")})
+        # observations as ingest writes them: per 3-hour slab and sensor, in time order, Parquet
+        # files of the ingest's own writer (pyarrow; plain floats, dictionary ids, its row groups)
+        layout.ensure(con)
         per_chunk = -(-n_tracks // CHUNKS)
+        out = TableWriter(con, "observations", row_group_rows=layout.OBS_ROW_GROUP_ROWS)
         for c in range(CHUNKS):
-            con.execute("""
-                INSERT INTO observations BY NAME
-                SELECT track_id, sensor, t, frame, x_m, y_m, 0.0 AS z_m,
-                       $lat0 + y_m / 111320.0 AS lat_deg,
-                       $lon0 + x_m / (111320.0 * cos(radians($lat0))) AS lon_deg,
-                       519.0 AS h_m, x_m AS x_smooth_m, y_m AS y_smooth_m,
-                       speed_mps, degrees(dir) AS heading_deg, 'bench' AS ingest_id
-                FROM (
-                    SELECT tr.track_id, tr.sensor, tr.dir, i + 1 AS frame,
-                           tr.t0 + to_microseconds(i * 100000) AS t,
-                           tr.x0 + tr.v * sin(tr.dir) * i * 0.1 AS x_m,
-                           tr.y0 + tr.v * cos(tr.dir) * i * 0.1 AS y_m,
-                           tr.v * (0.8 + 0.4 * ((hash(tr.k * 31 + i) % 1000) / 1000.0)) AS speed_mps
-                    FROM trk tr, range($per) r(i)
-                    WHERE tr.k >= $k0 AND tr.k < $k1
-                )
-                ORDER BY t
-            """, {"lat0": p["lat0"], "lon0": p["lon0"], "per": p["per"], "k0": c * per_chunk, "k1": (c + 1) * per_chunk})
+            for parity in (0, 1):
+                rows = con.execute("""
+                    SELECT track_id, sensor, t, frame, x_m, y_m, 0.0::DOUBLE AS z_m,
+                           $lat0 + y_m / 111320.0 AS lat_deg,
+                           $lon0 + x_m / (111320.0 * cos(radians($lat0))) AS lon_deg,
+                           519.0::DOUBLE AS h_m, x_m AS x_smooth_m, y_m AS y_smooth_m,
+                           v * sin(dir) AS vx_mps, v * cos(dir) AS vy_mps,
+                           speed_mps, degrees(dir) AS heading_deg, 'bench' AS ingest_id
+                    FROM (
+                        SELECT tr.track_id, tr.sensor, tr.dir, tr.v, i + 1 AS frame,
+                               tr.t0 + to_microseconds(i * 100000) AS t,
+                               tr.x0 + tr.v * sin(tr.dir) * i * 0.1 AS x_m,
+                               tr.y0 + tr.v * cos(tr.dir) * i * 0.1 AS y_m,
+                               tr.v * (0.8 + 0.4 * ((hash(tr.k * 31 + i) % 1000) / 1000.0)) AS speed_mps
+                        FROM trk tr, range($per) r(i)
+                        WHERE tr.k >= $k0 AND tr.k < $k1 AND tr.k % 2 = $parity
+                    )
+                    ORDER BY t
+                """, {"lat0": p["lat0"], "lon0": p["lon0"], "per": p["per"], "k0": c * per_chunk,
+                      "k1": (c + 1) * per_chunk, "parity": parity}).to_arrow_table()
+                for lo in range(0, rows.num_rows, WRITE_BATCH_ROWS):
+                    out.write(_as_ingest_writes(rows.slice(lo, WRITE_BATCH_ROWS)))
+        out.close()
         con.execute("""
             INSERT INTO tracks BY NAME
             SELECT track_id, sensor, split_part(track_id, ':', 2) AS source_id, class,
@@ -132,7 +166,12 @@ def generate(store: Path, n_obs: int, n_events: int) -> None:
 
 
 def cached_store(n_obs: int, n_events: int, fresh: bool) -> Path:
-    root = Path(tempfile.gettempdir()) / "iu_tracks_bench_sql" / f"v2-{n_obs}-{n_events}"
+    # keyed by the layout the store is written in, so a change of ingest's layout builds a new one
+    from iu_tracks.ingest import parquet
+
+    key = hashlib.sha256(repr((GENERATOR_VERSION, layout.OPTIONS, layout.SORTED_BY, sorted(parquet.PLAIN),
+                               parquet.ROW_GROUP_ROWS, WRITE_BATCH_ROWS)).encode()).hexdigest()[:10]
+    root = Path(tempfile.gettempdir()) / "iu_tracks_bench_sql" / f"{key}-{n_obs}-{n_events}"
     done = root / "done"
     if fresh and root.exists():
         shutil.rmtree(root)
@@ -148,21 +187,94 @@ def cached_store(n_obs: int, n_events: int, fresh: bool) -> Path:
     return root / "store"
 
 
+# The previous SQL of the queries rewritten for speed (session 1): the same answers, slower plans.
+LEGACY = {
+    "first_last_sighting": """
+WITH sel AS (
+    SELECT track_id, class FROM tracks
+    WHERE ($sensor IS NULL OR sensor = $sensor) AND ($class IS NULL OR class = $class)
+      AND ($track IS NULL OR track_id = $track)
+),
+o AS (
+    SELECT track_id, sensor, t, x_m, y_m, lat_deg, lon_deg FROM observations
+    WHERE ($sensor IS NULL OR sensor = $sensor) AND ($track IS NULL OR track_id = $track)
+)
+SELECT o.track_id, any_value(o.sensor) AS sensor, any_value(sel.class) AS class,
+    min(o.t) AS first_t, arg_min(o.x_m, o.t) AS first_x_m, arg_min(o.y_m, o.t) AS first_y_m,
+    arg_min(o.lat_deg, o.t) AS first_lat_deg, arg_min(o.lon_deg, o.t) AS first_lon_deg,
+    max(o.t) AS last_t, arg_max(o.x_m, o.t) AS last_x_m, arg_max(o.y_m, o.t) AS last_y_m,
+    arg_max(o.lat_deg, o.t) AS last_lat_deg, arg_max(o.lon_deg, o.t) AS last_lon_deg,
+    count(*) AS n_obs, (epoch_us(max(o.t)) - epoch_us(min(o.t))) / 1e6 AS duration_s
+FROM o JOIN sel ON sel.track_id = o.track_id
+GROUP BY o.track_id
+HAVING count(*) >= $min_obs
+ORDER BY first_t, o.track_id""",
+    "speed_distribution": """
+WITH s AS (
+    SELECT coalesce(tr.class, 'unknown') AS class, o.speed_mps AS v
+    FROM observations o LEFT JOIN tracks tr ON tr.track_id = o.track_id
+    WHERE o.speed_mps IS NOT NULL AND o.speed_mps >= $min_speed_mps
+      AND ($start IS NULL OR o.t >= $start) AND ($end IS NULL OR o.t < $end)
+),
+h AS (
+    SELECT class, CAST(round(v / $bin_mps) AS BIGINT) AS b, count(*) AS n, sum(v) AS sum_v, max(v) AS max_v
+    FROM s WHERE $class IS NULL OR class = $class
+    GROUP BY ALL
+),
+c AS (
+    SELECT *, sum(n) OVER (PARTITION BY class ORDER BY b ROWS UNBOUNDED PRECEDING) AS at_or_below,
+           sum(n) OVER (PARTITION BY class) AS total
+    FROM h
+)
+SELECT class, any_value(total) AS n_obs, sum(sum_v) / any_value(total) AS mean_mps,
+    round(min(b) FILTER (WHERE at_or_below * 100 >= total * 10) * $bin_mps, 9) AS p10_mps,
+    round(min(b) FILTER (WHERE at_or_below * 100 >= total * 50) * $bin_mps, 9) AS p50_mps,
+    round(min(b) FILTER (WHERE at_or_below * 100 >= total * 90) * $bin_mps, 9) AS p90_mps,
+    max(max_v) AS max_mps
+FROM c GROUP BY class ORDER BY class""",
+}
+
+
+def _same(a, b) -> bool:
+    """Equal answers; float columns to 1e-9 relative (a parallel sum's order varies between runs)."""
+    if a.num_rows != b.num_rows or a.column_names != b.column_names:
+        return False
+    for x, y in zip(a.to_pylist(), b.to_pylist()):
+        for k in x:
+            u, v = x[k], y[k]
+            if isinstance(u, float) and isinstance(v, float):
+                if abs(u - v) > 1e-9 * max(1.0, abs(u)):
+                    return False
+            elif u != v:
+                return False
+    return True
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--obs", type=int, default=10_000_000)
-    ap.add_argument("--events", type=int, default=1_000_000)
-    ap.add_argument("--repeat", type=int, default=3, help="timed runs per query after one untimed warm-up (median reported)")
+    ap.add_argument("--quick", action="store_true", help="a tenth of the size (1 M observations, 100 k events), 2 repeats")
+    ap.add_argument("--obs", type=int, default=None, help="observations (default 10,000,000)")
+    ap.add_argument("--events", type=int, default=None, help="events (default 1,000,000)")
+    ap.add_argument("--repeat", type=int, default=None, help="timed runs per query after one untimed warm-up (median reported; default 3)")
     ap.add_argument("--fresh", action="store_true", help="regenerate the cached store")
     args = ap.parse_args(argv)
-    store = cached_store(args.obs, args.events, args.fresh)
-    n_tracks = args.obs // OBS_PER_TRACK
+    scale = 10 if args.quick else 1
+    n_obs_want = args.obs or 10_000_000 // scale
+    n_ev_want = args.events or 1_000_000 // scale
+    repeat = args.repeat or (2 if args.quick else 3)
+    store = cached_store(n_obs_want, n_ev_want, args.fresh)
+    n_tracks = n_obs_want // OBS_PER_TRACK
     k = n_tracks // 2  # a track at midday
     track = f"cam{1 + k % 2}:{k}"
 
-    t = time.perf_counter()
-    session = open_session(store)
-    t_open = time.perf_counter() - t
+    opens = []
+    for _ in range(3):
+        t = time.perf_counter()
+        session = open_session(store)
+        opens.append(time.perf_counter() - t)
+        if len(opens) < 3:
+            session.close()
+    t_open = statistics.median(opens)
     con = session.con
     n_obs, n_ev = con.execute("SELECT (SELECT count(*) FROM observations), (SELECT count(*) FROM events)").fetchone()
     meet_track = con.execute("SELECT track_a FROM events WHERE type = 'MEET' AND t_start >= TIMESTAMPTZ '2026-03-02 12:00:00+00' ORDER BY t_start LIMIT 1").fetchone()[0]
@@ -195,7 +307,7 @@ def main(argv=None) -> int:
         """Median wall time and median process CPU time (all threads) over the repeats."""
         fn()  # warm-up: the first run also reads the files from disk
         walls, cpus = [], []
-        for _ in range(args.repeat):
+        for _ in range(repeat):
             t0, c0 = time.perf_counter(), time.process_time()
             out = fn()
             walls.append(time.perf_counter() - t0)
@@ -213,7 +325,7 @@ def main(argv=None) -> int:
     print(f"\nstore: {n_obs:,} observations, {n_ev:,} events ({store})")
     print(f"machine: {os.cpu_count()} cores, DuckDB threads {threads}, load average at start {os.getloadavg()[0]:.1f} "
           "(wall times inflate with load; 'cpu/thr' = process CPU time / threads, the wall time an idle machine would give)")
-    print(f"session open (extensions, attach, pin, sandbox): {t_open * 1000:.0f} ms")
+    print(f"session open (extensions, attach, pin, sandbox; median of 3): {t_open * 1000:.0f} ms")
     print(f"baseline full scan of observations: {base_s * 1000:.1f} ms; the same over a 10-min window: "
           f"{win_s * 1000:.1f} ms (ratio {win_s / base_s:.3f})\n")
     print(f"{'query':<22} {'params':<44} {'rows':>7} {'wall ms':>8} {'cpu/thr':>8} {'target':>7}  ok   vs scan")
@@ -228,8 +340,26 @@ def main(argv=None) -> int:
         shown = ",".join(f"{k}={v}" for k, v in params.items())
         print(f"{name:<22} {shown[:44]:<44} {n:>7} {secs * 1000:>8.1f} {cpu * 1000:>8.1f} {target * 1000:>6.0f}  "
               f"{'yes' if ok else 'NO ':<4} {timed.cpu / base_cpu:>5.2f}x")
+    print(f"\n{len(cases) - failures}/{len(cases)} within target (wall time)")
+
+    print(f"\nbefore/after (the previous SQL of a rewritten query, same parameters, same run):")
+    print(f"{'query':<22} {'params':<36} {'before ms':>9} {'after ms':>9} {'cpu/thr b':>9} {'cpu/thr a':>9} {'speed-up':>8}  same")
+    for name, params, _ in cases:
+        if name not in LEGACY:
+            continue
+        q = lib[name]
+        values = q.bind(params)
+        old_sql = LEGACY[name]
+        used = queries.placeholders(old_sql)
+        b_s, old = timed(lambda: con.execute(old_sql, {k: v for k, v in values.items() if k in used}).to_arrow_table())
+        b_cpu = timed.cpu / threads
+        a_s, new = timed(lambda: run_query(session, q, params).table())
+        a_cpu = timed.cpu / threads
+        shown = ",".join(f"{k}={v}" for k, v in params.items())
+        print(f"{name:<22} {shown[:36]:<36} {b_s * 1000:>9.1f} {a_s * 1000:>9.1f} {b_cpu * 1000:>9.1f} {a_cpu * 1000:>9.1f} "
+              f"{b_s / a_s:>7.2f}x  {'yes' if _same(old, new) else 'NO'}")
     session.close()
-    print(f"\n{len(cases) - failures}/{len(cases)} within target (wall time); load average at end {os.getloadavg()[0]:.1f}")
+    print(f"\nload average at end {os.getloadavg()[0]:.1f}")
     return 0
 
 

@@ -9,19 +9,28 @@
 -- example: iu-tracks query STORE speed_distribution
 -- example: iu-tracks query STORE speed_distribution --param min_speed_mps=0.3 --param class=vehicle
 -- columns: class, n_obs, mean_mps, p10_mps, p50_mps, p90_mps, max_mps
-WITH s AS (
-    SELECT coalesce(tr.class, 'unknown') AS class, o.speed_mps AS v
+WITH cls AS (  -- each class a small integer (0 = 'unknown'), so the histogram groups by two integers
+    SELECT class, CASE WHEN class = 'unknown' THEN 0 ELSE CAST(row_number() OVER (ORDER BY class) AS INTEGER) END AS code
+    FROM (SELECT DISTINCT coalesce(class, 'unknown') AS class FROM tracks UNION SELECT 'unknown')
+),
+tc AS (
+    SELECT tr.track_id, cls.class, cls.code
+    FROM tracks tr JOIN cls ON cls.class = coalesce(tr.class, 'unknown')
+),
+hc AS (  -- a histogram: one pass, no sort of the samples; a sample of a track not in tracks is 'unknown'
+    SELECT coalesce(tc.code, 0) AS code,
+           round(o.speed_mps / CASE WHEN $bin_mps > 0 THEN $bin_mps ELSE error('--param bin_mps must be > 0') END) AS b,  -- a whole number (DOUBLE: no cast per sample)
+           count(*) AS n, sum(o.speed_mps) AS sum_v, max(o.speed_mps) AS max_v
     FROM observations o
-    LEFT JOIN tracks tr ON tr.track_id = o.track_id
+    LEFT JOIN tc ON tc.track_id = o.track_id
     WHERE o.speed_mps IS NOT NULL AND o.speed_mps >= $min_speed_mps
       AND ($start IS NULL OR o.t >= $start)
       AND ($end IS NULL OR o.t < $end)
-),
-h AS (  -- a histogram: one pass, no sort of the samples
-    SELECT class, CAST(round(v / CASE WHEN $bin_mps > 0 THEN $bin_mps ELSE error('--param bin_mps must be > 0') END) AS BIGINT) AS b, count(*) AS n, sum(v) AS sum_v, max(v) AS max_v
-    FROM s
-    WHERE $class IS NULL OR class = $class
+      AND ($class IS NULL OR coalesce(tc.class, 'unknown') = $class)
     GROUP BY ALL
+),
+h AS (
+    SELECT cls.class, hc.b, hc.n, hc.sum_v, hc.max_v FROM hc JOIN cls ON cls.code = hc.code
 ),
 c AS (
     SELECT *,

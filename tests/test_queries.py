@@ -270,6 +270,47 @@ def test_first_last_sighting_matches_the_planted_tracks(session, scene):
     assert [r["track_id"] for r in rows(session, "first_last_sighting", track="cam1:3")] == ["cam1:3"]
 
 
+def test_first_last_sighting_passes_over_samples_without_a_position(tmp_path):
+    """The query reads only the samples at each track's ends (times from tracks); where a sample
+    there has no position, the earliest (latest) known one is taken from all the track's samples,
+    as a plain aggregate over every sample would. Checked against pandas on a store of its own."""
+    from iu_tracks.store import Site, init_store, writer
+
+    store = init_store(tmp_path / "s", Site(48.137, 11.575, 519.0))
+    rng = np.random.default_rng(5)
+    frames = []
+    for tid, n, holes in (("cam1:1", 6, {0: "xy", 5: "ll"}), ("cam1:2", 4, {}), ("cam1:3", 1, {}), ("cam2:4", 5, {4: "xy"})):
+        t = [T0 + timedelta(seconds=10 * int(tid[-1]) + 0.5 * i) for i in range(n)]
+        x, y = rng.uniform(-50, 50, n), rng.uniform(-50, 50, n)
+        lat, lon = 48.137 + y / 111320.0, 11.575 + x / 74000.0
+        df = pd.DataFrame(dict(track_id=tid, sensor=tid.split(":")[0], t=t, x_m=x, y_m=y, lat_deg=lat, lon_deg=lon))
+        for i, cols in holes.items():
+            df.loc[i, ["x_m", "y_m"] if cols == "xy" else ["lat_deg", "lon_deg"]] = np.nan
+        frames.append(df)
+    obs = pd.concat(frames, ignore_index=True)
+    tracks = obs.groupby("track_id").agg(sensor=("sensor", "first"), t_start=("t", "min"), t_end=("t", "max"),
+                                         n_obs=("t", "size")).reset_index()
+    tracks["class"] = "person"
+    with writer(store, "test") as con:
+        for frame, table in ((obs, "observations"), (tracks, "tracks")):
+            con.register("df", frame)
+            con.execute(f"INSERT INTO {table} BY NAME SELECT * FROM df")
+            con.unregister("df")
+    s = open_session(store)
+    try:
+        got = {r["track_id"]: r for r in rows(s, "first_last_sighting")}
+        assert [r["track_id"] for r in rows(s, "first_last_sighting", sensor="cam1", min_obs=2)] == ["cam1:1", "cam1:2"]
+    finally:
+        s.close()
+    assert set(got) == set(obs.track_id)
+    for tid, g in obs.sort_values("t").groupby("track_id"):
+        r = got[tid]
+        assert (r["first_t"], r["last_t"], r["n_obs"]) == (g.t.iloc[0], g.t.iloc[-1], len(g))
+        for c in ("x_m", "y_m", "lat_deg", "lon_deg"):
+            known = g[c].dropna()
+            assert (r[f"first_{c}"], r[f"last_{c}"]) == (known.iloc[0], known.iloc[-1]), (tid, c)
+
+
 def test_run_events_are_the_runs_events(session):
     got = rows(session, "run_events", run_id="extract-2")
     assert [(r["event_id"], r["run_kind"]) for r in got] == [(INJECTION, "extract"), ("stop-late-2", "extract")]

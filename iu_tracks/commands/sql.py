@@ -79,18 +79,19 @@ def _literal(s: str) -> str:
 
 
 def _data_files(con: duckdb.DuckDBPyConnection) -> list[str]:
-    """Every data and delete file of every table at the attached snapshot."""
+    """Every data and delete file of every table at the attached snapshot (one statement: a
+    statement per table costs a catalog read each, most of the time a session took to open)."""
     tables = con.execute(
         "SELECT schema_name, table_name FROM duckdb_tables() WHERE database_name = $c", {"c": CATALOG}
     ).fetchall()
-    files: list[str] = []
-    for schema, table in tables:
-        rows = con.execute(
-            f"SELECT data_file, delete_file FROM ducklake_list_files({_literal(CATALOG)}, $t, schema => $s)",
-            {"t": table, "s": schema},
-        ).fetchall()
-        files.extend(f for row in rows for f in row if f)
-    return files
+    if not tables:
+        return []
+    union = " UNION ALL ".join(
+        f"SELECT data_file, delete_file FROM ducklake_list_files({_literal(CATALOG)}, {_literal(table)}, "
+        f"schema => {_literal(schema)})"
+        for schema, table in tables
+    )
+    return [f for row in con.execute(union).fetchall() for f in row if f]
 
 
 def open_session(store, as_of: str | None = None) -> Session:
