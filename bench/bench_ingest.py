@@ -11,8 +11,11 @@
    ingest writes as a pyarrow file (the write path before bench-driven tuning).
 2. chips: one track's chips in a random 10 s window from a store of --chips chips (default 1 M;
    incompressible ~1.5 KB blobs, like JPEG chips), written the way ingest writes them: p50/p99 of
-   the query (`iu-tracks chips`' read), bytes read per query. Baseline: the same chips in one
-   time-ordered INSERT without the layout (default row groups, no track order).
+   the query (`iu-tracks chips`' read; the same with one thread and one snapshot; and
+   iu_tracks.ingest.chips.ChipReader, footers indexed once, row groups read by pyarrow), bytes read
+   per query, wall and process CPU time (on a loaded box wall is mostly waiting for a core).
+   Baseline: the same chips in one time-ordered INSERT without the layout (default row groups, no
+   track order).
 3. window: a 60 s window of observations from 24 hourly ingests (>= 8 M rows): the fraction of
    the observation bytes read (bytes the process read, /proc/self/io) and the latency. Baseline:
    the same rows written in track order (not time order), in one file per hour; and a variant with
@@ -204,30 +207,41 @@ def bench_chips(work: Path, n_chips: int, queries: int = 200) -> None:
             f"SELECT data_file FROM ducklake_list_files('{CATALOG}', 'chips')").fetchall())
         stores[variant] = (s, size)
         print(f"   {variant}: wrote {len(track):,} chips, {size / 1e9:.2f} GB, in {time.perf_counter() - t0:.1f} s")
-    lat = {}
-    runs = [("layout", "layout", False), ("layout, point-lookup reader", "layout", True), ("baseline", "baseline", False)]
+    lat, cpu_p99 = {}, {}
+    runs = [("layout", "layout", False), ("layout, point-lookup reader", "layout", True),
+            ("layout, ChipReader (footer index, pyarrow)", "layout", "index"), ("baseline", "baseline", False)]
     for label, variant, tuned in runs:
         s, size = stores[variant]
         con = connect(s)
         con.execute("SET enable_external_file_cache = false")
-        if tuned:  # a chip viewer's connection: one thread for tiny scans, one snapshot per burst
+        read = read_chips
+        if tuned is True:  # a chip viewer's connection: one thread for tiny scans, one snapshot per burst
             con.execute("SET threads = 1")
             con.execute("BEGIN TRANSACTION")
+        elif tuned == "index":  # iu_tracks.ingest.chips.ChipReader: footers read once, then pyarrow
+            t0, c0 = time.perf_counter(), time.process_time()
+            reader = chipmod.ChipReader(con)
+            print(f"   ChipReader: index of {reader._file.size:,} row groups made in {time.perf_counter() - t0:.2f} s "
+                  f"({time.process_time() - c0:.2f} s CPU), once per viewer session; by_sql={reader.by_sql}")
+            read = lambda c, tracks, lo, hi: reader.read(tracks, lo, hi)  # noqa: E731
         qrng = np.random.default_rng(7)
-        times, reads, counts = [], [], []
+        times, cpus, reads, counts = [], [], [], []
         for _ in range(queries):
             k = int(qrng.integers(n_tracks))
             t_first = START_NS // 1000 + int(start_f[k]) * 100_000
             lo = t_first + int(qrng.integers(0, 50)) * 1_000_000
-            b0, t0 = rchar(), time.perf_counter()
-            got = read_chips(con, [f"cam:{k}"], lo, lo + 10_000_000)
+            b0, t0, c0 = rchar(), time.perf_counter(), time.process_time()
+            got = read(con, [f"cam:{k}"], lo, lo + 10_000_000)
             times.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
             reads.append(rchar() - b0)
             counts.append(len(got))
         con.close()
         p50, p99 = np.percentile(times, 50) * 1e3, np.percentile(times, 99) * 1e3
         lat[label] = p99
-        print(f"   {label}: p50 {p50:.1f} ms, p99 {p99:.1f} ms, {np.mean(counts):.0f} chips per query, "
+        cpu_p99[label] = np.percentile(cpus, 99) * 1e3
+        print(f"   {label}: p50 {p50:.1f} ms, p99 {p99:.1f} ms wall (CPU p50 {np.percentile(cpus, 50) * 1e3:.1f}, "
+              f"p99 {cpu_p99[label]:.1f} ms), {np.mean(counts):.0f} chips per query, "
               f"{np.mean(reads) / 1e6:.2f} MB read per query ({np.mean(reads) / size:.3%} of the chip bytes)")
     con = connect(stores["layout"][0])
     t0 = time.perf_counter()
@@ -236,10 +250,15 @@ def bench_chips(work: Path, n_chips: int, queries: int = 200) -> None:
     floor = (time.perf_counter() - t0) / 50 * 1e3
     con.close()
     print(f"   the store's floor: a query of a 1-row table takes {floor:.1f} ms (DuckLake reads its SQLite catalog)")
-    best = min(lat["layout"], lat["layout, point-lookup reader"])
-    print(f"   baseline p99 / layout p99 = {lat['baseline'] / lat['layout']:.1f}x; target p99 < 20 ms: "
-          f"{'met' if best < 20 else 'NOT met'} (default reader {lat['layout']:.1f} ms, "
-          f"point-lookup reader {lat['layout, point-lookup reader']:.1f} ms)")
+    idx = "layout, ChipReader (footer index, pyarrow)"
+    best = min(lat["layout"], lat["layout, point-lookup reader"], lat[idx])
+    print(f"   baseline p99 / layout p99 = {lat['baseline'] / lat['layout']:.1f}x, / ChipReader p99 = "
+          f"{lat['baseline'] / lat[idx]:.1f}x; target p99 < 20 ms: {'met' if best < 20 else 'NOT met'} "
+          f"(default reader {lat['layout']:.1f} ms, point-lookup reader {lat['layout, point-lookup reader']:.1f} ms, "
+          f"ChipReader {lat[idx]:.1f} ms)")
+    print(f"   (wall on a loaded box is mostly waiting for a core: CPU p99 point-lookup reader "
+          f"{cpu_p99['layout, point-lookup reader']:.1f} ms, ChipReader {cpu_p99[idx]:.1f} ms; "
+          f"load average {os.getloadavg()[0]:.1f})")
 
 
 def bench_window(work: Path, rows_per_hour: int, windows: int = 50) -> None:
@@ -291,23 +310,26 @@ def bench_window(work: Path, rows_per_hour: int, windows: int = 50) -> None:
         con = connect(store)
         con.execute("SET enable_external_file_cache = false")
         rng = np.random.default_rng(3)
-        times, fracs, counts = [], [], []
+        times, cpus, fracs, counts = [], [], [], []
         for _ in range(windows):
             lo = START_NS // 1000 + int(rng.integers(0, 24 * 3600 - 60)) * 1_000_000
-            b0, t0 = rchar(), time.perf_counter()
+            b0, t0, c0 = rchar(), time.perf_counter(), time.process_time()
             rows = con.execute(sql, [lo, lo + 60_000_000]).to_arrow_table()
             times.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
             fracs.append((rchar() - b0) / total)
             counts.append(rows.num_rows)
         con.close()
-        res[name] = (np.median(fracs), np.percentile(times, 50) * 1e3, np.percentile(times, 99) * 1e3)
+        res[name] = (np.median(fracs), np.percentile(times, 50) * 1e3, np.percentile(times, 99) * 1e3,
+                     np.percentile(cpus, 50) * 1e3, np.percentile(cpus, 99) * 1e3)
         print(f"   {name}: {n:,} rows, {total / 1e9:.2f} GB; 60 s window ({np.mean(counts):.0f} rows): "
               f"{np.median(fracs):.2%} of the bytes read (max {np.max(fracs):.2%}), p50 {res[name][1]:.0f} ms, "
-              f"p99 {res[name][2]:.0f} ms")
+              f"p99 {res[name][2]:.0f} ms wall (CPU p50 {res[name][3]:.0f}, p99 {res[name][4]:.0f} ms)")
     ours, base = res["time-ordered (ingest)"], res["track order"]
     print(f"   random-track-order baseline reads {base[0] / max(ours[0], 1e-9):.0f}x the bytes, takes {base[1] / ours[1]:.1f}x the time")
     print(f"   targets: < 5 % of the bytes: {'met' if ours[0] < 0.05 else 'NOT met'} ({ours[0]:.2%}); "
-          f"< 100 ms: {'met' if ours[1] < 100 else 'NOT met'} (p50 {ours[1]:.0f} ms, p99 {ours[2]:.0f} ms)")
+          f"< 100 ms: {'met' if ours[1] < 100 else 'NOT met'} (p50 {ours[1]:.0f} ms, p99 {ours[2]:.0f} ms wall; "
+          f"CPU p99 {ours[4]:.0f} ms at load average {os.getloadavg()[0]:.1f})")
 
 
 def main(argv=None) -> int:

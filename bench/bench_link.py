@@ -1,15 +1,25 @@
 """Fragment linking (iu_tracks.link): cost against fragment count, an all-pairs baseline, and
 link precision/recall through the real pipeline (smooth_tracks -> fragment_summaries -> link).
 
-Run: .venv/bin/python bench/bench_link.py
+Run: .venv/bin/python bench/bench_link.py [--no-demo] [--demo-minutes 10]
 Target: time per fragment about flat as the fragment count grows (candidates from a time window,
 never all pairs). Times are process CPU time (single-threaded), meaningful on a shared, loaded box.
+
+The demo section ingests the demo's generated site (iu_tracks.sim, seed 0, two cameras) as it is
+(no planted gaps: every link is false) and with planted gaps (fragment=True: the truth names
+every link), without linking, then links the stored fragments through the ingest's own path
+(iu_tracks.ingest.linking.relink) with the shipped MOT profile's [link] parameters, once with the
+position gate alone (max_turn_deg = 180, the baseline) and once with the velocity-agreement gate.
 """
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import os
+import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -114,7 +124,76 @@ def movers_fragmented(rng, n_movers, noise_m, gap_s, lanes, rate_hz=10.0, durati
     return track, t_ns, xy[:, 0].copy(), xy[:, 1].copy(), ids, cls, true_links
 
 
-def main() -> None:
+def demo_links(work: Path, minutes: float) -> None:
+    """Demo-site link precision / recall, position gate only against the velocity-agreement gate."""
+    from iu_tracks.ingest import linking
+    from iu_tracks.ingest.pipeline import ingest_file
+    from iu_tracks.ingest.profile import find_profile
+    from iu_tracks.ingest.readers import ReadOptions
+    from iu_tracks.sim import write_site
+    from iu_tracks.sim.observe import observe
+    from iu_tracks.sim.camera import default_cameras
+    from iu_tracks.sim.scene import make_scene
+    from iu_tracks.store import Site, connect, init_store, writer
+    from iu_tracks import geo
+    import json
+
+    prof = find_profile("mot")
+    print(f"demo site links (seed 0, {minutes:g} min, 2 cameras), MOT profile [link] through ingest.linking.relink:")
+    stores, truths = {}, {}
+    for frag in (False, True):
+        site = write_site(work / f"site_{int(frag)}", seed=0, minutes=minutes, fragment=frag)
+        store = work / f"store_{int(frag)}"
+        init_store(store, Site(*site.origin))
+        with writer(store, "bench") as con:
+            for sf in site.sensors:
+                m = geo.HomographySensor.from_matrix(np.loadtxt(sf.homography_path), 0.0,
+                                                     (sf.width_px / 2, sf.height_px / 2)).to_dict()
+                con.execute("INSERT INTO sensors VALUES (?, 'homography', ?, ?, ?, now())",
+                            [sf.name, json.dumps(m), sf.width_px, sf.height_px])
+        # the truth: the same observations write_site made (same seeds and defaults), their linked ids
+        scene = make_scene(0, minutes=minutes)
+        for sf in site.sensors:
+            ingest_file(store, sf.mot_path, sf.name, "mot", ReadOptions(fps=sf.fps, start_ns=scene.start_ns), link=False)
+        rng = np.random.default_rng([0, 1])
+        true = set()
+        for cam in default_cameras():
+            for lid in observe(scene, cam, noise_px=1.0, fragment=frag, rng=rng)["linked_id"].unique():
+                parts = lid.split("+")
+                true |= set(zip(parts[:-1], parts[1:]))
+        stores[frag], truths[frag] = store, true
+    for label, kw in (("position gate only (baseline)", {"max_turn_deg": 180.0}), ("with the turn gate", {})):
+        params = dataclasses.replace(prof.link.params, **kw)
+        line = []
+        for frag in (False, True):
+            s = work / "relink"
+            shutil.rmtree(s, ignore_errors=True)
+            shutil.copytree(stores[frag], s)
+            t0 = time.process_time()
+            with writer(s, "bench") as con:
+                for sensor in ("cam1", "cam2"):
+                    linking.relink(con, sensor, 0, 2**62, None, params, prof.smooth, prof.link.border_px, None)
+            secs = time.process_time() - t0
+            con = connect(s)
+            got = set()
+            for (lid,) in con.execute("SELECT DISTINCT linked_id FROM tracks WHERE linked_id LIKE '%+%'").fetchall():
+                parts = lid.split("+")
+                got |= set(zip(parts[:-1], parts[1:]))
+            con.close()
+            hits = len(got & truths[frag])
+            if frag:
+                line.append(f"planted gaps: {len(truths[frag])} true links, {len(got)} made, precision "
+                            f"{hits / max(len(got), 1):.3f}, recall {hits / len(truths[frag]):.3f}")
+            else:
+                line.append(f"as the demo runs: {len(got) - hits} false links")
+        print(f"  {label:<32} " + "; ".join(line) + f" ({secs:.1f} s CPU)")
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--no-demo", action="store_true", help="skip the demo-site section (~2 min)")
+    ap.add_argument("--demo-minutes", type=float, default=10.0, help="length of the demo scene (default 10, as the demo)")
+    args = ap.parse_args(argv)
     rng = np.random.default_rng(0)
     params = LinkParams()
     print(f"process CPU time; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
@@ -151,6 +230,12 @@ def main() -> None:
         hits = len(got & truth)
         print(f"  {name:<56} precision {hits / max(len(got), 1):.3f}  recall {hits / len(truth):.3f}  "
               f"({len(ids):,} fragments, {len(truth):,} true links)")
+    if not args.no_demo:
+        work = Path(tempfile.mkdtemp(prefix="iu-bench-link-"))
+        try:
+            demo_links(work, args.demo_minutes)
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
 
 
 def time_it(fn) -> float:

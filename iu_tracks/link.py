@@ -11,6 +11,15 @@ leaving a fragment unlinked priced at half the gate per side (so every gated lin
 taking unless it conflicts with a cheaper one). A fragment's end and its start are separate
 sides of the assignment, so chains a -> b -> c come out of one round.
 
+Velocity agreement: where the fragments carry their mean velocities over their last and first
+``velocity_window_s`` (``HEADING_COLUMNS``), a pair whose directions differ by more than
+``max_turn_deg`` (both speeds at least ``turn_min_speed_mps``) is not a candidate. The position
+gate alone lets through two movers that cross or pass head-on where one is lost and the other
+appears (at the detection range, in the demo scene): the prediction's uncertainty over a gap of
+seconds is metres, and the end velocity of a fragment is too uncertain (~0.7 m/s at q = 1) for a
+full-state Mahalanobis term to reject a walker's reversal; the direction of a 2 s mean velocity
+is well determined, and one mover cannot reverse within a short gap without stopping.
+
 Candidates come from a time window (fragments sorted by end time, ``searchsorted`` on each start),
 never from all pairs: the cost is about linear in the number of fragments for realistic data.
 """
@@ -32,7 +41,7 @@ from scipy.sparse.csgraph import connected_components
 from iu_tracks.errors import ConfigError, InputError
 from iu_tracks.smooth import Smoothed, check_number, params_from_mapping
 
-__all__ = ["FRAGMENT_COLUMNS", "LinkParams", "fragment_summaries", "link_fragments"]
+__all__ = ["FRAGMENT_COLUMNS", "HEADING_COLUMNS", "LinkParams", "fragment_summaries", "link_fragments"]
 
 _NS_PER_S = 1e9
 _MAX_LISTED = 5
@@ -53,6 +62,16 @@ FRAGMENT_COLUMNS: dict[str, str] = {
 }
 """Columns ``link_fragments`` reads, one row per fragment (as made by ``fragment_summaries``)."""
 
+HEADING_COLUMNS: dict[str, str] = {
+    "end_mean_vx_mps": "mean east velocity over the fragment's last velocity_window_s (smoothed "
+                       "displacement / time, m/s); NaN: no turn check at its end",
+    "end_mean_vy_mps": "mean north velocity over its last velocity_window_s (m/s)",
+    "start_mean_vx_mps": "mean east velocity over its first velocity_window_s (m/s); NaN: no turn check at its start",
+    "start_mean_vy_mps": "mean north velocity over its first velocity_window_s (m/s)",
+}
+"""Optional columns for the velocity-agreement (turn) gate; ``fragment_summaries`` makes them.
+A frame without them (or with NaN) is gated on position alone."""
+
 
 @dataclass(frozen=True)
 class LinkParams:
@@ -70,15 +89,31 @@ class LinkParams:
     """Link only fragments of the same sensor (the default: ids and clocks are per sensor)."""
     compatible_classes: tuple[tuple[str, str], ...] = ()
     """Pairs of different classes that may link (either order), e.g. (("car", "truck"),)."""
+    max_turn_deg: float = 120.0
+    """Velocity-agreement gate: the largest angle, degrees in (0, 180], between the earlier
+    fragment's mean velocity over its last ``velocity_window_s`` and the later one's over its first
+    (180: no turn check). Two movers that cross or pass head-on meet this gate; one mover that
+    reverses within a detection gap is rare (a reversal needs a stop)."""
+    turn_min_speed_mps: float = 0.3
+    """The turn gate applies only when both mean speeds are at least this, m/s (>= 0): the
+    direction of a slow or standing mover is noise."""
+    velocity_window_s: float = 2.0
+    """Length of a fragment's first and last stretch whose mean velocity the turn gate compares,
+    s (> 0); a shorter fragment uses all of itself. Longer than the smoother's velocity memory
+    (~1 s at q = 1 m^2/s^3), so one noisy sample cannot turn a fragment around."""
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
-        for name, low, strict in (("max_gap_s", 0.0, True), ("q_m2ps3", 0.0, True), ("start_pos_std_m", 0.0, False)):
+        for name, low, strict in (("max_gap_s", 0.0, True), ("q_m2ps3", 0.0, True), ("start_pos_std_m", 0.0, False),
+                                  ("max_turn_deg", 0.0, True), ("turn_min_speed_mps", 0.0, False),
+                                  ("velocity_window_s", 0.0, True)):
             object.__setattr__(self, name, check_number(owner, name, getattr(self, name), low=low, strict=strict))
         p = check_number(owner, "gate_prob", self.gate_prob, low=0.0, strict=True)
         if p >= 1.0:
             raise ConfigError(f"{owner}.gate_prob = {p!r}: expected a probability in (0, 1)")
         object.__setattr__(self, "gate_prob", p)
+        if self.max_turn_deg > 180.0:
+            raise ConfigError(f"{owner}.max_turn_deg = {self.max_turn_deg!r}: expected degrees in (0, 180] (180: no turn check)")
         if not isinstance(self.same_sensor_only, bool):
             raise ConfigError(f"{owner}.same_sensor_only = {self.same_sensor_only!r}: expected true or false")
         pairs = []
@@ -109,8 +144,11 @@ def fragment_summaries(
     track_index: ArrayLike,
     t_ns: ArrayLike,
     smoothed: Smoothed,
+    velocity_window_s: float = LinkParams.velocity_window_s,
 ) -> pd.DataFrame:
-    """One row per track of a ``smooth_tracks`` result, in the columns ``link_fragments`` reads.
+    """One row per track of a ``smooth_tracks`` result, in the columns ``link_fragments`` reads
+    (``FRAGMENT_COLUMNS`` then ``HEADING_COLUMNS``, the mean velocities over the first and last
+    ``velocity_window_s`` seconds of each fragment's smoothed positions).
 
     ``fragment_ids``, ``sensors``, ``classes``: one value per track, in the order the tracks' runs
     appear in ``track_index``; ``track_index``, ``t_ns``: the rows given to ``smooth_tracks``. A
@@ -159,6 +197,26 @@ def fragment_summaries(
         out[has] = values[rows[has]]
         return out
 
+    # mean velocity over the last (first) window: from the first (to the last) estimated sample
+    # within velocity_window_s of the fragment's end (start); NaN for a fragment of one sample
+    window_ns = int(round(check_number("fragment_summaries", "velocity_window_s", velocity_window_s,
+                                       low=0.0, strict=True) * _NS_PER_S))
+    t_est = t[est]
+    from_end = np.full(starts.size, -1)
+    near = np.flatnonzero(t_est >= t[last[est_run]] - window_ns)  # per run: a suffix of its rows
+    head = np.r_[True, est_run[near[1:]] != est_run[near[:-1]]] if near.size else np.zeros(0, dtype=bool)
+    from_end[est_run[near[head]]] = est[near[head]]
+    to_start = np.full(starts.size, -1)
+    near = np.flatnonzero(t_est <= t[first[est_run]] + window_ns)  # per run: a prefix
+    tail = np.r_[est_run[near[1:]] != est_run[near[:-1]], True] if near.size else np.zeros(0, dtype=bool)
+    to_start[est_run[near[tail]]] = est[near[tail]]
+
+    def mean_velocity(a_rows: np.ndarray, b_rows: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        out = np.full(starts.size, np.nan)
+        ok = has & (b_rows != a_rows)
+        out[ok] = (pos[b_rows[ok]] - pos[a_rows[ok]]) / ((t[b_rows[ok]] - t[a_rows[ok]]) / _NS_PER_S)
+        return out
+
     a = at(last, smoothed.pos_var_m2)
     b = at(last, smoothed.pos_vel_cov_m2ps)
     c = at(last, smoothed.vel_var_m2ps2)
@@ -178,6 +236,10 @@ def fragment_summaries(
             "end_vx_mps": at(last, smoothed.vx_mps),
             "end_vy_mps": at(last, smoothed.vy_mps),
             "end_cov": list(cov),
+            "end_mean_vx_mps": mean_velocity(from_end, last, smoothed.x_smooth_m),
+            "end_mean_vy_mps": mean_velocity(from_end, last, smoothed.y_smooth_m),
+            "start_mean_vx_mps": mean_velocity(first, to_start, smoothed.x_smooth_m),
+            "start_mean_vy_mps": mean_velocity(first, to_start, smoothed.y_smooth_m),
         }
     )
     return frame
@@ -233,6 +295,36 @@ def _validated(frags: pd.DataFrame):
     if bad_cov.any():
         raise InputError(f"link_fragments: end_cov is not finite for fragment(s) {_listed(ids[bad_cov])} with a finite end state")
     return ids, t_start, t_end, start, end, cov, can_succeed, can_precede
+
+
+def _mean_velocities(frags: pd.DataFrame, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(end, start) mean velocities, [n, 2] each, from the optional HEADING_COLUMNS (NaN if absent)."""
+    out = []
+    for side in ("end", "start"):
+        cols = []
+        for axis in ("vx", "vy"):
+            name = f"{side}_mean_{axis}_mps"
+            if name not in frags.columns:
+                cols.append(np.full(len(frags), np.nan))
+                continue
+            values = pd.to_numeric(frags[name], errors="coerce").to_numpy(dtype=np.float64, na_value=np.nan)
+            inf = np.isinf(values)
+            if inf.any():
+                raise InputError(f"link_fragments: {name} is infinite for fragment(s) {_listed(ids[inf])}; expected finite or NaN")
+            cols.append(values)
+        out.append(np.column_stack(cols))
+    return out[0], out[1]
+
+
+def _turn_ok(a: np.ndarray, b: np.ndarray, v_end: np.ndarray, v_start: np.ndarray, params: LinkParams) -> np.ndarray:
+    """False where a's end and b's start mean velocities, both at least turn_min_speed_mps, differ
+    in direction by more than max_turn_deg (a reversal: two movers, not one); True otherwise."""
+    va, vb = v_end[a], v_start[b]
+    sa, sb = np.hypot(va[:, 0], va[:, 1]), np.hypot(vb[:, 0], vb[:, 1])
+    dot = va[:, 0] * vb[:, 0] + va[:, 1] * vb[:, 1]
+    fast = (sa >= params.turn_min_speed_mps) & (sb >= params.turn_min_speed_mps) & (sa > 0.0) & (sb > 0.0)
+    turned = dot < math.cos(math.radians(params.max_turn_deg)) * sa * sb
+    return ~(fast & turned)  # NaN velocities compare False: no check
 
 
 def _candidates(t_start, t_end, can_succeed, can_precede, max_gap_ns):
@@ -326,6 +418,9 @@ def link_fragments(frags: pd.DataFrame, params: LinkParams = LinkParams()) -> pd
         if x in code and y in code:
             compatible[code[x], code[y]] = compatible[code[y], code[x]] = True
     ok &= compatible[cls[a], cls[b]]
+    if params.max_turn_deg < 180.0 and a.size:
+        v_end, v_start = _mean_velocities(frags, ids)
+        ok &= _turn_ok(a, b, v_end, v_start, params)
     a, b = a[ok], b[ok]
     d2 = _mahalanobis2(a, b, t_start, t_end, start, end, cov, params.q_m2ps3, params.start_pos_std_m**2)
     gate = params.gate_d2

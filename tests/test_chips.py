@@ -265,3 +265,55 @@ def write_video_sized(path: Path, frames) -> Path:
         vw.write(img)
     vw.release()
     return path
+
+
+def test_chip_reader_answers_as_the_sql_read(made, tmp_path):
+    """ChipReader (row groups picked from the footers, read by pyarrow) gives read_chips' rows, in
+    its order, for whole tracks, windows, several fragments and nothing; after a deletion it goes
+    through SQL and still agrees."""
+    import shutil
+
+    from iu_tracks.ingest.chips import ChipReader
+
+    d, store, rows, *_ = made
+    s = tmp_path / "copy"
+    shutil.copytree(store, s)
+    con = connect(s)
+    reader = ChipReader(con)
+    assert not reader.by_sql and reader._file.size >= 1
+    t0 = START_NS // 1000
+    cases = [(["cam:1"], None, None), (["cam:2"], t0 + 1_000_000, t0 + 2_000_000), (["cam:1", "cam:3"], t0 + 500_000, None),
+             (["cam:3"], None, t0 + 300_000), (["cam:2"], t0 + 99_000_000, None), (["cam:9"], None, None)]
+    for tracks, lo, hi in cases:
+        want = chips_cmd.read_chips(con, tracks, lo, hi)
+        assert reader.read(tracks, lo, hi) == want
+    assert len(reader.read(["cam:2"], t0 + 1_000_000, t0 + 2_000_000)) == 11
+    con.close()
+    with writer(s, "test") as w:
+        w.execute("DELETE FROM chips WHERE track_id = 'cam:1' AND t < make_timestamptz(?)", [t0 + 1_000_000])
+    con = connect(s)
+    after = ChipReader(con)
+    assert after.by_sql  # deletions (DuckLake keeps small ones in its catalog): DuckDB applies them
+    got = after.read(["cam:1"], None, None)
+    assert got == chips_cmd.read_chips(con, ["cam:1"], None, None) and len(got) == len(reader.read(["cam:1"], None, None)) - 10
+
+
+def test_chip_reader_across_many_row_groups(tmp_path, monkeypatch):
+    """Row groups of 16 chips: a window spans several, of more than one track; still read_chips' answer."""
+    from iu_tracks.ingest import layout
+    from iu_tracks.ingest.chips import ChipReader
+
+    monkeypatch.setattr(layout, "CHIP_ROW_GROUP_ROWS", 16)
+    frames, rows = scene(40)
+    video = write_video(tmp_path / "cam.avi", frames)
+    mot = write_mot(tmp_path / "cam.txt", rows)
+    store = make_store(tmp_path / "store")
+    ingest_file(store, mot, "cam", "mot", ReadOptions(fps=FPS, start_ns=START_NS), chips=ChipOptions(video=video))
+    con = connect(store)
+    reader = ChipReader(con)
+    assert not reader.by_sql and reader._file.size >= 8
+    t0 = START_NS // 1000
+    for tracks, lo, hi in [(["cam:1", "cam:2", "cam:3"], None, None), (["cam:2", "cam:3"], t0 + 700_000, t0 + 3_100_000),
+                           (["cam:1"], t0 + 1_550_000, t0 + 1_650_000)]:
+        want = chips_cmd.read_chips(con, tracks, lo, hi)
+        assert want and reader.read(tracks, lo, hi) == want

@@ -8,7 +8,7 @@ import pytest
 from scipy.stats import chi2
 
 from iu_tracks.errors import ConfigError, InputError
-from iu_tracks.link import FRAGMENT_COLUMNS, LinkParams, fragment_summaries, link_fragments
+from iu_tracks.link import FRAGMENT_COLUMNS, HEADING_COLUMNS, LinkParams, fragment_summaries, link_fragments
 from iu_tracks.smooth import SmoothParams, smooth_tracks
 
 T0 = 1_750_000_000 * 10**9  # an arbitrary UTC instant, ns
@@ -80,7 +80,7 @@ def test_fragment_summaries_from_the_smoother():
     y = np.array([nan, 0.0, 0.5, 1.0, 4.0, nan, nan])
     sm = smooth_tracks(track, t, x, y, SmoothParams(r_m=0.3))
     out = fragment_summaries(["cam1:5", "cam1:8", "cam1:9"], ["cam1"] * 3, ["car"] * 3, track, t, sm)
-    assert list(out.columns) == list(FRAGMENT_COLUMNS)
+    assert list(out.columns) == [*FRAGMENT_COLUMNS, *HEADING_COLUMNS]
     # starts at the first measurement (row 1), ends at the last sample
     assert out.loc[0, "t_start_ns"] == T0 + S and out.loc[0, "t_end_ns"] == T0 + 3 * S
     assert out.loc[0, "start_x_m"] == sm.x_smooth_m[1] and out.loc[0, "end_vx_mps"] == sm.vx_mps[3]
@@ -274,7 +274,7 @@ def test_generated_movers_precision_recall(capsys):
     cols, ids, classes, true_links = fragmented(rng, ms)
     sm = smooth_tracks(cols["track"], cols["t"], cols["x"], cols["y"], SmoothParams(q_m2ps3=1.0, r_m=0.5))
     frags = fragment_summaries(ids, np.full(ids.size, "cam1", dtype=object), classes, cols["track"], cols["t"], sm)
-    assert list(frags.columns) == list(FRAGMENT_COLUMNS)
+    assert list(frags.columns) == [*FRAGMENT_COLUMNS, *HEADING_COLUMNS]
     out = link_fragments(frags, LinkParams(max_gap_s=4.0, q_m2ps3=1.0, start_pos_std_m=0.5))
     precision, recall, n_links = precision_recall(out, true_links)
     with capsys.disabled():
@@ -286,3 +286,117 @@ def test_generated_movers_precision_recall(capsys):
     for tid in set(out["track_id"]):
         parts = tid.split("+")
         assert [t_start[p] for p in parts] == sorted(t_start[p] for p in parts)
+
+
+# --- velocity agreement (turn gate) ----------------------------------------------------------
+
+
+def with_heading(row, end_v, start_v):
+    """A fragment row with the mean velocities the turn gate reads."""
+    return dict(row, end_mean_vx_mps=end_v[0], end_mean_vy_mps=end_v[1],
+                start_mean_vx_mps=start_v[0], start_mean_vy_mps=start_v[1])
+
+
+# a walker east ends at x = 100; 1.5 s later another starts just where the prediction puts the
+# first, walking west: the position gate takes it, the turn gate must not
+WALK_A = frag("cam1:1", 0, 10, (85, 0), (100, 0), (1.5, 0), cls="person")
+WALK_B = frag("cam1:2", 11.5, 20, (102, 0.3), (90, 0.3), (-1.5, 0), cls="person")
+
+
+def test_head_on_walkers_do_not_link_through_the_turn_gate():
+    a, b = with_heading(WALK_A, (1.5, 0.0), (1.5, 0.0)), with_heading(WALK_B, (-1.5, 0.0), (-1.5, 0.0))
+    assert link_fragments(frame(a, b), LinkParams(max_turn_deg=180.0))["track_id"].tolist() == ["cam1:1+cam1:2"] * 2
+    assert link_fragments(frame(a, b))["track_id"].tolist() == ["cam1:1", "cam1:2"]
+    # without the mean velocities (older summaries) the pair is gated on position alone
+    assert link_fragments(frame(WALK_A, WALK_B))["track_id"].tolist() == ["cam1:1+cam1:2"] * 2
+
+
+@pytest.mark.parametrize("turn_deg, links", [(100.0, True), (125.0, False)])
+def test_turn_gate_angle(turn_deg, links):
+    h = np.radians(turn_deg)
+    b = with_heading(WALK_B, (0, 0), (1.5 * np.cos(h), 1.5 * np.sin(h)))
+    out = link_fragments(frame(with_heading(WALK_A, (1.5, 0.0), (0, 0)), b), LinkParams(max_turn_deg=120.0))
+    assert (out["track_id"].tolist() == ["cam1:1+cam1:2"] * 2) is links
+
+
+def test_slow_movers_skip_the_turn_gate():
+    # a standing person's direction is noise: a reversal at 0.2 m/s is no evidence of two movers
+    a = with_heading(WALK_A, (0.2, 0.0), (0, 0))
+    b = with_heading(WALK_B, (0, 0), (-0.2, 0.0))
+    assert link_fragments(frame(a, b))["track_id"].tolist() == ["cam1:1+cam1:2"] * 2
+    assert link_fragments(frame(a, b), LinkParams(turn_min_speed_mps=0.1))["track_id"].tolist() == ["cam1:1", "cam1:2"]
+
+
+def test_mean_velocities_of_the_summaries():
+    """Known values: straight noise-free tracks are smoothed exactly, so the mean velocity over the
+    window is the displacement over it; a track shorter than the window uses all of itself."""
+    t = T0 + np.concatenate([np.arange(0, 50), np.arange(0, 8), [0]]) * (S // 10)  # 10 Hz
+    track = np.repeat([0, 1, 2], [50, 8, 1])
+    k = np.concatenate([np.arange(50) * 0.1, np.arange(8) * 0.1, [0.0]])
+    # track 0: 2 m/s east for 3 s, then 1 m/s north (a corner; the smoother rounds it)
+    x = np.where(k < 3.0, 2.0 * k, 6.0)
+    y = np.where(k < 3.0, 0.0, k - 3.0)
+    x[50:58], y[50:58] = -0.5 * k[50:58], 0.25 * k[50:58]
+    x[58], y[58] = 4.0, 4.0
+    sm = smooth_tracks(track, t, x, y, SmoothParams(q_m2ps3=1.0, r_m=0.3))
+    out = fragment_summaries(["c:0", "c:1", "c:2"], ["c"] * 3, ["person"] * 3, track, t, sm, velocity_window_s=1.0)
+    r = out.set_index("fragment_id")
+    # 1.0 s window at 10 Hz: rows 40..49 and 0..10 of track 0, from the smoothed positions
+    assert r.loc["c:0", "end_mean_vx_mps"] == pytest.approx((sm.x_smooth_m[49] - sm.x_smooth_m[39]) / 1.0, abs=1e-9)
+    assert r.loc["c:0", "end_mean_vy_mps"] == pytest.approx((sm.y_smooth_m[49] - sm.y_smooth_m[39]) / 1.0, abs=1e-9)
+    assert r.loc["c:0", "start_mean_vx_mps"] == pytest.approx((sm.x_smooth_m[10] - sm.x_smooth_m[0]) / 1.0, abs=1e-9)
+    assert r.loc["c:0", "end_mean_vy_mps"] == pytest.approx(1.0, abs=0.05)  # well after the corner
+    assert r.loc["c:0", "start_mean_vx_mps"] == pytest.approx(2.0, abs=0.05)
+    # track 1: 0.7 s long, shorter than the window: exact straight line
+    assert r.loc["c:1", "end_mean_vx_mps"] == pytest.approx(-0.5, abs=1e-9)
+    assert r.loc["c:1", "start_mean_vy_mps"] == pytest.approx(0.25, abs=1e-9)
+    # one sample: no velocity
+    assert np.isnan(r.loc["c:2", ["end_mean_vx_mps", "start_mean_vx_mps"]].astype(float)).all()
+    with pytest.raises(ConfigError, match="velocity_window_s"):
+        fragment_summaries(["c:0", "c:1", "c:2"], ["c"] * 3, ["person"] * 3, track, t, sm, velocity_window_s=0)
+
+
+def test_turn_params_are_validated():
+    for bad in ({"max_turn_deg": 0}, {"max_turn_deg": 190}, {"turn_min_speed_mps": -1}, {"velocity_window_s": 0}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            LinkParams(**bad)
+    assert LinkParams.from_mapping({"max_turn_deg": 90}, "link.toml").max_turn_deg == 90.0
+
+
+def test_crossing_movers_precision_with_and_without_the_turn_gate(capsys):
+    """Generated walkers in pairs that pass head-on where one is lost and the other appears
+    (what the demo's range limit does), plus true fragments of the same walkers; through the real
+    smooth_tracks -> fragment_summaries -> link_fragments."""
+    rng = np.random.default_rng(7)
+    tracks, truth = [], set()
+    for m in range(60):
+        heading = rng.uniform(0, 2 * np.pi)
+        u = np.array([np.sin(heading), np.cos(heading)])
+        speed = rng.uniform(1.0, 1.8)
+        p = rng.uniform(-400, 400, 2)
+        t0 = rng.uniform(0, 60)
+        gap = rng.uniform(0.5, 2.0)
+        # walker A: 10 s towards p, lost there; walker B appears near p, 'gap' s later, walking back
+        k = np.arange(100)[:, None] * 0.1
+        tracks.append((t0 + k[:, 0], p - u * speed * (10 - k)))
+        tracks.append((t0 + 10 + gap + k[:, 0], p + u * speed * gap - u * speed * k))
+        # walker C: true fragments of one mover beside them, with the same gap
+        q = p + 30 * np.array([u[1], -u[0]])
+        tracks.append((t0 + k[:, 0], q + u * speed * k))
+        tracks.append((t0 + 10 + gap + k[:, 0], q + u * speed * (10 + gap + k)))
+        truth.add((f"cam1:{4 * m + 2}", f"cam1:{4 * m + 3}"))
+    track = np.concatenate([np.full(len(tt), i) for i, (tt, _) in enumerate(tracks)])
+    t_ns = T0 + np.round(np.concatenate([tt for tt, _ in tracks]) * S).astype(np.int64)
+    xy = np.concatenate([pp for _, pp in tracks]) + rng.normal(0, 0.5, (track.size, 2))
+    sm = smooth_tracks(track, t_ns, xy[:, 0], xy[:, 1], SmoothParams(q_m2ps3=1.0, r_m=0.5))
+    ids = np.array([f"cam1:{i}" for i in range(len(tracks))], dtype=object)
+    frags = fragment_summaries(ids, np.full(ids.size, "cam1", dtype=object), np.full(ids.size, "person", dtype=object),
+                               track, t_ns, sm)
+    p = dict(max_gap_s=2.5, q_m2ps3=1.0, start_pos_std_m=0.5)
+    before = precision_recall(link_fragments(frags, LinkParams(max_turn_deg=180.0, **p)), truth)
+    after = precision_recall(link_fragments(frags, LinkParams(max_turn_deg=120.0, **p)), truth)
+    with capsys.disabled():
+        print(f"\ncrossing walkers: {len(truth)} true links; position gate only P {before[0]:.3f} R {before[1]:.3f}; "
+              f"with the turn gate P {after[0]:.3f} R {after[1]:.3f}")
+    assert before[0] < 0.8  # the scene does fool the position gate
+    assert after[0] == 1.0 and after[1] >= before[1] and after[1] >= 0.95

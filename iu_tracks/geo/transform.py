@@ -203,8 +203,9 @@ class Projective(Transform):
         m = self.matrix
         lin = m[:k, :k].T.copy()  # contiguous for the BLAS product
         off = m[:k, k]
+        # einsum, not @: BLAS on (n, 2) x (2, 2) is 3-10x slower and its threads spin on a busy box
         if self.is_affine:
-            out = points @ lin
+            out = np.einsum("ij,jk->ik", points, lin)
             out += off
             return out
         wrow = m[k, :k]
@@ -212,11 +213,11 @@ class Projective(Transform):
         wabs = np.abs(wrow)
 
         def block(p: np.ndarray, o: np.ndarray) -> None:
-            np.matmul(p, lin, out=o)
+            np.einsum("ij,jk->ik", p, lin, out=o)
             o += off
-            w = p @ wrow
+            w = np.einsum("ij,j->i", p, wrow)
             w += w0
-            scale = np.abs(p) @ wabs
+            scale = np.einsum("ij,j->i", np.abs(p), wabs)
             scale += abs(w0)
             bad = w <= W_RELATIVE_TOL * scale
             o /= w[:, None]

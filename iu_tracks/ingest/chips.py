@@ -273,3 +273,103 @@ def _background(con, obs, index: np.ndarray, sensor: str, samples, fmt: str, qua
         return
     con.execute("INSERT INTO backgrounds VALUES (?, ?, ?, ?, ?, make_timestamptz(?), make_timestamptz(?))",
                 [sensor, fmt, int(med.shape[1]), int(med.shape[0]), encode(med, fmt, quality), t_from, t_to])
+
+
+class ChipReader:
+    """Repeated look-ups of a few tracks' chips in a time window (a chip viewer's, a replay's).
+
+    The snapshot's chip files and the (track_id, t) range of each of their row groups are read
+    once, from DuckLake's file list and the Parquet footers; a look-up then reads only the row
+    groups whose ranges can hold the answer (pyarrow, one thread) and filters them exactly.
+    Why: every DuckLake query pays the catalog and the planner (~5-10 ms of CPU) whatever it reads,
+    and one track's window of chips is one row group (the layout of `_flush`).
+    The answer is `commands.chips.read_chips`' (the same rows, in the same order: t, track_id).
+    The reader sees the snapshot it was made on (make another after an ingest). Where DuckDB is
+    needed for the right answer - a file with deletions, a remote data path, a row group without
+    statistics - every look-up goes through SQL (`read_chips`) instead.
+    """
+
+    COLUMNS = ["track_id", "t", "format", "width_px", "height_px", "image"]
+
+    def __init__(self, con):
+        import pyarrow.parquet as pq
+
+        from ..store import CATALOG
+
+        self.con = con
+        self.by_sql = False
+        files = con.execute(f"SELECT data_file, delete_file FROM ducklake_list_files('{CATALOG}', 'chips')").fetchall()
+        self._files, meta = [], {"file": [], "group": [], "k0": [], "k1": [], "t0": [], "t1": []}
+        for path, deletes in files:
+            if deletes is not None or "://" in path:
+                self.by_sql = True
+                return
+            pf = pq.ParquetFile(path)
+            names = pf.schema_arrow.names
+            if any(c not in names for c in self.COLUMNS):
+                self.by_sql = True
+                return
+            ki, ti = names.index("track_id"), names.index("t")
+            unit = pf.schema_arrow.field("t").type.unit
+            per_us = {"s": 1e-6, "ms": 1e-3, "us": 1.0, "ns": 1e3}[unit]
+            for g in range(pf.metadata.num_row_groups):
+                rg = pf.metadata.row_group(g)
+                ks, ts = rg.column(ki).statistics, rg.column(ti).statistics
+                if ks is None or ts is None or not ks.has_min_max or not ts.has_min_max:
+                    self.by_sql = True
+                    return
+                meta["file"].append(len(self._files))
+                meta["group"].append(g)
+                meta["k0"].append(ks.min)
+                meta["k1"].append(ks.max)
+                meta["t0"].append(int(ts.min_raw) / per_us)
+                meta["t1"].append(int(ts.max_raw) / per_us)
+            self._files.append(pf)
+        # rows DuckLake keeps in its catalog rather than in files (inlined inserts, inlined
+        # deletions) are invisible in the footers: any such row, and the look-ups go through SQL
+        in_files = sum(pf.metadata.num_rows for pf in self._files)
+        snap = con.execute(f"SELECT max(snapshot_id) FROM ducklake_snapshots('{CATALOG}')").fetchone()[0]
+        deleted = con.execute(f"SELECT count(*) FROM ducklake_table_deletions('{CATALOG}', 'main', 'chips', 0, ?)",
+                              [snap]).fetchone()[0]
+        if deleted or con.execute("SELECT count(*) FROM chips").fetchone()[0] != in_files:
+            self.by_sql = True
+            return
+        self._file = np.asarray(meta["file"], dtype=np.int64)
+        self._group = np.asarray(meta["group"], dtype=np.int64)
+        self._k0 = np.asarray(meta["k0"], dtype=object)
+        self._k1 = np.asarray(meta["k1"], dtype=object)
+        self._t0 = np.floor(np.asarray(meta["t0"], dtype=np.float64))  # us; floor/ceil: a ns clock
+        self._t1 = np.ceil(np.asarray(meta["t1"], dtype=np.float64))
+
+    def read(self, tracks: list[str], lo_us: int | None, hi_us: int | None) -> list[tuple]:
+        """(track_id, t_us, format, width, height, image) of the tracks' chips in [lo, hi], by time."""
+        if self.by_sql:
+            from ..commands.chips import read_chips
+
+            return read_chips(self.con, tracks, lo_us, hi_us)
+        import pyarrow.compute as pc
+
+        if not len(tracks) or not self._file.size:
+            return []
+        hit = np.zeros(self._file.size, dtype=bool)
+        for k in tracks:  # a few fragment ids; each compare runs over the row groups at once
+            hit |= (self._k0 <= k) & (self._k1 >= k)
+        if lo_us is not None:
+            hit &= self._t1 >= lo_us
+        if hi_us is not None:
+            hit &= self._t0 <= hi_us
+        parts = [self._files[f].read_row_group(int(g), columns=self.COLUMNS, use_threads=False)
+                 for f, g in zip(self._file[hit], self._group[hit])]
+        if not parts:
+            return []
+        tbl = pa.concat_tables(parts, promote_options="permissive") if len(parts) > 1 else parts[0]
+        t_us = pc.cast(tbl.column("t"), pa.timestamp("us", tz="UTC")).cast(pa.int64())
+        keep = pc.is_in(pc.cast(tbl.column("track_id"), pa.string()), value_set=pa.array(list(tracks), pa.string()))
+        if lo_us is not None:
+            keep = pc.and_(keep, pc.greater_equal(t_us, lo_us))
+        if hi_us is not None:
+            keep = pc.and_(keep, pc.less_equal(t_us, hi_us))
+        tbl = tbl.filter(keep).append_column("t_us", t_us.filter(keep))
+        tbl = tbl.sort_by([("t_us", "ascending"), ("track_id", "ascending")])
+        cols = [tbl.column(c).to_pylist() for c in ("track_id", "t_us", "format", "width_px", "height_px", "image")]
+        return list(zip(*cols))

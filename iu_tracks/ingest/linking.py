@@ -42,12 +42,12 @@ def relink(con, sensor: str, t0_ns: int, t1_ns: int, new: pd.DataFrame | None, p
                          [sensor, lo_us, hi_us]).fetch_df()
     if stored.empty:
         return 0
-    frags = _summaries(con, sensor, stored, new, smooth)
+    frags = _summaries(con, sensor, stored, new, smooth, params.velocity_window_s)
     if border_px > 0:
         _leave_the_view(con, sensor, frags, border_px, new_edges)
     links = link_fragments(frags, params)
-    in_window = set(frags["fragment_id"])
-    new_edges = [(p, f) for p, f in zip(links["prev_fragment_id"], links["fragment_id"]) if isinstance(p, str)]
+    in_window = set(frags["fragment_id"].tolist())  # lists: iterating an Arrow-backed column is slow
+    new_edges = [(p, f) for p, f in zip(links["prev_fragment_id"].tolist(), links["fragment_id"].tolist()) if isinstance(p, str)]
     # chains the window's fragments already belong to (members may lie outside the window)
     chains = [c.split("+") for c in stored["linked_id"].dropna().unique() if "+" in c]
     kept = [(a, b) for c in chains for a, b in zip(c[:-1], c[1:]) if not (a in in_window and b in in_window)]
@@ -58,7 +58,7 @@ def relink(con, sensor: str, t0_ns: int, t1_ns: int, new: pd.DataFrame | None, p
     nodes = sorted(in_window | {m for c in chains for m in c})
     start = _starts(con, nodes, stored)
     linked_id = _chains(nodes, edges, start)
-    old = dict(zip(stored["track_id"], stored["linked_id"]))
+    old = dict(zip(stored["track_id"].tolist(), stored["linked_id"].tolist()))
     outside = [n for n in nodes if n not in old]
     if outside:
         old.update(dict(con.execute("SELECT track_id, linked_id FROM tracks WHERE track_id IN "
@@ -76,7 +76,8 @@ def relink(con, sensor: str, t0_ns: int, t1_ns: int, new: pd.DataFrame | None, p
     return n_linked
 
 
-def _summaries(con, sensor: str, stored: pd.DataFrame, new: pd.DataFrame | None, smooth: SmoothParams) -> pd.DataFrame:
+def _summaries(con, sensor: str, stored: pd.DataFrame, new: pd.DataFrame | None, smooth: SmoothParams,
+               window_s: float = 2.0) -> pd.DataFrame:
     """Fragment summaries of every stored fragment in the window: the ingest's own where they
     describe the whole track, else re-smoothed from the stored observations near its ends."""
     ok_new = pd.DataFrame()
@@ -86,11 +87,11 @@ def _summaries(con, sensor: str, stored: pd.DataFrame, new: pd.DataFrame | None,
         whole = (m["t_start_ns"].astype("Int64") == m["t_start_ns_stored"]) & \
             (m["t_end_ns"].astype("Int64") == m["t_end_ns_stored"])
         ok_new = m.loc[whole.fillna(False).to_numpy(), list(new.columns)]
-    need = stored[~stored["track_id"].isin(set(ok_new["fragment_id"]) if len(ok_new) else set())]
+    need = stored[~stored["track_id"].isin(set(ok_new["fragment_id"].tolist()) if len(ok_new) else set())]
     parts = [ok_new] if len(ok_new) else []
     if len(need):
         con.register("iu_need", pa.Table.from_pandas(need[["track_id", "t_start_ns", "t_end_ns"]], preserve_index=False))
-        edge = int(EDGE_S * NS_PER_S)
+        edge = int(max(EDGE_S, 2.0 * window_s) * NS_PER_S)  # the mean velocities need a window of each end
         rows = con.execute(f"""
             SELECT o.track_id, epoch_ns(o.t) AS t_ns, o.x_m, o.y_m
             FROM observations o JOIN iu_need f ON f.track_id = o.track_id
@@ -102,7 +103,7 @@ def _summaries(con, sensor: str, stored: pd.DataFrame, new: pd.DataFrame | None,
             s = smooth_tracks(code, rows["t_ns"].to_numpy(np.int64), rows["x_m"].to_numpy(), rows["y_m"].to_numpy(), smooth)
             cls = need.set_index("track_id")["class"].reindex(ids).fillna("unknown").to_numpy(dtype=object)
             parts.append(fragment_summaries(np.asarray(ids, dtype=object), np.full(len(ids), sensor, dtype=object),
-                                            cls, code, rows["t_ns"].to_numpy(np.int64), s))
+                                            cls, code, rows["t_ns"].to_numpy(np.int64), s, window_s))
     frags = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
     for c in ("t_start_ns", "t_end_ns"):
         frags[c] = frags[c].astype("Int64")
@@ -116,8 +117,8 @@ def _leave_the_view(con, sensor: str, frags: pd.DataFrame, border_px: float, new
         return
     w, h = size
     edges = new_edges if new_edges is not None else pd.DataFrame(columns=["track_id", "first_edge_px", "last_edge_px"])
-    have = set(edges["track_id"])
-    missing = [f for f in frags["fragment_id"] if f not in have]
+    have = set(edges["track_id"].tolist())
+    missing = [f for f in frags["fragment_id"].tolist() if f not in have]
     if missing:
         more = con.execute(f"""
             SELECT track_id,
@@ -138,7 +139,7 @@ def _leave_the_view(con, sensor: str, frags: pd.DataFrame, border_px: float, new
 
 
 def _starts(con, nodes: list[str], stored: pd.DataFrame) -> dict[str, int]:
-    start = dict(zip(stored["track_id"], stored["t_start_ns"]))
+    start = dict(zip(stored["track_id"].tolist(), stored["t_start_ns"].tolist()))
     missing = [n for n in nodes if n not in start]
     if missing:
         start.update(dict(con.execute("SELECT track_id, epoch_ns(t_start) FROM tracks WHERE track_id IN "

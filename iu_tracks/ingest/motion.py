@@ -19,11 +19,12 @@ CHUNK_ROWS = 1_000_000
 
 
 def smooth_obs(obs, by_track: np.ndarray, params: SmoothParams = SmoothParams(), sensor: str = "",
-               want_summaries: bool = False, chunk_rows: int = CHUNK_ROWS):
+               want_summaries: bool = False, chunk_rows: int = CHUNK_ROWS, velocity_window_s: float = 2.0):
     """Smoothed columns of `obs` (an ingest Obs), aligned with its rows, and (if wanted) one
-    fragment summary per track for the linker (iu_tracks.link.fragment_summaries)."""
+    fragment summary per track for the linker (iu_tracks.link.fragment_summaries, with the
+    linker's velocity_window_s)."""
     n = len(obs)
-    out = {c: np.full(n, np.nan) for c in MOTION_COLUMNS}
+    out = {c: np.empty(n) for c in MOTION_COLUMNS}  # every row is in one chunk below: all written
     if n == 0:
         return out, None
     track = obs.track[by_track]
@@ -56,7 +57,7 @@ def smooth_obs(obs, by_track: np.ndarray, params: SmoothParams = SmoothParams(),
         if want_summaries:
             tr = track[starts[a:b]]
             summaries.append(fragment_summaries(obs.names[tr], np.full(b - a, sensor, dtype=object),
-                                                obs.track_class[tr], track[lo:hi], tc, s))
+                                                obs.track_class[tr], track[lo:hi], tc, s, velocity_window_s))
         a = b
     summ = pd.concat(summaries, ignore_index=True) if summaries else None
     obs.track_aggs = aggs

@@ -227,7 +227,8 @@ def _ingest_observations(con, parsed: Parsed, sensor, prof: Profile, path, resul
     geo_pool = ThreadPoolExecutor(1)
     llh = geo_pool.submit(_wgs84, obs, origin) if "lat_deg" not in obs.cols else None
     try:
-        smoothed, summaries = motion.smooth_obs(obs, by_track, prof.smooth, sensor, want_summaries=do_link)
+        smoothed, summaries = motion.smooth_obs(obs, by_track, prof.smooth, sensor, want_summaries=do_link,
+                                                velocity_window_s=prof.link.params.velocity_window_s)
         obs.cols.update(smoothed)
         if llh is not None:
             obs.cols.update(llh.result())
