@@ -122,3 +122,87 @@ def test_password_never_lands_in_the_store_description(tmp_path, pg_ok):
     p = run_cli("init", tmp_path / "s", "--origin", "1,2,3", "--catalog", "postgresql://u:secret@localhost/db")
     assert p.returncode == 2 and "PGPASSWORD" in p.stderr
     assert not (tmp_path / "s" / "store.json").exists()
+
+
+def _obs_keys(store) -> tuple[int, int]:
+    con = connect(store)
+    return con.execute("SELECT count(*), count(DISTINCT (track_id, t)) FROM observations").fetchone()
+
+
+def test_two_writer_processes_commit_concurrently(scaled_store, shared_data, tmp_path):
+    """Two ingests of different sensors at once (no directory lock on a shared catalog): both land,
+    each row once; a commit that loses the race is run again by store.transact."""
+    store, _, _ = scaled_store
+    run_cli("sensor", "add", store, "tud2", "--homography", tmp_path / "H.txt", check=0)
+    tud = shared_data / "motchallenge-tud"
+    procs = [subprocess.Popen([sys.executable, "-m", "iu_tracks", "ingest", "-v", str(store), str(f), "--sensor", s,
+                               "--format", "mot", "--fps", "25", "--start", START],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for s, f in (("tud", tud / "TUD-Campus" / "gt.txt"), ("tud2", tud / "TUD-Stadtmitte" / "gt.txt"))]
+    outs = [p.communicate(timeout=600) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    assert _obs_keys(store) == (359 + 1156, 359 + 1156)
+    con = connect(store)
+    assert con.execute("SELECT sensor, count(*) FROM ingests GROUP BY 1 ORDER BY 1").fetchall() == [
+        ("tud", 1), ("tud2", 1)]
+    assert con.execute("SELECT count(*) FROM runs WHERE kind = 'ingest'").fetchone()[0] == 2
+    # then an extract while nothing else writes sees both sensors
+    run_cli("extract", store, check=0)
+    assert connect(store).execute("SELECT count(DISTINCT sensor) FROM events").fetchone()[0] == 2
+
+
+def test_ingest_committed_during_an_extract_is_extracted_by_the_next(scaled_store, shared_data, tmp_path):
+    """An ingest that began before an extract and committed while it ran (so the extract never
+    saw it), of data before the extract's watermark: the next incremental run extracts it. The
+    interleaving is forced: the ingest waits inside its transaction until the extract has read."""
+    import threading
+
+    from iu_tracks.events.runner import run_extract
+    from iu_tracks.ingest.pipeline import ingest_file
+    from iu_tracks.ingest.readers import ReadOptions
+    from iu_tracks.commands._util import parse_time_ns
+
+    store, _, _ = scaled_store
+    tud = shared_data / "motchallenge-tud"
+    run_cli("ingest", store, tud / "TUD-Stadtmitte" / "gt.txt", "--sensor", "tud", "--format", "mot",
+            "--fps", "25", "--start", START, check=0)
+    run_extract(store)  # the watermark is now near the end of this data
+    ingest_in_txn, extract_read, errors = threading.Event(), threading.Event(), []
+
+    class Hold:  # the ingest's progress: its first step is inside the transaction
+        n = 0
+
+        def update(self, k):
+            Hold.n += 1
+            if Hold.n == 1:
+                ingest_in_txn.set()
+                extract_read.wait(300)
+
+    def ingest():
+        try:  # TUD-Campus an hour earlier: before the watermark
+            ingest_file(store, tud / "TUD-Campus" / "gt.txt", "tud", "mot",
+                        ReadOptions(fps=25.0, start_ns=parse_time_ns("2026-06-01T13:00:00Z")), progress=Hold())
+        except BaseException as exc:  # noqa: BLE001 - reported by the test
+            errors.append(exc)
+
+    t = threading.Thread(target=ingest)
+    t.start()
+    assert ingest_in_txn.wait(300)
+    first = [True]
+
+    def step(stage, done, total):
+        if stage == "extract" and first[0]:  # the extract has read; let the ingest commit first
+            first[0] = False
+            extract_read.set()
+            t.join(300)
+
+    run_extract(store, progress=step)
+    assert not t.is_alive() and not errors, errors
+    con = connect(store)
+    assert con.execute("SELECT count(*) FROM events WHERE t_start < '2026-06-01T13:30:00Z'").fetchone()[0] == 0
+    run_extract(store)  # incremental: finds the ingest the last run did not see
+    got = connect(store).execute("SELECT event_id FROM events ORDER BY 1").fetchall()
+    run_extract(store, since_ns=parse_time_ns("2000-01-01T00:00:00Z"), until_ns=parse_time_ns("2100-01-01T00:00:00Z"))
+    want = connect(store).execute("SELECT event_id FROM events ORDER BY 1").fetchall()
+    assert got == want and len(want) > 20
+    assert connect(store).execute("SELECT count(*) FROM events WHERE t_start < '2026-06-01T13:30:00Z'").fetchone()[0] > 0

@@ -137,3 +137,26 @@ def test_objects_import_bad_geojson_is_a_clear_error(store, tmp_path, mutate, me
     p = run_cli("objects", "import", store, f)
     assert p.returncode == 1 and message in p.stderr, p.stderr
     assert connect(store).execute("SELECT count(*) FROM objects").fetchone()[0] == 0
+
+
+def test_compact_merges_small_commits_and_keeps_every_row(store):
+    """Many small commits (some inlined in the catalog, some a Parquet file each): `compact`
+    flushes and merges them (each step its own transaction: DuckLake commits data changes or a
+    compaction, not both) and expires the old snapshots; every row is still there."""
+    from iu_tracks.commands.compact import file_count
+
+    for k in range(8):
+        with writer(store, "test") as con:
+            n = 1 if k % 2 else 2000  # 1 row: inlined; 2000: a file
+            con.execute("INSERT INTO observations BY NAME SELECT 'cam:' || (i % 7) AS track_id, "
+                        "TIMESTAMPTZ '2026-06-01 14:00:00+00' + to_microseconds(i * 1000 + ?) AS t, i * 0.5 AS x_m "
+                        "FROM range(?) r(i)", [k, n])
+    q = "SELECT count(*), sum(x_m), count(DISTINCT track_id) FROM observations"
+    want = connect(store).execute(q).fetchone()
+    before = file_count(store)
+    snaps = connect(store).execute("SELECT count(*) FROM lake.snapshots()").fetchone()[0]
+    run_cli("compact", store, "--keep-snapshots", "0", "--grace-hours", "0", check=0)
+    assert connect(store).execute(q).fetchone() == want == (4 * 2000 + 4, want[1], 7)
+    assert file_count(store) < before
+    assert connect(store).execute("SELECT count(*) FROM lake.snapshots()").fetchone()[0] < snaps
+    assert len(list((store / "data").rglob("*.parquet"))) == file_count(store)  # merged-away files deleted

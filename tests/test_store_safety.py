@@ -109,3 +109,26 @@ def test_kill_9_mid_ingest_leaves_the_store_as_before(store, tmp_path):
     assert final[0]["observations"] == before[0]["observations"] + n_big
     assert final[0]["ingests"] == before[0]["ingests"] + 1
     assert "before" in outcomes, f"no kill landed before the commit ({outcomes}); the test proved nothing"
+
+
+def test_shared_catalog_locks_only_what_must_not_overlap(tmp_path):
+    """SQLite catalog: every writer takes STORE/writer.lock. PostgreSQL catalog: writers run
+    concurrently (no lock), but two extract runs (scope "extract") exclude each other, naming the
+    holder; the kernel's lock, so no database is needed to check it."""
+    import pytest
+
+    from iu_tracks.errors import LockedError
+    from iu_tracks.store.core import Location, _lock_for
+
+    shared, local = Location(catalog_dsn="dbname=nowhere"), Location()
+    with _lock_for(tmp_path, shared, "iu-tracks extract A", "extract"):
+        with pytest.raises(LockedError, match=r"iu-tracks extract A"):
+            with _lock_for(tmp_path, shared, "iu-tracks extract B", "extract"):
+                pass
+        with _lock_for(tmp_path, shared, "iu-tracks ingest", None), _lock_for(tmp_path, shared, "c", "compact"):
+            pass  # an ingest and a compaction go ahead meanwhile
+    assert (tmp_path / "extract.lock").exists() and not (tmp_path / "writer.lock").exists()
+    with _lock_for(tmp_path, local, "iu-tracks ingest", None):
+        with pytest.raises(LockedError):
+            with _lock_for(tmp_path, local, "iu-tracks extract", "extract"):
+                pass

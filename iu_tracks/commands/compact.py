@@ -6,7 +6,7 @@ import logging
 from pathlib import Path
 
 from ..errors import UsageError
-from ..store import CATALOG, connect, writer
+from ..store import CATALOG, connect, transact
 from ._util import command_parser
 
 log = logging.getLogger("iu_tracks")
@@ -39,15 +39,17 @@ def compact(store, keep_days: float, grace_hours: float) -> dict:
     if keep_days < 0 or grace_hours < 0:
         raise UsageError("--keep-snapshots and --grace-hours must be >= 0")
     before = file_count(store)
-    with writer(store, "iu-tracks compact") as con:
-        con.execute(f"CALL ducklake_flush_inlined_data('{CATALOG}')")
-        con.execute(f"CALL ducklake_merge_adjacent_files('{CATALOG}')")
-        con.execute(f"CALL ducklake_expire_snapshots('{CATALOG}', older_than => now() - to_seconds(?))",
-                    [keep_days * 86400.0])
-    with writer(store, "iu-tracks compact") as con:
-        # a second transaction: the files the first one unreferenced are scheduled for deletion now
-        con.execute(f"CALL ducklake_cleanup_old_files('{CATALOG}', older_than => now() - to_seconds(?))",
-                    [grace_hours * 3600.0])
+
+    steps = [  # each its own transaction: DuckLake commits changes or a compaction, not both
+        (f"CALL ducklake_flush_inlined_data('{CATALOG}')", []),
+        (f"CALL ducklake_merge_adjacent_files('{CATALOG}')", []),
+        (f"CALL ducklake_expire_snapshots('{CATALOG}', older_than => now() - to_seconds(?))", [keep_days * 86400.0]),
+        # last, in a transaction of its own: the files the ones before unreferenced are due now
+        (f"CALL ducklake_cleanup_old_files('{CATALOG}', older_than => now() - to_seconds(?))", [grace_hours * 3600.0]),
+    ]
+    for sql, params in steps:
+        # transact: on a shared catalog a writer committing meanwhile makes the step run again
+        transact(store, lambda con: con.execute(sql, params), "iu-tracks compact", scope="compact")
     return {"files_before": before, "files_after": file_count(store)}
 
 

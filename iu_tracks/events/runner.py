@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from ..store import writer
+from ..store import transact
 from . import composite, engine
 from .rules import load_rules
 
@@ -121,13 +121,21 @@ def _incremental_starts(con, rules_sha: str, sensors) -> dict[str, int]:
     """Per sensor, where this run starts: the watermark, or earlier for tracks ingested since."""
     wm = {s: (int(t), r) for s, t, r in con.execute(
         f'SELECT sensor, epoch_ns(covered_until), rules FROM "{WATERMARK_TABLE}"').fetchall()}
-    last = con.execute("SELECT max(started) FROM runs WHERE kind = 'extract' AND status = 'ok'").fetchone()[0]
+    # ingests the last run did not see: committed after it read (row ids follow the commit order,
+    # so an ingest that began before the run and committed during it counts), or, for runs that
+    # did not record what they saw, begun after it. Only incremental runs count: a backfill of a
+    # window does not cover another window's late data
+    last = con.execute("SELECT started, details FROM runs WHERE kind = 'extract' AND status = 'ok' "
+                       "AND coalesce(CAST(details->>'incremental' AS BOOLEAN), true) "
+                       "ORDER BY rowid DESC LIMIT 1").fetchone()
     late = {}
     if last is not None:
-        late = {s: int(t) for s, t in con.execute("""
+        seen = json.loads(last[1]).get("runs_seen", "started") if last[1] else "started"
+        cond, param = ("r.started > ?", last[0]) if seen == "started" else ("r.rowid > ?", -1 if seen is None else seen)
+        late = {s: int(t) for s, t in con.execute(f"""
             SELECT tr.sensor, epoch_ns(min(tr.t_start)) FROM tracks tr
-            JOIN runs r ON r.run_id = tr.ingest_id AND r.kind = 'ingest' AND r.started > ?
-            GROUP BY tr.sensor""", [last]).fetchall()}
+            JOIN runs r ON r.run_id = tr.ingest_id AND r.kind = 'ingest' AND {cond}
+            GROUP BY tr.sensor""", [param]).fetchall()}
     out = {}
     for s in sensors:
         t, r = wm.get(s, (NEG, None))
@@ -156,9 +164,12 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
     run_id = "extract-" + datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:8]
     started = datetime.now(timezone.utc)
     incremental = since_ns is None and until_ns is None
-    with writer(store, " ".join(["iu-tracks", *sys.argv[1:]]) or "run_extract") as con:
+
+    def body(con):
+        # a shared catalog may make this run again (commit conflict): everything is read here
         ensure_tables(con)
         step(0)
+        runs_seen = con.execute("SELECT max(rowid) FROM runs").fetchone()[0]
         extents = _sensor_extents(con)
         if incremental:
             w0 = _incremental_starts(con, rules.sha256, extents)
@@ -201,7 +212,7 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
         details = {
             "counts": counts, "n_events": int(len(ev)), "n_obs": int(n_obs), "deleted": int(deleted),
             "incremental": incremental, "rules_source": rules.source, "rules_name": rules.name,
-            "obs_without_position": int(no_pos),
+            "obs_without_position": int(no_pos), "runs_seen": runs_seen,
             "sensors": {s: {"from": _iso(w[0]), "to": _iso(w[1]) if not incremental else _iso(extents[s][1]),
                             "final_until": _iso(safe.get(s)) if incremental else None}
                         for s, w in active.items()},
@@ -212,6 +223,10 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
             [run_id, started, datetime.now(timezone.utc),
              None if win_lo in (None, NEG) else _ts(win_lo), None if win_hi in (None, POS) else _ts(win_hi),
              rules.sha256, " ".join(["iu-tracks", *sys.argv[1:]]), json.dumps(details)])
+        return win_lo, win_hi, counts, details
+
+    win_lo, win_hi, counts, details = transact(store, body, " ".join(["iu-tracks", *sys.argv[1:]]) or "run_extract",
+                                               scope="extract")
     step(2)
     return {"run_id": run_id, "window": (_iso(win_lo), _iso(win_hi)), "counts": counts, "rules": rules.sha256,
             **{k: details[k] for k in ("n_events", "n_obs", "deleted", "incremental", "sensors", "obs_without_position")}}

@@ -13,6 +13,7 @@ import fcntl
 import json
 import logging
 import os
+import random
 import sqlite3
 import sys
 import time
@@ -78,9 +79,7 @@ class Location:
 
 
 def _raw_connection(loc: Location = Location()) -> duckdb.DuckDBPyConnection:
-    con = duckdb.connect(
-        config={"autoinstall_known_extensions": False, "autoload_known_extensions": False}
-    )
+    con = duckdb.connect(config=dict(extensions.CONNECTION_CONFIG))
     extensions.load(con, loc.extensions)
     con.execute("SET TimeZone = 'UTC'")
     con.execute("SET enable_progress_bar = false")
@@ -167,8 +166,8 @@ def site(con: duckdb.DuckDBPyConnection) -> Site:
 class WriterLock:
     """The store's single-writer lock: fails at once, naming the holder, if another writer has it."""
 
-    def __init__(self, store: Path, command: str):
-        self.path = Path(store) / LOCK_FILE
+    def __init__(self, store: Path, command: str, lock_file: str = LOCK_FILE):
+        self.path = Path(store) / lock_file
         self.command = command
         self._fd: int | None = None
 
@@ -205,18 +204,31 @@ class WriterLock:
             self._fd = None
 
 
+def _lock_for(store: Path, loc: Location, command: str, scope: str | None):
+    """A SQLite catalog has one writer at a time: the store's lock. A shared (PostgreSQL) catalog
+    takes concurrent writers (DuckLake commits them optimistically; `transact` re-runs one that
+    conflicts), so only a `scope` that must not overlap itself (e.g. "extract": scheduled runs
+    never overlap) is locked, in `STORE/<scope>.lock`, for the processes that share this directory."""
+    if loc.catalog_dsn is None:
+        return WriterLock(store, command)
+    if scope is None:
+        return contextlib.nullcontext()
+    return WriterLock(store, command, lock_file=f"{scope}.lock")
+
+
 @contextlib.contextmanager
-def writer(store, command: str | None = None):
+def writer(store, command: str | None = None, scope: str | None = None):
     """Take the writer lock, open the store read-write and yield a connection inside one transaction.
 
     The transaction commits when the block ends without an exception and rolls back otherwise; a
     crash before the commit leaves the catalog as it was (Parquet files written before the commit
-    are unreferenced, and the next writer deletes them).
+    are unreferenced, and the next writer deletes them). On a shared catalog the commit may fail
+    with a conflict: write through `transact`, which runs the transaction again.
     """
     store = Path(store).resolve()
     loc = Location.from_meta(check_store(store))
     command = command or " ".join(["iu-tracks", *sys.argv[1:]])
-    with WriterLock(store, command):
+    with _lock_for(store, loc, command, scope):
         con = _raw_connection(loc)
         _attach(con, store, read_only=False)
         _delete_orphans(con, loc)
@@ -227,8 +239,10 @@ def writer(store, command: str | None = None):
             con.execute("ROLLBACK")
             con.close()
             raise
-        con.execute("COMMIT")
-        con.close()
+        try:
+            con.execute("COMMIT")
+        finally:
+            con.close()
 
 
 def is_conflict(exc: BaseException) -> bool:
@@ -236,19 +250,20 @@ def is_conflict(exc: BaseException) -> bool:
     return isinstance(exc, duckdb.TransactionException) and "conflict" in str(exc).lower()
 
 
-def transact(store, fn, command: str | None = None, attempts: int = 5):
+def transact(store, fn, command: str | None = None, attempts: int = 8, scope: str | None = None):
     """Run `fn(con)` in one writer transaction and return its result. When the commit conflicts
     with another writer of a shared catalog, the whole transaction is run again (up to `attempts`
-    times): `fn` must read what it needs inside the transaction."""
+    times, with a growing random pause): `fn` must read what it needs inside the transaction.
+    `scope`: see `writer`."""
     for attempt in range(1, attempts + 1):
         try:
-            with writer(store, command) as con:
+            with writer(store, command, scope) as con:
                 return fn(con)
         except duckdb.TransactionException as exc:
             if not is_conflict(exc) or attempt == attempts:
                 raise StoreError(f"the commit failed after {attempt} attempt(s): {exc}") from None
             log.info("commit conflict with another writer; running the transaction again (%d)", attempt)
-            time.sleep(0.05 * 2 ** attempt)
+            time.sleep(random.uniform(0.05, 0.1) * 2 ** min(attempt, 5))  # jitter: two losers do not collide again
 
 
 ORPHAN_GRACE_S = 6 * 3600

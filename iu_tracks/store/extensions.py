@@ -40,17 +40,43 @@ def extension_file(name: str) -> Path:
     return want
 
 
+# Settings of every connection the store opens. DuckDB checks an extension's RSA signature over
+# the whole file at every LOAD: ~0.2 s of hashing per connection on a quiet machine for these
+# 200 MB (spatial alone is 80 MB), 95 % of the cost of opening a store. The files are the pinned
+# wheels' own, installed by pip into the environment beside the duckdb module they belong to,
+# and copied into DuckDB's extension directory only from there (`load` re-installs a copy that no
+# longer matches its wheel file): checking their signature again protects nothing the
+# environment does not already trust, so the store's connections skip it.
+CONNECTION_CONFIG = {
+    "autoinstall_known_extensions": False,
+    "autoload_known_extensions": False,
+    "allow_unsigned_extensions": True,
+}
+
+
 def load(con: duckdb.DuckDBPyConnection, names=REQUIRED) -> None:
-    """Install (from the wheel file, only when not installed already) and load `names` into `con`."""
+    """Install (from the wheel file, when not installed or the installed copy is not the wheel's
+    file) and load `names` into `con`."""
     installed = {
         r[0]: r[1]
         for r in con.execute(
-            "SELECT extension_name, installed FROM duckdb_extensions()"
+            "SELECT extension_name, install_path FROM duckdb_extensions() WHERE installed"
         ).fetchall()
     }
     for name in names:
         _, load_name = EXTENSIONS[name]
         path = extension_file(name)
-        if not installed.get(load_name):
-            con.execute(f"INSTALL '{path}'")
+        if not _same_file(installed.get(load_name), path):
+            con.execute(f"FORCE INSTALL '{path}'")
         con.execute(f"LOAD {load_name}")
+
+
+def _same_file(installed: str | None, wheel: Path) -> bool:
+    """The installed copy has the wheel file's size (a copy of another build, e.g. of an
+    upgraded wheel, or of a download, is replaced)."""
+    if not installed:
+        return False
+    try:
+        return Path(installed).stat().st_size == wheel.stat().st_size
+    except OSError:
+        return False

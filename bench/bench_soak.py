@@ -1,0 +1,197 @@
+"""Soak benchmark: a day of a 6-sensor site, ingested and extracted hour by hour as a scheduler
+would run it, then the whole day backfilled on a 2-worker Dask LocalCluster and in-process.
+
+    python bench/bench_soak.py                          # 24 h x 6 sensors, >= 20 M observations
+    python bench/bench_soak.py --hours 2 --sensors 2    # a quick run
+    python bench/bench_soak.py --rows-per-hour 50000    # per sensor and hour (default 145000)
+
+Each hour, per sensor, a MOT file of generated tracker output (numpy + Arrow's CSV writer, not
+timed) is ingested with `ingest_file` (parse, validate, georegister, smooth, write, link: the
+real pipeline), then one incremental `run_extract` derives the hour's events. All in this one
+process, so its resident memory over the hours shows whether anything accumulates. Figures: per
+hour the processing time, the factor 3600 s / processing time (> 1: keeps up), the RSS after the
+hour; then the backfill of the day (`extract --since --until`) in-process vs on the cluster
+(partitions of an hour, the cluster's start-up reported apart): the speed-up, and that both give
+the same events.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pacsv
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from iu_tracks import geo  # noqa: E402
+from iu_tracks.events.runner import run_extract  # noqa: E402
+from iu_tracks.ingest.pipeline import ingest_file  # noqa: E402
+from iu_tracks.ingest.readers import ReadOptions  # noqa: E402
+from iu_tracks.store import Site, connect, init_store, writer  # noqa: E402
+
+ORIGIN = Site(49.8728, 8.6512, 150.0)
+DAY_NS = 1780272000 * 10**9  # 2026-06-01T00:00:00Z
+FPS = 10.0
+TRACK_FRAMES = 300           # 30 s tracks
+FRAMES_PER_HOUR = int(3600 * FPS)
+NS = 10**9
+
+
+def rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def gen_hour(path: Path, hour: int, sensor_k: int, rows: int) -> int:
+    """The MOT rows of one sensor's hour: tracks of TRACK_FRAMES frames starting anywhere in the
+    hour (ids unique over the day), walkers at ~1 m/s (1 px = 5 cm), sorted by frame."""
+    rng = np.random.default_rng(1000 * hour + sensor_k)
+    n_tracks = max(1, rows // TRACK_FRAMES)
+    first = hour * FRAMES_PER_HOUR + 1
+    start = rng.integers(first, first + FRAMES_PER_HOUR - TRACK_FRAMES, n_tracks)
+    frame = (start[:, None] + np.arange(TRACK_FRAMES)[None, :]).ravel()
+    ident = np.repeat(np.arange(n_tracks) + hour * 100_000 + 1, TRACK_FRAMES)
+    k = np.tile(np.arange(TRACK_FRAMES), n_tracks)
+    x0, y0 = rng.uniform(100, 1700, n_tracks), rng.uniform(100, 900, n_tracks)
+    vx, vy = rng.normal(0, 1.5, n_tracks), rng.normal(0, 1.0, n_tracks)
+    stop = rng.random(n_tracks) < 0.2  # a fifth stand still for their second half: STOP events
+    kk = np.where(np.repeat(stop, TRACK_FRAMES), np.minimum(k, TRACK_FRAMES // 2), k)
+    left = np.round(np.repeat(x0, TRACK_FRAMES) + np.repeat(vx, TRACK_FRAMES) * kk + rng.normal(0, 0.3, len(k)), 2)
+    top = np.round(np.repeat(y0, TRACK_FRAMES) + np.repeat(vy, TRACK_FRAMES) * kk + rng.normal(0, 0.3, len(k)), 2)
+    order = np.lexsort((ident, frame))
+    n = len(order)
+    cols = {"frame": frame[order], "id": ident[order], "l": left[order], "t": top[order], "w": np.full(n, 40.0),
+            "h": np.full(n, 90.0), "c": np.ones(n, np.int64), "x": -np.ones(n, np.int64),
+            "y": -np.ones(n, np.int64), "z": -np.ones(n, np.int64)}
+    pacsv.write_csv(pa.table(cols), path, write_options=pacsv.WriteOptions(include_header=False, quoting_style="none"))
+    return n
+
+
+def new_store(path: Path, sensors: list[str]) -> None:
+    init_store(path, ORIGIN)
+    d = geo.HomographySensor.from_matrix(np.diag([0.05, 0.05, 1.0])).to_dict()  # 1 px = 5 cm
+    with writer(path, "bench_soak") as con:
+        for s in sensors:
+            con.execute("INSERT INTO sensors VALUES (?, 'homography', ?, 1920, 1080, now())", [s, json.dumps(d)])
+
+
+def soak(store: Path, tmp: Path, hours: int, sensors: list[str], rows: int) -> list[dict]:
+    out = []
+    opts = ReadOptions(fps=FPS, start_ns=DAY_NS)
+    for h in range(hours):
+        files = []
+        for k, s in enumerate(sensors):
+            f = tmp / f"{s}-{h:02d}.txt"
+            gen_hour(f, h, k, rows)
+            files.append((s, f))
+        t0 = time.perf_counter()
+        n = 0
+        for s, f in files:
+            r = ingest_file(store, f, s, "mot", opts)
+            n += r.n_written
+        t1 = time.perf_counter()
+        summary = run_extract(store)
+        t2 = time.perf_counter()
+        for _, f in files:
+            f.unlink()
+        row = {"hour": h, "obs": n, "ingest_s": t1 - t0, "extract_s": t2 - t1, "events": summary["n_events"],
+               "rss_mb": rss_mb()}
+        out.append(row)
+        total = row["ingest_s"] + row["extract_s"]
+        print(f"hour {h:2d}: {n:9,} obs  ingest {row['ingest_s']:6.1f} s  extract {row['extract_s']:6.1f} s "
+              f"({summary['n_events']:6,} events)  total {total:6.1f} s  factor {3600 / total:6.1f}x  "
+              f"RSS {row['rss_mb']:6.0f} MB", flush=True)
+    return out
+
+
+def events_digest(store: Path) -> tuple[int, str]:
+    con = connect(store)
+    return con.execute("SELECT count(*), md5(string_agg(event_id, ',' ORDER BY event_id)) FROM events").fetchone()
+
+
+def backfill(store: Path, hours: int, workers: int) -> dict:
+    import logging
+
+    import distributed
+
+    from iu_tracks.events.distributed import DaskExecutor
+
+    since, until = DAY_NS, DAY_NS + hours * 3600 * NS
+    t = time.perf_counter()
+    local = run_extract(store, since_ns=since, until_ns=until)
+    t_local = time.perf_counter() - t
+    d_local = events_digest(store)
+    for name in ("distributed", "tornado"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+    t = time.perf_counter()
+    cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=logging.ERROR)
+    t_start = time.perf_counter() - t
+    try:
+        t = time.perf_counter()
+        dask = run_extract(store, since_ns=since, until_ns=until,
+                           executor=DaskExecutor(scheduler=cluster.scheduler_address, partition_s=3600.0))
+        t_dask = time.perf_counter() - t
+    finally:
+        cluster.close()
+    d_dask = events_digest(store)
+    return {"local_s": t_local, "dask_s": t_dask, "cluster_start_s": t_start, "events_local": local["n_events"],
+            "events_dask": dask["n_events"], "same": d_local == d_dask, "obs": local["n_obs"]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--hours", type=int, default=24)
+    ap.add_argument("--sensors", type=int, default=6)
+    ap.add_argument("--rows-per-hour", type=int, default=145_000, help="observations per sensor and hour")
+    ap.add_argument("--workers", type=int, default=2, help="Dask workers of the backfill (default 2)")
+    ap.add_argument("--no-backfill", action="store_true")
+    args = ap.parse_args(argv)
+    sensors = [f"cam{k + 1}" for k in range(args.sensors)]
+    root = Path(tempfile.mkdtemp(prefix="iu-bench-soak-"))
+    try:
+        store = root / "store"
+        new_store(store, sensors)
+        print(f"soak: {args.hours} h x {args.sensors} sensors x {args.rows_per_hour:,} observations per sensor-hour "
+              f"(load average {os.getloadavg()[0]:.1f})", flush=True)
+        t = time.perf_counter()
+        rows = soak(store, root, args.hours, sensors, args.rows_per_hour)
+        wall = time.perf_counter() - t
+        tot = np.array([r["ingest_s"] + r["extract_s"] for r in rows])
+        rss = np.array([r["rss_mb"] for r in rows])
+        n_obs = sum(r["obs"] for r in rows)
+        print(f"\n{n_obs:,} observations in {args.hours} hourly rounds, {wall:.0f} s in all")
+        print(f"per hour processed: median {np.median(tot):.1f} s, max {tot.max():.1f} s -> factor "
+              f"(3600 s / time) median {3600 / np.median(tot):.0f}x, worst {3600 / tot.max():.0f}x")
+        half = max(1, len(rss) // 2)
+        print(f"RSS after each hour: first {rss[0]:.0f} MB, min {rss.min():.0f}, max {rss.max():.0f}; "
+              f"mean of the 2nd half / 1st half {rss[half:].mean() / rss[:half].mean():.2f} "
+              f"(flat: ~1.0); peak (ru_maxrss) {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+        if not args.no_backfill:
+            b = backfill(store, args.hours, args.workers)
+            print(f"\nbackfill of the {args.hours} h ({b['obs']:,} observations): in-process {b['local_s']:.1f} s, "
+                  f"{args.workers}-worker LocalCluster {b['dask_s']:.1f} s (+ {b['cluster_start_s']:.1f} s to start it) "
+                  f"-> speed-up {b['local_s'] / b['dask_s']:.2f}x "
+                  f"({b['local_s'] / (b['dask_s'] + b['cluster_start_s']):.2f}x with the start-up); "
+                  f"events {b['events_local']:,} / {b['events_dask']:,}, identical: {b['same']}")
+        print(f"load average at the end: {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
