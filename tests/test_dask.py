@@ -161,4 +161,6 @@ def test_partitions_cover_each_window_once():
     a = [p["a"] for p in parts if "a" in p]
     assert a[0][0] == NEG and a[-1][1] == POS and all(x[1] == y[0] for x, y in zip(a, a[1:]))
     assert [p["b"] for p in parts if "b" in p] == [(2 * NS, 4 * NS)]
-    assert all(len(p) == 1 for p in parts) and np.all([x[0] < x[1] for x in a])
+    assert np.all([x[0] < x[1] for x in a])
+    # one task per time slice with every sensor of it, not one per sensor and slice
+    assert len(parts) == len(a) == 4 and parts[0] == {"a": (NEG, 32 * NS), "b": (2 * NS, 4 * NS)}

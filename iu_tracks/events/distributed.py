@@ -1,4 +1,4 @@
-"""Extraction on a Dask cluster: the run's windows split by sensor and time, one task each.
+"""Extraction on a Dask cluster: the run's windows split into time slices, one task each.
 
 Each task opens the store read-only on its worker (DuckLake: it reads the Parquet files
 directly), extracts the events its partition owns with the same margins as a local run, and
@@ -57,19 +57,32 @@ class DaskExecutor:
 
 
 def partitions(windows: dict, extents: dict, partition_s: float) -> list[dict]:
-    """{sensor: (lo, hi)} -> one {sensor: (a, b)} per partition of at most partition_s, covering
-    each sensor's window where it has data (NEG / POS ends are clipped to the data)."""
+    """{sensor: (lo, hi)} -> one {sensor: (a, b)} per time slice of at most partition_s, holding
+    every sensor's part of that slice, covering each sensor's window where it has data (NEG / POS
+    ends are clipped to the data). Slices are by time only, not by sensor: a task reads every
+    sensor's observations of its time range anyway (Type II pairs cross sensors), so a task per
+    sensor and slice would read and extract the same data once per sensor."""
     step = int(partition_s * NS)
-    out = []
+    clipped = {}
     for s, (lo, hi) in sorted(windows.items()):
         d0, d1 = extents[s]
         a = d0 if lo == NEG else max(lo, d0 - step)
         b = d1 + 1 if hi == POS else hi
-        edges = list(range(a, b, step)) + [b]
-        for i, (x, y) in enumerate(zip(edges[:-1], edges[1:])):
-            x = lo if i == 0 else x          # keep the open ends open: ownership is unchanged
-            y = hi if i == len(edges) - 2 else y
-            out.append({s: (x, y)})
+        if a < b:
+            clipped[s] = (lo, hi, a, b)
+    if not clipped:
+        return []
+    t0, t1 = min(v[2] for v in clipped.values()), max(v[3] for v in clipped.values())
+    edges = list(range(t0, t1, step)) + [t1]
+    out = []
+    for x, y in zip(edges[:-1], edges[1:]):
+        part = {}
+        for s, (lo, hi, a, b) in clipped.items():
+            u, v = max(x, a), min(y, b)
+            if u < v:  # keep the open ends open: ownership is unchanged
+                part[s] = (lo if u == a else u, hi if v == b else v)
+        if part:
+            out.append(part)
     return out
 
 
