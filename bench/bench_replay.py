@@ -16,7 +16,10 @@ WGS84 positions, no chips) is written once, then:
    (an entity per track, a call per view), timed on the first --rows observations and
    extrapolated to all of them (printed as such).
 4. Peak memory of a replay of a --big window (default 10 million observations), measured in a
-   fresh subprocess with resource.getrusage (ru_maxrss) and tracemalloc (Python heap peak).
+   fresh subprocess: its own high-water resident set (VmHWM of /proc/self/status), and optionally
+   tracemalloc (Python heap peak). Not ru_maxrss: on Linux a child's ru_maxrss starts from the
+   high-water mark of the process that spawned it (exec keeps the larger of the two), so after
+   this script has built a 10M store in pandas it reported the builder's peak, not the replay's.
 Times are the best of --repeat runs; the machine's load average is printed with them.
 """
 
@@ -201,9 +204,17 @@ t = time.perf_counter()
 s = write_replay({store!r}, out={out!r}, layout={layout!r})
 dt = time.perf_counter() - t
 cur, peak = tracemalloc.get_traced_memory() if {trace!r} else (0, 0)
+status = dict(line.split(":", 1) for line in open("/proc/self/status") if ":" in line)
 print(json.dumps({{"seconds": dt, "n": s["n_observations"], "windows": s["windows"], "py_peak": peak,
+                  "hwm_kb": int(status["VmHWM"].split()[0]),
                   "maxrss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}}))
 """
+
+
+def _own_hwm_kb() -> int:
+    """This process's high-water resident set (kB)."""
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmHWM:"))
 
 
 def memory_run(store: Path, out: Path, layout: str | None, trace: bool) -> dict:
@@ -223,8 +234,12 @@ def _memory(a, base: Path, tmp: Path) -> int:
         print(f"built a store of {a.big:,} observations in {time.perf_counter() - t:.1f} s")
     m = memory_run(big, tmp / "big.rrd", a.layout, a.tracemalloc)
     heap = f", Python heap peak (tracemalloc, slows the run) {m['py_peak'] / 2**20:.0f} MiB" if a.tracemalloc else ""
+    ok = "met" if m["hwm_kb"] < 2048 * 1024 else "MISSED"
     print(f"4. memory: a {m['n']:,}-observation window ({m['windows']} streamed windows) in {m['seconds']:.1f} s "
-          f"= {m['n'] / m['seconds'] / 1e6:.2f} M obs/s; peak RSS {m['maxrss_kb'] / 1024:.0f} MiB{heap}; limit 2048 MiB")
+          f"= {m['n'] / m['seconds'] / 1e6:.2f} M obs/s; peak RSS of the replay process (VmHWM) "
+          f"{m['hwm_kb'] / 1024:.0f} MiB{heap}; limit 2048 MiB [{ok}]")
+    print(f"   (its ru_maxrss, which on Linux includes this parent's peak of {_own_hwm_kb() / 1024:.0f} MiB "
+          f"when larger: {m['maxrss_kb'] / 1024:.0f} MiB)")
     return 0
 
 

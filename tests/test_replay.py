@@ -358,6 +358,51 @@ def test_streamed_windows_give_the_same_recording(virat, default_replay, tmp_pat
     assert len(t) == len(np.unique(t)), "an instant was split between two windows"
 
 
+def test_a_late_scene_still_gives_the_same_chips_and_scene(virat, default_replay, tmp_path, monkeypatch):
+    """The static scene and the chip slots are logged once their queries are in, while the windows
+    stream: with slow scene queries they come after several windows, and the chips of those
+    windows are caught up, in time order, to the same recording."""
+    import time as _time
+
+    from iu_tracks.replay import chips as chips_mod
+    from iu_tracks.replay import source
+
+    real_objects = source.read_objects
+
+    def slow_objects(con):
+        _time.sleep(1.5)
+        return real_objects(con)
+
+    calls = []
+    real_log_window = chips_mod.ChipSlots.log_window
+
+    def spy(self, lo_us, hi_us, first):
+        calls.append((lo_us, hi_us, first))
+        return real_log_window(self, lo_us, hi_us, first)
+
+    monkeypatch.setattr(source, "read_objects", slow_objects)
+    monkeypatch.setattr(chips_mod.ChipSlots, "log_window", spy)
+    layout = tmp_path / "small.toml"
+    layout.write_text("[replay]\nwindow_rows = 700\nchip_slots = 64\n")
+    out = tmp_path / "late.rrd"
+    s = write_replay(virat[0], out=out, layout=layout)
+    assert len(calls) < s["windows"], "the scene was not late: this test checks nothing"
+    assert calls[0][2] and not any(c[2] for c in calls[1:])
+    assert all(a[1] == b[0] for a, b in zip(calls, calls[1:])), "chips of some windows were skipped"
+    _, base, base_rec = default_replay
+    assert s["instances"] == base["instances"] and s["n_chips"] == base["n_chips"]
+    assert s["n_objects"] == base["n_objects"] and s["footprints"] == base["footprints"]
+    rec = Recording(out)
+    slots = base_rec.under("/cameras/virat/chips/")
+    assert slots and rec.under("/cameras/virat/chips/") == slots
+    for e in slots:
+        for comp in ("EncodedImage:blob", "Transform3D:translation"):
+            t0, v0 = base_rec.rows(e, comp)
+            t1, v1 = rec.rows(e, comp)
+            assert list(t1) == list(t0) and sorted(t1) == list(t1), (e, comp)
+            assert [np.asarray(v).tolist() for v in v1] == [np.asarray(v).tolist() for v in v0], (e, comp)
+
+
 def test_a_ground_tracker_and_a_moving_camera(tmp_path):
     store = tmp_path / "bus"
     obs, drone = build_bus_store(store, drone=True)
@@ -436,6 +481,37 @@ def test_a_failed_replay_leaves_no_partial_file_and_keeps_the_old_one(virat, tmp
         write_replay(virat[0], out=out)
     assert out.read_bytes() == b"an earlier recording"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.rrd"]
+
+
+def test_no_query_thread_outlives_a_replay(virat, tmp_path, monkeypatch):
+    """The scene's and the reader's threads (and their cursors) end with the replay, after a
+    success and after a failure half-way through the observations."""
+    import threading
+
+    from iu_tracks.replay import stream
+
+    def ours():
+        return sorted(t.name for t in threading.enumerate() if t.name.startswith("replay-"))
+
+    seen = []
+    real = stream.ObservationStream.prepare_window
+
+    def spy(self, raw, lo_ns):
+        seen.append(ours())
+        return real(self, raw, lo_ns)
+
+    monkeypatch.setattr(stream.ObservationStream, "prepare_window", spy)
+    write_replay(virat[0], out=tmp_path / "a.rrd")
+    assert seen and any(seen), "the replay ran no query threads: this test checks nothing"
+    assert ours() == []
+
+    def broken(self, raw, lo_ns):
+        raise RuntimeError("disk on fire")
+
+    monkeypatch.setattr(stream.ObservationStream, "prepare_window", broken)
+    with pytest.raises(RuntimeError, match="disk on fire"):
+        write_replay(virat[0], out=tmp_path / "b.rrd")
+    assert ours() == []
 
 
 def test_cli_needs_one_output(virat, capsys):

@@ -312,8 +312,9 @@ class WindowScan:
 
     def plan(self, max_rows: int) -> list[tuple[int, int, int]]:
         """Streamed windows (lo_us, hi_us exclusive, rows) of about `max_rows` observations each,
-        cut on the bucket grid so a window boundary never splits one instant; a bucket holding
-        more than `max_rows` rows stays whole."""
+        the first of about a quarter of that (the sink starts writing sooner: the pipeline of
+        reading, building and writing fills faster), cut on the bucket grid so a window boundary
+        never splits one instant; a bucket holding more than `max_rows` rows stays whole."""
         if self.table.num_rows == 0:
             return []
         b_all = self.table.column("b").to_numpy(zero_copy_only=False).astype(np.int64)
@@ -323,7 +324,7 @@ class WindowScan:
         out = []
         lo_b, acc = int(b[0]), 0
         for i in range(len(b)):  # over time buckets (<= 20000), not observations
-            if acc and acc + n[i] > max_rows:
+            if acc and acc + n[i] > (max_rows if out else max(1, max_rows // 4)):
                 out.append((lo_us + lo_b * bucket, lo_us + int(b[i]) * bucket, acc))
                 lo_b, acc = int(b[i]), 0
             acc += int(n[i])
@@ -400,13 +401,18 @@ class ObservationReader:
         from concurrent.futures import ThreadPoolExecutor
 
         self.plan, self.sensors, self.lookback_s = plan, sensors, lookback_s
-        self._cur = self._pool = self._next = None
+        self._cur = self._pool = self._next = self._first = None
         if not plan:
             return
         self._cur = cursor(con)
         set_track_codes(self._cur, tracks)
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="replay-read")
-        self._next = self._submit(0)
+        self._next = self._first = self._submit(0)
+
+    @property
+    def first(self):
+        """The future of the first window's read (None without windows)."""
+        return self._first
 
     def _submit(self, i: int):
         lo, hi, _ = self.plan[i]

@@ -7,10 +7,11 @@ from __future__ import annotations
 import logging
 import os
 import sys
+import threading
 import time
 import urllib.parse
 import uuid
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from pathlib import Path
 
 import numpy as np
@@ -152,37 +153,73 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         raise UsageError("--spawn opens a window, and there is no display here (DISPLAY / WAYLAND_DISPLAY unset): "
                          "use -o FILE.rrd or --web")
     con = source.connect(store)
+    # every streamed window scans the same Parquet files: parse their footers once (DuckLake's
+    # files are immutable, and this connection is the replay's own)
+    con.execute("SET parquet_metadata_cache = true")
+    # The replay is its own pipeline (a reader thread, the builder, rerun's sink): DuckDB's
+    # intra-query threads only oversubscribe the cores (measured on 2 cores: ~15 % more CPU for no
+    # gain in wall time), and one thread reads a window (~2.7 M rows/s) faster than the sink writes.
+    con.execute("SET threads = 1")
     phase = {"open_store": time.perf_counter() - t_begin}
-    # the scene's queries run at once, each on a cursor of its own (DuckDB releases the GIL), and
-    # the first observation window is read while the scene is logged
-    pool = ThreadPoolExecutor(max_workers=3, thread_name_prefix="replay-scene")
+    # The scene's queries run on cursors of their own in threads, queued in the order they are
+    # needed: DuckLake's catalog work (most of a small query's cost) does not run in parallel, so
+    # the queue order is what decides how soon the observations start streaming. The tracks and the
+    # window scan come first (the observation reader needs them); the tracks with chips, the
+    # objects and backgrounds (for the chip slots, the blueprint and the static scene, logged
+    # between two windows once they are in) and the events (logged after the observations) are
+    # queried once the first window is read, while the observations stream.
+    # One cursor per worker thread, made once (a cursor and its USE cost a catalog round of their
+    # own, as much as a small query), closed after the pool.
+    local, cursors = threading.local(), []
+
+    def open_cursor() -> None:
+        local.cur = source.cursor(con)
+        cursors.append(local.cur)
+
+    def on_worker(fn, *args):
+        return fn(local.cur, *args)
+
+    pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="replay-scene", initializer=open_cursor)
     reader = with_chips_f = None
+    events_f: Future | None = None
     try:
         sensors = source.check_sensors(con, sensors)
         window, selection = source.resolve_window(con, start_ns, end_ns, sensors, tracks, event_id, lay.params.selection_pad_s)
 
         def query(fn, *args):
-            return pool.submit(source.on_cursor, con, fn, *args)
+            return pool.submit(on_worker, fn, *args)
 
-        site_f, objects_f, backgrounds_f = query(source.read_site), query(source.read_objects), query(source.read_backgrounds, sensors)
+        def query_after(first, fn, *args):
+            """fn's query once the first observation window is read (its catalog work first)."""
+            def run():
+                if first is not None:
+                    wait([first])
+                return fn(local.cur, *args)
+            return pool.submit(run)
+
         if window is not None:
-            tracks_f, events_f = query(source.read_tracks, window, sensors), query(source.read_events, window, sensors)
-            scan_f = query(source.scan_window, window, sensors)
+            tracks_f, scan_f = query(source.read_tracks, window, sensors), query(source.scan_window, window, sensors)
+        site_f = query(source.read_site)
+        if window is not None:
             tracks_t = tracks_f.result()
             infos = source.read_sensors(con, window, sensors, tracks_t, scan=scan_f.result())
-            events_t = events_f.result()
         else:
             tracks_t = _empty_table(["track_id", "sensor", "class"])
-            events_t = _empty_table(["event_id", "type"])
             infos = source.read_sensors(con, window, sensors, None)
-        site = site_f.result()
         n_obs = sum(s.n_obs for s in infos.values())
+        first = None
         if window is not None and n_obs:
-            with_chips_f = query(source.tracks_with_chips, window, list(infos))
             reader = source.ObservationReader(con, scan_f.result().plan(lay.params.window_rows), sensors, lay.params.max_gap_s, tracks_t)
+            first = reader.first
+            with_chips_f = query_after(first, source.tracks_with_chips, window, list(infos))
+        objects_f = query_after(first, source.read_objects)
+        backgrounds_f = query_after(first, source.read_backgrounds, sensors)
+        if window is not None:
+            events_f = query_after(first, source.read_events, window, sensors)
+        site = site_f.result()
         messages: list[str] = []
-        scene = Scene(window=window, selection=selection, sensors=infos, tracks=tracks_t, events=events_t,
-                      n_obs=n_obs, site=site, messages=messages)
+        scene = Scene(window=window, selection=selection, sensors=infos, tracks=tracks_t,
+                      events=_empty_table(["event_id", "type"]), n_obs=n_obs, site=site, messages=messages)
         if window is None:
             messages.append("the store has no observations and no events: the recording is empty")
         elif n_obs == 0:
@@ -197,7 +234,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         rec.set_sinks(*sinks)
         try:
             result = _log(rec, con, lay, scene, sensors, progress, phase, t_begin, str(store),
-                          objects_f.result(), backgrounds_f.result(), reader, with_chips_f)
+                          objects_f, backgrounds_f, reader, with_chips_f, events_f)
         except BaseException:
             rec.disconnect()
             if out is not None:
@@ -214,6 +251,8 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         if reader is not None:
             reader.close()
         pool.shutdown(wait=True, cancel_futures=True)
+        for cur in cursors:
+            cur.close()
         con.close()
     summary.update(result)
     summary.update({
@@ -226,45 +265,59 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
 
 
 def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progress, phase: dict,
-         t_begin: float, store: str, objects: pa.Table, backgrounds: pa.Table,
-         reader: source.ObservationReader | None, with_chips: Future | None) -> dict:
-    """Everything into the recording: the blueprint, the scene, then the observations by window."""
+         t_begin: float, store: str, objects_f: Future, backgrounds_f: Future,
+         reader: source.ObservationReader | None, with_chips: Future | None, events: Future | None) -> dict:
+    """Everything into the recording: the observations by window, with the blueprint, the static
+    scene and the chip slots logged between two windows as soon as their queries are in (at the
+    latest with the last window), then the events (`scene.events` is set then). The order of a
+    recording's messages does not change what it shows, and a live viewer switches to the
+    blueprint when it arrives."""
     infos, window, messages = scene.sensors, scene.window, scene.messages
     rec.send_recording_name(Path(store).name + (f" {source._iso(window.start_ns)} .. {source._iso(window.end_ns)}" if window else ""))
-    # the blueprint first, so a live viewer lays the data out as it arrives
-    cameras = [s.name for s in infos.values() if s.is_camera]
-    sizes = {s.name: (s.width_px, s.height_px) for s in infos.values() if s.width_px and s.height_px}
-    if backgrounds.num_rows:
-        for row in backgrounds.select(["sensor", "width_px", "height_px"]).to_pylist():
-            if row["width_px"] and row["height_px"]:
-                sizes.setdefault(row["sensor"], (int(row["width_px"]), int(row["height_px"])))
-    view = ViewData(cameras=cameras, image_sizes=sizes, ground_bounds_m=_ground_bounds(scene.tracks, _object_extent(objects)))
     stream = ObservationStream(rec, lay, scene)
-    for s in infos.values():
-        for cls in s.classes:
-            view.trails[E.map_trails(s.name, cls)] = s.frame_per_s
-            view.trails[E.ground_trails(s.name, cls)] = s.frame_per_s
-            if not s.frame_per_s:  # a ground tracker: samples at their own times, shown for hold_s
-                hold_s = stream.hold_ns(s.name) / 1e9
-                view.holds[E.map_positions(s.name, cls)] = (hold_s, None)
-                view.holds[E.ground_positions(s.name, cls)] = (hold_s, None)
-    rec.send_blueprint(build(lay, scene, view))
+    done: dict = {}
 
-    S.log_styles(rec, scene, lay)
-    n_objects = S.log_objects(rec, objects, scene.site, lay)
-    S.log_backgrounds(rec, backgrounds, scene, messages)
-    footprints = S.log_footprints(rec, scene, lay, sizes, messages) if window is not None else []
-    n_lanes = S.log_track_lanes(rec, scene, lay) if window is not None else 0
-    n_events = S.log_events(rec, scene, lay) if window is not None else 0
+    def log_scene() -> None:
+        """The blueprint and the static scene: objects, backgrounds, footprints, track lanes."""
+        objects, backgrounds = objects_f.result(), backgrounds_f.result()
+        cameras = [s.name for s in infos.values() if s.is_camera]
+        sizes = {s.name: (s.width_px, s.height_px) for s in infos.values() if s.width_px and s.height_px}
+        if backgrounds.num_rows:
+            for row in backgrounds.select(["sensor", "width_px", "height_px"]).to_pylist():
+                if row["width_px"] and row["height_px"]:
+                    sizes.setdefault(row["sensor"], (int(row["width_px"]), int(row["height_px"])))
+        view = ViewData(cameras=cameras, image_sizes=sizes, ground_bounds_m=_ground_bounds(scene.tracks, _object_extent(objects)))
+        for s in infos.values():
+            for cls in s.classes:
+                view.trails[E.map_trails(s.name, cls)] = s.frame_per_s
+                view.trails[E.ground_trails(s.name, cls)] = s.frame_per_s
+                if not s.frame_per_s:  # a ground tracker: samples at their own times, shown for hold_s
+                    hold_s = stream.hold_ns(s.name) / 1e9
+                    view.holds[E.map_positions(s.name, cls)] = (hold_s, None)
+                    view.holds[E.ground_positions(s.name, cls)] = (hold_s, None)
+        rec.send_blueprint(build(lay, scene, view))
+        S.log_styles(rec, scene, lay)
+        done["cameras"] = cameras
+        done["n_objects"] = S.log_objects(rec, objects, scene.site, lay)
+        S.log_backgrounds(rec, backgrounds, scene, messages)
+        done["footprints"] = S.log_footprints(rec, scene, lay, sizes, messages) if window is not None else []
+        done["n_lanes"] = S.log_track_lanes(rec, scene, lay) if window is not None else 0
+
+    if window is None or not scene.n_obs:
+        log_scene()
     phase["scene"] = time.perf_counter() - t_begin - sum(phase.values())
 
     chips = None
     n_windows = 0
     stages: dict[str, float] = {}  # where the observations' time goes (summary["stage_seconds"])
     if window is not None and scene.n_obs:
-        chips = ChipSlots(rec, con, scene, lay.params.chip_slots, lay.params.chip_px, messages,
-                          with_chips.result() if with_chips is not None else None)
+        def chip_slots() -> ChipSlots:
+            return ChipSlots(rec, con, scene, lay.params.chip_slots, lay.params.chip_px, messages,
+                             with_chips.result() if with_chips is not None else None)
+
         windows = iter(reader)
+        scene_queries = [f for f in (objects_f, backgrounds_f, with_chips) if f is not None]
+        chips_lo, chips_first = None, True
         clock = time.perf_counter()
 
         def lap(stage: str) -> None:
@@ -284,18 +337,35 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
             lap("sink_wait")
             stream.send_prepared()
             lap("send_columns")
-            chips.log_window(lo, hi, first=(i == 0))
-            lap("chips")
+            # the static scene and the chip slots once their queries are in (they run while the
+            # first windows stream; the last window waits for them): no window waits on them
+            chips_lo = lo if chips_lo is None else chips_lo
+            if chips is None and (i + 1 == len(reader.plan) or all(f.done() for f in scene_queries)):
+                log_scene()
+                chips = chip_slots()
+                lap("scene")
+            if chips is not None:  # the chips of the windows sent so far, in time order
+                chips.log_window(chips_lo, hi, first=chips_first)
+                chips_lo, chips_first = None, False
+                lap("chips")
             n_windows += 1
             if progress is not None:
                 progress(rows)
         lap("read_wait")
+        if chips is None:  # no window was read after all: the scene still goes in
+            log_scene()
+            chips = chip_slots()
         stream.end_highlights()
         chips.finish()
     if stream.frame_notes:
         messages.append(f"sensors {', '.join(sorted(stream.frame_notes))} have frame numbers on some observations only: "
                         "their rows are on the time timeline only")
     phase["observations"] = time.perf_counter() - t_begin - sum(phase.values())
+    n_events = 0
+    if events is not None:
+        scene.events = events.result()
+        n_events = S.log_events(rec, scene, lay)
+    phase["events"] = time.perf_counter() - t_begin - sum(phase.values())
     S.log_info(rec, scene, store, messages)
     clock = time.perf_counter()
     rec.flush()
@@ -305,12 +375,12 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
         "n_boxes": sum(n for p, n in stream.instances.items() if "/boxes/" in p),
         "n_tracks": scene.tracks.num_rows,
         "n_events": n_events,
-        "n_objects": n_objects,
+        "n_objects": done["n_objects"],
         "n_chips": chips.n_images if chips else 0,
         "n_chip_slots": len(chips.slot_paths) if chips else 0,
-        "n_track_lanes": n_lanes,
-        "footprints": footprints,
-        "cameras": cameras,
+        "n_track_lanes": done["n_lanes"],
+        "footprints": done["footprints"],
+        "cameras": done["cameras"],
         "windows": n_windows,
         "instances": dict(sorted(stream.instances.items())),
         "entities": sorted(set(stream.instances) | (chips.slot_paths | chips.selected_paths if chips else set())),
