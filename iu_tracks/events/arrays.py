@@ -41,11 +41,11 @@ def hysteresis(on: np.ndarray, off: np.ndarray, group_start: np.ndarray) -> np.n
     element is `on` (an undecided start is off). `on` wins where both hold.
     """
     n = len(on)
-    val = np.where(on, 1, np.where(off, -1, 0)).astype(np.int8)
-    val[group_start & (val == 0)] = -1
-    idx = np.where(val != 0, np.arange(n), 0)
+    # the state is `on` at the last decided element: on, off, or a group's first (read as off)
+    idx = np.arange(n, dtype=np.int32 if n < 2**31 else np.int64)
+    idx *= on | off | group_start
     np.maximum.accumulate(idx, out=idx)
-    return val[idx] == 1
+    return on[idx]
 
 
 def runs(mask: np.ndarray, group_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,6 +27,102 @@ from .rules import RuleSet
 EVENT_COLUMNS = ["type", "t_start_ns", "t_end_ns", "track_a", "track_b", "object", "members", "attrs", "score"]
 OBS_COLUMNS = ["track_id", "t_ns", "x_m", "y_m"]
 TRACK_COLUMNS = ["track_id", "sensor", "class", "t_start_ns", "t_end_ns"]
+# below this many observations the work is too small to share with a second thread
+PARALLEL_MIN_SAMPLES = 100_000
+CHUNK = 1 << 15  # elements per piece of the work cut by `split_at`
+
+_helper_lock = threading.Lock()
+_helper_pool: ThreadPoolExecutor | None = None
+_helper_pid = 0
+_HELPER_NAME = "iu-tracks-events"
+
+
+def default_threads(n_samples: int) -> int:
+    """Threads an extraction of `n_samples` observations uses: 2 where two cores are available
+    and the input is large enough to split, else 1."""
+    if n_samples < PARALLEL_MIN_SAMPLES:
+        return 1
+    try:
+        ncpu = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        ncpu = os.cpu_count() or 1
+    return 2 if ncpu >= 2 else 1
+
+
+def _helper() -> ThreadPoolExecutor:
+    """The one helper thread (made on first use): the caller's thread is the other one. Work given
+    to it never waits on it in turn, so concurrent extractions queue but cannot deadlock."""
+    global _helper_pool, _helper_pid
+    with _helper_lock:
+        # a forked child (a process-pool worker) inherits the pool object but not its thread
+        if _helper_pool is None or _helper_pid != os.getpid():
+            _helper_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=_HELPER_NAME)
+            _helper_pid = os.getpid()
+        return _helper_pool
+
+
+def both(f, g, threads: int):
+    """(f(), g()), with g on the helper thread when threads > 1 (numpy, Arrow and shapely release
+    the GIL on large arrays, so the two overlap). If the helper has not begun g when f is done (a
+    busy machine gave it no core), g runs here instead. f's error wins if both fail."""
+    if threads < 2 or threading.current_thread().name.startswith(_HELPER_NAME):
+        return f(), g()
+    fut = _helper().submit(g)
+    try:
+        a = f()
+    except BaseException:
+        if not fut.cancel():
+            wait([fut])
+        raise
+    if fut.cancel():
+        return a, g()
+    return a, fut.result()
+
+
+def split_at(starts: np.ndarray, n: int, parts: int) -> list[tuple[int, int]]:
+    """[i0, i1) ranges covering 0 .. n, `parts` of them (fewer where there are too few groups), cut
+    at the group starts (sorted indices) nearest the even split points: no group spans two."""
+    if parts < 2 or len(starts) < 2:
+        return [(0, n)]
+    want = (np.arange(1, parts) * n) // parts
+    j = np.searchsorted(starts, want)
+    below = starts[np.maximum(j - 1, 1)]  # never the first start (0): no cut there
+    above = starts[np.minimum(j, len(starts) - 1)]
+    cut = np.where(np.abs(above - want) < np.abs(below - want), above, below)
+    bounds = [0] + sorted({int(c) for c in cut if 0 < c < n}) + [n]
+    return list(zip(bounds[:-1], bounds[1:]))
+
+
+def n_parts(threads: int, n: int) -> int:
+    """Pieces to cut n elements of work into: at most `CHUNK` each, so that their temporaries stay
+    in the CPU's caches (whole-array passes of a few MB run several times slower), and a few per
+    thread, so that on a busy machine the thread that has a core takes more of them."""
+    return max(1 if threads < 2 else 2 * threads, -(-n // CHUNK))
+
+
+def over_parts(fn, parts: list[tuple[int, int]], threads: int = 2) -> list:
+    """[fn(i0, i1) for each range], the ranges taken in turn by this thread and the helper."""
+    if len(parts) == 1 or threads < 2:
+        return [fn(*p) for p in parts]
+    results = [None] * len(parts)
+    todo = iter(range(len(parts)))
+    lock = threading.Lock()
+    failed = []
+
+    def work():
+        while True:
+            with lock:
+                i = None if failed else next(todo, None)
+            if i is None:
+                return
+            try:
+                results[i] = fn(*parts[i])
+            except BaseException:
+                failed.append(i)
+                raise
+
+    both(work, work, threads)
+    return results
 
 
 @dataclass
@@ -54,6 +153,7 @@ class Batch:
     w: np.ndarray = None
     kbin: np.ndarray = None  # epoch bin number of each bin (t_first // bin_s)
     n_samples: int = 0
+    threads: int = 1         # threads the work may use (see `default_threads`)
     motion: dict = field(default_factory=dict)
     _cache: dict = field(default_factory=dict)
 
@@ -127,25 +227,32 @@ class Events:
     def _frame(self) -> pd.DataFrame:
         ids = self.batch.track_ids
         cat = lambda key: np.concatenate([p[key] for p in self.parts])  # noqa: E731
-        types = np.concatenate([np.full(len(p["t0"]), p["type"], dtype=object) for p in self.parts])
+        # types sort by name: rank them by part, not by comparing one string per event
+        names = sorted({p["type"] for p in self.parts})
+        rank_of = {t: i for i, t in enumerate(names)}
+        type_rank = np.concatenate([np.full(len(p["t0"]), rank_of[p["type"]], np.int64) for p in self.parts])
         t0, t1, a_code, b_code, score = cat("t0"), cat("t1"), cat("a"), cat("b"), cat("score")
         obj = np.array([o for p in self.parts for o in p["obj"]], dtype=object)
         attrs = np.array([None] * len(t0), dtype=object)
         attrs[:] = [x for p in self.parts for x in p["attrs"]]
-        a = ids[a_code]
-        b = np.where(b_code >= 0, ids[np.maximum(b_code, 0)], None)
         # track codes follow the sorted track ids, so sorting codes sorts ids
-        _, type_rank = np.unique(types.astype(str), return_inverse=True)
         order = np.lexsort((a_code, type_rank, t0))
-        a, b = a[order], b[order]
-        members = [[x] if y is None else [x, y] for x, y in zip(a, b)]
+        a_code, b_code = a_code[order], b_code[order]
+        a = ids[a_code]
+        if (b_code < 0).all():
+            b = np.full(len(a), None, dtype=object)
+            members = [[x] for x in a]
+        else:
+            b = np.where(b_code >= 0, ids[np.maximum(b_code, 0)], None)
+            members = [[x] if y is None else [x, y] for x, y in zip(a, b)]
         df = pd.DataFrame({
-            "type": pd.Series(types[order], dtype=object), "t_start_ns": t0[order], "t_end_ns": t1[order],
+            "type": pd.Series(np.array(names, dtype=object)[type_rank[order]], dtype=object),
+            "t_start_ns": t0[order], "t_end_ns": t1[order],
             "track_a": pd.Series(a, dtype=object), "track_b": pd.Series(b, dtype=object),
             "object": pd.Series(obj[order], dtype=object), "members": pd.Series(members, dtype=object),
             "attrs": pd.Series(attrs[order], dtype=object), "score": score[order],
         })
-        return df[EVENT_COLUMNS]
+        return df
 
 
 @contextlib.contextmanager
@@ -177,7 +284,7 @@ def _column(df: pd.DataFrame, name: str, what: str) -> pd.Series:
     return df[name]
 
 
-def _track_starts(col: pd.Series) -> np.ndarray:
+def _track_starts(col: pd.Series, threads: int = 1) -> np.ndarray:
     """First-row mask of each run of equal track ids (Arrow-backed strings compared in Arrow)."""
     n = len(col)
     if col.isna().any():
@@ -192,19 +299,28 @@ def _track_starts(col: pd.Series) -> np.ndarray:
     m = np.empty(n, bool)
     m[0] = True
     if arr is not None and (pa.types.is_string(arr.type) or pa.types.is_large_string(arr.type)):
-        m[1:] = pc.not_equal(arr.slice(1), arr.slice(0, n - 1)).to_numpy(zero_copy_only=False)
+        def part(i0, i1):
+            i0 = max(i0, 1)
+            k = i1 - i0
+            if k <= 0:
+                return
+            m[i0:i1] = pc.not_equal(arr.slice(i0, k), arr.slice(i0 - 1, k)).to_numpy(zero_copy_only=False)
+
+        k = n_parts(threads, n)
+        over_parts(part, [(i * n // k, (i + 1) * n // k) for i in range(k)], threads)
     else:
         v = col.to_numpy(dtype=object)
         np.not_equal(v[1:], v[:-1], out=m[1:])
     return m
 
 
-def prepare(obs: pd.DataFrame, tracks: pd.DataFrame, rules: RuleSet) -> Batch:
+def prepare(obs: pd.DataFrame, tracks: pd.DataFrame, rules: RuleSet, threads: int | None = None) -> Batch:
     """Check the inputs, pool each track's samples into time bins, and estimate motion on the bins.
 
     Bins are `motion.bin_s` long and aligned to the UTC epoch, so every window of a run makes the
     same bins; a bin holds the count and the sums of its samples, and its first and last sample
-    times (events start and end on those).
+    times (events start and end on those). `threads` (default: `default_threads`) share the work;
+    the result does not depend on it.
     """
     for c in OBS_COLUMNS:
         _column(obs, c, "obs")
@@ -212,24 +328,33 @@ def prepare(obs: pd.DataFrame, tracks: pd.DataFrame, rules: RuleSet) -> Batch:
         _column(tracks, c, "tracks")
     t = obs["t_ns"].to_numpy(dtype=np.int64)
     n = len(t)
-    tstart = _track_starts(obs["track_id"])
+    threads = default_threads(n) if threads is None else max(1, int(threads))
+    tstart = _track_starts(obs["track_id"], threads)
     first_rows = np.flatnonzero(tstart)
     ids = np.array(obs["track_id"].iloc[first_rows].tolist(), dtype=object)
     if len(ids) > 1 and not np.all(ids[1:] > ids[:-1]):
         raise InputError("obs must be sorted by (track_id, t_ns): track ids are not in increasing order")
-    if n > 1:
-        back = np.flatnonzero((t[1:] < t[:-1]) & ~tstart[1:])
-        if len(back):
-            i = back[0] + 1
-            raise InputError(f"obs must be sorted by (track_id, t_ns): track {obs['track_id'].iloc[i]!r} "
-                             f"goes back in time at row {i}")
     x = _position(obs, "x_smooth_m", "x_m")
     y = _position(obs, "y_smooth_m", "y_m")
-    bad = ~(np.isfinite(x) & np.isfinite(y))
-    if bad.any():
+    bin_ns = int(round(rules.motion.bin_s * A.NS))
+    # the parts are cut at track starts, where a bin always begins: the bins do not depend on the cut
+    parts = over_parts(lambda i0, i1: _bin_part(t, x, y, tstart, bin_ns, i0, i1),
+                       split_at(first_rows, n, n_parts(threads, n)), threads)
+    if not all(p["ordered"] for p in parts):
+        back = np.flatnonzero((t[1:] < t[:-1]) & ~tstart[1:])
+        i = back[0] + 1
+        raise InputError(f"obs must be sorted by (track_id, t_ns): track {obs['track_id'].iloc[i]!r} "
+                         f"goes back in time at row {i}")
+    if not all(p["finite"] for p in parts):
+        bad = ~(np.isfinite(x) & np.isfinite(y))
+        if not bad.any():
+            raise InputError("obs positions (x_m, y_m) are too large to average (the sums overflow): "
+                             "expected metres in a local frame")
         i = int(np.flatnonzero(bad)[0])
         raise InputError(f"obs row {i} (track {obs['track_id'].iloc[i]!r}, t_ns {t[i]}) has no finite position "
                          f"(x_m, y_m); {int(bad.sum())} such rows: drop or repair them before extraction")
+    bins = parts[0] if len(parts) == 1 else {k: np.concatenate([p[k] for p in parts]) for k in parts[0]
+                                             if k not in ("ordered", "finite")}
 
     tr = tracks.drop_duplicates("track_id").set_index("track_id")
     missing = pd.Index(ids).difference(tr.index)
@@ -243,29 +368,47 @@ def prepare(obs: pd.DataFrame, tracks: pd.DataFrame, rules: RuleSet) -> Batch:
     pindex = {k: i for i, k in enumerate(profiles)}
     profile = np.array([pindex[k] for k in prof_keys], dtype=np.int64)
 
-    # bins: one pass to find them, one reduceat per sum
-    bin_ns = int(round(rules.motion.bin_s * A.NS))
-    kb, rem = np.divmod(t, bin_ns)  # one pass for the bin number and the offset in it
-    newb = tstart.copy()
+    tstart_b = bins["tstart"]
+    first = np.flatnonzero(tstart_b)
+    last = np.r_[first[1:] - 1, len(tstart_b) - 1] if len(tstart_b) else first
+    b = Batch(t=bins["t"], x=bins["x"], y=bins["y"], code=A.group_ids(tstart_b), track_start=tstart_b, first=first,
+              last=last, track_ids=ids, sensor=sensor, cls=cls, t_start_ns=tr["t_start_ns"].to_numpy(np.int64),
+              t_end_ns=tr["t_end_ns"].to_numpy(np.int64), profile=profile, profiles=profiles, rules=rules)
+    b.t_first, b.t_last, b.w, b.kbin = bins["t_first"], bins["t_last"], bins["w"], bins["kbin"]
+    b.n_samples = n
+    b.threads = threads
+    b.motion = estimate_motion(b)
+    return b
+
+
+def _bin_part(t, x, y, tstart, bin_ns: int, i0: int, i1: int) -> dict:
+    """The bins of samples i0 .. i1-1 (i0 a track start): one pass to find them, one reduceat per
+    sum; with flags: times in order within each track, bin positions finite."""
+    tt, st = t[i0:i1], tstart[i0:i1]
+    n = i1 - i0
+    kb = tt // bin_ns  # (a scalar divisor: numpy divides by multiplying, divmod would divide)
+    rem = tt - kb * bin_ns
+    newb = st.copy()
     if n > 1:
         newb[1:] |= kb[1:] != kb[:-1]
     bs = np.flatnonzero(newb)
-    be = np.r_[bs[1:] - 1, n - 1] if n else bs
-    w = np.diff(np.r_[bs, n]).astype(np.float64)
-    off = np.add.reduceat(rem, bs) if n else np.zeros(0, np.int64)
-    tb = kb[bs] * bin_ns + np.round(off / w).astype(np.int64)
-    xb = np.add.reduceat(x, bs) / w if n else x
-    yb = np.add.reduceat(y, bs) / w if n else y
-    tstart_b = tstart[bs]
-    first = np.flatnonzero(tstart_b)
-    last = np.r_[first[1:] - 1, len(bs) - 1] if len(bs) else first
-    b = Batch(t=tb, x=xb, y=yb, code=A.group_ids(tstart_b), track_start=tstart_b, first=first, last=last,
-              track_ids=ids, sensor=sensor, cls=cls, t_start_ns=tr["t_start_ns"].to_numpy(np.int64),
-              t_end_ns=tr["t_end_ns"].to_numpy(np.int64), profile=profile, profiles=profiles, rules=rules)
-    b.t_first, b.t_last, b.w, b.kbin = t[bs], t[be], w, kb[bs]
-    b.n_samples = n
-    b.motion = estimate_motion(b)
-    return b
+    cnt = np.diff(np.r_[bs, n])
+    w = cnt.astype(np.float64)
+    if n:
+        off = np.add.reduceat(rem, bs)
+        with np.errstate(over="ignore", invalid="ignore"):  # reported below as not finite
+            xb = np.add.reduceat(x[i0:i1], bs) / w
+            yb = np.add.reduceat(y[i0:i1], bs) / w
+    else:
+        off, xb, yb = np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
+    be = bs + cnt - 1
+    return {
+        "t": kb[bs] * bin_ns + np.round(off / w).astype(np.int64), "x": xb, "y": yb, "w": w,
+        "t_first": tt[bs], "t_last": tt[be], "kbin": kb[bs], "tstart": st[bs],
+        "ordered": n < 2 or not np.any((tt[1:] < tt[:-1]) & ~st[1:]),
+        # a non-finite sample makes its bin's mean non-finite
+        "finite": bool(np.isfinite(xb).all() and np.isfinite(yb).all()),
+    }
 
 
 def _position(obs: pd.DataFrame, smooth: str, raw: str) -> np.ndarray:
@@ -276,10 +419,15 @@ def _position(obs: pd.DataFrame, smooth: str, raw: str) -> np.ndarray:
     return r
 
 
+def _part(v, i0: int, i1: int):
+    """A per-bin parameter over bins i0 .. i1-1 (or the scalar itself)."""
+    return v if np.ndim(v) == 0 else v[i0:i1]
+
+
 class Motion(dict):
     """The motion estimates per bin. Position, velocity and speed are computed at once; heading,
-    turn rate (with `edge`) and acceleration on first use, since only TURN, SPEED_CHANGE and
-    FOLLOW read them (a STOP-only rule set does not pay for them)."""
+    turn rate (with `edge`) and acceleration on first use or by `compute`, since only TURN,
+    SPEED_CHANGE and FOLLOW read them (a STOP-only rule set does not pay for them)."""
 
     def __init__(self, t: np.ndarray, t_first: np.ndarray, t_last: np.ndarray, base: dict):
         super().__init__(base)
@@ -287,25 +435,42 @@ class Motion(dict):
         # alive until the cyclic GC runs
         self._times = (t, t_first, t_last)
 
+    def compute(self, keys, threads: int = 1) -> None:
+        """Compute the lazy estimates among `keys` now, shared between `threads` (cut at segment
+        starts: every estimate looks within its segment only, so the cut does not change it)."""
+        t, t_first, t_last = self._times
+        n = len(t)
+        todo, done = [], {}
+        if any(k in keys for k in ("omega", "edge")) and "omega" not in self:
+            done["omega"], done["edge"] = np.empty(n), np.empty(n, bool)
+            todo.append(lambda i0, i1: _turn_rate(self, t, t_first, t_last, i0, i1, done["omega"], done["edge"]))
+        if "accel" in keys and "accel" not in self:
+            done["accel"] = np.empty(n)
+            todo.append(lambda i0, i1: _acceleration(self, t, i0, i1, done["accel"]))
+        if not todo:
+            return
+        over_parts(lambda i0, i1: [f(i0, i1) for f in todo],
+                   split_at(np.flatnonzero(self["seg_start"]), n, n_parts(threads, n)), threads)
+        self.update(done)
+
     def __missing__(self, key):
         if key == "heading":
             self["heading"] = np.mod(np.degrees(np.arctan2(self["vx"], self["vy"])), 360.0)
-        elif key in ("omega", "edge"):
-            self.update(_turn_rate(self, *self._times))
-        elif key == "accel":
-            self["accel"] = _acceleration(self, self._times[0])
+        elif key in ("omega", "edge", "accel"):
+            self.compute((key,))
         else:
             raise KeyError(key)
         return self[key]
 
 
-def estimate_motion(b: Batch) -> Motion:
-    """Centred-window position, velocity, speed, turn rate and acceleration for every bin.
+def estimate_motion(b: Batch, threads: int | None = None) -> Motion:
+    """Centred-window position, velocity and speed for every bin.
 
     Velocity is the difference of the mean positions of the two halves of the window over the
     difference of their mean times (means over the samples, bins weighted by their counts); windows
     never cross a gap longer than motion.gap_max_s.
     """
+    threads = b.threads if threads is None else threads
     n = b.n
     w = b.w
     gap_ns = b.sample_param("motion", "gap_max_s")
@@ -318,74 +483,93 @@ def estimate_motion(b: Batch) -> Motion:
     # the window: the bins within +- half a window of bin numbers (epoch bins: window-independent)
     bin_ns = int(round(b.rules.motion.bin_s * A.NS))
     kbin = b.kbin if b.kbin is not None else b.t_first // bin_ns
-    lo, hi = A.bin_window_bounds(seg_start, kbin, np.maximum(half_ns // bin_ns, 1))
+    wbins = np.maximum(half_ns // bin_ns, 1)
     x0 = float(b.x[0]) if n else 0.0
     y0 = float(b.y[0]) if n else 0.0
     t0 = b.t[0] if n else 0
     ts = (b.t - t0) / A.NS
-    cw = A.cumsum0(w)
-    cx, cy, ct = A.cumsum0(w * (b.x - x0)), A.cumsum0(w * (b.y - y0)), A.cumsum0(w * ts)
+    # window sums are differences of cumulative sums; these run over the whole batch, never per
+    # part, so that no estimate depends on how the work is shared between threads
+    (cw, cx), (cy, ct) = both(lambda: (A.cumsum0(w), A.cumsum0(w * (b.x - x0))),
+                              lambda: (A.cumsum0(w * (b.y - y0)), A.cumsum0(w * ts)), threads)
+    out = {k: np.empty(n, dt) for k, dt in (("lo", np.int64), ("hi", np.int64), ("xm", np.float64),
+                                             ("ym", np.float64), ("vx", np.float64), ("vy", np.float64),
+                                             ("speed", np.float64), ("speed_q", np.float64), ("thin", bool),
+                                             ("dl_ns", np.int64), ("dr_ns", np.int64))}
 
-    # the window split in two halves (at a segment edge the window is one-sided, and halves split
-    # at the bin itself would leave one side with a single noisy bin)
-    mid = (lo + hi) // 2
-    m1 = np.minimum(mid + 1, hi)
-    hi1, mid1 = hi + 1, mid + 1
-    n_l = cw[mid1] - cw[lo]
-    n_r = cw[hi1] - cw[m1]
-    n_all = cw[hi1] - cw[lo]
+    def part(i0, i1):
+        # bins i0 .. i1-1, whole segments: the windows stay inside; results go straight into `out`
+        o = {k: v[i0:i1] for k, v in out.items()}
+        lo, hi = A.bin_window_bounds(seg_start[i0:i1], kbin[i0:i1], _part(wbins, i0, i1))
+        lo, hi = np.add(lo, i0, out=o["lo"]), np.add(hi, i0, out=o["hi"])
+        tb, tsb, hn = b.t[i0:i1], ts[i0:i1], _part(half_ns, i0, i1)
+        # the window split in two halves (at a segment edge the window is one-sided, and halves
+        # split at the bin itself would leave one side with a single noisy bin)
+        mid = (lo + hi) // 2
+        m1 = np.minimum(mid + 1, hi)
+        hi1, mid1 = hi + 1, mid + 1
+        n_l = cw[mid1] - cw[lo]
+        n_r = cw[hi1] - cw[m1]
+        n_all = cw[hi1] - cw[lo]
 
-    def halves(c):
-        a, m_, z, r = c[lo], c[mid1], c[hi1], c[m1]
-        return (m_ - a) / n_l, (z - r) / n_r, (z - a) / n_all
+        def halves(c):
+            a, m_, z, r = c[lo], c[mid1], c[hi1], c[m1]
+            return (m_ - a) / n_l, (z - r) / n_r, (z - a) / n_all
 
-    xl, xr, xa = halves(cx)
-    yl, yr, ya = halves(cy)
-    tl, tr, ta = halves(ct)
-    dt = tr - tl
+        xl, xr, xa = halves(cx)
+        yl, yr, ya = halves(cy)
+        tl, tr, ta = halves(ct)
+        dt = tr - tl
+        with np.errstate(invalid="ignore", divide="ignore"):
+            inv = np.where(dt > 0, 1.0 / dt, np.nan)
+        vx = np.multiply(xr - xl, inv, out=o["vx"])
+        vy = np.multiply(yr - yl, inv, out=o["vy"])
+        speed = np.hypot(vx, vy, out=o["speed"])
+        # window mean moved to the bin's own time along the velocity (unbiased at an edge)
+        shift = tsb - ta
+        np.add(xa + x0, np.where(np.isfinite(vx), vx * shift, 0.0), out=o["xm"])
+        np.add(ya + y0, np.where(np.isfinite(vy), vy * shift, 0.0), out=o["ym"])
+        # a window cut by a gap (or a segment's edge) to less than half of its span on one side
+        # gives one-sided, noisier speeds: rules read such a speed as "undecided" (the state holds)
+        dl = np.subtract(tb, b.t_first[lo], out=o["dl_ns"])
+        dr = np.subtract(b.t_last[hi], tb, out=o["dr_ns"])
+        thin = np.bitwise_or(dl * 2 < hn, dr * 2 < hn, out=o["thin"])
+        np.copyto(o["speed_q"], speed)
+        o["speed_q"][thin] = np.nan
+
+    over_parts(part, split_at(np.flatnonzero(seg_start), n, n_parts(threads, n)), threads)
+    return Motion(b.t, b.t_first, b.t_last, {"seg_start": seg_start, "half_ns": half_ns, **out})
+
+
+def _acceleration(m: Motion, t: np.ndarray, i0: int, i1: int, out: np.ndarray) -> None:
+    lo, hi, speed = m["lo"][i0:i1], m["hi"][i0:i1], m["speed"]
     with np.errstate(invalid="ignore", divide="ignore"):
-        inv = np.where(dt > 0, 1.0 / dt, np.nan)
-    vx = (xr - xl) * inv
-    vy = (yr - yl) * inv
-    speed = np.hypot(vx, vy)
-    # window mean moved to the bin's own time along the velocity (unbiased at an edge)
-    shift = ts - ta
-    xm = xa + x0 + np.where(np.isfinite(vx), vx * shift, 0.0)
-    ym = ya + y0 + np.where(np.isfinite(vy), vy * shift, 0.0)
-    # a window cut by a gap (or a segment's edge) to less than half of its span on one side gives
-    # one-sided, noisier speeds: rules read such a speed as "undecided" (the state holds)
-    thin = ((b.t - b.t_first[lo]) * 2 < half_ns) | ((b.t_last[hi] - b.t) * 2 < half_ns)
-    speed_q = np.where(thin, np.nan, speed)
-    return Motion(b.t, b.t_first, b.t_last, {"seg_start": seg_start, "thin": thin, "speed_q": speed_q, "lo": lo, "hi": hi,
-                      "xm": xm, "ym": ym, "vx": vx, "vy": vy, "speed": speed, "half_ns": half_ns})
+        out[i0:i1] = np.where(hi > lo, (speed[hi] - speed[lo]) / ((t[hi] - t[lo]) / A.NS), np.nan)
 
 
-def _acceleration(m: Motion, t: np.ndarray) -> np.ndarray:
-    lo, hi, speed = m["lo"], m["hi"], m["speed"]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(hi > lo, (speed[hi] - speed[lo]) / ((t[hi] - t[lo]) / A.NS), np.nan)
-
-
-def _turn_rate(m: Motion, t: np.ndarray, t_first: np.ndarray, t_last: np.ndarray) -> dict:
-    n = len(t)
-    lo, hi, xm, ym, half_ns, seg_start = m["lo"], m["hi"], m["xm"], m["ym"], m["half_ns"], m["seg_start"]
-    heading = m["heading"]
+def _turn_rate(m: Motion, t, t_first, t_last, i0: int, i1: int, omega_out, edge_out) -> None:
+    """Turn rate and `edge` of bins i0 .. i1-1 (whole segments) into omega_out / edge_out."""
+    n = i1 - i0
+    lo, hi, xm, ym = m["lo"][i0:i1], m["hi"][i0:i1], m["xm"], m["ym"]
+    half_ns, seg_start = _part(m["half_ns"], i0, i1), m["seg_start"][i0:i1]
+    tb, xb, yb = t[i0:i1], xm[i0:i1], ym[i0:i1]
     # turn rate: the angle from the path's direction before the bin to the one after it
     # (clockwise positive, as headings are), over the time between the windows' centres
-    lx, ly = xm - xm[lo], ym - ym[lo]
-    rx, ry = xm[hi] - xm, ym[hi] - ym
-    turn = np.degrees(np.arctan2(lx * ry - ly * rx, lx * rx + ly * ry)) * -1.0
+    lx, ly = xb - xm[lo], yb - ym[lo]
+    rx, ry = xm[hi] - xb, ym[hi] - yb
+    turn = np.degrees(np.arctan2(lx * ry - ly * rx, lx * rx + ly * ry))
+    np.negative(turn, out=turn)
     span = (t[hi] - t[lo]) / (2 * A.NS)
     with np.errstate(invalid="ignore", divide="ignore"):
         # only where the window reaches at least 3/4 of the way on both sides: at a track's or a gap's
         # edge one side is too short for a heading
-        full = ((t - t_first[lo]) * 4 >= half_ns * 3) & ((t_last[hi] - t) * 4 >= half_ns * 3)
+        full = (m["dl_ns"][i0:i1] * 4 >= half_ns * 3) & (m["dr_ns"][i0:i1] * 4 >= half_ns * 3)
         omega = np.where(full & (span > 0), turn / span, np.nan)
     # within a window of a segment's first or last sample: estimates there are one-sided
     seg = A.group_ids(seg_start)
     sfirst = np.flatnonzero(seg_start)
     slast = np.r_[sfirst[1:] - 1, n - 1] if n else sfirst
-    edge = ((t - t_first[sfirst][seg]) < 2 * half_ns) | ((t_last[slast][seg] - t) < 2 * half_ns)
+    edge = ((tb - t_first[i0 + sfirst][seg]) < 2 * half_ns) | ((t_last[i0 + slast][seg] - tb) < 2 * half_ns)
     # inside a segment, where dropout cut the window, the turn rate is the chord rate between the
     # nearest samples that have one (a turn made during a short gap still counts)
     valid = np.isfinite(omega)
@@ -396,10 +580,15 @@ def _turn_rate(m: Motion, t: np.ndarray, t_first: np.ndarray, t_last: np.ndarray
         ok = (p >= 0) & (q < n)
         p, q = np.where(ok, p, 0), np.where(ok, q, 0)
         ok &= seg[p] == seg[q]
+        # headings at the two ends only (m["heading"] of those bins)
+        vx, vy = m["vx"][i0:i1], m["vy"][i0:i1]
+        hp = np.mod(np.degrees(np.arctan2(vx[p], vy[p])), 360.0)
+        hq = np.mod(np.degrees(np.arctan2(vx[q], vy[q])), 360.0)
         with np.errstate(invalid="ignore", divide="ignore"):
-            chord = A.wrap_deg(heading[q] - heading[p]) / ((t[q] - t[p]) / A.NS)
+            chord = A.wrap_deg(hq - hp) / ((tb[q] - tb[p]) / A.NS)
         omega[np.flatnonzero(fill)[ok]] = chord[ok]
-    return {"omega": omega, "edge": edge}
+    omega_out[i0:i1] = omega
+    edge_out[i0:i1] = edge
 
 
 def _objects_input(objects: pd.DataFrame | None):
@@ -410,22 +599,31 @@ def _objects_input(objects: pd.DataFrame | None):
     return objects
 
 
-def extract(obs: pd.DataFrame, tracks: pd.DataFrame, objects: pd.DataFrame | None, rules: RuleSet) -> pd.DataFrame:
+def extract(obs: pd.DataFrame, tracks: pd.DataFrame, objects: pd.DataFrame | None, rules: RuleSet,
+            threads: int | None = None) -> pd.DataFrame:
     """Primitive events of the tracks in `obs` (sorted by track_id, t_ns), against site `objects`.
 
     Returns one row per event: type, t_start_ns, t_end_ns, track_a, track_b, object, members,
-    attrs (dict), score in [0, 1]. The caller's frames are not modified.
+    attrs (dict), score in [0, 1]. The caller's frames are not modified. `threads` (default:
+    `default_threads`, 2 on a large input where two cores are free) share the work; the events are
+    the same, in the same order, whatever it is.
     """
     if len(obs) == 0:
         return empty_events()
     from . import intrinsic, pairs, site
 
     with _gc_paused():
-        b = prepare(obs, tracks, rules)
+        b = prepare(obs, tracks, rules, threads)
+        b.motion.compute([k for k, typ in (("omega", "TURN"), ("accel", "SPEED_CHANGE")) if rules.enabled(typ)],
+                         b.threads)
+        own, objs = Events(b), Events(b)
+        # intrinsic rules here, site objects on the helper thread: both only read the batch, and
+        # their events are joined in the one-thread order (frame() breaks ties by that order)
+        obj_frame = _objects_input(objects)
+        both(lambda: intrinsic.extract(b, own),
+             lambda: site.extract(b, obj_frame, objs) if obj_frame is not None else None,
+             b.threads if obj_frame is not None else 1)
         out = Events(b)
-        intrinsic.extract(b, out)
-        objs = _objects_input(objects)
-        if objs is not None:
-            site.extract(b, objs, out)
+        out.parts = own.parts + objs.parts
         pairs.extract(b, out)
         return out.frame()

@@ -26,7 +26,7 @@ def _start_end(b, out) -> None:
         ok = b.track_enabled(typ) & (times[idx] == true_t)
         tr = np.flatnonzero(ok)
         i = idx[tr]
-        attrs = [{"x_m": float(x), "y_m": float(y)} for x, y in zip(b.motion["xm"][i], b.motion["ym"][i])]
+        attrs = [{"x_m": x, "y_m": y} for x, y in zip(b.motion["xm"][i].tolist(), b.motion["ym"][i].tolist())]
         out.add(typ, times[i], times[i], tr, attrs=attrs)
 
 
@@ -35,7 +35,7 @@ def _stop(b, out) -> None:
         return
     m = b.motion
     sp = m["speed"]
-    enabled = b.track_enabled("STOP")[b.code]
+    enabled = _sample_enabled(b, "STOP")
     v_stop, v_go = b.sample_param("STOP", "v_stop_mps"), b.sample_param("STOP", "v_go_mps")
     on = enabled & (m["speed_q"] <= v_stop)
     # an isolated sample (no speed) is not a stop; a one-sided speed at a gap's edge holds the state
@@ -60,8 +60,8 @@ def _stop(b, out) -> None:
     nw = cw[e + 1] - cw[s]
     px = (cx[e + 1] - cx[s]) / nw + x0
     py = (cy[e + 1] - cy[s]) / nw + y0
-    attrs = [{"x_m": float(x), "y_m": float(y), "duration_s": float(d) / NS}
-             for x, y, d in zip(px, py, b.t_last[e] - b.t_first[s])]
+    attrs = [{"x_m": x, "y_m": y, "duration_s": d}
+             for x, y, d in zip(px.tolist(), py.tolist(), ((b.t_last[e] - b.t_first[s]) / NS).tolist())]
     out.add("STOP", b.t_first[s], b.t_last[e], b.code[s], attrs=attrs, score=score)
 
 
@@ -115,7 +115,7 @@ def _turn(b, out) -> None:
         return
     m = b.motion
     w = m["omega"]
-    enabled = b.track_enabled("TURN")[b.code]
+    enabled = _sample_enabled(b, "TURN")
     sq = m["speed_q"]
     moving = enabled & A.hysteresis(sq >= b.sample_param("TURN", "v_min_mps"),
                                     (sq < b.sample_param("TURN", "v_hold_mps")) | np.isnan(m["speed"]),
@@ -147,9 +147,8 @@ def _turn(b, out) -> None:
         if not len(s):
             continue
         score = np.minimum(1.0, np.abs(d) / (2 * _at(b.sample_param("TURN", "angle_min_deg"), s)) + 0.5)
-        attrs = [{"angle_deg": float(a), "heading_from_deg": float(np.mod(h0, 360)),
-                  "heading_to_deg": float(np.mod(h1, 360)), "direction": "right" if a > 0 else "left"}
-                 for a, h0, h1 in zip(d, h0, h1)]
+        attrs = [{"angle_deg": a, "heading_from_deg": f, "heading_to_deg": t, "direction": "right" if a > 0 else "left"}
+                 for a, f, t in zip(d.tolist(), np.mod(h0, 360).tolist(), np.mod(h1, 360).tolist())]
         out.add("TURN", b.t_first[s], b.t_last[e], b.code[s], attrs=attrs, score=score)
 
 
@@ -158,7 +157,7 @@ def _speed_change(b, out) -> None:
         return
     m = b.motion
     acc = m["accel"]
-    enabled = b.track_enabled("SPEED_CHANGE")[b.code]
+    enabled = _sample_enabled(b, "SPEED_CHANGE")
     a_on, a_off = b.sample_param("SPEED_CHANGE", "accel_on_mps2"), b.sample_param("SPEED_CHANGE", "accel_off_mps2")
     sp = m["speed"]
     for sign in (1.0, -1.0):
@@ -180,9 +179,15 @@ def _speed_change(b, out) -> None:
             continue
         score = np.minimum(1.0, np.abs(dv) / (2 * _at(b.sample_param("SPEED_CHANGE", "dv_min_mps"), s)) + 0.5)
         kind = "accelerate" if sign > 0 else "decelerate"
-        attrs = [{"v_from_mps": float(a), "v_to_mps": float(c), "dv_mps": float(d), "kind": kind}
-                 for a, c, d in zip(v0, v1, dv)]
+        attrs = [{"v_from_mps": a, "v_to_mps": c, "dv_mps": d, "kind": kind}
+                 for a, c, d in zip(v0.tolist(), v1.tolist(), dv.tolist())]
         out.add("SPEED_CHANGE", b.t_first[s], b.t_last[e], b.code[s], attrs=attrs, score=score)
+
+
+def _sample_enabled(b, section):
+    """Per bin: the rule applies to its track (True itself where it applies to every track)."""
+    en = b.track_enabled(section)
+    return True if en.all() else en[b.code]
 
 
 def _ns(seconds):

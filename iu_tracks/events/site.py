@@ -75,31 +75,58 @@ def extract(b, objects, out) -> None:
         geom = geoms[k]
         is_area = shapely.get_type_id(geom) in (3, 6)
         shapely.prepare(geom)
-        inside = shapely.contains_xy(geom, xm[idx], ym[idx]) if is_area else None
-        ctx = _Ctx(b, idx, names[k], kinds[k], geom, inside)
+        ctx = _Ctx(b, idx, names[k], kinds[k], geom, None)
+        if is_area:
+            ctx.inside = _contains(geom, ctx.x, ctx.y)
         if is_area and any(t in types for t in ("ENTER", "EXIT", "DWELL")):
             for key, tracks in _groups(b, params, ("ENTER", "EXIT", "DWELL"), types, k):
                 d_in, d_out, t_dwell = key
-                inner = geom.buffer(-d_in, quad_segs=4) if d_in > 0 else geom
+                inner = ctx.zone(-d_in, 4) if d_in > 0 else geom
                 if inner.is_empty:
                     inner = geom  # an object narrower than the band: the boundary itself decides
-                _area(ctx, tracks, inner, geom.buffer(d_out, quad_segs=4), t_dwell, types, out)
+                _area(ctx, tracks, inner, ctx.zone(d_out, 4), t_dwell, types, out)
         for typ in ("APPROACH", "DEPART"):
             if typ not in types:
                 continue
             for key, tracks in _groups(b, params, (typ,), types, k):
                 d_near, d_far, t_max = key
-                _distance(ctx, tracks, typ, geom.buffer(d_near, quad_segs=8) if d_near > 0 else geom,
-                          geom.buffer(d_far, quad_segs=8), t_max, out)
+                near = ctx.zone(d_near, 8) if d_near > 0 else geom
+                _distance(ctx, tracks, typ, near, ctx.zone(d_far, 8), t_max, out)
 
 
 class _Ctx:
+    """One site object and the candidate samples near it; zones (buffers of the object) and zone
+    runs are kept, as APPROACH and DEPART usually share theirs."""
+
     def __init__(self, b, idx, name, kind, geom, inside):
         self.b, self.idx, self.name, self.kind, self.geom, self.inside = b, idx, name, kind, geom, inside
+        self.x, self.y = b.motion["xm"][idx], b.motion["ym"][idx]
+        self.zones, self.runs = {}, {}
+
+    def zone(self, d_m, quad_segs):
+        key = (d_m, quad_segs)
+        if key not in self.zones:
+            z = shapely.buffer(self.geom, d_m, quad_segs=quad_segs)
+            shapely.prepare(z)
+            self.zones[key] = z
+        return self.zones[key]
+
+
+def _contains(geom, x, y):
+    """shapely.contains_xy(geom, x, y), tested exactly only for the points within geom's bounding
+    box (most candidates are not: nothing outside it can be inside)."""
+    x0, y0, x1, y1 = shapely.bounds(geom)
+    box = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+    out = np.zeros(len(x), bool)
+    j = np.flatnonzero(box)
+    if len(j):
+        out[j] = shapely.contains_xy(geom, x[j], y[j])
+    return out
 
 
 def _groups(b, params, sections, types, k):
-    """Tracks grouped by the parameters that decide the zones of object k (usually one group)."""
+    """Tracks grouped by the parameters that decide the zones of object k (usually one group):
+    (key, mask of tracks), the mask None when the group has every track."""
     keys = {}
     for p in range(len(b.profiles)):
         vals = []
@@ -113,7 +140,12 @@ def _groups(b, params, sections, types, k):
                 vals += [prm.d_near_m, prm.d_far_m, prm.t_max_s]
         keys.setdefault(tuple(vals), []).append(p)
     for key, profs in keys.items():
-        yield key, np.isin(b.profile, profs)
+        if len(keys) == 1:
+            yield key, None
+        else:
+            lut = np.zeros(len(b.profiles), bool)
+            lut[profs] = True
+            yield key, lut[b.profile]
 
 
 def _zone_runs(ctx, track_mask, inner, outer, initial):
@@ -125,13 +157,19 @@ def _zone_runs(ctx, track_mask, inner, outer, initial):
     block begins "out" unless it begins with the track's first sample.
     """
     b = ctx.b
-    sel = np.flatnonzero(track_mask[b.code[ctx.idx]])
-    idx = ctx.idx[sel]
-    x, y = b.motion["xm"][idx], b.motion["ym"][idx]
+    key = (id(inner), id(outer), None if track_mask is None else track_mask.tobytes(), initial is None)
+    if key in ctx.runs:
+        return ctx.runs[key]
+    if track_mask is None:
+        sel = np.arange(len(ctx.idx))
+        idx, x, y = ctx.idx, ctx.x, ctx.y
+    else:
+        sel = np.flatnonzero(track_mask[b.code[ctx.idx]])
+        idx, x, y = ctx.idx[sel], ctx.x[sel], ctx.y[sel]
     shapely.prepare(inner)
     shapely.prepare(outer)
-    on = shapely.contains_xy(inner, x, y)
-    off = ~shapely.contains_xy(outer, x, y)
+    on = _contains(inner, x, y)
+    off = ~_contains(outer, x, y)
     bstart = np.ones(len(idx), bool)
     if len(idx) > 1:
         bstart[1:] = (idx[1:] != idx[:-1] + 1) | (b.code[idx[1:]] != b.code[idx[:-1]])
@@ -141,7 +179,8 @@ def _zone_runs(ctx, track_mask, inner, outer, initial):
     state = A.hysteresis(on, off, bstart)
     s, e = A.runs(state, bstart)
     bs = np.maximum.accumulate(np.where(bstart, np.arange(len(idx)), 0)) if len(idx) else np.zeros(0, np.int64)
-    return {"sel": sel, "idx": idx, "s": s, "e": e, "bs": bs, "on": on, "off": off, "code": b.code[idx]}
+    ctx.runs[key] = z = {"sel": sel, "idx": idx, "s": s, "e": e, "bs": bs, "on": on, "off": off, "code": b.code[idx]}
+    return z
 
 
 def _area(ctx, track_mask, inner, outer, t_dwell, types, out):
@@ -205,8 +244,8 @@ def _distance(ctx, track_mask, typ, near, far, t_max, out):
         ln = A.last_true_before(z["on"])[e]
         i0 = idx[np.maximum(ln, s)]
         i1 = idx[e] + 1
-    i0 = np.clip(i0, 0, b.n - 1)
-    i1 = np.clip(i1, 0, b.n - 1)
+    i0 = np.minimum(np.maximum(i0, 0), b.n - 1)
+    i1 = np.minimum(np.maximum(i1, 0), b.n - 1)
     ok &= (b.t_first[i1] - b.t_last[i0]) <= int(round(t_max * NS))
     ok &= b.track_enabled(typ)[code[s]]
     j = np.flatnonzero(ok)

@@ -1,0 +1,151 @@
+"""The engine on two threads: the same events, in the same order, as on one; errors still named."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pandas as pd
+import pytest
+import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import evscenes as S
+from iu_tracks.errors import InputError
+from iu_tracks.events import engine, site
+from iu_tracks.events.engine import extract, prepare, split_at
+from iu_tracks.events.rules import load_rules
+
+RULES = load_rules()
+
+
+def same(a: pd.DataFrame, b: pd.DataFrame) -> None:
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
+    assert a["attrs"].tolist() == b["attrs"].tolist()
+
+
+def scene_obs(kind: str):
+    rng = np.random.default_rng(3)
+    if kind == "planted":  # every event type, vehicles with overridden parameters, fragments
+        sc = S.planted_scene(n_each=4, seed=0)
+        obs, tracks = sc.observations(rng, noise_m=0.3, dropout=0.1, fragment_p=0.3)
+    elif kind == "gaps":  # dropout and gaps: segments, thin windows, turn rates filled across gaps
+        sc = S.long_scene(duration_s=900.0, seed=1)
+        obs, tracks = sc.observations(rng, noise_m=0.3, dropout=0.3)
+    else:  # one track only: nothing to cut
+        sc = S.Scene()
+        S.walker_turn(sc, 1, 0, 0, 0)
+        obs, tracks = sc.observations(rng, noise_m=0.3, dropout=0.1)
+    return sc, obs, tracks
+
+
+@pytest.mark.parametrize("kind", ["planted", "gaps", "one track"])
+def test_two_threads_give_the_events_of_one(kind):
+    sc, obs, tracks = scene_obs(kind)
+    one = extract(obs, tracks, sc.objects_frame(), RULES, threads=1)
+    two = extract(obs, tracks, sc.objects_frame(), RULES, threads=2)
+    assert len(one) > 0
+    same(one, two)
+    b = prepare(obs, tracks, RULES, threads=2)
+    cuts = split_at(np.flatnonzero(b.motion["seg_start"]), b.n, 2)
+    # the scenes with several tracks are really cut in two (else this test would test nothing)
+    assert len(cuts) == (1 if kind == "one track" else 2)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_work_cut_in_many_pieces_gives_the_same_events(monkeypatch, threads):
+    """Large inputs are cut into pieces of engine.CHUNK elements (at track / segment starts): with
+    tiny pieces, the same events as uncut."""
+    sc, obs, tracks = scene_obs("gaps")
+    monkeypatch.setattr(engine, "CHUNK", 1 << 40)
+    whole = extract(obs, tracks, sc.objects_frame(), RULES, threads=1)
+    monkeypatch.setattr(engine, "CHUNK", 97)
+    b = prepare(obs, tracks, RULES, threads=threads)
+    assert len(split_at(np.flatnonzero(b.motion["seg_start"]), b.n, engine.n_parts(threads, b.n))) > 20
+    same(whole, extract(obs, tracks, sc.objects_frame(), RULES, threads=threads))
+
+
+def test_the_motion_of_two_threads_is_bit_identical():
+    _, obs, tracks = scene_obs("gaps")
+    m1 = prepare(obs, tracks, RULES, threads=1).motion
+    m2 = prepare(obs, tracks, RULES, threads=2).motion
+    m1.compute(["omega", "accel"], 1)
+    m2.compute(["omega", "accel"], 2)
+    assert set(m1) == set(m2)
+    for k in m1:
+        np.testing.assert_array_equal(m1[k], m2[k], err_msg=k)
+    assert np.isnan(m1["omega"]).any() and np.isfinite(m1["omega"]).any()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.integers(1, 50), min_size=1, max_size=30))
+def test_split_at_cuts_at_group_starts(sizes):
+    starts = np.cumsum([0] + sizes[:-1])
+    n = int(sum(sizes))
+    parts = split_at(starts, n, 2)
+    assert parts[0][0] == 0 and parts[-1][1] == n
+    assert all(a1 == b0 for (_, a1), (b0, _) in zip(parts, parts[1:]))
+    assert all(i0 in set(starts.tolist()) for i0, _ in parts)
+    assert len(parts) == (2 if len(sizes) > 1 else 1)
+    assert split_at(starts, n, 1) == [(0, n)]
+    four = split_at(starts, n, 4)
+    assert [p for p in four if p[0] >= p[1]] == [] and four[0][0] == 0 and four[-1][1] == n
+    assert all(a1 == b0 for (_, a1), (b0, _) in zip(four, four[1:]))
+    assert {i0 for i0, _ in four} <= set(starts.tolist())
+    assert (2 if len(sizes) > 1 else 1) <= len(four) <= min(4, len(sizes))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from(["box", "ring", "multi", "line"]))
+def test_contains_with_bounds_is_contains_xy(seed, shape):
+    rng = np.random.default_rng(seed)
+    if shape == "box":
+        g = shapely.box(0, 0, 10, 5)
+    elif shape == "ring":  # a hole, and a buffered outline with curved corners
+        g = shapely.box(0, 0, 10, 10).difference(shapely.box(3, 3, 6, 6)).buffer(1.5, quad_segs=4)
+    elif shape == "multi":
+        g = shapely.MultiPolygon([shapely.box(0, 0, 2, 2), shapely.box(5, 5, 9, 7)])
+    else:
+        g = shapely.LineString([(0, 0), (10, 10)])
+    shapely.prepare(g)
+    x = np.r_[rng.uniform(-5, 15, 400), [0.0, 10.0, 2.0, 5.0]]  # with points on edges and vertices
+    y = np.r_[rng.uniform(-5, 15, 400), [0.0, 5.0, 2.0, 5.0]]
+    np.testing.assert_array_equal(site._contains(g, x, y), shapely.contains_xy(g, x, y))
+
+
+def test_both_runs_both_and_reports_errors():
+    assert engine.both(lambda: 1, lambda: 2, 2) == (1, 2)
+
+    def boom(msg):
+        raise ValueError(msg)
+
+    with pytest.raises(ValueError, match="first"):
+        engine.both(lambda: boom("first"), lambda: boom("second"), 2)
+    with pytest.raises(ValueError, match="second"):
+        engine.both(lambda: 1, lambda: boom("second"), 2)
+    # called from the helper thread itself it runs in place (no wait on itself, no deadlock)
+    names = engine._helper().submit(
+        lambda: engine.both(lambda: threading.current_thread().name, lambda: threading.current_thread().name, 2)
+    ).result(timeout=30)
+    assert names[0] == names[1]
+
+
+def test_errors_in_the_second_half_are_found():
+    sc = S.Scene()
+    for k in range(4):
+        S.walker_stop(sc, k + 1, 50.0 * k, 0, 0)
+    obs, tracks = sc.observations(np.random.default_rng(0))
+    last = len(obs) - 3  # a row of the last track: the second part
+    bad = obs.copy()
+    bad.loc[last, "y_m"] = np.inf
+    with pytest.raises(InputError, match=f"row {last} "):
+        extract(bad, tracks, None, RULES, threads=2)
+    back = obs.copy()
+    back.loc[last, "t_ns"] = back.loc[last - 5, "t_ns"]
+    with pytest.raises(InputError, match=f"goes back in time at row {last}"):
+        extract(back, tracks, None, RULES, threads=2)
+    huge = obs.copy()
+    huge[["x_m", "y_m"]] = 1e308
+    with pytest.raises(InputError, match="too large"):
+        extract(huge, tracks, None, RULES, threads=2)
