@@ -97,6 +97,7 @@ t = time.perf_counter()
 r = ingest_file(sys.argv[2], sys.argv[3], "cam", "mot", ReadOptions(fps=25.0, start_ns=int(sys.argv[4])))
 wall = time.perf_counter() - t
 print(json.dumps({"wall": wall, "rows": r.n_written, "linked": r.n_linked, "timings": r.timings, "cpu": r.cpu,
+                  "cpu_main": r.cpu_main,
                   "maxrss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
 """
 
@@ -126,7 +127,13 @@ def bench_ingest(work: Path, n_rows: int) -> None:
     rate = r["rows"] / r["wall"]
     print(f"   ingest_file: {r['wall']:.1f} s wall, {sum(r['cpu'].values()):.1f} s CPU -> {rate / 1e6:.2f} M observations/s "
           f"(process incl. start-up {total:.1f} s: {r['rows'] / total / 1e6:.2f} M/s); peak memory {r['maxrss_kb'] / 1e6:.2f} GB")
-    print("   steps (wall / CPU s): " + ", ".join(f"{k} {r['timings'][k]:.1f}/{r['cpu'][k]:.1f}" for k in r["timings"]))
+    print("   steps (wall / CPU / main-thread CPU s): " + ", ".join(
+        f"{k} {r['timings'][k]:.1f}/{r['cpu'][k]:.1f}/{r['cpu_main'][k]:.1f}" for k in r["timings"]))
+    print("   (the parse runs in a thread during 'open'; Parquet files are encoded in two threads during 'smooth' "
+          "and 'link'; main-thread CPU is the serial part)")
+    cpu = sum(r["cpu"].values())
+    print(f"   CPU {cpu / r['rows'] * 1e6:.2f} us/row; cores used on average {cpu / r['wall']:.2f} "
+          f"(load average {os.getloadavg()[0]:.1f})")
     print(f"   linked fragments: {r['linked']}")
     print(f"   baseline Arrow CSV parse alone: {parse_s:.1f} s wall, {parse_cpu:.1f} s CPU "
           f"-> ingest / parse-only = {r['wall'] / parse_s:.1f}x")

@@ -173,6 +173,28 @@ def test_export_a_window(made, tmp_path):
     assert sorted(p.name for p in out.iterdir()) == sorted([r["file"] for r in index] + ["index.csv"])
 
 
+def test_export_through_chip_reader_equals_the_sql_export(made, tmp_path, monkeypatch):
+    """The command reads through ChipReader; forced through SQL (read_chips) it writes the same
+    files, bytes and index, for a window and for whole tracks."""
+    from iu_tracks.ingest import chips as chipmod
+
+    d, store, *_ = made
+    used = []
+    real = chipmod.ChipReader.read
+    monkeypatch.setattr(chipmod.ChipReader, "read", lambda self, *a: used.append(self.by_sql) or real(self, *a))
+    for track, start, end in [("cam:2", "2026-06-01T14:00:01Z", "2026-06-01T14:00:02Z"), ("cam:3", None, None),
+                              ("cam:1", "2026-06-01T14:00:03.05Z", None)]:
+        fast, slow = tmp_path / f"fast_{track[-1]}", tmp_path / f"slow_{track[-1]}"
+        assert _export(store, track, fast, start, end) == 0
+        with monkeypatch.context() as m:
+            m.setattr(chipmod.ChipReader, "read", lambda self, tracks, lo, hi: chips_cmd.read_chips(self.con, tracks, lo, hi))
+            assert _export(store, track, slow, start, end) == 0
+        files = sorted(p.name for p in fast.iterdir())
+        assert len(files) > 1 and files == sorted(p.name for p in slow.iterdir())
+        assert all((fast / f).read_bytes() == (slow / f).read_bytes() for f in files)
+    assert used == [False, False, False]  # the footer index answered, not the SQL fallback
+
+
 @pytest.mark.skipif("chips" not in COMMANDS, reason="`chips` is not in iu_tracks.cli.COMMANDS yet (the lead registers commands)")
 def test_export_on_the_command_line(made, tmp_path):
     d, store, *_ = made

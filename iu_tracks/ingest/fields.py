@@ -257,7 +257,8 @@ def fast_numeric_block(buf: pa.Buffer, sep: str, k: int, use: list[int], ints: t
     """Columns `use` (0-based) of a block of `sep`-separated lines as float64, if every line has
     exactly k fields and every used value is a finite decimal number; else None (the caller
     checks the block line by line). One Arrow CSV call: the common case costs no per-line work.
-    Columns `ints` are tried as integers first (faster to parse), then as numbers."""
+    Columns `ints` are tried as integers first (faster to parse; returned as int64), then as
+    numbers (float64)."""
     if ints:
         out = _fast_numeric_block(buf, sep, k, use, ints)
         if out is not None:
@@ -288,7 +289,7 @@ def _fast_numeric_block(buf, sep, k, use, ints):
             return None
         a = col.to_numpy()
         if a.dtype.kind == "i":
-            a = a.astype(np.float64)  # the readers' columns are float64 (NaN where rejected)
+            pass  # int64 as parsed: integral and finite (a reader mixing blocks gets float64 on concatenation)
         elif not np.isfinite(a).all():
             return None
         out.append(a)

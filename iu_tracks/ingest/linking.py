@@ -27,13 +27,17 @@ EDGE_S = 10.0  # stored fragments are re-smoothed from this much of each end (th
 
 
 def relink(con, sensor: str, t0_ns: int, t1_ns: int, new: pd.DataFrame | None, params: LinkParams,
-           smooth: SmoothParams, border_px: float = 0.0, new_edges: pd.DataFrame | None = None) -> int:
+           smooth: SmoothParams, border_px: float = 0.0, new_edges: pd.DataFrame | None = None,
+           observations_ready=None) -> int:
     """Link the sensor's fragments overlapping [t0 - max_gap, t1 + max_gap]; `new` are the
     fragment summaries the ingest computed for its own tracks. With `border_px` (and the
     sensor's image size) a fragment whose last box ends within border_px of the image edge left
     the view and continues into nothing; one whose first box starts there entered it (`new_edges`:
     track_id, first_edge_px, last_edge_px of the ingest's tracks). Returns how many fragments of
-    the window belong to a linked track (a chain of two or more)."""
+    the window belong to a linked track (a chain of two or more).
+
+    `observations_ready`: called before the first read of `observations` (the ingest links while
+    its own rows are still being written, and registers them first if linking needs them)."""
     gap = int(params.max_gap_s * NS_PER_S)
     lo_us, hi_us = (t0_ns - gap) // 1000, (t1_ns + gap) // 1000
     stored = con.execute("""
@@ -42,9 +46,10 @@ def relink(con, sensor: str, t0_ns: int, t1_ns: int, new: pd.DataFrame | None, p
                          [sensor, lo_us, hi_us]).fetch_df()
     if stored.empty:
         return 0
-    frags = _summaries(con, sensor, stored, new, smooth, params.velocity_window_s)
+    ready = observations_ready or (lambda: None)
+    frags = _summaries(con, sensor, stored, new, smooth, params.velocity_window_s, ready)
     if border_px > 0:
-        _leave_the_view(con, sensor, frags, border_px, new_edges)
+        _leave_the_view(con, sensor, frags, border_px, new_edges, ready)
     links = link_fragments(frags, params)
     in_window = set(frags["fragment_id"].tolist())  # lists: iterating an Arrow-backed column is slow
     new_edges = [(p, f) for p, f in zip(links["prev_fragment_id"].tolist(), links["fragment_id"].tolist()) if isinstance(p, str)]
@@ -77,7 +82,7 @@ def relink(con, sensor: str, t0_ns: int, t1_ns: int, new: pd.DataFrame | None, p
 
 
 def _summaries(con, sensor: str, stored: pd.DataFrame, new: pd.DataFrame | None, smooth: SmoothParams,
-               window_s: float = 2.0) -> pd.DataFrame:
+               window_s: float = 2.0, ready=lambda: None) -> pd.DataFrame:
     """Fragment summaries of every stored fragment in the window: the ingest's own where they
     describe the whole track, else re-smoothed from the stored observations near its ends."""
     ok_new = pd.DataFrame()
@@ -90,6 +95,7 @@ def _summaries(con, sensor: str, stored: pd.DataFrame, new: pd.DataFrame | None,
     need = stored[~stored["track_id"].isin(set(ok_new["fragment_id"].tolist()) if len(ok_new) else set())]
     parts = [ok_new] if len(ok_new) else []
     if len(need):
+        ready()
         con.register("iu_need", pa.Table.from_pandas(need[["track_id", "t_start_ns", "t_end_ns"]], preserve_index=False))
         edge = int(max(EDGE_S, 2.0 * window_s) * NS_PER_S)  # the mean velocities need a window of each end
         rows = con.execute(f"""
@@ -110,7 +116,8 @@ def _summaries(con, sensor: str, stored: pd.DataFrame, new: pd.DataFrame | None,
     return frags
 
 
-def _leave_the_view(con, sensor: str, frags: pd.DataFrame, border_px: float, new_edges: pd.DataFrame | None) -> None:
+def _leave_the_view(con, sensor: str, frags: pd.DataFrame, border_px: float, new_edges: pd.DataFrame | None,
+                    ready=lambda: None) -> None:
     """Fragments that end (start) at the image edge: no successor (predecessor) across that end."""
     size = con.execute("SELECT image_width_px, image_height_px FROM sensors WHERE name = ?", [sensor]).fetchone()
     if not size or not size[0] or not size[1]:
@@ -120,6 +127,7 @@ def _leave_the_view(con, sensor: str, frags: pd.DataFrame, border_px: float, new
     have = set(edges["track_id"].tolist())
     missing = [f for f in frags["fragment_id"].tolist() if f not in have]
     if missing:
+        ready()
         more = con.execute(f"""
             SELECT track_id,
                    arg_min(least(box_left_px, box_top_px, {w} - box_left_px - box_width_px,

@@ -8,6 +8,8 @@ results scattered back to the input order.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import pandas as pd
 
@@ -19,12 +21,22 @@ CHUNK_ROWS = 1_000_000
 
 
 def smooth_obs(obs, by_track: np.ndarray, params: SmoothParams = SmoothParams(), sensor: str = "",
-               want_summaries: bool = False, chunk_rows: int = CHUNK_ROWS, velocity_window_s: float = 2.0):
+               want_summaries: bool = False, chunk_rows: int | None = None, velocity_window_s: float = 2.0,
+               out: dict | None = None, on_chunk=None, track_order: bool = False):
     """Smoothed columns of `obs` (an ingest Obs), aligned with its rows, and (if wanted) one
     fragment summary per track for the linker (iu_tracks.link.fragment_summaries, with the
-    linker's velocity_window_s)."""
+    linker's velocity_window_s).
+
+    `out`: arrays (MOTION_COLUMNS, one value per row) to fill instead of new ones; with
+    `track_order` they are filled in `by_track` order (value i is row by_track[i]'s: contiguous
+    stores, no scatter to the input order, which costs a cache miss a value). Tracks are
+    smoothed in increasing track code; after each chunk `on_chunk(code)` is called with the
+    highest code done: every row of tracks <= code is final (the ingest writes those rows while
+    the next chunks are smoothed)."""
     n = len(obs)
-    out = {c: np.empty(n) for c in MOTION_COLUMNS}  # every row is in one chunk below: all written
+    chunk_rows = chunk_rows or CHUNK_ROWS
+    if out is None:
+        out = {c: np.empty(n) for c in MOTION_COLUMNS}  # every row is in one chunk below: all written
     if n == 0:
         return out, None
     track = obs.track[by_track]
@@ -38,27 +50,47 @@ def smooth_obs(obs, by_track: np.ndarray, params: SmoothParams = SmoothParams(),
     aggs = {"n": np.zeros(n_tr, np.int64), "t0": np.zeros(n_tr, np.int64), "t1": np.zeros(n_tr, np.int64),
             "x0": np.full(n_tr, np.nan), "x1": np.full(n_tr, np.nan), "y0": np.full(n_tr, np.nan),
             "y1": np.full(n_tr, np.nan)}
-    a = 0
+    # whole tracks, about chunk_rows rows each (one long track may exceed it)
+    bounds, a = [], 0
     while a < len(starts):
-        # whole tracks, about chunk_rows rows (one long track may exceed it)
-        b = int(np.searchsorted(starts, starts[a] + chunk_rows, side="left"))
-        b = max(b, a + 1)
+        b = max(int(np.searchsorted(starts, starts[a] + chunk_rows, side="left")), a + 1)
+        bounds.append((a, b))
+        a = b
+
+    def gather(a, b):
+        # the chunk's rows and extents, in a helper thread while the previous chunk is smoothed
+        # (gathers and reductions over large arrays: numpy releases the GIL)
         lo, hi = starts[a], ends[b - 1]
         rows = by_track[lo:hi]
         tc, xc, yc = t[rows], x[rows], y[rows]
-        s = smooth_tracks(track[lo:hi], tc, xc, yc, params)
-        tr, st = track[starts[a:b]], starts[a:b] - lo
-        aggs["n"][tr] = ends[a:b] - starts[a:b]
-        aggs["t0"][tr], aggs["t1"][tr] = tc[st], tc[ends[a:b] - 1 - lo]  # rows are in time order
-        aggs["x0"][tr], aggs["x1"][tr] = np.fmin.reduceat(xc, st), np.fmax.reduceat(xc, st)
-        aggs["y0"][tr], aggs["y1"][tr] = np.fmin.reduceat(yc, st), np.fmax.reduceat(yc, st)
-        for c in MOTION_COLUMNS:
-            out[c][rows] = getattr(s, c)
-        if want_summaries:
-            tr = track[starts[a:b]]
-            summaries.append(fragment_summaries(obs.names[tr], np.full(b - a, sensor, dtype=object),
-                                                obs.track_class[tr], track[lo:hi], tc, s, velocity_window_s))
-        a = b
+        st = starts[a:b] - lo
+        ext = (np.fmin.reduceat(xc, st), np.fmax.reduceat(xc, st), np.fmin.reduceat(yc, st), np.fmax.reduceat(yc, st))
+        return rows, tc, xc, yc, ext
+
+    with ThreadPoolExecutor(1) as pool:
+        ahead = pool.submit(gather, *bounds[0]) if bounds else None
+        for k, (a, b) in enumerate(bounds):
+            rows, tc, xc, yc, ext = ahead.result()
+            if k + 1 < len(bounds):
+                ahead = pool.submit(gather, *bounds[k + 1])
+            lo, hi = starts[a], ends[b - 1]
+            s = smooth_tracks(track[lo:hi], tc, xc, yc, params)
+            tr, st = track[starts[a:b]], starts[a:b] - lo
+            aggs["n"][tr] = ends[a:b] - starts[a:b]
+            aggs["t0"][tr], aggs["t1"][tr] = tc[st], tc[ends[a:b] - 1 - lo]  # rows are in time order
+            aggs["x0"][tr], aggs["x1"][tr], aggs["y0"][tr], aggs["y1"][tr] = ext
+            for c in MOTION_COLUMNS:
+                if track_order:
+                    out[c][lo:hi] = getattr(s, c)
+                else:
+                    out[c][rows] = getattr(s, c)
+            if want_summaries:  # in the helper thread too (whole-array numpy), in chunk order
+                summaries.append(pool.submit(fragment_summaries, obs.names[tr], np.full(b - a, sensor, dtype=object),
+                                             obs.track_class[tr], track[lo:hi], tc, s, velocity_window_s))
+            if on_chunk is not None:
+                on_chunk(int(track[hi - 1]))  # by_track is in track-code order
+            del rows, tc, xc, yc, s
+        summaries = [f.result() for f in summaries]
     summ = pd.concat(summaries, ignore_index=True) if summaries else None
     obs.track_aggs = aggs
     return out, summ

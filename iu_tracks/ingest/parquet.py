@@ -26,9 +26,13 @@ from ..store import CATALOG
 
 ROW_GROUP_ROWS = 122_880
 # high-entropy float columns (positions, smoothed motion): snappy gains ~0 % on them and costs
-# a third of the encoding time, so they are stored plain; everything else is snappy
+# a third of the encoding time, so they are stored plain; so are the image positions and box
+# corners: snappy saves 3 of their 8 bytes but costs a quarter of an observation batch's encoding
+# CPU (0.44 -> 0.34 s per million rows, files 108 -> 121 bytes a row; bench/bench_ingest.py);
+# everything else (ids, times, constant or null columns) is snappy
 PLAIN = frozenset({"x_m", "y_m", "lat_deg", "lon_deg", "h_m", "x_smooth_m", "y_smooth_m", "vx_mps", "vy_mps",
-                   "speed_mps", "heading_deg", "image"})  # chips' images are JPEG/WebP already
+                   "speed_mps", "heading_deg", "u_px", "v_px", "box_left_px", "box_top_px",
+                   "image"})  # chips' images are JPEG/WebP already
 NO_STATS = frozenset({"image"})
 
 
@@ -67,9 +71,11 @@ class TableWriter:
                        use_dictionary=[c for c in self.dictionary if c in batch.column_names], write_statistics=stats)
         return path
 
-    def write(self, batch, n_rows: int | None = None) -> None:
+    def write(self, batch, n_rows: int | None = None, wait: bool = True) -> None:
         """Write an Arrow table, or a callable making one (built in the writer's thread, so the
-        next batch's preparation overlaps this one's encoding)."""
+        next batch's preparation overlaps this one's encoding). `wait=False` (callables only)
+        queues it without waiting for a free thread: a queued callable holds no table yet, so
+        memory stays at `threads` batches, and the caller (the smoother) keeps running."""
         self.rows += n_rows if n_rows is not None else batch.num_rows
         if self.pool is None:
             if callable(batch):
@@ -80,7 +86,7 @@ class TableWriter:
             return
         self.dir.mkdir(parents=True, exist_ok=True)
         # at most `threads` batches in flight: memory stays at a few batches
-        while len([f for f in self.pending if not f.done()]) >= self.threads:
+        while (wait or not callable(batch)) and len([f for f in self.pending if not f.done()]) >= self.threads:
             next(f for f in self.pending if not f.done()).result()
         self.pending.append(self.pool.submit(self._write, batch))
 

@@ -8,6 +8,11 @@ columns (about 70 bytes a row); georegistration is one vectorised call; the smoo
 whole tracks in chunks of about a million rows (tracks never split); observations are written in
 time order, in batches, inside the one transaction, so every data file covers a short time span
 and a time window reads few of them. A `kill -9` before the commit leaves the store as it was.
+
+Two cores: the parse runs while the store opens; duplicates are found while the sensor model maps
+the rows; a time batch is encoded to Parquet (two writer threads) as soon as the smoother has
+finished every track in it, while the smoother (which holds the GIL in its per-step loop) goes on;
+the tracks table is refreshed and fragments linked while the last files are encoded.
 """
 
 from __future__ import annotations
@@ -61,6 +66,7 @@ class IngestResult:
     skip_reasons: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)  # wall seconds per step
     cpu: dict = field(default_factory=dict)      # CPU seconds per step (all threads)
+    cpu_main: dict = field(default_factory=dict)  # CPU seconds per step of the calling thread (the serial part)
 
 
 @dataclass(frozen=True)
@@ -96,15 +102,17 @@ class _Clock:
     def __init__(self, result: IngestResult, progress):
         import time
 
-        self._time, self._cpu = time.perf_counter, time.process_time
-        self.t, self.c = self._time(), self._cpu()
+        self._time, self._cpu, self._main = time.perf_counter, time.process_time, time.thread_time
+        self.t, self.c, self.m = self._time(), self._cpu(), self._main()
         self.result, self.progress = result, progress
 
     def step(self, name: str) -> None:
-        now, cpu = self._time(), self._cpu()
-        self.result.timings[name] = self.result.timings.get(name, 0.0) + now - self.t
-        self.result.cpu[name] = self.result.cpu.get(name, 0.0) + cpu - self.c
-        self.t, self.c = now, cpu
+        now, cpu, main = self._time(), self._cpu(), self._main()
+        r = self.result
+        r.timings[name] = r.timings.get(name, 0.0) + now - self.t
+        r.cpu[name] = r.cpu.get(name, 0.0) + cpu - self.c
+        r.cpu_main[name] = r.cpu_main.get(name, 0.0) + main - self.m
+        self.t, self.c, self.m = now, cpu, main
         if self.progress is not None:
             self.progress.update(1)
 
@@ -202,6 +210,8 @@ class Obs:
     line: np.ndarray           # input line of each row
     by_track: np.ndarray | None = None  # row order by (track, time)
     track_aggs: dict | None = None      # per track: n, t0, t1, x0, x1, y0, y1 (set by the smoother)
+    motion: dict | None = None          # smoothed columns in by_track order (not in cols)
+    from_track: np.ndarray | None = None  # per row, its position in by_track (the inverse order)
 
     def __len__(self) -> int:
         return len(self.track)
@@ -212,8 +222,10 @@ def _ingest_observations(con, parsed: Parsed, sensor, prof: Profile, path, resul
     model = sensor_model(con, sensor)
     origin = store_site(con)
     rows = parsed.rows
-    by_track = _reject_duplicates(rows, parsed.rejects)
-    obs, by_track = georegister(rows, sensor, model, origin, parsed.rejects, prof.coords.image_point, by_track)
+    # duplicates are found (a sort: numpy releases the GIL) while the sensor model maps the rows
+    with ThreadPoolExecutor(1) as pool:
+        by_track = pool.submit(_reject_duplicates, rows, parsed.rejects)
+        obs, by_track = georegister(rows, sensor, model, origin, parsed.rejects, prof.coords.image_point, by_track)
     clock.step("georegister")
     result.n_valid = len(obs)
     if result.already:  # chips for a file ingested before: no observation is written again
@@ -222,26 +234,37 @@ def _ingest_observations(con, parsed: Parsed, sensor, prof: Profile, path, resul
         result.n_chips = chipmod.cut_chips(con, obs, sensor, parsed.first_frame, chips, prof.chips, result.ingest_id)
         clock.step("chips")
         return
-    # WGS84 of every row, in a thread while the smoother runs (it needs only the LVCS positions;
-    # numpy's large-array maths releases the GIL, the smoother's per-step loop holds it)
-    geo_pool = ThreadPoolExecutor(1)
-    llh = geo_pool.submit(_wgs84, obs, origin) if "lat_deg" not in obs.cols else None
+    # the observations are written while the smoother runs: a time-ordered batch goes to the
+    # writer's threads (WGS84 conversion, Arrow, Parquet encoding: numpy and pyarrow release the
+    # GIL) as soon as every track in it is smoothed; the smoother's per-step loop holds the GIL,
+    # so the two share the cores
+    # (the smoother's results stay in (track, time) order; each batch gathers its rows from
+    # them in its writer thread)
+    out = ObservationWriter(con, obs, sensor, origin, result.ingest_id)
     try:
-        smoothed, summaries = motion.smooth_obs(obs, by_track, prof.smooth, sensor, want_summaries=do_link,
-                                                velocity_window_s=prof.link.params.velocity_window_s)
-        obs.cols.update(smoothed)
-        if llh is not None:
-            obs.cols.update(llh.result())
-    finally:
-        geo_pool.shutdown(wait=True)
-    clock.step("smooth")
-    result.n_written, result.n_tracks = write_observations(con, obs, sensor, origin, result.ingest_id)
+        n = len(obs)
+        obs.motion = {c: np.empty(n) for c in motion.MOTION_COLUMNS}
+        obs.from_track = np.empty(n, np.intp)
+        obs.from_track[by_track] = np.arange(n)
+        _, summaries = motion.smooth_obs(obs, by_track, prof.smooth, sensor, want_summaries=do_link,
+                                         velocity_window_s=prof.link.params.velocity_window_s,
+                                         out=obs.motion, on_chunk=out.smoothed, track_order=True)
+        clock.step("smooth")
+        # the last batches are still being encoded: the tracks table is refreshed and the
+        # fragments linked meanwhile (the linker registers the files first if it must read
+        # observations: a fragment continuing one stored before)
+        result.n_written, result.n_tracks = out.close(register=False)
+        if do_link and result.n_written:
+            t0, t1 = int(obs.cols["t_ns"].min()), int(obs.cols["t_ns"].max())
+            result.n_linked = linking.relink(con, sensor, t0, t1, summaries, prof.link.params, prof.smooth,
+                                             prof.link.border_px, _edges(con, obs, sensor),
+                                             observations_ready=out.register)
+            clock.step("link")
+        out.register()
+    except BaseException:
+        out.abort()
+        raise
     clock.step("write")
-    if do_link and result.n_written:
-        t0, t1 = int(obs.cols["t_ns"].min()), int(obs.cols["t_ns"].max())
-        result.n_linked = linking.relink(con, sensor, t0, t1, summaries, prof.link.params, prof.smooth,
-                                         prof.link.border_px, _edges(con, obs, sensor))
-        clock.step("link")
     if chips.wanted:
         from . import chips as chipmod
 
@@ -325,13 +348,15 @@ def _iso_ns(t_ns: int) -> str:
 
 
 def georegister(rows: pd.DataFrame, sensor: str, model, origin, rejects, image_point: str = "foot",
-                by_track: np.ndarray | None = None) -> tuple[Obs, np.ndarray]:
+                by_track=None) -> tuple[Obs, np.ndarray]:
     """Valid rows -> observations in the site's LVCS (and the rows' (track, time) order).
 
     Image boxes go through their foot point (bottom centre; `image_point = 'centre'` for top-down
     views) and the sensor's model, image points (u_px, v_px) likewise; ground rows carry LVCS
     metres (x_m, y_m[, z_m]) or WGS84 (lat_deg, lon_deg[, h_m]). Rows whose point does not reach
-    the ground are rejected; so are rows `rejects` marks bad (duplicates)."""
+    the ground are rejected; so are rows `rejects` marks bad (duplicates). `by_track` may be a
+    Future of that order (the duplicate check, still marking `rejects`): it is awaited before
+    `rejects` is read."""
     n = len(rows)
     col = lambda c: rows[c].to_numpy(dtype=np.float64) if c in rows else None  # noqa: E731
     t_ns = rows["t_ns"].to_numpy()
@@ -346,7 +371,7 @@ def georegister(rows: pd.DataFrame, sensor: str, model, origin, rejects, image_p
     else:
         u = v = None
     if u is not None:
-        xyz = model.image_to_ground(np.column_stack([u, v]), t_ns)
+        xyz = _image_to_ground(model, u, v, t_ns)
         cols.update(u_px=u, v_px=v)
         what = lambda i: f"image point ({u[i]:.1f}, {v[i]:.1f}) px does not reach the ground through sensor {sensor!r}'s model"  # noqa: E731
     elif "x_m" in rows:
@@ -361,6 +386,8 @@ def georegister(rows: pd.DataFrame, sensor: str, model, origin, rejects, image_p
         what = lambda i: f"lat/lon ({llh_in[i, 0]}, {llh_in[i, 1]}) does not convert to the site's LVCS"  # noqa: E731
     else:
         raise InputError("the reader produced neither image boxes nor ground positions")
+    if hasattr(by_track, "result"):
+        by_track = by_track.result()
     reach = np.isfinite(xyz).all(axis=1)
     lines = rows["line"].to_numpy()
     if not reach.all():
@@ -393,11 +420,34 @@ def georegister(rows: pd.DataFrame, sensor: str, model, origin, rejects, image_p
     # drop categories no kept row uses: a track is a track only if it has rows
     used = np.bincount(code, minlength=len(src.categories)) > 0 if len(code) else np.zeros(len(src.categories), bool)
     remap = np.cumsum(used) - 1
-    code = remap[code].astype(np.int32) if len(code) else code
+    if len(code) and not used.all():
+        code = remap[code].astype(np.int32)
     source_ids = np.asarray(src.categories, dtype=object)[used]
     names = np.array([f"{sensor}:{s}" for s in source_ids], dtype=object)  # one per track
     track_class = _mode_per_track(code, cls_code, len(names), np.asarray(cls.categories, dtype=object))
     return Obs(code, names, source_ids, track_class, cols, lines, by_track), by_track
+
+
+ROW_WISE_MODELS = ("homography",)  # closed forms, one row at a time: any split gives the same bits
+SPLIT_ROWS = 1 << 20
+
+
+def _image_to_ground(model, u: np.ndarray, v: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
+    """(N, 3) LVCS metres of image points through `model`; a row-wise model on a large input
+    runs in two halves on two threads (numpy's array maths releases the GIL)."""
+    n = len(u)
+    if getattr(model, "kind", None) not in ROW_WISE_MODELS or n < SPLIT_ROWS:
+        return model.image_to_ground(np.column_stack([u, v]), t_ns)
+    out = np.empty((n, 3))
+    mid = n // 2
+
+    def part(lo, hi):
+        out[lo:hi] = model.image_to_ground(np.column_stack([u[lo:hi], v[lo:hi]]), t_ns[lo:hi])
+    with ThreadPoolExecutor(1) as pool:
+        second = pool.submit(part, mid, n)
+        part(0, mid)
+        second.result()
+    return out
 
 
 def _mode_per_track(track: np.ndarray, cls: np.ndarray, n_tracks: int, names: np.ndarray) -> np.ndarray:
@@ -405,23 +455,12 @@ def _mode_per_track(track: np.ndarray, cls: np.ndarray, n_tracks: int, names: np
     if n_tracks == 0:
         return np.zeros(0, dtype=object)
     k = len(names)
+    if k == 1:  # one class (a format without classes): every track's
+        return np.full(n_tracks, names[0], dtype=object)
     counts = np.bincount(track.astype(np.int64) * k + cls, minlength=n_tracks * k).reshape(n_tracks, k)
     order = np.argsort(names.astype(str))
     best = order[np.argmax(counts[:, order], axis=1)]
     return names[best]
-
-
-def _wgs84(obs: Obs, origin, chunk: int = 1 << 20) -> dict[str, np.ndarray]:
-    """lat_deg, lon_deg, h_m of every row from its LVCS position (exact, iu_tracks.geo)."""
-    to_geo = geo.lvcs_to_geodetic(origin.lat0_deg, origin.lon0_deg, origin.h0_m)
-    c = obs.cols
-    n = len(obs)
-    out = {k: np.empty(n) for k in ("lat_deg", "lon_deg", "h_m")}
-    for lo in range(0, n, chunk):  # chunks: the (N, 3) temporaries stay small
-        hi = min(lo + chunk, n)
-        llh = to_geo.apply(np.column_stack([c["x_m"][lo:hi], c["y_m"][lo:hi], c["z_m"][lo:hi]]))
-        out["lat_deg"][lo:hi], out["lon_deg"][lo:hi], out["h_m"][lo:hi] = llh[:, 0], llh[:, 1], llh[:, 2]
-    return out
 
 
 OBS_COLUMNS = ["track_id", "sensor", "t", "frame", "u_px", "v_px", "box_left_px", "box_top_px", "box_width_px",
@@ -456,7 +495,16 @@ def _batch_table(obs: Obs, idx, sensor: str, ingest_id: str, to_geo) -> pa.Table
     else:
         llh = to_geo.apply(np.column_stack([take(c["x_m"]), take(c["y_m"]), take(c["z_m"])]))
         lat, lon, h = llh[:, 0], llh[:, 1], llh[:, 2]
-    get = lambda k: take(c[k]) if k in c else None  # noqa: E731
+    at = []  # the rows' positions in the smoother's (track, time) order, when first needed
+
+    def get(k):
+        if k in c:
+            return take(c[k])
+        if obs.motion is None or k not in obs.motion:
+            return None
+        if not at:
+            at.append(take(obs.from_track))
+        return obs.motion[k][at[0]]
     t_us = take(c["t_ns"]) // 1000
     frame = get("frame")
     arrays = {
@@ -482,49 +530,104 @@ def write_observations(con, obs: Obs, sensor: str, origin, ingest_id: str,
                        batch_rows: int = WRITE_BATCH_ROWS) -> tuple[int, int]:
     """Insert the observations not already in the store, in time order and batches; refresh
     their tracks. Returns (rows written, tracks touched)."""
-    if len(obs) == 0:
-        return 0, 0
-    t_ns = obs.cols["t_ns"]
-    t0, t1 = int(t_ns.min()) // 1000, int(t_ns.max()) // 1000
-    fresh = np.ones(len(obs), dtype=bool)
-    overlap = con.execute("SELECT count(*) FROM observations WHERE sensor = ? AND t BETWEEN make_timestamptz(?) "
-                          "AND make_timestamptz(?)", [sensor, t0, t1]).fetchone()[0]
-    if overlap:
-        keys = pa.table({"track_id": pa.DictionaryArray.from_arrays(pa.array(obs.track, pa.int32()),
-                                                                     pa.array(obs.names, pa.string())),
-                         "t": pa.array(t_ns // 1000, pa.int64()).cast(TS),
-                         "row": pa.array(np.arange(len(obs), dtype=np.int64))})
-        con.register("iu_new_keys", keys)
-        stored = con.execute("""
-            SELECT n.row FROM iu_new_keys n SEMI JOIN (
-                SELECT track_id, t FROM observations
-                WHERE sensor = ? AND t BETWEEN make_timestamptz(?) AND make_timestamptz(?)) o
-            ON o.track_id = n.track_id AND o.t = n.t""", [sensor, t0, t1]).to_arrow_table()
-        con.unregister("iu_new_keys")
-        fresh[stored.column("row").to_numpy()] = False
-    n_fresh = int(fresh.sum())
-    if n_fresh == 0:
-        return 0, 0
-    to_geo = geo.lvcs_to_geodetic(origin.lat0_deg, origin.lon0_deg, origin.h0_m)
-    sorted_t = bool((np.diff(t_ns) >= 0).all())
-    if sorted_t and fresh.all():
-        order = None
-    else:
-        order = np.flatnonzero(fresh)
-        if not sorted_t:
-            order = order[np.argsort(t_ns[order], kind="stable")]
-    out = TableWriter(con, "observations", row_group_rows=layout.OBS_ROW_GROUP_ROWS)
+    out = ObservationWriter(con, obs, sensor, origin, ingest_id, batch_rows)
     try:
-        for lo in range(0, n_fresh, batch_rows):
-            hi = min(lo + batch_rows, n_fresh)
-            idx = slice(lo, hi) if order is None else order[lo:hi]
-            out.write(functools.partial(_batch_table, obs, idx, sensor, ingest_id, to_geo), n_rows=hi - lo)
+        out.smoothed(len(obs.names))
+        return out.close()
     except BaseException:
         out.abort()
         raise
-    out.close()
-    n_tracks = _refresh_tracks(con, obs, fresh, ingest_id)
-    return n_fresh, n_tracks
+
+
+class ObservationWriter:
+    """Writes an ingest's observations not already in the store, in time order, in batches of
+    `batch_rows` (one data file each, a short time span), while the smoother still runs:
+    `smoothed(code)` says every track with a code <= `code` has its final motion columns, and
+    queues each batch whose tracks are all done; `close()` writes the rest, registers the files
+    and refreshes the tracks table. Returns (rows written, tracks touched)."""
+
+    def __init__(self, con, obs: Obs, sensor: str, origin, ingest_id: str, batch_rows: int | None = None):
+        self.con, self.obs, self.sensor, self.ingest_id = con, obs, sensor, ingest_id
+        batch_rows = batch_rows or WRITE_BATCH_ROWS
+        self.fresh = fresh = self._fresh(con, obs, sensor)
+        self.n_fresh = n_fresh = int(fresh.sum())
+        self.to_geo = geo.lvcs_to_geodetic(origin.lat0_deg, origin.lon0_deg, origin.h0_m)
+        self.next = 0
+        self.out = None
+        self.registered = False
+        if n_fresh == 0:
+            self.batches, self.need = [], np.zeros(0, np.int64)
+            return
+        t_ns = obs.cols["t_ns"]
+        sorted_t = bool((np.diff(t_ns) >= 0).all())
+        if sorted_t and fresh.all():
+            order = None
+        else:
+            order = np.flatnonzero(fresh)
+            if not sorted_t:
+                order = order[np.argsort(t_ns[order], kind="stable")]
+        self.batches = [slice(lo, min(lo + batch_rows, n_fresh)) if order is None else order[lo:lo + batch_rows]
+                        for lo in range(0, n_fresh, batch_rows)]
+        # a batch can go once its highest track code is smoothed
+        track = obs.track if order is None else obs.track[order]
+        self.need = np.maximum.reduceat(track, np.arange(0, n_fresh, batch_rows)).astype(np.int64)
+        self.out = TableWriter(con, "observations", row_group_rows=layout.OBS_ROW_GROUP_ROWS)
+
+    @staticmethod
+    def _fresh(con, obs: Obs, sensor: str) -> np.ndarray:
+        """Rows whose (track, time) the store does not hold yet."""
+        fresh = np.ones(len(obs), dtype=bool)
+        if len(obs) == 0:
+            return fresh
+        t_ns = obs.cols["t_ns"]
+        t0, t1 = int(t_ns.min()) // 1000, int(t_ns.max()) // 1000
+        overlap = con.execute("SELECT count(*) FROM observations WHERE sensor = ? AND t BETWEEN make_timestamptz(?) "
+                              "AND make_timestamptz(?)", [sensor, t0, t1]).fetchone()[0]
+        if overlap:
+            keys = pa.table({"track_id": pa.DictionaryArray.from_arrays(pa.array(obs.track, pa.int32()),
+                                                                         pa.array(obs.names, pa.string())),
+                             "t": pa.array(t_ns // 1000, pa.int64()).cast(TS),
+                             "row": pa.array(np.arange(len(obs), dtype=np.int64))})
+            con.register("iu_new_keys", keys)
+            stored = con.execute("""
+                SELECT n.row FROM iu_new_keys n SEMI JOIN (
+                    SELECT track_id, t FROM observations
+                    WHERE sensor = ? AND t BETWEEN make_timestamptz(?) AND make_timestamptz(?)) o
+                ON o.track_id = n.track_id AND o.t = n.t""", [sensor, t0, t1]).to_arrow_table()
+            con.unregister("iu_new_keys")
+            fresh[stored.column("row").to_numpy()] = False
+        return fresh
+
+    def smoothed(self, code: int) -> None:
+        """Tracks <= `code` are final: queue the batches that hold no other track (without
+        waiting: a queued batch is built only when a writer thread takes it)."""
+        while self.next < len(self.batches) and self.need[self.next] <= code:
+            idx = self.batches[self.next]
+            n = (idx.stop - idx.start) if isinstance(idx, slice) else len(idx)
+            self.out.write(functools.partial(_batch_table, self.obs, idx, self.sensor, self.ingest_id, self.to_geo),
+                           n_rows=n, wait=False)
+            self.next += 1
+
+    def close(self, register: bool = True) -> tuple[int, int]:
+        """Queue the remaining batches, refresh the tracks table; with `register`, wait for the
+        files and register them (else `register()` does, later)."""
+        if self.n_fresh == 0:
+            return 0, 0
+        self.smoothed(len(self.obs.names))  # every track is final now
+        n_tracks = _refresh_tracks(self.con, self.obs, self.fresh, self.ingest_id)
+        if register:
+            self.register()
+        return self.n_fresh, n_tracks
+
+    def register(self) -> None:
+        """Wait for the data files and register them in the transaction (once)."""
+        if self.out is not None and not self.registered:
+            self.registered = True
+            self.out.close()
+
+    def abort(self) -> None:
+        if self.out is not None:
+            self.out.abort()
 
 
 def _refresh_tracks(con, obs: Obs, fresh: np.ndarray, ingest_id: str) -> int:

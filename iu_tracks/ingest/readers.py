@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import csv
 import re
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -69,7 +71,14 @@ def frame_times_ns(frame: np.ndarray, first_frame: int, opts: ReadOptions) -> np
         raise UsageError("this format is timed by frame number: give --fps and --start")
     if not opts.fps > 0:
         raise UsageError(f"--fps {opts.fps}: expected a positive number of frames per second")
-    us = np.rint((frame - first_frame) * (1e6 / opts.fps)).astype(np.int64)
+    step_us = 1e6 / opts.fps
+    if frame.dtype.kind in "iu" and step_us.is_integer() and len(frame) and \
+            int(np.abs(frame).max()) + abs(first_frame) < 2**52 // max(int(step_us), 1):
+        # a whole number of us per frame (25 fps: 40000): integer maths gives the same values
+        # as the float product rounded (exact below 2^53) in a third of the time
+        us = (frame - first_frame) * int(step_us)
+    else:
+        us = np.rint((frame - first_frame) * step_us).astype(np.int64)
     return (opts.start_ns // NS_PER_US + us) * NS_PER_US
 
 
@@ -145,30 +154,30 @@ class MotReader:
 
     def read(self, path: Path, opts: ReadOptions) -> Parsed:
         blocks, parts, k = [], [], None
-        for buf in iter_line_blocks(path):
-            if k is None:
-                k0 = _first_field_count(buf, b",")
-                if k0 is None:
-                    lines = read_lines(buf)  # blank lines only
-                    rj = Rejects(len(lines))
-                    field_counts(lines, ",", rj)
-                    parts.append(rj)
+        # once the column count is known (first data block), the next blocks are parsed ahead in
+        # two threads (Arrow releases the GIL) while this one is checked and the file read on;
+        # blocks are taken in file order, so line numbers and reasons are those of a serial read
+        ahead: deque = deque()
+        with ThreadPoolExecutor(2) as pool:
+            for buf in iter_line_blocks(path):
+                if k is None:
+                    k0 = _first_field_count(buf, b",")
+                    if k0 is None:
+                        lines = read_lines(buf)  # blank lines only
+                        rj = Rejects(len(lines))
+                        field_counts(lines, ",", rj)
+                        parts.append(rj)
+                        continue
+                    k = k0 if k0 in self.NCOLS else None
+                    k = self._block(buf, k, self._fast(buf, k), blocks, parts)
                     continue
-                k = k0 if k0 in self.NCOLS else None
-            use = self._use(k) if k else None
-            fast = fast_numeric_block(buf, ",", k, use, ints=tuple(self._integer_positions(k))) if k else None
-            if fast is not None and not all(_integral(fast[j]) for j in self._integer_positions(k)):
-                fast = None  # a fractional frame or id: the per-line path words its reason
-            if fast is not None:
-                cols = dict(zip(self._names(k), fast))
-                rj = Rejects(len(fast[0]))
-            else:
-                lines = read_lines(buf)
-                rj = Rejects(len(lines))
-                k, fields = split_fields(lines, ",", self.NCOLS, rj, k=k)
-                cols = self._slow(fields, k, rj)
-            blocks.append(cols)
-            parts.append(rj)
+                ahead.append((buf, pool.submit(self._fast, buf, k)))
+                if len(ahead) > 2:  # memory: at most three blocks in flight
+                    buf0, fast = ahead.popleft()
+                    k = self._block(buf0, k, fast.result(), blocks, parts)
+            while ahead:
+                buf0, fast = ahead.popleft()
+                k = self._block(buf0, k, fast.result(), blocks, parts)
         rejects = Rejects.concat(parts)
         k = k or 10
         cols = _concat_blocks(blocks) if blocks else {n: np.zeros(0) for n in self._names(k)}
@@ -176,6 +185,30 @@ class MotReader:
             pad = sum(p.n for p in parts[: len(parts) - len(blocks)])
             cols = {n: np.concatenate([np.full(pad, np.nan), v]) for n, v in cols.items()}
         return self._finish(cols, rejects, k, opts)
+
+    def _fast(self, buf, k: int | None):
+        """The block's columns by the one-call Arrow parse, or None (the per-line path decides)."""
+        if not k:
+            return None
+        fast = fast_numeric_block(buf, ",", k, self._use(k), ints=tuple(self._integer_positions(k)))
+        if fast is not None and not all(_integral(fast[j]) for j in self._integer_positions(k)):
+            return None  # a fractional frame or id: the per-line path words its reason
+        return fast
+
+    def _block(self, buf, k: int | None, fast, blocks: list, parts: list) -> int:
+        """Append one block's columns and rejects; returns the column count (fixed by the first
+        data block)."""
+        if fast is not None:
+            cols = dict(zip(self._names(k), fast))
+            rj = Rejects(len(fast[0]))
+        else:
+            lines = read_lines(buf)
+            rj = Rejects(len(lines))
+            k, fields = split_fields(lines, ",", self.NCOLS, rj, k=k)
+            cols = self._slow(fields, k, rj)
+        blocks.append(cols)
+        parts.append(rj)
+        return k
 
     @staticmethod
     def _use(k: int) -> list[int]:
@@ -223,6 +256,8 @@ class MotReader:
 
 
 def _integral(values: np.ndarray) -> bool:
+    if values.dtype.kind in "iu":
+        return True
     return bool((values == np.floor(values)).all())
 
 
@@ -297,7 +332,7 @@ class ViratReader:
 def _parsed(rejects, ok, frame, first_frame, ident, left, top, width, height, quality, cls, opts) -> Parsed:
     every = bool(ok.all())
     sel = (lambda a: a) if every else (lambda a: a[ok])  # noqa: E731 (no copy when every row is good)
-    f = sel(frame).astype(np.int64)
+    f = sel(frame).astype(np.int64, copy=False)
     rows = pd.DataFrame({
         "line": np.arange(1, len(ok) + 1) if every else np.flatnonzero(ok) + 1,
         "source_id": categorical(sel(ident)),
