@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ..errors import UsageError
 from ..site.objects import features_to_frame, read_geojson, write_objects
-from ..store import site, writer
+from ..store import site, transact
 from ._util import command_parser
 
 log = logging.getLogger("iu_tracks")
@@ -35,9 +35,12 @@ def run(args) -> int:
     if args.action != "import":
         raise UsageError("expected an action: iu-tracks objects import STORE FILE.geojson")
     features = read_geojson(args.file)
-    with writer(args.store) as con:
+    def write(con):  # all inside: on a shared catalog a conflict runs it again
         s = site(con)
         frame = features_to_frame(features, args.file, s.lat0_deg, s.lon0_deg, s.h0_m)
         write_objects(con, frame)
+        return frame
+
+    frame = transact(args.store, write)
     log.info("imported %d objects from %s", len(frame), args.file)
     return 0

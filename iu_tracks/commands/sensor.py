@@ -11,7 +11,7 @@ from .. import geo
 from ..errors import UsageError
 from ..ingest.pipeline import check_sensor_name
 from ..ingest.sensors import GroundModel
-from ..store import site, writer
+from ..store import site, transact
 from ._util import command_parser
 
 log = logging.getLogger("iu_tracks")
@@ -118,11 +118,14 @@ def run(args) -> int:
         raise UsageError("expected an action: iu-tracks sensor add STORE NAME --homography H.txt")
     name = check_sensor_name(args.name)
     w, h = _size(args.size)
-    with writer(args.store) as con:
+    def write(con):  # all inside: on a shared catalog a conflict runs it again
         model = build_model(args, site(con))
         d = model.to_dict(embed_terrain=True)
-        w, h = _image_size(args, d, w, h)
+        iw, ih = _image_size(args, d, w, h)
         con.execute("DELETE FROM sensors WHERE name = ?", [name])
-        con.execute("INSERT INTO sensors VALUES (?, ?, ?, ?, ?, now())", [name, d["kind"], json.dumps(d), w, h])
+        con.execute("INSERT INTO sensors VALUES (?, ?, ?, ?, ?, now())", [name, d["kind"], json.dumps(d), iw, ih])
+        return d
+
+    d = transact(args.store, write)
     log.info("sensor %s: %s model", name, d["kind"])
     return 0
