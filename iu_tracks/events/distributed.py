@@ -119,8 +119,17 @@ def _task(store, rules_path, part, tracks, objects, sensor_of, data_end):
     from .runner import _read_obs, extract_windows
 
     con = connect(store, read_only=True)
+    threads = None
+    try:  # a worker's share of the machine: DuckDB's and the engine's defaults (every core) oversubscribe it
+        from distributed import get_worker
+
+        threads = max(1, int(get_worker().state.nthreads))
+        con.execute(f"SET threads = {threads}")
+    except (ImportError, ValueError):
+        pass  # not on a worker (called directly)
     rules = load_rules(rules_path)
-    ev, n = extract_windows(lambda lo, hi: _read_obs(con, lo, hi), tracks, objects, rules, part, sensor_of, data_end)
+    ev, n = extract_windows(lambda lo, hi: _read_obs(con, lo, hi), tracks, objects, rules, part, sensor_of, data_end,
+                            threads=threads)
     con.close()
     return events_to_arrow(ev), n
 

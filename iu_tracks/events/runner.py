@@ -232,14 +232,14 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
             **{k: details[k] for k in ("n_events", "n_obs", "deleted", "incremental", "sensors", "obs_without_position")}}
 
 
-def extract_windows(read_obs, tracks, objects, rules, windows, sensor_of, data_end, context=None):
+def extract_windows(read_obs, tracks, objects, rules, windows, sensor_of, data_end, context=None, threads=None):
     """The events owned by `windows` ({sensor: (lo_ns, hi_ns)}), read with margins.
 
     `read_obs(lo_ns, hi_ns)` returns the observations with lo <= t <= hi (NEG / POS: unbounded),
     sorted by (track_id, t_ns). While an owned event reaches near the right edge of what was read
     (it may go on), more is read, up to `data_end`. Returns (events, number of observations read).
     `context`, a list, receives every primitive event of the last read, margins included (the
-    composites' context).
+    composites' context). `threads`: the engine's (default: its own choice).
     """
     if not windows:
         return engine.empty_events(), 0
@@ -250,7 +250,7 @@ def extract_windows(read_obs, tracks, objects, rules, windows, sensor_of, data_e
     R = POS if hi == POS else hi + M
     while True:
         obs = read_obs(L, R)
-        ev = engine.extract(obs, tracks, objects, rules)
+        ev = engine.extract(obs, tracks, objects, rules, threads=threads)
         if context is not None:
             context[:] = [ev]
         ev = _owned(ev, sensor_of, windows)
