@@ -129,6 +129,11 @@ def same_tick_pairs(k, x, y, cell):
     if len(k) < 2:
         e = np.zeros(0, np.int64)
         return e, e
+    fin = np.isfinite(x) & np.isfinite(y)
+    if not fin.all():  # a sample without a position (NaN) pairs with nothing
+        idx = np.flatnonzero(fin)
+        i, j = same_tick_pairs(k[idx], x[idx], y[idx], cell)
+        return idx[i], idx[j]
     kmin = k.min()
     cx, cy = _cells(x, y, cell)
     keys = _pack(k - kmin, cx, cy)
@@ -161,8 +166,9 @@ def lagged_pairs(k, x, y, cell, lag_ticks, follower, leader, parts=1):
     `parts` + 1 buckets that can hold its leaders (finer buckets cut the candidates that the lag
     test drops, at the cost of more joins: 1 was the fastest in bench/bench_events.py).
     """
-    fi = np.flatnonzero(follower)
-    li = np.flatnonzero(leader)
+    fin = np.isfinite(x) & np.isfinite(y)  # a sample without a position (NaN) pairs with nothing
+    fi = np.flatnonzero(np.asarray(follower, bool) & fin)
+    li = np.flatnonzero(np.asarray(leader, bool) & fin)
     e = np.zeros(0, np.int64)
     if not len(fi) or not len(li):
         return e, e
@@ -298,7 +304,10 @@ def _follow(b, g, out):
     lag_max_s = float(np.max(tp("lag_max_s")[ok_track]))
     d_path_max = float(np.max(tp("d_path_m")[ok_track]))
     # grid samples of a fast leader are far apart: reach covers half the spacing on top of d_path
-    sp_hi = float(np.nanquantile(g["sp"][moving], 0.999)) if moving.any() else 0.0
+    # (speeds all undecided: no spacing known, reach is d_path alone)
+    sp = g["sp"][moving]
+    sp = sp[np.isfinite(sp)]
+    sp_hi = float(np.quantile(sp, 0.999)) if len(sp) else 0.0
     reach = d_path_max + 0.5 * min(sp_hi, 60.0) * dt / NS + 0.01
     lag_ticks = int(np.ceil(lag_max_s * NS / dt)) + 1
     f, l_ = lagged_pairs(g["k"], g["x"], g["y"], reach, lag_ticks, moving, moving)
