@@ -70,6 +70,11 @@ def gen_mot(path: Path, n_rows: int, length: int = 500, fps: float = 25.0, seed:
     vx, vy = rng.normal(0, 2, n_tracks), rng.normal(0, 1, n_tracks)
     left = np.round(np.repeat(x0, length) + np.repeat(vx, length) * k + rng.normal(0, 0.5, len(k)), 2)
     top = np.round(np.repeat(y0, length) + np.repeat(vy, length) * k + rng.normal(0, 0.5, len(k)), 2)
+    return write_mot_rows(path, frame, ident, left, top)
+
+
+def write_mot_rows(path: Path, frame, ident, left, top) -> int:
+    """MOT tracker-output rows (40 x 90 px boxes, confidence 1) sorted by (frame, id), as CSV."""
     order = np.lexsort((ident, frame))
     n = len(order)
     cols = {"frame": frame[order], "id": ident[order], "l": left[order], "t": top[order], "w": np.full(n, 40.0),

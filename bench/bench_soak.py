@@ -28,8 +28,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.csv as pacsv
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -38,6 +36,9 @@ from iu_tracks.events.runner import run_extract  # noqa: E402
 from iu_tracks.ingest.pipeline import ingest_file  # noqa: E402
 from iu_tracks.ingest.readers import ReadOptions  # noqa: E402
 from iu_tracks.store import Site, connect, init_store, writer  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_ingest import write_mot_rows  # noqa: E402  (the same MOT writer)
 
 ORIGIN = Site(49.8728, 8.6512, 150.0)
 DAY_NS = 1780272000 * 10**9  # 2026-06-01T00:00:00Z
@@ -71,13 +72,7 @@ def gen_hour(path: Path, hour: int, sensor_k: int, rows: int) -> int:
     kk = np.where(np.repeat(stop, TRACK_FRAMES), np.minimum(k, TRACK_FRAMES // 2), k)
     left = np.round(np.repeat(x0, TRACK_FRAMES) + np.repeat(vx, TRACK_FRAMES) * kk + rng.normal(0, 0.3, len(k)), 2)
     top = np.round(np.repeat(y0, TRACK_FRAMES) + np.repeat(vy, TRACK_FRAMES) * kk + rng.normal(0, 0.3, len(k)), 2)
-    order = np.lexsort((ident, frame))
-    n = len(order)
-    cols = {"frame": frame[order], "id": ident[order], "l": left[order], "t": top[order], "w": np.full(n, 40.0),
-            "h": np.full(n, 90.0), "c": np.ones(n, np.int64), "x": -np.ones(n, np.int64),
-            "y": -np.ones(n, np.int64), "z": -np.ones(n, np.int64)}
-    pacsv.write_csv(pa.table(cols), path, write_options=pacsv.WriteOptions(include_header=False, quoting_style="none"))
-    return n
+    return write_mot_rows(path, frame, ident, left, top)
 
 
 def new_store(path: Path, sensors: list[str]) -> None:
