@@ -37,11 +37,17 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from iu_tracks.geo import lvcs_to_geodetic  # noqa: E402
+from iu_tracks.ingest import layout  # noqa: E402
+from iu_tracks.ingest.parquet import TableWriter  # noqa: E402
 from iu_tracks.store import Site, init_store, writer  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _store import as_ingest_writes  # noqa: E402
 
 NS = 1_000_000_000
 T0 = 1_767_225_600 * NS
@@ -86,22 +92,27 @@ def synthetic_block(f0: int, f1: int, per_frame: int = 50, life_frames: int = 75
     })
 
 
-def build_store(path: Path, n_obs: int, per_frame: int = 50, block_frames: int = 40_000) -> None:
-    """A store of n_obs synthetic observations (whole frames), written in blocks (bounded memory)."""
+def build_store(path: Path, n_obs: int, per_frame: int = 50, block_frames: int = 20_000) -> None:
+    """A store of n_obs synthetic observations (whole frames), written as ingest writes them (its
+    Parquet writer and layout: time order, plain floats, dictionary ids, files of up to a million
+    rows), in blocks (bounded memory)."""
     init_store(path, SITE)
     n_frames = -(-n_obs // per_frame)
     with writer(path, "bench") as con:
         con.execute("INSERT INTO sensors VALUES ('cam', 'homography', ?, 1280, 720, now())",
                     [json.dumps({"kind": "homography", "H": [[1 / 6, 0, -640 / 6], [0, -1 / 3, 400 / 3], [0, 0, 1]]})])
         con.execute("CREATE TEMP TABLE _classes (track_id VARCHAR, class VARCHAR)")
+        layout.ensure(con)
+        out = TableWriter(con, "observations", row_group_rows=layout.OBS_ROW_GROUP_ROWS)
         for f0 in range(0, n_frames, block_frames):
             df = synthetic_block(f0, min(f0 + block_frames, n_frames), per_frame)
-            cols = [c for c in df.columns if c != "class"]
             con.register("_obs", df)
-            con.execute(f"INSERT INTO observations ({', '.join(cols)}) SELECT {', '.join(cols)} FROM _obs")
             con.execute("INSERT INTO _classes SELECT DISTINCT track_id, class FROM _obs")
             con.unregister("_obs")
+            df["ingest_id"] = "bench"
+            out.write(as_ingest_writes(pa.Table.from_pandas(df.drop(columns="class"), preserve_index=False)))
             del df
+        out.close()
         con.execute(
             "INSERT INTO tracks (track_id, sensor, source_id, class, t_start, t_end, n_obs, x_min_m, x_max_m, y_min_m, y_max_m, linked_id) "
             "SELECT o.track_id, 'cam', split_part(o.track_id, ':', 2), any_value(c.class), min(t), max(t), count(*), "
@@ -140,9 +151,9 @@ def bare_arrays(store: Path, layout: str | None = None):
             sends.append((path, times, cols))
 
     stream = ObservationStream(Capture(), lay, scene)
-    source.set_track_codes(con, tracks)
+    ids, _ = source.track_codes(tracks)
     for lo, hi, _ in source.plan_windows(con, window, None, lay.params.window_rows):
-        stream.log_window(source.read_observations(con, lo, hi, None, lay.params.max_gap_s), lo * 1000)
+        stream.log_window(source.read_observations(con, lo, hi, None, lay.params.max_gap_s, ids), lo * 1000)
     stream.send_prepared()
     con.close()
     return sends, None

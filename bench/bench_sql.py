@@ -31,31 +31,17 @@ from iu_tracks.commands.query import run_query  # noqa: E402
 from iu_tracks.commands.sql import open_session  # noqa: E402
 from iu_tracks.ingest import layout  # noqa: E402
 from iu_tracks.ingest.parquet import TableWriter  # noqa: E402
-from iu_tracks.ingest.pipeline import OBS_COLUMNS, TS, WRITE_BATCH_ROWS  # noqa: E402
+from iu_tracks.ingest.pipeline import WRITE_BATCH_ROWS  # noqa: E402
 from iu_tracks.store import Site, init_store, writer  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _store import as_ingest_writes  # noqa: E402
 
 ORIGIN = Site(48.137, 11.575, 519.0)
 DAY = "2026-03-02 00:00:00+00"
 OBS_PER_TRACK = 500  # 50 s at 10 Hz
 CHUNKS = 8  # observations land in this many inserts (like a day of 3-hourly ingests)
 GENERATOR_VERSION = 3  # bump when generate() changes what it writes
-
-
-def _as_ingest_writes(rows):
-    """Arrow rows in the observations' column order and types, as ingest hands them to its writer."""
-    import pyarrow as pa
-
-    cols = {}
-    for name in OBS_COLUMNS:
-        if name not in rows.column_names:
-            cols[name] = pa.nulls(rows.num_rows, pa.float64())
-        elif name in ("track_id", "sensor", "ingest_id"):
-            cols[name] = rows.column(name).combine_chunks().dictionary_encode()
-        elif name == "t":
-            cols[name] = rows.column(name).cast(TS)
-        else:
-            cols[name] = rows.column(name)
-    return pa.table(cols)
 
 
 def generate(store: Path, n_obs: int, n_events: int) -> None:
@@ -107,7 +93,7 @@ def generate(store: Path, n_obs: int, n_events: int) -> None:
                 """, {"lat0": p["lat0"], "lon0": p["lon0"], "per": p["per"], "k0": c * per_chunk,
                       "k1": (c + 1) * per_chunk, "parity": parity}).to_arrow_table()
                 for lo in range(0, rows.num_rows, WRITE_BATCH_ROWS):
-                    out.write(_as_ingest_writes(rows.slice(lo, WRITE_BATCH_ROWS)))
+                    out.write(as_ingest_writes(rows.slice(lo, WRITE_BATCH_ROWS)))
         out.close()
         con.execute("""
             INSERT INTO tracks BY NAME

@@ -183,11 +183,13 @@ def test_vec2_and_segments_equal_the_sdk_columns(pts):
     assert ours.equals(sdk)
     ours_geo = C.column(rr.GeoPoints.descriptor_positions(), C.vec2(x, y, dtype=np.float64), one).as_arrow_array()
     assert ours_geo.equals(_column_array(rr.GeoPoints.columns(positions=xy), "GeoPoints:positions"))
+    assert C.column(rr.Points2D.descriptor_positions(), C.fsl2(xy.astype(np.float32)), one).as_arrow_array().equals(sdk)
+    assert C.column(rr.GeoPoints.descriptor_positions(), C.fsl2(xy), one).as_arrow_array().equals(ours_geo)
     x1, y1 = x[::-1], y[::-1]
-    seg = C.column(rr.LineStrips2D.descriptor_strips(), C.segments(x, y, x1, y1), one).as_arrow_array()
+    seg = C.column(rr.LineStrips2D.descriptor_strips(), C.segment_pairs(np.column_stack([x, y]).astype(np.float32), np.column_stack([x1, y1]).astype(np.float32)), one).as_arrow_array()
     strips = [np.array([[a, b], [c, d]], dtype=np.float32) for a, b, c, d in zip(x, y, x1, y1)]
     assert seg.equals(_column_array(rr.LineStrips2D.columns(strips=strips), "LineStrips2D:strips"))
-    geo = C.column(rr.GeoLineStrings.descriptor_line_strings(), C.segments(x, y, x1, y1, dtype=np.float64), one).as_arrow_array()
+    geo = C.column(rr.GeoLineStrings.descriptor_line_strings(), C.segment_pairs(np.column_stack([x, y]), np.column_stack([x1, y1])), one).as_arrow_array()
     lines = [np.array([[a, b], [c, d]]) for a, b, c, d in zip(x, y, x1, y1)]
     assert geo.equals(_column_array(rr.GeoLineStrings.columns(line_strings=lines), "GeoLineStrings:line_strings"))
 
@@ -201,7 +203,8 @@ boxes_xywh = st.lists(st.tuples(st.floats(-1e4, 1e4, width=32), st.floats(-1e4, 
 def test_boxes_equal_the_sdk_columns(rows):
     b = np.array(rows, dtype=np.float64)
     one = np.arange(len(b) + 1, dtype=np.int32)
-    centers, halves = C.boxes(b[:, 0], b[:, 1], b[:, 2], b[:, 3])
+    c, h = C.box_pairs(b[:, 0], b[:, 1], b[:, 2], b[:, 3])
+    centers, halves = C.fsl2(c), C.fsl2(h)
     sdk = rr.Boxes2D.columns(centers=(b[:, :2] + b[:, 2:] / 2).astype(np.float32), half_sizes=(b[:, 2:] / 2).astype(np.float32))
     assert C.column(rr.Boxes2D.descriptor_centers(), centers, one).as_arrow_array().equals(_column_array(sdk, "Boxes2D:centers"))
     assert C.column(rr.Boxes2D.descriptor_half_sizes(), halves, one).as_arrow_array().equals(_column_array(sdk, "Boxes2D:half_sizes"))

@@ -292,48 +292,31 @@ class ChipReader:
     COLUMNS = ["track_id", "t", "format", "width_px", "height_px", "image"]
 
     def __init__(self, con):
-        import pyarrow.parquet as pq
-
-        from ..store import CATALOG
+        from ..store.files import table_files, time_unit_per_us
 
         self.con = con
         self.by_sql = False
-        files = con.execute(f"SELECT data_file, delete_file FROM ducklake_list_files('{CATALOG}', 'chips')").fetchall()
-        self._files, meta = [], {"file": [], "group": [], "k0": [], "k1": [], "t0": [], "t1": []}
-        for path, deletes in files:
-            if deletes is not None or "://" in path:
-                self.by_sql = True
-                return
-            pf = pq.ParquetFile(path)
+        files = table_files(con, "chips", self.COLUMNS)
+        if files is None:
+            self.by_sql = True
+            return
+        self._files, meta = files, {"file": [], "group": [], "k0": [], "k1": [], "t0": [], "t1": []}
+        for i, pf in enumerate(files):
             names = pf.schema_arrow.names
-            if any(c not in names for c in self.COLUMNS):
-                self.by_sql = True
-                return
             ki, ti = names.index("track_id"), names.index("t")
-            unit = pf.schema_arrow.field("t").type.unit
-            per_us = {"s": 1e-6, "ms": 1e-3, "us": 1.0, "ns": 1e3}[unit]
+            per_us = time_unit_per_us(pf, "t")
             for g in range(pf.metadata.num_row_groups):
                 rg = pf.metadata.row_group(g)
                 ks, ts = rg.column(ki).statistics, rg.column(ti).statistics
                 if ks is None or ts is None or not ks.has_min_max or not ts.has_min_max:
                     self.by_sql = True
                     return
-                meta["file"].append(len(self._files))
+                meta["file"].append(i)
                 meta["group"].append(g)
                 meta["k0"].append(ks.min)
                 meta["k1"].append(ks.max)
                 meta["t0"].append(int(ts.min_raw) / per_us)
                 meta["t1"].append(int(ts.max_raw) / per_us)
-            self._files.append(pf)
-        # rows DuckLake keeps in its catalog rather than in files (inlined inserts, inlined
-        # deletions) are invisible in the footers: any such row, and the look-ups go through SQL
-        in_files = sum(pf.metadata.num_rows for pf in self._files)
-        snap = con.execute(f"SELECT max(snapshot_id) FROM ducklake_snapshots('{CATALOG}')").fetchone()[0]
-        deleted = con.execute(f"SELECT count(*) FROM ducklake_table_deletions('{CATALOG}', 'main', 'chips', 0, ?)",
-                              [snap]).fetchone()[0]
-        if deleted or con.execute("SELECT count(*) FROM chips").fetchone()[0] != in_files:
-            self.by_sql = True
-            return
         self._file = np.asarray(meta["file"], dtype=np.int64)
         self._group = np.asarray(meta["group"], dtype=np.int64)
         self._k0 = np.asarray(meta["k0"], dtype=object)

@@ -61,9 +61,9 @@ def vec2(x: np.ndarray, y: np.ndarray, dtype=np.float32) -> pa.Array:
     return pa.FixedSizeListArray.from_arrays(pa.array(xy.ravel(), type=child), type=_fsl(child, 2))
 
 
-def boxes(left: np.ndarray, top: np.ndarray, width: np.ndarray, height: np.ndarray) -> tuple[pa.Array, pa.Array]:
-    """XYWH boxes -> (centers, half sizes) as Boxes2D's FixedSizeList<2, float32>, written into
-    the float32 outputs (one float64 temporary per axis; each value rounded to float32 once)."""
+def box_pairs(left: np.ndarray, top: np.ndarray, width: np.ndarray, height: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """XYWH boxes -> (centers, half sizes) as (n, 2) float32 arrays (each value rounded to
+    float32 once, from a float64 temporary per axis)."""
     n = len(left)
     c = np.empty((n, 2), dtype=np.float32)
     h = np.empty((n, 2), dtype=np.float32)
@@ -71,8 +71,45 @@ def boxes(left: np.ndarray, top: np.ndarray, width: np.ndarray, height: np.ndarr
         half = np.multiply(size, 0.5)
         h[:, k] = half
         np.add(lo, half, out=c[:, k], casting="same_kind")
-    return (pa.FixedSizeListArray.from_arrays(pa.array(c.ravel(), type=F32), type=VEC2_F32),
-            pa.FixedSizeListArray.from_arrays(pa.array(h.ravel(), type=F32), type=VEC2_F32))
+    return c, h
+
+
+def pack(pairs: np.ndarray) -> np.ndarray:
+    """An (n, 2) float32 / float64 array as n packed items (uint64 / complex128 of the same bytes):
+    a gather or a mask then copies one item per pair. Only copied, never computed with: the bits
+    stay the float pairs' (NaN included)."""
+    pairs = np.ascontiguousarray(pairs)
+    return pairs.view(np.uint64 if pairs.dtype == np.float32 else np.complex128).reshape(-1)
+
+
+def _unpack(packed: np.ndarray) -> tuple[np.ndarray, pa.DataType]:
+    """Packed pairs -> (their floats, flat, contiguous; the float type)."""
+    packed = np.ascontiguousarray(packed)
+    if packed.dtype == np.uint64:
+        return packed.view(np.float32), F32
+    return packed.view(np.float64), F64
+
+
+def fsl2(pairs: np.ndarray) -> pa.Array:
+    """Pairs, packed (pack) or (n, 2) float32 / float64 -> FixedSizeList<2> (no copy when contiguous)."""
+    if pairs.ndim == 2:
+        pairs = pack(pairs)
+    flat, child = _unpack(pairs)
+    return pa.FixedSizeListArray.from_arrays(pa.array(flat, type=child), type=_fsl(child, 2))
+
+
+def segment_pairs(p0: np.ndarray, p1: np.ndarray) -> pa.Array:
+    """One two-point line strip per row, from start and end points: packed (pack) or (n, 2)."""
+    if p0.ndim == 2:
+        p0, p1 = pack(p0), pack(p1)
+    n = len(p0)
+    pts = np.empty((n, 2), dtype=p0.dtype)
+    pts[:, 0] = p0
+    pts[:, 1] = p1
+    flat, child = _unpack(pts.reshape(-1))
+    points = pa.FixedSizeListArray.from_arrays(pa.array(flat, type=child), type=_fsl(child, 2))
+    offs = pa.array(np.arange(0, 2 * n + 1, 2, dtype=np.int32))
+    return pa.ListArray.from_arrays(offs, points, type=STRIP2_F32 if child == F32 else STRIP2_F64)
 
 
 def all_finite(*arrays: np.ndarray) -> bool:
@@ -90,20 +127,6 @@ def vec3(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> pa.Array:
     xyz[:, 1] = y
     xyz[:, 2] = z
     return pa.FixedSizeListArray.from_arrays(pa.array(xyz.ravel(), type=F32), type=VEC3_F32)
-
-
-def segments(x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray, dtype=np.float32) -> pa.Array:
-    """One two-point line strip per row: (x0, y0) -> (x1, y1)."""
-    n = len(x0)
-    pts = np.empty((n, 2, 2), dtype=dtype)
-    pts[:, 0, 0] = x0
-    pts[:, 0, 1] = y0
-    pts[:, 1, 0] = x1
-    pts[:, 1, 1] = y1
-    child = F32 if dtype == np.float32 else F64
-    flat = pa.FixedSizeListArray.from_arrays(pa.array(pts.ravel(), type=child), type=_fsl(child, 2))
-    offs = pa.array(np.arange(0, 2 * n + 1, 2, dtype=np.int32))
-    return pa.ListArray.from_arrays(offs, flat, type=STRIP2_F32 if dtype == np.float32 else STRIP2_F64)
 
 
 def strips(x: np.ndarray, y: np.ndarray, lengths: np.ndarray, dtype=np.float32) -> pa.Array:

@@ -295,46 +295,59 @@ class WindowScan:
 
     window: Window
     bucket_us: int
-    table: pa.Table  # sensor, b, n, n_boxes, n_frames, frame_min, frame_max, t_min_us, t_max_us
+    table: pa.Table  # sensor, b, n (by SQL also n_boxes, n_frames, frame_min, frame_max, t_min_us, t_max_us)
+    # per sensor: sensor, n, n_boxes, n_frames, frame_min, frame_max, t_min_us, t_max_us (None: from `table`)
+    totals: pa.Table | None = None
 
     def per_sensor(self) -> dict[str, tuple]:
         """sensor -> (sensor, rows, boxes, frames, min frame, max frame, min t ns, max t ns)."""
-        if self.table.num_rows == 0:
-            return {}
-        agg = self.table.group_by("sensor").aggregate([
-            ("n", "sum"), ("n_boxes", "sum"), ("n_frames", "sum"), ("frame_min", "min"), ("frame_max", "max"),
-            ("t_min_us", "min"), ("t_max_us", "max")])
-        out = {}
-        for r in agg.to_pylist():  # a row per sensor
-            out[r["sensor"]] = (r["sensor"], r["n_sum"], r["n_boxes_sum"], r["n_frames_sum"], r["frame_min_min"],
-                                r["frame_max_max"], 1000 * r["t_min_us_min"], 1000 * r["t_max_us_max"])
-        return out
+        if self.totals is None:
+            if self.table.num_rows == 0:
+                return {}
+            agg = self.table.group_by("sensor").aggregate([
+                ("n", "sum"), ("n_boxes", "sum"), ("n_frames", "sum"), ("frame_min", "min"), ("frame_max", "max"),
+                ("t_min_us", "min"), ("t_max_us", "max")])
+            rows = [(r["sensor"], r["n_sum"], r["n_boxes_sum"], r["n_frames_sum"], r["frame_min_min"], r["frame_max_max"],
+                     r["t_min_us_min"], r["t_max_us_max"]) for r in agg.to_pylist()]  # a row per sensor
+        else:
+            rows = [(r["sensor"], r["n"], r["n_boxes"], r["n_frames"], r["frame_min"], r["frame_max"], r["t_min_us"],
+                     r["t_max_us"]) for r in self.totals.to_pylist()]
+        return {r[0]: (*r[:6], 1000 * r[6], 1000 * r[7]) for r in rows}
 
     def plan(self, max_rows: int) -> list[tuple[int, int, int]]:
         """Streamed windows (lo_us, hi_us exclusive, rows) of about `max_rows` observations each,
-        the first of about a quarter of that (the sink starts writing sooner: the pipeline of
-        reading, building and writing fills faster), cut on the bucket grid so a window boundary
-        never splits one instant; a bucket holding more than `max_rows` rows stays whole."""
+        the first and the last of about a quarter of that (the sink starts writing sooner, and has
+        less left to write after the last window is built: the pipeline of reading, building and
+        writing fills and drains faster), cut on the bucket grid so a window boundary never
+        splits one instant; a bucket holding more than `max_rows` rows stays whole."""
         if self.table.num_rows == 0:
             return []
         b_all = self.table.column("b").to_numpy(zero_copy_only=False).astype(np.int64)
         b, inverse = np.unique(b_all, return_inverse=True)
         n = np.bincount(inverse, weights=self.table.column("n").to_numpy(zero_copy_only=False)).astype(np.int64)
+        left = n[::-1].cumsum()[::-1]  # rows from each bucket on
         lo_us, bucket = self.window.lo_us, self.bucket_us
+        quarter = max(1, max_rows // 4)
         out = []
-        lo_b, acc = int(b[0]), 0
+        lo_b, acc, tail = int(b[0]), 0, False
         for i in range(len(b)):  # over time buckets (<= 20000), not observations
-            if acc and acc + n[i] > (max_rows if out else max(1, max_rows // 4)):
+            # the rest makes the last window: a quarter, or the last bucket alone
+            to_tail = not tail and acc > 0 and left[i] <= max(quarter, n[i])
+            if acc and (to_tail or acc + n[i] > (max_rows if out else quarter)):
                 out.append((lo_us + lo_b * bucket, lo_us + int(b[i]) * bucket, acc))
-                lo_b, acc = int(b[i]), 0
+                lo_b, acc, tail = int(b[i]), 0, tail or to_tail
             acc += int(n[i])
         out.append((lo_us + lo_b * bucket, self.window.hi_us, acc))
         return out
 
 
-def scan_window(con, window: Window, sensors) -> WindowScan:
+def scan_window(con, window: Window, sensors, direct=None) -> WindowScan:
+    """Counts per sensor and time bucket of the window's observations: from `direct`'s files
+    (direct.DirectObservations, when its `ok`), else by SQL."""
     span = window.hi_us - window.lo_us
     bucket = max(1, -(-span // 20_000))
+    if direct is not None and direct.ok:
+        return WindowScan(window, bucket, *direct.scan(window.lo_us, window.hi_us, bucket))
     clause, params = _sensor_clause(sensors, "sensor")
     table = con.execute(
         "SELECT sensor, (epoch_us(t) - ?) // ? AS b, count(*) AS n, count(box_left_px) AS n_boxes, count(frame) AS n_frames, "
@@ -345,24 +358,38 @@ def scan_window(con, window: Window, sensors) -> WindowScan:
     return WindowScan(window, bucket, table)
 
 
+def open_direct(con, sensors):
+    """The store's observation files for direct reads (direct.DirectObservations; its `ok` says
+    whether they can be used)."""
+    from .direct import DirectObservations
+
+    return DirectObservations(con, sensors)
+
+
+def scan_direct(con, window: Window, sensors, use_direct: bool = True):
+    """(scan_window of the window, the DirectObservations it came from or None): one file index
+    serves the scan and the reads."""
+    direct = open_direct(con, sensors) if use_direct else None
+    if direct is not None and not direct.ok:
+        direct = None
+    return scan_window(con, window, sensors, direct), direct
+
+
 def plan_windows(con, window: Window, sensors, max_rows: int) -> list[tuple[int, int, int]]:
     """Streamed windows of about `max_rows` observations each (WindowScan.plan)."""
     return scan_window(con, window, sensors).plan(max_rows)
 
 
-# Each observation's track comes as an integer code (its row in the registered TRACK_CODES
-# table of the window's tracks), joined in DuckDB: no track id or sensor string crosses into
-# Python per row. A row whose track is not in that table (a store whose tracks table misses it)
-# keeps its id and sensor as strings, so nothing is dropped (nor its trail across window edges).
-TRACK_CODES = "_iu_replay_track_codes"
-
-_OBS_SQL = f"""
-SELECT k.code, CASE WHEN k.code IS NULL THEN o.track_id END AS orphan_track,
-       CASE WHEN k.code IS NULL THEN o.sensor END AS orphan_sensor,
-       epoch_ns(o.t) AS t_ns, o.frame, o.box_left_px, o.box_top_px, o.box_width_px, o.box_height_px,
-       o.x_m, o.y_m, o.lat_deg, o.lon_deg
-FROM observations o LEFT JOIN {TRACK_CODES} k ON k.track_id = o.track_id
-WHERE o.t >= make_timestamptz(?) AND o.t < make_timestamptz(?){{clause}}
+# Each observation's track comes as an integer code: its position in the window's track ids
+# (track_codes), looked up in Arrow on the read thread (a hash lookup of a string column costs
+# ~20 ms per million rows there, a hash join in DuckDB ~150 ms). A row whose track is not among
+# those ids (a store whose tracks table misses it) keeps its id and sensor as strings
+# (orphan_track, orphan_sensor), so nothing is dropped (nor its trail across window edges).
+_OBS_SQL = """
+SELECT track_id, epoch_ns(t) AS t_ns, frame, box_left_px, box_top_px, box_width_px, box_height_px,
+       x_m, y_m, lat_deg, lon_deg
+FROM observations
+WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?){clause}
 """
 
 
@@ -375,37 +402,57 @@ def track_codes(tracks: pa.Table) -> tuple[pa.Array, np.ndarray]:
     return enc.dictionary, first
 
 
-def set_track_codes(con, tracks: pa.Table) -> None:
-    """Register the window's tracks as TRACK_CODES (track_id, code) on `con` for read_observations."""
-    ids, _ = track_codes(tracks)
-    con.register(TRACK_CODES, pa.table({"track_id": ids, "code": pa.array(np.arange(len(ids), dtype=np.int32))}))
-
-
-def read_observations(con, lo_us: int, hi_us: int, sensors, lookback_s: float) -> pa.Table:
+def read_observations(con, lo_us: int, hi_us: int, sensors, lookback_s: float, ids: pa.Array) -> pa.Table:
     """Observations with lo_us - lookback_s <= t < hi_us, in no particular order: the rows before
     lo_us are each track's previous samples, for the trail segments (stream.py sorts in numpy,
-    which is cheaper than a SQL window function and ORDER BY). Needs set_track_codes on `con`."""
-    clause, params = _sensor_clause(sensors, "o.sensor")
+    which is cheaper than a SQL window function and ORDER BY). `ids` are the window's track ids
+    (track_codes): column `code` is each row's position in them, null for a track not among them
+    (then orphan_track and orphan_sensor hold its id and sensor; null elsewhere)."""
+    clause, params = _sensor_clause(sensors, "sensor")
     look_us = int(math.ceil(lookback_s * 1e6))
-    return con.execute(_OBS_SQL.format(clause=clause), [lo_us - look_us, hi_us, *params]).to_arrow_table()
+    raw = con.execute(_OBS_SQL.format(clause=clause), [lo_us - look_us, hi_us, *params]).to_arrow_table()
+    track = raw.column("track_id")
+    code = pc.index_in(track, value_set=ids).cast(pa.int32())
+    orphan_track = orphan_sensor = pa.nulls(raw.num_rows, pa.utf8())
+    if code.null_count:
+        orphan_track = pc.if_else(pc.is_null(code), track, None)
+        names = pc.unique(pc.drop_null(orphan_track))
+        con.register("_iu_replay_orphans", pa.table({"track_id": names}))
+        try:  # a track's sensor: the few orphan tracks' rows, looked up once
+            pairs = con.execute(
+                "SELECT track_id, any_value(sensor) AS sensor FROM observations WHERE t >= make_timestamptz(?) AND "
+                f"t < make_timestamptz(?){clause} AND track_id IN (SELECT track_id FROM _iu_replay_orphans) GROUP BY track_id",
+                [lo_us - look_us, hi_us, *params]).to_arrow_table()
+        finally:
+            con.unregister("_iu_replay_orphans")
+        where = pc.index_in(orphan_track, value_set=pairs.column("track_id"))
+        orphan_sensor = pc.take(pairs.column("sensor"), where)
+    return pa.table({"code": code, "orphan_track": orphan_track, "orphan_sensor": orphan_sensor,
+                     **{name: raw.column(name) for name in raw.column_names[1:]}})
 
 
 class ObservationReader:
     """The planned windows' observations, read ahead on a cursor of their own in a thread (DuckDB
-    releases the GIL): the first window is read as soon as this is made (while the scene is
-    logged), each next one while the previous is being logged; two windows at most are in
-    memory. Iterate for (lo_us, hi_us, rows, table); close() when done (also after an error).
-    `tracks` are the window's tracks (read_tracks): they give the track codes."""
+    and pyarrow release the GIL): the first window is read as soon as this is made (while the
+    scene is logged), each next one while the previous is being logged; two windows at most are
+    in memory. Iterate for (lo_us, hi_us, rows, table); close() when done (also after an error).
+    `tracks` are the window's tracks (read_tracks): they give the track codes. Windows come
+    straight from the Parquet files where `direct` (scan_direct's DirectObservations) is given,
+    else through SQL (read_observations)."""
 
-    def __init__(self, con, plan: list[tuple[int, int, int]], sensors, lookback_s: float, tracks: pa.Table):
+    def __init__(self, con, plan: list[tuple[int, int, int]], sensors, lookback_s: float, tracks: pa.Table,
+                 direct=None):
         from concurrent.futures import ThreadPoolExecutor
 
         self.plan, self.sensors, self.lookback_s = plan, sensors, lookback_s
         self._cur = self._pool = self._next = self._first = None
+        self.direct = direct if direct is not None and direct.ok else None
         if not plan:
             return
         self._cur = cursor(con)
-        set_track_codes(self._cur, tracks)
+        self._ids, _ = track_codes(tracks)
+        if self.direct is not None:
+            self.direct.ids = self._ids
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="replay-read")
         self._next = self._first = self._submit(0)
 
@@ -414,9 +461,14 @@ class ObservationReader:
         """The future of the first window's read (None without windows)."""
         return self._first
 
-    def _submit(self, i: int):
+    def _read(self, i: int) -> pa.Table:
         lo, hi, _ = self.plan[i]
-        return self._pool.submit(read_observations, self._cur, lo, hi, self.sensors, self.lookback_s)
+        if self.direct is not None:
+            return self.direct.read(lo, hi, self.lookback_s)
+        return read_observations(self._cur, lo, hi, self.sensors, self.lookback_s, self._ids)
+
+    def _submit(self, i: int):
+        return self._pool.submit(self._read, i)
 
     def __iter__(self):
         for i, (lo, hi, rows) in enumerate(self.plan):

@@ -1,7 +1,7 @@
 """Observations, one streamed window at a time, into the batched mover entities.
 
 A window is read in the store's scan order (plus each track's samples shortly before it), each
-row's track as an integer code (source.TRACK_CODES), and arranged in numpy: each sample finds its
+row's track as an integer code (source.read_observations), and arranged in numpy: each sample finds its
 track's previous sample by one stable integer sort, and rows are ordered by sensor, class and
 time (the scan's own order within an instant). Each (sensor, class) slice becomes one
 `send_columns` per entity, one row per instant, the instant's tracks as instances:
@@ -88,8 +88,19 @@ def _short_labels(ids: pa.Array, sensors: pa.Array) -> pa.Array:
     return out
 
 
+def _packed(x: np.ndarray, y: np.ndarray, dtype) -> np.ndarray:
+    """(x, y) columns as one packed pair per item (C.packed_pairs): gathers and masks then move a
+    pair as one 8- or 16-byte item, not two values in a short inner loop."""
+    xy = np.empty((len(x), 2), dtype=dtype)
+    xy[:, 0] = x
+    xy[:, 1] = y
+    return C.pack(xy)
+
+
 class Arranged:
-    """One window as numpy columns in replay order, with each row's previous sample of its track.
+    """One window in replay order, with each row's previous sample of its track, as indices into
+    the window's raw rows: the columns are gathered per (sensor, class) slice straight into the
+    float32 / float64 pairs rerun takes (one gather per pair, none when nothing moves).
 
     Sorting is on integers only: rows come nearly in time order (a stable sort of sorted runs is
     almost linear; skipped when sorted), tracks are integer codes from the store (a radix sort
@@ -98,6 +109,7 @@ class Arranged:
     """
 
     def __init__(self, raw: pa.Table, lo_ns: int, tracks: TrackIndex):
+        self.raw = raw
         t = _one(raw.column("t_ns")).to_numpy()
         n_all = len(t)
         by_time = None if n_all < 2 or bool((t[1:] >= t[:-1]).all()) else np.argsort(t, kind="stable")
@@ -136,35 +148,75 @@ class Arranged:
         if len(g) and g.min() != g.max():
             pos = start + np.argsort(_sort_key(g, int(g.max()) + 1), kind="stable")  # by group, then time
         self.n = n_all - start
-
-        def arranged(a: np.ndarray) -> np.ndarray:
-            """Time-position array -> replay order (a view when nothing moves)."""
-            return a[start:] if pos is None else a[pos]
-
-        if by_time is None:  # the raw row of each replay row: a slice (views, no copies) if nothing moves
-            rows = slice(start, n_all) if pos is None else pos
+        self.start = start
+        p = prev_pos[start:] if pos is None else prev_pos[pos]
+        if by_time is None:  # raw row of each replay row: a slice (views, no copies) if nothing moves
+            self.rows = slice(start, n_all) if pos is None else pos
+            self.prev = p
         else:
-            rows = arranged(by_time)
-        self.code = arranged(ct)
-        self.t_ns = arranged(tt)
+            self.rows = by_time[start:] if pos is None else by_time[pos]
+            self.prev = np.where(p < 0, -1, by_time[p])
+        self.code = code[self.rows]
+        self.t_ns = t[self.rows]
         self.sensor = sensor_of[self.code]
         self.cls = class_of[self.code]
+        self.prev_t = t[self.prev]
+        self.prev_t[self.prev < 0] = NO_TIME
         frame = _one(raw.column("frame"))
         self.frame = None
         if frame.null_count < len(frame):
             filled = pc.fill_null(frame, -1) if frame.null_count else frame
-            self.frame = filled.to_numpy(zero_copy_only=False).astype(np.int64, copy=False)[rows]
+            self.frame = filled.to_numpy(zero_copy_only=False).astype(np.int64, copy=False)[self.rows]
         self.frame_complete = frame.null_count == 0
-        self.col = {name: _f64(raw.column(name))[rows] for name in NUMERIC}
-        p = arranged(prev_pos)
-        none = p < 0
-        p_raw = np.where(none, 0, p) if by_time is None else by_time[np.where(none, 0, p)]
-        self.prev_t = t[p_raw]
-        self.prev_t[none] = NO_TIME
-        for name in ("x_m", "y_m", "lat_deg", "lon_deg"):
-            v = _f64(raw.column(name))[p_raw]
-            v[none] = np.nan
-            self.col["prev_" + name] = v
+        self._raw_cols: dict[str, np.ndarray] = {}
+        self._pairs: dict[str, np.ndarray] = {}
+        self._finite: dict[tuple, np.ndarray | None] = {}
+
+    def raw_col(self, name: str) -> np.ndarray:
+        """A numeric column in raw row order (float64, nulls as NaN)."""
+        if name not in self._raw_cols:
+            self._raw_cols[name] = _f64(self.raw.column(name))
+        return self._raw_cols[name]
+
+    def raw_rows(self, a: int, b: int):
+        """The raw rows of replay rows a..b (a slice when nothing moved)."""
+        if isinstance(self.rows, slice):
+            return slice(self.start + a, self.start + b)
+        return self.rows[a:b]
+
+    def values(self, name: str, idx: np.ndarray) -> np.ndarray:
+        """Column `name` at replay rows `idx`."""
+        r = np.arange(self.start, self.start + self.n)[idx] if isinstance(self.rows, slice) else self.rows[idx]
+        return self.raw_col(name)[r]
+
+    def pairs(self, kind: str) -> np.ndarray:
+        """Packed pairs (C.pack) in raw row order, made once per window: 'centers' and 'halves' of
+        the boxes (float32), 'ground' x/y (float32), 'map' lat/lon (float64)."""
+        if kind not in self._pairs:
+            if kind == "ground":
+                out = _packed(self.raw_col("x_m"), self.raw_col("y_m"), np.float32)
+            elif kind == "map":
+                out = _packed(self.raw_col("lat_deg"), self.raw_col("lon_deg"), np.float64)
+            else:
+                c, h = C.box_pairs(self.raw_col("box_left_px"), self.raw_col("box_top_px"),
+                                   self.raw_col("box_width_px"), self.raw_col("box_height_px"))
+                self._pairs["centers"], self._pairs["halves"] = C.pack(c), C.pack(h)
+                return self._pairs[kind]
+            self._pairs[kind] = out
+        return self._pairs[kind]
+
+    def finite(self, names: tuple[str, ...]) -> np.ndarray | None:
+        """Raw rows where every named column is finite, or None when all are (checked once per window)."""
+        if names not in self._finite:
+            cols = [self.raw_col(n) for n in names]
+            if C.all_finite(*cols):
+                self._finite[names] = None
+            else:
+                m = np.ones(len(cols[0]), dtype=bool)
+                for c in cols:
+                    m &= np.isfinite(c)
+                self._finite[names] = m
+        return self._finite[names]
 
     def labels(self, a: int, b: int, short: bool = False) -> pa.Array:
         """Track ids of rows a..b; `short`: without their 'SENSOR:' prefix (camera labels)."""
@@ -234,27 +286,22 @@ class ObservationStream:
     def _slice(self, w: Arranged, sensor: str, cls: str, a: int, b: int) -> None:
         info = self.scene.sensors.get(sensor)
         t_ns = w.t_ns[a:b]
-        col = {k: v[a:b] for k, v in w.col.items()}
         starts = C.group_starts(t_ns)
         times = self._times(w, sensor, a + starts)
         n = b - a
         all_rows = np.diff(np.r_[starts, n])
-        labels = w.labels(a, b)
+        rows = w.raw_rows(a, b)
 
         def lengths(mask):
             return all_rows if mask is None else C.counts_per_group(mask, starts)
 
         def valid(*names):
-            """None when every row has finite values (the usual case, checked without a mask), else the mask."""
-            if C.all_finite(*(col[name] for name in names)):
-                return None
-            m = np.ones(n, dtype=bool)
-            for name in names:
-                m &= np.isfinite(col[name])
-            return m
+            """None when every row of the window has finite values (the usual case), else this slice's mask."""
+            m = w.finite(names)
+            return None if m is None else m[rows]
 
-        def pick(arr, mask):
-            return arr if mask is None else arr[mask]
+        def pick(packed, mask):
+            return packed if mask is None else packed[mask]
 
         def pick_pa(arr, mask):
             return arr if mask is None else arr.filter(pa.array(mask))
@@ -262,36 +309,38 @@ class ObservationStream:
         if info is not None and info.n_boxes:
             m = valid("box_left_px", "box_top_px", "box_width_px", "box_height_px")
             if m is None or m.any():
-                left, top = pick(col["box_left_px"], m), pick(col["box_top_px"], m)
-                bw, bh = pick(col["box_width_px"], m), pick(col["box_height_px"], m)
-                centers, halves = C.boxes(left, top, bw, bh)
                 self._send(E.camera_boxes(sensor, cls), times, lengths(m), [
-                    (rr.Boxes2D.descriptor_centers(), centers),
-                    (rr.Boxes2D.descriptor_half_sizes(), halves),
+                    (rr.Boxes2D.descriptor_centers(), C.fsl2(pick(w.pairs("centers")[rows], m))),
+                    (rr.Boxes2D.descriptor_half_sizes(), C.fsl2(pick(w.pairs("halves")[rows], m))),
                     (rr.Boxes2D.descriptor_labels(), pick_pa(w.labels(a, b, short=True), m)),
                 ])
-        gap_ok = (w.prev_t[a:b] != NO_TIME) & (t_ns - w.prev_t[a:b] <= self.max_gap_ns)
-        for (x, y, paths, dtype) in (
-            ("x_m", "y_m", (E.ground_positions, E.ground_trails), np.float32),
-            ("lat_deg", "lon_deg", (E.map_positions, E.map_trails), np.float64),
+        prev = w.prev[a:b]
+        gap_ok = (prev >= 0) & (t_ns - w.prev_t[a:b] <= self.max_gap_ns)
+        labels = None
+        for (names, kind, paths) in (
+            (("x_m", "y_m"), "ground", (E.ground_positions, E.ground_trails)),
+            (("lat_deg", "lon_deg"), "map", (E.map_positions, E.map_trails)),
         ):
-            m = valid(x, y)
+            fin = w.finite(names)
+            m = None if fin is None else fin[rows]
             if m is not None and not m.any():
                 continue
+            pairs = w.pairs(kind)
             pos_path, trail_path = paths[0](sensor, cls), paths[1](sensor, cls)
-            if dtype == np.float32:
-                comps = [(rr.Points2D.descriptor_positions(), C.vec2(pick(col[x], m), pick(col[y], m))),
+            here = pairs[rows]
+            if kind == "ground":
+                labels = w.labels(a, b) if labels is None else labels
+                comps = [(rr.Points2D.descriptor_positions(), C.fsl2(pick(here, m))),
                          (rr.Points2D.descriptor_labels(), pick_pa(labels, m))]
             else:
-                comps = [(rr.GeoPoints.descriptor_positions(), C.vec2(pick(col[x], m), pick(col[y], m), dtype=np.float64))]
+                comps = [(rr.GeoPoints.descriptor_positions(), C.fsl2(pick(here, m)))]
             self._send(pos_path, times, lengths(m), comps)
-            seg = gap_ok & np.isfinite(col["prev_" + x]) & np.isfinite(col["prev_" + y])
-            if m is not None:
-                seg &= m
-            if seg.any():
-                desc = rr.LineStrips2D.descriptor_strips() if dtype == np.float32 else rr.GeoLineStrings.descriptor_line_strings()
+            seg = gap_ok if fin is None else gap_ok & m & fin[np.where(prev < 0, 0, prev)]
+            all_seg = bool(seg.all())
+            if all_seg or seg.any():
+                desc = rr.LineStrips2D.descriptor_strips() if kind == "ground" else rr.GeoLineStrings.descriptor_line_strings()
                 self._send(trail_path, times, lengths(seg), [
-                    (desc, C.segments(col["prev_" + x][seg], col["prev_" + y][seg], col[x][seg], col[y][seg], dtype=dtype))])
+                    (desc, C.segment_pairs(pairs[prev if all_seg else prev[seg]], here if all_seg else here[seg]))])
 
     def _highlight(self, w: Arranged) -> None:
         """The selected tracks' own entities: a row per sample, an empty row where a run ends."""
@@ -309,7 +358,7 @@ class ObservationStream:
             times = self._times(w, sensor, rows)
             one = np.ones(len(rows), dtype=np.int64)
             label = pa.array([tid] * len(rows), type=pa.utf8())
-            c = {k: v[rows] for k, v in w.col.items()}
+            c = {k: w.values(k, rows) for k in NUMERIC}
             groups = []
             if info is not None and info.n_boxes and np.isfinite(c["box_left_px"]).all():
                 left, top, bw, bh = c["box_left_px"], c["box_top_px"], c["box_width_px"], c["box_height_px"]

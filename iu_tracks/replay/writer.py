@@ -198,18 +198,19 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
             return pool.submit(run)
 
         if window is not None:
-            tracks_f, scan_f = query(source.read_tracks, window, sensors), query(source.scan_window, window, sensors)
+            tracks_f, scan_f = query(source.read_tracks, window, sensors), query(source.scan_direct, window, sensors, lay.params.direct_reads)
         site_f = query(source.read_site)
         if window is not None:
             tracks_t = tracks_f.result()
-            infos = source.read_sensors(con, window, sensors, tracks_t, scan=scan_f.result())
+            scan, direct = scan_f.result()
+            infos = source.read_sensors(con, window, sensors, tracks_t, scan=scan)
         else:
             tracks_t = _empty_table(["track_id", "sensor", "class"])
             infos = source.read_sensors(con, window, sensors, None)
         n_obs = sum(s.n_obs for s in infos.values())
         first = None
         if window is not None and n_obs:
-            reader = source.ObservationReader(con, scan_f.result().plan(lay.params.window_rows), sensors, lay.params.max_gap_s, tracks_t)
+            reader = source.ObservationReader(con, scan.plan(lay.params.window_rows), sensors, lay.params.max_gap_s, tracks_t, direct)
             first = reader.first
             with_chips_f = query_after(first, source.tracks_with_chips, window, list(infos))
         objects_f = query_after(first, source.read_objects)
@@ -382,6 +383,8 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
         "footprints": done["footprints"],
         "cameras": done["cameras"],
         "windows": n_windows,
+        # where the observations came from: the Parquet files directly, or SQL (replay.direct_reads)
+        "observation_reads": None if reader is None or not reader.plan else ("parquet" if reader.direct is not None else "sql"),
         "instances": dict(sorted(stream.instances.items())),
         "entities": sorted(set(stream.instances) | (chips.slot_paths | chips.selected_paths if chips else set())),
     }

@@ -1,0 +1,155 @@
+"""The replay's direct Parquet reads (replay/direct.py) against the SQL they stand in for.
+
+A window's rows and the window scan read straight from the files must be what the SQL returns
+on the same store: the same rows (as multisets), the same aggregates; where the files alone
+cannot give the answer (deleted rows, rows inlined in the catalog) the reader must say so.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
+
+from iu_tracks.replay import source, write_replay
+from iu_tracks.replay.direct import DirectObservations
+from iu_tracks.store import connect, writer
+
+from test_replay import Recording, _scrambled_store
+from test_replay_store import T0_NS, _insert, _tracks_sql
+
+
+def _with_ground_tracker(path, n: int = 900):
+    """A second sensor without frames or boxes (a ground tracker at 2 Hz, one file, time order),
+    some positions missing, over the camera's span."""
+    rng = np.random.default_rng(3)
+    k = np.tile(np.arange(9), n // 9)
+    i = np.repeat(np.arange(n // 9), 9)
+    g = pd.DataFrame({"track_id": "gps:" + pd.Series(k).astype(str), "sensor": "gps",
+                      "t_ns": T0_NS + i * 500_000_000 + k * 7_000_000, "x_m": rng.normal(0, 30, n), "y_m": rng.normal(0, 30, n),
+                      "lat_deg": 48.1, "lon_deg": 11.5})
+    g.loc[rng.random(n) < 0.05, "x_m"] = np.nan
+    with writer(path, "test") as con:
+        con.execute("INSERT INTO sensors VALUES ('gps', 'ground', NULL, NULL, NULL, now())")
+        _insert(con, "observations", g.sort_values("t_ns"))
+        _tracks_sql(con, g.assign(**{"class": "person"}))
+    return g
+
+
+def _rows(table: pa.Table) -> pd.DataFrame:
+    """A window's rows as a frame in one canonical order (the reads promise no order)."""
+    df = table.to_pandas()
+    df["orphan_track"] = df["orphan_track"].fillna("")
+    return df.sort_values(["t_ns", "code", "orphan_track", "x_m"], na_position="first").reset_index(drop=True)
+
+
+@pytest.fixture(scope="module")
+def two_sensor_store(tmp_path_factory):
+    path = tmp_path_factory.mktemp("direct") / "store"
+    _scrambled_store(path)  # camera rows in three shuffled files, one track missing from `tracks`
+    _with_ground_tracker(path)
+    return path
+
+
+@pytest.mark.parametrize("sensors", [None, ("cam",), ("gps",)])
+def test_windows_and_scan_equal_the_sql(two_sensor_store, sensors):
+    con = connect(two_sensor_store)
+    window, _ = source.resolve_window(con, None, None, sensors, None, None, 0.0)
+    tracks = source.read_tracks(con, window, sensors)
+    ids, _ = source.track_codes(tracks)
+    direct = DirectObservations(con, sensors, ids)
+    assert direct.ok
+    sql_scan = source.scan_window(con, window, sensors)
+    file_scan = source.scan_window(con, window, sensors, direct)
+    key = [("sensor", "ascending"), ("b", "ascending")]
+    assert file_scan.table.sort_by(key).equals(sql_scan.table.select(["sensor", "b", "n"]).sort_by(key))
+    assert file_scan.per_sensor() == sql_scan.per_sensor() and len(sql_scan.per_sensor()) == (2 if sensors is None else 1)
+    mid = (window.start_ns + window.end_ns) // 2  # row groups cut by the window's edges: decoded, not footers
+    part = source.Window(window.start_ns + (mid - window.start_ns) // 3, mid + 40_000_000)
+    a, b = source.scan_window(con, part, sensors), source.scan_window(con, part, sensors, direct)
+    assert b.table.sort_by(key).equals(a.table.select(["sensor", "b", "n"]).sort_by(key))
+    assert b.per_sensor() == a.per_sensor() and a.table.num_rows
+    plan = sql_scan.plan(300)
+    assert len(plan) >= 4
+    n_orphans = 0
+    for lo, hi, rows in plan:
+        a = source.read_observations(con, lo, hi, sensors, 3.0, ids)
+        b = direct.read(lo, hi, 3.0)
+        assert a.num_rows == b.num_rows >= rows
+        pd.testing.assert_frame_equal(_rows(a), _rows(b), check_dtype=False)
+        n_orphans += b.column("code").null_count
+    con.close()
+    assert (n_orphans > 0) == (sensors != ("gps",)), "the camera's orphan track is read (by id and sensor)"
+
+
+def test_deleted_or_inlined_rows_send_the_reads_to_sql(tmp_path):
+    store = tmp_path / "s"
+    _scrambled_store(store)
+    files = "SELECT count(*) FROM ducklake_list_files('lake', 'observations')"
+    con = connect(store)
+    assert DirectObservations(con, None).ok
+    n_files = con.execute(files).fetchone()[0]
+    con.close()
+    with writer(store, "test") as con:  # a handful of rows: DuckLake may keep them in its catalog
+        _insert(con, "observations", pd.DataFrame({"track_id": ["cam:99"], "sensor": ["cam"], "t_ns": [T0_NS], "x_m": [1.0]}))
+    con = connect(store)
+    inlined = con.execute(files).fetchone()[0] == n_files
+    assert DirectObservations(con, None).ok is not inlined
+    con.close()
+    with writer(store, "test") as con:
+        con.execute("DELETE FROM observations WHERE track_id = 'cam:1'")
+    con = connect(store)
+    assert not DirectObservations(con, None).ok
+    con.close()
+    s = write_replay(store, out=tmp_path / "r.rrd")
+    assert s["observation_reads"] == "sql" and s["n_boxes"] == s["n_observations"] - 1  # the added row has no box
+
+
+def test_a_replay_by_files_is_the_replay_by_sql(two_sensor_store, tmp_path):
+    recs = {}
+    for direct in (True, False):
+        layout = tmp_path / f"l{direct}.toml"
+        layout.write_text(f"[replay]\nwindow_rows = 500\ndirect_reads = {str(direct).lower()}\n")
+        out = tmp_path / f"r{direct}.rrd"
+        s = write_replay(two_sensor_store, out=out, layout=layout)
+        assert s["observation_reads"] == ("parquet" if direct else "sql")
+        recs[direct] = (s, Recording(out))
+    (a, ra), (b, rb) = recs[True], recs[False]
+    assert a["instances"] == b["instances"] and a["windows"] == b["windows"] >= 4
+    for entity in a["instances"]:
+        for comp in ("Boxes2D:centers", "Points2D:positions", "GeoPoints:positions", "LineStrips2D:strips"):
+            ta, va = ra.rows(entity, comp)
+            tb, vb = rb.rows(entity, comp)
+            assert np.array_equal(ta, tb)
+            assert [sorted(map(str, v)) for v in va] == [sorted(map(str, v)) for v in vb]
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.integers(0, 400), min_size=1, max_size=60), st.integers(1, 500))
+@example([1] * 60, 20)
+def test_plan_covers_the_window_in_bounded_windows(counts, max_rows):
+    """Windows are contiguous, cover the window, cut only between buckets, hold every row once,
+    and stay within max_rows unless one bucket alone is bigger; the first and last are small."""
+    b = [i for i, c in enumerate(counts) if c]
+    if not b:
+        return
+    n = [c for c in counts if c]
+    window = source.Window(0, len(counts) * 10 * 1000)  # ns: buckets of 10 us
+    table = pa.table({"sensor": ["s"] * len(b), "b": pa.array(b, pa.int64()), "n": pa.array(n, pa.int64())})
+    plan = source.WindowScan(window, 10, table).plan(max_rows)
+    assert plan[0][0] == window.lo_us + b[0] * 10 and plan[-1][1] == window.hi_us
+    assert all(p[1] == q[0] for p, q in zip(plan, plan[1:])) and all(p[0] < p[1] for p in plan)
+    assert sum(p[2] for p in plan) == sum(n)
+    per_bucket = dict(zip(b, n))
+    for lo, hi, rows in plan:
+        inside = [per_bucket[k] for k in b if lo <= window.lo_us + k * 10 < hi]
+        assert rows == sum(inside)
+        assert rows <= max_rows or len(inside) == 1
+    quarter = max(1, max_rows // 4)
+    if len(plan) > 1:
+        for lo, hi, rows in (plan[0], plan[-1]):  # the pipeline fills and drains on small windows
+            biggest = max(per_bucket[k] for k in b if lo <= window.lo_us + k * 10 < hi)
+            assert rows <= max(quarter, biggest)
