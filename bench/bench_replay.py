@@ -11,7 +11,9 @@ WGS84 positions, no chips) is written once, then:
    the file): opening the store (DuckDB loading its extensions) is a fixed cost per process.
 2. Baseline A, bare send_columns: the very column batches the replay sends (boxes, ground
    points and trail segments, map points and trail segments), built beforehand in memory, sent
-   with rr.send_columns to an .rrd file and closed. Replay / A is the replay's efficiency.
+   with rr.send_columns to an .rrd file and closed, two ways: all at once, and flushed window by
+   window as the replay feeds the sink; the faster is the baseline. Replay / A is the replay's
+   efficiency.
 3. Baseline B, the per-row path: the same data logged with rr.log one observation at a time
    (an entity per track, a call per view), timed on the first --rows observations and
    extrapolated to all of them (printed as such).
@@ -20,6 +22,8 @@ WGS84 positions, no chips) is written once, then:
    tracemalloc (Python heap peak). Not ru_maxrss: on Linux a child's ru_maxrss starts from the
    high-water mark of the process that spawned it (exec keeps the larger of the two), so after
    this script has built a 10M store in pandas it reported the builder's peak, not the replay's.
+5. Replay / bare on that --big window (in this process): the steady-state ratio, with the fixed
+   costs of a replay (opening the store, the scene's queries) spread over 10x the observations.
 Times are the best of --repeat runs; the machine's load average is printed with them.
 """
 
@@ -152,22 +156,49 @@ def bare_arrays(store: Path, layout: str | None = None):
 
     stream = ObservationStream(Capture(), lay, scene)
     ids, _ = source.track_codes(tracks)
+    cuts = []  # where each streamed window's batches end
     for lo, hi, _ in source.plan_windows(con, window, None, lay.params.window_rows):
         stream.log_window(source.read_observations(con, lo, hi, None, lay.params.max_gap_s, ids), lo * 1000)
+        cuts.append(len(sends))
     stream.send_prepared()
     con.close()
-    return sends, None
+    return sends, cuts
 
 
-def send_bare(sends, out: Path) -> None:
+def send_bare(sends, out: Path, cuts=None) -> None:
+    """The batches to an .rrd file; with `cuts`, flushed after each window's batches (the sink fed
+    window by window, as the replay feeds it), else all sent at once and flushed at the end."""
     import rerun as rr
 
     rec = rr.RecordingStream("bench-bare", recording_id="bare")
     rec.save(str(out))
-    for path, times, cols in sends:
+    ends = set(cuts or ())
+    for i, (path, times, cols) in enumerate(sends, 1):
         rec.send_columns(path, times, cols)
+        if i in ends:
+            rec.flush()
     rec.flush()
     rec.disconnect()
+
+
+def time_bare(sends, cuts, out: Path, repeat: int) -> dict:
+    """Best wall time (and its CPU) of both ways of sending: all at once, and window by window.
+    The baseline is the faster: rerun's sink slows with a large backlog (10 M observations' batches
+    sent at once took 1.6x per observation what 1 M did)."""
+    out_ = {}
+    for way, c in (("at once", None), ("per window", cuts)):
+        runs = []
+        for _ in range(repeat):
+            c0, t0 = time.process_time(), time.perf_counter()
+            send_bare(sends, out, c)
+            runs.append((time.perf_counter() - t0, time.process_time() - c0))
+        out_[way] = min(runs)
+    best = min(out_, key=lambda k: out_[k][0])
+    return {"ways": out_, "best": best, "wall": out_[best][0], "cpu": out_[best][1]}
+
+
+def _ways(b: dict) -> str:
+    return "; ".join(f"{k} {w:.2f} s wall, {c:.2f} s CPU" for k, (w, c) in b["ways"].items())
 
 
 def per_row(store: Path, out: Path, max_obs: int) -> tuple[float, int]:
@@ -251,7 +282,31 @@ def _memory(a, base: Path, tmp: Path) -> int:
           f"{m['hwm_kb'] / 1024:.0f} MiB{heap}; limit 2048 MiB [{ok}]")
     print(f"   (its ru_maxrss, which on Linux includes this parent's peak of {_own_hwm_kb() / 1024:.0f} MiB "
           f"when larger: {m['maxrss_kb'] / 1024:.0f} MiB)")
+    if a.big_ratio:
+        _big_ratio(a, big, tmp)
     return 0
+
+
+def _big_ratio(a, big: Path, tmp: Path) -> None:
+    """5. replay / bare on the big window, where the fixed costs of a replay (opening the store,
+    the scene's catalog queries, filling and draining the pipeline) weigh less: the steady-state
+    ratio. In this process, best of two replays; bare on the same batches, built beforehand."""
+    from iu_tracks.replay import write_replay
+
+    runs = []
+    for _ in range(2):
+        c0 = time.process_time()
+        s = write_replay(big, out=tmp / "big.rrd", layout=a.layout)
+        runs.append((s["seconds"], time.process_time() - c0, s))
+    dt, cpu, s = min(runs, key=lambda r: r[0])
+    n = s["n_observations"]
+    stream_s = s["phase_seconds"]["observations"] + s["phase_seconds"]["close"]
+    sends, cuts = bare_arrays(big, a.layout)
+    b = time_bare(sends, cuts, tmp / "bare-big.rrd", 1)
+    del sends
+    print(f"5. the {n:,}-observation window in this process: replay {dt:.2f} s wall, {cpu:.2f} s CPU = {n / dt / 1e6:.2f} M obs/s; "
+          f"bare send_columns of its {s['windows']} windows' batches: {_ways(b)}; "
+          f"replay / bare ({b['best']}): end to end {b['wall'] / dt:.0%}, streaming {b['wall'] / stream_s:.0%}")
 
 
 def main() -> int:
@@ -265,6 +320,8 @@ def main() -> int:
     ap.add_argument("--memory-only", action="store_true", help="only the memory run (4.)")
     ap.add_argument("--window-rows", type=int, help="replay.window_rows (default: the default layout's)")
     ap.add_argument("--tracemalloc", action="store_true", help="also trace the Python heap in the memory run (slow)")
+    ap.add_argument("--no-big-ratio", dest="big_ratio", action="store_false",
+                    help="skip 5., replay / bare on the --big window (needs memory for its batches: ~1.2 GB per 10 M)")
     a = ap.parse_args()
     if a.quick:
         a.obs, a.big, a.repeat = 200_000, 1_000_000, 1
@@ -303,15 +360,11 @@ def main() -> int:
               f"{stream_s:.2f} s = {n / stream_s / 1e6:.2f} M obs/s; without opening the store (a fixed cost "
               f"per process) {n / (dt - ph['open_store']) / 1e6:.2f} M obs/s")
         print(f"   observation stages (main thread): {', '.join(f'{k} {v:.2f} s' for k, v in summary['stage_seconds'].items())}")
-        sends, _ = bare_arrays(store, a.layout)
-        bare = []
-        for _ in range(a.repeat):
-            c0, t0 = time.process_time(), time.perf_counter()
-            send_bare(sends, tmp / "bare.rrd")
-            bare.append((time.perf_counter() - t0, time.process_time() - c0))
-        dt_bare, cpu_bare = min(bare)
-        print(f"2. bare send_columns of the same {sum(1 for _ in sends)} column batches (built beforehand): {dt_bare:.2f} s wall, "
-              f"{cpu_bare:.2f} s CPU = {n / dt_bare / 1e6:.2f} M obs/s")
+        sends, cuts = bare_arrays(store, a.layout)
+        b = time_bare(sends, cuts, tmp / "bare.rrd", a.repeat)
+        dt_bare, cpu_bare = b["wall"], b["cpu"]
+        print(f"2. bare send_columns of the same {len(sends)} column batches (built beforehand): {_ways(b)}; the faster "
+              f"({b['best']}) = {n / dt_bare / 1e6:.2f} M obs/s")
         print(f"   replay / bare throughput: streaming {dt_bare / stream_s:.0%}, end to end {dt_bare / dt:.0%} "
               f"(CPU time: {cpu_bare / cpu:.0%})")
         del sends

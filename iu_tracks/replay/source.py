@@ -366,10 +366,9 @@ def open_direct(con, sensors):
     return DirectObservations(con, sensors)
 
 
-def scan_direct(con, window: Window, sensors, use_direct: bool = True):
-    """(scan_window of the window, the DirectObservations it came from or None): one file index
-    serves the scan and the reads."""
-    direct = open_direct(con, sensors) if use_direct else None
+def scan_direct(con, window: Window, sensors, direct=None):
+    """(scan_window of the window, `direct` - an open_direct - when its files are used, else None):
+    one file index serves the scan and the reads."""
     if direct is not None and not direct.ok:
         direct = None
     return scan_window(con, window, sensors, direct), direct

@@ -31,6 +31,7 @@ from .stream import ObservationStream
 log = logging.getLogger("iu_tracks")
 
 APPLICATION_ID = "iu-tracks"
+SINK_DEPTH = 2  # streamed windows sent but perhaps not yet written
 
 # --web keeps its recording streams and sinks alive: the gRPC server stops when either the stream
 # or the Python sink object is dropped. stop_serving ends them.
@@ -184,7 +185,6 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
     events_f: Future | None = None
     try:
         sensors = source.check_sensors(con, sensors)
-        window, selection = source.resolve_window(con, start_ns, end_ns, sensors, tracks, event_id, lay.params.selection_pad_s)
 
         def query(fn, *args):
             return pool.submit(on_worker, fn, *args)
@@ -197,8 +197,12 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
                 return fn(local.cur, *args)
             return pool.submit(run)
 
+        # the observation files' index needs no window: it is made while the window is resolved
+        direct_f = query(source.open_direct, sensors) if lay.params.direct_reads else None
+        window, selection = source.resolve_window(con, start_ns, end_ns, sensors, tracks, event_id, lay.params.selection_pad_s)
         if window is not None:
-            tracks_f, scan_f = query(source.read_tracks, window, sensors), query(source.scan_direct, window, sensors, lay.params.direct_reads)
+            tracks_f = query(source.read_tracks, window, sensors)
+            scan_f = pool.submit(lambda: source.scan_direct(local.cur, window, sensors, direct_f and direct_f.result()))
         site_f = query(source.read_site)
         if window is not None:
             tracks_t = tracks_f.result()
@@ -327,16 +331,24 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
             stages[stage] = stages.get(stage, 0.0) + now - clock
             clock = now
 
+        from collections import deque
+
+        flusher = ThreadPoolExecutor(max_workers=1, thread_name_prefix="replay-flush")
+        flushes: deque = deque()
         for i, (lo, hi, rows, table) in enumerate(windows):
             lap("read_wait")  # blocked on the store: its reads run ahead in a thread
             stream.prepare_window(table, lo * 1000)  # while the sink still writes the previous window
             del table
             lap("arrange_and_build")
-            # backpressure: the previous window is written before this one is sent (the next one is
-            # being read meanwhile), so memory stays a couple of windows whatever the sink's speed
-            rec.flush()
+            # backpressure: the window before the previous one is written before this one is sent
+            # (flushes run in a thread, so the sink always has the previous window queued while
+            # this one is built; the next one is being read meanwhile): memory stays a few
+            # windows whatever the sink's speed
+            while len(flushes) >= SINK_DEPTH:
+                flushes.popleft().result()
             lap("sink_wait")
             stream.send_prepared()
+            flushes.append(flusher.submit(rec.flush))
             lap("send_columns")
             # the static scene and the chip slots once their queries are in (they run while the
             # first windows stream; the last window waits for them): no window waits on them
@@ -353,6 +365,9 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
             if progress is not None:
                 progress(rows)
         lap("read_wait")
+        for f in flushes:
+            f.result()
+        flusher.shutdown()
         if chips is None:  # no window was read after all: the scene still goes in
             log_scene()
             chips = chip_slots()
