@@ -99,6 +99,32 @@ def connect(store) -> duckdb.DuckDBPyConnection:
     return store_connect(store, read_only=True)
 
 
+class OneAtATime:
+    """A DuckDB connection (or cursor) whose queries, and those of the cursors made from it, run
+    one at a time (a lock shared by all of them). Why: the replay queries from several threads, and
+    two DuckLake queries at once on a SQLite catalog can stall on its lock for ~1 s (seen: a
+    2-worker scene pool where one query took 1.0 s instead of 0.03 s, in every other replay);
+    DuckLake's catalog work does not run in parallel anyway. Results are read after the lock is
+    released (DuckDB materialises a result in `execute`). Everything else is the connection's."""
+
+    def __init__(self, con, lock=None):
+        import threading
+
+        self._con = con
+        self._lock = lock if lock is not None else threading.Lock()
+
+    def execute(self, *args, **kwargs):
+        with self._lock:
+            self._con.execute(*args, **kwargs)
+        return self
+
+    def cursor(self):
+        return OneAtATime(self._con.cursor(), self._lock)
+
+    def __getattr__(self, name):
+        return getattr(self._con, name)
+
+
 def _sensor_clause(sensors, column: str) -> tuple[str, list]:
     if sensors is None:
         return "", []

@@ -153,7 +153,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
     if spawn and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise UsageError("--spawn opens a window, and there is no display here (DISPLAY / WAYLAND_DISPLAY unset): "
                          "use -o FILE.rrd or --web")
-    con = source.connect(store)
+    con = source.OneAtATime(source.connect(store))
     # every streamed window scans the same Parquet files: parse their footers once (DuckLake's
     # files are immutable, and this connection is the replay's own)
     con.execute("SET parquet_metadata_cache = true")
@@ -170,12 +170,17 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
     # between two windows once they are in) and the events (logged after the observations) are
     # queried once the first window is read, while the observations stream.
     # One cursor per worker thread, made once (a cursor and its USE cost a catalog round of their
-    # own, as much as a small query), closed after the pool.
-    local, cursors = threading.local(), []
+    # own, as much as a small query), closed after the pool. They are made here, before any query:
+    # a cursor made in a worker's initializer while the other worker's DuckLake query ran could
+    # wait for that query and longer (seen: a worker stuck in its USE for the whole replay, and the
+    # pool's shutdown waiting 0.6 s for it).
+    local, cursors = threading.local(), [source.cursor(con) for _ in range(2)]
+    free = list(cursors)
+    free_lock = threading.Lock()
 
     def open_cursor() -> None:
-        local.cur = source.cursor(con)
-        cursors.append(local.cur)
+        with free_lock:
+            local.cur = free.pop()
 
     def on_worker(fn, *args):
         return fn(local.cur, *args)
