@@ -153,3 +153,22 @@ def test_plan_covers_the_window_in_bounded_windows(counts, max_rows):
         for lo, hi, rows in (plan[0], plan[-1]):  # the pipeline fills and drains on small windows
             biggest = max(per_bucket[k] for k in b if lo <= window.lo_us + k * 10 < hi)
             assert rows <= max(quarter, biggest)
+
+
+def test_queries_from_cursors_run_one_at_a_time():
+    """A query waits while another holds the replay's query lock, then runs and gives its result."""
+    import threading
+
+    import duckdb
+
+    lock = threading.Lock()
+    cur = source.OneAtATime(duckdb.connect(), lock).cursor()
+    got = []
+    lock.acquire()  # as if another cursor's query were running
+    worker = threading.Thread(target=lambda: got.append(cur.execute("SELECT 42").fetchone()[0]))
+    worker.start()
+    worker.join(0.3)
+    assert worker.is_alive() and not got, "the query ran while the lock was held"
+    lock.release()
+    worker.join(10)
+    assert got == [42]

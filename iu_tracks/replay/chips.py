@@ -96,7 +96,8 @@ class ChipSlots:
         chip_tracks = set(ids.tolist())
         self.selected = [t for t in scene.selection.tracks if t in chip_tracks]
         self.selected_arr = pa.array(self.selected, type=pa.utf8())
-        source.set_chip_tracks(con, sorted(set(self.track_ids.tolist()) | set(self.selected)))
+        if self.active:  # a replay without chips registers nothing (a registration waits for the catalog)
+            source.set_chip_tracks(con, sorted(set(self.track_ids.tolist()) | set(self.selected)))
         self._clear_slots()
         self._place_selected()
 

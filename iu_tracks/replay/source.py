@@ -118,6 +118,16 @@ class OneAtATime:
             self._con.execute(*args, **kwargs)
         return self
 
+    def register(self, *args, **kwargs):
+        with self._lock:
+            self._con.register(*args, **kwargs)
+        return self
+
+    def unregister(self, *args, **kwargs):
+        with self._lock:
+            self._con.unregister(*args, **kwargs)
+        return self
+
     def cursor(self):
         return OneAtATime(self._con.cursor(), self._lock)
 

@@ -18,9 +18,12 @@ def table_files(con, table: str, columns: list[str], read_dictionary: tuple[str,
     every row of the table is in them and each file has `columns`; else None."""
     import pyarrow.parquet as pq
 
-    files = con.execute(f"SELECT data_file, delete_file FROM ducklake_list_files('{CATALOG}', '{table}')").fetchall()
+    # the table's row count rides along with its file list (one catalog round instead of two)
+    rows = con.execute(f"SELECT f.data_file, f.delete_file, (SELECT count(*) FROM {table}) "
+                       f"FROM ducklake_list_files('{CATALOG}', '{table}') f").fetchall()
+    total = rows[0][2] if rows else con.execute(f"SELECT count(*) FROM {table}").fetchone()[0]
     out = []
-    for path, deletes in files:
+    for path, deletes, _ in rows:
         if deletes is not None or "://" in path:
             return None
         pf = pq.ParquetFile(path, read_dictionary=list(read_dictionary) or None)
@@ -31,12 +34,12 @@ def table_files(con, table: str, columns: list[str], read_dictionary: tuple[str,
     # rows DuckLake keeps in its catalog rather than in files (inlined inserts, inlined deletions)
     # are invisible in the footers
     in_files = sum(pf.metadata.num_rows for pf in out)
-    snap = con.execute(f"SELECT max(snapshot_id) FROM ducklake_snapshots('{CATALOG}')").fetchone()[0]
+    if total != in_files:
+        return None
+    snap = con.execute(f"SELECT * FROM {CATALOG}.current_snapshot()").fetchone()[0]
     deleted = con.execute(f"SELECT count(*) FROM ducklake_table_deletions('{CATALOG}', 'main', '{table}', 0, ?)",
                           [snap]).fetchone()[0]
-    if deleted or con.execute(f"SELECT count(*) FROM {table}").fetchone()[0] != in_files:
-        return None
-    return out
+    return None if deleted else out
 
 
 def time_unit_per_us(pf, column: str) -> float:
