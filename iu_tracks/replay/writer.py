@@ -186,6 +186,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         return fn(local.cur, *args)
 
     pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="replay-scene", initializer=open_cursor)
+    flusher = ThreadPoolExecutor(max_workers=1, thread_name_prefix="replay-flush")  # the sink's backpressure
     reader = with_chips_f = None
     events_f: Future | None = None
     try:
@@ -244,7 +245,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         rec.set_sinks(*sinks)
         try:
             result = _log(rec, con, lay, scene, sensors, progress, phase, t_begin, str(store),
-                          objects_f, backgrounds_f, reader, with_chips_f, events_f)
+                          objects_f, backgrounds_f, reader, with_chips_f, events_f, flusher)
         except BaseException:
             rec.disconnect()
             if out is not None:
@@ -261,6 +262,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         if reader is not None:
             reader.close()
         pool.shutdown(wait=True, cancel_futures=True)
+        flusher.shutdown(wait=True, cancel_futures=True)
         for cur in cursors:
             cur.close()
         con.close()
@@ -276,7 +278,8 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
 
 def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progress, phase: dict,
          t_begin: float, store: str, objects_f: Future, backgrounds_f: Future,
-         reader: source.ObservationReader | None, with_chips: Future | None, events: Future | None) -> dict:
+         reader: source.ObservationReader | None, with_chips: Future | None, events: Future | None,
+         flusher: ThreadPoolExecutor) -> dict:
     """Everything into the recording: the observations by window, with the blueprint, the static
     scene and the chip slots logged between two windows as soon as their queries are in (at the
     latest with the last window), then the events (`scene.events` is set then). The order of a
@@ -311,13 +314,13 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
         done["n_objects"] = S.log_objects(rec, objects, scene.site, lay)
         S.log_backgrounds(rec, backgrounds, scene, messages)
         done["footprints"] = S.log_footprints(rec, scene, lay, sizes, messages) if window is not None else []
-        done["n_lanes"] = S.log_track_lanes(rec, scene, lay) if window is not None else 0
 
     if window is None or not scene.n_obs:
         log_scene()
     phase["scene"] = time.perf_counter() - t_begin - sum(phase.values())
 
     chips = None
+    flushes: list = []
     n_windows = 0
     stages: dict[str, float] = {}  # where the observations' time goes (summary["stage_seconds"])
     if window is not None and scene.n_obs:
@@ -338,8 +341,7 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
 
         from collections import deque
 
-        flusher = ThreadPoolExecutor(max_workers=1, thread_name_prefix="replay-flush")
-        flushes: deque = deque()
+        flushes = deque()
         for i, (lo, hi, rows, table) in enumerate(windows):
             lap("read_wait")  # blocked on the store: its reads run ahead in a thread
             stream.prepare_window(table, lo * 1000)  # while the sink still writes the previous window
@@ -370,9 +372,6 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
             if progress is not None:
                 progress(rows)
         lap("read_wait")
-        for f in flushes:
-            f.result()
-        flusher.shutdown()
         if chips is None:  # no window was read after all: the scene still goes in
             log_scene()
             chips = chip_slots()
@@ -381,6 +380,8 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
     if stream.frame_notes:
         messages.append(f"sensors {', '.join(sorted(stream.frame_notes))} have frame numbers on some observations only: "
                         "their rows are on the time timeline only")
+    # the track lanes and the events go in while the sink writes the last windows
+    done["n_lanes"] = S.log_track_lanes(rec, scene, lay) if window is not None else 0
     phase["observations"] = time.perf_counter() - t_begin - sum(phase.values())
     n_events = 0
     if events is not None:
@@ -389,6 +390,8 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
     phase["events"] = time.perf_counter() - t_begin - sum(phase.values())
     S.log_info(rec, scene, store, messages)
     clock = time.perf_counter()
+    for f in flushes:
+        f.result()
     rec.flush()
     stages["final_sink_wait"] = time.perf_counter() - clock
     return {
