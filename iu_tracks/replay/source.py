@@ -89,7 +89,7 @@ class Scene:
     tracks: pa.Table  # track_id, sensor, class, t_start_ns, t_end_ns, n_obs, bounds
     events: pa.Table
     n_obs: int
-    site: tuple[float, float, float]
+    site: tuple[float, float, float] | None  # the LVCS origin; None until read (before the static scene)
     messages: list[str] = field(default_factory=list)
 
 

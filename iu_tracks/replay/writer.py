@@ -209,7 +209,6 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         if window is not None:
             tracks_f = query(source.read_tracks, window, sensors)
             scan_f = pool.submit(lambda: source.scan_direct(local.cur, window, sensors, direct_f and direct_f.result()))
-        site_f = query(source.read_site)
         if window is not None:
             tracks_t = tracks_f.result()
             scan, direct = scan_f.result()
@@ -224,13 +223,13 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
             first = reader.first
             with_chips_f = query_after(first, source.tracks_with_chips, window, list(infos))
         objects_f = query_after(first, source.read_objects)
+        site_f = query_after(first, source.read_site)  # for the static scene: the objects and footprints
         backgrounds_f = query_after(first, source.read_backgrounds, sensors)
         if window is not None:
             events_f = query_after(first, source.read_events, window, sensors)
-        site = site_f.result()
         messages: list[str] = []
         scene = Scene(window=window, selection=selection, sensors=infos, tracks=tracks_t,
-                      events=_empty_table(["event_id", "type"]), n_obs=n_obs, site=site, messages=messages)
+                      events=_empty_table(["event_id", "type"]), n_obs=n_obs, site=None, messages=messages)
         if window is None:
             messages.append("the store has no observations and no events: the recording is empty")
         elif n_obs == 0:
@@ -245,7 +244,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         rec.set_sinks(*sinks)
         try:
             result = _log(rec, con, lay, scene, sensors, progress, phase, t_begin, str(store),
-                          objects_f, backgrounds_f, reader, with_chips_f, events_f, flusher)
+                          objects_f, backgrounds_f, site_f, reader, with_chips_f, events_f, flusher)
         except BaseException:
             rec.disconnect()
             if out is not None:
@@ -277,7 +276,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
 
 
 def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progress, phase: dict,
-         t_begin: float, store: str, objects_f: Future, backgrounds_f: Future,
+         t_begin: float, store: str, objects_f: Future, backgrounds_f: Future, site_f: Future,
          reader: source.ObservationReader | None, with_chips: Future | None, events: Future | None,
          flusher: ThreadPoolExecutor) -> dict:
     """Everything into the recording: the observations by window, with the blueprint, the static
@@ -292,7 +291,7 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
 
     def log_scene() -> None:
         """The blueprint and the static scene: objects, backgrounds, footprints, track lanes."""
-        objects, backgrounds = objects_f.result(), backgrounds_f.result()
+        objects, backgrounds, scene.site = objects_f.result(), backgrounds_f.result(), site_f.result()
         cameras = [s.name for s in infos.values() if s.is_camera]
         sizes = {s.name: (s.width_px, s.height_px) for s in infos.values() if s.width_px and s.height_px}
         if backgrounds.num_rows:
@@ -329,7 +328,7 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
                              with_chips.result() if with_chips is not None else None)
 
         windows = iter(reader)
-        scene_queries = [f for f in (objects_f, backgrounds_f, with_chips) if f is not None]
+        scene_queries = [f for f in (objects_f, backgrounds_f, site_f, with_chips) if f is not None]
         chips_lo, chips_first = None, True
         clock = time.perf_counter()
 
