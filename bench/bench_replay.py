@@ -290,11 +290,12 @@ def _memory(a, base: Path, tmp: Path) -> int:
 def _big_ratio(a, big: Path, tmp: Path) -> None:
     """5. replay / bare on the big window, where the fixed costs of a replay (opening the store,
     the scene's catalog queries, filling and draining the pipeline) weigh less: the steady-state
-    ratio. In this process, best of two replays; bare on the same batches, built beforehand."""
+    ratio. In this process, best of --repeat replays and of --repeat bare sends each way (bare
+    varies by +-40 % from run to run here: its best is the honest baseline)."""
     from iu_tracks.replay import write_replay
 
     runs = []
-    for _ in range(2):
+    for _ in range(a.repeat):
         c0 = time.process_time()
         s = write_replay(big, out=tmp / "big.rrd", layout=a.layout)
         runs.append((s["seconds"], time.process_time() - c0, s))
@@ -302,7 +303,7 @@ def _big_ratio(a, big: Path, tmp: Path) -> None:
     n = s["n_observations"]
     stream_s = s["phase_seconds"]["observations"] + s["phase_seconds"]["close"]
     sends, cuts = bare_arrays(big, a.layout)
-    b = time_bare(sends, cuts, tmp / "bare-big.rrd", 1)
+    b = time_bare(sends, cuts, tmp / "bare-big.rrd", a.repeat)
     del sends
     print(f"5. the {n:,}-observation window in this process: replay {dt:.2f} s wall, {cpu:.2f} s CPU = {n / dt / 1e6:.2f} M obs/s; "
           f"bare send_columns of its {s['windows']} windows' batches: {_ways(b)}; "
