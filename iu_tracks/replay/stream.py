@@ -89,7 +89,7 @@ def _short_labels(ids: pa.Array, sensors: pa.Array) -> pa.Array:
 
 
 def _packed(x: np.ndarray, y: np.ndarray, dtype) -> np.ndarray:
-    """(x, y) columns as one packed pair per item (C.packed_pairs): gathers and masks then move a
+    """(x, y) columns as one packed pair per item (C.pack): gathers and masks then move a
     pair as one 8- or 16-byte item, not two values in a short inner loop."""
     xy = np.empty((len(x), 2), dtype=dtype)
     xy[:, 0] = x
@@ -316,26 +316,24 @@ class ObservationStream:
                 ])
         prev = w.prev[a:b]
         gap_ok = (prev >= 0) & (t_ns - w.prev_t[a:b] <= self.max_gap_ns)
-        labels = None
         for (names, kind, paths) in (
             (("x_m", "y_m"), "ground", (E.ground_positions, E.ground_trails)),
             (("lat_deg", "lon_deg"), "map", (E.map_positions, E.map_trails)),
         ):
-            fin = w.finite(names)
-            m = None if fin is None else fin[rows]
+            m = valid(*names)
             if m is not None and not m.any():
                 continue
             pairs = w.pairs(kind)
             pos_path, trail_path = paths[0](sensor, cls), paths[1](sensor, cls)
             here = pairs[rows]
             if kind == "ground":
-                labels = w.labels(a, b) if labels is None else labels
                 comps = [(rr.Points2D.descriptor_positions(), C.fsl2(pick(here, m))),
-                         (rr.Points2D.descriptor_labels(), pick_pa(labels, m))]
+                         (rr.Points2D.descriptor_labels(), pick_pa(w.labels(a, b), m))]
             else:
                 comps = [(rr.GeoPoints.descriptor_positions(), C.fsl2(pick(here, m)))]
             self._send(pos_path, times, lengths(m), comps)
-            seg = gap_ok if fin is None else gap_ok & m & fin[np.where(prev < 0, 0, prev)]
+            # a segment needs both ends: this sample's position and its predecessor's (raw row `prev`)
+            seg = gap_ok if m is None else gap_ok & m & w.finite(names)[np.where(prev < 0, 0, prev)]
             all_seg = bool(seg.all())
             if all_seg or seg.any():
                 desc = rr.LineStrips2D.descriptor_strips() if kind == "ground" else rr.GeoLineStrings.descriptor_line_strings()

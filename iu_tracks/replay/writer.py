@@ -162,8 +162,9 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
     # gain in wall time), and one thread reads a window (~2.7 M rows/s) faster than the sink writes.
     con.execute("SET threads = 1")
     phase = {"open_store": time.perf_counter() - t_begin}
-    # The scene's queries run on cursors of their own in threads, queued in the order they are
-    # needed: DuckLake's catalog work (most of a small query's cost) does not run in parallel, so
+    # The scene's queries run on cursors of their own in threads, one at a time (OneAtATime: two
+    # at once can stall on the SQLite catalog's lock), queued in the order they are needed:
+    # DuckLake's catalog work (most of a small query's cost) does not run in parallel anyway, so
     # the queue order is what decides how soon the observations start streaming. The tracks and the
     # window scan come first (the observation reader needs them); the tracks with chips, the
     # objects and backgrounds (for the chip slots, the blueprint and the static scene, logged
@@ -209,7 +210,6 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         if window is not None:
             tracks_f = query(source.read_tracks, window, sensors)
             scan_f = pool.submit(lambda: source.scan_direct(local.cur, window, sensors, direct_f and direct_f.result()))
-        if window is not None:
             tracks_t = tracks_f.result()
             scan, direct = scan_f.result()
             infos = source.read_sensors(con, window, sensors, tracks_t, scan=scan)
