@@ -40,6 +40,8 @@ class DirectObservations:
         """The (file, row group, t range in us) of every row group; False if one lacks time statistics."""
         meta = {"file": [], "group": [], "t0": [], "t1": []}
         for i, pf in enumerate(files):
+            if pf.schema_arrow.field("t").type != pa.timestamp("us", tz="UTC"):
+                return False  # DuckDB's TIMESTAMPTZ is what the reads decode; anything else goes through SQL
             ti = pf.schema_arrow.names.index("t")
             per_us = time_unit_per_us(pf, "t")
             for g in range(pf.metadata.num_row_groups):

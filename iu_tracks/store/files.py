@@ -15,7 +15,7 @@ from .core import CATALOG
 
 def table_files(con, table: str, columns: list[str], read_dictionary: tuple[str, ...] = ()) -> list | None:
     """The current snapshot's data files of `table` as pyarrow ParquetFiles (footers read), when
-    every row of the table is in them and each file has `columns`; else None."""
+    every row of the table is in them and each file is flat and has `columns`; else None."""
     import pyarrow.parquet as pq
 
     # the table's row count rides along with its file list (one catalog round instead of two)
@@ -28,7 +28,8 @@ def table_files(con, table: str, columns: list[str], read_dictionary: tuple[str,
             return None
         pf = pq.ParquetFile(path, read_dictionary=list(read_dictionary) or None)
         names = pf.schema_arrow.names
-        if any(c not in names for c in columns):
+        # flat files only (a column's index in the schema is its chunk's index in a row group)
+        if any(c not in names for c in columns) or pf.metadata.num_columns != len(names):
             return None
         out.append(pf)
     # rows DuckLake keeps in its catalog rather than in files (inlined inserts, inlined deletions)
