@@ -473,13 +473,15 @@ class ObservationReader:
     in memory. Iterate for (lo_us, hi_us, rows, table); close() when done (also after an error).
     `tracks` are the window's tracks (read_tracks): they give the track codes. Windows come
     straight from the Parquet files where `direct` (scan_direct's DirectObservations) is given,
-    else through SQL (read_observations)."""
+    else through SQL (read_observations). `arrange(table, lo_us)`, if given, runs on the read
+    thread on each non-empty window, and its result is what the iteration yields."""
 
     def __init__(self, con, plan: list[tuple[int, int, int]], sensors, lookback_s: float, tracks: pa.Table,
-                 direct=None):
+                 direct=None, arrange=None):
         from concurrent.futures import ThreadPoolExecutor
 
         self.plan, self.sensors, self.lookback_s = plan, sensors, lookback_s
+        self._arrange = arrange
         self._cur = self._pool = self._next = self._first = None
         self.direct = direct if direct is not None and direct.ok else None
         if not plan:
@@ -496,11 +498,13 @@ class ObservationReader:
         """The future of the first window's read (None without windows)."""
         return self._first
 
-    def _read(self, i: int) -> pa.Table:
+    def _read(self, i: int):
         lo, hi, _ = self.plan[i]
         if self.direct is not None:
-            return self.direct.read(lo, hi, self.lookback_s)
-        return read_observations(self._cur, lo, hi, self.sensors, self.lookback_s, self._ids)
+            table = self.direct.read(lo, hi, self.lookback_s)
+        else:
+            table = read_observations(self._cur, lo, hi, self.sensors, self.lookback_s, self._ids)
+        return table if self._arrange is None or table.num_rows == 0 else self._arrange(table, lo)
 
     def _submit(self, i: int):
         return self._pool.submit(self._read, i)

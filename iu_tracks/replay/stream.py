@@ -235,7 +235,7 @@ class Arranged:
 class ObservationStream:
     """Logs observation windows into the batched entities; counts instances per entity."""
 
-    def __init__(self, rec: rr.RecordingStream, layout: Layout, scene: Scene):
+    def __init__(self, rec: rr.RecordingStream, layout: Layout, scene: Scene, tracks: TrackIndex | None = None):
         self.rec = rec
         self.layout = layout
         self.scene = scene
@@ -245,7 +245,7 @@ class ObservationStream:
         self.max_gap_ns = int(layout.params.max_gap_s * NS_PER_S)
         self.frame_notes: set[str] = set()
         self._pending: list = []
-        self.tracks = TrackIndex(scene.tracks)
+        self.tracks = tracks if tracks is not None else TrackIndex(scene.tracks)
 
     def log_window(self, raw: pa.Table, lo_ns: int) -> int:
         """Arrange, build and send one window."""
@@ -253,12 +253,17 @@ class ObservationStream:
         self.send_prepared()
         return n
 
-    def prepare_window(self, raw: pa.Table, lo_ns: int) -> int:
-        """Arrange one window and build its columns (send them with send_prepared): building the
-        next window can overlap the sink writing the previous one."""
-        if raw.num_rows == 0:
+    def prepare_window(self, raw, lo_ns: int) -> int:
+        """Arrange one window (unless `raw` is an Arranged already, made on the read thread) and
+        build its columns (send them with send_prepared): building the next window can overlap
+        the sink writing the previous one."""
+        w = raw if isinstance(raw, Arranged) else None
+        if w is None:
+            if raw.num_rows == 0:
+                return 0
+            w = Arranged(raw, lo_ns, self.tracks)
+        elif w.n == 0:
             return 0
-        w = Arranged(raw, lo_ns, self.tracks)
         for sensor, cls, a, b in w.slices():
             self._slice(w, sensor, cls, a, b)
         if len(self.selected):

@@ -26,7 +26,7 @@ from .blueprint import ViewData, build
 from .chips import ChipSlots
 from .layout import Layout, load_layout
 from .source import Scene
-from .stream import ObservationStream
+from .stream import Arranged, ObservationStream, TrackIndex
 
 log = logging.getLogger("iu_tracks")
 
@@ -188,7 +188,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
 
     pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="replay-scene", initializer=open_cursor)
     flusher = ThreadPoolExecutor(max_workers=1, thread_name_prefix="replay-flush")  # the sink's backpressure
-    reader = with_chips_f = None
+    reader = with_chips_f = track_index = None
     events_f: Future | None = None
     try:
         sensors = source.check_sensors(con, sensors)
@@ -219,7 +219,13 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         n_obs = sum(s.n_obs for s in infos.values())
         first = None
         if window is not None and n_obs:
-            reader = source.ObservationReader(con, scan.plan(lay.params.window_rows), sensors, lay.params.max_gap_s, tracks_t, direct)
+            track_index = TrackIndex(tracks_t)
+
+            def arrange(table, lo_us):  # on the read thread: sorting a window overlaps building the previous one
+                return Arranged(table, lo_us * 1000, track_index)
+
+            reader = source.ObservationReader(con, scan.plan(lay.params.window_rows), sensors, lay.params.max_gap_s, tracks_t,
+                                              direct, arrange)
             first = reader.first
             with_chips_f = query_after(first, source.tracks_with_chips, window, list(infos))
         objects_f = query_after(first, source.read_objects)
@@ -244,7 +250,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         rec.set_sinks(*sinks)
         try:
             result = _log(rec, con, lay, scene, sensors, progress, phase, t_begin, str(store),
-                          objects_f, backgrounds_f, site_f, reader, with_chips_f, events_f, flusher)
+                          objects_f, backgrounds_f, site_f, reader, with_chips_f, events_f, flusher, track_index)
         except BaseException:
             rec.disconnect()
             if out is not None:
@@ -278,7 +284,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
 def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progress, phase: dict,
          t_begin: float, store: str, objects_f: Future, backgrounds_f: Future, site_f: Future,
          reader: source.ObservationReader | None, with_chips: Future | None, events: Future | None,
-         flusher: ThreadPoolExecutor) -> dict:
+         flusher: ThreadPoolExecutor, track_index: TrackIndex | None) -> dict:
     """Everything into the recording: the observations by window, with the blueprint, the static
     scene and the chip slots logged between two windows as soon as their queries are in (at the
     latest with the last window), then the events (`scene.events` is set then). The order of a
@@ -286,7 +292,7 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
     blueprint when it arrives."""
     infos, window, messages = scene.sensors, scene.window, scene.messages
     rec.send_recording_name(Path(store).name + (f" {source._iso(window.start_ns)} .. {source._iso(window.end_ns)}" if window else ""))
-    stream = ObservationStream(rec, lay, scene)
+    stream = ObservationStream(rec, lay, scene, track_index)
     done: dict = {}
 
     def log_scene() -> None:
