@@ -65,12 +65,12 @@ def test_windows_and_scan_equal_the_sql(two_sensor_store, sensors):
     sql_scan = source.scan_window(con, window, sensors)
     file_scan = source.scan_window(con, window, sensors, direct)
     key = [("sensor", "ascending"), ("b", "ascending")]
-    assert file_scan.table.sort_by(key).equals(sql_scan.table.select(["sensor", "b", "n"]).sort_by(key))
+    assert file_scan.table.sort_by(key).equals(sql_scan.table.sort_by(key))
     assert file_scan.per_sensor() == sql_scan.per_sensor() and len(sql_scan.per_sensor()) == (2 if sensors is None else 1)
     mid = (window.start_ns + window.end_ns) // 2  # row groups cut by the window's edges: decoded, not footers
     part = source.Window(window.start_ns + (mid - window.start_ns) // 3, mid + 40_000_000)
     a, b = source.scan_window(con, part, sensors), source.scan_window(con, part, sensors, direct)
-    assert b.table.sort_by(key).equals(a.table.select(["sensor", "b", "n"]).sort_by(key))
+    assert b.table.sort_by(key).equals(a.table.sort_by(key))
     assert b.per_sensor() == a.per_sensor() and a.table.num_rows
     plan = sql_scan.plan(300)
     assert len(plan) >= 4
@@ -139,7 +139,7 @@ def test_plan_covers_the_window_in_bounded_windows(counts, max_rows):
     n = [c for c in counts if c]
     window = source.Window(0, len(counts) * 10 * 1000)  # ns: buckets of 10 us
     table = pa.table({"sensor": ["s"] * len(b), "b": pa.array(b, pa.int64()), "n": pa.array(n, pa.int64())})
-    plan = source.WindowScan(window, 10, table).plan(max_rows)
+    plan = source.WindowScan(window, 10, table, None).plan(max_rows)  # the plan reads the counts only
     assert plan[0][0] == window.lo_us + b[0] * 10 and plan[-1][1] == window.hi_us
     assert all(p[1] == q[0] for p, q in zip(plan, plan[1:])) and all(p[0] < p[1] for p in plan)
     assert sum(p[2] for p in plan) == sum(n)

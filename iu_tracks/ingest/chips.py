@@ -292,37 +292,15 @@ class ChipReader:
     COLUMNS = ["track_id", "t", "format", "width_px", "height_px", "image"]
 
     def __init__(self, con):
-        from ..store.files import table_files, time_unit_per_us
+        from ..store.files import row_group_index, table_files
 
         self.con = con
-        self.by_sql = False
-        files = table_files(con, "chips", self.COLUMNS)
-        if files is None:
-            self.by_sql = True
-            return
-        self._files, meta = files, {"file": [], "group": [], "k0": [], "k1": [], "t0": [], "t1": []}
-        for i, pf in enumerate(files):
-            names = pf.schema_arrow.names
-            ki, ti = names.index("track_id"), names.index("t")
-            per_us = time_unit_per_us(pf, "t")
-            for g in range(pf.metadata.num_row_groups):
-                rg = pf.metadata.row_group(g)
-                ks, ts = rg.column(ki).statistics, rg.column(ti).statistics
-                if ks is None or ts is None or not ks.has_min_max or not ts.has_min_max:
-                    self.by_sql = True
-                    return
-                meta["file"].append(i)
-                meta["group"].append(g)
-                meta["k0"].append(ks.min)
-                meta["k1"].append(ks.max)
-                meta["t0"].append(int(ts.min_raw) / per_us)
-                meta["t1"].append(int(ts.max_raw) / per_us)
-        self._file = np.asarray(meta["file"], dtype=np.int64)
-        self._group = np.asarray(meta["group"], dtype=np.int64)
-        self._k0 = np.asarray(meta["k0"], dtype=object)
-        self._k1 = np.asarray(meta["k1"], dtype=object)
-        self._t0 = np.floor(np.asarray(meta["t0"], dtype=np.float64))  # us; floor/ceil: a ns clock
-        self._t1 = np.ceil(np.asarray(meta["t1"], dtype=np.float64))
+        self._files = table_files(con, "chips", self.COLUMNS)
+        index = row_group_index(self._files, "t", "track_id") if self._files is not None else None
+        self.by_sql = index is None
+        if index is not None:
+            self._file, self._group, self._t0, self._t1 = index["file"], index["group"], index["t0_us"], index["t1_us"]
+            self._k0, self._k1 = index["k0"], index["k1"]
 
     def read(self, tracks: list[str], lo_us: int | None, hi_us: int | None) -> list[tuple]:
         """(track_id, t_us, format, width, height, image) of the tracks' chips in [lo, hi], by time."""

@@ -17,7 +17,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from ..store.files import table_files, time_unit_per_us
+from ..store.files import row_group_index, table_files
 
 COLUMNS = ["track_id", "sensor", "t", "frame", "box_left_px", "box_top_px", "box_width_px", "box_height_px",
            "x_m", "y_m", "lat_deg", "lon_deg"]
@@ -32,35 +32,16 @@ class DirectObservations:
     def __init__(self, con, sensors, ids: pa.Array | None = None):
         self.ids = ids
         self.sensors = None if sensors is None else pa.array(list(sensors), type=pa.utf8())
-        self._cache: dict[tuple[int, int], tuple[np.ndarray, pa.Table, bool]] = {}
-        files = table_files(con, "observations", COLUMNS, read_dictionary=("track_id", "sensor"))
-        self.ok = files is not None and self._index(files)
-
-    def _index(self, files) -> bool:
-        """The (file, row group, t range in us) of every row group; False if one lacks time statistics."""
-        meta = {"file": [], "group": [], "t0": [], "t1": []}
-        for i, pf in enumerate(files):
-            if pf.schema_arrow.field("t").type != pa.timestamp("us", tz="UTC"):
-                return False  # DuckDB's TIMESTAMPTZ is what the reads decode; anything else goes through SQL
-            ti = pf.schema_arrow.names.index("t")
-            per_us = time_unit_per_us(pf, "t")
-            for g in range(pf.metadata.num_row_groups):
-                rg = pf.metadata.row_group(g)
-                if rg.num_rows == 0:
-                    continue
-                ts = rg.column(ti).statistics
-                if ts is None or not ts.has_min_max:
-                    return False
-                meta["file"].append(i)
-                meta["group"].append(g)
-                meta["t0"].append(math.floor(int(ts.min_raw) / per_us))  # floor/ceil: a ns clock
-                meta["t1"].append(math.ceil(int(ts.max_raw) / per_us))
-        self._files = files
-        self._file = np.asarray(meta["file"], dtype=np.int64)
-        self._group = np.asarray(meta["group"], dtype=np.int64)
-        self._t0 = np.asarray(meta["t0"], dtype=np.int64)
-        self._t1 = np.asarray(meta["t1"], dtype=np.int64)
-        return True
+        self._cache: dict[int, tuple[np.ndarray, pa.Table, bool]] = {}  # decoded row groups, by index position
+        self._files = table_files(con, "observations", COLUMNS, read_dictionary=("track_id", "sensor"))
+        # DuckDB's TIMESTAMPTZ (microseconds, UTC) is what the reads decode; anything else goes through SQL
+        index = None
+        if self._files is not None and all(pf.schema_arrow.field("t").type == pa.timestamp("us", tz="UTC")
+                                           for pf in self._files):
+            index = row_group_index(self._files, "t")
+        self.ok = index is not None
+        if index is not None:
+            self._file, self._group, self._t0, self._t1 = index["file"], index["group"], index["t0_us"], index["t1_us"]
 
     def scan(self, lo_us: int, hi_us: int, bucket_us: int) -> tuple[pa.Table, pa.Table]:
         """The window scan of observations with lo_us <= t < hi_us: (sensor, b, n) per sensor and
@@ -107,7 +88,7 @@ class DirectObservations:
         hit = np.flatnonzero((self._t1 >= first) & (self._t0 < hi_us))
         parts = []
         for k in hit.tolist():  # the few row groups the window overlaps
-            t_us, table, ordered = self._decoded(int(self._file[k]), int(self._group[k]))
+            t_us, table, ordered = self._decoded(k)
             if ordered:
                 a, b = np.searchsorted(t_us, [first, hi_us], side="left").tolist()
                 if b > a:
@@ -117,27 +98,22 @@ class DirectObservations:
                 if keep.any():
                     parts.append(table.filter(pa.array(keep)))
         # a later window starts at hi_us: row groups ending before its look-back are done
-        for k in [k for k in self._cache if self._t1_of(k) < hi_us - (lo_us - first)]:
+        for k in [k for k in self._cache if self._t1[k] < hi_us - (lo_us - first)]:
             del self._cache[k]
         if not parts:
             return self._empty()
         # one chunk per column, made here on the read thread rather than by the builder
         return pa.concat_tables(parts).combine_chunks() if len(parts) > 1 else parts[0]
 
-    def _t1_of(self, key: tuple[int, int]) -> int:
-        f, g = key
-        return int(self._t1[(self._file == f) & (self._group == g)][0])
-
-    def _decoded(self, f: int, g: int) -> tuple[np.ndarray, pa.Table, bool]:
-        """One row group as (t in us, the table in read_observations' columns, whether in time order)."""
-        key = (f, g)
-        if key not in self._cache:
-            raw = self._files[f].read_row_group(g, columns=COLUMNS, use_threads=False)
+    def _decoded(self, k: int) -> tuple[np.ndarray, pa.Table, bool]:
+        """Row group k of the index as (t in us, the table in read_observations' columns, whether in time order)."""
+        if k not in self._cache:
+            raw = self._files[int(self._file[k])].read_row_group(int(self._group[k]), columns=COLUMNS, use_threads=False)
             if self.sensors is not None:
                 raw = raw.filter(_in(raw.column("sensor"), self.sensors))
             t_us = pc.cast(raw.column("t"), pa.int64()).combine_chunks() if raw.num_rows else pa.array([], pa.int64())
             t_np = t_us.to_numpy(zero_copy_only=False)
-            code = pa.chunked_array([_dict_lookup(c, self.ids) for c in raw.column("track_id").chunks], type=pa.int32())
+            code = _per_entry(raw.column("track_id"), lambda ids: pc.index_in(ids, value_set=self.ids)).cast(pa.int32())
             orphan_track = orphan_sensor = pa.nulls(raw.num_rows, pa.utf8())
             if code.null_count:
                 gone = pc.is_null(code)
@@ -147,8 +123,8 @@ class DirectObservations:
                               "t_ns": pc.multiply(t_us, 1000),
                               **{name: _typed(raw.column(name), name) for name in PASSED}})
             ordered = len(t_np) < 2 or bool((t_np[1:] >= t_np[:-1]).all())
-            self._cache[key] = (t_np, table, ordered)
-        return self._cache[key]
+            self._cache[k] = (t_np, table, ordered)
+        return self._cache[k]
 
     def _empty(self) -> pa.Table:
         cols = {"code": pa.array([], pa.int32()), "orphan_track": pa.array([], pa.utf8()),
@@ -259,17 +235,14 @@ def _merge(cols: dict, by_bucket: bool = True) -> dict:
 
 def _sensor_codes(column: pa.ChunkedArray, names: list[str]) -> np.ndarray:
     """Each row's sensor as its position in `names` (appending new ones), per dictionary entry."""
-    out = []
-    for c in column.chunks:
-        if not isinstance(c, pa.DictionaryArray):
-            c = pc.dictionary_encode(c)
-        entries = pc.fill_null(c.dictionary.cast(pa.utf8()), "").to_pylist()  # a sensor or two per row group
-        for e in entries:
+    def codes(entries: pa.Array) -> pa.Array:  # a sensor or two per row group
+        for e in entries.to_pylist():
             if e not in names:
                 names.append(e)
-        lut = np.array([names.index(e) for e in entries], dtype=np.int64)
-        out.append(lut[c.indices.to_numpy(zero_copy_only=False)] if len(lut) else np.zeros(len(c), dtype=np.int64))
-    return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
+        return pa.array([names.index(e) for e in entries.to_pylist()], type=pa.int64())
+
+    return _per_entry(pc.fill_null(column.cast(pa.utf8()), "") if column.null_count else column, codes
+                      ).to_numpy()
 
 
 def _typed(column: pa.ChunkedArray, name: str) -> pa.ChunkedArray:
@@ -280,20 +253,17 @@ def _typed(column: pa.ChunkedArray, name: str) -> pa.ChunkedArray:
     return column if column.type == want else pc.cast(column, want)
 
 
-def _dict_lookup(chunk: pa.Array, ids: pa.Array) -> pa.Array:
-    """Each row's position in `ids` (int32, null where absent), looked up once per dictionary entry."""
-    if isinstance(chunk, pa.DictionaryArray):
-        per_entry = pc.index_in(chunk.dictionary.cast(pa.utf8()), value_set=ids)
-        return per_entry.take(chunk.indices).cast(pa.int32())
-    return pc.index_in(chunk.cast(pa.utf8()), value_set=ids).cast(pa.int32())
+def _per_entry(column: pa.ChunkedArray, fn) -> pa.ChunkedArray:
+    """fn over a string column's distinct values (its dictionary's entries), spread back to its rows
+    by the dictionary indices: a track id or sensor is looked up once per row group, not per row."""
+    out = []
+    for c in column.chunks:
+        if not isinstance(c, pa.DictionaryArray):
+            c = pc.dictionary_encode(c)
+        out.append(pc.take(fn(c.dictionary.cast(pa.utf8())), c.indices))
+    return pa.chunked_array(out) if out else pa.chunked_array([fn(pa.array([], pa.utf8()))])
 
 
 def _in(column: pa.ChunkedArray, values: pa.Array) -> pa.ChunkedArray:
-    """Rows whose (dictionary) string is among `values`, per dictionary entry."""
-    out = []
-    for c in column.chunks:
-        if isinstance(c, pa.DictionaryArray):
-            out.append(pc.fill_null(pc.is_in(c.dictionary.cast(pa.utf8()), value_set=values).take(c.indices), False))
-        else:
-            out.append(pc.fill_null(pc.is_in(c.cast(pa.utf8()), value_set=values), False))
-    return pa.chunked_array(out, type=pa.bool_())
+    """Rows whose (dictionary) string is among `values`."""
+    return pc.fill_null(_per_entry(column, lambda entries: pc.is_in(entries, value_set=values)), False)

@@ -331,24 +331,13 @@ class WindowScan:
 
     window: Window
     bucket_us: int
-    table: pa.Table  # sensor, b, n (by SQL also n_boxes, n_frames, frame_min, frame_max, t_min_us, t_max_us)
-    # per sensor: sensor, n, n_boxes, n_frames, frame_min, frame_max, t_min_us, t_max_us (None: from `table`)
-    totals: pa.Table | None = None
+    table: pa.Table  # sensor, b, n: rows per sensor and time bucket
+    totals: pa.Table  # per sensor: sensor, n, n_boxes, n_frames, frame_min, frame_max, t_min_us, t_max_us
 
     def per_sensor(self) -> dict[str, tuple]:
         """sensor -> (sensor, rows, boxes, frames, min frame, max frame, min t ns, max t ns)."""
-        if self.totals is None:
-            if self.table.num_rows == 0:
-                return {}
-            agg = self.table.group_by("sensor").aggregate([
-                ("n", "sum"), ("n_boxes", "sum"), ("n_frames", "sum"), ("frame_min", "min"), ("frame_max", "max"),
-                ("t_min_us", "min"), ("t_max_us", "max")])
-            rows = [(r["sensor"], r["n_sum"], r["n_boxes_sum"], r["n_frames_sum"], r["frame_min_min"], r["frame_max_max"],
-                     r["t_min_us_min"], r["t_max_us_max"]) for r in agg.to_pylist()]  # a row per sensor
-        else:
-            rows = [(r["sensor"], r["n"], r["n_boxes"], r["n_frames"], r["frame_min"], r["frame_max"], r["t_min_us"],
-                     r["t_max_us"]) for r in self.totals.to_pylist()]
-        return {r[0]: (*r[:6], 1000 * r[6], 1000 * r[7]) for r in rows}
+        return {r["sensor"]: (r["sensor"], r["n"], r["n_boxes"], r["n_frames"], r["frame_min"], r["frame_max"],
+                              1000 * r["t_min_us"], 1000 * r["t_max_us"]) for r in self.totals.to_pylist()}  # per sensor
 
     def plan(self, max_rows: int) -> list[tuple[int, int, int]]:
         """Streamed windows (lo_us, hi_us exclusive, rows) of about `max_rows` observations each,
@@ -391,23 +380,20 @@ def scan_window(con, window: Window, sensors, direct=None) -> WindowScan:
         f"FROM observations WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?){clause} GROUP BY sensor, b",
         [window.lo_us, bucket, window.lo_us, window.hi_us, *params],
     ).to_arrow_table()
-    return WindowScan(window, bucket, table)
+    agg = table.group_by("sensor").aggregate([
+        ("n", "sum"), ("n_boxes", "sum"), ("n_frames", "sum"), ("frame_min", "min"), ("frame_max", "max"),
+        ("t_min_us", "min"), ("t_max_us", "max")])
+    totals = agg.rename_columns([c.rsplit("_", 1)[0] if c != "sensor" else c for c in agg.column_names])
+    return WindowScan(window, bucket, table.select(["sensor", "b", "n"]), totals)
 
 
 def open_direct(con, sensors):
-    """The store's observation files for direct reads (direct.DirectObservations; its `ok` says
-    whether they can be used)."""
+    """The store's observation files for direct reads, or None where they cannot give the answer
+    (direct.DirectObservations)."""
     from .direct import DirectObservations
 
-    return DirectObservations(con, sensors)
-
-
-def scan_direct(con, window: Window, sensors, direct=None):
-    """(scan_window of the window, `direct` - an open_direct - when its files are used, else None):
-    one file index serves the scan and the reads."""
-    if direct is not None and not direct.ok:
-        direct = None
-    return scan_window(con, window, sensors, direct), direct
+    d = DirectObservations(con, sensors)
+    return d if d.ok else None
 
 
 def plan_windows(con, window: Window, sensors, max_rows: int) -> list[tuple[int, int, int]]:
@@ -471,12 +457,12 @@ class ObservationReader:
     and pyarrow release the GIL): the first window is read as soon as this is made (while the
     scene is logged), each next one while the previous is being logged; two windows at most are
     in memory. Iterate for (lo_us, hi_us, rows, table); close() when done (also after an error).
-    `tracks` are the window's tracks (read_tracks): they give the track codes. Windows come
-    straight from the Parquet files where `direct` (scan_direct's DirectObservations) is given,
+    `ids` are the window's track ids (track_codes): a row's code is its track's position. Windows come
+    straight from the Parquet files where `direct` (open_direct's DirectObservations) is given,
     else through SQL (read_observations). `arrange(table, lo_us)`, if given, runs on the read
     thread on each non-empty window, and its result is what the iteration yields."""
 
-    def __init__(self, con, plan: list[tuple[int, int, int]], sensors, lookback_s: float, tracks: pa.Table,
+    def __init__(self, con, plan: list[tuple[int, int, int]], sensors, lookback_s: float, ids: pa.Array,
                  direct=None, arrange=None):
         from concurrent.futures import ThreadPoolExecutor
 
@@ -487,7 +473,7 @@ class ObservationReader:
         if not plan:
             return
         self._cur = cursor(con)
-        self._ids, _ = track_codes(tracks)
+        self._ids = ids
         if self.direct is not None:
             self.direct.ids = self._ids
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="replay-read")
@@ -524,15 +510,6 @@ class ObservationReader:
         self._pool.shutdown(wait=True)
         self._cur.close()
         self._pool = None
-
-
-def iter_observations(con, plan: list[tuple[int, int, int]], sensors, lookback_s: float, tracks: pa.Table):
-    """(lo_us, hi_us, rows, table) per planned window (ObservationReader, closed at the end)."""
-    reader = ObservationReader(con, plan, sensors, lookback_s, tracks)
-    try:
-        yield from reader
-    finally:
-        reader.close()
 
 
 def cursor(con):

@@ -5,6 +5,7 @@ web viewer. The recording is regenerated from the store, never the source of tru
 from __future__ import annotations
 
 import logging
+from collections import deque
 import os
 import sys
 import threading
@@ -209,9 +210,10 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         window, selection = source.resolve_window(con, start_ns, end_ns, sensors, tracks, event_id, lay.params.selection_pad_s)
         if window is not None:
             tracks_f = query(source.read_tracks, window, sensors)
-            scan_f = pool.submit(lambda: source.scan_direct(local.cur, window, sensors, direct_f and direct_f.result()))
+            direct = direct_f.result() if direct_f is not None else None  # one file index: the scan and the reads
+            scan_f = query(source.scan_window, window, sensors, direct)
             tracks_t = tracks_f.result()
-            scan, direct = scan_f.result()
+            scan = scan_f.result()
             infos = source.read_sensors(con, window, sensors, tracks_t, scan=scan)
         else:
             tracks_t = _empty_table(["track_id", "sensor", "class"])
@@ -224,8 +226,8 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
             def arrange(table, lo_us):  # on the read thread: sorting a window overlaps building the previous one
                 return Arranged(table, lo_us * 1000, track_index)
 
-            reader = source.ObservationReader(con, scan.plan(lay.params.window_rows), sensors, lay.params.max_gap_s, tracks_t,
-                                              direct, arrange)
+            reader = source.ObservationReader(con, scan.plan(lay.params.window_rows), sensors, lay.params.max_gap_s,
+                                              track_index.ids, direct, arrange)
             first = reader.first
             with_chips_f = query_after(first, source.tracks_with_chips, window, list(infos))
         objects_f = query_after(first, source.read_objects)
@@ -325,7 +327,7 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
     phase["scene"] = time.perf_counter() - t_begin - sum(phase.values())
 
     chips = None
-    flushes: list = []
+    flushes: deque = deque()  # the sink's flushes in flight, oldest first
     n_windows = 0
     stages: dict[str, float] = {}  # where the observations' time goes (summary["stage_seconds"])
     if window is not None and scene.n_obs:
@@ -344,9 +346,6 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
             stages[stage] = stages.get(stage, 0.0) + now - clock
             clock = now
 
-        from collections import deque
-
-        flushes = deque()
         for i, (lo, hi, rows, table) in enumerate(windows):
             lap("read_wait")  # blocked on the store: its reads run ahead in a thread
             stream.prepare_window(table, lo * 1000)  # while the sink still writes the previous window

@@ -10,6 +10,8 @@ columns - `table_files` says so (None) and the caller queries through SQL.
 
 from __future__ import annotations
 
+import math
+
 from .core import CATALOG
 
 
@@ -43,7 +45,32 @@ def table_files(con, table: str, columns: list[str], read_dictionary: tuple[str,
     return None if deleted else out
 
 
-def time_unit_per_us(pf, column: str) -> float:
-    """How many of the column's stored time units make a microsecond (its statistics' raw units)."""
-    unit = pf.schema_arrow.field(column).type.unit
-    return {"s": 1e-6, "ms": 1e-3, "us": 1.0, "ns": 1e3}[unit]
+def row_group_index(files: list, time_column: str, key_column: str | None = None) -> dict | None:
+    """Every non-empty row group of `files` as numpy columns: file (position in `files`), group,
+    t0_us / t1_us (the time column's statistics in microseconds, floor / ceil: a ns clock) and,
+    with `key_column`, k0 / k1 (its min / max); None when a row group lacks those statistics."""
+    import numpy as np
+
+    out: dict[str, list] = {"file": [], "group": [], "t0_us": [], "t1_us": []}
+    if key_column is not None:
+        out |= {"k0": [], "k1": []}
+    for i, pf in enumerate(files):
+        names = pf.schema_arrow.names
+        ti = names.index(time_column)
+        ki = names.index(key_column) if key_column is not None else None
+        per_us = {"s": 1e-6, "ms": 1e-3, "us": 1.0, "ns": 1e3}[pf.schema_arrow.field(time_column).type.unit]
+        for g in range(pf.metadata.num_row_groups):
+            rg = pf.metadata.row_group(g)
+            if rg.num_rows == 0:
+                continue
+            stats = [rg.column(c).statistics for c in (ti, ki) if c is not None]
+            if any(st is None or not st.has_min_max for st in stats):
+                return None
+            out["file"].append(i)
+            out["group"].append(g)
+            out["t0_us"].append(math.floor(int(stats[0].min_raw) / per_us))
+            out["t1_us"].append(math.ceil(int(stats[0].max_raw) / per_us))
+            if ki is not None:
+                out["k0"].append(stats[1].min)
+                out["k1"].append(stats[1].max)
+    return {k: np.asarray(v, dtype=object if k in ("k0", "k1") else np.int64) for k, v in out.items()}
