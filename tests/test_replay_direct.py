@@ -127,12 +127,31 @@ def test_a_replay_by_files_is_the_replay_by_sql(two_sensor_store, tmp_path):
             assert [sorted(map(str, v)) for v in va] == [sorted(map(str, v)) for v in vb]
 
 
+def _plan_by_bucket(b: list[int], n: list[int], lo_us: int, hi_us: int, bucket: int, max_rows: int) -> list:
+    """The plan's rule written as one step per bucket: the reference the plan's searches must match.
+    A window takes buckets until the next would overflow it (a quarter of max_rows for the first,
+    max_rows after); the rest forms the last window once a quarter or one bucket is left."""
+    left = [sum(n[i:]) for i in range(len(n))]
+    quarter = max(1, max_rows // 4)
+    out, lo_b, acc, tail = [], b[0], 0, False
+    for i in range(len(b)):
+        to_tail = not tail and acc > 0 and left[i] <= max(quarter, n[i])
+        if acc and (to_tail or acc + n[i] > (max_rows if out else quarter)):
+            out.append((lo_us + lo_b * bucket, lo_us + b[i] * bucket, acc))
+            lo_b, acc, tail = b[i], 0, tail or to_tail
+        acc += n[i]
+    out.append((lo_us + lo_b * bucket, hi_us, acc))
+    return out
+
+
 @settings(max_examples=80, deadline=None)
 @given(st.lists(st.integers(0, 400), min_size=1, max_size=60), st.integers(1, 500))
 @example([1] * 60, 20)
+@example([5, 0, 300, 1, 1, 1, 250], 40)
 def test_plan_covers_the_window_in_bounded_windows(counts, max_rows):
     """Windows are contiguous, cover the window, cut only between buckets, hold every row once,
-    and stay within max_rows unless one bucket alone is bigger; the first and last are small."""
+    and stay within max_rows unless one bucket alone is bigger; the first and last are small;
+    and the cuts are the step-per-bucket rule's."""
     b = [i for i, c in enumerate(counts) if c]
     if not b:
         return
@@ -153,6 +172,7 @@ def test_plan_covers_the_window_in_bounded_windows(counts, max_rows):
         for lo, hi, rows in (plan[0], plan[-1]):  # the pipeline fills and drains on small windows
             biggest = max(per_bucket[k] for k in b if lo <= window.lo_us + k * 10 < hi)
             assert rows <= max(quarter, biggest)
+    assert plan == _plan_by_bucket(b, n, window.lo_us, window.hi_us, 10, max_rows)
 
 
 def test_queries_from_cursors_run_one_at_a_time():

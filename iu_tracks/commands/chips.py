@@ -63,14 +63,14 @@ def read_chips(con, tracks: list[str], lo_us: int | None, hi_us: int | None):
                        f"WHERE {' AND '.join(where)} ORDER BY t, track_id", params).fetchall()
 
 
-def window_chips(con, tracks: list[str], lo_us: int | None, hi_us: int | None):
+def window_chips(con, tracks: list[str], lo_us: int | None, hi_us: int | None, store=None):
     """read_chips' rows, read through ChipReader: only the row groups whose (track_id, t) ranges
     can hold them (p99 7.9 ms against 26 ms through SQL on a store of 1 M chips,
     bench/bench_ingest.py --only chips). ChipReader itself answers through SQL (read_chips)
     where only DuckDB gives the right rows: deletions, inlined rows, a remote data path."""
     from ..ingest.chips import ChipReader
 
-    return ChipReader(con).read(tracks, lo_us, hi_us)
+    return ChipReader(con, store).read(tracks, lo_us, hi_us)
 
 
 def run(args) -> int:
@@ -83,7 +83,7 @@ def run(args) -> int:
     known = con.execute("SELECT count(*) FROM tracks WHERE track_id IN (SELECT unnest(?::VARCHAR[]))", [tracks]).fetchone()[0]
     if not known:
         raise InputError(f"track {args.track_id!r} is not in the store")
-    chips = window_chips(con, tracks, lo, hi)
+    chips = window_chips(con, tracks, lo, hi, args.store)
     out = args.output
     if out.exists() and not out.is_dir():
         raise UsageError(f"-o {out}: exists and is not a directory")

@@ -291,11 +291,11 @@ class ChipReader:
 
     COLUMNS = ["track_id", "t", "format", "width_px", "height_px", "image"]
 
-    def __init__(self, con):
+    def __init__(self, con, store=None):
         from ..store.files import row_group_index, table_files
 
         self.con = con
-        self._files = table_files(con, "chips", self.COLUMNS)
+        self._files = table_files(con, "chips", self.COLUMNS, store=store)
         index = row_group_index(self._files, "t", "track_id") if self._files is not None else None
         self.by_sql = index is None
         if index is not None:

@@ -27,13 +27,14 @@ PASSED = COLUMNS[3:]  # handed on as they are stored
 class DirectObservations:
     """Windows of observations from the Parquet files of one snapshot; `ok` False when the files
     alone cannot give the answer (then read through SQL). `sensors` None or the sensors to keep;
-    `ids`, the window's track ids (source.track_codes), are needed by `read`, not by `scan`."""
+    `ids`, the window's track ids (source.track_codes), are needed by `read`, not by `scan`.
+    `store`, the store's directory, lets the file list come from its catalog file (table_files)."""
 
-    def __init__(self, con, sensors, ids: pa.Array | None = None):
+    def __init__(self, con, sensors, ids: pa.Array | None = None, store=None):
         self.ids = ids
         self.sensors = None if sensors is None else pa.array(list(sensors), type=pa.utf8())
         self._cache: dict[int, tuple[np.ndarray, pa.Table, bool]] = {}  # decoded row groups, by index position
-        self._files = table_files(con, "observations", COLUMNS, read_dictionary=("track_id", "sensor"))
+        self._files = table_files(con, "observations", COLUMNS, read_dictionary=("track_id", "sensor"), store=store)
         # DuckDB's TIMESTAMPTZ (microseconds, UTC) is what the reads decode; anything else goes through SQL
         index = None
         if self._files is not None and all(pf.schema_arrow.field("t").type == pa.timestamp("us", tz="UTC")
@@ -42,6 +43,23 @@ class DirectObservations:
         self.ok = index is not None
         if index is not None:
             self._file, self._group, self._t0, self._t1 = index["file"], index["group"], index["t0_us"], index["t1_us"]
+
+    def bounds(self) -> tuple[int, int] | None:
+        """(first, last) sample time, UTC ns, of the replayed sensors' observations, from the footers
+        (what resolve_window's min / max query gives); None without such rows, or when a row group
+        mixes sensors and only some are replayed (then the query answers)."""
+        keep = np.ones(len(self._t0), dtype=bool)
+        if self.sensors is not None:
+            wanted = set(self.sensors.to_pylist())
+            for k in range(len(keep)):  # over row groups
+                pf = self._files[int(self._file[k])]
+                st = pf.metadata.row_group(int(self._group[k])).column(pf.schema_arrow.names.index("sensor")).statistics
+                if st is None or not st.has_min_max or not st.has_null_count or st.null_count or st.min != st.max:
+                    return None
+                keep[k] = (st.min if isinstance(st.min, str) else st.min.decode()) in wanted
+        if not keep.any():
+            return None
+        return int(self._t0[keep].min()) * 1000, int(self._t1[keep].max()) * 1000
 
     def scan(self, lo_us: int, hi_us: int, bucket_us: int) -> tuple[pa.Table, pa.Table]:
         """The window scan of observations with lo_us <= t < hi_us: (sensor, b, n) per sensor and

@@ -190,8 +190,11 @@ def track_extent(con, tracks: tuple[str, ...]) -> tuple[int, int]:
     return min(r[1] for r in rows), max(r[2] for r in rows)
 
 
-def resolve_window(con, start_ns, end_ns, sensors, tracks, event_id, pad_s: float) -> tuple[Window | None, Selection]:
-    """The replay window and selection from the caller's arguments (explicit times win)."""
+def resolve_window(con, start_ns, end_ns, sensors, tracks, event_id, pad_s: float,
+                   data_bounds=None) -> tuple[Window | None, Selection]:
+    """The replay window and selection from the caller's arguments (explicit times win); without
+    them, all the observations': `data_bounds()`, if given, may say where they are (first, last
+    ns; None: ask the store)."""
     pad_ns = int(round(pad_s * NS_PER_S))
     selection = Selection()
     default: tuple[int, int] | None = None
@@ -205,6 +208,8 @@ def resolve_window(con, start_ns, end_ns, sensors, tracks, event_id, pad_s: floa
         t0, t1 = track_extent(con, tracks)
         selection = Selection(tracks=tracks, interval_ns=(t0, t1))
         default = (t0 - pad_ns, t1 + pad_ns)
+    if default is None and (start_ns is None or end_ns is None) and data_bounds is not None:
+        default = data_bounds()
     if default is None and (start_ns is None or end_ns is None):
         clause, params = _sensor_clause(sensors, "sensor")
         lo, hi = con.execute(
@@ -324,6 +329,26 @@ def read_backgrounds(con, sensors) -> pa.Table:
     ).to_arrow_table()
 
 
+# What read_objects, read_backgrounds, read_events and tracks_with_chips give for a table the
+# catalog says is empty (store.files.empty_tables): the replay skips the query (a DuckLake query
+# costs ~10-40 ms of CPU, whatever it reads). Their schemas are the queries' own (tested).
+_S, _I64 = pa.utf8(), pa.int64()
+EMPTY_RESULTS = {
+    "objects": pa.schema([("name", _S), ("kind", _S), ("wkb", pa.binary()), ("wkb_wgs84", pa.binary())]),
+    "backgrounds": pa.schema([("sensor", _S), ("format", _S), ("width_px", pa.int32()), ("height_px", pa.int32()),
+                              ("image", pa.binary()), ("t_from_ns", _I64)]),
+    "events": pa.schema([("event_id", _S), ("type", _S), ("t_start_ns", _I64), ("t_end_ns", _I64), ("track_a", _S),
+                         ("track_b", _S), ("object", _S), ("members", pa.list_(pa.field("l", _S))), ("attrs", _S),
+                         ("score", pa.float64()), ("sensor", _S)]),
+    "chips": pa.schema([("track_id", _S), ("sensor", _S), ("t_start_ns", _I64), ("t_end_ns", _I64)]),  # tracks_with_chips
+}
+
+
+def empty_result(table: str) -> pa.Table:
+    """The replay's query of `table` (a key of EMPTY_RESULTS) when the table is empty."""
+    return EMPTY_RESULTS[table].empty_table()
+
+
 @dataclass(frozen=True)
 class WindowScan:
     """One scan of the window's observations: counts per sensor and time bucket (the grid that
@@ -350,19 +375,26 @@ class WindowScan:
         b_all = self.table.column("b").to_numpy(zero_copy_only=False).astype(np.int64)
         b, inverse = np.unique(b_all, return_inverse=True)
         n = np.bincount(inverse, weights=self.table.column("n").to_numpy(zero_copy_only=False)).astype(np.int64)
-        left = n[::-1].cumsum()[::-1]  # rows from each bucket on
+        before = np.concatenate([[0], np.cumsum(n)])  # rows before each bucket
+        total, last = int(before[-1]), len(n) - 1
         lo_us, bucket = self.window.lo_us, self.bucket_us
         quarter = max(1, max_rows // 4)
+        # where the last window starts: the first bucket from which a quarter is left, or the last bucket
+        tail_at = min(int(np.searchsorted(before[:-1], total - quarter, side="left")), last)
         out = []
-        lo_b, acc, tail = int(b[0]), 0, False
-        for i in range(len(b)):  # over time buckets (<= 20000), not observations
-            # the rest makes the last window: a quarter, or the last bucket alone
-            to_tail = not tail and acc > 0 and left[i] <= max(quarter, n[i])
-            if acc and (to_tail or acc + n[i] > (max_rows if out else quarter)):
-                out.append((lo_us + lo_b * bucket, lo_us + int(b[i]) * bucket, acc))
-                lo_b, acc, tail = int(b[i]), 0, tail or to_tail
-            acc += int(n[i])
-        out.append((lo_us + lo_b * bucket, self.window.hi_us, acc))
+        i, tail = 0, False
+        while True:  # a cut per window (a search each), not a step per bucket
+            limit = max_rows if out else quarter
+            # the first bucket that would overflow this window (it starts the next), a window holding
+            # at least one bucket
+            cut = max(i + 1, int(np.searchsorted(before, before[i] + limit, side="right")) - 1)
+            if not tail and i < tail_at <= cut:
+                cut, tail = tail_at, True
+            if cut > last:
+                break
+            out.append((lo_us + int(b[i]) * bucket, lo_us + int(b[cut]) * bucket, int(before[cut] - before[i])))
+            i = cut
+        out.append((lo_us + int(b[i]) * bucket, self.window.hi_us, total - int(before[i])))
         return out
 
 
@@ -387,12 +419,12 @@ def scan_window(con, window: Window, sensors, direct=None) -> WindowScan:
     return WindowScan(window, bucket, table.select(["sensor", "b", "n"]), totals)
 
 
-def open_direct(con, sensors):
+def open_direct(con, sensors, store=None):
     """The store's observation files for direct reads, or None where they cannot give the answer
     (direct.DirectObservations)."""
     from .direct import DirectObservations
 
-    d = DirectObservations(con, sensors)
+    d = DirectObservations(con, sensors, store=store)
     return d if d.ok else None
 
 

@@ -20,6 +20,7 @@ import pyarrow as pa
 import rerun as rr
 
 from ..errors import IuTracksError, UsageError
+from ..store import files
 from . import entities as E
 from . import scene as S
 from . import source
@@ -197,8 +198,17 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         def query(fn, *args):
             return pool.submit(on_worker, fn, *args)
 
-        def query_after(first, fn, *args):
-            """fn's query once the first observation window is read (its catalog work first)."""
+        # tables the catalog says are empty need no query (most stores have no backgrounds or chips)
+        empty = files.empty_tables(store, ("objects", "backgrounds", "events", "chips"))
+
+        def query_after(first, fn, *args, table=None):
+            """fn's query once the first observation window is read (its catalog work first); none
+            when `table` is empty."""
+            if table in empty:
+                done: Future = Future()
+                done.set_result(source.empty_result(table))
+                return done
+
             def run():
                 if first is not None:
                     wait([first])
@@ -206,8 +216,13 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
             return pool.submit(run)
 
         # the observation files' index needs no window: it is made while the window is resolved
-        direct_f = query(source.open_direct, sensors) if lay.params.direct_reads else None
-        window, selection = source.resolve_window(con, start_ns, end_ns, sensors, tracks, event_id, lay.params.selection_pad_s)
+        direct_f = query(source.open_direct, sensors, store) if lay.params.direct_reads else None
+        def data_bounds():  # the window of all the data, from the files' footers where they can say
+            direct = direct_f.result()
+            return direct.bounds() if direct is not None else None
+
+        window, selection = source.resolve_window(con, start_ns, end_ns, sensors, tracks, event_id, lay.params.selection_pad_s,
+                                                  data_bounds if direct_f is not None else None)
         if window is not None:
             tracks_f = query(source.read_tracks, window, sensors)
             direct = direct_f.result() if direct_f is not None else None  # one file index: the scan and the reads
@@ -229,12 +244,12 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
             reader = source.ObservationReader(con, scan.plan(lay.params.window_rows), sensors, lay.params.max_gap_s,
                                               track_index.ids, direct, arrange)
             first = reader.first
-            with_chips_f = query_after(first, source.tracks_with_chips, window, list(infos))
-        objects_f = query_after(first, source.read_objects)
+            with_chips_f = query_after(first, source.tracks_with_chips, window, list(infos), table="chips")
+        objects_f = query_after(first, source.read_objects, table="objects")
         site_f = query_after(first, source.read_site)  # for the static scene: the objects and footprints
-        backgrounds_f = query_after(first, source.read_backgrounds, sensors)
+        backgrounds_f = query_after(first, source.read_backgrounds, sensors, table="backgrounds")
         if window is not None:
-            events_f = query_after(first, source.read_events, window, sensors)
+            events_f = query_after(first, source.read_events, window, sensors, table="events")
         messages: list[str] = []
         scene = Scene(window=window, selection=selection, sensors=infos, tracks=tracks_t,
                       events=_empty_table(["event_id", "type"]), n_obs=n_obs, site=None, messages=messages)

@@ -6,27 +6,156 @@ times (a replay's windows, a chip viewer's look-ups) reads the snapshot's file l
 once and then only the row groups it needs. Where DuckDB is needed for the right answer - a
 file with deletions, a remote data path, rows inlined in the catalog, a file without one of the
 columns - `table_files` says so (None) and the caller queries through SQL.
+
+The file list itself comes from the store's SQLite catalog, read with sqlite3 as the DuckLake
+specification describes ("all metadata is stored as SQL tables ... they can be queried in
+whichever way is best for a client"): ~1 ms, against ~25 ms for the same answer through
+DuckLake's functions. Only the catalog version this reader knows is read so; any other (or a
+PostgreSQL catalog) is asked through DuckDB.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import sqlite3
+from pathlib import Path
 
-from .core import CATALOG
+from ..errors import StoreError
+from .core import CATALOG, Location, check_store
+
+# the DuckLake catalog format whose tables catalog_files reads (ducklake_metadata 'version'):
+# what the pinned ducklake extension writes; another version is read through DuckDB instead
+CATALOG_VERSIONS = ("1.0",)
 
 
-def table_files(con, table: str, columns: list[str], read_dictionary: tuple[str, ...] = ()) -> list | None:
+def _visible(alias: str = "") -> str:
+    """A catalog row alive at snapshot :s (DuckLake's begin_snapshot / end_snapshot rule)."""
+    a = f"{alias}." if alias else ""
+    return f"{a}begin_snapshot <= :s AND ({a}end_snapshot IS NULL OR {a}end_snapshot > :s)"
+
+
+@contextlib.contextmanager
+def _catalog(store: Path):
+    """The store's SQLite catalog in one read transaction (WAL: it never blocks a writer), or None
+    where this reader cannot tell (not a local store, a PostgreSQL catalog, remote data, a catalog
+    it cannot open); a catalog error inside the block ends it quietly (the caller's default)."""
+    try:
+        loc = Location.from_meta(check_store(store))
+    except StoreError:  # not a store this reader understands: the caller's DuckDB path decides
+        loc = None
+    catalog = store / "catalog.sqlite"
+    if loc is None or loc.catalog_dsn or loc.data_path or not catalog.is_file():
+        yield None
+        return
+    try:
+        db = sqlite3.connect(f"file:{catalog}?mode=ro", uri=True, isolation_level=None, timeout=1.0)
+    except sqlite3.Error:
+        yield None
+        return
+    try:
+        db.execute("BEGIN")  # one snapshot of the catalog for every read in the block
+        yield db
+    except sqlite3.Error:
+        pass
+    finally:
+        db.close()
+
+
+def catalog_files(store, table: str) -> list[tuple[str, int]] | None:
+    """(path, row count) of each of the current snapshot's data files of `table` (schema main),
+    read from the store's SQLite DuckLake catalog, when those files alone hold the table's rows;
+    None when they do not (a delete file, deleted or inserted rows inlined in the catalog, a
+    partial or encrypted file, a file that is not Parquet or not local) or when this reader cannot
+    tell (_catalog; another catalog version)."""
+    with _catalog(Path(store)) as db:
+        return None if db is None else _files_in(db, Path(store) / "data", table)
+    return None
+
+
+def empty_tables(store, tables) -> frozenset[str]:
+    """Those of `tables` that the store's SQLite catalog says are empty in its current snapshot (no
+    data file, no inlined row): a reader need not query them. None of them where it cannot tell."""
+    with _catalog(Path(store)) as db:
+        return frozenset() if db is None else frozenset(t for t in tables if _files_in(db, Path(store) / "data", t) == [])
+    return frozenset()
+
+
+def _files_in(db: sqlite3.Connection, data: Path, table: str) -> list[tuple[str, int]] | None:
+    version = db.execute("SELECT value FROM ducklake_metadata WHERE key = 'version' AND scope IS NULL").fetchone()
+    if version is None or version[0] not in CATALOG_VERSIONS:
+        return None
+    s = db.execute("SELECT max(snapshot_id) FROM ducklake_snapshot").fetchone()[0]
+    row = db.execute(
+        "SELECT t.table_id, s.path, s.path_is_relative, t.path, t.path_is_relative FROM ducklake_table t "
+        "JOIN ducklake_schema s ON s.schema_id = t.schema_id "
+        f"WHERE s.schema_name = 'main' AND t.table_name = :t AND {_visible('t')} AND {_visible('s')}",
+        {"t": table, "s": s}).fetchone()
+    if row is None:
+        return None
+    tid, schema_path, schema_rel, table_path, table_rel = row
+    args = {"tid": tid, "s": s}
+    if db.execute(f"SELECT count(*) FROM ducklake_delete_file WHERE table_id = :tid AND {_visible()}", args).fetchone()[0]:
+        return None
+    for (name,) in db.execute("SELECT table_name FROM ducklake_inlined_data_tables WHERE table_id = :tid", args).fetchall():
+        if db.execute(f'SELECT count(*) FROM "{name}" WHERE {_visible()}', args).fetchone()[0]:
+            return None  # rows kept in the catalog, not in files
+    deletes = f"ducklake_inlined_delete_{int(tid)}"  # file rows deleted in the catalog, not by a delete file
+    if db.execute("SELECT count(*) FROM sqlite_master WHERE type = 'table' AND name = ?", [deletes]).fetchone()[0]:
+        if db.execute(f'SELECT count(*) FROM "{deletes}" WHERE begin_snapshot <= :s', args).fetchone()[0]:
+            return None
+    # the store's data/ folder wherever the store is now (attach_statement's OVERRIDE_DATA_PATH)
+    base = str(data) + os.sep
+    base = (base if schema_rel else "") + (schema_path or "")
+    base = (base if table_rel else "") + (table_path or "")
+    out = []
+    for path, rel, fmt, key, partial, n in db.execute(
+            "SELECT path, path_is_relative, file_format, encryption_key, partial_max, record_count FROM ducklake_data_file "
+            f"WHERE table_id = :tid AND {_visible()} ORDER BY file_order, data_file_id", args).fetchall():
+        full = base + path if rel else path
+        if fmt != "parquet" or key is not None or partial is not None or "://" in full:
+            return None
+        out.append((full, int(n)))
+    return out
+
+
+def table_files(con, table: str, columns: list[str], read_dictionary: tuple[str, ...] = (),
+                store=None) -> list | None:
     """The current snapshot's data files of `table` as pyarrow ParquetFiles (footers read), when
-    every row of the table is in them and each file is flat and has `columns`; else None."""
-    import pyarrow.parquet as pq
-
+    every row of the table is in them and each file is flat and has `columns`; else None. With
+    `store` (the store's directory) the file list comes from its SQLite catalog (catalog_files),
+    else, or where that cannot tell, from DuckDB on `con` (five DuckLake queries' worth of catalog)."""
+    listed = catalog_files(store, table) if store is not None else None
+    if listed is not None:
+        files = _parquet_files([p for p, _ in listed], columns, read_dictionary)
+        # a footer that disagrees with the catalog's row count: let DuckDB read it
+        ok = files is not None and all(pf.metadata.num_rows == n for pf, (_, n) in zip(files, listed))
+        return files if ok else None
     # the table's row count rides along with its file list (one catalog round instead of two)
     rows = con.execute(f"SELECT f.data_file, f.delete_file, (SELECT count(*) FROM {table}) "
                        f"FROM ducklake_list_files('{CATALOG}', '{table}') f").fetchall()
     total = rows[0][2] if rows else con.execute(f"SELECT count(*) FROM {table}").fetchone()[0]
+    if any(deletes is not None for _, deletes, _ in rows):
+        return None
+    out = _parquet_files([path for path, _, _ in rows], columns, read_dictionary)
+    # rows DuckLake keeps in its catalog rather than in files (inlined inserts, inlined deletions)
+    # are invisible in the footers
+    if out is None or total != sum(pf.metadata.num_rows for pf in out):
+        return None
+    snap = con.execute(f"SELECT * FROM {CATALOG}.current_snapshot()").fetchone()[0]
+    deleted = con.execute(f"SELECT count(*) FROM ducklake_table_deletions('{CATALOG}', 'main', '{table}', 0, ?)",
+                          [snap]).fetchone()[0]
+    return None if deleted else out
+
+
+def _parquet_files(paths: list[str], columns: list[str], read_dictionary: tuple[str, ...]) -> list | None:
+    """The files as ParquetFiles, or None if one is remote, not flat or lacks one of `columns`."""
+    import pyarrow.parquet as pq
+
     out = []
-    for path, deletes, _ in rows:
-        if deletes is not None or "://" in path:
+    for path in paths:
+        if "://" in path:
             return None
         pf = pq.ParquetFile(path, read_dictionary=list(read_dictionary) or None)
         names = pf.schema_arrow.names
@@ -34,15 +163,7 @@ def table_files(con, table: str, columns: list[str], read_dictionary: tuple[str,
         if any(c not in names for c in columns) or pf.metadata.num_columns != len(names):
             return None
         out.append(pf)
-    # rows DuckLake keeps in its catalog rather than in files (inlined inserts, inlined deletions)
-    # are invisible in the footers
-    in_files = sum(pf.metadata.num_rows for pf in out)
-    if total != in_files:
-        return None
-    snap = con.execute(f"SELECT * FROM {CATALOG}.current_snapshot()").fetchone()[0]
-    deleted = con.execute(f"SELECT count(*) FROM ducklake_table_deletions('{CATALOG}', 'main', '{table}', 0, ?)",
-                          [snap]).fetchone()[0]
-    return None if deleted else out
+    return out
 
 
 def row_group_index(files: list, time_column: str, key_column: str | None = None) -> dict | None:

@@ -1,0 +1,166 @@
+"""The store's catalog read directly (store/files.py) against what DuckDB's DuckLake says.
+
+catalog_files reads a table's file list from the SQLite catalog with sqlite3; it must list the
+files DuckLake lists, and say None wherever the files alone do not hold the table's rows
+(rows inlined in the catalog, deletions of any kind). empty_tables must name exactly the empty
+tables. The replay's shortcuts built on them (no query of an empty table, the window's bounds
+from the footers) must give what their queries give.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from iu_tracks.replay import source
+from iu_tracks.replay.direct import DirectObservations
+from iu_tracks.store import TABLES, connect, writer
+from iu_tracks.store.files import catalog_files, empty_tables, table_files
+
+from test_replay import _scrambled_store
+from test_replay_direct import _with_ground_tracker
+from test_replay_store import T0_NS, _insert, virat  # noqa: F401 (fixture)
+
+
+def _check_against_duckdb(store: Path) -> dict[str, bool]:
+    """For every table: what catalog_files lists is DuckLake's own file list, and those files' rows
+    are the table's rows; wherever DuckDB's own check (table_files without `store`: counts and
+    the deletion history) finds the files alone hold the rows, catalog_files lists them too.
+    Returns which tables it lists."""
+    import pyarrow.parquet as pq
+
+    con = connect(store)
+    try:
+        out = {}
+        for table in TABLES:
+            listed = catalog_files(store, table)
+            files = [r[0] for r in con.execute(f"SELECT data_file FROM ducklake_list_files('lake', '{table}')").fetchall()]
+            if table_files(con, table, []) is not None:
+                assert listed is not None, table
+            if listed is not None:
+                assert [p for p, _ in listed] == files, table
+                assert [n for _, n in listed] == [pq.ParquetFile(p).metadata.num_rows for p in files], table
+                assert sum(n for _, n in listed) == con.execute(f'SELECT count(*) FROM "{table}"').fetchone()[0], table
+            out[table] = listed is not None
+        keys = con.execute("SELECT track_id, epoch_us(t) FROM observations ORDER BY 1, 2").fetchall()
+        if out["observations"]:
+            parts = [pq.read_table(p, columns=["track_id", "t"]) for p, _ in catalog_files(store, "observations")]
+            in_files = sorted((tid, t) for part in parts
+                              for tid, t in zip(part.column("track_id").to_pylist(), part.column("t").cast("int64").to_pylist()))
+            assert in_files == keys
+        return out
+    finally:
+        con.close()
+
+
+@pytest.fixture()
+def store(tmp_path):
+    path = tmp_path / "store"
+    _scrambled_store(path)  # observations in three files, tracks in one
+    return path
+
+
+def test_file_lists_are_ducklakes_through_inserts_and_deletions(store):
+    readable = _check_against_duckdb(store)
+    assert readable["observations"] and readable["tracks"]
+    assert len(catalog_files(store, "observations")) == 3
+    with writer(store, "test") as con:  # a handful of rows: DuckLake keeps them in its catalog
+        _insert(con, "observations", pd.DataFrame({"track_id": ["cam:99"], "sensor": ["cam"], "t_ns": [T0_NS], "x_m": [1.0]}))
+    _check_against_duckdb(store)
+    with writer(store, "test") as con:
+        con.execute("DELETE FROM observations WHERE track_id = 'cam:99'")  # the inlined row, deleted
+    readable = _check_against_duckdb(store)
+    assert readable["observations"]  # nothing of it left: the files hold the table again
+    with writer(store, "test") as con:
+        con.execute("DELETE FROM observations WHERE track_id = 'cam:1' AND frame = 10")  # one file row
+    readable = _check_against_duckdb(store)
+    assert not readable["observations"]
+    with writer(store, "test") as con:
+        con.execute("DELETE FROM observations WHERE track_id = 'cam:2'")  # many: a delete file
+    assert not _check_against_duckdb(store)["observations"]
+    assert not DirectObservations(connect(store), None, store=store).ok
+
+
+def test_updated_tracks_have_a_delete_file_and_are_not_read_from_files(store):
+    with writer(store, "test") as con:
+        con.execute("UPDATE tracks SET linked_id = 'cam:0' WHERE track_id = 'cam:1'")
+    assert catalog_files(store, "tracks") is None
+    _check_against_duckdb(store)
+
+
+def test_a_moved_store_lists_its_files_where_they_are_now(store, tmp_path):
+    moved = tmp_path / "elsewhere"
+    store.rename(moved)
+    listed = catalog_files(moved, "observations")
+    assert listed and all(p.startswith(str(moved / "data")) and Path(p).is_file() for p, _ in listed)
+    _check_against_duckdb(moved)
+
+
+def test_what_the_catalog_reader_cannot_tell_is_none(store, tmp_path):
+    assert catalog_files(tmp_path / "not-a-store", "observations") is None
+    assert empty_tables(tmp_path / "not-a-store", ["events"]) == frozenset()
+    assert catalog_files(store, "no_such_table") is None
+    import sqlite3
+
+    with sqlite3.connect(store / "catalog.sqlite") as db:  # a catalog format this reader does not know
+        db.execute("UPDATE ducklake_metadata SET value = '9.9' WHERE key = 'version' AND scope IS NULL")
+    assert catalog_files(store, "observations") is None
+    assert empty_tables(store, ["events"]) == frozenset()
+
+
+def test_empty_tables_are_the_tables_without_rows(store):
+    def counted():
+        con = connect(store)
+        try:
+            return {t for t in TABLES if con.execute(f'SELECT count(*) FROM "{t}"').fetchone()[0] == 0}
+        finally:
+            con.close()
+
+    assert empty_tables(store, TABLES) == counted()
+    assert {"events", "objects", "chips", "backgrounds"} <= empty_tables(store, TABLES)
+    with writer(store, "test") as con:  # one event: inlined in the catalog, no file
+        con.execute("INSERT INTO events (event_id, type, t_start, t_end) VALUES ('e', 'STOP', now(), now())")
+    assert "events" not in empty_tables(store, TABLES)
+    assert empty_tables(store, TABLES) == counted()
+    with writer(store, "test") as con:
+        con.execute("DELETE FROM events")
+    assert empty_tables(store, TABLES) == counted()
+
+
+_QUERIES = {
+    "objects": lambda con, w: source.read_objects(con),
+    "backgrounds": lambda con, w: source.read_backgrounds(con, None),
+    "events": lambda con, w: source.read_events(con, w, None),
+    "chips": lambda con, w: source.tracks_with_chips(con, w, None),
+}
+
+
+@pytest.mark.parametrize("table", sorted(_QUERIES))
+def test_the_result_for_an_empty_table_is_the_querys_own(table, store, virat):  # noqa: F811
+    """With rows (the VIRAT store) and without (a store of observations only), the query's schema."""
+    window = source.Window(0, 2**62)
+    for path, empty in ((store, True), (virat[0], False)):
+        con = connect(path)
+        try:
+            got = _QUERIES[table](con, window)
+        finally:
+            con.close()
+        assert (got.num_rows == 0) is empty
+        assert got.schema == source.empty_result(table).schema, (table, path)
+    assert table in empty_tables(store, [table]) and table not in empty_tables(virat[0], [table])
+
+
+@pytest.mark.parametrize("sensors", [None, ("cam",), ("gps",), ("cam", "gps")])
+def test_the_window_of_all_the_data_from_the_footers_is_the_querys(store, sensors):
+    _with_ground_tracker(store)  # a second sensor, in a file of its own
+    con = connect(store)
+    try:
+        direct = DirectObservations(con, sensors, store=store)
+        assert direct.ok
+        by_sql, _ = source.resolve_window(con, None, None, sensors, None, None, 0.0)
+        by_files, _ = source.resolve_window(con, None, None, sensors, None, None, 0.0, direct.bounds)
+        assert by_files == by_sql and direct.bounds() == (by_sql.start_ns, by_sql.end_ns)
+    finally:
+        con.close()
