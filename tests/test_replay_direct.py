@@ -148,6 +148,7 @@ def _plan_by_bucket(b: list[int], n: list[int], lo_us: int, hi_us: int, bucket: 
 @given(st.lists(st.integers(0, 400), min_size=1, max_size=60), st.integers(1, 500))
 @example([1] * 60, 20)
 @example([5, 0, 300, 1, 1, 1, 250], 40)
+@example([1, 1], 8)
 def test_plan_covers_the_window_in_bounded_windows(counts, max_rows):
     """Windows are contiguous, cover the window, cut only between buckets, hold every row once,
     and stay within max_rows unless one bucket alone is bigger; the first and last are small;

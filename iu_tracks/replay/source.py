@@ -388,8 +388,9 @@ class WindowScan:
             # the first bucket that would overflow this window (it starts the next), a window holding
             # at least one bucket
             cut = max(i + 1, int(np.searchsorted(before, before[i] + limit, side="right")) - 1)
-            if not tail and i < tail_at <= cut:
-                cut, tail = tail_at, True
+            to_tail = max(tail_at, i + 1)  # the first bucket after i from which the rest is the last window
+            if not tail and to_tail <= cut:
+                cut, tail = to_tail, True
             if cut > last:
                 break
             out.append((lo_us + int(b[i]) * bucket, lo_us + int(b[cut]) * bucket, int(before[cut] - before[i])))

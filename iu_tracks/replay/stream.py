@@ -141,12 +141,20 @@ class Arranged:
         same = ct[by_track[1:]] == ct[by_track[:-1]]
         prev_pos = np.full(n_all, -1, dtype=np.int64)
         prev_pos[by_track[1:][same]] = by_track[:-1][same]
-        group_of = sensor_of * len(self.class_names) + class_of
+        n_classes = len(self.class_names)
+        group_of = sensor_of * n_classes + class_of
         start = int(np.searchsorted(tt, lo_ns, side="left"))  # rows before lo_ns are predecessors only
         g = group_of[ct[start:]]
         pos = None  # one (sensor, class) group: the time order is the replay order
+        self.groups: list[tuple[int, int, int, int]] = []  # (sensor code, class code, first, stop) in replay order
         if len(g) and g.min() != g.max():
             pos = start + np.argsort(_sort_key(g, int(g.max()) + 1), kind="stable")  # by group, then time
+            sizes = np.bincount(g)
+            ends = np.cumsum(sizes)
+            for k in np.flatnonzero(sizes).tolist():  # per (sensor, class) present
+                self.groups.append((k // n_classes, k % n_classes, int(ends[k] - sizes[k]), int(ends[k])))
+        elif len(g):
+            self.groups.append((int(g[0]) // n_classes, int(g[0]) % n_classes, 0, len(g)))
         self.n = n_all - start
         self.start = start
         p = prev_pos[start:] if pos is None else prev_pos[pos]
@@ -158,15 +166,15 @@ class Arranged:
             self.prev = np.where(p < 0, -1, by_time[p])
         self.code = code[self.rows]
         self.t_ns = t[self.rows]
-        self.sensor = sensor_of[self.code]
-        self.cls = class_of[self.code]
+        self.sensor_of = sensor_of  # per track code
         self.prev_t = t[self.prev]
         self.prev_t[self.prev < 0] = NO_TIME
         frame = _one(raw.column("frame"))
-        self.frame = None
+        self._frame = None  # in raw row order, -1 for none: read at each instant's first row only (frames_at)
         if frame.null_count < len(frame):
             filled = pc.fill_null(frame, -1) if frame.null_count else frame
-            self.frame = filled.to_numpy(zero_copy_only=False).astype(np.int64, copy=False)[self.rows]
+            self._frame = filled.to_numpy(zero_copy_only=False).astype(np.int64, copy=False)
+        self.has_frames = self._frame is not None
         self.frame_complete = frame.null_count == 0
         self._raw_cols: dict[str, np.ndarray] = {}
         self._pairs: dict[str, np.ndarray] = {}
@@ -184,10 +192,17 @@ class Arranged:
             return slice(self.start + a, self.start + b)
         return self.rows[a:b]
 
+    def raw_index(self, idx: np.ndarray) -> np.ndarray:
+        """The raw rows of replay rows `idx`."""
+        return self.start + np.asarray(idx) if isinstance(self.rows, slice) else self.rows[idx]
+
     def values(self, name: str, idx: np.ndarray) -> np.ndarray:
         """Column `name` at replay rows `idx`."""
-        r = np.arange(self.start, self.start + self.n)[idx] if isinstance(self.rows, slice) else self.rows[idx]
-        return self.raw_col(name)[r]
+        return self.raw_col(name)[self.raw_index(idx)]
+
+    def frames_at(self, idx: np.ndarray) -> np.ndarray:
+        """Frame numbers of replay rows `idx` (-1 where none); only when has_frames."""
+        return self._frame[self.raw_index(idx)]
 
     def pairs(self, kind: str) -> np.ndarray:
         """Packed pairs (C.pack) in raw row order, made once per window: 'centers' and 'halves' of
@@ -224,12 +239,8 @@ class Arranged:
 
     def slices(self):
         """(sensor, class, start, stop) of each (sensor, class) run of rows."""
-        if self.n == 0:
-            return
-        change = np.r_[True, (self.sensor[1:] != self.sensor[:-1]) | (self.cls[1:] != self.cls[:-1])]
-        bounds = np.r_[np.flatnonzero(change), self.n]
-        for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):  # per (sensor, class)
-            yield self.sensor_names[self.sensor[a]], self.class_names[self.cls[a]], a, b
+        for s, c, a, b in self.groups:  # per (sensor, class)
+            yield self.sensor_names[s], self.class_names[c], a, b
 
 
 class ObservationStream:
@@ -282,9 +293,9 @@ class ObservationStream:
         self.rows[path] += len(lengths)
 
     def _times(self, w: Arranged, sensor: str, idx: np.ndarray) -> list:
-        if w.frame is not None and w.frame_complete:
-            return C.time_columns(w.t_ns[idx], w.frame[idx])
-        if w.frame is not None and (w.frame[idx] >= 0).any():
+        if w.has_frames and w.frame_complete:
+            return C.time_columns(w.t_ns[idx], w.frames_at(idx))
+        if w.has_frames and (w.frames_at(idx) >= 0).any():
             self.frame_notes.add(sensor)
         return C.time_columns(w.t_ns[idx])
 
@@ -353,7 +364,7 @@ class ObservationStream:
             if not len(rows):
                 continue
             tid = w.track_names[code].as_py()
-            sensor = w.sensor_names[w.sensor[rows[0]]]
+            sensor = w.sensor_names[w.sensor_of[code]]
             info = self.scene.sensors.get(sensor)
             tt, pt = w.t_ns[rows], w.prev_t[rows]
             gap = (pt != NO_TIME) & (tt - pt > self.max_gap_ns)
