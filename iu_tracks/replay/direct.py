@@ -81,7 +81,7 @@ class DirectObservations:
                 t = pc.cast(pf.read_row_group(g, columns=["t"], use_threads=False).column("t"), pa.int64())
                 t = t.combine_chunks().to_numpy(zero_copy_only=False)
                 from_footer["t_min_us"], from_footer["t_max_us"] = np.array([t.min()]), np.array([t.max()])
-                counts.append(_bucket_counts(np.full(len(t), from_footer["sensor"][0]), (t - lo_us) // bucket_us))
+                counts.append(_bucket_counts_of(t, from_footer["sensor"][0], lo_us, bucket_us))
                 totals.append(from_footer)
                 continue
             raw = pf.read_row_group(g, columns=["sensor", "t", "frame", "box_left_px"], use_threads=False)
@@ -188,6 +188,19 @@ def _bucket_counts(sensor: np.ndarray, b: np.ndarray) -> dict:
     order, starts = _runs(sensor * (int(b.max()) + 1) + b)
     sensor, b = (sensor, b) if order is None else (sensor[order], b[order])
     return {"sensor": sensor[starts], "b": b[starts], "n": np.diff(np.r_[starts, len(b)])}
+
+
+def _bucket_counts_of(t: np.ndarray, sensor: int, lo_us: int, bucket_us: int) -> dict:
+    """_bucket_counts of one sensor's times (us): a search per bucket edge when they are in time
+    order (what ingest writes), not a pass per row."""
+    if len(t) < 2 or not bool((t[1:] >= t[:-1]).all()):
+        return _bucket_counts(np.full(len(t), sensor), (t - lo_us) // bucket_us)
+    b0, b1 = (int(t[0]) - lo_us) // bucket_us, (int(t[-1]) - lo_us) // bucket_us
+    b = np.arange(b0, b1 + 1, dtype=np.int64)
+    cuts = np.searchsorted(t, lo_us + b[1:] * bucket_us, side="left")  # first row of each later bucket
+    n = np.diff(np.concatenate([[0], cuts, [len(t)]]))
+    keep = n > 0
+    return {"sensor": np.full(int(keep.sum()), sensor), "b": b[keep], "n": n[keep]}
 
 
 def _footer_totals(pf, g: int, names: list[str], sensors: pa.Array | None) -> dict | None:
