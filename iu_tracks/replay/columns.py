@@ -61,12 +61,12 @@ def vec2(x: np.ndarray, y: np.ndarray, dtype=np.float32) -> pa.Array:
     return pa.FixedSizeListArray.from_arrays(pa.array(xy.ravel(), type=child), type=_fsl(child, 2))
 
 
-def box_pairs(left: np.ndarray, top: np.ndarray, width: np.ndarray, height: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def box_pairs(left: np.ndarray, top: np.ndarray, width: np.ndarray, height: np.ndarray,
+              out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """XYWH boxes -> (centers, half sizes) as (n, 2) float32 arrays (each value rounded to
-    float32 once, from a float64 temporary per axis)."""
+    float32 once, from a float64 temporary per axis); written into `out` if given."""
     n = len(left)
-    c = np.empty((n, 2), dtype=np.float32)
-    h = np.empty((n, 2), dtype=np.float32)
+    c, h = out if out is not None else (np.empty((n, 2), dtype=np.float32), np.empty((n, 2), dtype=np.float32))
     for k, (lo, size) in enumerate(((left, width), (top, height))):
         half = np.multiply(size, 0.5)
         h[:, k] = half

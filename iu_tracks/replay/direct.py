@@ -120,8 +120,8 @@ class DirectObservations:
             del self._cache[k]
         if not parts:
             return self._empty()
-        # one chunk per column, made here on the read thread rather than by the builder
-        return pa.concat_tables(parts).combine_chunks() if len(parts) > 1 else parts[0]
+        # the row groups' slices as the chunks of one table: the builder reads them chunk by chunk
+        return pa.concat_tables(parts) if len(parts) > 1 else parts[0]
 
     def _decoded(self, k: int) -> tuple[np.ndarray, pa.Table, bool]:
         """Row group k of the index as (t in us, the table in read_observations' columns, whether in time order)."""

@@ -30,6 +30,7 @@ from .source import NS_PER_S, Scene
 
 NO_TIME = np.iinfo(np.int64).min
 NUMERIC = ("box_left_px", "box_top_px", "box_width_px", "box_height_px", "x_m", "y_m", "lat_deg", "lon_deg")
+BOX = NUMERIC[:4]
 
 
 def _one(col) -> pa.Array:
@@ -88,12 +89,28 @@ def _short_labels(ids: pa.Array, sensors: pa.Array) -> pa.Array:
     return out
 
 
-def _packed(x: np.ndarray, y: np.ndarray, dtype) -> np.ndarray:
-    """(x, y) columns as one packed pair per item (C.pack): gathers and masks then move a
+def _parts(table: pa.Table, names: tuple[str, ...]):
+    """(offset, [each named column's values there, float64, nulls as NaN]) over the table's
+    chunks, when the columns are chunked alike (a window of several row groups: no copy of the
+    window into one chunk first), else over the whole columns."""
+    cols = [table.column(n) for n in names]
+    lengths = [[len(c) for c in col.chunks] for col in cols]
+    if all(ls == lengths[0] for ls in lengths):
+        off = 0
+        for chunks in zip(*(col.chunks for col in cols)):
+            yield off, [_f64(c) for c in chunks]
+            off += len(chunks[0])
+    else:
+        yield 0, [_f64(col) for col in cols]
+
+
+def _packed(table: pa.Table, x: str, y: str, dtype) -> np.ndarray:
+    """Columns (x, y) as one packed pair per item (C.pack): gathers and masks then move a
     pair as one 8- or 16-byte item, not two values in a short inner loop."""
-    xy = np.empty((len(x), 2), dtype=dtype)
-    xy[:, 0] = x
-    xy[:, 1] = y
+    xy = np.empty((table.num_rows, 2), dtype=dtype)
+    for off, (xs, ys) in _parts(table, (x, y)):
+        xy[off:off + len(xs), 0] = xs
+        xy[off:off + len(xs), 1] = ys
     return C.pack(xy)
 
 
@@ -209,12 +226,15 @@ class Arranged:
         the boxes (float32), 'ground' x/y (float32), 'map' lat/lon (float64)."""
         if kind not in self._pairs:
             if kind == "ground":
-                out = _packed(self.raw_col("x_m"), self.raw_col("y_m"), np.float32)
+                out = _packed(self.raw, "x_m", "y_m", np.float32)
             elif kind == "map":
-                out = _packed(self.raw_col("lat_deg"), self.raw_col("lon_deg"), np.float64)
+                out = _packed(self.raw, "lat_deg", "lon_deg", np.float64)
             else:
-                c, h = C.box_pairs(self.raw_col("box_left_px"), self.raw_col("box_top_px"),
-                                   self.raw_col("box_width_px"), self.raw_col("box_height_px"))
+                n = self.raw.num_rows
+                c, h = np.empty((n, 2), dtype=np.float32), np.empty((n, 2), dtype=np.float32)
+                for off, cols in _parts(self.raw, BOX):
+                    m = len(cols[0])
+                    C.box_pairs(*cols, out=(c[off:off + m], h[off:off + m]))
                 self._pairs["centers"], self._pairs["halves"] = C.pack(c), C.pack(h)
                 return self._pairs[kind]
             self._pairs[kind] = out
@@ -223,13 +243,14 @@ class Arranged:
     def finite(self, names: tuple[str, ...]) -> np.ndarray | None:
         """Raw rows where every named column is finite, or None when all are (checked once per window)."""
         if names not in self._finite:
-            cols = [self.raw_col(n) for n in names]
-            if C.all_finite(*cols):
+            parts = list(_parts(self.raw, names))
+            if all(C.all_finite(*cols) for _, cols in parts):
                 self._finite[names] = None
             else:
-                m = np.ones(len(cols[0]), dtype=bool)
-                for c in cols:
-                    m &= np.isfinite(c)
+                m = np.ones(self.raw.num_rows, dtype=bool)
+                for off, cols in parts:
+                    for c in cols:
+                        m[off:off + len(c)] &= np.isfinite(c)
                 self._finite[names] = m
         return self._finite[names]
 
