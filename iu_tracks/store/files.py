@@ -157,9 +157,9 @@ def _parquet_files(paths: list[str], columns: list[str], read_dictionary: tuple[
     for path in paths:
         if "://" in path:
             return None
-        # mapped, not read: a page is decoded straight from the page cache (~15 % faster here); safe,
-        # as DuckLake never rewrites a file in place (and an unlinked file stays mapped)
-        pf = pq.ParquetFile(path, read_dictionary=list(read_dictionary) or None, memory_map=True)
+        # read, not memory-mapped: mapping decodes ~15 % faster, but every page of the file read
+        # then counts in the process's resident set (a 10 M window: 1.1 GB instead of 0.7)
+        pf = pq.ParquetFile(path, read_dictionary=list(read_dictionary) or None)
         names = pf.schema_arrow.names
         # flat files only (a column's index in the schema is its chunk's index in a row group)
         if any(c not in names for c in columns) or pf.metadata.num_columns != len(names):
