@@ -96,7 +96,7 @@ class Scene:
 def connect(store) -> duckdb.DuckDBPyConnection:
     from ..store import connect as store_connect
 
-    return store_connect(store, read_only=True)
+    return store_connect(store, read_only=True, spatial=False)  # the replay's SQL needs no spatial function
 
 
 class OneAtATime:

@@ -336,6 +336,9 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
         done["n_objects"] = S.log_objects(rec, objects, scene.site, lay)
         S.log_backgrounds(rec, backgrounds, scene, messages)
         done["footprints"] = S.log_footprints(rec, scene, lay, sizes, messages) if window is not None else []
+        # the track lanes need only the tracks: logged here, where the main thread would otherwise
+        # wait for the next window, not after the last one (where they held up the close)
+        done["n_lanes"] = S.log_track_lanes(rec, scene, lay) if window is not None else 0
 
     if window is None or not scene.n_obs:
         log_scene()
@@ -399,8 +402,7 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
     if stream.frame_notes:
         messages.append(f"sensors {', '.join(sorted(stream.frame_notes))} have frame numbers on some observations only: "
                         "their rows are on the time timeline only")
-    # the track lanes and the events go in while the sink writes the last windows
-    done["n_lanes"] = S.log_track_lanes(rec, scene, lay) if window is not None else 0
+    # the events go in while the sink writes the last windows
     phase["observations"] = time.perf_counter() - t_begin - sum(phase.values())
     n_events = 0
     if events is not None:

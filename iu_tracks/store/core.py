@@ -78,9 +78,9 @@ class Location:
         return bool(self.data_path and self.data_path.startswith("s3://"))
 
 
-def _raw_connection(loc: Location = Location()) -> duckdb.DuckDBPyConnection:
+def _raw_connection(loc: Location = Location(), spatial: bool = True) -> duckdb.DuckDBPyConnection:
     con = duckdb.connect(config=dict(extensions.CONNECTION_CONFIG))
-    extensions.load(con, loc.extensions)
+    extensions.load(con, [e for e in loc.extensions if spatial or e != "spatial"])
     con.execute("SET TimeZone = 'UTC'")
     con.execute("SET enable_progress_bar = false")
     if loc.is_s3:
@@ -143,15 +143,16 @@ def check_store(store: Path) -> dict:
     return meta
 
 
-def connect(store, read_only: bool = True, as_of: str | None = None) -> duckdb.DuckDBPyConnection:
+def connect(store, read_only: bool = True, as_of: str | None = None, spatial: bool = True) -> duckdb.DuckDBPyConnection:
     """A DuckDB connection with the store attached as `lake` (the default catalog) and spatial loaded.
 
     `as_of` is a DuckLake snapshot clause body, e.g. "SNAPSHOT_VERSION 3" or "SNAPSHOT_TIME '...'";
-    only with read_only.
+    only with read_only. `spatial=False` skips the spatial extension (~5-20 ms) for a reader that
+    needs none of its functions: GEOMETRY columns and ST_AsWKB are DuckDB's own.
     """
     store = Path(store).resolve()
     loc = Location.from_meta(check_store(store))
-    con = _raw_connection(loc)
+    con = _raw_connection(loc, spatial)
     _attach(con, store, read_only, as_of)
     return con
 
