@@ -24,7 +24,8 @@ WGS84 positions, no chips) is written once, then:
    this script has built a 10M store in pandas it reported the builder's peak, not the replay's.
 5. Replay / bare on that --big window (in this process): the steady-state ratio, with the fixed
    costs of a replay (opening the store, the scene's queries) spread over 10x the observations.
-Times are the best of --repeat runs; the machine's load average is printed with them.
+Times are the best of --repeat runs; the machine's load average is printed with them. Every timed run
+writes a new file (`fresh`): the previous output is removed before the clock starts.
 """
 
 from __future__ import annotations
@@ -165,6 +166,15 @@ def bare_arrays(store: Path, layout: str | None = None):
     return sends, cuts
 
 
+def fresh(out: Path) -> Path:
+    """`out` removed, before a timed run: each run writes a new file. Freeing the previous run's
+    file is not the work measured, and it is not small: unlinking an 81 MB .rrd took ~35 ms here,
+    an 800 MB one 0.4-1.0 s, varying with the page cache (replay and bare paid it alike when they
+    overwrote their files, and it was most of the 10 M figures' spread)."""
+    out.unlink(missing_ok=True)
+    return out
+
+
 def send_bare(sends, out: Path, cuts=None) -> None:
     """The batches to an .rrd file; with `cuts`, flushed after each window's batches (the sink fed
     window by window, as the replay feeds it), else all sent at once and flushed at the end."""
@@ -189,6 +199,7 @@ def time_bare(sends, cuts, out: Path, repeat: int) -> dict:
     for way, c in (("at once", None), ("per window", cuts)):
         runs = []
         for _ in range(repeat):
+            fresh(out)
             c0, t0 = time.process_time(), time.perf_counter()
             send_bare(sends, out, c)
             runs.append((time.perf_counter() - t0, time.process_time() - c0))
@@ -260,7 +271,7 @@ def _own_hwm_kb() -> int:
 
 
 def memory_run(store: Path, out: Path, layout: str | None, trace: bool) -> dict:
-    code = _MEM_CHILD.format(repo=str(Path(__file__).resolve().parents[1]), store=str(store), out=str(out),
+    code = _MEM_CHILD.format(repo=str(Path(__file__).resolve().parents[1]), store=str(store), out=str(fresh(out)),
                              layout=layout, trace=trace)
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     if p.returncode != 0:
@@ -296,6 +307,7 @@ def _big_ratio(a, big: Path, tmp: Path) -> None:
 
     runs = []
     for _ in range(a.repeat):
+        fresh(tmp / "big.rrd")
         c0 = time.process_time()
         s = write_replay(big, out=tmp / "big.rrd", layout=a.layout)
         runs.append((s["seconds"], time.process_time() - c0, s))
@@ -347,6 +359,7 @@ def main() -> int:
         out = tmp / "replay.rrd"
         runs = []
         for _ in range(a.repeat):
+            fresh(out)
             c0 = time.process_time()
             summary = write_replay(store, out=out, layout=a.layout)
             runs.append((summary["seconds"], time.process_time() - c0, summary))
