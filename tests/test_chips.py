@@ -289,10 +289,11 @@ def write_video_sized(path: Path, frames) -> Path:
     return path
 
 
-def test_chip_reader_answers_as_the_sql_read(made, tmp_path):
+@pytest.mark.parametrize("by_catalog", [False, True], ids=["files-from-duckdb", "files-from-the-catalog"])
+def test_chip_reader_answers_as_the_sql_read(made, tmp_path, by_catalog):
     """ChipReader (row groups picked from the footers, read by pyarrow) gives read_chips' rows, in
     its order, for whole tracks, windows, several fragments and nothing; after a deletion it goes
-    through SQL and still agrees."""
+    through SQL and still agrees. Its file list from DuckDB, or from the store's catalog file."""
     import shutil
 
     from iu_tracks.ingest.chips import ChipReader
@@ -301,7 +302,7 @@ def test_chip_reader_answers_as_the_sql_read(made, tmp_path):
     s = tmp_path / "copy"
     shutil.copytree(store, s)
     con = connect(s)
-    reader = ChipReader(con)
+    reader = ChipReader(con, s if by_catalog else None)
     assert not reader.by_sql and reader._file.size >= 1
     t0 = START_NS // 1000
     cases = [(["cam:1"], None, None), (["cam:2"], t0 + 1_000_000, t0 + 2_000_000), (["cam:1", "cam:3"], t0 + 500_000, None),
@@ -314,7 +315,7 @@ def test_chip_reader_answers_as_the_sql_read(made, tmp_path):
     with writer(s, "test") as w:
         w.execute("DELETE FROM chips WHERE track_id = 'cam:1' AND t < make_timestamptz(?)", [t0 + 1_000_000])
     con = connect(s)
-    after = ChipReader(con)
+    after = ChipReader(con, s if by_catalog else None)
     assert after.by_sql  # deletions (DuckLake keeps small ones in its catalog): DuckDB applies them
     got = after.read(["cam:1"], None, None)
     assert got == chips_cmd.read_chips(con, ["cam:1"], None, None) and len(got) == len(reader.read(["cam:1"], None, None)) - 10

@@ -54,13 +54,14 @@ def two_sensor_store(tmp_path_factory):
     return path
 
 
+@pytest.mark.parametrize("by_catalog", [False, True], ids=["files-from-duckdb", "files-from-the-catalog"])
 @pytest.mark.parametrize("sensors", [None, ("cam",), ("gps",)])
-def test_windows_and_scan_equal_the_sql(two_sensor_store, sensors):
+def test_windows_and_scan_equal_the_sql(two_sensor_store, sensors, by_catalog):
     con = connect(two_sensor_store)
     window, _ = source.resolve_window(con, None, None, sensors, None, None, 0.0)
     tracks = source.read_tracks(con, window, sensors)
     ids, _ = source.track_codes(tracks)
-    direct = DirectObservations(con, sensors, ids)
+    direct = DirectObservations(con, sensors, ids, store=two_sensor_store if by_catalog else None)
     assert direct.ok
     sql_scan = source.scan_window(con, window, sensors)
     file_scan = source.scan_window(con, window, sensors, direct)
@@ -102,7 +103,7 @@ def test_deleted_or_inlined_rows_send_the_reads_to_sql(tmp_path):
     with writer(store, "test") as con:
         con.execute("DELETE FROM observations WHERE track_id = 'cam:1'")
     con = connect(store)
-    assert not DirectObservations(con, None).ok
+    assert not DirectObservations(con, None).ok and not DirectObservations(con, None, store=store).ok
     con.close()
     s = write_replay(store, out=tmp_path / "r.rrd")
     assert s["observation_reads"] == "sql" and s["n_boxes"] == s["n_observations"] - 1  # the added row has no box
