@@ -63,29 +63,51 @@ def _catalog(store: Path):
         db.close()
 
 
+class _CannotTell(Exception):
+    """The catalog is not one this reader knows (another version, no such table): ask DuckDB."""
+
+
+def _listing(store, table: str) -> tuple[bool, list[tuple[str, int]] | None]:
+    """(True, catalog_files' answer) where the catalog can tell, else (False, None)."""
+    with _catalog(Path(store)) as db:
+        if db is not None:
+            try:
+                return True, _files_in(db, Path(store) / "data", table)
+            except _CannotTell:
+                pass
+    return False, None
+
+
 def catalog_files(store, table: str) -> list[tuple[str, int]] | None:
     """(path, row count) of each of the current snapshot's data files of `table` (schema main),
     read from the store's SQLite DuckLake catalog, when those files alone hold the table's rows;
     None when they do not (a delete file, deleted or inserted rows inlined in the catalog, a
     partial or encrypted file, a file that is not Parquet or not local) or when this reader cannot
     tell (_catalog; another catalog version)."""
-    with _catalog(Path(store)) as db:
-        return None if db is None else _files_in(db, Path(store) / "data", table)
-    return None
+    return _listing(store, table)[1]
 
 
 def empty_tables(store, tables) -> frozenset[str]:
     """Those of `tables` that the store's SQLite catalog says are empty in its current snapshot (no
     data file, no inlined row): a reader need not query them. None of them where it cannot tell."""
     with _catalog(Path(store)) as db:
-        return frozenset() if db is None else frozenset(t for t in tables if _files_in(db, Path(store) / "data", t) == [])
+        if db is None:
+            return frozenset()
+        out = set()
+        for t in tables:
+            try:
+                if _files_in(db, Path(store) / "data", t) == []:
+                    out.add(t)
+            except _CannotTell:
+                return frozenset()
+        return frozenset(out)
     return frozenset()
 
 
 def _files_in(db: sqlite3.Connection, data: Path, table: str) -> list[tuple[str, int]] | None:
     version = db.execute("SELECT value FROM ducklake_metadata WHERE key = 'version' AND scope IS NULL").fetchone()
     if version is None or version[0] not in CATALOG_VERSIONS:
-        return None
+        raise _CannotTell
     s = db.execute("SELECT max(snapshot_id) FROM ducklake_snapshot").fetchone()[0]
     row = db.execute(
         "SELECT t.table_id, s.path, s.path_is_relative, t.path, t.path_is_relative FROM ducklake_table t "
@@ -93,7 +115,7 @@ def _files_in(db: sqlite3.Connection, data: Path, table: str) -> list[tuple[str,
         f"WHERE s.schema_name = 'main' AND t.table_name = :t AND {_visible('t')} AND {_visible('s')}",
         {"t": table, "s": s}).fetchone()
     if row is None:
-        return None
+        raise _CannotTell
     tid, schema_path, schema_rel, table_path, table_rel = row
     args = {"tid": tid, "s": s}
     if db.execute(f"SELECT count(*) FROM ducklake_delete_file WHERE table_id = :tid AND {_visible()}", args).fetchone()[0]:
@@ -125,9 +147,11 @@ def table_files(con, table: str, columns: list[str], read_dictionary: tuple[str,
     """The current snapshot's data files of `table` as pyarrow ParquetFiles (footers read), when
     every row of the table is in them and each file is flat and has `columns`; else None. With
     `store` (the store's directory) the file list comes from its SQLite catalog (catalog_files),
-    else, or where that cannot tell, from DuckDB on `con` (five DuckLake queries' worth of catalog)."""
-    listed = catalog_files(store, table) if store is not None else None
-    if listed is not None:
+    else, or where that cannot tell, from DuckDB on `con` (four DuckLake queries)."""
+    known, listed = _listing(store, table) if store is not None else (False, None)
+    if known and listed is None:  # deletions or rows in the catalog: only DuckDB gives the answer
+        return None
+    if known:
         files = _parquet_files([p for p, _ in listed], columns, read_dictionary)
         # a footer that disagrees with the catalog's row count: let DuckDB read it
         ok = files is not None and all(pf.metadata.num_rows == n for pf, (_, n) in zip(files, listed))
