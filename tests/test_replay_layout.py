@@ -223,11 +223,19 @@ def test_all_finite_finds_any_nan_or_inf():
 @settings(max_examples=40, deadline=None)
 @given(st.lists(st.binary(min_size=1, max_size=64), min_size=1, max_size=12))
 def test_blobs_share_the_bytes_and_equal_the_sdk_column(data):
-    arr = pa.array(data, type=pa.binary()).slice(0)  # from a store: an Arrow binary column
     one = np.arange(len(data) + 1, dtype=np.int32)
-    ours = C.column(rr.EncodedImage.descriptor_blob(), C.blobs(arr), one).as_arrow_array()
     sdk = _column_array(rr.EncodedImage.columns(blob=data), "EncodedImage:blob")
-    assert ours.equals(sdk)
+    for typ in (pa.binary(), pa.large_binary()):  # from a store: an Arrow binary column, either offset width
+        arr = pa.array(data, type=typ).slice(0)
+        ours = C.column(rr.EncodedImage.descriptor_blob(), C.blobs(arr), one).as_arrow_array()
+        assert ours.equals(sdk)
+        assert C.blobs(arr).values.buffers()[1].address == arr.buffers()[2].address  # shared, not copied
+        # a slice of a longer column (offsets that do not start at 0), and one chunk of several
+        longer = pa.array([b"head"] + data + [b"tail"], type=typ)
+        sliced = C.blobs(longer.slice(1, len(data)))
+        assert C.column(rr.EncodedImage.descriptor_blob(), sliced, one).as_arrow_array().equals(sdk)
+        chunked = C.blobs(pa.chunked_array([longer.slice(1, 1), longer.slice(2, len(data) - 1)]))
+        assert C.column(rr.EncodedImage.descriptor_blob(), chunked, one).as_arrow_array().equals(sdk)
 
 
 def test_grouping_helpers():

@@ -29,7 +29,7 @@ from .lanes import pack
 from .scene import DRAW_CHIPS, media_type
 from .source import Scene
 
-CHIP_BATCH_ROWS = 4096
+CHIP_BATCH_ROWS = 16384  # chips per time-ordered batch: ~25-80 MB of JPEG chips; each batch is a query and a send per slot
 PASSTHROUGH = {"image/jpeg", "image/png"}
 
 
@@ -47,6 +47,15 @@ def reencode(images: pa.Array, size: tuple[int, int]) -> pa.Array:
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])
         out.append(buf.tobytes() if ok else None)
     return pa.array(out, type=pa.binary())
+
+
+def _runs_by_key(key: np.ndarray, values: np.ndarray, paths: list[str]):
+    """(paths[k], the values of key k) for each run of equal keys (key sorted, or at least grouped)."""
+    if not len(key):
+        return
+    bounds = np.r_[np.flatnonzero(np.r_[True, key[1:] != key[:-1]]), len(key)]
+    for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):  # per slot (<= chip_slots)
+        yield paths[int(key[a])], values[a:b]
 
 
 class ChipSlots:
@@ -88,6 +97,12 @@ class ChipSlots:
         self.track_ids = ids[placed]
         self.track_sensor = sensors[placed]
         self.track_slot = slot[placed]
+        # each track's slot as one integer (slots numbered per (sensor, slot)), and each slot's entity
+        pairs = sorted(set(zip(self.track_sensor.tolist(), self.track_slot.tolist())))
+        self.slot_of_pair = {p: i for i, p in enumerate(pairs)}
+        self.slot_entities = [self._slot_path(s, k) for s, k in pairs]
+        self.track_slot_key = np.array([self.slot_of_pair[p] for p in zip(self.track_sensor.tolist(), self.track_slot.tolist())],
+                                       dtype=np.int64)  # per placed track
         self.track_end = e[placed]
         # a track still on at the window's end keeps its chip, as its box keeps its last frame
         self.ends_inside = (tw.column("t_end_ns").to_numpy() < scene.window.end_ns)[placed]
@@ -110,19 +125,14 @@ class ChipSlots:
 
     def _clear_slots(self) -> None:
         """A Clear on a slot right after each of its tracks ends, so no stale chip lingers."""
-        for sensor, slot in set(zip(self.track_sensor.tolist(), self.track_slot.tolist())):  # per slot
-            self.slot_paths.add(self._slot_path(sensor, slot))
+        self.slot_paths.update(self.slot_entities)
         m = self.ends_inside
         if not m.any():
             return
-        key = np.char.add(self.track_sensor[m].astype(str), np.char.add("\x00", self.track_slot[m].astype(str)))
-        order = np.lexsort((self.track_end[m], key))
-        key, end = key[order], self.track_end[m][order]
-        sensor, slot = self.track_sensor[m][order], self.track_slot[m][order]
-        bounds = np.r_[np.flatnonzero(np.r_[True, key[1:] != key[:-1]]), len(key)]
-        for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):  # per slot
-            path = self._slot_path(sensor[a], slot[a])
-            self.rec.send_columns(path, C.time_columns(end[a:b] + 1), rr.Clear.columns(is_recursive=np.zeros(b - a, dtype=bool)))
+        key, end = self.track_slot_key[m], self.track_end[m]
+        order = np.lexsort((end, key))  # by slot, then end
+        for path, end in _runs_by_key(key[order], end[order], self.slot_entities):  # per slot
+            self.rec.send_columns(path, C.time_columns(end + 1), rr.Clear.columns(is_recursive=np.zeros(len(end), dtype=bool)))
 
     def _place_selected(self) -> None:
         """The selected tracks' chip entities side by side (a static offset each)."""
@@ -164,16 +174,9 @@ class ChipSlots:
         if not ok.any():
             return
         rows = np.flatnonzero(ok)
-        k = k[ok]
-        sensor, slot = self.track_sensor[k], self.track_slot[k]
         t = table.column("t_ns").to_numpy()[rows]
-        key = np.char.add(sensor.astype(str), np.char.add("\x00", slot.astype(str)))
-        order = np.lexsort((t, key))
-        key = key[order]
-        bounds = np.r_[np.flatnonzero(np.r_[True, key[1:] != key[:-1]]), len(key)]
-        for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):  # per slot (<= chip_slots)
-            i = order[a]
-            yield self._slot_path(sensor[i], slot[i]), rows[order[a:b]]
+        order = np.lexsort((t, self.track_slot_key[k[ok]]))  # by slot, then time
+        yield from _runs_by_key(self.track_slot_key[k[ok]][order], rows[order], self.slot_entities)
 
     def _log_poses(self, poses: pa.Table) -> None:
         if poses.num_rows == 0:
@@ -200,8 +203,12 @@ class ChipSlots:
 
     def _prepare(self, table: pa.Table) -> pa.Table:
         """Media types; chips re-encoded to chip_px where asked; those rerun cannot play counted out."""
-        reason = np.array([str(f) for f in table.column("format").to_pylist()], dtype=object)
-        types = np.array([media_type(f) or "" for f in reason.tolist()], dtype=object)
+        # per distinct format (a few), not per chip
+        enc = pc.dictionary_encode(table.column("format").combine_chunks(), null_encoding="encode")
+        formats = enc.dictionary.to_pylist()
+        at = enc.indices.to_numpy(zero_copy_only=False)
+        reason = np.array([str(f) for f in formats], dtype=object)[at]
+        types = np.array([media_type(f) or "" for f in formats], dtype=object)[at]
         if self.chip_px is not None:
             w = pc.fill_null(table.column("width_px"), 0).to_numpy()
             h = pc.fill_null(table.column("height_px"), 0).to_numpy()
@@ -223,9 +230,10 @@ class ChipSlots:
             types = types[ok]
         if table.num_rows:
             if self.chip_px is None:
-                wh = np.column_stack([pc.fill_null(table.column("width_px"), 0).to_numpy(),
-                                      pc.fill_null(table.column("height_px"), 0).to_numpy()])
-                self.sizes.update(map(tuple, np.unique(wh, axis=0).tolist()))
+                w = pc.fill_null(table.column("width_px"), 0).to_numpy().astype(np.int64)
+                h = pc.fill_null(table.column("height_px"), 0).to_numpy().astype(np.int64)
+                wh = np.unique((w << 32) | (h & 0xFFFFFFFF))  # the distinct sizes, as one integer each
+                self.sizes.update(zip((wh >> 32).tolist(), (wh & 0xFFFFFFFF).tolist()))
             else:
                 self.sizes.add(tuple(self.chip_px))
         return table.append_column("media_type", pa.array(types.tolist(), type=pa.utf8()))

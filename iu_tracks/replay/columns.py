@@ -140,13 +140,16 @@ def blobs(binary: pa.Array) -> pa.Array:
     """An Arrow binary array -> rerun's blob layout (list<uint8>), sharing the bytes (no copy)."""
     if isinstance(binary, pa.ChunkedArray):
         binary = binary.combine_chunks()
-    binary = pa.concat_arrays([pc.cast(binary, pa.large_binary())])  # int64 offsets from 0
     n = len(binary)
-    offs64 = np.frombuffer(binary.buffers()[1], dtype=np.int64, count=n + 1)
-    if offs64[-1] >= 2**31:
+    wide = pa.types.is_large_binary(binary.type)
+    # the offsets as they are (a sliced array starts past 0): the bytes are shared, not copied
+    offs = np.frombuffer(binary.buffers()[1], dtype=np.int64 if wide else np.int32, count=n + 1,
+                         offset=binary.offset * (8 if wide else 4))
+    start = int(offs[0])
+    if int(offs[-1]) - start >= 2**31:
         raise ValueError("more than 2 GiB of images in one window; lower replay.window_rows")
-    values = pa.Array.from_buffers(pa.uint8(), int(offs64[-1]), [None, binary.buffers()[2]])
-    return pa.ListArray.from_arrays(pa.array(offs64.astype(np.int32)), values, type=BLOB)
+    values = pa.Array.from_buffers(pa.uint8(), int(offs[-1]) - start, [None, binary.buffers()[2]], offset=start)
+    return pa.ListArray.from_arrays(pa.array((offs - start).astype(np.int32)), values, type=BLOB)
 
 
 def strings(values) -> pa.Array:
