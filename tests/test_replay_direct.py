@@ -194,3 +194,37 @@ def test_queries_from_cursors_run_one_at_a_time():
     lock.release()
     worker.join(10)
     assert got == [42]
+
+
+def _asof_by_hand(poses: pd.DataFrame, chips: pd.DataFrame) -> list[tuple]:
+    """Per pose, its track's newest chip at or before it (the last one listed among equal times,
+    as the stable sort keeps them); none: the pose is left out."""
+    out = []
+    for p in poses.itertuples(index=False):  # test reference only
+        c = chips[(chips.track_id == p.track_id) & (chips.t_ns <= p.t_ns)]
+        if len(c):
+            last = c[c.t_ns == c.t_ns.max()].iloc[-1]
+            out.append((p.track_id, p.t_ns, int(last.width_px), int(last.height_px)))
+    return sorted(out)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 4), st.integers(0, 30)), max_size=25),
+       st.lists(st.tuples(st.integers(0, 5), st.integers(0, 30), st.integers(1, 99)), max_size=25),
+       st.sampled_from([1, 10**3, 2**57]))
+@example([(0, 30)], [(0, 0, 5), (1, 0, 7)], 2**57)  # the latest pose and the next track's earliest chip: adjacent keys
+@example([(0, 30)], [(0, 0, 5), (1, 0, 7)], 1)
+def test_chip_sizes_as_of_each_pose(pose_keys, chip_keys, scale):
+    """Each pose gets its own track's newest chip at or before it, or is left out; also where the
+    times span too much for the direct key (scale 2**57: the rank fallback)."""
+    poses = pd.DataFrame({"track_id": [f"cam:{k}" for k, _ in pose_keys], "t_ns": [t * scale for _, t in pose_keys]})
+    chips = pd.DataFrame({"track_id": [f"cam:{k}" for k, _, _ in chip_keys], "t_ns": [t * scale for _, t, _ in chip_keys],
+                          "width_px": [w for *_, w in chip_keys], "height_px": [2 * w for *_, w in chip_keys]})
+    pt = pa.table({"track_id": pa.array(poses.track_id, pa.utf8()), "t_ns": pa.array(poses.t_ns, pa.int64())})
+    ct = pa.table({"track_id": pa.array(chips.track_id, pa.utf8()), "t_ns": pa.array(chips.t_ns, pa.int64()),
+                   "width_px": pa.array(chips.width_px, pa.int32()), "height_px": pa.array(chips.height_px, pa.int32())})
+    got = source.chip_sizes_asof(pt, ct)
+    assert got.schema.field("chip_width_px").type == pa.int32()
+    rows = sorted(zip(got.column("track_id").to_pylist(), got.column("t_ns").to_pylist(),
+                      got.column("chip_width_px").to_pylist(), got.column("chip_height_px").to_pylist()))
+    assert rows == _asof_by_hand(poses, chips)

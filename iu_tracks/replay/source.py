@@ -573,14 +573,14 @@ CHIP_TRACKS = "_iu_replay_chip_tracks"
 
 _POSE_SQL = f"""
 SELECT o.sensor, o.track_id, epoch_ns(o.t) AS t_ns, o.frame, o.box_left_px, o.box_top_px, o.box_width_px,
-       o.box_height_px{{chip_cols}}
-FROM (SELECT o.* FROM observations o SEMI JOIN {CHIP_TRACKS} k ON k.track_id = o.track_id
-      WHERE o.t >= make_timestamptz(?) AND o.t < make_timestamptz(?) AND o.box_left_px IS NOT NULL) o
-{{chip_join}}
+       o.box_height_px
+FROM observations o SEMI JOIN {CHIP_TRACKS} k ON k.track_id = o.track_id
+WHERE o.t >= make_timestamptz(?) AND o.t < make_timestamptz(?) AND o.box_left_px IS NOT NULL
 """
-_POSE_ASOF = f"""ASOF JOIN (SELECT c.track_id, c.t, c.width_px, c.height_px FROM chips c SEMI JOIN {CHIP_TRACKS} k
-                          ON k.track_id = c.track_id WHERE c.t < make_timestamptz(?)) c
-  ON c.track_id = o.track_id AND c.t <= o.t"""
+_CHIP_SIZES_SQL = f"""
+SELECT c.track_id, epoch_ns(c.t) AS t_ns, c.width_px, c.height_px
+FROM chips c SEMI JOIN {CHIP_TRACKS} k ON k.track_id = c.track_id WHERE c.t < make_timestamptz(?)
+"""
 
 
 def set_chip_tracks(con, tracks: list[str]) -> None:
@@ -589,11 +589,43 @@ def set_chip_tracks(con, tracks: list[str]) -> None:
 
 def read_chip_poses(con, lo_us: int, hi_us: int, with_chip_size: bool) -> pa.Table:
     """Boxes of the chip tracks' observations in [lo_us, hi_us); with the size of the chip shown
-    at that instant (the track's newest chip, ASOF) when chips are pasted at their stored size."""
-    if with_chip_size:
-        sql = _POSE_SQL.format(chip_cols=", c.width_px AS chip_width_px, c.height_px AS chip_height_px", chip_join=_POSE_ASOF)
-        return con.execute(sql, [lo_us, hi_us, hi_us]).to_arrow_table()
-    return con.execute(_POSE_SQL.format(chip_cols="", chip_join=""), [lo_us, hi_us]).to_arrow_table()
+    at that instant (the track's newest chip at or before it; a pose before its track's first
+    chip shows none and is left out) when chips are pasted at their stored size."""
+    poses = con.execute(_POSE_SQL, [lo_us, hi_us]).to_arrow_table()
+    if not with_chip_size:
+        return poses
+    return chip_sizes_asof(poses, con.execute(_CHIP_SIZES_SQL, [hi_us]).to_arrow_table())
+
+
+def chip_sizes_asof(poses: pa.Table, chips: pa.Table) -> pa.Table:
+    """`poses` (track_id, t_ns, ...) with chip_width_px / chip_height_px of each one's newest chip
+    at or before it (chips: track_id, t_ns, width_px, height_px), poses without one left out: an
+    as-of join by one sort and one search (DuckDB's ASOF JOIN took 3-4x the pose query itself)."""
+    ids = pc.unique(chips.column("track_id").combine_chunks())
+    c_code = pc.index_in(chips.column("track_id"), value_set=ids).to_numpy(zero_copy_only=False).astype(np.int64)
+    p_code = pc.fill_null(pc.index_in(poses.column("track_id"), value_set=ids), -1).to_numpy(zero_copy_only=False).astype(np.int64)
+    c_t = chips.column("t_ns").to_numpy().astype(np.int64)
+    p_t = poses.column("t_ns").to_numpy().astype(np.int64)
+    pick = np.zeros(0, dtype=np.int64)
+    keep = np.zeros(len(p_t), dtype=bool)
+    if len(c_t) and len(p_t):
+        # one integer key per (track, time), track major: times relative to the earliest, or, where
+        # that could overflow 62 bits (a long span of many tracks), their rank among all the times
+        t0 = min(int(c_t.min()), int(p_t.min()))
+        c_r, p_r = c_t - t0, p_t - t0
+        m = max(int(c_r.max()), int(p_r.max())) + 1
+        if m * (len(ids) + 1) >= 2**62:
+            _, rank = np.unique(np.concatenate([c_t, p_t]), return_inverse=True)
+            c_r, p_r, m = rank[:len(c_t)], rank[len(c_t):], int(rank.max()) + 1
+        c_key = c_code * m + c_r
+        order = np.argsort(c_key, kind="stable")
+        at = np.searchsorted(c_key[order], np.maximum(p_code, 0) * m + p_r, side="right") - 1
+        keep = (p_code >= 0) & (at >= 0)
+        keep[keep] = c_code[order[at[keep]]] == p_code[keep]  # the chip found is of the pose's own track
+        pick = order[at[keep]]
+    size = {c: chips.column(c).combine_chunks().take(pa.array(pick)).cast(pa.int32()) for c in ("width_px", "height_px")}
+    return (poses.filter(pa.array(keep)).append_column("chip_width_px", size["width_px"])
+            .append_column("chip_height_px", size["height_px"]))
 
 
 _CHIP_SQL = f"""
