@@ -24,6 +24,9 @@ WGS84 positions, no chips) is written once, then:
    this script has built a 10M store in pandas it reported the builder's peak, not the replay's.
 5. Replay / bare on that --big window (in this process): the steady-state ratio, with the fixed
    costs of a replay (opening the store, the scene's queries) spread over 10x the observations.
+6. A replay with chips (no target in the issue; where the light-table view's cost is): the --obs
+   store with a chip every --chips-every samples (~1.5 KB each), against figure 1's replay of the
+   same observations without chips.
 Times are the best of --repeat runs; the machine's load average is printed with them. Every timed run
 writes a new file (`fresh`): the previous output is removed before the clock starts.
 """
@@ -124,6 +127,54 @@ def build_store(path: Path, n_obs: int, per_frame: int = 50, block_frames: int =
             "min(x_m), max(x_m), min(y_m), max(y_m), o.track_id FROM observations o "
             "JOIN (SELECT DISTINCT * FROM _classes) c USING (track_id) GROUP BY o.track_id"
         )
+
+
+def add_chips(path: Path, every: int, seed: int = 1) -> int:
+    """A chip every `every`-th sample of each track of the store at `path` (32 x 64 px, 900-2100
+    bytes of incompressible data each, like JPEG chips; stored as ingest stores them: time slabs,
+    sorted by track and time, small row groups). Returns the number of chips."""
+    from iu_tracks.ingest import chips as chipmod
+    from iu_tracks.ingest.pipeline import Obs
+    from iu_tracks.store import connect
+
+    con = connect(path)
+    o = con.execute("SELECT track_id, epoch_ns(t) AS t FROM observations QUALIFY "
+                    f"row_number() OVER (PARTITION BY track_id ORDER BY t) % {int(every)} = 0 ORDER BY t").fetchnumpy()
+    con.close()
+    names, track = np.unique(o["track_id"], return_inverse=True)
+    obs = Obs(track.astype(np.int32), names.astype(object), names.astype(object), np.full(len(names), "person", dtype=object),
+              {"t_ns": o["t"]}, np.arange(len(track)))
+    rng = np.random.default_rng(seed)
+    sizes = rng.integers(900, 2100, len(track))
+    with writer(path, "bench") as con:
+        for lo in range(0, len(track), chipmod.SLAB_CHIPS):  # time slabs, as ingest writes them
+            hi = min(lo + chipmod.SLAB_CHIPS, len(track))
+            data = rng.bytes(int(sizes[lo:hi].sum()))
+            ends = np.cumsum(sizes[lo:hi])
+            blobs = [data[a:b] for a, b in zip(np.r_[0, ends[:-1]], ends)]
+            chipmod._flush(con, obs, "cam", "jpeg", [(r, 32, 64, 0, b) for r, b in zip(range(lo, hi), blobs)])
+    return len(track)
+
+
+def chips_run(a, base: Path, tmp: Path, plain_s: float) -> None:
+    """6. A replay with chips: the --obs store again, with a chip every --chips-every samples."""
+    from iu_tracks.replay import write_replay
+
+    store = base / f"store-{a.obs}-chips-{a.chips_every}"
+    if not (store / "store.json").exists():
+        t = time.perf_counter()
+        build_store(store, a.obs)
+        n = add_chips(store, a.chips_every)
+        print(f"built a store of {a.obs:,} observations and {n:,} chips in {time.perf_counter() - t:.1f} s")
+    runs = []
+    for _ in range(a.repeat):
+        out = fresh(tmp / "chips.rrd")
+        runs.append(write_replay(store, out=out, layout=a.layout))
+    s = min(runs, key=lambda r: r["seconds"])
+    mb = (tmp / "chips.rrd").stat().st_size / 1e6
+    print(f"6. with chips: {s['n_observations']:,} observations and {s['n_chips']:,} chips ({mb:.0f} MB) in {s['seconds']:.2f} s "
+          f"({s['n_chips'] / s['stage_seconds']['chips'] / 1e3:.0f} k chips/s in the chips stage of "
+          f"{s['stage_seconds']['chips']:.2f} s); the same observations without chips took {plain_s:.2f} s (figure 1)")
 
 
 def best(f, repeat: int):
@@ -333,6 +384,7 @@ def main() -> int:
     ap.add_argument("--memory-only", action="store_true", help="only the memory run (4.)")
     ap.add_argument("--window-rows", type=int, help="replay.window_rows (default: the default layout's)")
     ap.add_argument("--tracemalloc", action="store_true", help="also trace the Python heap in the memory run (slow)")
+    ap.add_argument("--chips-every", type=int, default=5, help="6.: a chip every N-th sample of each track (0: skip 6.)")
     ap.add_argument("--no-big-ratio", dest="big_ratio", action="store_false",
                     help="skip 5., replay / bare on the --big window (needs memory for its batches: ~1.2 GB per 10 M)")
     a = ap.parse_args()
@@ -388,6 +440,8 @@ def main() -> int:
               f"{dt_rows:.2f} s, extrapolated to {n:,}: {est:.0f} s = {n / est / 1e6:.4f} M obs/s; "
               f"replay is {est / dt:.0f}x faster end to end ({est / stream_s:.0f}x streaming)")
         _memory(a, base, tmp)
+        if a.chips_every:
+            chips_run(a, base, tmp, dt)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0

@@ -24,7 +24,23 @@ COLUMNS = ["track_id", "sensor", "t", "frame", "box_left_px", "box_top_px", "box
 PASSED = COLUMNS[3:]  # handed on as they are stored
 
 
-class DirectObservations:
+class TimeIndexed:
+    """A table's Parquet files (store.files.table_files) and each row group's time range (column
+    t), read once; `ok` False where the files alone do not give the answer, or t is not DuckDB's
+    TIMESTAMPTZ (microseconds, UTC: what the reads decode): then the reader goes through SQL."""
+
+    def __init__(self, con, table: str, columns: list[str], read_dictionary: tuple[str, ...], store=None):
+        self._files = table_files(con, table, columns, read_dictionary=read_dictionary, store=store)
+        index = None
+        if self._files is not None and all(pf.schema_arrow.field("t").type == pa.timestamp("us", tz="UTC")
+                                           for pf in self._files):
+            index = row_group_index(self._files, "t")
+        self.ok = index is not None
+        if index is not None:
+            self._file, self._group, self._t0, self._t1 = index["file"], index["group"], index["t0_us"], index["t1_us"]
+
+
+class DirectObservations(TimeIndexed):
     """Windows of observations from the Parquet files of one snapshot; `ok` False when the files
     alone cannot give the answer (then read through SQL). `sensors` None or the sensors to keep;
     `ids`, the window's track ids (source.track_codes), are needed by `read`, not by `scan`.
@@ -34,15 +50,7 @@ class DirectObservations:
         self.ids = ids
         self.sensors = None if sensors is None else pa.array(list(sensors), type=pa.utf8())
         self._cache: dict[int, tuple[np.ndarray, pa.Table, bool]] = {}  # decoded row groups, by index position
-        self._files = table_files(con, "observations", COLUMNS, read_dictionary=("track_id", "sensor"), store=store)
-        # DuckDB's TIMESTAMPTZ (microseconds, UTC) is what the reads decode; anything else goes through SQL
-        index = None
-        if self._files is not None and all(pf.schema_arrow.field("t").type == pa.timestamp("us", tz="UTC")
-                                           for pf in self._files):
-            index = row_group_index(self._files, "t")
-        self.ok = index is not None
-        if index is not None:
-            self._file, self._group, self._t0, self._t1 = index["file"], index["group"], index["t0_us"], index["t1_us"]
+        super().__init__(con, "observations", COLUMNS, ("track_id", "sensor"), store)
 
     def bounds(self) -> tuple[int, int] | None:
         """(first, last) sample time, UTC ns, of the replayed sensors' observations, from the footers
@@ -88,7 +96,7 @@ class DirectObservations:
             t_us = pc.cast(raw.column("t"), pa.int64())
             keep = pc.and_(pc.greater_equal(t_us, lo_us), pc.less(t_us, hi_us))
             if self.sensors is not None:
-                keep = pc.and_(keep, _in(raw.column("sensor"), self.sensors))
+                keep = pc.and_(keep, in_values(raw.column("sensor"), self.sensors))
             raw, t_us = raw.filter(keep), t_us.filter(keep)
             if raw.num_rows:
                 part = _scan_part(raw, t_us, lo_us, bucket_us, names)
@@ -128,7 +136,7 @@ class DirectObservations:
         if k not in self._cache:
             raw = self._files[int(self._file[k])].read_row_group(int(self._group[k]), columns=COLUMNS, use_threads=False)
             if self.sensors is not None:
-                raw = raw.filter(_in(raw.column("sensor"), self.sensors))
+                raw = raw.filter(in_values(raw.column("sensor"), self.sensors))
             t_us = pc.cast(raw.column("t"), pa.int64()).combine_chunks() if raw.num_rows else pa.array([], pa.int64())
             t_np = t_us.to_numpy(zero_copy_only=False)
             code = _per_entry(raw.column("track_id"), lambda ids: pc.index_in(ids, value_set=self.ids)).cast(pa.int32())
@@ -295,6 +303,6 @@ def _per_entry(column: pa.ChunkedArray, fn) -> pa.ChunkedArray:
     return pa.chunked_array(out) if out else pa.chunked_array([fn(pa.array([], pa.utf8()))])
 
 
-def _in(column: pa.ChunkedArray, values: pa.Array) -> pa.ChunkedArray:
+def in_values(column: pa.ChunkedArray, values: pa.Array) -> pa.ChunkedArray:
     """Rows whose (dictionary) string is among `values`."""
     return pc.fill_null(_per_entry(column, lambda entries: pc.is_in(entries, value_set=values)), False)

@@ -597,35 +597,50 @@ def read_chip_poses(con, lo_us: int, hi_us: int, with_chip_size: bool) -> pa.Tab
     return chip_sizes_asof(poses, con.execute(_CHIP_SIZES_SQL, [hi_us]).to_arrow_table())
 
 
+def track_time_keys(a: pa.Table, b: pa.Table) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One int64 key per row of `a` and of `b` (both with track_id and t_ns), ordered by track and
+    then time, equal for the same track and time: (a_key, b_key, a_code, b_code); a_code is -1 for
+    a row whose track is not in `b` (its key then means nothing). Times count from the earliest,
+    or, where that could overflow 62 bits (a long span of many tracks), as their rank."""
+    ids = pc.unique(b.column("track_id").combine_chunks())
+    b_code = pc.index_in(b.column("track_id"), value_set=ids).to_numpy(zero_copy_only=False).astype(np.int64)
+    a_code = pc.fill_null(pc.index_in(a.column("track_id"), value_set=ids), -1).to_numpy(zero_copy_only=False).astype(np.int64)
+    a_t = a.column("t_ns").to_numpy().astype(np.int64)
+    b_t = b.column("t_ns").to_numpy().astype(np.int64)
+    if not len(a_t) or not len(b_t):
+        return np.zeros(len(a_t), np.int64), np.zeros(len(b_t), np.int64), np.full(len(a_t), -1, np.int64), b_code
+    t0 = min(int(a_t.min()), int(b_t.min()))
+    a_r, b_r = a_t - t0, b_t - t0
+    m = max(int(a_r.max()), int(b_r.max())) + 1
+    if m * (len(ids) + 1) >= 2**62:
+        _, rank = np.unique(np.concatenate([a_t, b_t]), return_inverse=True)
+        a_r, b_r, m = rank[:len(a_t)], rank[len(a_t):], int(rank.max()) + 1
+    return np.maximum(a_code, 0) * m + a_r, b_code * m + b_r, a_code, b_code
+
+
 def chip_sizes_asof(poses: pa.Table, chips: pa.Table) -> pa.Table:
     """`poses` (track_id, t_ns, ...) with chip_width_px / chip_height_px of each one's newest chip
     at or before it (chips: track_id, t_ns, width_px, height_px), poses without one left out: an
     as-of join by one sort and one search (DuckDB's ASOF JOIN took 3-4x the pose query itself)."""
-    ids = pc.unique(chips.column("track_id").combine_chunks())
-    c_code = pc.index_in(chips.column("track_id"), value_set=ids).to_numpy(zero_copy_only=False).astype(np.int64)
-    p_code = pc.fill_null(pc.index_in(poses.column("track_id"), value_set=ids), -1).to_numpy(zero_copy_only=False).astype(np.int64)
-    c_t = chips.column("t_ns").to_numpy().astype(np.int64)
-    p_t = poses.column("t_ns").to_numpy().astype(np.int64)
-    pick = np.zeros(0, dtype=np.int64)
-    keep = np.zeros(len(p_t), dtype=bool)
-    if len(c_t) and len(p_t):
-        # one integer key per (track, time), track major: times relative to the earliest, or, where
-        # that could overflow 62 bits (a long span of many tracks), their rank among all the times
-        t0 = min(int(c_t.min()), int(p_t.min()))
-        c_r, p_r = c_t - t0, p_t - t0
-        m = max(int(c_r.max()), int(p_r.max())) + 1
-        if m * (len(ids) + 1) >= 2**62:
-            _, rank = np.unique(np.concatenate([c_t, p_t]), return_inverse=True)
-            c_r, p_r, m = rank[:len(c_t)], rank[len(c_t):], int(rank.max()) + 1
-        c_key = c_code * m + c_r
-        order = np.argsort(c_key, kind="stable")
-        at = np.searchsorted(c_key[order], np.maximum(p_code, 0) * m + p_r, side="right") - 1
-        keep = (p_code >= 0) & (at >= 0)
-        keep[keep] = c_code[order[at[keep]]] == p_code[keep]  # the chip found is of the pose's own track
-        pick = order[at[keep]]
+    p_key, c_key, p_code, c_code = track_time_keys(poses, chips)
+    order = np.argsort(c_key, kind="stable")
+    at = np.searchsorted(c_key[order], p_key, side="right") - 1
+    keep = (p_code >= 0) & (at >= 0)
+    keep[keep] = c_code[order[at[keep]]] == p_code[keep]  # the chip found is of the pose's own track
+    pick = order[at[keep]]
     size = {c: chips.column(c).combine_chunks().take(pa.array(pick)).cast(pa.int32()) for c in ("width_px", "height_px")}
     return (poses.filter(pa.array(keep)).append_column("chip_width_px", size["width_px"])
             .append_column("chip_height_px", size["height_px"]))
+
+
+def exact_rows(a: pa.Table, b: pa.Table) -> tuple[np.ndarray, np.ndarray]:
+    """For each row of `a`, a row of `b` with the same track_id and t_ns, and whether there is one."""
+    a_key, b_key, a_code, _ = track_time_keys(a, b)
+    order = np.argsort(b_key, kind="stable")
+    at = np.minimum(np.searchsorted(b_key[order], a_key, side="left"), max(len(b_key) - 1, 0))
+    ok = (a_code >= 0) & (len(b_key) > 0)
+    ok[ok] = b_key[order[at[ok]]] == a_key[ok]
+    return (order[at] if len(b_key) else np.zeros(len(a_key), np.int64)), ok
 
 
 _CHIP_SQL = f"""

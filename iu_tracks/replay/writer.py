@@ -351,7 +351,8 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
     if window is not None and scene.n_obs:
         def chip_slots() -> ChipSlots:
             return ChipSlots(rec, con, scene, lay.params.chip_slots, lay.params.chip_px, messages,
-                             with_chips.result() if with_chips is not None else None)
+                             with_chips.result() if with_chips is not None else None,
+                             store if lay.params.direct_reads else None)
 
         windows = iter(reader)
         scene_queries = [f for f in (objects_f, backgrounds_f, site_f, with_chips) if f is not None]
