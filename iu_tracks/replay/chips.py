@@ -176,9 +176,9 @@ class ChipSlots:
         self.track_slot = slot[placed]
         # each track's slot as one integer (slots numbered per (sensor, slot)), and each slot's entity
         pairs = sorted(set(zip(self.track_sensor.tolist(), self.track_slot.tolist())))
-        self.slot_of_pair = {p: i for i, p in enumerate(pairs)}
+        slot_of_pair = {p: i for i, p in enumerate(pairs)}
         self.slot_entities = [self._slot_path(s, k) for s, k in pairs]
-        self.track_slot_key = np.array([self.slot_of_pair[p] for p in zip(self.track_sensor.tolist(), self.track_slot.tolist())],
+        self.track_slot_key = np.array([slot_of_pair[p] for p in zip(self.track_sensor.tolist(), self.track_slot.tolist())],
                                        dtype=np.int64)  # per placed track
         self.track_end = e[placed]
         # a track still on at the window's end keeps its chip, as its box keeps its last frame
