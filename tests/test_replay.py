@@ -344,7 +344,17 @@ def test_an_empty_window_is_a_valid_recording_with_a_note(virat, tmp_path):
     assert "/info/replay" in rec.entities
 
 
-def test_streamed_windows_give_the_same_recording(virat, default_replay, tmp_path):
+def test_streamed_windows_give_the_same_recording(virat, default_replay, tmp_path, monkeypatch):
+    from iu_tracks.replay import chips as chipmod
+
+    whole = chipmod.ChipSlots.log_window
+
+    def in_spans(self, lo_us, hi_us, first):  # chips logged in 5 spans, as when the scene is in early
+        cuts = np.linspace(lo_us, hi_us, 6).astype(np.int64).tolist()
+        for i, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
+            whole(self, a, b, first and i == 0)
+
+    monkeypatch.setattr(chipmod.ChipSlots, "log_window", in_spans)
     layout = tmp_path / "small.toml"
     layout.write_text("[replay]\nwindow_rows = 700\nchip_slots = 64\n")
     out = tmp_path / "small.rrd"
@@ -356,6 +366,15 @@ def test_streamed_windows_give_the_same_recording(virat, default_replay, tmp_pat
     rec = Recording(out)
     t, _ = rec.rows("/cameras/virat/boxes/person", "Boxes2D:centers")
     assert len(t) == len(np.unique(t)), "an instant was split between two windows"
+    # the chips logged span by span (each span's chip sizes after the previous spans' newest) are
+    # placed and shown as when logged at once
+    slots = default_replay[2].under("/cameras/virat/chips/")
+    assert slots and rec.under("/cameras/virat/chips/") == slots
+    for e in slots:
+        for comp in ("Transform3D:scale", "Transform3D:translation", "EncodedImage:blob"):
+            ta, va = rec.rows(e, comp)
+            tb, vb = default_replay[2].rows(e, comp)
+            assert np.array_equal(ta, tb) and va == vb, (e, comp)
 
 
 def test_a_late_scene_still_gives_the_same_chips_and_scene(virat, default_replay, tmp_path, monkeypatch):

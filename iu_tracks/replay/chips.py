@@ -189,6 +189,7 @@ class ChipSlots:
         self.selected = [t for t in scene.selection.tracks if t in chip_tracks]
         self.selected_arr = pa.array(self.selected, type=pa.utf8())
         self.direct = None  # the chips' files, read directly (DirectChips), where they give the answer
+        self._newest: pa.Table | None = None  # each chip track's newest chip (size) of the spans logged so far
         if self.active:  # a replay without chips registers nothing (a registration waits for the catalog)
             chip_tracks = sorted(set(self.track_ids.tolist()) | set(self.selected))
             source.set_chip_tracks(con, chip_tracks)
@@ -235,7 +236,12 @@ class ChipSlots:
             return
         poses = None
         if len(self.track_ids):
-            poses = source.read_chip_poses(self.con, lo_us, hi_us, with_chip_size=self.chip_px is None)
+            if self.chip_px is None:  # the chips' sizes since the last span, after each track's newest before it
+                sizes = source.chip_sizes(self.con, lo_us, hi_us, self._newest)
+                poses = source.chip_sizes_asof(source.read_chip_poses(self.con, lo_us, hi_us, with_chip_size=False), sizes)
+                self._newest = source.newest_chips(sizes)
+            else:
+                poses = source.read_chip_poses(self.con, lo_us, hi_us, with_chip_size=False)
             self._log_poses(poses)
         if first:
             # what each slot shows at the start: the track's newest earlier chip, just before the window

@@ -579,7 +579,8 @@ WHERE o.t >= make_timestamptz(?) AND o.t < make_timestamptz(?) AND o.box_left_px
 """
 _CHIP_SIZES_SQL = f"""
 SELECT c.track_id, epoch_ns(c.t) AS t_ns, c.width_px, c.height_px
-FROM chips c SEMI JOIN {CHIP_TRACKS} k ON k.track_id = c.track_id WHERE c.t < make_timestamptz(?)
+FROM chips c SEMI JOIN {CHIP_TRACKS} k ON k.track_id = c.track_id
+WHERE c.t < make_timestamptz(?){{since}}
 """
 
 
@@ -594,7 +595,28 @@ def read_chip_poses(con, lo_us: int, hi_us: int, with_chip_size: bool) -> pa.Tab
     poses = con.execute(_POSE_SQL, [lo_us, hi_us]).to_arrow_table()
     if not with_chip_size:
         return poses
-    return chip_sizes_asof(poses, con.execute(_CHIP_SIZES_SQL, [hi_us]).to_arrow_table())
+    return chip_sizes_asof(poses, chip_sizes(con, lo_us, hi_us))
+
+
+def chip_sizes(con, lo_us: int, hi_us: int, earlier: pa.Table | None = None) -> pa.Table:
+    """The chip tracks' chips (track_id, t_ns, width_px, height_px) before hi_us, for an as-of
+    join: with `earlier` (each track's newest before lo_us, newest_chips of the previous span),
+    those of [lo_us, hi_us) after it, so consecutive spans do not read every chip since the first
+    again; without it, all of them."""
+    if earlier is None:
+        return con.execute(_CHIP_SIZES_SQL.format(since=""), [hi_us]).to_arrow_table()
+    now = con.execute(_CHIP_SIZES_SQL.format(since=" AND c.t >= make_timestamptz(?)"), [hi_us, lo_us]).to_arrow_table()
+    return pa.concat_tables([earlier.cast(now.schema), now])
+
+
+def newest_chips(chips: pa.Table) -> pa.Table:
+    """Each track's newest row of `chips` (track_id, t_ns, ...): the last at its latest time."""
+    if chips.num_rows == 0:
+        return chips
+    codes = pc.dictionary_encode(chips.column("track_id").combine_chunks()).indices.to_numpy(zero_copy_only=False)
+    order = np.lexsort((chips.column("t_ns").to_numpy(), codes))  # by track, then time
+    last = np.r_[codes[order][1:] != codes[order][:-1], True]
+    return chips.take(pa.array(order[last]))
 
 
 def track_time_keys(a: pa.Table, b: pa.Table) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
