@@ -634,7 +634,7 @@ def test_chips_read_from_the_files_are_the_sql_chips(virat, default_replay, tmp_
     lo, hi = con.execute("SELECT epoch_us(min(t)), epoch_us(max(t)) + 1 FROM observations").fetchone()
     cols = ["sensor", "track_id", "t_ns", "frame", "format", "width_px", "height_px", "image"]
     key = [(c, "ascending") for c in ("t_ns", "track_id")]
-    poses = source.read_chip_poses(con, lo, hi, with_chip_size=True)
+    poses = source.chip_sizes_asof(source.read_chip_poses(con, lo, hi), source.chip_sizes(con, lo, hi))
     at_chip = con.execute("SELECT epoch_us(t) FROM chips WHERE list_contains(?, track_id) ORDER BY t "
                           "LIMIT 1 OFFSET (SELECT count(*) // 2 FROM chips WHERE list_contains(?, track_id))",
                           [tracks, tracks]).fetchone()[0]

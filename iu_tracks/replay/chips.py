@@ -236,12 +236,11 @@ class ChipSlots:
             return
         poses = None
         if len(self.track_ids):
+            poses = source.read_chip_poses(self.con, lo_us, hi_us)
             if self.chip_px is None:  # the chips' sizes since the last span, after each track's newest before it
                 sizes = source.chip_sizes(self.con, lo_us, hi_us, self._newest)
-                poses = source.chip_sizes_asof(source.read_chip_poses(self.con, lo_us, hi_us, with_chip_size=False), sizes)
+                poses = source.chip_sizes_asof(poses, sizes)
                 self._newest = source.newest_chips(sizes)
-            else:
-                poses = source.read_chip_poses(self.con, lo_us, hi_us, with_chip_size=False)
             self._log_poses(poses)
         if first:
             # what each slot shows at the start: the track's newest earlier chip, just before the window

@@ -588,14 +588,10 @@ def set_chip_tracks(con, tracks: list[str]) -> None:
     con.register(CHIP_TRACKS, pa.table({"track_id": pa.array(tracks, type=pa.utf8())}))
 
 
-def read_chip_poses(con, lo_us: int, hi_us: int, with_chip_size: bool) -> pa.Table:
-    """Boxes of the chip tracks' observations in [lo_us, hi_us); with the size of the chip shown
-    at that instant (the track's newest chip at or before it; a pose before its track's first
-    chip shows none and is left out) when chips are pasted at their stored size."""
-    poses = con.execute(_POSE_SQL, [lo_us, hi_us]).to_arrow_table()
-    if not with_chip_size:
-        return poses
-    return chip_sizes_asof(poses, chip_sizes(con, lo_us, hi_us))
+def read_chip_poses(con, lo_us: int, hi_us: int) -> pa.Table:
+    """Boxes of the chip tracks' observations in [lo_us, hi_us) (for chips pasted at their stored
+    size, chip_sizes_asof adds the size of the chip each one shows)."""
+    return con.execute(_POSE_SQL, [lo_us, hi_us]).to_arrow_table()
 
 
 def chip_sizes(con, lo_us: int, hi_us: int, earlier: pa.Table | None = None) -> pa.Table:
