@@ -16,7 +16,7 @@ PostgreSQL catalog) is asked through DuckDB.
 
 from __future__ import annotations
 
-import contextlib
+import logging
 import math
 import os
 import sqlite3
@@ -24,6 +24,8 @@ from pathlib import Path
 
 from ..errors import StoreError
 from .core import CATALOG, Location, check_store
+
+log = logging.getLogger("iu_tracks")
 
 # the DuckLake catalog format whose tables catalog_files reads (ducklake_metadata 'version'):
 # what the pinned ducklake extension writes; another version is read through DuckDB instead
@@ -36,46 +38,42 @@ def _visible(alias: str = "") -> str:
     return f"{a}begin_snapshot <= :s AND ({a}end_snapshot IS NULL OR {a}end_snapshot > :s)"
 
 
-@contextlib.contextmanager
-def _catalog(store: Path):
-    """The store's SQLite catalog in one read transaction (WAL: it never blocks a writer), or None
-    where this reader cannot tell (not a local store, a PostgreSQL catalog, remote data, a catalog
-    it cannot open); a catalog error inside the block ends it quietly (the caller's default)."""
-    try:
-        loc = Location.from_meta(check_store(store))
-    except StoreError:  # not a store this reader understands: the caller's DuckDB path decides
-        loc = None
-    catalog = store / "catalog.sqlite"
-    if loc is None or loc.catalog_dsn or loc.data_path or not catalog.is_file():
-        yield None
-        return
-    try:
-        db = sqlite3.connect(f"file:{catalog}?mode=ro", uri=True, isolation_level=None, timeout=1.0)
-    except sqlite3.Error:
-        yield None
-        return
-    try:
-        db.execute("BEGIN")  # one snapshot of the catalog for every read in the block
-        yield db
-    except sqlite3.Error:
-        pass
-    finally:
-        db.close()
-
-
 class _CannotTell(Exception):
     """The catalog is not one this reader knows (another version, no such table): ask DuckDB."""
 
 
+def _listings(store, tables) -> dict[str, list[tuple[str, int]] | None] | None:
+    """_files_in of each of `tables`, read from the store's SQLite catalog in one read transaction
+    (WAL: it never blocks a writer); None where this reader cannot tell - not a local store, a
+    PostgreSQL catalog, remote data, a catalog it cannot open or read, another catalog version, a
+    table it does not have - and the caller asks DuckDB, which reports any real fault itself."""
+    store = Path(store)
+    try:
+        loc = Location.from_meta(check_store(store))
+    except StoreError:
+        return None
+    catalog = store / "catalog.sqlite"
+    if loc.catalog_dsn or loc.data_path or not catalog.is_file():
+        return None
+    try:
+        db = sqlite3.connect(f"file:{catalog}?mode=ro", uri=True, isolation_level=None, timeout=1.0)
+    except sqlite3.Error as exc:
+        log.debug("catalog %s not read directly: %s", catalog, exc)
+        return None
+    try:
+        db.execute("BEGIN")  # one snapshot of the catalog for every table
+        return {t: _files_in(db, store / "data", t) for t in tables}
+    except (sqlite3.Error, _CannotTell) as exc:
+        log.debug("catalog %s not read directly: %s", catalog, str(exc) or type(exc).__name__)
+        return None
+    finally:
+        db.close()
+
+
 def _listing(store, table: str) -> tuple[bool, list[tuple[str, int]] | None]:
     """(True, catalog_files' answer) where the catalog can tell, else (False, None)."""
-    with _catalog(Path(store)) as db:
-        if db is not None:
-            try:
-                return True, _files_in(db, Path(store) / "data", table)
-            except _CannotTell:
-                pass
-    return False, None
+    got = _listings(store, [table])
+    return (False, None) if got is None else (True, got[table])
 
 
 def catalog_files(store, table: str) -> list[tuple[str, int]] | None:
@@ -83,25 +81,15 @@ def catalog_files(store, table: str) -> list[tuple[str, int]] | None:
     read from the store's SQLite DuckLake catalog, when those files alone hold the table's rows;
     None when they do not (a delete file, deleted or inserted rows inlined in the catalog, a
     partial or encrypted file, a file that is not Parquet or not local) or when this reader cannot
-    tell (_catalog; another catalog version)."""
+    tell (_listings)."""
     return _listing(store, table)[1]
 
 
 def empty_tables(store, tables) -> frozenset[str]:
     """Those of `tables` that the store's SQLite catalog says are empty in its current snapshot (no
     data file, no inlined row): a reader need not query them. None of them where it cannot tell."""
-    with _catalog(Path(store)) as db:
-        if db is None:
-            return frozenset()
-        out = set()
-        for t in tables:
-            try:
-                if _files_in(db, Path(store) / "data", t) == []:
-                    out.add(t)
-            except _CannotTell:
-                return frozenset()
-        return frozenset(out)
-    return frozenset()
+    got = _listings(store, list(tables))
+    return frozenset() if got is None else frozenset(t for t, files in got.items() if files == [])
 
 
 def _files_in(db: sqlite3.Connection, data: Path, table: str) -> list[tuple[str, int]] | None:
