@@ -32,21 +32,28 @@ log = logging.getLogger("iu_tracks")
 CATALOG_VERSIONS = ("1.0",)
 
 
-def _visible(alias: str = "") -> str:
+def visible(alias: str = "") -> str:
     """A catalog row alive at snapshot :s (DuckLake's begin_snapshot / end_snapshot rule)."""
     a = f"{alias}." if alias else ""
     return f"{a}begin_snapshot <= :s AND ({a}end_snapshot IS NULL OR {a}end_snapshot > :s)"
 
 
-class _CannotTell(Exception):
+class CannotTell(Exception):
     """The catalog is not one this reader knows (another version, no such table): ask DuckDB."""
 
 
 def _listings(store, tables) -> dict[str, list[tuple[str, int]] | None] | None:
-    """_files_in of each of `tables`, read from the store's SQLite catalog in one read transaction
-    (WAL: it never blocks a writer); None where this reader cannot tell - not a local store, a
-    PostgreSQL catalog, remote data, a catalog it cannot open or read, another catalog version, a
-    table it does not have - and the caller asks DuckDB, which reports any real fault itself."""
+    """_files_in of each of `tables`, read from the store's SQLite catalog in one read transaction;
+    None where this reader cannot tell (read_catalog)."""
+    return read_catalog(store, lambda db: {t: _files_in(db, Path(store) / "data", t) for t in tables})
+
+
+def read_catalog(store, read):
+    """read(db) on the store's SQLite catalog (sqlite3, read-only), in one read transaction (WAL:
+    it never blocks a writer), after checking the catalog version is one this reader knows; None
+    where it cannot tell - not a local store, a PostgreSQL catalog, remote data, a catalog it
+    cannot open or read, another catalog version, a table it does not have (`read` raises
+    CannotTell) - and the caller asks DuckDB, which reports any real fault itself."""
     store = Path(store)
     try:
         loc = Location.from_meta(check_store(store))
@@ -61,13 +68,30 @@ def _listings(store, tables) -> dict[str, list[tuple[str, int]] | None] | None:
         log.debug("catalog %s not read directly: %s", catalog, exc)
         return None
     try:
-        db.execute("BEGIN")  # one snapshot of the catalog for every table
-        return {t: _files_in(db, store / "data", t) for t in tables}
-    except (sqlite3.Error, _CannotTell) as exc:
+        db.execute("BEGIN")  # one snapshot of the catalog for everything read
+        version = db.execute("SELECT value FROM ducklake_metadata WHERE key = 'version' AND scope IS NULL").fetchone()
+        if version is None or version[0] not in CATALOG_VERSIONS:
+            raise CannotTell(f"catalog version {version and version[0]!r}")
+        return read(db)
+    except (sqlite3.Error, CannotTell) as exc:
         log.debug("catalog %s not read directly: %s", catalog, str(exc) or type(exc).__name__)
         return None
     finally:
         db.close()
+
+
+def current_table(db: sqlite3.Connection, table: str) -> tuple[int, int, tuple]:
+    """(snapshot id, table id, (schema path, relative?, table path, relative?)) of `table` (schema
+    main) in the catalog's newest snapshot; CannotTell if there is no such table."""
+    s = db.execute("SELECT max(snapshot_id) FROM ducklake_snapshot").fetchone()[0]
+    row = db.execute(
+        "SELECT t.table_id, s.path, s.path_is_relative, t.path, t.path_is_relative FROM ducklake_table t "
+        "JOIN ducklake_schema s ON s.schema_id = t.schema_id "
+        f"WHERE s.schema_name = 'main' AND t.table_name = :t AND {visible('t')} AND {visible('s')}",
+        {"t": table, "s": s}).fetchone()
+    if row is None:
+        raise CannotTell(f"no table {table}")
+    return s, row[0], tuple(row[1:])
 
 
 def _listing(store, table: str) -> tuple[bool, list[tuple[str, int]] | None]:
@@ -93,23 +117,12 @@ def empty_tables(store, tables) -> frozenset[str]:
 
 
 def _files_in(db: sqlite3.Connection, data: Path, table: str) -> list[tuple[str, int]] | None:
-    version = db.execute("SELECT value FROM ducklake_metadata WHERE key = 'version' AND scope IS NULL").fetchone()
-    if version is None or version[0] not in CATALOG_VERSIONS:
-        raise _CannotTell
-    s = db.execute("SELECT max(snapshot_id) FROM ducklake_snapshot").fetchone()[0]
-    row = db.execute(
-        "SELECT t.table_id, s.path, s.path_is_relative, t.path, t.path_is_relative FROM ducklake_table t "
-        "JOIN ducklake_schema s ON s.schema_id = t.schema_id "
-        f"WHERE s.schema_name = 'main' AND t.table_name = :t AND {_visible('t')} AND {_visible('s')}",
-        {"t": table, "s": s}).fetchone()
-    if row is None:
-        raise _CannotTell
-    tid, schema_path, schema_rel, table_path, table_rel = row
+    s, tid, (schema_path, schema_rel, table_path, table_rel) = current_table(db, table)
     args = {"tid": tid, "s": s}
-    if db.execute(f"SELECT count(*) FROM ducklake_delete_file WHERE table_id = :tid AND {_visible()}", args).fetchone()[0]:
+    if db.execute(f"SELECT count(*) FROM ducklake_delete_file WHERE table_id = :tid AND {visible()}", args).fetchone()[0]:
         return None
     for (name,) in db.execute("SELECT table_name FROM ducklake_inlined_data_tables WHERE table_id = :tid", args).fetchall():
-        if db.execute(f'SELECT count(*) FROM "{name}" WHERE {_visible()}', args).fetchone()[0]:
+        if db.execute(f'SELECT count(*) FROM "{name}" WHERE {visible()}', args).fetchone()[0]:
             return None  # rows kept in the catalog, not in files
     deletes = f"ducklake_inlined_delete_{int(tid)}"  # file rows deleted in the catalog, not by a delete file
     if db.execute("SELECT count(*) FROM sqlite_master WHERE type = 'table' AND name = ?", [deletes]).fetchone()[0]:
@@ -122,7 +135,7 @@ def _files_in(db: sqlite3.Connection, data: Path, table: str) -> list[tuple[str,
     out = []
     for path, rel, fmt, key, partial, n in db.execute(
             "SELECT path, path_is_relative, file_format, encryption_key, partial_max, record_count FROM ducklake_data_file "
-            f"WHERE table_id = :tid AND {_visible()} ORDER BY file_order, data_file_id", args).fetchall():
+            f"WHERE table_id = :tid AND {visible()} ORDER BY file_order, data_file_id", args).fetchall():
         full = base + path if rel else path
         if fmt != "parquet" or key is not None or partial is not None or "://" in full:
             return None
@@ -137,13 +150,8 @@ def table_files(con, table: str, columns: list[str], read_dictionary: tuple[str,
     `store` (the store's directory) the file list comes from its SQLite catalog (catalog_files),
     else, or where that cannot tell, from DuckDB on `con` (four DuckLake queries)."""
     known, listed = _listing(store, table) if store is not None else (False, None)
-    if known and listed is None:  # deletions or rows in the catalog: only DuckDB gives the answer
-        return None
     if known:
-        files = _parquet_files([p for p, _ in listed], columns, read_dictionary)
-        # a footer that disagrees with the catalog's row count: let DuckDB read it
-        ok = files is not None and all(pf.metadata.num_rows == n for pf, (_, n) in zip(files, listed))
-        return files if ok else None
+        return _listed_files(listed, columns, read_dictionary)
     # the table's row count rides along with its file list (one catalog round instead of two)
     rows = con.execute(f"SELECT f.data_file, f.delete_file, (SELECT count(*) FROM {table}) "
                        f"FROM ducklake_list_files('{CATALOG}', '{table}') f").fetchall()
@@ -159,6 +167,23 @@ def table_files(con, table: str, columns: list[str], read_dictionary: tuple[str,
     deleted = con.execute(f"SELECT count(*) FROM ducklake_table_deletions('{CATALOG}', 'main', '{table}', 0, ?)",
                           [snap]).fetchone()[0]
     return None if deleted else out
+
+
+def catalog_table_files(store, table: str, columns: list[str]) -> list | None:
+    """table_files' answer from the store's SQLite catalog alone: None also where the catalog
+    cannot tell (no DuckDB query: for a reader that then asks SQL for the rows themselves)."""
+    known, listed = _listing(store, table)
+    return _listed_files(listed, columns, ()) if known else None
+
+
+def _listed_files(listed: list[tuple[str, int]] | None, columns: list[str], read_dictionary: tuple[str, ...]) -> list | None:
+    """The catalog's listing as ParquetFiles; None for none (deletions or rows in the catalog: only
+    DuckDB gives the answer) and where a footer disagrees with the catalog's row count."""
+    if listed is None:
+        return None
+    files = _parquet_files([p for p, _ in listed], columns, read_dictionary)
+    ok = files is not None and all(pf.metadata.num_rows == n for pf, (_, n) in zip(files, listed))
+    return files if ok else None
 
 
 def _parquet_files(paths: list[str], columns: list[str], read_dictionary: tuple[str, ...]) -> list | None:
