@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from iu_tracks.replay import source, write_replay
 from iu_tracks.replay.direct import DirectObservations
-from iu_tracks.store import connect, writer
+from iu_tracks.store import Site, connect, init_store, writer
 
 from test_replay import Recording, _scrambled_store
 from test_replay_store import T0_NS, _insert, _tracks_sql
@@ -109,14 +109,28 @@ def test_deleted_or_inlined_rows_send_the_reads_to_sql(tmp_path):
     assert s["observation_reads"] == "sql" and s["n_boxes"] == s["n_observations"] - 1  # the added row has no box
 
 
-def test_a_replay_by_files_is_the_replay_by_sql(two_sensor_store, tmp_path):
+@pytest.fixture(scope="module")
+def files_only_store(tmp_path_factory):
+    """Observations and tracks in Parquet files only; the sensor and the site inlined in the catalog."""
+    path = tmp_path_factory.mktemp("files-only") / "store"
+    _scrambled_store(path)
+    return path
+
+
+@pytest.mark.parametrize("which", ["two_sensor_store", "files_only_store"])
+def test_a_replay_by_files_is_the_replay_by_sql(which, request, tmp_path):
+    """The same recording by files and by SQL; by files, the store's DuckDB connection is opened
+    only where a table needs SQL (the two-sensor store's tracks are partly inlined in the catalog;
+    the files-only store needs none)."""
+    store = request.getfixturevalue(which)
     recs = {}
     for direct in (True, False):
         layout = tmp_path / f"l{direct}.toml"
         layout.write_text(f"[replay]\nwindow_rows = 500\ndirect_reads = {str(direct).lower()}\n")
         out = tmp_path / f"r{direct}.rrd"
-        s = write_replay(two_sensor_store, out=out, layout=layout)
+        s = write_replay(store, out=out, layout=layout)
         assert s["observation_reads"] == ("parquet" if direct else "sql")
+        assert s["store_opened"] == (not direct or which == "two_sensor_store")
         recs[direct] = (s, Recording(out))
     (a, ra), (b, rb) = recs[True], recs[False]
     assert a["instances"] == b["instances"] and a["windows"] == b["windows"] >= 4
@@ -228,3 +242,141 @@ def test_chip_sizes_as_of_each_pose(pose_keys, chip_keys, scale):
     rows = sorted(zip(got.column("track_id").to_pylist(), got.column("t_ns").to_pylist(),
                       got.column("chip_width_px").to_pylist(), got.column("chip_height_px").to_pylist()))
     assert rows == _asof_by_hand(poses, chips)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(["cam", "gps", "uav"]), st.sampled_from(["car", "person", "unknown"]),
+                          st.one_of(st.none(), st.integers(0, 10**12)), st.one_of(st.none(), st.integers(0, 10**12)),
+                          st.one_of(st.none(), st.integers(0, 40))), min_size=1, max_size=30))
+@example([("cam", "car", 0, 4_000_000_000, 101), ("cam", "car", 5, 5, 2), ("gps", "person", None, 9, 3)])
+def test_sensor_classes_and_sample_intervals_are_the_pandas_reference(rows):
+    """read_sensors' per-sensor classes and median sample interval (pyarrow / numpy) against the
+    same reductions in pandas: classes as sorted unique (sensor, class) pairs, the interval as the
+    median over tracks of more than one sample of (t_end - t_start) / (n_obs - 1), kept if > 0."""
+    tracks = pa.table({"sensor": [r[0] for r in rows], "class": [r[1] for r in rows],
+                       "t_start_ns": pa.array([r[2] for r in rows], pa.int64()),
+                       "t_end_ns": pa.array([r[3] for r in rows], pa.int64()), "n_obs": pa.array([r[4] for r in rows], pa.int64())})
+    df = tracks.to_pandas()
+    want_classes: dict[str, list[str]] = {}
+    for s, c in df[["sensor", "class"]].drop_duplicates().sort_values(["sensor", "class"]).itertuples(index=False):
+        want_classes.setdefault(s, []).append(c)
+    many = df[df["n_obs"] > 1]
+    step = (many["t_end_ns"] - many["t_start_ns"]) / 1e9 / (many["n_obs"] - 1)
+    want_interval = {s: float(m) for s, m in step.groupby(many["sensor"]).median().items() if m > 0}
+    assert source._sensor_classes(tracks) == want_classes
+    assert source._median_intervals(tracks) == pytest.approx(want_interval, rel=1e-12)
+
+
+def _tracks_equal_the_sql(store, con) -> int:
+    """direct.read_tracks against source.read_tracks' SQL over windows and sensor filters; the
+    number of comparisons where the files answered."""
+    from iu_tracks.replay import direct as D
+
+    whole, _ = source.resolve_window(con, None, None, None, None, None, 0.0)
+    third = (whole.end_ns - whole.start_ns) // 3
+    answered = 0
+    for window in (whole, source.Window(whole.start_ns + third, whole.start_ns + 2 * third),
+                   source.Window(whole.end_ns + 1, whole.end_ns + 10**9)):
+        for sensors in (None, ("cam",), ("gps",), ("nope",)):
+            got = D.read_tracks(store, window.lo_us, window.hi_us, sensors)
+            if got is not None:
+                want = source.read_tracks(con, window, sensors)
+                assert got.equals(want), (window, sensors)
+                answered += 1
+    return answered
+
+
+def test_tracks_from_the_files_are_the_sql_and_defer_to_it(tmp_path):
+    """The tracks overlapping a window, read from the tracks' Parquet files, are read_tracks' SQL
+    answer (rows, order, types); after a track is deleted (a delete file) or rows are inlined in the
+    catalog, the files alone are not the table and the reader says so (None: SQL answers)."""
+    from iu_tracks.replay import direct as D
+
+    store = tmp_path / "s"
+    init_store(store, Site(48.1, 11.5, 500.0))
+    rng = np.random.default_rng(5)
+    n = 14  # one Parquet file (DuckLake inlines up to 10 rows), with a null class and a track without times
+    t0 = T0_NS + rng.integers(0, 8 * 10**9, n) // 1000 * 1000
+    tracks = pd.DataFrame({"track_id": [f"{'cam' if i % 3 else 'gps'}:{i}" for i in range(n)],
+                           "sensor": ["cam" if i % 3 else "gps" for i in range(n)],
+                           "class": [None if i == 4 else ("car", "person")[i % 2] for i in range(n)],
+                           "t_start_ns": t0, "t_end_ns": t0 + rng.integers(0, 4 * 10**9, n) // 1000 * 1000,
+                           "n_obs": rng.integers(1, 300, n), "x_min_m": rng.normal(0, 9, n), "x_max_m": rng.normal(20, 9, n),
+                           "y_min_m": rng.normal(0, 9, n), "y_max_m": np.where(np.arange(n) == 7, np.nan, rng.normal(20, 9, n))})
+    tracks.loc[9, ["t_start_ns", "t_end_ns"]] = None
+    with writer(store, "test") as con:
+        con.execute("INSERT INTO observations (track_id, sensor, t) VALUES ('cam:1', 'cam', make_timestamptz(?)), "
+                    "('cam:1', 'cam', make_timestamptz(?))", [T0_NS // 1000, (T0_NS + 12 * 10**9) // 1000])
+        _insert(con, "tracks", tracks.astype({"t_start_ns": "Int64", "t_end_ns": "Int64"}))
+    con = connect(store)
+    assert _tracks_equal_the_sql(store, con) == 12
+    got = D.read_tracks(store, 0, 2**61, None)
+    assert got.num_rows == n - 1 and "unknown" in got.column("class").to_pylist()  # the untimed track overlaps nothing
+    con.close()
+    store2 = tmp_path / "s2"
+    _scrambled_store(store2)
+    con = connect(store2)
+    assert _tracks_equal_the_sql(store2, con) == 12
+    con.close()
+    with writer(store2, "test") as con:
+        con.execute("DELETE FROM tracks WHERE track_id = 'cam:1'")
+    assert D.read_tracks(store2, 0, 2**61, None) is None
+    store3 = tmp_path / "s3"
+    _scrambled_store(store3)
+    _with_ground_tracker(store3)  # 9 more tracks, inlined in the catalog
+    assert D.read_tracks(store3, 0, 2**61, None) is None
+    con = connect(store3)
+    assert source.read_tracks(con, source.Window(0, 2**62), None, store=store3).equals(
+        source.read_tracks(con, source.Window(0, 2**62), None))
+    con.close()
+
+
+_NAMES = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), min_size=1, max_size=12)
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.lists(st.tuples(_NAMES, st.one_of(st.none(), _NAMES),
+                          st.one_of(st.none(), st.dictionaries(_NAMES, st.floats(allow_nan=False) | st.integers(-10**15, 10**15), max_size=3)),
+                          st.one_of(st.none(), st.integers(0, 2**31 - 1)), st.one_of(st.none(), st.integers(0, 2**31 - 1))),
+                min_size=1, max_size=8, unique_by=lambda r: r[0]),
+       st.floats(-90, 90), st.floats(-180, 180), st.floats(-500, 9000), st.integers(0, 7))
+@example([("o'brien", "cam'era", {"k": "v'"}, 1280, None)], 48.137, 11.575, 519.0, 0)
+def test_sensor_and_site_rows_from_the_catalog_are_the_sql(tmp_path_factory, rows, lat, lon, h, drop):
+    """The sensors' rows and the site read from the catalog's inlined rows (store.inlined) are the
+    SQL's: text (quotes, any Unicode), JSON text, integers, nulls, doubles from their stored text;
+    a deleted row is gone from both; a table with rows in a file is left to SQL (None)."""
+    import json
+
+    from iu_tracks.store.inlined import inlined_rows
+
+    store = tmp_path_factory.mktemp("inlined") / "s"
+    init_store(store, Site(lat, lon, h))
+    with writer(store, "test") as con:
+        for name, kind, model, w, hh in rows:
+            con.execute("INSERT INTO sensors VALUES (?, ?, ?, ?, ?, now())",
+                        [name, kind, None if model is None else json.dumps(model), w, hh])
+        con.execute("DELETE FROM sensors WHERE name = ?", [rows[drop % len(rows)][0]])
+    con = connect(store)
+    want = source.read_sensor_rows(con, None)
+    assert source.read_sensor_rows(con, None, store) == want and len(want) == len(rows) - 1
+    some = [rows[0][0], "not-a-sensor"]
+    assert source.read_sensor_rows(con, some, store) == source.read_sensor_rows(con, some)
+    assert source.read_site(con, store) == source.read_site(con) == (lat, lon, h)
+    assert inlined_rows(store, "sites", ["lat0_deg", "lon0_deg", "h0_m"]) == [(lat, lon, h)]
+    con.close()
+
+
+def test_a_table_with_rows_in_files_is_left_to_sql(tmp_path):
+    from iu_tracks.store.inlined import inlined_rows
+
+    store = tmp_path / "s"
+    init_store(store, Site(48.0, 11.0, 500.0))
+    cols = ["name", "kind", "model_json", "image_width_px", "image_height_px"]
+    with writer(store, "test") as con:
+        con.execute("INSERT INTO sensors SELECT 's' || i, 'ground', NULL, NULL, NULL, now() FROM range(30) r(i)")
+    assert inlined_rows(store, "sensors", cols) is None  # 30 rows: a Parquet file, past DuckLake's inlining limit
+    con = connect(store)
+    assert source.read_sensor_rows(con, None, store) == source.read_sensor_rows(con, None) and len(source.read_sensor_rows(con, None)) == 30
+    con.close()
+    assert inlined_rows(store, "sensors", ["name", "no_such_column"]) is None
+    assert inlined_rows(tmp_path / "not-a-store", "sensors", cols) is None

@@ -17,7 +17,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from ..store.files import row_group_index, table_files
+from ..store.files import catalog_table_files, row_group_index, table_files
 
 COLUMNS = ["track_id", "sensor", "t", "frame", "box_left_px", "box_top_px", "box_width_px", "box_height_px",
            "x_m", "y_m", "lat_deg", "lon_deg"]
@@ -158,6 +158,36 @@ class DirectObservations(TimeIndexed):
         for name in PASSED:
             cols[name] = pa.array([], pa.int64() if name == "frame" else pa.float64())
         return pa.table(cols)
+
+
+TRACK_COLUMNS = ["track_id", "sensor", "class", "t_start", "t_end", "n_obs", "x_min_m", "x_max_m", "y_min_m", "y_max_m"]
+UTC_US = pa.timestamp("us", tz="UTC")
+
+
+def read_tracks(store, lo_us: int, hi_us: int, sensors) -> pa.Table | None:
+    """source.read_tracks' rows from the tracks table's Parquet files (tracks with t_start < hi_us
+    and t_end >= lo_us, of `sensors` or all; class null as 'unknown'; ordered by sensor, t_start,
+    track_id), or None where the catalog does not say the files alone hold the table (then SQL
+    answers: a delete file after linking, rows inlined in the catalog, another catalog)."""
+    files = catalog_table_files(store, "tracks", TRACK_COLUMNS)
+    if files is None or any(pf.schema_arrow.field(c).type != UTC_US for pf in files for c in ("t_start", "t_end")):
+        return None
+    parts = [pf.read(columns=TRACK_COLUMNS, use_threads=False) for pf in files]
+    if not parts:
+        return None
+    try:
+        t = pa.concat_tables(parts) if len(parts) > 1 else parts[0]
+    except pa.ArrowInvalid:  # files of different column types (the table's schema changed): SQL casts them
+        return None
+    t0, t1 = (pc.cast(t.column(c), pa.int64()) for c in ("t_start", "t_end"))
+    keep = pc.and_(pc.less(t0, hi_us), pc.greater_equal(t1, lo_us))
+    if sensors is not None:
+        keep = pc.and_(keep, in_values(t.column("sensor"), pa.array(list(sensors), type=pa.utf8())))
+    out = pa.table({"track_id": t.column("track_id"), "sensor": t.column("sensor"),
+                    "class": pc.coalesce(t.column("class"), pa.scalar("unknown", t.schema.field("class").type)),
+                    "t_start_ns": pc.multiply(t0, 1000), "t_end_ns": pc.multiply(t1, 1000),
+                    **{c: t.column(c) for c in TRACK_COLUMNS[5:]}}).filter(keep)
+    return out.sort_by([("sensor", "ascending"), ("t_start_ns", "ascending"), ("track_id", "ascending")])
 
 
 BIG, SMALL = np.iinfo(np.int64).max, np.iinfo(np.int64).min  # "no frame" in the min / max reductions

@@ -315,13 +315,16 @@ def _lanes(rec: rr.RecordingStream, path_of, ids: np.ndarray, labels: list[str],
     # a start row holds the interval's id; a reset is an empty row (rerun: an empty state resets)
     starts_before = np.concatenate([[0], np.cumsum(is_start)])
     bounds = np.flatnonzero(np.r_[True, li[1:] != li[:-1], True]) if len(li) else np.array([0])
-    labels_arr = np.array(labels, dtype=object)
+    # each lane's configuration as slices of three whole arrays, not the archetype's converters
+    # (a third of the cost per lane)
+    config = [(rr.StateConfiguration.descriptor_values(), ids_arr),
+              (rr.StateConfiguration.descriptor_labels(), pa.array(list(labels), type=pa.utf8())),
+              (rr.StateConfiguration.descriptor_colors(), pa.array(np.asarray(colors, dtype=np.uint32)))]
     for k in range(len(bounds) - 1):  # one send per lane entity
         a, b = int(bounds[k]), int(bounds[k + 1])
         path = path_of(int(li[a]))
-        members = np.unique(which[a:b])
-        rec.log(path, rr.StateConfiguration(values=ids[members].tolist(), labels=labels_arr[members].tolist(),
-                                            colors=colors[members]), static=True)
+        members = pa.array(np.unique(which[a:b]))
+        rec.log(path, [rr.DescribedComponentBatch(C.Batch(arr.take(members)), desc) for desc, arr in config], static=True)
         values = ids_arr.take(pa.array(which[a:b][is_start[a:b]]))
         offs = (starts_before[a:b + 1] - starts_before[a]).astype(np.int32)
         rec.send_columns(path, C.time_columns(t[a:b]), [C.column(rr.StateChange.descriptor_state(), values, offs)])

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import math
+import threading
+import time
 from dataclasses import dataclass, field
 
 import duckdb
@@ -99,19 +101,81 @@ def connect(store) -> duckdb.DuckDBPyConnection:
     return store_connect(store, read_only=True, spatial=False)  # the replay's SQL needs no spatial function
 
 
+class Opener:
+    """The replay's own connection to the store, and a cursor per worker thread, opened on first use,
+    once, by the first thread that needs one. Why: a replay that reads all it needs from the files
+    and the catalog (direct reads, inlined rows, tables the catalog says are empty) opens none, and
+    opening one is ~70 ms of CPU (DuckDB loading its extensions, DuckLake attaching the catalog, the
+    first query's catalog load). The cursors are made with the connection, before any query: a
+    cursor made while another thread's DuckLake query ran could wait for that query and longer (seen:
+    a worker stuck in its USE for the whole replay, and the pool's shutdown waiting 0.6 s for it)."""
+
+    def __init__(self, store, n_cursors: int):
+        self.store, self.n_cursors = store, n_cursors
+        self._lock = threading.Lock()
+        self._got = None  # (connection, cursors), or what opening them raised
+        self.seconds = 0.0  # how long opening took
+
+    def get(self, k: int | None = None):
+        """The connection (k None) or cursor k, opened now if not yet."""
+        with self._lock:
+            if self._got is None:
+                t = time.perf_counter()
+                try:
+                    raw = connect(self.store)
+                    # every streamed window scans the same Parquet files: parse their footers once
+                    # (DuckLake's files are immutable, and this connection is the replay's own)
+                    raw.execute("SET parquet_metadata_cache = true")
+                    # The replay is its own pipeline (a reader thread, the builder, rerun's sink):
+                    # DuckDB's intra-query threads only oversubscribe the cores (measured on 2 cores:
+                    # ~15 % more CPU for no gain in wall time), and one thread reads a window (~2.7 M
+                    # rows/s) faster than the sink writes.
+                    raw.execute("SET threads = 1")
+                    self._got = (raw, [cursor(raw) for _ in range(self.n_cursors)])
+                except Exception as exc:
+                    self._got = exc
+                self.seconds = time.perf_counter() - t
+        if isinstance(self._got, Exception):
+            raise self._got
+        raw, cursors = self._got
+        return raw if k is None else cursors[k]
+
+    @property
+    def opened(self) -> bool:
+        return isinstance(self._got, tuple)
+
+
 class OneAtATime:
     """A DuckDB connection (or cursor) whose queries, and those of the cursors made from it, run
     one at a time (a lock shared by all of them). Why: the replay queries from several threads, and
     two DuckLake queries at once on a SQLite catalog can stall on its lock for ~1 s (seen: a
     2-worker scene pool where one query took 1.0 s instead of 0.03 s, in every other replay);
     DuckLake's catalog work does not run in parallel anyway. Results are read after the lock is
-    released (DuckDB materialises a result in `execute`). Everything else is the connection's."""
+    released (DuckDB materialises a result in `execute`). Everything else is the connection's.
+    `lazy(opener, k)` makes one of an Opener's connection (k None) or cursors, opened on first use."""
 
     def __init__(self, con, lock=None):
-        import threading
-
-        self._con = con
+        self._target = con
+        self._opener: tuple[Opener, int | None] | None = None
         self._lock = lock if lock is not None else threading.Lock()
+
+    @classmethod
+    def lazy(cls, opener: Opener, k: int | None, lock) -> "OneAtATime":
+        out = cls(None, lock)
+        out._opener = (opener, k)
+        return out
+
+    @property
+    def _con(self):
+        if self._target is None:
+            self._target = self._opener[0].get(self._opener[1])
+        return self._target
+
+    def close(self) -> None:
+        """Close it; nothing to do for a lazy one whose store was never opened."""
+        if self._target is None and not (self._opener is not None and self._opener[0].opened):
+            return
+        self._con.close()
 
     def execute(self, *args, **kwargs):
         with self._lock:
@@ -236,31 +300,81 @@ def _iso(t_ns: int) -> str:
     return str(np.datetime64(int(t_ns), "ns").astype("datetime64[us]")) + "Z"
 
 
+def _sensor_classes(tracks: pa.Table) -> dict[str, list[str]]:
+    """Per sensor, its tracks' classes, sorted."""
+    pairs = tracks.select(["sensor", "class"]).group_by(["sensor", "class"]).aggregate([])
+    out: dict[str, list[str]] = {}
+    for sensor, cls in sorted(zip(*(pairs.column(c).to_pylist() for c in ("sensor", "class")))):
+        out.setdefault(sensor, []).append(cls)
+    return out
+
+
+def _median_intervals(tracks: pa.Table) -> dict[str, float]:
+    """Per sensor, the median over its tracks of more than one sample of (t_end - t_start) /
+    (n_obs - 1), seconds; tracks without both times are left out, sensors whose median is not > 0 too."""
+    n = tracks.column("n_obs").to_numpy(zero_copy_only=False).astype(np.float64)
+    t0, t1 = (tracks.column(c).to_numpy(zero_copy_only=False).astype(np.float64) for c in ("t_start_ns", "t_end_ns"))
+    many = n > 1  # NaN (a null n_obs) is not
+    step = (t1[many] - t0[many]) / 1e9 / (n[many] - 1)
+    sensor = tracks.column("sensor").to_numpy(zero_copy_only=False)[many]
+    ok = np.isfinite(step)
+    out = {}
+    for name in sorted(set(sensor[ok].tolist())):  # per sensor, a few
+        med = float(np.median(step[ok & (sensor == name)]))
+        if med > 0:
+            out[name] = med
+    return out
+
+
 def read_sensors(con, window: Window | None, sensors, tracks: pa.Table | None = None,
                  scan: "WindowScan | None" = None) -> dict[str, SensorInfo]:
     """The sensors of the replay with their observation counts in the window; classes and typical
     sampling intervals come from `tracks` (read_tracks), the counts from `scan` (scan_window; made
     here without it), so this costs one scan of observations, shared with plan_windows."""
+    if window is not None and scan is None:
+        scan = scan_window(con, window, sensors)
+    return sensor_infos(read_sensor_rows(con, sensors), scan, tracks)
+
+
+def _inlined(store, table: str, columns: list[str]) -> list[tuple] | None:
+    """store.inlined's rows of `table`, or None (also without `store`)."""
+    if store is None:
+        return None
+    from ..store.inlined import inlined_rows
+
+    return inlined_rows(store, table, columns)
+
+
+SENSOR_COLUMNS = ["name", "kind", "model_json", "image_width_px", "image_height_px"]
+
+
+def read_sensor_rows(con, sensors, store=None) -> dict[str, tuple]:
+    """The sensors table's rows (of `sensors`, or all), by name in name order: (name, kind,
+    model_json text, width_px, height_px); with `store`, from the catalog's inlined rows where they
+    are all there (store.inlined), else by SQL."""
+    rows = _inlined(store, "sensors", SENSOR_COLUMNS)
+    if rows is not None:
+        keep = None if sensors is None else set(sensors)
+        return {r[0]: r for r in sorted(rows, key=lambda r: (r[0] is None, r[0] or "")) if keep is None or r[0] in keep}  # a few rows
     clause, params = _sensor_clause(sensors, "name")
     rows = con.execute(
         f"SELECT name, kind, CAST(model_json AS VARCHAR), image_width_px, image_height_px FROM sensors WHERE true{clause} ORDER BY name",
         params,
     ).fetchall()
-    meta = {r[0]: r for r in rows}
+    return {r[0]: r for r in rows}
+
+
+def sensor_infos(meta: dict[str, tuple], scan: "WindowScan | None", tracks: pa.Table | None) -> dict[str, SensorInfo]:
+    """read_sensors' answer from the sensors' rows (read_sensor_rows; {} gives what the
+    observations alone say: what the streamed windows need, not the views), the window scan (None
+    without a window) and the tracks."""
     stats: dict[str, tuple] = {}
     classes: dict[str, list[str]] = {}
     interval: dict[str, float] = {}
-    if window is not None:
-        stats = (scan if scan is not None else scan_window(con, window, sensors)).per_sensor()
+    if scan is not None:
+        stats = scan.per_sensor()
     if tracks is not None and tracks.num_rows:
-        df = tracks.select(["sensor", "class", "t_start_ns", "t_end_ns", "n_obs"]).to_pandas()
-        for sensor, cls in df[["sensor", "class"]].drop_duplicates().sort_values(["sensor", "class"]).itertuples(index=False):
-            classes.setdefault(sensor, []).append(cls)  # a row per (sensor, class)
-        many = df[df["n_obs"] > 1]
-        step = (many["t_end_ns"] - many["t_start_ns"]) / 1e9 / (many["n_obs"] - 1)
-        for sensor, med in step.groupby(many["sensor"]).median().items():
-            if med > 0:
-                interval[sensor] = float(med)
+        classes, interval = _sensor_classes(tracks), _median_intervals(tracks)
     out: dict[str, SensorInfo] = {}
     for name in sorted(set(meta) | set(stats) | set(classes)):
         m = meta.get(name)
@@ -290,7 +404,15 @@ def read_sensors(con, window: Window | None, sensors, tracks: pa.Table | None = 
     return out
 
 
-def read_tracks(con, window: Window, sensors) -> pa.Table:
+def read_tracks(con, window: Window, sensors, store=None) -> pa.Table:
+    """The tracks overlapping the window; with `store` (its directory), from the tracks' Parquet
+    files where the catalog says they hold the table (direct.read_tracks), else by SQL."""
+    if store is not None:
+        from .direct import read_tracks as from_files
+
+        table = from_files(store, window.lo_us, window.hi_us, sensors)
+        if table is not None:
+            return table
     clause, params = _sensor_clause(sensors, "sensor")
     return con.execute(
         "SELECT track_id, sensor, COALESCE(class, 'unknown') AS class, epoch_ns(t_start) AS t_start_ns, "
@@ -505,7 +627,8 @@ class ObservationReader:
         self.direct = direct if direct is not None and direct.ok else None
         if not plan:
             return
-        self._cur = cursor(con)
+        if self.direct is None:  # a cursor of its own for the SQL reads (direct reads need no connection)
+            self._cur = cursor(con)
         self._ids = ids
         if self.direct is not None:
             self.direct.ids = self._ids
@@ -541,7 +664,8 @@ class ObservationReader:
         if self._next is not None:
             self._next.cancel()
         self._pool.shutdown(wait=True)
-        self._cur.close()
+        if self._cur is not None:
+            self._cur.close()
         self._pool = None
 
 
@@ -724,7 +848,12 @@ def tracks_with_chips(con, window: Window, sensors) -> pa.Table:
     ).to_arrow_table()
 
 
-def read_site(con) -> tuple[float, float, float]:
+def read_site(con, store=None) -> tuple[float, float, float]:
+    """The site's LVCS origin (lat, lon degrees, height m); with `store`, from the catalog's inlined
+    rows when the one site row is there (store.inlined), else by SQL."""
+    rows = _inlined(store, "sites", ["lat0_deg", "lon0_deg", "h0_m"])
+    if rows is not None and len(rows) == 1:  # several: SQL's LIMIT 1 picks one
+        return tuple(float(v) for v in rows[0])
     row = con.execute("SELECT lat0_deg, lon0_deg, h0_m FROM sites LIMIT 1").fetchone()
     if row is None:
         raise StoreError("the store has no site row (was it made with iu-tracks init?)")

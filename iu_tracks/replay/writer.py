@@ -143,6 +143,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
     Returns a summary: window, counts per kind of entity, the entities, messages.
     """
     t_begin = time.perf_counter()
+    phase: dict = {}  # wall seconds of the replay's successive phases
     lay: Layout = load_layout(layout)
     if out is None and not spawn and not web:
         raise UsageError("say where the replay goes: out=FILE.rrd (-o), spawn=True (--spawn) or web=True (--web)")
@@ -155,15 +156,11 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
     if spawn and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise UsageError("--spawn opens a window, and there is no display here (DISPLAY / WAYLAND_DISPLAY unset): "
                          "use -o FILE.rrd or --web")
-    con = source.OneAtATime(source.connect(store))
-    # every streamed window scans the same Parquet files: parse their footers once (DuckLake's
-    # files are immutable, and this connection is the replay's own)
-    con.execute("SET parquet_metadata_cache = true")
-    # The replay is its own pipeline (a reader thread, the builder, rerun's sink): DuckDB's
-    # intra-query threads only oversubscribe the cores (measured on 2 cores: ~15 % more CPU for no
-    # gain in wall time), and one thread reads a window (~2.7 M rows/s) faster than the sink writes.
-    con.execute("SET threads = 1")
-    phase = {"open_store": time.perf_counter() - t_begin}
+    # The store's connection is opened when a query first needs it (source.Opener): a replay by
+    # files (direct_reads) of a store whose small tables are inlined in its catalog needs none.
+    lock = threading.Lock()
+    opener = source.Opener(store, n_cursors=2)
+    con = source.OneAtATime.lazy(opener, None, lock)
     # The scene's queries run on cursors of their own in threads, one at a time (OneAtATime: two
     # at once can stall on the SQLite catalog's lock), queued in the order they are needed:
     # DuckLake's catalog work (most of a small query's cost) does not run in parallel anyway, so
@@ -172,12 +169,9 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
     # objects and backgrounds (for the chip slots, the blueprint and the static scene, logged
     # between two windows once they are in) and the events (logged after the observations) are
     # queried once the first window is read, while the observations stream.
-    # One cursor per worker thread, made once (a cursor and its USE cost a catalog round of their
-    # own, as much as a small query), closed after the pool. They are made here, before any query:
-    # a cursor made in a worker's initializer while the other worker's DuckLake query ran could
-    # wait for that query and longer (seen: a worker stuck in its USE for the whole replay, and the
-    # pool's shutdown waiting 0.6 s for it).
-    local, cursors = threading.local(), [source.cursor(con) for _ in range(2)]
+    # One cursor per worker thread (the Opener's, made with the connection: a cursor and its USE
+    # cost a catalog round of their own, as much as a small query), closed after the pool.
+    local, cursors = threading.local(), [source.OneAtATime.lazy(opener, k, lock) for k in range(2)]
     free = list(cursors)
     free_lock = threading.Lock()
 
@@ -215,27 +209,38 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
                 return fn(local.cur, *args)
             return pool.submit(run)
 
+        # what the files and the catalog give without SQL, where they can (replay.direct_reads)
+        by_files = store if lay.params.direct_reads else None
         # the observation files' index needs no window: it is made while the window is resolved
-        direct_f = query(source.open_direct, sensors, store) if lay.params.direct_reads else None
+        direct_f = query(source.open_direct, sensors, store) if by_files else None
         def data_bounds():  # the window of all the data, from the files' footers where they can say
             direct = direct_f.result()
             return direct.bounds() if direct is not None else None
 
         window, selection = source.resolve_window(con, start_ns, end_ns, sensors, tracks, event_id, lay.params.selection_pad_s,
                                                   data_bounds if direct_f is not None else None)
+        first = direct = scan = None
         if window is not None:
-            tracks_f = query(source.read_tracks, window, sensors)
+            tracks_f = query(source.read_tracks, window, sensors, by_files)
             direct = direct_f.result() if direct_f is not None else None  # one file index: the scan and the reads
             scan_f = query(source.scan_window, window, sensors, direct)
+        # the sensors' rows are for the views (kinds, models, image sizes), not for the streamed
+        # windows: queried after the tracks and the scan, the first SQL of a replay by files
+        meta_f = query(source.read_sensor_rows, sensors, by_files)
+        if window is not None:
             tracks_t = tracks_f.result()
             scan = scan_f.result()
-            infos = source.read_sensors(con, window, sensors, tracks_t, scan=scan)
         else:
             tracks_t = _empty_table(["track_id", "sensor", "class"])
-            infos = source.read_sensors(con, window, sensors, None)
+        infos = source.sensor_infos({}, scan, tracks_t if window is not None else None)  # the observations' own
         n_obs = sum(s.n_obs for s in infos.values())
-        first = None
-        if window is not None and n_obs:
+
+        def all_sensors() -> dict:
+            """The sensors with their rows (waits for them): what the views and the chips need."""
+            return source.sensor_infos(meta_f.result(), scan, tracks_t if window is not None else None)
+
+        if n_obs:
+            # the reader starts before the sensors' query is in (the store may still be opening)
             track_index = TrackIndex(tracks_t)
 
             def arrange(table, lo_us):  # on the read thread: sorting a window overlaps building the previous one
@@ -244,9 +249,9 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
             reader = source.ObservationReader(con, scan.plan(lay.params.window_rows), sensors, lay.params.max_gap_s,
                                               track_index.ids, direct, arrange)
             first = reader.first
-            with_chips_f = query_after(first, source.tracks_with_chips, window, list(infos), table="chips")
+            with_chips_f = query_after(first, lambda cur: source.tracks_with_chips(cur, window, list(all_sensors())), table="chips")
         objects_f = query_after(first, source.read_objects, table="objects")
-        site_f = query_after(first, source.read_site)  # for the static scene: the objects and footprints
+        site_f = query_after(first, source.read_site, by_files)  # for the static scene: the objects and footprints
         backgrounds_f = query_after(first, source.read_backgrounds, sensors, table="backgrounds")
         if window is not None:
             events_f = query_after(first, source.read_events, window, sensors, table="events")
@@ -266,7 +271,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         sinks = _sinks(rec, out, spawn, web, port, lay.params.web_memory_limit, summary)
         rec.set_sinks(*sinks)
         try:
-            result = _log(rec, con, lay, scene, sensors, progress, phase, t_begin, str(store),
+            result = _log(rec, con, lay, scene, sensors, progress, phase, t_begin, str(store), meta_f, all_sensors,
                           objects_f, backgrounds_f, site_f, reader, with_chips_f, events_f, flusher, track_index)
         except BaseException:
             rec.disconnect()
@@ -294,12 +299,14 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         "seconds": round(time.perf_counter() - t_begin, 3),
         "phase_seconds": {k: round(v, 3) for k, v in
                           {**phase, "close": time.perf_counter() - t_begin - sum(phase.values())}.items()},
+        "store_opened": opener.opened,  # whether any query needed SQL (source.Opener)
+        "store_open_seconds": round(opener.seconds, 3),
     })
     return summary
 
 
 def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progress, phase: dict,
-         t_begin: float, store: str, objects_f: Future, backgrounds_f: Future, site_f: Future,
+         t_begin: float, store: str, meta_f: Future, all_sensors, objects_f: Future, backgrounds_f: Future, site_f: Future,
          reader: source.ObservationReader | None, with_chips: Future | None, events: Future | None,
          flusher: ThreadPoolExecutor, track_index: TrackIndex | None) -> dict:
     """Everything into the recording: the observations by window, with the blueprint, the static
@@ -307,7 +314,7 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
     latest with the last window), then the events (`scene.events` is set then). The order of a
     recording's messages does not change what it shows, and a live viewer switches to the
     blueprint when it arrives."""
-    infos, window, messages = scene.sensors, scene.window, scene.messages
+    window, messages = scene.window, scene.messages
     rec.send_recording_name(Path(store).name + (f" {source._iso(window.start_ns)} .. {source._iso(window.end_ns)}" if window else ""))
     stream = ObservationStream(rec, lay, scene, track_index)
     done: dict = {}
@@ -315,6 +322,8 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
     def log_scene() -> None:
         """The blueprint and the static scene: objects, backgrounds, footprints, track lanes."""
         objects, backgrounds, scene.site = objects_f.result(), backgrounds_f.result(), site_f.result()
+        # from here on, every sensor with its row (the streamed windows so far needed only their counts)
+        scene.sensors = infos = all_sensors()
         cameras = [s.name for s in infos.values() if s.is_camera]
         sizes = {s.name: (s.width_px, s.height_px) for s in infos.values() if s.width_px and s.height_px}
         if backgrounds.num_rows:
@@ -342,7 +351,7 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
 
     if window is None or not scene.n_obs:
         log_scene()
-    phase["scene"] = time.perf_counter() - t_begin - sum(phase.values())
+    phase["start"] = time.perf_counter() - t_begin - sum(phase.values())
 
     chips = None
     flushes: deque = deque()  # the sink's flushes in flight, oldest first
@@ -355,7 +364,7 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
                              store if lay.params.direct_reads else None)
 
         windows = iter(reader)
-        scene_queries = [f for f in (objects_f, backgrounds_f, site_f, with_chips) if f is not None]
+        scene_queries = [f for f in (meta_f, objects_f, backgrounds_f, site_f, with_chips) if f is not None]
         chips_lo, chips_first = None, True
         clock = time.perf_counter()
 
