@@ -7,8 +7,9 @@ WGS84 positions, no chips) is written once, then:
 1. store -> .rrd: `write_replay(store, out=...)` for the whole window of N observations (default
    1 million), observations per second, end to end (DuckDB read, grouping, Arrow building,
    send_columns, file written and closed).
-   Printed with the phases (opening the store, the scene, streaming the observations, closing
-   the file): opening the store (DuckDB loading its extensions) is a fixed cost per process.
+   Printed with the phases (the start: the window, its scan, the tracks and sensors, the first
+   window read; streaming the observations; the events; closing the file), and whether the replay
+   opened a DuckDB connection (it reads this store's files and catalog directly).
 2. Baseline A, bare send_columns: the very column batches the replay sends (boxes, ground
    points and trail segments, map points and trail segments), built beforehand in memory, sent
    with rr.send_columns to an .rrd file and closed, two ways: all at once, and flushed window by
@@ -422,9 +423,10 @@ def main() -> int:
         stream_s = ph["observations"] + ph["close"]
         print(f"1. store -> .rrd: {n:,} observations ({summary['windows']} streamed windows, {len(summary['entities'])} entities, "
               f"{out.stat().st_size / 1e6:.0f} MB) in {dt:.2f} s wall, {cpu:.2f} s CPU: {n / dt / 1e6:.2f} M obs/s end to end")
+        opened = (f"its DuckDB connection opened in {summary['store_open_seconds']:.2f} s" if summary["store_opened"]
+                  else "no DuckDB connection opened (files and catalog read directly)")
         print(f"   phases: {', '.join(f'{k} {v:.2f} s' for k, v in ph.items())}; streaming (observations + close) "
-              f"{stream_s:.2f} s = {n / stream_s / 1e6:.2f} M obs/s; without opening the store (a fixed cost "
-              f"per process) {n / (dt - ph['open_store']) / 1e6:.2f} M obs/s")
+              f"{stream_s:.2f} s = {n / stream_s / 1e6:.2f} M obs/s; {opened}")
         print(f"   observation stages (main thread): {', '.join(f'{k} {v:.2f} s' for k, v in summary['stage_seconds'].items())}")
         sends, cuts = bare_arrays(store, a.layout)
         b = time_bare(sends, cuts, tmp / "bare.rrd", a.repeat)
