@@ -119,9 +119,8 @@ def files_only_store(tmp_path_factory):
 
 @pytest.mark.parametrize("which", ["two_sensor_store", "files_only_store"])
 def test_a_replay_by_files_is_the_replay_by_sql(which, request, tmp_path):
-    """The same recording by files and by SQL; by files, the store's DuckDB connection is opened
-    only where a table needs SQL (the two-sensor store's tracks are partly inlined in the catalog;
-    the files-only store needs none)."""
+    """The same recording by files and by SQL; by files, neither store needs its DuckDB connection
+    (the two-sensor store's tracks are partly inlined in the catalog, the other's are in a file)."""
     store = request.getfixturevalue(which)
     recs = {}
     for direct in (True, False):
@@ -130,7 +129,7 @@ def test_a_replay_by_files_is_the_replay_by_sql(which, request, tmp_path):
         out = tmp_path / f"r{direct}.rrd"
         s = write_replay(store, out=out, layout=layout)
         assert s["observation_reads"] == ("parquet" if direct else "sql")
-        assert s["store_opened"] == (not direct or which == "two_sensor_store")
+        assert s["store_opened"] == (not direct)
         recs[direct] = (s, Recording(out))
     (a, ra), (b, rb) = recs[True], recs[False]
     assert a["instances"] == b["instances"] and a["windows"] == b["windows"] >= 4
@@ -286,10 +285,12 @@ def _tracks_equal_the_sql(store, con) -> int:
     return answered
 
 
-def test_tracks_from_the_files_are_the_sql_and_defer_to_it(tmp_path):
-    """The tracks overlapping a window, read from the tracks' Parquet files, are read_tracks' SQL
-    answer (rows, order, types); after a track is deleted (a delete file) or rows are inlined in the
-    catalog, the files alone are not the table and the reader says so (None: SQL answers)."""
+def test_tracks_read_without_sql_are_the_sql_and_defer_to_it(tmp_path):
+    """The tracks overlapping a window, read from the tracks' Parquet files minus their delete
+    files' positions plus the rows inlined in the catalog (store.files.read_table), are read_tracks'
+    SQL answer (rows, order, types): tracks in one file, after a DELETE (a delete file), after an
+    UPDATE (a delete file and the new row inlined, its timestamps as the catalog's text), with rows
+    inlined beside a file. Rows inlined under two schema versions are left to SQL (None)."""
     from iu_tracks.replay import direct as D
 
     store = tmp_path / "s"
@@ -313,21 +314,26 @@ def test_tracks_from_the_files_are_the_sql_and_defer_to_it(tmp_path):
     got = D.read_tracks(store, 0, 2**61, None)
     assert got.num_rows == n - 1 and "unknown" in got.column("class").to_pylist()  # the untimed track overlaps nothing
     con.close()
+    with writer(store, "test") as con:
+        con.execute("UPDATE tracks SET class = NULL, t_end = t_end + INTERVAL 1 SECOND WHERE track_id = 'cam:2'")
+        con.execute("DELETE FROM tracks WHERE track_id = 'cam:5'")
+    con = connect(store)
+    assert _tracks_equal_the_sql(store, con) == 12
+    assert D.read_tracks(store, 0, 2**61, None).num_rows == n - 2
+    con.close()
     store2 = tmp_path / "s2"
     _scrambled_store(store2)
+    _with_ground_tracker(store2)  # 9 more tracks, inlined in the catalog beside the camera's file
     con = connect(store2)
     assert _tracks_equal_the_sql(store2, con) == 12
     con.close()
     with writer(store2, "test") as con:
-        con.execute("DELETE FROM tracks WHERE track_id = 'cam:1'")
-    assert D.read_tracks(store2, 0, 2**61, None) is None
-    store3 = tmp_path / "s3"
-    _scrambled_store(store3)
-    _with_ground_tracker(store3)  # 9 more tracks, inlined in the catalog
-    assert D.read_tracks(store3, 0, 2**61, None) is None
-    con = connect(store3)
-    assert source.read_tracks(con, source.Window(0, 2**62), None, store=store3).equals(
-        source.read_tracks(con, source.Window(0, 2**62), None))
+        con.execute("ALTER TABLE tracks ADD COLUMN note VARCHAR")
+        con.execute("INSERT INTO tracks (track_id, sensor, t_start, t_end, n_obs) VALUES ('cam:77', 'cam', now(), now(), 1)")
+    assert D.read_tracks(store2, 0, 2**61, None) is None  # inlined rows of two schema versions
+    con = connect(store2)
+    w = source.Window(0, 2**62)
+    assert source.read_tracks(con, w, None, store=store2).equals(source.read_tracks(con, w, None))
     con.close()
 
 

@@ -244,3 +244,14 @@ def test_grouping_helpers():
     assert starts.tolist() == [0, 2, 3]
     assert C.counts_per_group(np.array([1, 0, 1, 1, 0, 1], bool), starts).tolist() == [1, 1, 2]
     assert C.offsets_from_lengths(np.array([2, 0, 3])).tolist() == [0, 2, 2, 5]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.integers(-(2**62), 2**62), max_size=40))
+def test_event_times_as_text_in_one_conversion_are_the_per_event_ones(t_ns):
+    """The event log's times, converted for all events at once, read as source._iso reads each one
+    (UTC, microseconds truncated towards the past, a Z), for times before 1970 too."""
+    from iu_tracks.replay.scene import _isos
+    from iu_tracks.replay.source import _iso
+
+    assert _isos(pa.chunked_array([pa.array(t_ns, pa.int64())])) == [_iso(t) for t in t_ns]

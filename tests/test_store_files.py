@@ -164,3 +164,59 @@ def test_the_window_of_all_the_data_from_the_footers_is_the_querys(store, sensor
         assert by_files == by_sql and direct.bounds() == (by_sql.start_ns, by_sql.end_ns)
     finally:
         con.close()
+
+
+def _rows_both_ways(store, table: str, columns: list[str]):
+    """read_table's rows and the SQL's, each sorted by every column (the reader promises no order)."""
+    from iu_tracks.store.files import read_table
+
+    got = read_table(store, table, columns)
+    con = connect(store)
+    want = con.execute(f"SELECT {', '.join(columns)} FROM {table}").to_arrow_table()
+    con.close()
+    key = [(c, "ascending") for c in columns]
+    return (None if got is None else got.sort_by(key)), want.sort_by(key)
+
+
+def test_a_table_read_without_duckdb_is_the_sql_through_deletes_updates_and_inlined_rows(tmp_path):
+    """store.files.read_table - the data files minus their delete files' positions and the rows
+    deleted inline, plus the rows inlined in the catalog - against DuckDB after each change: two
+    files (the second's row ids start at 30), small deletions (inline in the catalog), larger ones
+    (delete files, in both files), an update (an inline deletion and an inlined row, timestamps as
+    the catalog's text), a small insert (inlined rows). A column whose type changed after its file
+    was written, and rows inlined under two schema versions, are left to SQL (None)."""
+    from iu_tracks.store import Site, init_store
+    from iu_tracks.store.files import read_table
+
+    store = tmp_path / "s"
+    init_store(store, Site(48.0, 11.0, 500.0))
+    cols = ["track_id", "sensor", "class", "t_start", "t_end", "n_obs", "x_min_m"]
+    steps = [
+        "INSERT INTO tracks (track_id, sensor, class, t_start, t_end, n_obs, x_min_m) SELECT 'a:' || i, 'a', "
+        "CASE WHEN i % 7 = 0 THEN NULL ELSE 'car' END, make_timestamptz(1767225600000000 + i * 1000001), "
+        "make_timestamptz(1767225600000000 + i * 2000003), i, i / 3 FROM range(30) r(i)",
+        "INSERT INTO tracks (track_id, sensor, class, t_start, t_end, n_obs, x_min_m) SELECT 'b:' || i, 'b', 'person', "
+        "make_timestamptz(1767225600000000 - i * 999), make_timestamptz(1767225600000000 + i * 777), i, NULL FROM range(30) r(i)",
+        "DELETE FROM tracks WHERE track_id IN ('b:3', 'b:4')",
+        "DELETE FROM tracks WHERE track_id LIKE 'a:1%'",
+        "DELETE FROM tracks WHERE track_id LIKE 'b:1%'",
+        "UPDATE tracks SET class = 'bus', t_end = t_end + INTERVAL 3 SECOND, x_min_m = -1.5 WHERE track_id = 'b:25'",
+        "INSERT INTO tracks (track_id, sensor, t_start, t_end, n_obs) VALUES ('c:1', 'c', now(), now(), 1), ('c:2', 'c', NULL, NULL, NULL)",
+    ]
+    for step in steps:
+        with writer(store, "test") as con:
+            con.execute(step)
+        got, want = _rows_both_ways(store, "tracks", cols)
+        assert got is not None and got.equals(want), step
+    assert want.num_rows == 60 - 2 - 11 - 11 + 2
+    with writer(store, "test") as con:
+        con.execute("ALTER TABLE tracks ADD COLUMN note VARCHAR")
+        con.execute("INSERT INTO tracks (track_id, sensor, n_obs) VALUES ('c:3', 'c', 3)")
+    assert read_table(store, "tracks", cols) is None  # rows inlined under two schema versions
+    with writer(store, "test") as con:  # 30 sensors: a Parquet file with INTEGER widths, then widened
+        con.execute("INSERT INTO sensors SELECT 's' || i, 'ground', NULL, i, NULL, now() FROM range(30) r(i)")
+    got, want = _rows_both_ways(store, "sensors", ["name", "image_width_px"])
+    assert got.equals(want)
+    with writer(store, "test") as con:
+        con.execute("ALTER TABLE sensors ALTER image_width_px TYPE BIGINT")
+    assert read_table(store, "sensors", ["name", "image_width_px"]) is None  # the file's INTEGER is not the column's BIGINT

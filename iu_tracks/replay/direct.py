@@ -17,7 +17,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from ..store.files import catalog_table_files, row_group_index, table_files
+from ..store.files import read_table, row_group_index, table_files
 
 COLUMNS = ["track_id", "sensor", "t", "frame", "box_left_px", "box_top_px", "box_width_px", "box_height_px",
            "x_m", "y_m", "lat_deg", "lon_deg"]
@@ -165,19 +165,12 @@ UTC_US = pa.timestamp("us", tz="UTC")
 
 
 def read_tracks(store, lo_us: int, hi_us: int, sensors) -> pa.Table | None:
-    """source.read_tracks' rows from the tracks table's Parquet files (tracks with t_start < hi_us
-    and t_end >= lo_us, of `sensors` or all; class null as 'unknown'; ordered by sensor, t_start,
-    track_id), or None where the catalog does not say the files alone hold the table (then SQL
-    answers: a delete file after linking, rows inlined in the catalog, another catalog)."""
-    files = catalog_table_files(store, "tracks", TRACK_COLUMNS)
-    if files is None or any(pf.schema_arrow.field(c).type != UTC_US for pf in files for c in ("t_start", "t_end")):
-        return None
-    parts = [pf.read(columns=TRACK_COLUMNS, use_threads=False) for pf in files]
-    if not parts:
-        return None
-    try:
-        t = pa.concat_tables(parts) if len(parts) > 1 else parts[0]
-    except pa.ArrowInvalid:  # files of different column types (the table's schema changed): SQL casts them
+    """source.read_tracks' rows read without SQL (store.files.read_table: the tracks' Parquet
+    files minus their delete files' positions, plus the rows inlined in the catalog): tracks with
+    t_start < hi_us and t_end >= lo_us, of `sensors` or all; class null as 'unknown'; ordered by
+    sensor, t_start, track_id. None where that reader cannot give the answer (then SQL does)."""
+    t = read_table(store, "tracks", TRACK_COLUMNS)
+    if t is None or any(t.schema.field(c).type != UTC_US for c in ("t_start", "t_end")):
         return None
     t0, t1 = (pc.cast(t.column(c), pa.int64()) for c in ("t_start", "t_end"))
     keep = pc.and_(pc.less(t0, hi_us), pc.greater_equal(t1, lo_us))

@@ -361,9 +361,17 @@ def log_track_lanes(rec: rr.RecordingStream, scene: Scene, layout: Layout) -> in
     return n
 
 
+def _isos(t_ns) -> list[str]:
+    """source._iso of each time (int64 ns, no nulls), as one numpy conversion."""
+    us = np.asarray(t_ns, dtype=np.int64).astype("datetime64[ns]").astype("datetime64[us]")
+    return [t + "Z" for t in np.datetime_as_string(us).tolist()]
+
+
 def _event_text(ev: pa.Table) -> list[str]:
     """One log line per event: type, id, actors, object, interval, attributes."""
     d = ev.to_pydict()
+    # the times as ISO text for all events at once (a conversion per event was half the cost)
+    iso0, iso1 = (_isos(ev.column(c)) for c in ("t_start_ns", "t_end_ns"))
     out = []
     for i in range(ev.num_rows):  # per event (the log's text), not per observation
         actors = d["track_a"][i] or ""
@@ -373,7 +381,7 @@ def _event_text(ev: pa.Table) -> list[str]:
         if len(members) > 2 or (members and not actors):
             actors = ", ".join(members)
         obj = f" @ {d['object'][i]}" if d["object"][i] else ""
-        t0, t1 = _iso(d["t_start_ns"][i]), _iso(d["t_end_ns"][i])
+        t0, t1 = iso0[i], iso1[i]
         when = t0 if t0 == t1 else f"{t0} .. {t1}"
         attrs = ""
         if d["attrs"][i] and d["attrs"][i] not in ("{}", "null"):

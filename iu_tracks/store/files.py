@@ -7,91 +7,24 @@ once and then only the row groups it needs. Where DuckDB is needed for the right
 file with deletions, a remote data path, rows inlined in the catalog, a file without one of the
 columns - `table_files` says so (None) and the caller queries through SQL.
 
-The file list itself comes from the store's SQLite catalog, read with sqlite3 as the DuckLake
-specification describes ("all metadata is stored as SQL tables ... they can be queried in
-whichever way is best for a client"): ~1 ms, against ~25 ms for the same answer through
-DuckLake's functions. Only the catalog version this reader knows is read so; any other (or a
-PostgreSQL catalog) is asked through DuckDB.
+The file list itself comes from the store's SQLite catalog, read with sqlite3 (store.catalog):
+~1 ms, against ~25 ms for the same answer through DuckLake's functions; where that reader cannot
+tell (another catalog version, a PostgreSQL catalog), DuckDB is asked.
 """
 
 from __future__ import annotations
 
-import logging
 import math
-import os
-import sqlite3
 from pathlib import Path
 
-from ..errors import StoreError
-from .core import CATALOG, Location, check_store
-
-log = logging.getLogger("iu_tracks")
-
-# the DuckLake catalog format whose tables catalog_files reads (ducklake_metadata 'version'):
-# what the pinned ducklake extension writes; another version is read through DuckDB instead
-CATALOG_VERSIONS = ("1.0",)
-
-
-def visible(alias: str = "") -> str:
-    """A catalog row alive at snapshot :s (DuckLake's begin_snapshot / end_snapshot rule)."""
-    a = f"{alias}." if alias else ""
-    return f"{a}begin_snapshot <= :s AND ({a}end_snapshot IS NULL OR {a}end_snapshot > :s)"
-
-
-class CannotTell(Exception):
-    """The catalog is not one this reader knows (another version, no such table): ask DuckDB."""
+from .catalog import inlined_rows, read_catalog, table_parts
+from .core import CATALOG
 
 
 def _listings(store, tables) -> dict[str, list[tuple[str, int]] | None] | None:
     """_files_in of each of `tables`, read from the store's SQLite catalog in one read transaction;
-    None where this reader cannot tell (read_catalog)."""
+    None where this reader cannot tell (catalog.read_catalog)."""
     return read_catalog(store, lambda db: {t: _files_in(db, Path(store) / "data", t) for t in tables})
-
-
-def read_catalog(store, read):
-    """read(db) on the store's SQLite catalog (sqlite3, read-only), in one read transaction (WAL:
-    it never blocks a writer), after checking the catalog version is one this reader knows; None
-    where it cannot tell - not a local store, a PostgreSQL catalog, remote data, a catalog it
-    cannot open or read, another catalog version, a table it does not have (`read` raises
-    CannotTell) - and the caller asks DuckDB, which reports any real fault itself."""
-    store = Path(store)
-    try:
-        loc = Location.from_meta(check_store(store))
-    except StoreError:
-        return None
-    catalog = store / "catalog.sqlite"
-    if loc.catalog_dsn or loc.data_path or not catalog.is_file():
-        return None
-    try:
-        db = sqlite3.connect(f"file:{catalog}?mode=ro", uri=True, isolation_level=None, timeout=1.0)
-    except sqlite3.Error as exc:
-        log.debug("catalog %s not read directly: %s", catalog, exc)
-        return None
-    try:
-        db.execute("BEGIN")  # one snapshot of the catalog for everything read
-        version = db.execute("SELECT value FROM ducklake_metadata WHERE key = 'version' AND scope IS NULL").fetchone()
-        if version is None or version[0] not in CATALOG_VERSIONS:
-            raise CannotTell(f"catalog version {version and version[0]!r}")
-        return read(db)
-    except (sqlite3.Error, CannotTell) as exc:
-        log.debug("catalog %s not read directly: %s", catalog, str(exc) or type(exc).__name__)
-        return None
-    finally:
-        db.close()
-
-
-def current_table(db: sqlite3.Connection, table: str) -> tuple[int, int, tuple]:
-    """(snapshot id, table id, (schema path, relative?, table path, relative?)) of `table` (schema
-    main) in the catalog's newest snapshot; CannotTell if there is no such table."""
-    s = db.execute("SELECT max(snapshot_id) FROM ducklake_snapshot").fetchone()[0]
-    row = db.execute(
-        "SELECT t.table_id, s.path, s.path_is_relative, t.path, t.path_is_relative FROM ducklake_table t "
-        "JOIN ducklake_schema s ON s.schema_id = t.schema_id "
-        f"WHERE s.schema_name = 'main' AND t.table_name = :t AND {visible('t')} AND {visible('s')}",
-        {"t": table, "s": s}).fetchone()
-    if row is None:
-        raise CannotTell(f"no table {table}")
-    return s, row[0], tuple(row[1:])
 
 
 def _listing(store, table: str) -> tuple[bool, list[tuple[str, int]] | None]:
@@ -116,31 +49,12 @@ def empty_tables(store, tables) -> frozenset[str]:
     return frozenset() if got is None else frozenset(t for t, files in got.items() if files == [])
 
 
-def _files_in(db: sqlite3.Connection, data: Path, table: str) -> list[tuple[str, int]] | None:
-    s, tid, (schema_path, schema_rel, table_path, table_rel) = current_table(db, table)
-    args = {"tid": tid, "s": s}
-    if db.execute(f"SELECT count(*) FROM ducklake_delete_file WHERE table_id = :tid AND {visible()}", args).fetchone()[0]:
+def _files_in(db, data: Path, table: str) -> list[tuple[str, int]] | None:
+    """(path, record count) of the table's data files when they alone hold its rows, else None."""
+    parts = table_parts(db, data, table)
+    if parts is None or not parts.files_only:
         return None
-    for (name,) in db.execute("SELECT table_name FROM ducklake_inlined_data_tables WHERE table_id = :tid", args).fetchall():
-        if db.execute(f'SELECT count(*) FROM "{name}" WHERE {visible()}', args).fetchone()[0]:
-            return None  # rows kept in the catalog, not in files
-    deletes = f"ducklake_inlined_delete_{int(tid)}"  # file rows deleted in the catalog, not by a delete file
-    if db.execute("SELECT count(*) FROM sqlite_master WHERE type = 'table' AND name = ?", [deletes]).fetchone()[0]:
-        if db.execute(f'SELECT count(*) FROM "{deletes}" WHERE begin_snapshot <= :s', args).fetchone()[0]:
-            return None
-    # the store's data/ folder wherever the store is now (attach_statement's OVERRIDE_DATA_PATH)
-    base = str(data) + os.sep
-    base = (base if schema_rel else "") + (schema_path or "")
-    base = (base if table_rel else "") + (table_path or "")
-    out = []
-    for path, rel, fmt, key, partial, n in db.execute(
-            "SELECT path, path_is_relative, file_format, encryption_key, partial_max, record_count FROM ducklake_data_file "
-            f"WHERE table_id = :tid AND {visible()} ORDER BY file_order, data_file_id", args).fetchall():
-        full = base + path if rel else path
-        if fmt != "parquet" or key is not None or partial is not None or "://" in full:
-            return None
-        out.append((full, int(n)))
-    return out
+    return [(path, n) for path, n, _, _ in parts.files]
 
 
 def table_files(con, table: str, columns: list[str], read_dictionary: tuple[str, ...] = (),
@@ -169,11 +83,62 @@ def table_files(con, table: str, columns: list[str], read_dictionary: tuple[str,
     return None if deleted else out
 
 
-def catalog_table_files(store, table: str, columns: list[str]) -> list | None:
-    """table_files' answer from the store's SQLite catalog alone: None also where the catalog
-    cannot tell (no DuckDB query: for a reader that then asks SQL for the rows themselves)."""
-    known, listed = _listing(store, table)
-    return _listed_files(listed, columns, ()) if known else None
+# DuckLake column types -> the Arrow types DuckDB gives them (and writes them as in Parquet)
+_ARROW = {"varchar": "utf8", "int8": "int8", "int16": "int16", "int32": "int32", "int64": "int64",
+          "uint8": "uint8", "uint16": "uint16", "uint32": "uint32", "float32": "float32", "float64": "float64",
+          "timestamptz": "timestamptz"}
+
+
+def read_table(store, table: str, columns: list[str]):
+    """Every current row of a small `table` as a pyarrow Table of `columns`, read without DuckDB:
+    its Parquet files (store.catalog's data files, whole), each minus the positions its delete
+    files list, then the rows inlined in the catalog, with the Arrow types DuckDB gives the
+    columns' current types. None where this reader cannot give DuckDB's answer: the catalog cannot
+    tell, a column's type is not one read here, a file is remote, not flat, lacks a column, stores
+    a column in another type (the table's schema changed) or disagrees with the catalog's row
+    count, rows are inlined under several schema versions."""
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    def plan(db):
+        parts = table_parts(db, Path(store) / "data", table)
+        if parts is None:
+            return None
+        got = inlined_rows(db, parts, columns)
+        return None if got is None else (parts, *got)
+
+    got = read_catalog(store, plan)
+    if got is None:
+        return None
+    parts, rows, kinds = got
+    if any(k not in _ARROW for k in kinds):
+        return None
+    schema = pa.schema([(c, pa.timestamp("us", tz="UTC") if k == "timestamptz" else pa.type_for_alias(_ARROW[k]))
+                        for c, k in zip(columns, kinds)])
+    files = _parquet_files([path for path, _, _, _ in parts.files], columns, ())
+    if files is None:
+        return None
+    out = []
+    for pf, (_, n, deletes, inline) in zip(files, parts.files):
+        t = pf.read(columns=columns, use_threads=False)
+        if pf.metadata.num_rows != n or t.schema.remove_metadata() != schema:
+            return None
+        if deletes or inline:  # positions in this data file (the catalog ties a delete file to its data file)
+            pos = np.concatenate([np.asarray(inline, dtype=np.int64)]
+                                 + [pq.read_table(d, columns=["pos"]).column("pos").to_numpy() for d in deletes])
+            if len(pos) and (pos.min() < 0 or pos.max() >= n):
+                return None
+            keep = np.ones(n, dtype=bool)
+            keep[pos] = False
+            t = t.filter(pa.array(keep))
+        out.append(t.replace_schema_metadata(None).cast(schema))
+    if rows or not out:
+        cols = list(zip(*rows)) if rows else [()] * len(columns)
+        # an inlined TIMESTAMPTZ comes as UTC microseconds (catalog.CONVERT)
+        out.append(pa.table({f.name: pa.array(list(v), type=pa.int64() if pa.types.is_timestamp(f.type) else f.type).cast(f.type)
+                             for f, v in zip(schema, cols)}, schema=schema))
+    return pa.concat_tables(out) if len(out) > 1 else out[0]
 
 
 def _listed_files(listed: list[tuple[str, int]] | None, columns: list[str], read_dictionary: tuple[str, ...]) -> list | None:
