@@ -132,3 +132,40 @@ def test_shared_catalog_locks_only_what_must_not_overlap(tmp_path):
         with pytest.raises(LockedError):
             with _lock_for(tmp_path, local, "iu-tracks extract", "extract"):
                 pass
+
+
+REPLAYER = r"""
+import os, sys, time
+from iu_tracks.replay import write_replay
+out, stop, deadline = os.path.join(sys.argv[2], "r.rrd"), os.path.join(sys.argv[2], "stop"), time.time() + 90
+seen = []
+while time.time() < deadline:
+    last = os.path.exists(stop)  # one more replay after the writer is done
+    s = write_replay(sys.argv[1], out=out)
+    seen.append((s["n_observations"], s["n_boxes"], s["observation_reads"]))
+    if last:
+        break
+print(seen)
+"""
+
+
+def test_replays_during_ingests_read_committed_snapshots(store, tmp_path):
+    """Replays in a loop while ingests commit: each completes, and the observations it replays are
+    one committed snapshot's (its file list, window scan and reads come from one catalog read)."""
+    sizes = [write_mot(tmp_path / f"f{i}.txt", 30, 200, first_id=1000 * i, seed=i) for i in range(3)]
+    run_cli("ingest", store, tmp_path / "f0.txt", "--sensor", "cam", "--format", "mot", "--fps", "10",
+            "--start", START, check=0)
+    replayer = subprocess.Popen([sys.executable, "-c", REPLAYER, str(store), str(tmp_path)], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, cwd=REPO)
+    time.sleep(3.0)  # a replay or two of the first ingest before the next commit
+    for i in (1, 2):
+        run_cli("ingest", store, tmp_path / f"f{i}.txt", "--sensor", "cam", "--format", "mot", "--fps", "10",
+                "--start", START, check=0)
+    (tmp_path / "stop").touch()
+    out, err = replayer.communicate(timeout=120)
+    assert replayer.returncode == 0, err
+    seen = eval(out)  # a list of (observations, boxes, reads) tuples printed by the replayer
+    committed = set(np.cumsum(sizes).tolist())
+    assert {n for n, _, _ in seen} <= committed, f"replayed partial totals {seen}"
+    assert all(n == boxes and reads == "parquet" for n, boxes, reads in seen)
+    assert len({n for n, _, _ in seen}) >= 2 and seen[-1][0] == sum(sizes)  # it replayed while the writer wrote
