@@ -84,9 +84,15 @@ def table_files(con, table: str, columns: list[str], read_dictionary: tuple[str,
 
 
 # DuckLake column types -> the Arrow types DuckDB gives them (and writes them as in Parquet)
-_ARROW = {"varchar": "utf8", "int8": "int8", "int16": "int16", "int32": "int32", "int64": "int64",
-          "uint8": "uint8", "uint16": "uint16", "uint32": "uint32", "float32": "float32", "float64": "float64",
-          "timestamptz": "timestamptz"}
+_ARROW = {"varchar": "string", "int8": "int8", "int16": "int16", "int32": "int32", "int64": "int64",
+          "uint8": "uint8", "uint16": "uint16", "uint32": "uint32", "float32": "float", "float64": "double",
+          "timestamptz": "timestamp[us, tz=UTC]"}
+
+
+def _arrow_type(kind: str):
+    import pyarrow as pa
+
+    return pa.timestamp("us", tz="UTC") if kind == "timestamptz" else pa.type_for_alias(_ARROW[kind])
 
 
 def read_table(store, table: str, columns: list[str]):
@@ -114,8 +120,7 @@ def read_table(store, table: str, columns: list[str]):
     parts, rows, kinds = got
     if any(k not in _ARROW for k in kinds):
         return None
-    schema = pa.schema([(c, pa.timestamp("us", tz="UTC") if k == "timestamptz" else pa.type_for_alias(_ARROW[k]))
-                        for c, k in zip(columns, kinds)])
+    schema = pa.schema([(c, _arrow_type(k)) for c, k in zip(columns, kinds)])
     files = _parquet_files([path for path, _, _, _ in parts.files], columns, ())
     if files is None:
         return None
