@@ -220,3 +220,31 @@ def test_a_table_read_without_duckdb_is_the_sql_through_deletes_updates_and_inli
     with writer(store, "test") as con:
         con.execute("ALTER TABLE sensors ALTER image_width_px TYPE BIGINT")
     assert read_table(store, "sensors", ["name", "image_width_px"]) is None  # the file's INTEGER is not the column's BIGINT
+
+
+def test_a_renamed_column_leaves_the_table_to_sql(tmp_path):
+    """Readers here match a file's columns by name, DuckLake by field id: once a column has been
+    renamed and its old name given to a new column, an old file's column of that name is not the
+    table's column of that name (SQL reads the new column as null there). The catalog reader
+    gives up on such a table (None), for the file list as for the rows."""
+    from iu_tracks.store import Site, init_store
+    from iu_tracks.store.files import read_table
+
+    store = tmp_path / "s"
+    init_store(store, Site(48.0, 11.0, 500.0))
+    with writer(store, "test") as con:
+        con.execute("INSERT INTO tracks (track_id, sensor, n_obs, x_min_m) SELECT 'a:' || i, 'a', i, i FROM range(30) r(i)")
+    got, want = _rows_both_ways(store, "tracks", ["track_id", "x_min_m"])
+    assert got.equals(want) and catalog_files(store, "tracks") is not None
+    with writer(store, "test") as con:
+        con.execute("ALTER TABLE tracks RENAME COLUMN x_min_m TO x_low_m")
+        con.execute("ALTER TABLE tracks ADD COLUMN x_min_m DOUBLE")
+    con = connect(store)
+    assert con.execute("SELECT count(x_min_m), count(x_low_m) FROM tracks").fetchone() == (0, 30)
+    con.close()
+    assert read_table(store, "tracks", ["track_id", "x_min_m"]) is None
+    assert catalog_files(store, "tracks") is None
+    con = connect(store)
+    assert table_files(con, "tracks", ["track_id", "x_min_m"]) is None  # the file list through DuckDB says so too
+    assert table_files(con, "tracks", ["track_id", "x_min_m"], store=store) is None
+    con.close()

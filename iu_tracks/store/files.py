@@ -80,7 +80,19 @@ def table_files(con, table: str, columns: list[str], read_dictionary: tuple[str,
     snap = con.execute(f"SELECT * FROM {CATALOG}.current_snapshot()").fetchone()[0]
     deleted = con.execute(f"SELECT count(*) FROM ducklake_table_deletions('{CATALOG}', 'main', '{table}', 0, ?)",
                           [snap]).fetchone()[0]
-    return None if deleted else out
+    return None if deleted or _renamed(con, table) else out
+
+
+def _renamed(con, table: str) -> bool:
+    """Whether a column of `table` has had two names, or a name two columns (catalog's
+    _names_are_columns, asked through DuckDB): files are read here by column name."""
+    meta = f"__ducklake_metadata_{CATALOG}"
+    return con.execute(
+        f"WITH c AS (SELECT c.column_id, c.column_name FROM {meta}.ducklake_column c JOIN {meta}.ducklake_table t "
+        "ON t.table_id = c.table_id WHERE t.table_name = ? AND t.end_snapshot IS NULL) "
+        "SELECT (SELECT count(*) FROM (SELECT column_id FROM c GROUP BY 1 HAVING count(DISTINCT column_name) > 1)) "
+        "+ (SELECT count(*) FROM (SELECT column_name FROM c GROUP BY 1 HAVING count(DISTINCT column_id) > 1))",
+        [table]).fetchone()[0] > 0
 
 
 # DuckLake column types -> the Arrow types DuckDB gives them (and writes them as in Parquet)
