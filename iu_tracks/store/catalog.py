@@ -94,7 +94,8 @@ class TableParts:
 
 def table_parts(db: sqlite3.Connection, data: Path, table: str) -> TableParts | None:
     """`table` (schema main) in the catalog's newest snapshot; None where this reader does not
-    know how to read its rows (a file not Parquet, encrypted, partial or remote). `data` is the
+    know how to read its rows (a file not Parquet, encrypted, partial or remote; a column renamed,
+    or a name given to another column: _names_are_columns). `data` is the
     store's data/ folder (where relative paths start: attach_statement's OVERRIDE_DATA_PATH)."""
     s = db.execute("SELECT max(snapshot_id) FROM ducklake_snapshot").fetchone()[0]
     row = db.execute(
@@ -106,7 +107,8 @@ def table_parts(db: sqlite3.Connection, data: Path, table: str) -> TableParts | 
         raise CannotTell(f"no table {table}")
     tid, schema_path, schema_rel, table_path, table_rel = row
     args = {"tid": tid, "s": s}
-    _names_are_columns(db, tid, table)
+    if not _names_are_columns(db, tid):
+        return None
     inline_deleted: dict[int, list[int]] = {}  # file rows deleted in the catalog, not by a delete file
     deletes = f"ducklake_inlined_delete_{int(tid)}"
     if db.execute("SELECT count(*) FROM sqlite_master WHERE type = 'table' AND name = ?", [deletes]).fetchone()[0]:
@@ -144,18 +146,18 @@ def table_parts(db: sqlite3.Connection, data: Path, table: str) -> TableParts | 
     return TableParts(s, int(tid), tuple(files), inlined)
 
 
-def _names_are_columns(db: sqlite3.Connection, tid: int, table: str) -> None:
-    """CannotTell unless every column of the table has had one name in all its history and every
+def _names_are_columns(db: sqlite3.Connection, tid: int) -> bool:
+    """Whether every top-level column of the table has had one name in all its history and every
     name one column: then a file's column of that name is that column, whenever the file was
     written (readers here match columns by name; DuckLake matches them by field id, which a rename
     or a dropped and re-added name tells apart)."""
     names_of: dict[int, set] = {}
     ids_of: dict[str, set] = {}
-    for cid, name in db.execute("SELECT column_id, column_name FROM ducklake_column WHERE table_id = :tid", {"tid": tid}):
+    for cid, name in db.execute("SELECT column_id, column_name FROM ducklake_column WHERE table_id = :tid "
+                                "AND parent_column IS NULL", {"tid": tid}):
         names_of.setdefault(cid, set()).add(name)
         ids_of.setdefault(name, set()).add(cid)
-    if any(len(v) > 1 for v in names_of.values()) or any(len(v) > 1 for v in ids_of.values()):
-        raise CannotTell(f"{table}: a column was renamed, or a name reused")
+    return all(len(v) == 1 for v in names_of.values()) and all(len(v) == 1 for v in ids_of.values())
 
 
 def _timestamptz_us(text: str) -> int:

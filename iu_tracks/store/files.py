@@ -89,7 +89,7 @@ def _renamed(con, table: str) -> bool:
     meta = f"__ducklake_metadata_{CATALOG}"
     return con.execute(
         f"WITH c AS (SELECT c.column_id, c.column_name FROM {meta}.ducklake_column c JOIN {meta}.ducklake_table t "
-        "ON t.table_id = c.table_id WHERE t.table_name = ? AND t.end_snapshot IS NULL) "
+        "ON t.table_id = c.table_id WHERE t.table_name = ? AND t.end_snapshot IS NULL AND c.parent_column IS NULL) "
         "SELECT (SELECT count(*) FROM (SELECT column_id FROM c GROUP BY 1 HAVING count(DISTINCT column_name) > 1)) "
         "+ (SELECT count(*) FROM (SELECT column_name FROM c GROUP BY 1 HAVING count(DISTINCT column_id) > 1))",
         [table]).fetchone()[0] > 0
