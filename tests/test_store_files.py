@@ -248,3 +248,36 @@ def test_a_renamed_column_leaves_the_table_to_sql(tmp_path):
     assert table_files(con, "tracks", ["track_id", "x_min_m"]) is None  # the file list through DuckDB says so too
     assert table_files(con, "tracks", ["track_id", "x_min_m"], store=store) is None
     con.close()
+
+
+def test_a_pinned_store_reads_its_snapshot_while_a_writer_commits(tmp_path):
+    """store.catalog.pin: the catalog's snapshot read once; every read through the Pinned store -
+    file lists, empty tables, a table's rows, inlined rows - and a connection attached at it see
+    that state after a writer has committed more rows; the bare path sees the new state."""
+    from iu_tracks.store import Site, init_store
+    from iu_tracks.store.catalog import Pinned, pin
+    from iu_tracks.store.files import read_table
+    from iu_tracks.store.inlined import inlined_rows
+
+    store = tmp_path / "s"
+    init_store(store, Site(48.0, 11.0, 500.0))
+    with writer(store, "test") as con:
+        con.execute("INSERT INTO tracks (track_id, sensor, n_obs) SELECT 'a:' || i, 'a', i FROM range(30) r(i)")
+        con.execute("INSERT INTO sensors VALUES ('a', 'ground', NULL, NULL, NULL, now())")
+    pinned = pin(store)
+    assert isinstance(pinned, Pinned) and Path(pinned) == store
+    with writer(store, "test") as con:
+        con.execute("INSERT INTO tracks (track_id, sensor, n_obs) SELECT 'b:' || i, 'b', i FROM range(30) r(i)")
+        con.execute("INSERT INTO sensors VALUES ('b', 'ground', NULL, NULL, NULL, now())")
+        con.execute("INSERT INTO events (event_id, type) VALUES ('e1', 'STOP')")
+    assert read_table(pinned, "tracks", ["track_id"]).num_rows == 30
+    assert read_table(store, "tracks", ["track_id"]).num_rows == 60
+    assert len(catalog_files(pinned, "tracks")) == 1 and len(catalog_files(store, "tracks")) == 2
+    assert "events" in empty_tables(pinned, ["events"]) and "events" not in empty_tables(store, ["events"])
+    assert [r[0] for r in inlined_rows(pinned, "sensors", ["name"])] == ["a"]
+    assert [r[0] for r in inlined_rows(store, "sensors", ["name"])] == ["a", "b"]
+    con = source.connect(store, pinned.snapshot)
+    assert con.execute("SELECT (SELECT count(*) FROM tracks), (SELECT count(*) FROM sensors), "
+                       "(SELECT count(*) FROM events)").fetchone() == (30, 1, 0)
+    con.close()
+    assert read_table(Pinned(store, 10**9), "tracks", ["track_id"]) is None  # a snapshot the catalog has not

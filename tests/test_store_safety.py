@@ -142,30 +142,41 @@ seen = []
 while time.time() < deadline:
     last = os.path.exists(stop)  # one more replay after the writer is done
     s = write_replay(sys.argv[1], out=out)
-    seen.append((s["n_observations"], s["n_boxes"], s["observation_reads"]))
+    seen.append((s["n_observations"], s["n_boxes"], s["observation_reads"], s["n_tracks"]))
     if last:
         break
 print(seen)
 """
 
 
+def _committed(store) -> tuple[int, int]:
+    con = connect(store)
+    try:
+        return con.execute("SELECT (SELECT count(*) FROM observations), (SELECT count(*) FROM tracks)").fetchone()
+    finally:
+        con.close()
+
+
 def test_replays_during_ingests_read_committed_snapshots(store, tmp_path):
-    """Replays in a loop while ingests commit: each completes, and the observations it replays are
-    one committed snapshot's (its file list, window scan and reads come from one catalog read)."""
+    """Replays in a loop while ingests commit: each completes and shows one committed state of the
+    store - its observations and its tracks from the same snapshot (the replay pins the catalog's
+    snapshot once: store.catalog.pin; its direct reads and its DuckDB connection see that one)."""
     sizes = [write_mot(tmp_path / f"f{i}.txt", 30, 200, first_id=1000 * i, seed=i) for i in range(3)]
     run_cli("ingest", store, tmp_path / "f0.txt", "--sensor", "cam", "--format", "mot", "--fps", "10",
             "--start", START, check=0)
+    states = {_committed(store)}
     replayer = subprocess.Popen([sys.executable, "-c", REPLAYER, str(store), str(tmp_path)], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, cwd=REPO)
     time.sleep(3.0)  # a replay or two of the first ingest before the next commit
     for i in (1, 2):
         run_cli("ingest", store, tmp_path / f"f{i}.txt", "--sensor", "cam", "--format", "mot", "--fps", "10",
                 "--start", START, check=0)
+        states.add(_committed(store))
     (tmp_path / "stop").touch()
     out, err = replayer.communicate(timeout=120)
     assert replayer.returncode == 0, err
-    seen = eval(out)  # a list of (observations, boxes, reads) tuples printed by the replayer
-    committed = set(np.cumsum(sizes).tolist())
-    assert {n for n, _, _ in seen} <= committed, f"replayed partial totals {seen}"
-    assert all(n == boxes and reads == "parquet" for n, boxes, reads in seen)
-    assert len({n for n, _, _ in seen}) >= 2 and seen[-1][0] == sum(sizes)  # it replayed while the writer wrote
+    seen = eval(out)  # a list of (observations, boxes, reads, tracks) tuples printed by the replayer
+    assert {n for n, _, _, _ in seen} <= set(np.cumsum(sizes).tolist()), f"replayed partial totals {seen}"
+    assert {(n, tracks) for n, _, _, tracks in seen} <= states, f"observations and tracks of different snapshots: {seen}"
+    assert all(n == boxes and reads == "parquet" for n, boxes, reads, _ in seen)
+    assert len({n for n, _, _, _ in seen}) >= 2 and seen[-1][0] == sum(sizes)  # it replayed while the writer wrote

@@ -95,23 +95,27 @@ class Scene:
     messages: list[str] = field(default_factory=list)
 
 
-def connect(store) -> duckdb.DuckDBPyConnection:
+def connect(store, snapshot: int | None = None) -> duckdb.DuckDBPyConnection:
+    """The replay's read-only connection (at `snapshot` if given: the state its direct reads see)."""
     from ..store import connect as store_connect
 
-    return store_connect(store, read_only=True, spatial=False)  # the replay's SQL needs no spatial function
+    # the replay's SQL needs no spatial function
+    return store_connect(store, read_only=True, spatial=False,
+                         as_of=None if snapshot is None else f"SNAPSHOT_VERSION {int(snapshot)}")
 
 
 class Opener:
-    """The replay's own connection to the store, and a cursor per worker thread, opened on first use,
-    once, by the first thread that needs one. Why: a replay that reads all it needs from the files
+    """The replay's own connection to the store (attached at `snapshot`, if given: the one its
+    direct reads are pinned at), and a cursor per worker thread, opened on first use, once, by the
+    first thread that needs one. Why: a replay that reads all it needs from the files
     and the catalog (direct reads, inlined rows, tables the catalog says are empty) opens none, and
     opening one is ~70 ms of CPU (DuckDB loading its extensions, DuckLake attaching the catalog, the
     first query's catalog load). The cursors are made with the connection, before any query: a
     cursor made while another thread's DuckLake query ran could wait for that query and longer (seen:
     a worker stuck in its USE for the whole replay, and the pool's shutdown waiting 0.6 s for it)."""
 
-    def __init__(self, store, n_cursors: int):
-        self.store, self.n_cursors = store, n_cursors
+    def __init__(self, store, n_cursors: int, snapshot: int | None = None):
+        self.store, self.n_cursors, self.snapshot = store, n_cursors, snapshot
         self._lock = threading.Lock()
         self._got = None  # (connection, cursors), or what opening them raised
         self.seconds = 0.0  # how long opening took
@@ -122,7 +126,7 @@ class Opener:
             if self._got is None:
                 t = time.perf_counter()
                 try:
-                    raw = connect(self.store)
+                    raw = connect(self.store, self.snapshot)
                     # every streamed window scans the same Parquet files: parse their footers once
                     # (DuckLake's files are immutable, and this connection is the replay's own)
                     raw.execute("SET parquet_metadata_cache = true")

@@ -20,7 +20,7 @@ import pyarrow as pa
 import rerun as rr
 
 from ..errors import IuTracksError, UsageError
-from ..store import files
+from ..store import catalog, files
 from . import entities as E
 from . import scene as S
 from . import source
@@ -158,8 +158,13 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
                          "use -o FILE.rrd or --web")
     # The store's connection is opened when a query first needs it (source.Opener): a replay by
     # files (direct_reads) of a store whose small tables are inlined in its catalog needs none.
+    # One committed state for the whole replay: the catalog's newest snapshot, read once; every
+    # direct read goes through `pinned` and the connection is attached at it, so a writer
+    # committing meanwhile changes nothing the replay sees (store.catalog.pin; where the catalog
+    # cannot tell, each read sees the newest snapshot at its own time).
+    pinned = catalog.pin(store)
     lock = threading.Lock()
-    opener = source.Opener(store, n_cursors=2)
+    opener = source.Opener(store, n_cursors=2, snapshot=pinned.snapshot if isinstance(pinned, catalog.Pinned) else None)
     con = source.OneAtATime.lazy(opener, None, lock)
     # The scene's queries run on cursors of their own in threads, one at a time (OneAtATime: two
     # at once can stall on the SQLite catalog's lock), queued in the order they are needed:
@@ -193,7 +198,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
             return pool.submit(on_worker, fn, *args)
 
         # tables the catalog says are empty need no query (most stores have no backgrounds or chips)
-        empty = files.empty_tables(store, ("objects", "backgrounds", "events", "chips"))
+        empty = files.empty_tables(pinned, ("objects", "backgrounds", "events", "chips"))
 
         def query_after(first, fn, *args, table=None):
             """fn's query once the first observation window is read (its catalog work first); none
@@ -210,9 +215,9 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
             return pool.submit(run)
 
         # what the files and the catalog give without SQL, where they can (replay.direct_reads)
-        by_files = store if lay.params.direct_reads else None
+        by_files = pinned if lay.params.direct_reads else None
         # the observation files' index needs no window: it is made while the window is resolved
-        direct_f = query(source.open_direct, sensors, store) if by_files else None
+        direct_f = query(source.open_direct, sensors, by_files) if by_files else None
         def data_bounds():  # the window of all the data, from the files' footers where they can say
             direct = direct_f.result()
             return direct.bounds() if direct is not None else None
@@ -271,7 +276,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         sinks = _sinks(rec, out, spawn, web, port, lay.params.web_memory_limit, summary)
         rec.set_sinks(*sinks)
         try:
-            result = _log(rec, con, lay, scene, sensors, progress, phase, t_begin, str(store), meta_f, all_sensors,
+            result = _log(rec, con, lay, scene, sensors, progress, phase, t_begin, str(store), by_files, meta_f, all_sensors,
                           objects_f, backgrounds_f, site_f, reader, with_chips_f, events_f, flusher, track_index)
         except BaseException:
             rec.disconnect()
@@ -306,7 +311,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
 
 
 def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progress, phase: dict,
-         t_begin: float, store: str, meta_f: Future, all_sensors, objects_f: Future, backgrounds_f: Future, site_f: Future,
+         t_begin: float, store: str, by_files, meta_f: Future, all_sensors, objects_f: Future, backgrounds_f: Future, site_f: Future,
          reader: source.ObservationReader | None, with_chips: Future | None, events: Future | None,
          flusher: ThreadPoolExecutor, track_index: TrackIndex | None) -> dict:
     """Everything into the recording: the observations by window, with the blueprint, the static
@@ -360,8 +365,7 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
     if window is not None and scene.n_obs:
         def chip_slots() -> ChipSlots:
             return ChipSlots(rec, con, scene, lay.params.chip_slots, lay.params.chip_px, messages,
-                             with_chips.result() if with_chips is not None else None,
-                             store if lay.params.direct_reads else None)
+                             with_chips.result() if with_chips is not None else None, by_files)
 
         windows = iter(reader)
         scene_queries = [f for f in (meta_f, objects_f, backgrounds_f, site_f, with_chips) if f is not None]

@@ -41,12 +41,34 @@ def visible(alias: str = "") -> str:
     return f"{a}begin_snapshot <= :s AND ({a}end_snapshot IS NULL OR {a}end_snapshot > :s)"
 
 
-def read_catalog(store, read):
-    """read(db) on the store's SQLite catalog (sqlite3, read-only), in one read transaction (WAL:
-    it never blocks a writer), after checking the catalog version is one this reader knows; None
-    where it cannot tell - not a local store, a PostgreSQL catalog, remote data, a catalog it
-    cannot open or read, another catalog version, a table it does not have (`read` raises
-    CannotTell) - and the caller asks DuckDB, which reports any real fault itself."""
+@dataclass(frozen=True)
+class Pinned:
+    """A store's directory with the catalog snapshot its direct reads are pinned at (pin): passed
+    where a reader takes the store's directory, every read through it sees that snapshot."""
+
+    path: Path
+    snapshot: int
+
+    def __fspath__(self) -> str:
+        return str(self.path)
+
+
+def pin(store) -> "Pinned | Path":
+    """The store pinned at its newest snapshot (Pinned), or its directory where the catalog
+    cannot tell (then each read sees the newest snapshot at its own time)."""
+    s = current_snapshot(store)
+    return Path(store) if s is None else Pinned(Path(store), s)
+
+
+def read_catalog(store, read, snapshot: int | None = None):
+    """read(db, s) on the store's SQLite catalog (sqlite3, read-only), in one read transaction (WAL:
+    it never blocks a writer), after checking the catalog version is one this reader knows; `s` is
+    `snapshot`, else the store's own if it is Pinned, else the newest. None where it cannot tell - not a local store, a PostgreSQL
+    catalog, remote data, a catalog it cannot open or read, another catalog version, a snapshot it
+    does not have, a table it does not have (`read` raises CannotTell) - and the caller asks
+    DuckDB, which reports any real fault itself."""
+    if snapshot is None and isinstance(store, Pinned):
+        snapshot = store.snapshot
     store = Path(store)
     try:
         loc = Location.from_meta(check_store(store))
@@ -65,7 +87,13 @@ def read_catalog(store, read):
         version = db.execute("SELECT value FROM ducklake_metadata WHERE key = 'version' AND scope IS NULL").fetchone()
         if version is None or version[0] not in CATALOG_VERSIONS:
             raise CannotTell(f"catalog version {version and version[0]!r}")
-        return read(db)
+        if snapshot is None:
+            s = db.execute("SELECT max(snapshot_id) FROM ducklake_snapshot").fetchone()[0]
+        elif db.execute("SELECT count(*) FROM ducklake_snapshot WHERE snapshot_id = ?", [int(snapshot)]).fetchone()[0]:
+            s = int(snapshot)
+        else:
+            raise CannotTell(f"no snapshot {snapshot}")
+        return read(db, s)
     except (sqlite3.Error, CannotTell) as exc:
         log.debug("catalog %s not read directly: %s", catalog, str(exc) or type(exc).__name__)
         return None
@@ -92,12 +120,18 @@ class TableParts:
         return not self.inlined and not any(d or k for _, _, d, k in self.files)
 
 
-def table_parts(db: sqlite3.Connection, data: Path, table: str) -> TableParts | None:
-    """`table` (schema main) in the catalog's newest snapshot; None where this reader does not
+def current_snapshot(store) -> int | None:
+    """The store's newest snapshot id, from its SQLite catalog; None where read_catalog cannot tell.
+    A reader that pins it (passes it to every read, attaches DuckDB at it) sees one committed
+    state of the store however many reads it makes while a writer commits."""
+    return read_catalog(store, lambda db, s: int(s))
+
+
+def table_parts(db: sqlite3.Connection, data: Path, table: str, s: int) -> TableParts | None:
+    """`table` (schema main) at snapshot `s`; None where this reader does not
     know how to read its rows (a file not Parquet, encrypted, partial or remote; a column renamed,
     or a name given to another column: _names_are_columns). `data` is the
     store's data/ folder (where relative paths start: attach_statement's OVERRIDE_DATA_PATH)."""
-    s = db.execute("SELECT max(snapshot_id) FROM ducklake_snapshot").fetchone()[0]
     row = db.execute(
         "SELECT t.table_id, s.path, s.path_is_relative, t.path, t.path_is_relative FROM ducklake_table t "
         "JOIN ducklake_schema s ON s.schema_id = t.schema_id "

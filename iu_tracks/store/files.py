@@ -21,49 +21,50 @@ from .catalog import inlined_rows, read_catalog, table_parts
 from .core import CATALOG
 
 
-def _listings(store, tables) -> dict[str, list[tuple[str, int]] | None] | None:
-    """_files_in of each of `tables`, read from the store's SQLite catalog in one read transaction;
-    None where this reader cannot tell (catalog.read_catalog)."""
-    return read_catalog(store, lambda db: {t: _files_in(db, Path(store) / "data", t) for t in tables})
+def _listings(store, tables, snapshot: int | None = None) -> dict[str, list[tuple[str, int]] | None] | None:
+    """_files_in of each of `tables` at `snapshot` (or the newest), read from the store's SQLite
+    catalog in one read transaction; None where this reader cannot tell (catalog.read_catalog)."""
+    return read_catalog(store, lambda db, s: {t: _files_in(db, Path(store) / "data", t, s) for t in tables}, snapshot)
 
 
-def _listing(store, table: str) -> tuple[bool, list[tuple[str, int]] | None]:
+def _listing(store, table: str, snapshot: int | None = None) -> tuple[bool, list[tuple[str, int]] | None]:
     """(True, catalog_files' answer) where the catalog can tell, else (False, None)."""
-    got = _listings(store, [table])
+    got = _listings(store, [table], snapshot)
     return (False, None) if got is None else (True, got[table])
 
 
-def catalog_files(store, table: str) -> list[tuple[str, int]] | None:
+def catalog_files(store, table: str, snapshot: int | None = None) -> list[tuple[str, int]] | None:
     """(path, row count) of each of the current snapshot's data files of `table` (schema main),
     read from the store's SQLite DuckLake catalog, when those files alone hold the table's rows;
     None when they do not (a delete file, deleted or inserted rows inlined in the catalog, a
     partial or encrypted file, a file that is not Parquet or not local) or when this reader cannot
     tell (_listings)."""
-    return _listing(store, table)[1]
+    return _listing(store, table, snapshot)[1]
 
 
-def empty_tables(store, tables) -> frozenset[str]:
+def empty_tables(store, tables, snapshot: int | None = None) -> frozenset[str]:
     """Those of `tables` that the store's SQLite catalog says are empty in its current snapshot (no
     data file, no inlined row): a reader need not query them. None of them where it cannot tell."""
-    got = _listings(store, list(tables))
+    got = _listings(store, list(tables), snapshot)
     return frozenset() if got is None else frozenset(t for t, files in got.items() if files == [])
 
 
-def _files_in(db, data: Path, table: str) -> list[tuple[str, int]] | None:
-    """(path, record count) of the table's data files when they alone hold its rows, else None."""
-    parts = table_parts(db, data, table)
+def _files_in(db, data: Path, table: str, s: int) -> list[tuple[str, int]] | None:
+    """(path, record count) of the table's data files at snapshot `s` when they alone hold its
+    rows, else None."""
+    parts = table_parts(db, data, table, s)
     if parts is None or not parts.files_only:
         return None
     return [(path, n) for path, n, _, _ in parts.files]
 
 
 def table_files(con, table: str, columns: list[str], read_dictionary: tuple[str, ...] = (),
-                store=None) -> list | None:
+                store=None, snapshot: int | None = None) -> list | None:
     """The current snapshot's data files of `table` as pyarrow ParquetFiles (footers read), when
     every row of the table is in them and each file is flat and has `columns`; else None. With
     `store` (the store's directory) the file list comes from its SQLite catalog (catalog_files),
     else, or where that cannot tell, from DuckDB on `con` (four DuckLake queries)."""
-    known, listed = _listing(store, table) if store is not None else (False, None)
+    known, listed = _listing(store, table, snapshot) if store is not None else (False, None)
     if known:
         return _listed_files(listed, columns, read_dictionary)
     # the table's row count rides along with its file list (one catalog round instead of two)
@@ -107,7 +108,7 @@ def _arrow_type(kind: str):
     return pa.timestamp("us", tz="UTC") if kind == "timestamptz" else pa.type_for_alias(_ARROW[kind])
 
 
-def read_table(store, table: str, columns: list[str]):
+def read_table(store, table: str, columns: list[str], snapshot: int | None = None):
     """Every current row of a small `table` as a pyarrow Table of `columns`, read without DuckDB:
     its Parquet files (store.catalog's data files, whole), each minus the positions its delete
     files list, then the rows inlined in the catalog, with the Arrow types DuckDB gives the
@@ -119,14 +120,14 @@ def read_table(store, table: str, columns: list[str]):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    def plan(db):
-        parts = table_parts(db, Path(store) / "data", table)
+    def plan(db, s):
+        parts = table_parts(db, Path(store) / "data", table, s)
         if parts is None:
             return None
         got = inlined_rows(db, parts, columns)
         return None if got is None else (parts, *got)
 
-    got = read_catalog(store, plan)
+    got = read_catalog(store, plan, snapshot)
     if got is None:
         return None
     parts, rows, kinds = got

@@ -16,15 +16,15 @@ from .catalog import inlined_rows as _rows_of
 from .catalog import read_catalog, table_parts
 
 
-def inlined_rows(store, table: str, columns: list[str]) -> list[tuple] | None:
-    """The rows of `table` (schema main) in the store's current snapshot as tuples of `columns`
+def inlined_rows(store, table: str, columns: list[str], snapshot: int | None = None) -> list[tuple] | None:
+    """The rows of `table` (schema main) at `snapshot` (or the newest) as tuples of `columns`
     (str / int / float / None, as DuckDB returns them; a TIMESTAMPTZ as UTC microseconds), in row-id
     order, when all of them are inlined in the SQLite catalog (no data file); None where they are
     not, or this reader cannot tell (store.catalog)."""
-    def read(db):
-        parts = table_parts(db, Path(store) / "data", table)
+    def read(db, s):
+        parts = table_parts(db, Path(store) / "data", table, s)
         if parts is None or parts.files:
             return None  # rows in files: DuckDB reads them
         got = _rows_of(db, parts, columns)
         return None if got is None else got[0]
-    return read_catalog(store, read)
+    return read_catalog(store, read, snapshot)
