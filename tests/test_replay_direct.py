@@ -348,12 +348,12 @@ _NAMES = st.text(st.characters(blacklist_categories=("Cs",), blacklist_character
        st.floats(-90, 90), st.floats(-180, 180), st.floats(-500, 9000), st.integers(0, 7))
 @example([("o'brien", "cam'era", {"k": "v'"}, 1280, None)], 48.137, 11.575, 519.0, 0)
 def test_sensor_and_site_rows_from_the_catalog_are_the_sql(tmp_path_factory, rows, lat, lon, h, drop):
-    """The sensors' rows and the site read from the catalog's inlined rows (store.inlined) are the
-    SQL's: text (quotes, any Unicode), JSON text, integers, nulls, doubles from their stored text;
-    a deleted row is gone from both; a table with rows in a file is left to SQL (None)."""
+    """The sensors' rows and the site read without SQL from the catalog's inlined rows
+    (store.files.read_table) are the SQL's: text (quotes, any Unicode), JSON text, integers,
+    nulls, doubles from their stored text; a deleted row is gone from both."""
     import json
 
-    from iu_tracks.store.inlined import inlined_rows
+    from iu_tracks.store.files import read_table
 
     store = tmp_path_factory.mktemp("inlined") / "s"
     init_store(store, Site(lat, lon, h))
@@ -368,21 +368,23 @@ def test_sensor_and_site_rows_from_the_catalog_are_the_sql(tmp_path_factory, row
     some = [rows[0][0], "not-a-sensor"]
     assert source.read_sensor_rows(con, some, store) == source.read_sensor_rows(con, some)
     assert source.read_site(con, store) == source.read_site(con) == (lat, lon, h)
-    assert inlined_rows(store, "sites", ["lat0_deg", "lon0_deg", "h0_m"]) == [(lat, lon, h)]
+    assert read_table(store, "sites", ["lat0_deg", "lon0_deg", "h0_m"]).to_pylist() == [
+        {"lat0_deg": lat, "lon0_deg": lon, "h0_m": h}]
     con.close()
 
 
-def test_a_table_with_rows_in_files_is_left_to_sql(tmp_path):
-    from iu_tracks.store.inlined import inlined_rows
+def test_sensor_rows_in_a_file_are_the_sql_and_unknown_columns_are_left_to_it(tmp_path):
+    """30 sensors: past DuckLake's inlining limit, a Parquet file, read from it as the SQL reads
+    them; a column the table has not, or a directory that is not a store: None (SQL answers)."""
+    from iu_tracks.store.files import read_table
 
     store = tmp_path / "s"
     init_store(store, Site(48.0, 11.0, 500.0))
     cols = ["name", "kind", "model_json", "image_width_px", "image_height_px"]
     with writer(store, "test") as con:
         con.execute("INSERT INTO sensors SELECT 's' || i, 'ground', NULL, NULL, NULL, now() FROM range(30) r(i)")
-    assert inlined_rows(store, "sensors", cols) is None  # 30 rows: a Parquet file, past DuckLake's inlining limit
     con = connect(store)
     assert source.read_sensor_rows(con, None, store) == source.read_sensor_rows(con, None) and len(source.read_sensor_rows(con, None)) == 30
     con.close()
-    assert inlined_rows(store, "sensors", ["name", "no_such_column"]) is None
-    assert inlined_rows(tmp_path / "not-a-store", "sensors", cols) is None
+    assert read_table(store, "sensors", ["name", "no_such_column"]) is None
+    assert read_table(tmp_path / "not-a-store", "sensors", cols) is None

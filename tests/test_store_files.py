@@ -257,7 +257,6 @@ def test_a_pinned_store_reads_its_snapshot_while_a_writer_commits(tmp_path):
     from iu_tracks.store import Site, init_store
     from iu_tracks.store.catalog import Pinned, pin
     from iu_tracks.store.files import read_table
-    from iu_tracks.store.inlined import inlined_rows
 
     store = tmp_path / "s"
     init_store(store, Site(48.0, 11.0, 500.0))
@@ -274,8 +273,8 @@ def test_a_pinned_store_reads_its_snapshot_while_a_writer_commits(tmp_path):
     assert read_table(store, "tracks", ["track_id"]).num_rows == 60
     assert len(catalog_files(pinned, "tracks")) == 1 and len(catalog_files(store, "tracks")) == 2
     assert "events" in empty_tables(pinned, ["events"]) and "events" not in empty_tables(store, ["events"])
-    assert [r[0] for r in inlined_rows(pinned, "sensors", ["name"])] == ["a"]
-    assert [r[0] for r in inlined_rows(store, "sensors", ["name"])] == ["a", "b"]
+    assert read_table(pinned, "sensors", ["name"]).column("name").to_pylist() == ["a"]  # inlined rows
+    assert read_table(store, "sensors", ["name"]).column("name").to_pylist() == ["a", "b"]
     con = source.connect(store, pinned.snapshot)
     assert con.execute("SELECT (SELECT count(*) FROM tracks), (SELECT count(*) FROM sensors), "
                        "(SELECT count(*) FROM events)").fetchone() == (30, 1, 0)

@@ -340,13 +340,15 @@ def read_sensors(con, window: Window | None, sensors, tracks: pa.Table | None = 
     return sensor_infos(read_sensor_rows(con, sensors), scan, tracks)
 
 
-def _inlined(store, table: str, columns: list[str]) -> list[tuple] | None:
-    """store.inlined's rows of `table`, or None (also without `store`)."""
+def _small_table(store, table: str, columns: list[str]) -> list[tuple] | None:
+    """A small table's rows as tuples of `columns`, read without SQL (store.files.read_table: its
+    files and the rows inlined in the catalog), or None (also without `store`): then SQL answers."""
     if store is None:
         return None
-    from ..store.inlined import inlined_rows
+    from ..store.files import read_table
 
-    return inlined_rows(store, table, columns)
+    t = read_table(store, table, columns)
+    return None if t is None else list(zip(*(t.column(c).to_pylist() for c in columns)))  # a few rows
 
 
 SENSOR_COLUMNS = ["name", "kind", "model_json", "image_width_px", "image_height_px"]
@@ -354,9 +356,9 @@ SENSOR_COLUMNS = ["name", "kind", "model_json", "image_width_px", "image_height_
 
 def read_sensor_rows(con, sensors, store=None) -> dict[str, tuple]:
     """The sensors table's rows (of `sensors`, or all), by name in name order: (name, kind,
-    model_json text, width_px, height_px); with `store`, from the catalog's inlined rows where they
-    are all there (store.inlined), else by SQL."""
-    rows = _inlined(store, "sensors", SENSOR_COLUMNS)
+    model_json text, width_px, height_px); with `store`, read without SQL where that can give the
+    answer (_small_table), else by SQL."""
+    rows = _small_table(store, "sensors", SENSOR_COLUMNS)
     if rows is not None:
         keep = None if sensors is None else set(sensors)
         return {r[0]: r for r in sorted(rows, key=lambda r: (r[0] is None, r[0] or "")) if keep is None or r[0] in keep}  # a few rows
@@ -853,9 +855,9 @@ def tracks_with_chips(con, window: Window, sensors) -> pa.Table:
 
 
 def read_site(con, store=None) -> tuple[float, float, float]:
-    """The site's LVCS origin (lat, lon degrees, height m); with `store`, from the catalog's inlined
-    rows when the one site row is there (store.inlined), else by SQL."""
-    rows = _inlined(store, "sites", ["lat0_deg", "lon0_deg", "h0_m"])
+    """The site's LVCS origin (lat, lon degrees, height m); with `store`, read without SQL when there
+    is one site row (_small_table), else by SQL."""
+    rows = _small_table(store, "sites", ["lat0_deg", "lon0_deg", "h0_m"])
     if rows is not None and len(rows) == 1:  # several: SQL's LIMIT 1 picks one
         return tuple(float(v) for v in rows[0])
     row = con.execute("SELECT lat0_deg, lon0_deg, h0_m FROM sites LIMIT 1").fetchone()

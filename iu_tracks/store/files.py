@@ -97,7 +97,7 @@ def _renamed(con, table: str) -> bool:
 
 
 # DuckLake column types -> the Arrow types DuckDB gives them (and writes them as in Parquet)
-_ARROW = {"varchar": "string", "int8": "int8", "int16": "int16", "int32": "int32", "int64": "int64",
+_ARROW = {"varchar": "string", "json": "string", "int8": "int8", "int16": "int16", "int32": "int32", "int64": "int64",
           "uint8": "uint8", "uint16": "uint16", "uint32": "uint32", "float32": "float", "float64": "double",
           "timestamptz": "timestamp[us, tz=UTC]"}
 
