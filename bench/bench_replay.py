@@ -14,7 +14,9 @@ WGS84 positions, no chips) is written once, then:
    points and trail segments, map points and trail segments), built beforehand in memory, sent
    with rr.send_columns to an .rrd file and closed, two ways: all at once, and flushed window by
    window as the replay feeds the sink; the faster is the baseline. Replay / A is the replay's
-   efficiency.
+   efficiency. Printed with its ceiling at the replay's CPU time: a replay takes at least its CPU
+   time (all threads: reading, building, rerun's sink) over the cores it may use, so replay / A
+   is at most cores x A / replay CPU, however well the work overlaps.
 3. Baseline B, the per-row path: the same data logged with rr.log one observation at a time
    (an entity per track, a call per view), timed on the first --rows observations and
    extrapolated to all of them (printed as such).
@@ -260,6 +262,14 @@ def time_bare(sends, cuts, out: Path, repeat: int) -> dict:
     return {"ways": out_, "best": best, "wall": out_[best][0], "cpu": out_[best][1]}
 
 
+def _ceiling(bare_s: float, replay_cpu_s: float) -> str:
+    """The most replay / bare could be with the replay's CPU time: its wall time is at least its
+    CPU time (every thread's: reading, building and rerun's sink) over the cores it may use."""
+    cores = len(os.sched_getaffinity(0))
+    return (f"ceiling of replay / bare at this CPU time, every core busy from start to end: {cores} cores x bare "
+            f"{bare_s:.3f} s / replay CPU {replay_cpu_s:.3f} s = {cores * bare_s / replay_cpu_s:.0%}")
+
+
 def _ways(b: dict) -> str:
     return "; ".join(f"{k} {w:.2f} s wall, {c:.2f} s CPU" for k, (w, c) in b["ways"].items())
 
@@ -372,6 +382,7 @@ def _big_ratio(a, big: Path, tmp: Path) -> None:
     print(f"5. the {n:,}-observation window in this process: replay {dt:.2f} s wall, {cpu:.2f} s CPU = {n / dt / 1e6:.2f} M obs/s; "
           f"bare send_columns of its {s['windows']} windows' batches: {_ways(b)}; "
           f"replay / bare ({b['best']}): end to end {b['wall'] / dt:.0%}, streaming {b['wall'] / stream_s:.0%}")
+    print(f"   {_ceiling(b['wall'], cpu)}")
 
 
 def main() -> int:
@@ -435,6 +446,7 @@ def main() -> int:
               f"({b['best']}) = {n / dt_bare / 1e6:.2f} M obs/s")
         print(f"   replay / bare throughput: streaming {dt_bare / stream_s:.0%}, end to end {dt_bare / dt:.0%} "
               f"(CPU time: {cpu_bare / cpu:.0%})")
+        print(f"   {_ceiling(dt_bare, cpu)}")
         del sends
         dt_rows, n_rows = per_row(store, tmp / "rows.rrd", a.rows)
         est = dt_rows / n_rows * n
