@@ -171,7 +171,7 @@ def test_a_window_in_the_middle_by_files_and_by_sql(real_store, tmp_path):
 def test_any_window_holds_the_observations_sql_counts(real_store, a, b, one_instant):
     """Any window, before, across or after the data, or a single instant with observations: the
     recording holds exactly the instances SQL counts there (an empty window: none, and it reads)."""
-    name, store = real_store
+    _, store = real_store
     t0, t1 = _quantiles(store, 0.0, 1.0)
     lo, hi = sorted((t0 + int((t1 - t0) * a), t0 + int((t1 - t0) * b)))
     if one_instant:
