@@ -251,7 +251,6 @@ def test_grouping_helpers():
 def test_event_times_as_text_in_one_conversion_are_the_per_event_ones(t_ns):
     """The event log's times, converted for all events at once, read as source._iso reads each one
     (UTC, microseconds truncated towards the past, a Z), for times before 1970 too."""
-    from iu_tracks.replay.scene import _isos
-    from iu_tracks.replay.source import _iso
+    from iu_tracks.replay.source import _iso, _isos
 
     assert _isos(pa.chunked_array([pa.array(t_ns, pa.int64())])) == [_iso(t) for t in t_ns]

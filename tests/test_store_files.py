@@ -280,3 +280,13 @@ def test_a_pinned_store_reads_its_snapshot_while_a_writer_commits(tmp_path):
                        "(SELECT count(*) FROM events)").fetchone() == (30, 1, 0)
     con.close()
     assert read_table(Pinned(store, 10**9), "tracks", ["track_id"]) is None  # a snapshot the catalog has not
+
+
+def test_the_arrow_types_cover_exactly_the_types_read_inlined():
+    """read_table gives each column the Arrow type of its DuckLake type: every type the catalog's
+    inlined rows are converted from has one, and no other is claimed."""
+    from iu_tracks.store.catalog import CONVERT
+    from iu_tracks.store.files import _ARROW, _arrow_type
+
+    assert set(_ARROW) == set(CONVERT)
+    assert str(_arrow_type("timestamptz")) == "timestamp[us, tz=UTC]" and str(_arrow_type("float64")) == "double"

@@ -15,7 +15,7 @@ from . import columns as C
 from . import entities as E
 from .lanes import pack
 from .layout import Layout
-from .source import NS_PER_S, Scene, SensorInfo, Window, _iso
+from .source import NS_PER_S, Scene, SensorInfo, Window, _iso, _isos
 
 MEDIA_TYPES = {"jpeg": "image/jpeg", "jpg": "image/jpeg", "png": "image/png", "webp": "image/webp"}
 
@@ -359,12 +359,6 @@ def log_track_lanes(rec: rr.RecordingStream, scene: Scene, layout: Layout) -> in
         lanes, _ = _lanes(rec, lambda k, name=name: E.track_lane(name, k), ids[m], labels, col, s[m], e[m])
         n += lanes
     return n
-
-
-def _isos(t_ns) -> list[str]:
-    """source._iso of each time (int64 ns, no nulls), as one numpy conversion."""
-    us = np.asarray(t_ns, dtype=np.int64).astype("datetime64[ns]").astype("datetime64[us]")
-    return [t + "Z" for t in np.datetime_as_string(us).tolist()]
 
 
 def _event_text(ev: pa.Table) -> list[str]:

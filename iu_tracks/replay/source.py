@@ -304,6 +304,12 @@ def _iso(t_ns: int) -> str:
     return str(np.datetime64(int(t_ns), "ns").astype("datetime64[us]")) + "Z"
 
 
+def _isos(t_ns) -> list[str]:
+    """_iso of each time (int64 ns, no nulls), as one numpy conversion (the event log's times)."""
+    us = np.asarray(t_ns, dtype=np.int64).astype("datetime64[ns]").astype("datetime64[us]")
+    return [t + "Z" for t in np.datetime_as_string(us).tolist()]
+
+
 def _sensor_classes(tracks: pa.Table) -> dict[str, list[str]]:
     """Per sensor, its tracks' classes, sorted."""
     pairs = tracks.select(["sensor", "class"]).group_by(["sensor", "class"]).aggregate([])

@@ -237,12 +237,12 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
             scan = scan_f.result()
         else:
             tracks_t = _empty_table(["track_id", "sensor", "class"])
-        infos = source.sensor_infos({}, scan, tracks_t if window is not None else None)  # the observations' own
+        infos = source.sensor_infos({}, scan, tracks_t)  # the observations' own
         n_obs = sum(s.n_obs for s in infos.values())
 
         def all_sensors() -> dict:
             """The sensors with their rows (waits for them): what the views and the chips need."""
-            return source.sensor_infos(meta_f.result(), scan, tracks_t if window is not None else None)
+            return source.sensor_infos(meta_f.result(), scan, tracks_t)
 
         if n_obs:
             # the reader starts before the sensors' query is in (the store may still be opening)

@@ -96,7 +96,8 @@ def _renamed(con, table: str) -> bool:
         [table]).fetchone()[0] > 0
 
 
-# DuckLake column types -> the Arrow types DuckDB gives them (and writes them as in Parquet)
+# DuckLake column types -> the Arrow types DuckDB gives them (and writes them as in Parquet):
+# the types catalog.CONVERT reads inlined, no other (tested)
 _ARROW = {"varchar": "string", "json": "string", "int8": "int8", "int16": "int16", "int32": "int32", "int64": "int64",
           "uint8": "uint8", "uint16": "uint16", "uint32": "uint32", "float32": "float", "float64": "double",
           "timestamptz": "timestamp[us, tz=UTC]"}
@@ -130,9 +131,7 @@ def read_table(store, table: str, columns: list[str], snapshot: int | None = Non
     got = read_catalog(store, plan, snapshot)
     if got is None:
         return None
-    parts, rows, kinds = got
-    if any(k not in _ARROW for k in kinds):
-        return None
+    parts, rows, kinds = got  # kinds: each a catalog.CONVERT key (inlined_rows checks), so one of _ARROW's
     schema = pa.schema([(c, _arrow_type(k)) for c, k in zip(columns, kinds)])
     files = _parquet_files([path for path, _, _, _ in parts.files], columns, ())
     if files is None:
