@@ -162,17 +162,14 @@ def test_writes_are_refused_and_the_store_is_unchanged(scene, capsys, tmp_path):
         "SELECT * FROM read_csv('/etc/hostname')",
         f"SELECT * FROM read_parquet('{data_file.parent}/*.parquet')",
     ]
+    refused += ["CALL ducklake_merge_adjacent_files('lake')", "CALL ducklake_cleanup_old_files('lake', cleanup_all => true)",
+                "SELECT * FROM ducklake_rewrite_data_files('lake')"]  # maintenance, even with nothing to do
     s = open_session(store)  # one session for all: a refusal must leave it usable, too
     try:
         for stmt in refused:
-            with pytest.raises(UsageError, match=r"read-only|only reads the store's own data files|cannot be changed"):
+            with pytest.raises(UsageError, match=r"read-only: \w+ statements are refused|is not allowed|Nothing was run"):
                 run_text(s, stmt, "table", None, 10, stream=io.StringIO())
             assert s.con.execute("SELECT count(*) FROM events").fetchone()[0] == len(EVENTS), stmt
-        # maintenance calls with nothing to do may succeed, but they write nothing either
-        for stmt in ["CALL ducklake_merge_adjacent_files('lake')", "CALL ducklake_cleanup_old_files('lake', cleanup_all => true)",
-                     "CALL ducklake_rewrite_data_files('lake')"]:
-            with contextlib.suppress(UsageError):
-                run_text(s, stmt, "table", None, 10, stream=io.StringIO())
     finally:
         s.close()
     # and through the command line: exit status 2, the reason on stderr

@@ -13,7 +13,7 @@ from pathlib import Path
 from .. import queries
 from ..errors import UsageError
 from ._util import command_parser
-from .sql import add_output_args, execute, open_session, parse_statements, resolve_format, write_result
+from .sql import add_output_args, execute, open_session, options_anywhere, parse_statements, resolve_format, write_result
 
 log = logging.getLogger("iu_tracks")
 
@@ -23,9 +23,12 @@ def register(sub):
         sub, "query", "run a named query of the library with parameters (--list shows them)",
         "iu-tracks query /data/site1 who_met --param track=cam1:7\n"
         "  iu-tracks query /data/site1 events_per_hour --param start=2026-03-02T08:00:00Z -o per_hour.csv\n"
+        "  iu-tracks query /data/site1 --as-of 12 convoys --format json\n"
         "  iu-tracks query --list",
         description="Run a named, parameterised query (a .sql file of the queries/ library) on a store, "
-        "read-only. Parameters are bound, never pasted into the SQL; their types are checked first.",
+        "read-only. Parameters are bound, never pasted into the SQL; their types are checked first. The "
+        "query is checked like iu-tracks sql's (one SELECT; allowed functions only). Options may come "
+        "anywhere on the line.",
     )
     p.add_argument("store", type=Path, nargs="?", help="the store directory (not needed with --list)")
     p.add_argument("name", nargs="?", help="the query's name (its file name without .sql)")
@@ -35,7 +38,7 @@ def register(sub):
     p.add_argument("--library", type=Path, action="append", default=None, metavar="DIR",
                    help="a folder of your own .sql queries, searched before the shipped ones (repeatable)")
     add_output_args(p)
-    return p
+    return options_anywhere(p)
 
 
 def _library(args):

@@ -1,46 +1,35 @@
 """iu-tracks sql STORE ["SELECT ..."] [--format table|csv|json|parquet] [-o FILE] [--as-of SNAPSHOT|TIME]
 
-Read-only SQL on a store. The store is attached READ_ONLY (DuckLake refuses every write to it),
-pinned to one snapshot (every statement of a session sees the same committed state), and the
-connection is sandboxed: file access is limited to that snapshot's own data files and the
-configuration is locked, so no statement can reach another file, re-attach the store for
-writing, or write into its data folder. Statement kinds that act outside the database (ATTACH,
-COPY, EXPORT, INSTALL/LOAD, PREPARE) are refused before anything runs.
+Read-only SQL on a store. Every statement is checked before any runs (sql_guard): its kind and
+every function and table it names must be on an allow list, so no statement calls anything that
+reaches another file or database (the catalog's own included). Behind that, the store is attached
+READ_ONLY (DuckLake refuses every write to it), pinned to one snapshot (every statement of a
+session sees the same committed state), and the connection is sandboxed: file access is limited to
+that snapshot's own data files and the configuration is locked.
 """
 
 from __future__ import annotations
 
-import base64
-import contextlib
-import json
 import logging
-import math
-import os
 import sys
 from dataclasses import dataclass
-from datetime import date, datetime, time, timedelta, timezone
-from decimal import Decimal
+from datetime import datetime
 from pathlib import Path
 
 import duckdb
 
 from ..errors import IuTracksError, StoreError, UsageError
 from ._util import command_parser
+from .sql_guard import Checked, check_statements
+from .sql_output import FORMATS, resolve_format, write_result
 
 log = logging.getLogger("iu_tracks")
 
-FORMATS = ("table", "csv", "json", "parquet")
-_EXT_FORMAT = {".csv": "csv", ".json": "json", ".parquet": "parquet", ".pq": "parquet"}
+__all__ = ["FORMATS", "Result", "Session", "add_output_args", "execute", "open_session", "parse_statements",
+           "resolve_format", "run_text", "write_result"]
+
 CATALOG = "lake"  # = iu_tracks.store.CATALOG (imported lazily with the store)
 BATCH_ROWS = 65_536
-
-# Statement kinds a read-only session runs. Writes to the store (INSERT, CREATE, DROP, ...) are
-# let through on purpose: the read-only attach refuses them, and they work on scratch tables in
-# the session's own memory. The rest act outside the database and are refused up front.
-_ALLOWED = {
-    "SELECT", "EXPLAIN", "SET", "VARIABLE_SET", "TRANSACTION", "PRAGMA", "CREATE", "CREATE_FUNC",
-    "INSERT", "UPDATE", "DELETE", "DROP", "ALTER", "MERGE_INTO", "CALL", "ANALYZE", "VACUUM",
-}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -126,6 +115,7 @@ def open_session(store, as_of: str | None = None) -> Session:
         files = _data_files(con)
         con.execute("SET allowed_paths = $p", {"p": files or [str(store.resolve() / "no-data-files")]})
         con.execute("SET enable_progress_bar = false")  # it would write into results sent to stdout
+        con.execute("SET python_enable_replacements = false")  # FROM name: a table, never a Python variable
         con.execute("SET enable_external_access = false")
         con.execute("SET lock_configuration = true")
     except BaseException:
@@ -134,21 +124,10 @@ def open_session(store, as_of: str | None = None) -> Session:
     return Session(con, store, int(snap), snap_time, as_of)
 
 
-def parse_statements(session: Session, text: str) -> list:
-    """The statements of `text` (DuckDB's own parser); UsageError for a syntax error or a refused kind."""
-    try:
-        stmts = session.con.extract_statements(text)
-    except duckdb.Error as exc:
-        raise UsageError(str(exc)) from None
-    for st in stmts:
-        kind = st.type.name if hasattr(st.type, "name") else str(st.type)
-        if kind not in _ALLOWED:
-            raise UsageError(
-                f"iu-tracks sql is read-only: {kind} statements are refused (they act outside the "
-                f"store's read-only snapshot). Nothing was run. Export with --format csv|json|parquet -o FILE; "
-                "write through the store's commands (ingest, extract, ...)"
-            )
-    return stmts
+def parse_statements(session: Session, text: str) -> list[Checked]:
+    """The statements of `text`, each checked (sql_guard); UsageError for a syntax error or
+    anything refused, before any statement runs."""
+    return check_statements(session.con, text)
 
 
 def sql_error(exc: duckdb.Error) -> IuTracksError:
@@ -183,11 +162,11 @@ class Result:
         return pa.Table.from_batches(list(self.batches), schema=self.schema)
 
 
-def execute(session: Session, stmt, params: dict | None = None) -> Result | None:
-    """Run one statement; its Result, or None for a statement without one."""
+def execute(session: Session, stmt: Checked, params: dict | None = None) -> Result | None:
+    """Run one checked statement (parse_statements); its Result, or None for one without."""
     con = session.con
     try:
-        con.execute(stmt, params) if params is not None else con.execute(stmt)
+        con.execute(stmt.sql, params) if params is not None else con.execute(stmt.sql)
         if con.description is None:
             return None
         names = [d[0] for d in con.description]
@@ -209,289 +188,6 @@ def _guarded(reader):
         raise IuTracksError(str(exc)) from None
 
 
-# ----------------------------------------------------------------------------------------------
-# output: columnar conversion per Arrow column
-
-def _is_geometry(field) -> bool:
-    md = field.metadata or {}
-    return md.get(b"ARROW:extension:name", b"") in (b"geoarrow.wkb", b"ogc.wkb")
-
-
-def _storage(arr):
-    import pyarrow as pa
-
-    if isinstance(arr.type, pa.ExtensionType):
-        return arr.storage
-    return arr
-
-
-def _json_default(v):
-    if isinstance(v, datetime):
-        if v.tzinfo is not None:
-            v = v.astimezone(timezone.utc).replace(tzinfo=None)
-            return v.isoformat() + "Z"
-        return v.isoformat()
-    if isinstance(v, (date, time)):
-        return v.isoformat()
-    if isinstance(v, timedelta):
-        return v.total_seconds()
-    if isinstance(v, Decimal):
-        return float(v)
-    if isinstance(v, (bytes, bytearray, memoryview)):
-        return base64.b64encode(bytes(v)).decode("ascii")
-    return str(v)
-
-
-def _finite(v):
-    """JSON has no NaN or infinity: they are written as null (documented in docs/sql.md)."""
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, list):
-        return [_finite(x) for x in v]
-    if isinstance(v, dict):
-        return {k: _finite(x) for k, x in v.items()}
-    return v
-
-
-def _text_column(arr, field, duck_type: str, blob: str):
-    """One result column as strings (None for NULL): ISO 8601 UTC times, lists joined by ';', WKT
-    for geometry; BLOBs as base64 (blob='base64') or their size (blob='size')."""
-    import pyarrow as pa
-    import pyarrow.compute as pc
-
-    arr = _storage(arr)
-    t = arr.type
-    if pa.types.is_timestamp(t):
-        return pc.strftime(arr, format="%Y-%m-%dT%H:%M:%S" + ("Z" if t.tz else ""))
-    if (pa.types.is_binary(t) or pa.types.is_large_binary(t)) and (_is_geometry(field) or duck_type == "GEOMETRY"):
-        import shapely
-
-        wkb = arr.to_numpy(zero_copy_only=False)
-        return pa.array(shapely.to_wkt(shapely.from_wkb(wkb)), pa.string())
-    if pa.types.is_binary(t) or pa.types.is_large_binary(t) or pa.types.is_fixed_size_binary(t):
-        if blob == "size":
-            n = pc.binary_length(arr)
-            return pc.binary_join_element_wise("<", pc.cast(n, pa.string()), " bytes>", "")
-        return pa.array([None if b is None else base64.b64encode(b).decode("ascii") for b in arr.to_pylist()], pa.string())
-    if (pa.types.is_list(t) or pa.types.is_large_list(t)) and pa.types.is_string(_storage_type(t.value_type)):
-        return pc.binary_join(arr, ";")
-    if pa.types.is_nested(t) or pa.types.is_duration(t) or pa.types.is_interval(t):
-        return pa.array(
-            [None if v is None else json.dumps(_finite(v), default=_json_default) for v in arr.to_pylist()],
-            pa.string(),
-        )
-    if pa.types.is_string(t) or pa.types.is_large_string(t):
-        return arr
-    try:
-        return pc.cast(arr, pa.string())
-    except pa.ArrowNotImplementedError:
-        return pa.array([None if v is None else str(v) for v in arr.to_pylist()], pa.string())
-
-
-def _storage_type(t):
-    import pyarrow as pa
-
-    return t.storage_type if isinstance(t, pa.ExtensionType) else t
-
-
-def _is_plain_number(t) -> bool:
-    import pyarrow as pa
-
-    return pa.types.is_integer(t) or pa.types.is_floating(t) or pa.types.is_boolean(t)
-
-
-def _text_batch(batch, types, blob: str, keep_numbers: bool = False):
-    """`batch` with every column as text (numbers and booleans kept as they are if `keep_numbers`)."""
-    import pyarrow as pa
-
-    cols = []
-    for i in range(batch.num_columns):
-        col = batch.column(i)
-        if keep_numbers and _is_plain_number(col.type):
-            cols.append(col)
-        else:
-            cols.append(_text_column(col, batch.schema.field(i), types[i], blob))
-    return pa.RecordBatch.from_arrays(cols, names=[f.name for f in batch.schema])
-
-
-def _json_rows(batch, types):
-    """Rows of `batch` as JSON-ready dicts: JSON columns embedded as values, times as ISO 8601 UTC."""
-    import pyarrow as pa
-    import pyarrow.compute as pc
-
-    cols = []
-    for i, field in enumerate(batch.schema):
-        arr = _storage(batch.column(i))
-        t = arr.type
-        if pa.types.is_timestamp(t):
-            cols.append(pc.strftime(arr, format="%Y-%m-%dT%H:%M:%S" + ("Z" if t.tz else "")).to_pylist())
-        elif types[i] == "JSON":
-            cols.append([None if v is None else json.loads(v) for v in arr.to_pylist()])
-        elif pa.types.is_binary(t) or pa.types.is_large_binary(t):
-            cols.append(_text_column(arr, field, types[i], "base64").to_pylist())
-        else:
-            cols.append(arr.to_pylist())
-    names = _unique([f.name for f in batch.schema])
-    for values in zip(*cols):
-        yield {n: _finite(v) for n, v in zip(names, values)}
-
-
-def _unique(names: list[str]) -> list[str]:
-    """Column names as JSON keys: a repeated name gets a suffix (_2, _3, ...) rather than hiding a column."""
-    seen: dict[str, int] = {}
-    out = []
-    for n in names:
-        seen[n] = seen.get(n, 0) + 1
-        out.append(n if seen[n] == 1 else f"{n}_{seen[n]}")
-    return out
-
-
-class _Output:
-    """Where a result goes: stdout, or FILE (written beside it, moved into place when complete)."""
-
-    def __init__(self, path: Path | None, binary: bool):
-        self.path = Path(path) if path else None
-        self.binary = binary
-        self.tmp = None
-        self.fh = None
-
-    def __enter__(self):
-        if self.path is None:
-            self.fh = sys.stdout.buffer if self.binary else sys.stdout
-            return self.fh
-        if not self.path.parent.is_dir():
-            raise UsageError(f"-o {self.path}: the folder {self.path.parent} does not exist")
-        self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.part")
-        self.fh = open(self.tmp, "wb" if self.binary else "w", encoding=None if self.binary else "utf-8", newline="" if not self.binary else None)
-        return self.fh
-
-    def __exit__(self, exc_type, *_):
-        if self.path is None:
-            self.fh.flush()
-            return
-        self.fh.close()
-        if exc_type is None:
-            os.replace(self.tmp, self.path)
-        else:
-            self.tmp.unlink(missing_ok=True)
-
-
-def write_result(result, fmt: str, out: Path | None = None, max_rows: int = 1000, stream=None) -> int:
-    """Write one statement's result (names, types, batches) in `fmt`; returns the number of rows."""
-    names, types, batches = result.names, result.types, result.batches
-    if fmt == "table":
-        return _write_table(names, types, batches, out, max_rows, stream)
-    if fmt == "csv":
-        return _write_csv(names, types, batches, out, stream)
-    if fmt == "json":
-        return _write_json(names, types, batches, out, stream)
-    if fmt == "parquet":
-        return _write_parquet(result.schema, batches, out)
-    raise UsageError(f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
-
-
-def _write_table(names, types, batches, out, max_rows, stream=None) -> int:
-    rows: list[list[str]] = []
-    total = 0
-    for batch in batches:
-        total += batch.num_rows
-        if len(rows) < max_rows:
-            tb = _text_batch(batch.slice(0, max_rows - len(rows)), types, "size")
-            cols = [c.to_pylist() for c in tb.columns]
-            rows.extend([("NULL" if v is None else v) for v in r] for r in zip(*cols))
-    widths = [max([len(n)] + [len(r[i]) for r in rows]) for i, n in enumerate(names)]
-    lines = [" | ".join(n.ljust(w) for n, w in zip(names, widths)),
-             "-+-".join("-" * w for w in widths)]
-    lines += [" | ".join(v.ljust(w) for v, w in zip(r, widths)).rstrip() for r in rows]
-    more = f"; showing the first {len(rows)} (--max-rows; --format csv -o FILE writes all)" if total > len(rows) else ""
-    lines.append(f"({total} row{'s' if total != 1 else ''}{more})")
-    text = "\n".join(lines) + "\n"
-    if stream is not None:
-        stream.write(text)
-        return total
-    with _Output(out, binary=False) as fh:
-        fh.write(text)
-    return total
-
-
-def _write_csv(names, types, batches, out, stream=None) -> int:
-    import io
-
-    import pyarrow as pa
-    import pyarrow.csv as pacsv
-
-    total = 0
-    schema = None
-    with (contextlib.nullcontext(stream) if stream is not None else _Output(out, binary=False)) as fh:
-        buf = io.BytesIO()
-        writer = None
-        wrote_any = False
-        for batch in batches:
-            total += batch.num_rows
-            tb = _text_batch(batch, types, "base64", keep_numbers=True)
-            if writer is None:
-                schema = tb.schema
-                writer = pacsv.CSVWriter(buf, schema)
-            writer.write_batch(pa.RecordBatch.from_arrays(tb.columns, schema=schema))
-            fh.write(buf.getvalue().decode("utf-8"))
-            buf.seek(0)
-            buf.truncate()
-            wrote_any = True
-        if writer is not None:
-            writer.close()
-        rest = buf.getvalue().decode("utf-8")
-        if not wrote_any and not rest:
-            rest = ",".join(json.dumps(n) for n in names) + "\n"
-        fh.write(rest)
-    return total
-
-
-def _write_json(names, types, batches, out, stream=None) -> int:
-    """A JSON array of objects, one per row, streamed one line per row."""
-    total = 0
-    with (contextlib.nullcontext(stream) if stream is not None else _Output(out, binary=False)) as fh:
-        fh.write("[")
-        for batch in batches:
-            for row in _json_rows(batch, types):
-                fh.write(("\n" if total == 0 else ",\n") + json.dumps(row, default=_json_default, allow_nan=False))
-                total += 1
-        fh.write("\n]\n" if total else "]\n")
-    return total
-
-
-def _write_parquet(schema, batches, out) -> int:
-    import pyarrow.parquet as pq
-
-    if out is None:
-        raise UsageError("--format parquet writes a file: give -o FILE.parquet")
-    total = 0
-    with _Output(out, binary=True) as fh:
-        writer = pq.ParquetWriter(fh, schema)
-        try:
-            for batch in batches:
-                writer.write_batch(batch)
-                total += batch.num_rows
-        finally:
-            writer.close()
-    return total
-
-
-def resolve_format(fmt: str | None, out: Path | None) -> str:
-    """--format, else from -o's extension, else table; UsageError for parquet on a terminal."""
-    if fmt is None:
-        if out is None:
-            fmt = "table"
-        else:
-            fmt = _EXT_FORMAT.get(out.suffix.lower())
-            if fmt is None:
-                raise UsageError(f"-o {out}: say which format with --format {'|'.join(FORMATS)}")
-    if fmt == "parquet" and out is None:
-        raise UsageError("--format parquet writes a file: give -o FILE.parquet")
-    if out is not None and not Path(out).parent.is_dir():
-        raise UsageError(f"-o {out}: the folder {Path(out).parent} does not exist")
-    return fmt
-
-
 def add_output_args(p) -> None:
     p.add_argument("--format", choices=FORMATS, default=None,
                    help="output format (default: table, or from -o's extension: .csv .json .parquet)")
@@ -504,6 +200,26 @@ def add_output_args(p) -> None:
                    help="table format: rows shown (the count of all rows is always printed; default 1000)")
 
 
+def options_anywhere(p):
+    """Let `p`'s options come anywhere on the line (`sql STORE --as-of 12 "SELECT ..."`): plain
+    argparse gives an optional positional its value, none, as soon as an option follows STORE,
+    and then refuses the SQL after the option as an unrecognized argument."""
+    plain = p.parse_known_args
+    inside = []
+
+    def parse_known_args(args=None, namespace=None):
+        if inside:  # parse_known_intermixed_args calls parse_known_args itself
+            return plain(args, namespace)
+        inside.append(True)
+        try:
+            return p.parse_known_intermixed_args(args, namespace)
+        finally:
+            inside.pop()
+
+    p.parse_known_args = parse_known_args
+    return p
+
+
 # ----------------------------------------------------------------------------------------------
 # the command
 
@@ -514,8 +230,12 @@ def register(sub):
         "  iu-tracks sql /data/site1 \"FROM events\" -o events.parquet\n"
         "  iu-tracks sql /data/site1 --as-of 12 \"SELECT count(*) FROM tracks\"\n"
         "  iu-tracks sql /data/site1 --print-attach   # lines for the DuckDB CLI",
-        description="Run SQL on a store, read-only: the store is attached READ_ONLY and pinned to one "
-        "snapshot; writes are refused by the connection. Tables: see docs/sql.md (or .schema in the prompt).",
+        description="Run SQL on a store, read-only and pinned to one snapshot. Every statement is checked "
+        "before any runs: SELECT (and DESCRIBE, SHOW, SUMMARIZE, EXPLAIN), CREATE TEMP TABLE|VIEW name AS "
+        "SELECT and DROP of those; only functions and table functions of an allow list (none that reads a "
+        "file or another database; CALL, SET, ATTACH, COPY, INSERT, ... are refused, exit status 2). "
+        "Options may come before or after the SQL. Tables and what is allowed: docs/sql.md (or .schema "
+        "in the prompt).",
     )
     p.add_argument("store", type=Path, help="the store directory")
     p.add_argument("query", nargs="?", default=None,
@@ -523,7 +243,7 @@ def register(sub):
     add_output_args(p)
     p.add_argument("--print-attach", action="store_true",
                    help="print the INSTALL/LOAD/ATTACH lines that open this store from the DuckDB CLI")
-    return p
+    return options_anywhere(p)
 
 
 def run(args) -> int:
