@@ -310,6 +310,12 @@ def _check_one_select(path: Path, sql: str) -> None:
         raise ConfigError(f"{path}: the SQL does not parse: {exc}") from None
     if len(stmts) != 1 or stmts[0].type != duckdb.StatementType.SELECT:
         raise ConfigError(f"{path}: a named query is exactly one SELECT statement")
+    from .commands.sql_guard import check_select
+
+    try:  # the check every statement of iu-tracks sql and query passes, here when the library loads
+        check_select(_PARSER[0], stmts[0].query)
+    except UsageError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
 
 
 def default_dirs() -> list[Path]:

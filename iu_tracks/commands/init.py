@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import logging
+import re
 from pathlib import Path
+from urllib.parse import parse_qsl, unquote, urlsplit
 
 from ..errors import UsageError
-from urllib.parse import parse_qsl, unquote, urlsplit
 
 from ..store import Location, Site, init_store
 from ._util import command_parser
@@ -34,7 +35,8 @@ def register(sub):
     g = p.add_argument_group("scale-out (default: SQLite catalog and Parquet files in STORE)")
     g.add_argument("--catalog", metavar="URL",
                    help="DuckLake catalog in PostgreSQL: postgresql://USER@HOST:PORT/DB (or a libpq string "
-                   "'dbname=... host=...'); the password comes from PGPASSWORD or ~/.pgpass")
+                   "'dbname=... host=...'); the password comes from PGPASSWORD or ~/.pgpass, and one in URL "
+                   "or string is refused (it would be written into store.json)")
     g.add_argument("--data", metavar="S3URL", help="data files under s3://BUCKET/PREFIX/ (credentials from "
                    "AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY)")
     g.add_argument("--s3-endpoint", metavar="HOST:PORT", help="an S3-compatible service instead of AWS")
@@ -45,23 +47,87 @@ def register(sub):
     return p
 
 
-def libpq_dsn(text: str) -> str:
-    """postgresql://user@host:port/db?opt=v -> 'dbname=db host=host port=port user=user opt=v'.
-    A password in the URL is refused: it would be written into the store's description."""
-    if "://" not in text:
-        if "password" in text:
-            raise UsageError("--catalog: give the password in PGPASSWORD or ~/.pgpass, not in the connection string")
-        return text
+_PASSWORD_HINT = ("a password in --catalog would be written into the store's store.json (and printed by "
+                  "iu-tracks sql --print-attach): give it in PGPASSWORD or ~/.pgpass, not in the URL or connection string")
+# one key=value of a libpq connection string: a bare value, or a quoted one with \' and \\ escapes
+_PAIR = re.compile(r"\s*([A-Za-z_][A-Za-z0-9_]*)\s*=\s*('(?:[^'\\]|\\.)*'|(?:[^\s'\\]|\\.)+)\s*", re.S)
+
+
+def conninfo_pairs(text: str) -> list[tuple[str, str]]:
+    """A libpq connection string ('dbname=x host=y') as (key, value) pairs; UsageError if it is not
+    one (the message never repeats the text: it may hold a secret)."""
+    pairs, pos = [], 0
+    while pos < len(text):
+        if text[pos:].strip() == "":
+            break
+        m = _PAIR.match(text, pos)
+        if m is None:
+            raise UsageError(f"--catalog: expected postgresql://USER@HOST:PORT/DB or a libpq string of "
+                             f"key=value pairs ('dbname=... host=...'); character {pos + 1} is not one")
+        value = m[2]
+        if value.startswith("'"):
+            value = re.sub(r"\\(.)", r"\1", value[1:-1], flags=re.S)
+        else:
+            value = re.sub(r"\\(.)", r"\1", value, flags=re.S)
+        pairs.append((m[1], value))
+        pos = m.end()
+    return pairs
+
+
+def _url_pairs(text: str) -> list[tuple[str, str]]:
+    """The parts of a postgresql:// URL as libpq key=value pairs; a password in it raises."""
     u = urlsplit(text)
     if u.scheme not in ("postgres", "postgresql"):
-        raise UsageError(f"--catalog {text!r}: expected postgresql://USER@HOST:PORT/DB")
-    if u.password:
-        raise UsageError("--catalog: give the password in PGPASSWORD or ~/.pgpass, not in the URL")
-    parts = {"dbname": unquote(u.path.lstrip("/")) or None, "host": u.hostname, "port": u.port,
-             "user": unquote(u.username) if u.username else None, **dict(parse_qsl(u.query))}
-    if not parts["dbname"]:
-        raise UsageError(f"--catalog {text!r}: the URL names no database")
-    return " ".join(f"{k}={v}" for k, v in parts.items() if v is not None)
+        raise UsageError("--catalog: expected postgresql://USER@HOST:PORT/DB or a libpq string 'dbname=... host=...'")
+    if u.password is not None:
+        raise UsageError(_PASSWORD_HINT)
+    try:
+        port = u.port
+    except ValueError:
+        raise UsageError("--catalog: the URL's port is not a number") from None
+    pairs = [("dbname", unquote(u.path.lstrip("/"))), ("host", unquote(u.hostname or "")),
+             ("port", "" if port is None else str(port)), ("user", unquote(u.username or ""))]
+    return [(k, v) for k, v in pairs if v] + parse_qsl(u.query, keep_blank_values=True)
+
+
+def _refuse_passwords(pairs: list[tuple[str, str]]) -> None:
+    """UsageError for a password among `pairs`, or in a dbname that is itself a connection string
+    (libpq expands those)."""
+    for key, value in pairs:
+        if "password" in key.lower():  # password, and sslpassword (a client key's)
+            raise UsageError(_PASSWORD_HINT)
+        if key.lower() == "dbname" and ("=" in value or "://" in value):
+            _refuse_passwords(_url_pairs(value) if "://" in value else conninfo_pairs(value))
+
+
+def _quoted(value: str) -> str:
+    """`value` as a libpq connection string value."""
+    if value and re.fullmatch(r"[^\s'\\]+", value):
+        return value
+    return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
+
+
+def libpq_dsn(text: str) -> str:
+    """postgresql://user@host:port/db?opt=v -> 'dbname=db host=host port=port user=user opt=v'; a
+    libpq string is kept as given. A password anywhere in it is refused: it would be written into
+    the store's description."""
+    url = "://" in text.split("=", 1)[0]
+    pairs = _url_pairs(text) if url else conninfo_pairs(text)
+    _refuse_passwords(pairs)
+    if not pairs:
+        raise UsageError("--catalog: the connection string is empty")
+    if url and not any(k == "dbname" for k, _ in pairs):
+        raise UsageError("--catalog: the URL names no database (postgresql://USER@HOST:PORT/DB)")
+    return " ".join(f"{k}={_quoted(v)}" for k, v in pairs) if url else text.strip()
+
+
+def has_password(dsn: str) -> bool:
+    """The catalog connection string `dsn` (as a store's store.json keeps it) holds a password."""
+    try:
+        libpq_dsn(dsn)
+    except UsageError as exc:
+        return str(exc) == _PASSWORD_HINT
+    return False
 
 
 def location(args) -> Location:

@@ -250,6 +250,8 @@ def run(args) -> int:
     fmt = resolve_format(args.format, args.output)
     if args.max_rows < 1:
         raise UsageError(f"--max-rows {args.max_rows}: expected a positive number of rows")
+    if args.print_attach:
+        _refuse_stored_password(args.store)
     session = open_session(args.store, args.as_of)
     try:
         if args.print_attach:
@@ -283,6 +285,18 @@ def run_text(session: Session, text: str, fmt: str, out: Path | None, max_rows: 
         if out is not None:
             log.info("%d rows written to %s", n, out)
     return 0
+
+
+def _refuse_stored_password(store) -> None:
+    """UsageError if the store's description holds a catalog password (written by an iu-tracks that
+    let one through): --print-attach would print it."""
+    from ..store.core import Location, check_store
+    from .init import has_password
+
+    dsn = Location.from_meta(check_store(Path(store))).catalog_dsn
+    if dsn and has_password(dsn):
+        raise UsageError(f"the catalog connection string in {Path(store) / 'store.json'} holds a password, which "
+                         "--print-attach does not print: remove it there and give it in PGPASSWORD or ~/.pgpass")
 
 
 def attach_lines(session: Session) -> str:

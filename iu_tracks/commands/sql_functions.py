@@ -20,8 +20,8 @@ ducklake_list_files ducklake_table_changes ducklake_table_insertions ducklake_ta
 ducklake_options ducklake_settings
 duckdb_columns duckdb_constraints duckdb_databases duckdb_functions duckdb_indexes duckdb_keywords
 duckdb_schemas duckdb_tables duckdb_types duckdb_views duckdb_settings duckdb_coordinate_systems
-pragma_table_info table_info pragma_show show show_tables show_tables_expanded show_databases
-pragma_version version pragma_platform platform summary pg_timezone_names icu_calendar_names
+pragma_table_info pragma_show pragma_version pragma_platform summary pg_timezone_names
+icu_calendar_names
 """.split())
 
 # Scalar, aggregate, window and macro functions of DuckDB's core, json and spatial: computations

@@ -35,6 +35,7 @@ _SCHEMAS = {"", "main", "information_schema", "pg_catalog"} | _CATALOGS
 _FUNCTION_SCHEMAS = {"", "main", "pg_catalog"}
 _FUNCTION_CATALOGS = {"", "system"}
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+_NAMES_A_TABLE = {"pragma_table_info", "pragma_show"}  # their argument: a table's name
 
 # the parsed tree's vocabulary; anything else (a newer DuckDB's) is refused until it is read
 _EXPRESSIONS = {"CONSTANT", "COLUMN_REF", "FUNCTION", "WINDOW", "STAR", "SUBQUERY", "CASE", "CAST",
@@ -114,7 +115,9 @@ def _check(con, st, temps: set[str]) -> Checked:
     why = _WHY.get(kind, _WRITES if kind in ("INSERT", "UPDATE", "DELETE", "MERGE_INTO", "ALTER", "CREATE",
                                              "DROP", "VACUUM", "ANALYZE") else
                    "it acts outside the store's read-only snapshot")
-    if kind == "CREATE":
+    if kind == "CREATE" and not st.query.strip():  # DuckDB's own, for a PIVOT with no IN list
+        why = "a PIVOT without IN (...) first makes a type of the values found; name them: PIVOT ... ON col IN ('a', 'b')"
+    elif kind == "CREATE":
         why = "only CREATE [OR REPLACE] TEMP TABLE|VIEW name AS SELECT ... (scratch work in memory); " + _WRITES
     if kind == "DROP":
         why = "only DROP TABLE|VIEW [IF EXISTS] name of a temporary table or view; " + _WRITES
@@ -147,9 +150,9 @@ def check_select(con: duckdb.DuckDBPyConnection, text: str) -> str:
     raw = con.execute("SELECT json_serialize_sql($q)", {"q": text}).fetchone()[0]
     tree = json.loads(raw)
     if tree.get("error"):
-        raise UsageError(f"this SELECT cannot be checked, so it is refused: {tree.get('error_message')}")
+        raise UsageError(f"this SELECT cannot be checked, so it is refused: {tree.get('error_message')}. Nothing was run.")
     if len(tree["statements"]) != 1:
-        raise UsageError("give one statement at a time here")
+        raise UsageError("one statement at a time here, so it is refused. Nothing was run.")
     _walk(tree["statements"][0])
     return text
 
@@ -202,6 +205,8 @@ def _table_ref(x: dict) -> dict:
                 f"the table function {shown}() is not allowed in iu-tracks sql and query: they read the store "
                 "only, never another file or database (the allowed table functions: docs/sql.md). Nothing "
                 "was run. To read other files, use the DuckDB CLI or Python (docs/sql.md).")
+        if name in _NAMES_A_TABLE:
+            _table_argument(name, f.get("children") or [])
         # its arguments are walked; the function itself is not a scalar one
         return {k: v for k, v in x.items() if k != "function"} | {"args": [v for k, v in f.items() if k not in
                                                                               ("function_name", "class", "type")]}
@@ -210,6 +215,19 @@ def _table_ref(x: dict) -> dict:
     if kind == "SHOW_REF" and x.get("table_name"):
         _table_name(x.get("catalog_name", ""), x.get("schema_name", ""), x["table_name"].strip('"'))
     return x
+
+
+def _table_argument(function: str, args: list) -> None:
+    """The first argument of a table function that describes a table: a name of an allowed table."""
+    first = args[0] if args else {}
+    value = first.get("value", {}) if first.get("class") == "CONSTANT" else {}
+    if not isinstance(value.get("value"), str):
+        raise UsageError(f"{function}() takes the name of a table of the store, as a string, e.g. "
+                         f"{function}('events'). Nothing was run.")
+    parts = [p.strip('"') for p in value["value"].split(".")]
+    if len(parts) > 3:
+        _table_name("", "", value["value"])
+    _table_name(*([""] * (3 - len(parts)) + parts))
 
 
 def _table_name(catalog: str, schema: str, table: str) -> None:
