@@ -18,6 +18,7 @@ import uuid
 import pytest
 from helpers import IDENTITY_H, run_cli
 
+from iu_tracks.errors import UsageError
 from iu_tracks.store import connect
 
 PG_SOCKET = os.environ.get("IU_TRACKS_TEST_PG_HOST", "/var/run/postgresql")
@@ -122,6 +123,53 @@ def test_password_never_lands_in_the_store_description(tmp_path, pg_ok):
     p = run_cli("init", tmp_path / "s", "--origin", "1,2,3", "--catalog", "postgresql://u:secret@localhost/db")
     assert p.returncode == 2 and "PGPASSWORD" in p.stderr
     assert not (tmp_path / "s" / "store.json").exists()
+
+
+@pytest.mark.parametrize("catalog", [
+    "postgresql://u:secret@localhost/db",
+    "postgresql://:secret@localhost/db",
+    "postgresql://u:@localhost/db",
+    "postgresql://u@localhost/db?password=secret",
+    "postgres://localhost/db?sslmode=disable&PASSWORD=secret",
+    "postgresql://localhost/db?sslpassword=secret",
+    "postgresql://localhost/x?dbname=postgresql://u:secret@localhost/db",
+    "dbname=db password=secret",
+    "dbname=db host=localhost  password = 'sec ret'",
+    "dbname='host=localhost password=secret'",
+    "host=localhost dbname=db sslpassword=secret",
+])
+def test_a_password_in_any_part_of_the_catalog_is_refused(tmp_path, catalog, capsys):
+    from iu_tracks import cli
+
+    code = cli.main(["init", str(tmp_path / "s"), "--origin", "1,2,3", "--catalog", catalog])
+    err = capsys.readouterr().err
+    assert code == 2 and "PGPASSWORD" in err and "secret" not in err and "sec ret" not in err
+    assert not (tmp_path / "s").exists()
+
+
+def test_catalog_strings_without_a_password_are_kept_or_translated():
+    from iu_tracks.commands.init import libpq_dsn
+
+    assert libpq_dsn("postgresql://u@h:5433/my%20db?sslmode=require") == "dbname='my db' host=h port=5433 user=u sslmode=require"
+    assert libpq_dsn("postgresql:///db?host=/var/run/postgresql") == "dbname=db host=/var/run/postgresql"
+    assert libpq_dsn("dbname=password_archive host=h") == "dbname=password_archive host=h"  # a name, not a key
+    for bad in ("postgresql://h/", "mysql://h/db", "dbname", "postgresql://h:port/db"):
+        with pytest.raises(UsageError):
+            libpq_dsn(bad)
+
+
+def test_print_attach_never_prints_a_stored_password(tmp_path, capsys):
+    """A store.json written by an iu-tracks that let a password through: --print-attach refuses."""
+    from iu_tracks import cli
+    from iu_tracks.store import Site, init_store
+
+    store = init_store(tmp_path / "s", Site(1.0, 2.0, 3.0))
+    meta = json.loads((store / "store.json").read_text())
+    meta["location"] = {"catalog_dsn": "dbname=db host=/nowhere password=secret"}
+    (store / "store.json").write_text(json.dumps(meta))
+    code = cli.main(["sql", str(store), "--print-attach"])
+    out = capsys.readouterr()
+    assert code == 2 and "secret" not in out.out + out.err and "PGPASSWORD" in out.err
 
 
 def _obs_keys(store) -> tuple[int, int]:

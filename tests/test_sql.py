@@ -422,3 +422,48 @@ def test_the_command_in_a_real_process(scene):
     assert res.returncode == 2 and "read-only" in res.stderr
     res = run_cli("sql", scene.store, "SELECT min(t) AS t0 FROM observations", "--format", "csv", check=0)
     assert res.stdout.splitlines()[1] == at(0).strftime('"%Y-%m-%dT%H:%M:%S.000000Z"')
+
+
+# ---- options anywhere on the line -----------------------------------------------------------------
+
+def _documented_lines() -> list[str]:
+    """Every `iu-tracks sql ...` and `iu-tracks query ...` line of docs/sql.md and of the two
+    commands' --help examples."""
+    text = (REPO / "docs" / "sql.md").read_text()
+    sub = next(a for a in cli.build_parser()._actions if a.dest == "command")
+    text += "\n".join(sub.choices[c].epilog for c in ("sql", "query"))
+    lines = re.findall(r"^\s*(iu-tracks (?:sql|query) .*)$", text, re.M)
+    return [re.sub(r"\s+<\s*\S+$", "", re.sub(r"\s+#.*$", "", line)).strip() for line in lines]
+
+
+def test_every_documented_sql_and_query_line_parses_with_its_options_anywhere():
+    import shlex
+
+    lines = _documented_lines()
+    assert any(re.search(r"STORE --as-of \d+ \"", line) for line in lines)  # the form of issue 21
+    for line in lines:
+        argv = shlex.split(line)[1:]
+        args = cli.build_parser(argv[0]).parse_args(argv)
+        if args.command == "sql" and not args.print_attach and argv[-1] not in ("STORE", "/data/site1"):
+            assert args.query and "--" not in args.query[:2], line
+        if args.command == "query" and not args.list:
+            assert args.name and not args.name.startswith("-"), line
+
+
+def test_options_before_and_after_the_sql_and_the_query_name(scene, capsys):
+    snap = scene.snapshots["run1"]
+    n_then = len([e for e in EVENTS if e["run_id"] == "extract-1"])
+    for argv in (["--as-of", snap, "SELECT count(*) AS n FROM events", "--format", "csv"],
+                 ["SELECT count(*) AS n FROM events", "--as-of", snap, "--format", "csv"],
+                 ["--format", "csv", "--as-of", snap, "SELECT count(*) AS n FROM events"]):
+        code, out, err = sql(capsys, scene.store, *argv)
+        assert code == 0 and out.splitlines() == ['"n"', str(n_then)], (argv, err)
+    code, out, _ = sql(capsys, "--as-of", snap, "--print-attach", scene.store)
+    assert code == 0 and f"SNAPSHOT_VERSION {snap}" in out
+    for argv in (["query", scene.store, "--as-of", snap, "run_events", "--param", "run_id=extract-1", "--format", "json"],
+                 ["query", "--format", "json", scene.store, "run_events", "--as-of", snap, "--param", "run_id=extract-1"]):
+        capsys.readouterr()
+        assert cli.main(list(map(str, argv))) == 0, argv
+        assert len(json.loads(capsys.readouterr().out)) == n_then
+    res = run_cli("sql", scene.store, "--as-of", snap, "SELECT count(*) AS n FROM events", "--format", "csv", check=0)
+    assert res.stdout.splitlines() == ['"n"', str(n_then)]
