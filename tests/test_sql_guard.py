@@ -305,3 +305,25 @@ def test_the_allow_lists_name_only_functions_that_exist_and_every_builtin_is_dec
     # no table function that reads files or other databases is on the list
     assert not {n for n in sql_functions.TABLE_FUNCTIONS if n.startswith(("read_", "sqlite_", "postgres_", "parquet_", "st_read"))
                 or n in ("glob", "query", "query_table", "sniff_csv", "json_execute_serialized_sql")}
+
+
+def test_a_store_holding_views_or_macros_is_not_opened(tmp_path, capsys):
+    """A macro named like a built-in runs in its place, and a view's SQL runs when it is read:
+    neither is checked, so a store holding one (iu-tracks makes none) is refused as a whole."""
+    store = init_store(tmp_path / "store", ORIGIN)
+    _fill(store)
+    with writer(store, "test") as w:
+        w.execute("CREATE MACRO abs(a) AS 4242")
+    capsys.readouterr()
+    assert cli.main(["sql", str(store), "SELECT abs(-1) AS a"]) == 1
+    got = capsys.readouterr()
+    assert "4242" not in got.out and "macro abs" in got.err
+    with writer(store, "test") as w:
+        w.execute("DROP MACRO abs")
+        w.execute("CREATE VIEW recent AS SELECT 1 AS a")
+    assert cli.main(["query", str(store), "events_per_hour"]) == 1
+    assert "view recent" in capsys.readouterr().err
+    with writer(store, "test") as w:
+        w.execute("DROP VIEW recent")
+    assert cli.main(["sql", str(store), "SELECT abs(-1) AS a", "--format", "csv"]) == 0
+    assert capsys.readouterr().out.splitlines() == ['"a"', "1"]

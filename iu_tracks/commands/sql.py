@@ -83,6 +83,20 @@ def _data_files(con: duckdb.DuckDBPyConnection) -> list[str]:
     return [f for row in con.execute(union).fetchall() for f in row if f]
 
 
+def _refuse_stored_sql(con: duckdb.DuckDBPyConnection, store: Path) -> None:
+    """StoreError if the store holds views or macros: iu-tracks makes none, and their SQL would run
+    unchecked (a macro named like a built-in, `abs` or `range`, is called in its place)."""
+    found = con.execute(
+        "SELECT 'view ' || view_name FROM duckdb_views() WHERE database_name = $c AND NOT internal "
+        "UNION ALL SELECT DISTINCT 'macro ' || function_name FROM duckdb_functions() WHERE database_name = $c "
+        "ORDER BY 1", {"c": CATALOG}).fetchall()
+    if found:
+        names = ", ".join(r[0] for r in found)
+        raise StoreError(f"the store {store} holds SQL of its own ({names}), which iu-tracks never makes and "
+                         "iu-tracks sql and query would run unchecked, so they do not open it; drop them with "
+                         "a writer, or read the store from the DuckDB CLI (docs/sql.md)")
+
+
 def open_session(store, as_of: str | None = None) -> Session:
     """Open `store` read-only at snapshot `as_of` (a number or an ISO time; default: the latest)."""
     from ..store import attach_statement, connect
@@ -112,6 +126,7 @@ def open_session(store, as_of: str | None = None) -> Session:
         con.execute(f"DETACH {CATALOG}")
         con.execute(attach)
         con.execute(f"USE {CATALOG}")
+        _refuse_stored_sql(con, store)
         files = _data_files(con)
         con.execute("SET allowed_paths = $p", {"p": files or [str(store.resolve() / "no-data-files")]})
         con.execute("SET enable_progress_bar = false")  # it would write into results sent to stdout
