@@ -73,6 +73,8 @@ ESCAPES = [
     f"DELETE FROM {META}.ducklake_data_file",
     f"FROM pragma_table_info('{META}.ducklake_data_file')",
     f"SHOW {META}.ducklake_data_file",
+    f"SHOW TABLES FROM {META}",
+    f"DESCRIBE {META}.ducklake_data_file",
     # the session: its search path, settings, databases, extensions
     f"SET search_path = '{META}.main'",
     f"USE {META}",

@@ -53,6 +53,11 @@ _CREATE = re.compile(_LEAD + r"CREATE\s+(?P<replace>OR\s+REPLACE\s+)?TEMP(?:ORAR
 _DROP = re.compile(_LEAD + r"DROP\s+(?P<kind>TABLE|VIEW)\s+(?P<ie>IF\s+EXISTS\s+)?" + _IDENT + r"\s*;?\s*\Z",
                    re.S | re.I)
 
+_TRANSACTION = re.compile(_LEAD + r"(?P<verb>BEGIN|START|COMMIT|END|ROLLBACK|ABORT)(?:\s+(?:TRANSACTION|WORK))?\s*;?\s*\Z",
+                          re.S | re.I)
+_TRANSACTIONS = {"BEGIN": "BEGIN TRANSACTION", "START": "BEGIN TRANSACTION", "COMMIT": "COMMIT", "END": "COMMIT",
+                 "ROLLBACK": "ROLLBACK", "ABORT": "ROLLBACK"}
+
 _WHY = {
     "CALL": "CALL runs procedures, and some reach the catalog's database or other files; an allowed "
             "table function reads as SELECT * FROM f(...)",
@@ -95,8 +100,8 @@ def _check(con, st, temps: set[str]) -> Checked:
     params = frozenset(st.named_parameters)
     if kind == "SELECT":
         return Checked(check_select(con, st.query), kind, params)
-    if kind == "TRANSACTION":
-        return Checked(st.query, kind, params)
+    if kind == "TRANSACTION" and (m := _TRANSACTION.match(st.query)):
+        return Checked(_TRANSACTIONS[m["verb"].upper()], kind, params)
     if kind == "EXPLAIN" and (m := _EXPLAIN.match(st.query)):
         inner = _one_select(con, m["rest"], "EXPLAIN")
         return Checked(f"EXPLAIN {'ANALYZE ' if m['analyze'] else ''}{inner}", kind, params)
@@ -212,8 +217,8 @@ def _table_ref(x: dict) -> dict:
                                                                               ("function_name", "class", "type")]}
     if kind == "BASE_TABLE":
         _table_name(x.get("catalog_name", ""), x.get("schema_name", ""), x.get("table_name", ""))
-    if kind == "SHOW_REF" and x.get("table_name"):
-        _table_name(x.get("catalog_name", ""), x.get("schema_name", ""), x["table_name"].strip('"'))
+    if kind == "SHOW_REF":  # SHOW name, SHOW TABLES FROM schema: a name of the store's, too
+        _table_name(x.get("catalog_name", ""), x.get("schema_name", ""), x.get("table_name", "").strip('"') or "tables")
     return x
 
 
