@@ -83,13 +83,16 @@ def _data_files(con: duckdb.DuckDBPyConnection) -> list[str]:
     return [f for row in con.execute(union).fetchall() for f in row if f]
 
 
-def _refuse_stored_sql(con: duckdb.DuckDBPyConnection, store: Path) -> None:
-    """StoreError if the store holds views or macros: iu-tracks makes none, and their SQL would run
-    unchecked (a macro named like a built-in, `abs` or `range`, is called in its place)."""
+def _refuse_stored_sql(con: duckdb.DuckDBPyConnection, store: Path, snapshot: int) -> None:
+    """StoreError if the store holds views or macros at `snapshot`: iu-tracks makes none, and their
+    SQL would run unchecked (a macro named like a built-in, `abs` or `range`, is called in its
+    place). Macros are read from DuckLake's own table of them (duckdb_functions() lists every
+    built-in function too: ~0.1 s)."""
+    live = "begin_snapshot <= $s AND (end_snapshot IS NULL OR end_snapshot > $s)"
     found = con.execute(
-        "SELECT 'view ' || view_name FROM duckdb_views() WHERE database_name = $c AND NOT internal "
-        "UNION ALL SELECT DISTINCT 'macro ' || function_name FROM duckdb_functions() WHERE database_name = $c "
-        "ORDER BY 1", {"c": CATALOG}).fetchall()
+        f"SELECT 'view ' || view_name FROM duckdb_views() WHERE database_name = '{CATALOG}' AND NOT internal "
+        f"UNION ALL SELECT 'macro ' || macro_name FROM __ducklake_metadata_{CATALOG}.ducklake_macro WHERE {live} "
+        "ORDER BY 1", {"s": snapshot}).fetchall()
     if found:
         names = ", ".join(r[0] for r in found)
         raise StoreError(f"the store {store} holds SQL of its own ({names}), which iu-tracks never makes and "
@@ -126,7 +129,7 @@ def open_session(store, as_of: str | None = None) -> Session:
         con.execute(f"DETACH {CATALOG}")
         con.execute(attach)
         con.execute(f"USE {CATALOG}")
-        _refuse_stored_sql(con, store)
+        _refuse_stored_sql(con, store, int(snap))
         files = _data_files(con)
         con.execute("SET allowed_paths = $p", {"p": files or [str(store.resolve() / "no-data-files")]})
         con.execute("SET enable_progress_bar = false")  # it would write into results sent to stdout
