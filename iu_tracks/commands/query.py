@@ -13,7 +13,8 @@ from pathlib import Path
 from .. import queries
 from ..errors import UsageError
 from ._util import command_parser
-from .sql import add_output_args, execute, open_session, options_anywhere, parse_statements, resolve_format, write_result
+from .sql import (add_output_args, execute, open_session, options_anywhere, parse_statements, resolve_format,
+                  write_result)
 
 log = logging.getLogger("iu_tracks")
 

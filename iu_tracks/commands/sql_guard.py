@@ -53,16 +53,17 @@ _CREATE = re.compile(_LEAD + r"CREATE\s+(?P<replace>OR\s+REPLACE\s+)?TEMP(?:ORAR
 _DROP = re.compile(_LEAD + r"DROP\s+(?P<kind>TABLE|VIEW)\s+(?P<ie>IF\s+EXISTS\s+)?" + _IDENT + r"\s*;?\s*\Z",
                    re.S | re.I)
 
-_TRANSACTION = re.compile(_LEAD + r"(?P<verb>BEGIN|START|COMMIT|END|ROLLBACK|ABORT)(?:\s+(?:TRANSACTION|WORK))?\s*;?\s*\Z",
-                          re.S | re.I)
-_TRANSACTIONS = {"BEGIN": "BEGIN TRANSACTION", "START": "BEGIN TRANSACTION", "COMMIT": "COMMIT", "END": "COMMIT",
-                 "ROLLBACK": "ROLLBACK", "ABORT": "ROLLBACK"}
+_TRANSACTION = re.compile(_LEAD + r"(?P<verb>BEGIN|START|COMMIT|END|ROLLBACK|ABORT)"
+                          r"(?:\s+(?:TRANSACTION|WORK))?\s*;?\s*\Z", re.S | re.I)
+_TRANSACTIONS = {"BEGIN": "BEGIN TRANSACTION", "START": "BEGIN TRANSACTION", "COMMIT": "COMMIT",
+                 "END": "COMMIT", "ROLLBACK": "ROLLBACK", "ABORT": "ROLLBACK"}
 
 _WHY = {
     "CALL": "CALL runs procedures, and some reach the catalog's database or other files; an allowed "
             "table function reads as SELECT * FROM f(...)",
     "SET": "the session's settings and search path are fixed (SET, RESET, USE)",
-    "PRAGMA": "pragmas change the session; the read-only ones are table functions: SELECT * FROM pragma_table_info('events')",
+    "PRAGMA": "pragmas change the session; the read-only ones are table functions: "
+              "SELECT * FROM pragma_table_info('events')",
     "ATTACH": "it would open another database, or this catalog for writing",
     "DETACH": "the session keeps the store it opened",
     "COPY": "it writes files: export with --format csv|json|parquet -o FILE",
@@ -115,18 +116,25 @@ def _check(con, st, temps: set[str]) -> Checked:
     if kind == "DROP" and (m := _DROP.match(st.query)):
         name = m["name"].strip('"')
         if name.lower() not in temps and not _is_temp(con, name):
-            raise _refused(kind, f"DROP removes only this session's temporary tables and views, and {name} is not one")
-        return Checked(f"DROP {m['kind'].upper()} {'IF EXISTS ' if m['ie'] else ''}temp.main.\"{name}\"", kind, params)
-    why = _WHY.get(kind, _WRITES if kind in ("INSERT", "UPDATE", "DELETE", "MERGE_INTO", "ALTER", "CREATE",
-                                             "DROP", "VACUUM", "ANALYZE") else
-                   "it acts outside the store's read-only snapshot")
-    if kind == "CREATE" and not st.query.strip():  # DuckDB's own, for a PIVOT with no IN list
-        why = "a PIVOT without IN (...) first makes a type of the values found; name them: PIVOT ... ON col IN ('a', 'b')"
-    elif kind == "CREATE":
-        why = "only CREATE [OR REPLACE] TEMP TABLE|VIEW name AS SELECT ... (scratch work in memory); " + _WRITES
+            raise _refused(kind, f"DROP removes only this session's temporary tables and views, and {name} "
+                                 "is not one")
+        sql = f"DROP {m['kind'].upper()} {'IF EXISTS ' if m['ie'] else ''}temp.main.\"{name}\""
+        return Checked(sql, kind, params)
+    raise _refused(kind, _why(kind, st.query))
+
+
+def _why(kind: str, text: str) -> str:
+    """Why a statement of `kind` is refused, and what to do instead."""
+    if kind == "CREATE" and not text.strip():  # DuckDB's own, for a PIVOT with no IN list
+        return ("a PIVOT without IN (...) first makes a type of the values found; name them: "
+                "PIVOT ... ON col IN ('a', 'b')")
+    if kind == "CREATE":
+        return "only CREATE [OR REPLACE] TEMP TABLE|VIEW name AS SELECT ... (scratch work in memory); " + _WRITES
     if kind == "DROP":
-        why = "only DROP TABLE|VIEW [IF EXISTS] name of a temporary table or view; " + _WRITES
-    raise _refused(kind, why)
+        return "only DROP TABLE|VIEW [IF EXISTS] name of a temporary table or view; " + _WRITES
+    if kind in ("INSERT", "UPDATE", "DELETE", "MERGE_INTO", "ALTER", "VACUUM"):
+        return _WRITES
+    return _WHY.get(kind, "it acts outside the store's read-only snapshot")
 
 
 def _refused(kind: str, why: str) -> UsageError:
@@ -155,7 +163,8 @@ def check_select(con: duckdb.DuckDBPyConnection, text: str) -> str:
     raw = con.execute("SELECT json_serialize_sql($q)", {"q": text}).fetchone()[0]
     tree = json.loads(raw)
     if tree.get("error"):
-        raise UsageError(f"this SELECT cannot be checked, so it is refused: {tree.get('error_message')}. Nothing was run.")
+        raise UsageError(f"this SELECT cannot be checked, so it is refused: {tree.get('error_message')}. "
+                         "Nothing was run.")
     if len(tree["statements"]) != 1:
         raise UsageError("one statement at a time here, so it is refused. Nothing was run.")
     _walk(tree["statements"][0])
