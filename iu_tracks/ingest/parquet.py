@@ -24,6 +24,8 @@ import pyarrow.parquet as pq
 
 from ..store import CATALOG
 
+METADATA = f"__ducklake_metadata_{CATALOG}"  # DuckLake's name for the attached catalog database
+
 ROW_GROUP_ROWS = 122_880
 # high-entropy float columns (positions, smoothed motion): snappy gains ~0 % on them and costs
 # a third of the encoding time, so they are stored plain; so are the image positions and box
@@ -37,11 +39,27 @@ NO_STATS = frozenset({"image"})
 
 
 def local_table_dir(con, table: str) -> Path | None:
-    """The directory new data files of `table` go to, or None when the data path is not local."""
-    row = con.execute(f"SELECT value FROM ducklake_options('{CATALOG}') WHERE option_name = 'data_path'").fetchone()
-    if row is None or "://" in row[0]:
+    """The directory new data files of `table` (schema main) go to, or None when the data path is
+    not local (or the table is not in the catalog yet). Both come from the store this connection
+    opened: the data path DuckLake uses for it (`ducklake_settings`: the attach's DATA_PATH, which
+    `store.attach_statement` sets to the store's own data/ folder wherever the store is now, not
+    the path the catalog was made at) and the schema's and table's paths in the catalog (relative
+    to the data path unless the catalog says otherwise)."""
+    data = con.execute("SELECT data_path FROM ducklake_settings(?)", [CATALOG]).fetchone()
+    if data is None or not data[0] or "://" in data[0]:
         return None
-    return Path(row[0]) / "main" / table
+    row = con.execute(
+        f"SELECT s.path, s.path_is_relative, t.path, t.path_is_relative FROM {METADATA}.ducklake_table t "
+        f"JOIN {METADATA}.ducklake_schema s ON s.schema_id = t.schema_id "
+        "WHERE s.schema_name = 'main' AND t.table_name = ? AND t.end_snapshot IS NULL AND s.end_snapshot IS NULL",
+        [table]).fetchone()
+    if row is None:
+        return None
+    schema_path, schema_rel, table_path, table_rel = row
+    base = data[0].rstrip("/") + "/"
+    base = (base if schema_rel else "") + (schema_path or "")
+    base = (base if table_rel else "") + (table_path or "")
+    return None if "://" in base else Path(base)
 
 
 class TableWriter:
