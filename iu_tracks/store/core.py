@@ -230,6 +230,8 @@ def writer(store, command: str | None = None, scope: str | None = None):
     loc = Location.from_meta(check_store(store))
     command = command or " ".join(["iu-tracks", *sys.argv[1:]])
     with _lock_for(store, loc, command, scope):
+        if loc.catalog_dsn is None and loc.data_path is None:
+            _relative_data_path(store)
         con = _raw_connection(loc)
         _attach(con, store, read_only=False)
         _delete_orphans(con, loc)
@@ -265,6 +267,35 @@ def transact(store, fn, command: str | None = None, attempts: int = 8, scope: st
                 raise StoreError(f"the commit failed after {attempt} attempt(s): {exc}") from None
             log.info("commit conflict with another writer; running the transaction again (%d)", attempt)
             time.sleep(random.uniform(0.05, 0.1) * 2 ** min(attempt, 5))  # jitter: two losers do not collide again
+
+
+RELATIVE_DATA_PATH = "data/"
+
+
+def _relative_data_path(store: Path) -> None:
+    """Record the data path in a store's SQLite catalog as relative (`data/`), not as the absolute
+    path the store was made at. Every attach of iu-tracks gives the store's own data/ folder
+    (attach_statement: OVERRIDE_DATA_PATH) and DuckLake stores every file path relative to its
+    table's, so this changes nothing for iu-tracks; it keeps a DuckDB client that attaches a copied
+    or moved catalog without those options from reading (and writing) the original's files.
+    Stores made by earlier versions are rewritten by their next writer (under the writer lock).
+    A store moved and then written by an earlier version may list data files by absolute paths
+    outside it: those are named in a warning (docs/scheduling.md, moving a store)."""
+    catalog = _paths(store)[0]
+    with contextlib.closing(sqlite3.connect(catalog, timeout=30)) as db:
+        row = db.execute("SELECT value FROM ducklake_metadata WHERE key = 'data_path' AND scope IS NULL").fetchone()
+        if row is not None and row[0] != RELATIVE_DATA_PATH:
+            with db:
+                db.execute("UPDATE ducklake_metadata SET value = ? WHERE key = 'data_path' AND scope IS NULL",
+                           [RELATIVE_DATA_PATH])
+        outside = [p for (p,) in db.execute(
+            "SELECT path FROM ducklake_data_file WHERE NOT path_is_relative AND end_snapshot IS NULL "
+            "UNION ALL SELECT path FROM ducklake_delete_file WHERE NOT path_is_relative AND end_snapshot IS NULL")
+            if "://" not in p and not Path(p).resolve().is_relative_to(store)]
+    if outside:
+        log.warning("the store %s lists %d data file(s) outside its folder (written by an earlier iu-tracks after "
+                    "the store was moved or copied), e.g. %s: the store needs them where they are",
+                    store, len(outside), outside[0])
 
 
 ORPHAN_GRACE_S = 6 * 3600
@@ -331,6 +362,8 @@ def init_store(store, origin: Site, site_id: str = "site", location: Location = 
         )
         con.execute("COMMIT")
         con.close()
+        if location.catalog_dsn is None and location.data_path is None:
+            _relative_data_path(store)
         # written last: a store without it is not a store, so a crashed init can be retried
         (store / META_FILE).write_text(
             json.dumps({"schema_version": SCHEMA_VERSION, "created": time.time(), "location": location.to_meta()},
