@@ -109,3 +109,37 @@ def test_a_store_made_with_an_absolute_data_path_is_rewritten_by_its_next_writer
         assert db.execute("SELECT value FROM ducklake_metadata WHERE key = 'data_path'").fetchone()[0] == RELATIVE_DATA_PATH
     transact(moved, lambda con: None)  # an empty write changes nothing
     assert _counts(moved)["observations"] == 150
+
+
+def test_a_scheduled_extract_with_nothing_new_changes_no_events(store, tmp_path):
+    """docs/scheduling.md: with no new input an extract writes only its runs row (a compaction
+    between is no new input); the next ingest's extract redoes the provisional end as before."""
+    inputs = [tmp_path / f"f{i}.txt" for i in range(2)]
+    for i, p in enumerate(inputs):
+        write_mot(p, 6, 400, first_id=100 * (i + 1), seed=i)
+    ingest_file(store, inputs[0], "cam", "mot", OPTS, link=False)
+    first = run_extract(store)
+    q = "SELECT event_id, run_id FROM events ORDER BY 1"
+
+    def events():
+        con = connect(store)
+        try:
+            return con.execute(q).fetchall(), con.execute("SELECT count(*) FROM runs").fetchone()[0]
+        finally:
+            con.close()
+
+    ev0, runs0 = events()
+    assert first["n_events"] == len(ev0) > 0
+    compact(store, keep_days=7.0, grace_hours=1.0)
+    again = run_extract(store)
+    assert again["deleted"] == 0 and again["n_events"] == 0 and again["sensors"] == {}
+    assert events() == (ev0, runs0 + 1)  # the same events, made by the first run; one runs row more
+    # new input: the provisional end is redone, and the events are those of one run over both files
+    ingest_file(store, inputs[1], "cam", "mot", OPTS, link=False)
+    assert run_extract(store)["deleted"] > 0
+    whole = tmp_path / "whole"
+    shutil.copytree(store, whole)
+    run_extract(whole, since_ns=-2**62, until_ns=2**62)
+    con = connect(whole)
+    assert sorted(r[0] for r in events()[0]) == [r[0] for r in con.execute(q).fetchall()]
+    con.close()

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from ..errors import UsageError
 from ..store import CATALOG, connect, transact
+from ..store.core import COMPACT_AUTHOR, COMPACT_MESSAGE
 from ._util import command_parser
 
 log = logging.getLogger("iu_tracks")
@@ -53,6 +54,8 @@ def _rewrite_small(con, table: str) -> int:
     if parts < 2 and not any(d for _, _, d in files):
         return 0
     where = "filename IS NULL OR filename IN (SELECT unnest(?))"
+    # extract knows a compaction's commit by it: the same rows, nothing to extract again
+    con.execute(f"CALL ducklake_set_commit_message('{CATALOG}', '{COMPACT_AUTHOR}', '{COMPACT_MESSAGE}')")
     con.execute(f'CREATE TEMP TABLE iu_compact AS SELECT * FROM "{table}" WHERE {where} ORDER BY rowid', [picked])
     con.execute(f'DELETE FROM "{table}" WHERE {where}', [picked])
     con.execute(f'INSERT INTO "{table}" SELECT * FROM iu_compact')

@@ -26,7 +26,8 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from ..store import transact
+from ..store import CATALOG, transact
+from ..store.core import COMPACT_AUTHOR, COMPACT_MESSAGE
 from . import composite, engine
 from .rules import load_rules
 
@@ -117,8 +118,36 @@ def _sensor_extents(con) -> dict[str, tuple[int, int]]:
     return {s: (int(a), int(b)) for s, a, b in rows}
 
 
-def _incremental_starts(con, rules_sha: str, sensors) -> dict[str, int]:
-    """Per sensor, where this run starts: the watermark, or earlier for tracks ingested since."""
+INPUT_TABLES = ("observations", "tracks", "objects")
+# DuckLake's own compactions (stores compacted by earlier versions): same rows, rewritten
+SAME_ROWS = frozenset({"flushed_inlined", "merge_adjacent"})
+
+
+def _input_changed_since(con, snapshot) -> bool:
+    """Whether a commit after `snapshot` (the one the last incremental run read) changed the
+    events' input (observations, tracks, site objects): any but a compaction's."""
+    if snapshot is None:
+        return True
+    ids = {str(i) for (i,) in con.execute(
+        "SELECT table_id FROM ducklake_table_info(?) WHERE table_name IN (SELECT unnest(?))",
+        [CATALOG, list(INPUT_TABLES)]).fetchall()}
+    for (changes,) in con.execute(
+            "SELECT changes FROM ducklake_snapshots(?) WHERE snapshot_id > ? "
+            "AND NOT (coalesce(author, '') = ? AND coalesce(commit_message, '') = ?)",
+            [CATALOG, int(snapshot), COMPACT_AUTHOR, COMPACT_MESSAGE]).fetchall():
+        for kind, tables in (changes or {}).items():
+            if kind in SAME_ROWS:
+                continue
+            names = {t.split(".")[-1].strip('"') for t in tables or ()}
+            if ids & set(tables or ()) or (kind in ("tables_created", "tables_dropped") and names & set(INPUT_TABLES)):
+                return True
+    return False
+
+
+def _incremental_starts(con, rules_sha: str, sensors) -> dict[str, int] | None:
+    """Per sensor, where this run starts: the watermark, or earlier for tracks ingested since.
+    None when nothing is new: no commit since the last incremental run changed the input, and
+    every sensor's events were made by this rule set (a run then changes no events)."""
     wm = {s: (int(t), r) for s, t, r in con.execute(
         f'SELECT sensor, epoch_ns(covered_until), rules FROM "{WATERMARK_TABLE}"').fetchall()}
     # ingests the last run did not see: committed after it read (row ids follow the commit order,
@@ -129,6 +158,10 @@ def _incremental_starts(con, rules_sha: str, sensors) -> dict[str, int]:
                        "AND coalesce(CAST(details->>'incremental' AS BOOLEAN), true) "
                        "ORDER BY rowid DESC LIMIT 1").fetchone()
     late = {}
+    if last is not None and all(wm.get(s, (None, None))[1] == rules_sha for s in sensors):
+        read = json.loads(last[1]).get("snapshot_read") if last[1] else None
+        if not _input_changed_since(con, read):
+            return None
     if last is not None:
         seen = json.loads(last[1]).get("runs_seen", "started") if last[1] else "started"
         cond, param = ("r.started > ?", last[0]) if seen == "started" else ("r.rowid > ?", -1 if seen is None else seen)
@@ -170,10 +203,13 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
         ensure_tables(con)
         step(0)
         runs_seen = con.execute("SELECT max(rowid) FROM runs").fetchone()[0]
+        snapshot_read = con.execute(f"SELECT id FROM ducklake_current_snapshot('{CATALOG}')").fetchone()[0]
         extents = _sensor_extents(con)
         if incremental:
             w0 = _incremental_starts(con, rules.sha256, extents)
-            windows = {s: (w0[s], POS) for s in extents}
+            windows = {} if w0 is None else {s: (w0[s], POS) for s in extents}
+            if w0 is None:
+                log.info("nothing new since the last extract: no events changed")
         else:
             lo = NEG if since_ns is None else int(since_ns)
             hi = POS if until_ns is None else int(until_ns)
@@ -212,7 +248,7 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
         details = {
             "counts": counts, "n_events": int(len(ev)), "n_obs": int(n_obs), "deleted": int(deleted),
             "incremental": incremental, "rules_source": rules.source, "rules_name": rules.name,
-            "obs_without_position": int(no_pos), "runs_seen": runs_seen,
+            "obs_without_position": int(no_pos), "runs_seen": runs_seen, "snapshot_read": snapshot_read,
             "sensors": {s: {"from": _iso(w[0]), "to": _iso(w[1]) if not incremental else _iso(extents[s][1]),
                             "final_until": _iso(safe.get(s)) if incremental else None}
                         for s, w in active.items()},

@@ -30,6 +30,9 @@ from .schema import SCHEMA_VERSION, create_statements
 log = logging.getLogger("iu_tracks")
 
 CATALOG = "lake"
+# the author and message of `iu-tracks compact`'s commits: the same rows rewritten (extract
+# knows by them that nothing changed)
+COMPACT_AUTHOR, COMPACT_MESSAGE = "iu-tracks", "compact"
 META_FILE = "store.json"
 LOCK_FILE = "writer.lock"
 
