@@ -241,14 +241,32 @@ def writer(store, command: str | None = None, scope: str | None = None):
         con.execute("BEGIN TRANSACTION")
         try:
             yield con
-        except BaseException:
-            con.execute("ROLLBACK")
+        except BaseException as exc:
+            with contextlib.suppress(duckdb.Error):  # a full disk may fail the rollback too: nothing was committed
+                con.execute("ROLLBACK")
             con.close()
+            if _environment_fault(exc):
+                raise StoreError(f"writing the store {store} failed, nothing was changed: {_fault_text(exc)}") from None
             raise
         try:
             con.execute("COMMIT")
+        except duckdb.Error as exc:
+            if is_conflict(exc):
+                raise
+            raise StoreError(f"the commit to the store {store} failed, nothing was changed: {_fault_text(exc)}") from None
         finally:
             con.close()
+
+
+def _environment_fault(exc: BaseException) -> bool:
+    """A fault of the machine, not of the input: a full disk, an I/O or permission error."""
+    return isinstance(exc, (OSError, duckdb.IOException, duckdb.PermissionException)) or (
+        isinstance(exc, duckdb.Error) and "disk is full" in str(exc))
+
+
+def _fault_text(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return text + (" (no space left on the device)" if "space" not in text and "full" in text.lower() else "")
 
 
 def is_conflict(exc: BaseException) -> bool:
