@@ -30,6 +30,9 @@ from .schema import SCHEMA_VERSION, create_statements
 log = logging.getLogger("iu_tracks")
 
 CATALOG = "lake"
+# the author and message of `iu-tracks compact`'s commits: the same rows rewritten (extract
+# knows by them that nothing changed)
+COMPACT_AUTHOR, COMPACT_MESSAGE = "iu-tracks", "compact"
 META_FILE = "store.json"
 LOCK_FILE = "writer.lock"
 
@@ -230,20 +233,40 @@ def writer(store, command: str | None = None, scope: str | None = None):
     loc = Location.from_meta(check_store(store))
     command = command or " ".join(["iu-tracks", *sys.argv[1:]])
     with _lock_for(store, loc, command, scope):
+        if loc.catalog_dsn is None and loc.data_path is None:
+            _relative_data_path(store)
         con = _raw_connection(loc)
         _attach(con, store, read_only=False)
         _delete_orphans(con, loc)
         con.execute("BEGIN TRANSACTION")
         try:
             yield con
-        except BaseException:
-            con.execute("ROLLBACK")
+        except BaseException as exc:
+            with contextlib.suppress(duckdb.Error):  # a full disk may fail the rollback too: nothing was committed
+                con.execute("ROLLBACK")
             con.close()
+            if _environment_fault(exc):
+                raise StoreError(f"writing the store {store} failed, nothing was changed: {_fault_text(exc)}") from None
             raise
         try:
             con.execute("COMMIT")
+        except duckdb.Error as exc:
+            if is_conflict(exc):
+                raise
+            raise StoreError(f"the commit to the store {store} failed, nothing was changed: {_fault_text(exc)}") from None
         finally:
             con.close()
+
+
+def _environment_fault(exc: BaseException) -> bool:
+    """A fault of the machine, not of the input: a full disk, an I/O or permission error."""
+    return isinstance(exc, (OSError, duckdb.IOException, duckdb.PermissionException)) or (
+        isinstance(exc, duckdb.Error) and "disk is full" in str(exc))
+
+
+def _fault_text(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return text + (" (no space left on the device)" if "space" not in text and "full" in text.lower() else "")
 
 
 def is_conflict(exc: BaseException) -> bool:
@@ -265,6 +288,35 @@ def transact(store, fn, command: str | None = None, attempts: int = 8, scope: st
                 raise StoreError(f"the commit failed after {attempt} attempt(s): {exc}") from None
             log.info("commit conflict with another writer; running the transaction again (%d)", attempt)
             time.sleep(random.uniform(0.05, 0.1) * 2 ** min(attempt, 5))  # jitter: two losers do not collide again
+
+
+RELATIVE_DATA_PATH = "data/"
+
+
+def _relative_data_path(store: Path) -> None:
+    """Record the data path in a store's SQLite catalog as relative (`data/`), not as the absolute
+    path the store was made at. Every attach of iu-tracks gives the store's own data/ folder
+    (attach_statement: OVERRIDE_DATA_PATH) and DuckLake stores every file path relative to its
+    table's, so this changes nothing for iu-tracks; it keeps a DuckDB client that attaches a copied
+    or moved catalog without those options from reading (and writing) the original's files.
+    Stores made by earlier versions are rewritten by their next writer (under the writer lock).
+    A store moved and then written by an earlier version may list data files by absolute paths
+    outside it: those are named in a warning (docs/scheduling.md, moving a store)."""
+    catalog = _paths(store)[0]
+    with contextlib.closing(sqlite3.connect(catalog, timeout=30)) as db:
+        row = db.execute("SELECT value FROM ducklake_metadata WHERE key = 'data_path' AND scope IS NULL").fetchone()
+        if row is not None and row[0] != RELATIVE_DATA_PATH:
+            with db:
+                db.execute("UPDATE ducklake_metadata SET value = ? WHERE key = 'data_path' AND scope IS NULL",
+                           [RELATIVE_DATA_PATH])
+        outside = [p for (p,) in db.execute(
+            "SELECT path FROM ducklake_data_file WHERE NOT path_is_relative AND end_snapshot IS NULL "
+            "UNION ALL SELECT path FROM ducklake_delete_file WHERE NOT path_is_relative AND end_snapshot IS NULL")
+            if "://" not in p and not Path(p).resolve().is_relative_to(store)]
+    if outside:
+        log.warning("the store %s lists %d data file(s) outside its folder (written by an earlier iu-tracks after "
+                    "the store was moved or copied), e.g. %s: the store needs them where they are",
+                    store, len(outside), outside[0])
 
 
 ORPHAN_GRACE_S = 6 * 3600
@@ -331,6 +383,8 @@ def init_store(store, origin: Site, site_id: str = "site", location: Location = 
         )
         con.execute("COMMIT")
         con.close()
+        if location.catalog_dsn is None and location.data_path is None:
+            _relative_data_path(store)
         # written last: a store without it is not a store, so a crashed init can be retried
         (store / META_FILE).write_text(
             json.dumps({"schema_version": SCHEMA_VERSION, "created": time.time(), "location": location.to_meta()},
