@@ -11,13 +11,13 @@ import logging
 import sys
 
 from . import __version__
-from .errors import IuTracksError, UsageError
+from .errors import IuTracksError, UsageError, environment_fault
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_REJECTED = 0, 1, 2, 3
 
 # order is the order of `iu-tracks --help`
 COMMANDS = [
-    "init", "sensor", "objects", "ingest", "chips", "extract", "events", "evaluate",
+    "init", "sensor", "objects", "ingest", "forget", "chips", "extract", "events", "evaluate",
     "replay", "sql", "query", "status", "compact", "demo",
 ]
 
@@ -90,6 +90,16 @@ def main(argv=None) -> int:
         return EXIT_FAILED
     except KeyboardInterrupt:
         print(f"iu-tracks {args.command}: interrupted; nothing was committed", file=sys.stderr)
+        return EXIT_FAILED
+    except Exception as exc:
+        # the one place a fault of the machine (disk full, a path that cannot be written or has
+        # gone) becomes an error message; every other exception is a bug and keeps its traceback
+        fault = environment_fault(exc)
+        if fault is None:
+            raise
+        log.debug("the fault", exc_info=exc)
+        print(f"iu-tracks {args.command}: error: {fault}; what the command had not committed was not kept",
+              file=sys.stderr)
         return EXIT_FAILED
 
 

@@ -33,3 +33,35 @@ class LockedError(StoreError):
 
 class MissingDependencyError(IuTracksError):
     """An optional package or a DuckDB extension wheel is not installed; names what to install."""
+
+
+class EnvironmentFault(IuTracksError):
+    """The machine failed the command, not the input or the code: a full disk, a path that cannot
+    be written or has gone, no permission, no memory. Names the path and the system's reason."""
+
+
+# DuckDB's errors that are the machine's (a file it cannot read or write, no memory); any other
+# DuckDB error (a binder, parser or internal error) is a bug and keeps its traceback
+_DUCKDB_FAULTS = ("IOException", "PermissionException", "OutOfMemoryException")
+
+
+def environment_fault(exc: BaseException) -> EnvironmentFault | None:
+    """`exc` as an EnvironmentFault when it is one (an OSError, or a DuckDB I/O, permission or
+    memory error), else None. DuckDB is not imported for this: if it is not loaded, none of its
+    errors can have been raised."""
+    import errno
+    import sys
+
+    duckdb = sys.modules.get("duckdb")
+    if isinstance(exc, OSError):
+        where = [str(f) for f in (exc.filename, exc.filename2) if f is not None]
+        text = exc.strerror or str(exc)  # pyarrow's OSErrors carry only a message
+        if where:
+            text += ": " + " -> ".join(where)
+    elif duckdb is not None and isinstance(exc, tuple(getattr(duckdb, n) for n in _DUCKDB_FAULTS)):
+        text = str(exc)
+    else:
+        return None
+    if getattr(exc, "errno", None) == errno.ENOSPC or "no space left" in text.lower() or "disk is full" in text.lower():
+        text = f"the disk is full ({text})"
+    return EnvironmentFault(text)

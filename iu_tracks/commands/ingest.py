@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..cli import EXIT_OK, EXIT_REJECTED
 from ..errors import UsageError
-from ..ingest.pipeline import ChipOptions, ingest_file
+from ..ingest.pipeline import ChipOptions, NothingLanded, ingest_file
 from ..ingest.profile import BUILTIN_READERS, shipped_profiles
 from ..ingest.readers import ReadOptions
 from ._util import command_parser, parse_time_ns, progress
@@ -29,7 +29,9 @@ def register(sub):
         description="Read, validate, georegister, smooth and store a file of tracks, link the sensor's "
         "fragments in the ingested time range, and (with --video or --frames) cut appearance chips. "
         "Malformed rows are rejected with file:line: reason (exit status 3), the valid rows land. "
-        "Re-ingesting a file adds nothing. Formats are the profiles in ingest/*.toml (docs/ingest.md).")
+        "Re-ingesting a file adds nothing; a file whose rows were all rejected is not marked ingested; "
+        "--replace ingests a file again, deleting its earlier rows in the same commit (`iu-tracks forget` "
+        "undoes one ingest). The summary names the ingest id. Formats are the profiles in ingest/*.toml (docs/ingest.md).")
     p.add_argument("store", type=Path)
     p.add_argument("files", type=Path, nargs="+", metavar="FILE")
     p.add_argument("--sensor", required=True, help="sensor the file comes from")
@@ -44,6 +46,9 @@ def register(sub):
     src.add_argument("--frames", type=Path, metavar="DIR", help="cut appearance chips from these frame images (sorted by name)")
     p.add_argument("--chip-format", choices=("jpeg", "webp"), help="chip encoding (default: the profile's, jpeg)")
     p.add_argument("--chip-quality", type=int, metavar="Q", help="chip encoder quality 1..100 (default: the profile's, 90)")
+    p.add_argument("--replace", action="store_true",
+                   help="ingest the file again: its earlier ingests for the sensor (same content or path) are "
+                   "deleted - observations, tracks, chips, events derived from them - in the same commit")
     link = p.add_mutually_exclusive_group()
     link.add_argument("--link", dest="link", action="store_true", default=None,
                       help="link the sensor's fragments after the write (the default unless the profile says no)")
@@ -63,19 +68,29 @@ def run(args) -> int:
     chips = ChipOptions(args.video, args.frames, args.chip_format, args.chip_quality)
     status = EXIT_OK
     for f in args.files:
-        with progress(args, total=6, desc=f"ingest {f.name}", unit="step") as bar:
-            r = ingest_file(args.store, f, args.sensor, args.format, opts, progress=bar, profile=args.profile,
-                            chips=chips, link=args.link)
+        try:
+            with progress(args, total=6, desc=f"ingest {f.name}", unit="step") as bar:
+                r = ingest_file(args.store, f, args.sensor, args.format, opts, progress=bar, profile=args.profile,
+                                chips=chips, link=args.link, replace=args.replace)
+        except NothingLanded as exc:
+            show_rejects(exc.result.rejects)
+            raise
         if r.already and not chips.wanted:
             log.info("%s: already ingested for sensor %s; nothing added", f, args.sensor)
             continue
         if r.already:
             log.info("%s: already ingested for sensor %s; %d chips added", f, args.sensor, r.n_chips)
             continue
-        for msg in r.rejects[:MAX_REJECTS_SHOWN]:
-            print(msg, file=sys.stderr)
-        if len(r.rejects) > MAX_REJECTS_SHOWN:
-            print(f"... and {len(r.rejects) - MAX_REJECTS_SHOWN} more", file=sys.stderr)
+        show_rejects(r.rejects)
+        for old in r.replaced:
+            log.info("%s: replaced ingest %s (%d observations, %d events, %d chips deleted)", f, old["ingest_id"],
+                     old["observations"], old["events"] + old["events_invalidated"], old.get("chips", 0))
+        if not r.n_written:
+            log.info("%s: ingest %s: %d rows, nothing landed, %d rejected: the file is not marked as ingested%s", f,
+                     r.ingest_id, r.n_rows, r.n_rejected,
+                     f"; rejected rows listed in {r.reject_file}" if r.reject_file else "")
+            status = EXIT_REJECTED if r.rejects else status
+            continue
         what = f"{r.n_events} events" if r.n_events or not r.n_tracks else f"{r.n_written} written ({r.n_tracks} tracks)"
         extra = []
         if r.n_skipped:
@@ -84,10 +99,17 @@ def run(args) -> int:
             extra.append(f"{r.n_linked} fragments in linked tracks")
         if r.n_chips:
             extra.append(f"{r.n_chips} chips")
-        log.info("%s: %d rows, %s, %d rejected%s%s", f, r.n_rows, what, r.n_rejected,
+        log.info("%s: ingest %s: %d rows, %s, %d rejected%s%s", f, r.ingest_id, r.n_rows, what, r.n_rejected,
                  "".join(f", {e}" for e in extra),
                  f"; rejected rows listed in {r.reject_file}" if r.reject_file else "")
         log.debug("%s: timings %s", f, ", ".join(f"{k} {v:.2f} s" for k, v in r.timings.items()))
         if r.rejects:
             status = EXIT_REJECTED
     return status
+
+
+def show_rejects(rejects: list[str]) -> None:
+    for msg in rejects[:MAX_REJECTS_SHOWN]:
+        print(msg, file=sys.stderr)
+    if len(rejects) > MAX_REJECTS_SHOWN:
+        print(f"... and {len(rejects) - MAX_REJECTS_SHOWN} more", file=sys.stderr)

@@ -1,4 +1,5 @@
-"""iu-tracks status STORE: per sensor, the last ingest, the extract watermark and lag; the last runs."""
+"""iu-tracks status STORE: per sensor, the last ingest, the extract watermark and lag; the last
+runs and ingests (the ids `iu-tracks forget --ingest` takes)."""
 
 from __future__ import annotations
 
@@ -15,13 +16,16 @@ def register(sub):
                        "iu-tracks status /data/site1 --runs 10")
     p.add_argument("store", type=Path)
     p.add_argument("--runs", type=int, default=5, metavar="N", help="how many of the last runs to show (default 5)")
+    p.add_argument("--ingests", action="store_true",
+                   help="list every ingest the store holds (default: the last --runs N), with the id "
+                   "`iu-tracks forget --ingest ID` takes")
     p.add_argument("--json", action="store_true", help="print the status as JSON")
     return p
 
 
-def status(con, n_runs: int = 5) -> dict:
+def status(con, n_runs: int = 5, n_ingests: int | None = 5) -> dict:
     """Per sensor: tracks, observations, data extent, last ingest, watermark and lag (seconds of
-    data not yet final); and the last runs."""
+    data not yet final); the last runs; the last `n_ingests` ingests (None: all), newest first."""
     sensors = con.execute("""
         WITH obs AS (SELECT sensor, count(*) AS n_tracks, sum(n_obs) AS n_obs, max(t_end) AS data_until
                      FROM tracks GROUP BY sensor),
@@ -37,6 +41,10 @@ def status(con, n_runs: int = 5) -> dict:
         ORDER BY s.name""").fetchall()
     runs = con.execute("""SELECT run_id, kind, started, finished, window_start, window_end, status
                           FROM runs ORDER BY started DESC NULLS LAST LIMIT ?""", [n_runs]).fetchall()
+    ingests = con.execute("""SELECT i.ingest_id, i.sensor, i.file, i.format, r.finished, i.n_rows, i.n_valid,
+                                    i.n_rejected FROM ingests i LEFT JOIN runs r ON r.run_id = i.ingest_id
+                             ORDER BY r.finished DESC NULLS LAST, i.ingest_id DESC LIMIT ?""",
+                          [n_ingests if n_ingests is not None else 2**62]).fetchall()
     iso = lambda t: None if t is None else t.isoformat().replace("+00:00", "Z")  # noqa: E731
     return {
         "sensors": [dict(name=r[0], kind=r[1], tracks=r[2], observations=int(r[3]), data_until=iso(r[4]),
@@ -44,12 +52,14 @@ def status(con, n_runs: int = 5) -> dict:
                          lag_s=None if r[7] is None else float(r[7])) for r in sensors],
         "runs": [dict(run_id=r[0], kind=r[1], started=iso(r[2]), finished=iso(r[3]), window_start=iso(r[4]),
                       window_end=iso(r[5]), status=r[6]) for r in runs],
+        "ingests": [dict(ingest_id=r[0], sensor=r[1], file=r[2], format=r[3], finished=iso(r[4]), rows=r[5],
+                         valid=r[6], rejected=r[7]) for r in ingests],
     }
 
 
 def run(args) -> int:
     con = connect(args.store)
-    st = status(con, args.runs)
+    st = status(con, args.runs, None if args.ingests else args.runs)
     if args.json:
         print(json.dumps(st, indent=1))
         return 0
@@ -63,4 +73,8 @@ def run(args) -> int:
     for r in st["runs"]:
         window = f" window {r['window_start']} .. {r['window_end']}" if r["window_start"] else ""
         w(f"  {r['started'] or '-':<28} {r['kind']:<8} {r['status'] or '-':<8} {r['run_id']}{window}\n")
+    w("\ningests:\n" if args.ingests else "\nlast ingests (all: --ingests):\n")
+    for i in st["ingests"]:
+        w(f"  {i['ingest_id']}  {i['sensor']:<12} {i['format']:<12} {i['valid']:>9} valid {i['rejected']:>7} rejected"
+          f"  {i['file']}\n")
     return 0

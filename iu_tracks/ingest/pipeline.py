@@ -1,7 +1,10 @@
 """Ingest one file: read and validate, georegister, smooth, write, link, cut chips; one transaction.
 
 Rows already in the store (same track and time) are not written again, and a file whose content
-was ingested before for the same sensor adds nothing: re-running an ingest is safe.
+was ingested before for the same sensor adds nothing: re-running an ingest is safe. A file counts
+as ingested (an `ingests` row) only when rows of it landed; `replace` deletes the earlier ingests
+of the file (same content or path, for the sensor) in the commit that lands the new rows
+(`undo.py`).
 
 Layout of the work (10 M rows fit in a few GB): the file is parsed in blocks into compact numpy
 columns (about 70 bytes a row); georegistration is one vectorised call; the smoother runs on
@@ -17,13 +20,14 @@ the tracks table is refreshed and fragments linked while the last files are enco
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import json
 import logging
 import uuid
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -35,7 +39,7 @@ from .. import geo
 from ..errors import InputError, UsageError
 from ..store import transact
 from ..store import site as store_site
-from . import layout, linking, motion
+from . import layout, linking, motion, undo
 from .parquet import TableWriter
 from .profile import Profile, find_profile
 from .readers import Parsed, ReadOptions, reader_for
@@ -61,12 +65,22 @@ class IngestResult:
     n_linked: int = 0        # fragments that joined a linked track
     n_chips: int = 0
     already: bool = False    # the same file was ingested before for this sensor
+    replaced: list = field(default_factory=list)  # what `replace` deleted: undo.forget's counts per earlier ingest
     rejects: list[str] = field(default_factory=list)
     reject_file: Path | None = None
     skip_reasons: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)  # wall seconds per step
     cpu: dict = field(default_factory=dict)      # CPU seconds per step (all threads)
     cpu_main: dict = field(default_factory=dict)  # CPU seconds per step of the calling thread (the serial part)
+
+
+class NothingLanded(InputError):
+    """`replace`: the new ingest landed no row, so nothing was replaced (rolled back); `result`
+    holds its rejects."""
+
+    def __init__(self, message: str, result: IngestResult):
+        super().__init__(message)
+        self.result = result
 
 
 @dataclass(frozen=True)
@@ -119,12 +133,14 @@ class _Clock:
 
 def ingest_file(store, path, sensor: str, fmt: str | None, opts: ReadOptions, command: str | None = None,
                 progress=None, *, profile=None, chips: ChipOptions = ChipOptions(),
-                link: bool | None = None) -> IngestResult:
+                link: bool | None = None, replace: bool = False) -> IngestResult:
     """Ingest `path` as observations (or events) of `sensor`, read as format `fmt` (a shipped
     profile or built-in reader) or by `profile` (a Profile or a profile file); one transaction.
 
     `link`: link the sensor's fragments in the ingested time range (default: the profile's
-    [link] enabled). `chips`: cut appearance chips from a video or frames.
+    [link] enabled). `chips`: cut appearance chips from a video or frames. `replace`: delete
+    the earlier ingests of this file for `sensor` (same content or path) in the same commit; if
+    the new one lands no row, NothingLanded is raised and the store is left as it was.
     """
     path = Path(path).resolve()
     store = Path(store).resolve()
@@ -132,7 +148,7 @@ def ingest_file(store, path, sensor: str, fmt: str | None, opts: ReadOptions, co
         raise UsageError(f"input file {path} does not exist")
     prof = profile if isinstance(profile, Profile) else find_profile(fmt, profile)
     rd = reader_for(prof)
-    opts = replace(opts, fps=opts.fps if opts.fps is not None else prof.time.fps,
+    opts = dataclasses.replace(opts, fps=opts.fps if opts.fps is not None else prof.time.fps,
                    default_class=opts.default_class if opts.default_class != "unknown" else prof.classes.default)
     boxes = prof.reader in ("mot", "virat") or (prof.reader == "table" and "box_left_px" in prof.columns
                                                  and "frame" in prof.columns)
@@ -152,6 +168,8 @@ def ingest_file(store, path, sensor: str, fmt: str | None, opts: ReadOptions, co
 
     def body(con):
         digest = digest_f.result()
+        if replace:
+            result.replaced = [undo.forget(con, i) for i in undo.earlier_ingests(con, sensor, str(path), digest)]
         result.already = bool(con.execute("SELECT count(*) FROM ingests WHERE sha256 = ? AND sensor = ?",
                                           [digest, sensor]).fetchone()[0])
         if result.already and not chips.wanted:
@@ -176,23 +194,36 @@ def ingest_file(store, path, sensor: str, fmt: str | None, opts: ReadOptions, co
         result.n_skipped = parsed.n_skipped
         result.skip_reasons = {k: v for k, v in parsed.skip_reasons.items() if v}
         result.reject_file = store / "rejects" / f"{result.ingest_id}.txt" if result.rejects else None
-        con.execute("INSERT INTO ingests VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    [result.ingest_id, str(path), digest, sensor, prof.name, result.n_rows, result.n_valid,
-                     result.n_rejected, str(result.reject_file) if result.reject_file else None])
+        landed = result.n_written > 0
+        if not landed and result.replaced:
+            raise NothingLanded(f"{path}: --replace: the new ingest lands no row ({result.n_rejected} rejected, "
+                                f"{result.n_valid} valid rows already stored); nothing was replaced", result)
+        if landed:  # a file counts as ingested only with the rows it landed
+            con.execute("INSERT INTO ingests VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                        [result.ingest_id, str(path), digest, sensor, prof.name, result.n_rows, result.n_valid,
+                         result.n_rejected, str(result.reject_file) if result.reject_file else None])
         details = {"file": str(path), "sensor": sensor, "format": prof.name, "rows": result.n_rows,
                    "valid": result.n_valid, "written": result.n_written, "rejected": result.n_rejected,
                    "skipped": result.n_skipped, "skip_reasons": result.skip_reasons, "tracks": result.n_tracks,
                    "events": result.n_events, "linked_fragments": result.n_linked, "chips": result.n_chips,
-                   "profile": str(prof.path) if prof.path else prof.name}
+                   "profile": str(prof.path) if prof.path else prof.name, "replaced": result.replaced,
+                   "reject_file": str(result.reject_file) if result.reject_file else None}
+        run_status = "empty" if not landed else "partial" if result.rejects else "ok"
         con.execute("INSERT INTO runs VALUES (?, 'ingest', ?, now(), NULL, NULL, NULL, ?, ?, ?)",
-                    [result.ingest_id, started, "partial" if result.rejects else "ok", command, json.dumps(details)])
+                    [result.ingest_id, started, run_status, command, json.dumps(details)])
 
     transact(store, body, command)
     clock.step("commit")
     if result.reject_file:
-        # after the commit: the reject list describes a run that happened
-        result.reject_file.parent.mkdir(exist_ok=True)
-        result.reject_file.write_text("\n".join(result.rejects) + "\n")
+        # after the commit: the reject list describes a run that happened (and a full disk
+        # here loses the list, not the committed ingest)
+        try:
+            result.reject_file.parent.mkdir(exist_ok=True)
+            result.reject_file.write_text("\n".join(result.rejects) + "\n")
+        except OSError as exc:
+            log.warning("%s: the ingest is committed, but its reject list could not be written to %s: %s",
+                        path, result.reject_file, exc.strerror or exc)
+            result.reject_file = None
     return result
 
 
@@ -222,6 +253,7 @@ def _ingest_observations(con, parsed: Parsed, sensor, prof: Profile, path, resul
     model = sensor_model(con, sensor)
     origin = store_site(con)
     rows = parsed.rows
+    _reject_nul(rows, parsed.rejects)
     # duplicates are found (a sort: numpy releases the GIL) while the sensor model maps the rows
     with ThreadPoolExecutor(1) as pool:
         by_track = pool.submit(_reject_duplicates, rows, parsed.rejects)
@@ -289,6 +321,25 @@ def _edges(con, obs: Obs, sensor: str) -> pd.DataFrame | None:
         return np.minimum.reduce([left, top, w - left - c["box_width_px"][rows], h - top - c["box_height_px"][rows]])
     return pd.DataFrame({"track_id": obs.names[track[starts]], "first_edge_px": edge(order[starts]),
                          "last_edge_px": edge(order[ends])})
+
+
+def _reject_nul(rows: pd.DataFrame, rejects) -> None:
+    """Rows whose track id or class holds a NUL character: the catalog cannot store it (a
+    DuckLake statistic is a C string), so the row is rejected, not the file."""
+    for col in ("source_id", "class"):
+        if col not in rows or not len(rows):
+            continue
+        cats = rows[col].cat.categories
+        bad_cat = np.asarray(cats.astype(str).str.contains("\x00", regex=False), dtype=bool)
+        if not bad_cat.any():
+            continue
+        codes = rows[col].cat.codes.to_numpy()
+        bad_row = np.zeros(len(rows), bool)
+        bad_row[codes >= 0] = bad_cat[codes[codes >= 0]]
+        mask = np.zeros(rejects.n, dtype=bool)
+        mask[rows["line"].to_numpy()[bad_row] - 1] = True
+        what = "track id" if col == "source_id" else "class"
+        rejects.add(mask, f"{what} holds a NUL character (\\x00): not storable")
 
 
 def _reject_duplicates(rows: pd.DataFrame, rejects) -> np.ndarray:
