@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import hashlib
 import logging
 import re
 from pathlib import Path
@@ -13,6 +14,8 @@ from ._util import command_parser, iso_from_ns, parse_time_ns
 
 log = logging.getLogger("iu_tracks")
 EXTENSIONS = {"jpeg": "jpg", "webp": "webp", "png": "png"}
+READABLE_CHARS = 60  # of a track id in a chip's file name: the rest is its hash
+HASH_CHARS = 16      # hex digits of sha256 of the track id: 64 bits
 
 
 def register(sub):
@@ -21,8 +24,9 @@ def register(sub):
         "iu-tracks chips /data/site1 cam1:17 --start 2026-06-01T14:00:00Z --end 2026-06-01T14:00:10Z -o chips/",
         description="Write the chips of TRACK_ID (a fragment 'SENSOR:ID' or a linked track "
         "'SENSOR:ID+SENSOR:ID2', whose fragments' chips are all written) taken in [--start, --end] "
-        "to DIR, one image per chip named TRACK_T.EXT (characters other than letters, digits, '.', "
-        "'-' and '_' become '_'), plus index.csv (file, track_id, t, width_px, height_px, format). "
+        "to DIR, one image per chip named TRACK-HASH_T.EXT (TRACK: the first 60 characters of the track id "
+        "with characters other than letters, digits, '.', '-' and '_' as '_'; HASH: 16 hex digits of the "
+        "id's sha256, so that every track id has its own names, of bounded length), plus index.csv (file, track_id, t, width_px, height_px, format). "
         "Only the chips of the window are read.")
     p.add_argument("store", type=Path)
     p.add_argument("track_id", metavar="TRACK_ID")
@@ -33,10 +37,23 @@ def register(sub):
 
 
 def safe_name(text: str) -> str:
-    """A file name from data: only [A-Za-z0-9._-], never a path or a dot file."""
+    """A file name from data: only [A-Za-z0-9._-], never a path or a dot file (not unique:
+    `track_file_stem` is)."""
     s = re.sub(r"[^A-Za-z0-9._-]", "_", text)
     s = re.sub(r"\.{2,}", "_", s)
     return ("_" + s) if s.startswith(".") or not s else s
+
+
+def track_file_stem(track_id: str) -> str:
+    """A track id as the start of a file name: readable (its first READABLE_CHARS characters,
+    made safe), unique (the hash of the whole id) and at most READABLE_CHARS + 18 characters."""
+    digest = hashlib.sha256(track_id.encode("utf-8", "surrogatepass")).hexdigest()[:HASH_CHARS]
+    return f"{safe_name(track_id[:READABLE_CHARS])}-{digest}"
+
+
+def chip_file_name(track_id: str, t_us: int, fmt: str) -> str:
+    stamp = iso_from_ns(t_us * 1000).replace("-", "").replace(":", "")
+    return f"{track_file_stem(track_id)}_{stamp}.{EXTENSIONS.get(fmt, 'bin')}"
 
 
 def fragments(con, track_id: str) -> list[str]:
@@ -90,8 +107,7 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     index = []
     for track, t_us, fmt, w, h, image in chips:  # one file per chip
-        stamp = iso_from_ns(t_us * 1000).replace("-", "").replace(":", "")
-        name = safe_name(f"{track}_{stamp}") + "." + EXTENSIONS.get(fmt, "bin")
+        name = chip_file_name(track, t_us, fmt)
         (out / name).write_bytes(image)
         index.append((name, track, iso_from_ns(t_us * 1000), w, h, fmt))
     with open(out / "index.csv", "w", newline="") as f:
