@@ -19,3 +19,23 @@ def run_cli(*args, check=None, env=None, timeout=600) -> subprocess.CompletedPro
     if check is not None and proc.returncode != check:
         raise AssertionError(f"exit {proc.returncode} (expected {check}) for {args}\nstdout:\n{proc.stdout}\nstderr:\n{proc.stderr}")
     return proc
+
+
+class Ran:
+    """What `run_main` saw: the exit status and the captured output."""
+
+    def __init__(self, returncode: int, stdout: str, stderr: str):
+        self.returncode, self.stdout, self.stderr = returncode, stdout, stderr
+
+
+def run_main(capsys, *args, check=None) -> Ran:
+    """The command line in this process (`iu_tracks.cli.main`, output through pytest's capsys):
+    a process each costs seconds of imports on a busy machine. `check`: the expected exit status."""
+    from iu_tracks.cli import main
+
+    capsys.readouterr()
+    rc = main([str(a) for a in args])
+    out = capsys.readouterr()
+    if check is not None and rc != check:
+        raise AssertionError(f"exit {rc} (expected {check}) for {args}\nstdout:\n{out.out}\nstderr:\n{out.err}")
+    return Ran(rc, out.out, out.err)

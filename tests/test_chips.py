@@ -6,12 +6,15 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import re
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 from helpers import run_cli
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from iu_tracks.cli import COMMANDS
 from iu_tracks.commands import chips as chips_cmd
@@ -340,3 +343,49 @@ def test_chip_reader_across_many_row_groups(tmp_path, monkeypatch):
                            (["cam:1"], t0 + 1_550_000, t0 + 1_650_000)]:
         want = chips_cmd.read_chips(con, tracks, lo, hi)
         assert want and reader.read(tracks, lo, hi) == want
+
+
+@settings(max_examples=400, deadline=None)
+@given(ids=st.lists(st.text(min_size=1, max_size=500), min_size=2, max_size=6, unique=True))
+def test_chip_file_names_are_safe_unique_and_bounded(ids):
+    names = [chips_cmd.chip_file_name(i, 1780322400 * 10**6, "jpeg") for i in ids]
+    assert len(set(names)) == len(ids)
+    for i, n in zip(ids, names):
+        assert re.fullmatch(r"[A-Za-z0-9._-]+", n) and not n.startswith(".") and ".." not in n
+        assert len(n) <= chips_cmd.READABLE_CHARS + 18 + 30
+        # readable: an id that is already safe is its own prefix
+        if re.fullmatch(r"[A-Za-z0-9_-]{1,60}", i):
+            assert n.startswith(i + "-")
+
+
+def test_hostile_track_ids_export_to_distinct_files(tmp_path):
+    """'a/b' and 'a_b', two CJK ids of one length, a 400-character id: one file per chip each,
+    in one folder, named within the file system's limit."""
+    frames, rows = scene(12)
+    fdir = tmp_path / "frames"
+    fdir.mkdir()
+    for k, img in enumerate(frames):
+        cv2.imwrite(str(fdir / f"frame_{k:04d}.png"), img)
+    ids = {(1, 0): "a/b", (1, 1): "a_b", (2, 0): "猫犬", (2, 1): "犬猫", (3, 0): "x" * 400, (3, 1): "x" * 399 + "/"}
+    csv_path = tmp_path / "boxes.csv"
+    csv_path.write_text("frame,who,x,y,w,h\n" + "".join(f"{f - 1},{ids[i, int(f > 6)]},{x},{y},{w},{h}\n"
+                                                       for f, i, x, y, w, h in rows), encoding="utf-8")
+    prof = tmp_path / "boxes.toml"
+    prof.write_text('[source]\nkind = "csv"\nheader = true\n[columns]\nframe = "frame"\nid = "who"\n'
+                    'box_left_px = "x"\nbox_top_px = "y"\nbox_width_px = "w"\nbox_height_px = "h"\n'
+                    '[time]\nbase = "frame"\nfps = 10.0\nfirst_frame = 0\n[coords]\nframe = "image"\n')
+    store = make_store(tmp_path / "store")
+    r = ingest_file(store, csv_path, "cam", None, ReadOptions(start_ns=START_NS), profile=prof,
+                    chips=ChipOptions(frames=fdir))
+    assert r.n_chips == 36 and r.n_rejected == 0 and r.n_tracks == 6
+    out = tmp_path / "out"
+    index = []
+    for track in ids.values():
+        assert _export(store, f"cam:{track}", out) == 0
+        with open(out / "index.csv", encoding="utf-8") as f:
+            index += list(csv.DictReader(f))
+    assert len(index) == 36 and len({r["file"] for r in index}) == 36
+    assert {r["track_id"] for r in index} == {f"cam:{t}" for t in ids.values()}
+    files = {p.name for p in out.iterdir()} - {"index.csv"}
+    assert files == {r["file"] for r in index}
+    assert max(len(n.encode()) for n in files) < 120

@@ -8,11 +8,10 @@ import json
 
 import numpy as np
 import pytest
-from helpers import IDENTITY_H
+from helpers import IDENTITY_H, run_main
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from iu_tracks.cli import main
 from iu_tracks.ingest.undo import split_chains
 from iu_tracks.store import connect
 
@@ -21,25 +20,14 @@ WRONG_START = "2026-06-01T15:00:00Z"
 START_US = 1780322400 * 10**6
 
 
-class Ran:
-    def __init__(self, returncode, stdout, stderr):
-        self.returncode, self.stdout, self.stderr = returncode, stdout, stderr
-
-
 @pytest.fixture(autouse=True)
 def _capture(capsys):
     global _CAPSYS
     _CAPSYS = capsys
 
 
-def run_cli(*args, check=None) -> Ran:
-    """The command line in this process (a process each costs seconds of imports on a busy machine)."""
-    _CAPSYS.readouterr()
-    rc = main([str(a) for a in args])
-    out = _CAPSYS.readouterr()
-    if check is not None and rc != check:
-        raise AssertionError(f"exit {rc} (expected {check}) for {args}\nstdout:\n{out.out}\nstderr:\n{out.err}")
-    return Ran(rc, out.out, out.err)
+def run_cli(*args, check=None):
+    return run_main(_CAPSYS, *args, check=check)
 
 
 def make_store(path, size=None):

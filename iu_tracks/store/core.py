@@ -192,8 +192,13 @@ class WriterLock:
                 "since": datetime.now(timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z"),
             }
         ).encode()
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, info, 0)
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, info, 0)
+        except OSError:  # a full disk: give the lock back, or this process keeps it
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+            raise
         self._fd = fd
         return self
 
