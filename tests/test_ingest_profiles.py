@@ -19,7 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from iu_tracks.errors import ConfigError
-from iu_tracks.ingest import fields, readers
+from iu_tracks.ingest import fields, read_mot, readers
 from iu_tracks.ingest.fields import NUMBER_RE, Rejects, number
 from iu_tracks.ingest.pipeline import ingest_file
 from iu_tracks.ingest.profile import (ChipsSpec, ClassesSpec, CoordsSpec, LinkSpec, Profile, SkipRule, SourceSpec,
@@ -323,12 +323,12 @@ def test_blocks_read_like_one_block(tmp_path_factory, lines, block):
     opts = ReadOptions(fps=10, start_ns=0)
     whole = MotReader().read(f, opts)
     small = functools.partial(fields.iter_line_blocks, block_bytes=block)
-    orig = readers.iter_line_blocks
-    readers.iter_line_blocks = small
+    orig = read_mot.iter_line_blocks
+    read_mot.iter_line_blocks = small
     try:
         parts = MotReader().read(f, opts)
     finally:
-        readers.iter_line_blocks = orig
+        read_mot.iter_line_blocks = orig
     assert parts.rejects.messages(f) == whole.rejects.messages(f)
     assert parts.n_rows == whole.n_rows
     a, b = whole.rows, parts.rows

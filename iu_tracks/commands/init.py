@@ -75,7 +75,9 @@ def location(args) -> Location:
 
 
 def run(args) -> int:
+    from ..names import check_name
+
     origin = parse_origin(args.origin)
-    path = init_store(args.store, origin, args.site, location(args))
+    path = init_store(args.store, origin, check_name(args.site, "site"), location(args))
     log.info("made store %s with origin %s,%s,%s", path, origin.lat0_deg, origin.lon0_deg, origin.h0_m)
     return 0

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from .. import geo
 from ..errors import UsageError
-from ..ingest.pipeline import check_sensor_name
+from ..names import check_name
 from ..ingest.sensors import GroundModel
 from ..store import site, transact
 from ._util import command_parser
@@ -116,7 +116,7 @@ def _image_size(args, d, w, h):
 def run(args) -> int:
     if args.action != "add":
         raise UsageError("expected an action: iu-tracks sensor add STORE NAME --homography H.txt")
-    name = check_sensor_name(args.name)
+    name = check_name(args.name, "sensor")
     w, h = _size(args.size)
     def write(con):  # all inside: on a shared catalog a conflict runs it again
         model = build_model(args, site(con))

@@ -12,6 +12,8 @@ expected for every bad row.
 
 from __future__ import annotations
 
+import codecs
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,28 +30,80 @@ NUMBER_RE = r"^\s*[-+]?(\d+(\.\d*)?|\.\d+)([eE][-+]?\d+)?\s*$"
 NONFINITE_RE = r"^\s*[-+]?(nan|inf|infinity)\s*$"
 BOM = b"\xef\xbb\xbf"
 BLOCK_BYTES = 1 << 25  # 32 MiB of text per block: ~700 k MOT lines
+INT_LIMIT = 2**53  # integers (frames, ids, class codes) below this are exact in float64
+# int64 ns times, one second inside the ends (float comparisons near 2^63 round)
+T_MAX_NS = float(2**63 - 1) - 1e9
+T_MIN_NS = -float(2**63) + 1e9
+PIXEL_LIMIT = 1e7     # px: an image coordinate beyond this is not from an image
+LVCS_LIMIT_M = 2e7    # m: half the Earth's circumference from the site origin
+HEIGHT_LIMIT_M = 1e6  # m: an ellipsoidal height
 
 
-def read_lines(source) -> pa.StringArray:
+def read_lines(source) -> tuple[pa.StringArray, "Rejects"]:
     """Every line of a text file (a path or an Arrow buffer) as an Arrow string array (line
-    numbers are index + 1). A UTF-8 byte-order mark is dropped."""
+    numbers are index + 1), and the Rejects of its lines with the lines that are not UTF-8
+    already rejected (their text decoded with U+FFFD, so no later check reads them as blank).
+    A UTF-8 byte-order mark is dropped."""
     if isinstance(source, (str, Path)):
         source = pa.py_buffer(Path(source).read_bytes())
     if source.size >= 3 and source[:3].to_pybytes() == BOM:
         source = source[3:]
     if source.size == 0:
-        return pa.array([], pa.string())
+        return pa.array([], pa.string()), Rejects(0)
     opts = pacsv.ReadOptions(column_names=["line"], block_size=1 << 24)
     # \x01 does not occur in these text formats: the whole line is one field
     parse = pacsv.ParseOptions(delimiter="\x01", quote_char=False, escape_char=False,
                                ignore_empty_lines=False, newlines_in_values=False)
-    conv = pacsv.ConvertOptions(column_types={"line": pa.string()}, strings_can_be_null=False,
-                                quoted_strings_can_be_null=False)
+    # read as bytes (no UTF-8 check), then validated in one cast: a bad byte costs its line only
+    conv = pacsv.ConvertOptions(column_types={"line": pa.binary()}, strings_can_be_null=False,
+                                quoted_strings_can_be_null=False, check_utf8=False)
     try:
         table = pacsv.read_csv(pa.BufferReader(source), read_options=opts, parse_options=parse, convert_options=conv)
     except pa.ArrowInvalid as exc:
         raise InputError(f"cannot read the file as text: {exc}") from None
-    return table.column("line").combine_chunks()  # one string per physical line (a final newline adds none)
+    raw = table.column("line").combine_chunks()  # one value per physical line (a final newline adds none)
+    rejects = Rejects(len(raw))
+    try:
+        return raw.cast(pa.string()), rejects
+    except pa.ArrowInvalid:
+        return _decode_lines(raw, rejects), rejects
+
+
+_BAD_BYTES = threading.local()
+
+
+def _mark_bad_byte(exc: UnicodeDecodeError):
+    _BAD_BYTES.pos.append(exc.start)
+    return "\ufffd", exc.end
+
+
+codecs.register_error("iu_tracks_mark", _mark_bad_byte)
+
+
+def _decode_lines(raw: pa.BinaryArray, rejects: "Rejects") -> pa.StringArray:
+    """Lines with bytes that are not UTF-8: rejected (naming the first bad byte), their text
+    decoded with U+FFFD. One decode of the block; Python work only per bad byte and bad line."""
+    offsets = np.frombuffer(raw.buffers()[1], dtype=np.int32)[raw.offset: raw.offset + len(raw) + 1]
+    data = raw.buffers()[2]
+    lo, hi = int(offsets[0]), int(offsets[-1])
+    body = data[lo:hi].to_pybytes()
+    _BAD_BYTES.pos = []
+    body.decode("utf-8", errors="iu_tracks_mark")
+    pos = np.asarray(_BAD_BYTES.pos, dtype=np.int64)
+    del _BAD_BYTES.pos
+    line = np.searchsorted(offsets - lo, pos, side="right") - 1
+    first = np.r_[True, line[1:] != line[:-1]]
+    line, pos = line[first], pos[first]  # the first bad byte of each bad line
+    bad = np.zeros(len(raw), dtype=bool)
+    bad[line] = True
+    reason = np.full(len(raw), None, dtype=object)
+    texts = []
+    for i, p in zip(line, pos):  # the bad lines only
+        start = int(offsets[i]) - lo
+        reason[i] = f"not UTF-8 text: byte 0x{body[p]:02x} at column {p - start + 1}"
+        texts.append(body[start:int(offsets[i + 1]) - lo].decode("utf-8", errors="replace"))
+    rejects.add(bad, reason)
+    return pc.replace_with_mask(raw.view(pa.string()), pa.array(bad), pa.array(texts, pa.string()))
 
 
 def iter_line_blocks(path: Path, block_bytes: int = BLOCK_BYTES) -> Iterator[pa.Buffer]:
@@ -203,11 +257,47 @@ def number(col: pa.StringArray, name: str, rejects: Rejects, integer: bool = Fal
         safe = pc.if_else(pa.array(good), col, "0")
         values = pc.cast(safe, pa.float64()).to_numpy(zero_copy_only=False).copy()
         values[~good] = np.nan
+        over = good & ~np.isfinite(values)  # '1e400': a decimal number beyond float64
+        _reject_values(col, over, rejects, f"{name} is out of range (beyond ±1.8e308)")
+        values[over] = np.nan
     if integer:
         frac = np.isfinite(values) & (values != np.floor(values))
         _reject_values(col, frac, rejects, f"{name} is not an integer")
         values[frac] = np.nan
+        big = np.abs(values) >= INT_LIMIT
+        _reject_values(col, big, rejects, f"{name} is out of range (expected an integer of magnitude below 2^53)")
+        values[big] = np.nan
     return values
+
+
+def integer_range(values: np.ndarray, rejects: Rejects, name: str) -> None:
+    """Reject integers (int64 or float64 columns) of magnitude 2^53 or more: float64 holds them
+    inexactly and int64 time maths overflows (the per-line path rejects them in `number`)."""
+    if values.dtype.kind in "iu":
+        big = (values >= INT_LIMIT) | (values <= -INT_LIMIT)
+    else:
+        big = np.abs(values) >= INT_LIMIT
+    if big.any():
+        require(big, rejects, name, values, "an integer of magnitude below 2^53")
+
+
+def time_range(t_ns: np.ndarray, rejects: Rejects, name: str, shown: np.ndarray | None = None) -> np.ndarray:
+    """Reject times (float or int ns) outside what int64 ns holds (1677-09-22..2262-04-11 UTC),
+    naming the column's value (`shown`, default the time); returns the bad mask."""
+    t = np.asarray(t_ns, dtype=np.float64)
+    bad = ~((t >= T_MIN_NS) & (t <= T_MAX_NS))
+    bad &= rejects.ok
+    if bad.any():
+        require(bad, rejects, name, t if shown is None else shown,
+                "a time between 1677-09-22 and 2262-04-11 UTC, the range of int64 nanoseconds")
+    return bad
+
+
+def magnitude_range(values: np.ndarray, rejects: Rejects, name: str, limit: float, what: str) -> None:
+    """Reject finite values of magnitude above `limit` (what: the expectation, e.g. '|x| <= 1e7 px')."""
+    big = np.abs(values) > limit
+    if big.any():
+        require(big, rejects, name, values, what)
 
 
 def _fast_number(col: pa.StringArray) -> np.ndarray | None:
@@ -259,11 +349,23 @@ def fast_numeric_block(buf: pa.Buffer, sep: str, k: int, use: list[int], ints: t
     checks the block line by line). One Arrow CSV call: the common case costs no per-line work.
     Columns `ints` are tried as integers first (faster to parse; returned as int64), then as
     numbers (float64)."""
+    if not _is_utf8(buf):
+        return None  # a bad byte rejects its line, even in a column not read: the per-line path
     if ints:
         out = _fast_numeric_block(buf, sep, k, use, ints)
         if out is not None:
             return out
     return _fast_numeric_block(buf, sep, k, use, ())
+
+
+def _is_utf8(buf: pa.Buffer) -> bool:
+    """The whole block is UTF-8 (one validating cast, no copy)."""
+    one = pa.Array.from_buffers(pa.binary(), 1, [None, pa.py_buffer(np.array([0, buf.size], np.int32)), buf])
+    try:
+        one.cast(pa.string())
+    except pa.ArrowInvalid:
+        return False
+    return True
 
 
 def _fast_numeric_block(buf, sep, k, use, ints):

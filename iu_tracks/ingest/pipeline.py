@@ -730,8 +730,3 @@ def _event_id(sensor: str, clip: str, source_id, typ: str, t0_ns: int) -> str:
     key = f"annotation|{sensor}|{clip.split('.viratdata')[0]}|{source_id}|{typ}|{t0_ns}"
     return hashlib.sha1(key.encode()).hexdigest()[:16]
 
-
-def check_sensor_name(name: str) -> str:
-    if not name or ":" in name or "/" in name or "+" in name or name.strip() != name:
-        raise InputError(f"sensor name {name!r}: expected a non-empty name without ':', '/', '+' or surrounding spaces")
-    return name
