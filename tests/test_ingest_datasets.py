@@ -176,34 +176,37 @@ def test_sdd(shared_data, tmp_path, scene, video, n_tracks):
 # -- lat/lon CSV: AIS and BODS -------------------------------------------------------------------
 
 def test_ais_suez(shared_data, tmp_path):
+    """The profile's duplicates = 'mean': a vessel's fixes in one minute (the file's clock) become
+    one row at the first's line, their mean; nothing is rejected, every merged row is counted."""
     f = shared_data / "ais-suez-evergiven" / "boat-positions.csv"
     rows = list(csv.DictReader(open(f, encoding="utf-8-sig")))
     by_key = defaultdict(list)
-    for i, r in enumerate(rows, start=2):
-        by_key[(r["ID"], r["ais_pos_timestamp"])].append((i, (r["longitude"], r["latitude"])))
-    valid = sum(1 for v in by_key.values() if len({p for _, p in v}) == 1)  # the first of identical repeats
-    rejected = len(rows) - valid
+    for r in rows:
+        by_key[(r["ID"], r["ais_pos_timestamp"])].append((float(r["latitude"]), float(r["longitude"])))
+    merged = len(rows) - len(by_key)
+    # the reject policy kept one row per minute of identical fixes and none of differing ones
+    assert len(rows) - sum(1 for v in by_key.values() if len(set(v)) == 1) == 696
     s = tmp_path / "s"
     run_cli("init", s, "--origin", "30.5,32.4,0", check=0)
     run_cli("sensor", "add", s, "ais", "--ground", check=0)
     p = run_cli("ingest", s, f, "--sensor", "ais", "--format", "ais-suez")
-    assert p.returncode == 3, p.stderr  # done, with rejected rows
-    reported = [ln for ln in p.stderr.splitlines() if re.match(rf"{re.escape(str(f))}:\d+: ", ln)]
-    assert len(reported) == min(rejected, 100)
+    assert p.returncode == 0, p.stderr
     n, n_tr, lat0, lat1, lon0, lon1, t0, t1 = q(s, """SELECT count(*), count(DISTINCT track_id), min(lat_deg), max(lat_deg),
         min(lon_deg), max(lon_deg), min(t), max(t) FROM observations""")[0]
-    assert (n, n_tr) == (valid, 256)
-    assert q(s, "SELECT n_rows, n_valid, n_rejected FROM ingests")[0] == (len(rows), valid, rejected)
+    assert (n, n_tr) == (len(by_key), 256)
+    assert q(s, "SELECT n_rows, n_valid, n_rejected FROM ingests")[0] == (len(rows), len(by_key), 0)
     assert 29.77 <= lat0 and lat1 <= 31.81 and 32.0 <= lon0 and lon1 <= 32.8
     assert (t0, t1) == (datetime(2021, 3, 20, tzinfo=timezone.utc), datetime(2021, 3, 24, 12, 52, tzinfo=timezone.utc))
-    # a known row, exact: vessel 1's first position
-    first = rows[0]
-    got = q(s, "SELECT lat_deg, lon_deg FROM observations WHERE track_id = 'ais:1' ORDER BY t LIMIT 1")[0]
-    assert got == (float(first["latitude"]), float(first["longitude"]))
-    # every rejected row is in the reject file, with a reason that names what is wrong
-    lines = Path(q(s, "SELECT reject_file FROM ingests")[0][0]).read_text().splitlines()
-    assert len(lines) == rejected
-    assert all("duplicate of line" in ln or "more than one differing row" in ln for ln in lines)
+    details = json.loads(q(s, "SELECT details FROM runs WHERE kind = 'ingest'")[0][0])
+    assert details["skipped"] == merged and sum(details["skip_reasons"].values()) == merged
+    # every stored position is its minute's mean, computed here row by row
+    got = q(s, """SELECT split_part(track_id, ':', 2), strftime(t, '%d/%m/%Y %H:%M'), lat_deg, lon_deg
+                  FROM observations""")
+    assert len(got) == len(by_key)
+    for vid, when, lat, lon in got:
+        fixes = by_key[(vid, when)]
+        assert (lat, lon) == (pytest.approx(sum(a for a, _ in fixes) / len(fixes), abs=1e-12),
+                              pytest.approx(sum(b for _, b in fixes) / len(fixes), abs=1e-12))
 
 
 def test_bods_bus(shared_data, tmp_path):

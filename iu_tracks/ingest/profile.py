@@ -25,6 +25,7 @@ from ..link import LinkParams
 from ..smooth import SmoothParams
 
 BUILTIN_READERS = ("mot", "virat", "virat-events", "vsp")
+DUPLICATE_POLICIES = ("reject", "first", "mean")  # ingest/duplicates.py
 TIME_BASES = ("frame", "epoch_s", "epoch_ms", "epoch_us", "epoch_ns", "iso", "strptime")
 COORD_FRAMES = ("image", "lvcs", "wgs84")
 LENGTH_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "km": 1000.0, "ft": 0.3048}
@@ -238,6 +239,9 @@ class Profile:
     name: str = opt("", "", "the --format name (default: the file name without .toml)")
     description: str = opt("", "", "what the format is")
     reader: str = opt("table", "", f"table (generic, by the tables below) or a built-in reader: {', '.join(BUILTIN_READERS)}")
+    duplicates: str = opt("reject", "", "rows of one track at one time: reject (identical repeats are duplicates of "
+                          "the first; differing rows all rejected), first (keep the first, skip the rest) or mean "
+                          "(one row, the mean position; see ingest/duplicates.py)")
     source: SourceSpec = opt(SourceSpec(), "", "[source]")
     columns: ColumnsSpec = opt(ColumnsSpec(), "", "[columns]")
     time: TimeSpec = opt(TimeSpec(), "", "[time]")
@@ -289,17 +293,19 @@ def _columns(data: dict, where: str) -> ColumnsSpec:
 def profile_from_dict(data: dict, source: str, name: str = "") -> Profile:
     """Build and validate a Profile from a parsed TOML document; `source` names it in errors."""
     data = dict(data)
-    top = {k: data.pop(k) for k in ("name", "description", "reader") if k in data}
+    top = {k: data.pop(k) for k in ("name", "description", "reader", "duplicates") if k in data}
     tables = {"source", "columns", "time", "coords", "classes", "skip", "smooth", "link", "chips"}
     unknown = sorted(set(data) - tables)
     if unknown:
         raise ConfigError(f"{source}: unknown key(s) or table(s) {', '.join(map(repr, unknown))}; expected "
-                          f"name, description, reader and tables {', '.join(sorted(tables))}")
+                          f"name, description, reader, duplicates and tables {', '.join(sorted(tables))}")
     for key in ("name", "description"):
         if key in top and not isinstance(top[key], str):
             _fail(source, key, top[key], "text")
     reader = top.get("reader", "table")
     _choice(source, "reader", reader, ("table", *BUILTIN_READERS))
+    duplicates = top.get("duplicates", "reject")
+    _choice(source, "duplicates", duplicates, DUPLICATE_POLICIES)
     src = _table(SourceSpec, data.get("source", {}), f"{source} [source]")
     src.check(f"{source} [source]")
     cols = _columns(data.get("columns", {}), f"{source} [columns]")
@@ -339,6 +345,7 @@ def profile_from_dict(data: dict, source: str, name: str = "") -> Profile:
     chips = _table(ChipsSpec, data.get("chips", {}), f"{source} [chips]")
     chips.check(f"{source} [chips]")
     prof = Profile(name=top.get("name") or name, description=top.get("description", ""), reader=reader,
+                   duplicates=duplicates,
                    source=src, columns=cols, time=tim, coords=crd, classes=cla, skip=tuple(skips),
                    smooth=smooth, link=link, chips=chips)
     _check_consistency(prof, source)

@@ -14,6 +14,7 @@ text or Parquet file described by a profile (ingest/*.toml, see profile.py).
 from __future__ import annotations
 
 from ..errors import UsageError
+from .duplicates import PolicyReader
 from .fields import NUMBER_RE
 from .profile import Profile
 from .read_mot import MOT_CLASSES, MotReader
@@ -23,11 +24,12 @@ from .read_vsp import VspReader
 from .readbase import Parsed, ReadOptions, frame_times_ns
 
 def reader_for(profile: Profile):
-    """The reader a profile names."""
+    """The reader a profile names, with the profile's duplicate policy (ingest/duplicates.py)."""
     builtin = {"mot": MotReader, "virat": ViratReader, "virat-events": ViratEventsReader, "vsp": VspReader}
-    if profile.reader in builtin:
-        return builtin[profile.reader]()
-    return TableReader(profile)
+    rd = builtin[profile.reader]() if profile.reader in builtin else TableReader(profile)
+    if profile.duplicates != "reject" and rd.produces == "observations":
+        return PolicyReader(rd, profile.duplicates)
+    return rd
 
 
 READERS = {r.name: r for r in (MotReader(), ViratReader(), ViratEventsReader(), VspReader())}
