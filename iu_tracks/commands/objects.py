@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 
 from ..errors import UsageError
-from ..site.objects import features_to_frame, read_geojson, write_objects
+from ..site.objects import MAX_DISTANCE_M, features_to_frame, read_geojson, write_objects
 from ..store import site, transact
 from ._util import command_parser
 
@@ -25,6 +26,9 @@ def register(sub):
                       formatter_class=p.formatter_class)
     a.add_argument("store", type=Path)
     a.add_argument("file", type=Path, metavar="FILE.geojson")
+    a.add_argument("--max-distance-km", type=float, default=MAX_DISTANCE_M / 1e3, metavar="KM",
+                   help="refuse an object with a vertex farther than this from the site origin (default "
+                   f"{MAX_DISTANCE_M / 1e3:g} km; catches lon/lat swapped)")
     from ..cli import add_common
 
     add_common(a)
@@ -34,10 +38,13 @@ def register(sub):
 def run(args) -> int:
     if args.action != "import":
         raise UsageError("expected an action: iu-tracks objects import STORE FILE.geojson")
+    km = args.max_distance_km
+    if not (math.isfinite(km) and km > 0):
+        raise UsageError(f"--max-distance-km {km}: expected a positive number of km")
     features = read_geojson(args.file)
     def write(con):  # all inside: on a shared catalog a conflict runs it again
         s = site(con)
-        frame = features_to_frame(features, args.file, s.lat0_deg, s.lon0_deg, s.h0_m)
+        frame = features_to_frame(features, args.file, s.lat0_deg, s.lon0_deg, s.h0_m, km * 1e3)
         write_objects(con, frame)
         return frame
 

@@ -15,6 +15,7 @@ from ..store import site, transact
 from ._util import command_parser
 
 log = logging.getLogger("iu_tracks")
+MAX_IMAGE_PX = 1 << 20  # a side of an image, px
 
 
 def register(sub):
@@ -64,6 +65,8 @@ def _size(text):
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise UsageError(f"--size {text!r}: expected WIDTHxHEIGHT in pixels, e.g. 1280x720") from None
+    if not (0 < w <= MAX_IMAGE_PX and 0 < h <= MAX_IMAGE_PX):
+        raise UsageError(f"--size {text!r}: width and height must be whole pixels in 1..{MAX_IMAGE_PX}")
     return w, h
 
 

@@ -14,12 +14,12 @@ import hashlib
 import json
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
+from ..textfiles import load_toml
 
 # -- units -------------------------------------------------------------------------------------
 
@@ -329,14 +329,7 @@ def default_path() -> Path:
 def load_rules(path=None) -> RuleSet:
     """Load and validate a rule set (None: the shipped `events/default.toml`); ConfigError names the key."""
     path = Path(path) if path is not None else default_path()
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"rule set {path}: cannot read it ({exc.strerror or exc})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"rule set {path}: not valid TOML: {exc}") from None
+    data = load_toml(path, "rule set")
     inc = data.pop("include", None)
     if inc is not None:
         # `include = ["composites.toml"]`: [composite.*] definitions from files beside this one
@@ -347,12 +340,7 @@ def load_rules(path=None) -> RuleSet:
         merged = dict(data.get("composite", {}))
         for name in inc:
             sub = path.parent / name
-            try:
-                extra = tomllib.loads(sub.read_text(encoding="utf-8"))
-            except OSError as exc:
-                raise ConfigError(f"rule set {path}: include {name!r}: cannot read {sub} ({exc.strerror or exc})") from None
-            except tomllib.TOMLDecodeError as exc:
-                raise ConfigError(f"rule set {path}: include {name!r}: not valid TOML: {exc}") from None
+            extra = load_toml(sub, f"rule set {path}: include {name!r}:")
             bad = [k for k in extra if k != "composite"]
             if bad:
                 raise ConfigError(f"rule set {path}: include {name!r}: only [composite.*] tables may be included, "

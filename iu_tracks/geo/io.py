@@ -8,7 +8,6 @@ line raises InputError listing the bad lines rather than loading a partial model
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 from typing import Any
 
@@ -37,25 +36,17 @@ from iu_tracks.geo.sensors import (
 )
 from iu_tracks.geo.terrain import Terrain
 from iu_tracks.geo.transform import Chain, Identity, Transform, _projective, homography
+from iu_tracks.textfiles import load_json, read_text
 
 SENSOR_KINDS = ("homography", "frame_camera", "moving_camera", "rpc")
 _MAX_LISTED = 10
-
-
-def _read_text(path: Path, what: str) -> str:
-    try:
-        return path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"{what} {path}: cannot read: {exc.strerror or exc}") from None
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{what} {path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
 
 
 def read_h_txt(path: str | Path) -> np.ndarray:
     """A 3x3 matrix from whitespace-separated numbers (three rows; '#' starts a comment)."""
     p = Path(path)
     rows = []
-    for lineno, line in enumerate(_read_text(p, "homography file").splitlines(), 1):
+    for lineno, line in enumerate(read_text(p, "homography file").splitlines(), 1):
         body = line.split("#", 1)[0].strip()
         if not body:
             continue
@@ -74,10 +65,7 @@ def read_h_txt(path: str | Path) -> np.ndarray:
 def read_camera_json(path: str | Path) -> tuple[FrameCamera, dict[str, Any]]:
     """A FrameCamera from camera.json, plus the document (for lvcs_origin / ground_z_m)."""
     p = Path(path)
-    try:
-        doc = json.loads(_read_text(p, "camera file"))
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{p}:{exc.lineno}: invalid JSON: {exc.msg}") from None
+    doc = load_json(p, "camera file")
     return camera_from_json_dict(doc, str(p)), doc
 
 
@@ -85,7 +73,7 @@ def read_rpc_txt(path: str | Path, *, box_margin: float = 0.1) -> RpcModel:
     """An RPC00B model from the common text form: one `KEY: value [unit]` per line."""
     p = Path(path)
     vals: dict[str, float] = {}
-    for lineno, line in enumerate(_read_text(p, "RPC file").splitlines(), 1):
+    for lineno, line in enumerate(read_text(p, "RPC file").splitlines(), 1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
         if ":" not in line:
@@ -142,11 +130,10 @@ def read_terrain(path: str | Path, placement: dict[str, Any] | str | Path | None
     if placement is None:
         placement = p.with_suffix(".json")
     if not isinstance(placement, dict):
-        pp = Path(placement)
-        try:
-            placement = json.loads(_read_text(pp, "terrain placement"))
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{pp}:{exc.lineno}: invalid JSON: {exc.msg}") from None
+        where = Path(placement)
+        placement = load_json(where, "terrain placement")
+        if not isinstance(placement, dict):
+            raise InputError(f"terrain placement {where}: expected a JSON object")
     if p.suffix.lower() == ".npy":
         try:
             h = np.load(p, allow_pickle=False)
@@ -180,7 +167,7 @@ def read_poses_csv(path: str | Path, lvcs_origin: tuple[float, float, float] | N
     from scipy.spatial.transform import Rotation
 
     p = Path(path)
-    text = _read_text(p, "poses file")
+    text = read_text(p, "poses file")
     reader = csv.reader(text.splitlines())
     header: list[str] | None = None
     rows: list[tuple[int, list[str]]] = []
@@ -289,7 +276,9 @@ def load_sensor_model(
         return FrameCameraSensor(cam, ground)
     if kind == "moving_camera":
         cpath = Path(camera_json) if camera_json is not None else p.with_name("camera.json")
-        cam_doc = json.loads(_read_text(cpath, "camera file"))
+        cam_doc = load_json(cpath, "camera file")
+        if not isinstance(cam_doc, dict):
+            raise InputError(f"camera file {cpath}: expected a JSON object")
         origin = lvcs_origin or cam_doc.get("lvcs_origin")
         if origin is not None:
             origin = check_origin(*origin)

@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,6 +22,7 @@ from typing import Any
 from ..errors import ConfigError, UsageError
 from ..link import LinkParams
 from ..smooth import SmoothParams
+from ..textfiles import load_toml
 
 BUILTIN_READERS = ("mot", "virat", "virat-events", "vsp")
 DUPLICATE_POLICIES = ("reject", "first", "mean")  # ingest/duplicates.py
@@ -396,14 +396,7 @@ def _check_consistency(p: Profile, where: str) -> None:
 def load_profile(path) -> Profile:
     """Load and validate one profile file."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the profile: {exc}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    data = load_toml(path, "profile")
     try:
         prof = profile_from_dict(data, str(path), name=path.stem)
     except TypeError as exc:  # a dataclass built with a value of the wrong shape

@@ -9,13 +9,13 @@ wrong types are a ConfigError naming the file and the key.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
 from ..resources import folder
+from ..textfiles import load_toml
 
 VIEW_KINDS = ("map", "ground", "camera", "timeline", "log", "chips", "info")
 CONTAINER_KINDS = ("horizontal", "vertical", "grid", "tabs")
@@ -140,12 +140,7 @@ def resolve_layout_path(layout: str | Path | None) -> Path:
 def load_layout(layout: str | Path | None = None) -> Layout:
     """Load and validate a layout file (default: replay/default.toml)."""
     path = resolve_layout_path(layout)
-    try:
-        data = tomllib.loads(path.read_text())
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read the layout: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    data = load_toml(path, "layout")
     _only(path, "", data, {"replay", "style", "layout"})
     params = _params(path, data.get("replay", {}))
     style = _style(path, data.get("style", {}))

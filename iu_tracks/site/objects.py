@@ -11,14 +11,18 @@ import shapely
 
 from .. import geo
 from ..errors import InputError
+from ..names import check_name
+from ..textfiles import load_json
+
+MAX_DISTANCE_M = 50_000.0  # default farthest vertex of a site object from the site origin
 
 
 def read_geojson(path: Path) -> list[dict]:
-    """The features of a GeoJSON file (a FeatureCollection, a Feature), each validated."""
-    try:
-        doc = json.loads(Path(path).read_text())
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{path}: not a readable JSON file: {exc}") from None
+    """The features of a GeoJSON file (a FeatureCollection, a Feature), each validated; names by
+    iu_tracks.names (letters, digits, '_', '.', '-')."""
+    doc = load_json(path, "GeoJSON file")
+    if not isinstance(doc, dict):
+        raise InputError(f"{path}: expected a GeoJSON object, got a JSON {type(doc).__name__}")
     if doc.get("type") == "FeatureCollection":
         features = doc.get("features")
         if not isinstance(features, list):
@@ -33,17 +37,28 @@ def read_geojson(path: Path) -> list[dict]:
         if not isinstance(f, dict) or f.get("type") != "Feature" or not isinstance(f.get("geometry"), dict):
             raise InputError(f"{where}: expected a Feature with a geometry")
         props = f.get("properties") or {}
+        if not isinstance(props, dict):
+            raise InputError(f"{where}: 'properties' must be an object, got {type(props).__name__}")
         name = props.get("name")
         if not isinstance(name, str) or not name.strip():
             raise InputError(f"{where}: property 'name' must be a non-empty string, got {name!r}")
+        try:
+            check_name(name, "object")
+        except InputError as exc:
+            raise InputError(f"{where}: {exc}") from None
         if name in seen:
             raise InputError(f"{where}: name {name!r} is used by feature {seen[name]} too; names must be unique")
         seen[name] = i
     return features
 
 
-def features_to_frame(features: list[dict], path, lat0_deg: float, lon0_deg: float, h0_m: float) -> pd.DataFrame:
-    """name, kind, geometry (shapely, LVCS metres), geometry_wgs84 (shapely, lon/lat), geojson, properties."""
+def features_to_frame(features: list[dict], path, lat0_deg: float, lon0_deg: float, h0_m: float,
+                      max_distance_m: float = MAX_DISTANCE_M) -> pd.DataFrame:
+    """name, kind, geometry (shapely, LVCS metres), geometry_wgs84 (shapely, lon/lat), geojson, properties.
+
+    An object with a vertex farther than `max_distance_m` from the site origin is refused: a
+    site is a few km across, and a GeoJSON with lon and lat swapped lands thousands of km away
+    while both still pass the degree ranges when under 90."""
     wgs = []
     for i, f in enumerate(features):
         try:
@@ -69,6 +84,7 @@ def features_to_frame(features: list[dict], path, lat0_deg: float, lon0_deg: flo
         return to_lvcs.apply(llh)[:, :2]
 
     lvcs = shapely.transform(wgs, lonlat_to_xy)
+    _check_distance(lvcs, names, path, max_distance_m)
     kinds = [str((f.get("properties") or {}).get("kind") or g.geom_type).lower() for f, g in zip(features, wgs)]
     return pd.DataFrame({
         "name": names,
@@ -78,6 +94,20 @@ def features_to_frame(features: list[dict], path, lat0_deg: float, lon0_deg: flo
         "geojson": [json.dumps(f["geometry"]) for f in features],
         "properties": [json.dumps(f.get("properties") or {}) for f in features],
     })
+
+
+def _check_distance(lvcs: np.ndarray, names: list[str], path, max_distance_m: float) -> None:
+    xy, idx = shapely.get_coordinates(lvcs, return_index=True)
+    if not len(xy):
+        return
+    d = np.hypot(xy[:, 0], xy[:, 1])
+    far = ~(d <= max_distance_m)  # NaN (a point the LVCS cannot place) is far too
+    if far.any():
+        j = int(np.flatnonzero(far)[np.argmax(np.nan_to_num(d[far], nan=np.inf))])
+        i = int(idx[j])
+        raise InputError(f"{path}: feature {i} ({names[i]!r}) reaches {d[j] / 1e3:,.1f} km from the site origin, "
+                         f"beyond the limit of {max_distance_m / 1e3:g} km (objects import --max-distance-km): "
+                         "lon/lat swapped? (RFC 7946 GeoJSON is longitude first)")
 
 
 def write_objects(con, frame: pd.DataFrame) -> None:

@@ -1,0 +1,48 @@
+"""Reading the user's small text documents: TOML (profiles, rule sets, layouts) and JSON
+(GeoJSON, camera.json, terrain placements). One place for the failures every reader must word:
+unreadable, not UTF-8, not valid, nested too deep for the parser (RecursionError)."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+from .errors import ConfigError, InputError
+
+
+def read_text(path, what: str, error=InputError) -> str:
+    """The file's UTF-8 text; `error` (InputError or ConfigError) naming `what` and the path otherwise."""
+    p = Path(path)
+    try:
+        return p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise error(f"{what} {p}: cannot read it ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise error(f"{what} {p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+
+
+def load_toml(path, what: str) -> dict:
+    """A TOML file as a dict; ConfigError naming `what` and the path for any fault of the file."""
+    text = read_text(path, what, ConfigError)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{what} {path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{what} {path}: nested too deeply to read (arrays or tables within each other)") from None
+
+
+def parse_json(text: str, where: str):
+    """JSON text as Python values; InputError naming `where` (a file, with the line when invalid)."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{where}:{exc.lineno}: invalid JSON: {exc.msg}") from None
+    except RecursionError:
+        raise InputError(f"{where}: JSON nested too deeply to read (arrays or objects within each other)") from None
+
+
+def load_json(path, what: str):
+    """A JSON file as Python values; InputError naming `what` and the path for any fault of the file."""
+    return parse_json(read_text(path, what), str(path))
