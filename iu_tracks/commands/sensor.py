@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import json
 import logging
+import sys
 from pathlib import Path
 
 from .. import geo
 from ..errors import UsageError
 from ..names import check_name
+from ..ingest.pipeline import new_run_id
+from ..ingest.reregister import count_observations, reregister
 from ..ingest.sensors import GroundModel
 from ..store import site, transact
 from ._util import command_parser
@@ -50,8 +53,13 @@ def register(sub):
     a.add_argument("--size", metavar="WxH", help="image size in pixels, e.g. 1280x720 (default for a camera: "
                    "camera.json's image_size)")
     a.add_argument("--front-px", metavar="U,V",
-                   help="a pixel that sees the ground: fixes the homography's sign (default: the image "
-                   "centre when --size is given, else the side where H[2].(u, v, 1) > 0; docs/geo.md)")
+                   help="a pixel that sees the ground: fixes the homography's sign (default with --size: the "
+                   "side of the horizon the whole image is on, an error if the horizon crosses it; without: "
+                   "where H[2].(u, v, 1) > 0; docs/geo.md)")
+    a.add_argument("--reregister", action="store_true",
+                   help="replace the model of a sensor that has observations and recompute their ground "
+                   "positions, motion and track extents through the new one (one commit); without it, "
+                   "replacing such a sensor is refused")
     from ..cli import add_common
 
     add_common(a)
@@ -93,8 +101,8 @@ def build_model(args, origin):
         return GroundModel()
     if args.homography:
         w, h = _size(args.size)
-        front = _front(args.front_px) if args.front_px else ((w / 2, h / 2) if w else None)
-        return geo.HomographySensor.from_matrix(geo.read_h_txt(args.homography), 0.0, front)
+        front = _front(args.front_px) if args.front_px else None
+        return geo.HomographySensor.from_matrix(geo.read_h_txt(args.homography), 0.0, front, (w, h) if w else None)
     origin_t = (origin.lat0_deg, origin.lon0_deg, origin.h0_m)
     if args.poses:
         return geo.load_sensor_model("moving_camera", args.poses, args.terrain, camera_json=args.camera,
@@ -122,13 +130,24 @@ def run(args) -> int:
     name = check_name(args.name, "sensor")
     w, h = _size(args.size)
     def write(con):  # all inside: on a shared catalog a conflict runs it again
-        model = build_model(args, site(con))
+        s = site(con)
+        model = build_model(args, s)
         d = model.to_dict(embed_terrain=True)
         iw, ih = _image_size(args, d, w, h)
+        n_obs = count_observations(con, name)
+        if n_obs and not args.reregister:
+            raise UsageError(f"sensor {name!r} has {n_obs} observations georegistered through its current model; "
+                             "replacing it would leave them on the old one. Give --reregister to recompute their "
+                             "ground positions with the new model (one commit), or add the model under a new name")
         con.execute("DELETE FROM sensors WHERE name = ?", [name])
         con.execute("INSERT INTO sensors VALUES (?, ?, ?, ?, ?, now())", [name, d["kind"], json.dumps(d), iw, ih])
-        return d
+        n = reregister(con, name, model, s) if n_obs else 0
+        if n_obs:
+            con.execute("INSERT INTO runs VALUES (?, 'sensor', now(), now(), NULL, NULL, NULL, 'ok', ?, ?)",
+                        [new_run_id("sensor"), " ".join(sys.argv), json.dumps({"sensor": name, "kind": d["kind"],
+                                                                              "reregistered": n})])
+        return d, n
 
-    d = transact(args.store, write)
-    log.info("sensor %s: %s model", name, d["kind"])
+    d, n = transact(args.store, write)
+    log.info("sensor %s: %s model%s", name, d["kind"], f"; {n} observations reregistered" if n else "")
     return 0

@@ -193,11 +193,13 @@ class RpcModel:
         out[~ok] = np.nan
         return out
 
-    def height_range_m(self) -> tuple[float, float]:
-        """Ellipsoid heights covered by the box (with the margin)."""
+    def height_range_m(self, margin: bool = True) -> tuple[float, float]:
+        """Ellipsoid heights covered by the box: with the margin (what the model maps), or the
+        fitted range |H| <= 1 (`margin=False`)."""
         g = self._get
-        a = g("HEIGHT_OFF") - (1 + self.box_margin) * abs(g("HEIGHT_SCALE"))
-        b = g("HEIGHT_OFF") + (1 + self.box_margin) * abs(g("HEIGHT_SCALE"))
+        k = (1 + self.box_margin) if margin else 1.0
+        a = g("HEIGHT_OFF") - k * abs(g("HEIGHT_SCALE"))
+        b = g("HEIGHT_OFF") + k * abs(g("HEIGHT_SCALE"))
         return a, b
 
     def to_dict(self) -> dict[str, Any]:

@@ -25,7 +25,7 @@ from iu_tracks.geo.geodesy import check_origin, geodetic_to_lvcs, lvcs_to_geodet
 from iu_tracks.geo.poses import PoseSeries, _as_t_ns, moving_back_project, moving_project
 from iu_tracks.geo.rpc import RpcModel
 from iu_tracks.geo.terrain import Terrain
-from iu_tracks.geo.transform import Projective, homography
+from iu_tracks.geo.transform import W_RELATIVE_TOL, Projective, homography
 
 Ground = float | Terrain
 
@@ -119,7 +119,14 @@ class HomographySensor(SensorModel):
     kind: ClassVar[str] = "homography"
 
     @classmethod
-    def from_matrix(cls, H: object, ground_z_m: float = 0.0, front_px: object | None = None) -> HomographySensor:
+    def from_matrix(cls, H: object, ground_z_m: float = 0.0, front_px: object | None = None,
+                    image_size: tuple[int, int] | None = None) -> HomographySensor:
+        """`front_px`: a pixel that sees the ground (its side of the horizon is valid). Else
+        `image_size` (W, H px): the sign is normalised so the whole image is on the valid side
+        (w > 0); a homography is defined up to scale, so -H is the same map. GeometryError when
+        the horizon crosses the image, since which side is ground cannot then be known."""
+        if front_px is None and image_size is not None:
+            front_px = image_front_px(H, image_size)
         return cls(homography(H, front_px=front_px), float(_check_ground(ground_z_m)))
 
     def _to_ground(self, uv: np.ndarray, t: np.ndarray | None) -> np.ndarray:
@@ -134,6 +141,25 @@ class HomographySensor(SensorModel):
 
     def to_dict(self, *, embed_terrain: bool = False) -> dict[str, Any]:
         return {"kind": self.kind, "H": self.transform.matrix.tolist(), "ground_z_m": self.ground_z_m}
+
+
+def image_front_px(H: object, image_size: tuple[int, int]) -> tuple[float, float]:
+    """A pixel of a W x H image on the side of the horizon (w = H[2].(u, v, 1) = 0) where the whole
+    image lies; GeometryError naming the corners on each side when the horizon crosses it."""
+    m = np.asarray(H, dtype=np.float64).reshape(3, 3)
+    w_px, h_px = image_size
+    corners = np.array([[-0.5, -0.5], [w_px - 0.5, -0.5], [-0.5, h_px - 0.5], [w_px - 0.5, h_px - 0.5]])
+    w = corners @ m[2, :2] + m[2, 2]
+    tol = W_RELATIVE_TOL * (np.abs(corners) @ np.abs(m[2, :2]) + abs(m[2, 2]))
+    if (w > tol).all() or (w < -tol).all():
+        return float(w_px) / 2 - 0.5, float(h_px) / 2 - 0.5
+    names = ["top left", "top right", "bottom left", "bottom right"]
+    pos = [n for n, x, t in zip(names, w, tol) if x > t]
+    neg = [n for n, x, t in zip(names, w, tol) if x < -t]
+    raise GeometryError(f"homography: its horizon (w = 0) crosses the {w_px}x{h_px} image ({', '.join(pos) or 'none'} "
+                        f"on one side; {', '.join(neg) or 'none'} on the other): which side sees the ground cannot "
+                        "be known from the matrix; give --front-px U,V, a pixel that sees the ground (often the "
+                        f"bottom centre, {w_px // 2},{h_px - 1})")
 
 
 @dataclass(frozen=True, eq=False)
@@ -258,21 +284,27 @@ class RpcSensor(SensorModel):
             top, bottom = h0 + zmax + margin, h0 + zmin - margin
         else:
             top, bottom = h0 + self.ground + 500.0, h0 + self.ground - 500.0
-        lo, hi = self.model.height_range_m()
+        # the line of sight is sampled inside the fitted box (|H| <= 1), never on the margin's
+        # edge, where rounding puts a height just outside and the inverse is NaN: a narrow box
+        # (a locally fitted RPC, +-10 m) is then as good as a wide one
+        lo, hi = self.model.height_range_m(margin=False)
         top, bottom = min(top, hi), max(bottom, lo)
         if not top > bottom:
-            raise GeometryError(f"RPC: the ground's heights {bottom:.1f}..{top:.1f} m are outside the RPC's height box {lo:.1f}..{hi:.1f} m")
+            lo_m, hi_m = self.model.height_range_m()
+            raise GeometryError(f"RPC: the ground's heights {bottom:.1f}..{top:.1f} m are outside the RPC's height box "
+                                f"{lo_m:.1f}..{hi_m:.1f} m")
         a = self._los_points(uv, np.full(n, top))
         b = self._los_points(uv, np.full(n, bottom))
         hit = self._hit(a, b)
+        step = min(1.0, 0.25 * (hi - lo))  # m either side of the hit, inside the box
         for _ in range(2):
             ok = finite_rows(hit)
             if not ok.any():
                 break
             hh = np.full(n, np.nan)
             hh[ok] = lvcs_to_geodetic(*self.lvcs_origin)._apply(hit[ok])[:, 2]
-            a2 = self._los_points(uv, hh + 1.0)
-            b2 = self._los_points(uv, hh - 1.0)
+            a2 = self._los_points(uv, np.clip(hh + step, lo, hi))
+            b2 = self._los_points(uv, np.clip(hh - step, lo, hi))
             refined = self._hit(a2, b2)
             keep = finite_rows(refined)
             hit[keep] = refined[keep]

@@ -135,3 +135,32 @@ def test_rpc_sensor_plane_and_terrain(satellite: tuple[FrameCamera, RpcModel]) -
     ok = np.isfinite(got).all(1)
     assert ok.mean() > 0.97  # a few lines of sight may graze a hill before the true point
     np.testing.assert_allclose(got[ok], on_ter[ok], atol=1e-3)
+
+
+@pytest.mark.parametrize("half_m", [10.0, 1000.0])
+@pytest.mark.parametrize("dem", [False, True])
+def test_rpc_image_to_ground_over_its_whole_height_range(look_at, half_m: float, dem: bool) -> None:  # noqa: ANN001
+    """An RPC fitted over +-10 m (a local fit, where the line of sight sampled at the box's edges
+    gave NaN for every row) or +-1,000 m maps image points back onto a plane or a DEM spanning
+    most of its height range, to the micrometre."""
+    centre = np.array([0.0, -500e3 * np.tan(np.radians(20.0)), 500e3])
+    cam = FrameCamera.from_centre([[1e5, 0, 5000.0], [0, 1e5, 5000.0], [0, 0, 1.0]], look_at(centre, [0, 0, 0]), centre)
+    rng = np.random.default_rng(int(half_m))
+    lv = np.column_stack([rng.uniform(-5e3, 5e3, 3000), rng.uniform(-5e3, 5e3, 3000), rng.uniform(-half_m, half_m, 3000)])
+    model, res = fit_rpc(lvcs_to_geodetic(*ORIGIN).apply(lv), cam.project(lv))
+    assert res.max() < 1e-4
+    truth = np.column_stack([rng.uniform(-4e3, 4e3, 200), rng.uniform(-4e3, 4e3, 200), np.zeros(200)])
+    if dem:
+        x = np.linspace(-6e3, 6e3, 121)
+        xx, yy = np.meshgrid(x, x)
+        ground = Terrain(0.8 * half_m * np.sin(xx / 900.0) * np.cos(yy / 1300.0), -6e3, -6e3, 100.0, 100.0)
+        truth[:, 2] = ground.height_at(truth[:, :2])
+        assert np.ptp(truth[:, 2]) > half_m  # the points span most of the range
+    else:
+        ground = 0.6 * half_m
+        truth[:, 2] = ground
+    sensor = RpcSensor(model, ORIGIN, ground)
+    got = sensor.image_to_ground(sensor.ground_to_image(truth))
+    ok = np.isfinite(got).all(1)
+    assert ok.mean() > (0.97 if dem else 0.999)  # a DEM's hill may hide a few points
+    np.testing.assert_allclose(got[ok], truth[ok], atol=1e-4)

@@ -199,3 +199,44 @@ def test_bad_files_name_file_and_line(tmp_path: Path) -> None:
     c.write_text("{not json")
     with pytest.raises(InputError, match="camera.json:1: invalid JSON"):
         load_sensor_model("frame_camera", c)
+
+
+def _cv2_homography(camera: FrameCamera) -> np.ndarray:
+    """cv2.findHomography of image <-> ground correspondences, as a user makes one (H[2,2] = 1)."""
+    import cv2
+
+    xy = np.array([[x, y] for x in np.linspace(-10, 10, 5) for y in np.linspace(5, 40, 5)])
+    uv = camera.project(np.column_stack([xy, np.zeros(len(xy))]))
+    H, _ = cv2.findHomography(uv, xy)
+    return H
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_homography_sign_normalised_to_the_image(sign: float) -> None:
+    """A homography is defined up to scale: H and -H are one map. Given the image size, the sign
+    is taken so the whole image is on the ground side, whatever the matrix's own sign."""
+    c = np.array([0.0, -5.0, 30.0])  # steep: no horizon in the 1280x720 image
+    cam = FrameCamera.from_centre(K, _look(c, np.array([0.0, 20.0, 0.0])), c, None, (1280, 720))
+    H = sign * _cv2_homography(cam)
+    sensor = HomographySensor.from_matrix(H, image_size=(1280, 720))
+    uv = np.column_stack([np.linspace(0, 1279, 50), np.linspace(0, 719, 50)])
+    np.testing.assert_allclose(sensor.image_to_ground(uv), cam.back_project_to_plane(uv), atol=1e-6)
+    assert sensor.transform.matrix[2] @ [640, 360, 1] > 0  # stored normalised: the store needs no front_px
+
+
+def test_homography_horizon_across_the_image_needs_a_front_pixel() -> None:
+    """cv2.findHomography's H[2,2] = 1 puts the top-left pixel (sky, above the horizon) at w > 0
+    and the ground at w < 0: the side is not the matrix's to say. With the image size it is an
+    error naming the corners; a front pixel settles it."""
+    from iu_tracks.errors import GeometryError
+
+    c = np.array([0.0, 0.0, 10.0])  # looking 5 degrees down: the horizon is in the image
+    cam = FrameCamera.from_centre(K, _look(c, np.array([0.0, 114.3, 0.0])), c, None, (1280, 720))
+    H = _cv2_homography(cam)
+    assert H[2] @ [640, 700, 1] < 0 < H[2] @ [0, 0, 1]
+    with pytest.raises(GeometryError, match=r"crosses the 1280x720 image .*--front-px U,V.*640,719"):
+        HomographySensor.from_matrix(H, image_size=(1280, 720))
+    sensor = HomographySensor.from_matrix(H, front_px=(640, 719), image_size=(1280, 720))
+    ground = np.column_stack([np.linspace(0, 1279, 30), np.full(30, 700.0)])
+    np.testing.assert_allclose(sensor.image_to_ground(ground), cam.back_project_to_plane(ground), atol=1e-5)
+    assert np.isnan(sensor.image_to_ground([[640.0, 5.0]])).all()  # the sky
