@@ -338,8 +338,10 @@ def require(bad: np.ndarray, rejects: Rejects, name: str, values: np.ndarray, ex
 
 
 def _fmt(v) -> str:
-    if isinstance(v, (float, np.floating)) and float(v).is_integer():
+    if isinstance(v, (float, np.floating)) and float(v).is_integer() and abs(v) < 1e16:
         return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))  # 1e+300, not its 301 digits
     return str(v)
 
 
