@@ -55,6 +55,14 @@ def _matrix_file(path, good: list[bytes], bad: list[tuple[bytes, str]], seed: in
     return want_good, want_bad
 
 
+def _check_reported(rejects: list[str], name: str, want_bad: dict, header: int = 0) -> None:
+    """Each bad line reported once, with its line number and a reason matching the expected one."""
+    got = {int(m[1]) - header: m[2] for m in (re.match(rf".*{re.escape(name)}:(\d+): (.*)", x) for x in rejects)}
+    assert set(got) == set(want_bad)
+    for line, why in want_bad.items():
+        assert re.search(why, got[line]), (line, got[line], why)
+
+
 MOT_BAD = [
     (b"99999999999999999999,1,10,10,5,5,1,-1,-1,-1", r"frame is out of range .*2\^53"),
     (b"9223372036854775807,1,10,10,5,5,1,-1,-1,-1", r"frame is out of range"),
@@ -87,10 +95,7 @@ def test_bad_input_matrix_mot(tmp_path, seed):
     s = _store(tmp_path / "s", {"cam": geo.HomographySensor.from_matrix(np.eye(3), 0.0, (1, 1))})
     r = ingest_file(s, tmp_path / "m.txt", "cam", "mot", ReadOptions(fps=10, start_ns=START_NS))
     assert (r.n_rows, r.n_valid, r.n_rejected) == (len(good) + len(MOT_BAD), len(good), len(MOT_BAD))
-    got = {int(m[1]): m[2] for m in (re.match(r".*m\.txt:(\d+): (.*)", x) for x in r.rejects)}
-    assert set(got) == set(want_bad)
-    for line, why in want_bad.items():
-        assert re.search(why, got[line]), (line, got[line], why)
+    _check_reported(r.rejects, "m.txt", want_bad)
     stored = _q(s, "SELECT frame, split_part(track_id, ':', 2), box_left_px, box_top_px FROM observations")
     expect = {(int(t.split(b",")[0]), t.split(b",")[1].decode(), float(t.split(b",")[2]), float(t.split(b",")[3]))
               for t in want_good.values()}
@@ -127,10 +132,7 @@ def test_bad_input_matrix_table(tmp_path, seed):
     prof = profile_from_dict(CSV_PROFILE, "test profile", "csvtest")
     r = ingest_file(s, tmp_path / "d.csv", "gps", None, ReadOptions(), profile=prof)
     assert (r.n_valid, r.n_rejected) == (len(good), len(CSV_BAD))
-    got = {int(m[1]) - 1: m[2] for m in (re.match(r".*d\.csv:(\d+): (.*)", x) for x in r.rejects)}
-    assert set(got) == set(want_bad)
-    for line, why in want_bad.items():
-        assert re.search(why, got[line]), (line, got[line], why)
+    _check_reported(r.rejects, "d.csv", want_bad, header=1)
     stored = _q(s, "SELECT split_part(track_id, ':', 2), epoch(t)::BIGINT, x_m FROM observations")
     expect = {(t.split(b",")[0].decode(), int(t.split(b",")[1]), float(t.split(b",")[2])) for t in want_good.values()}
     assert set(stored) == expect and len(stored) == len(expect)
