@@ -140,8 +140,8 @@ def _fill(store: Path) -> None:
 
 
 def _refused_everywhere(store: Path, subs: dict, capsys) -> None:
-    """Every escape, through one session and (the first few) the command line: refused by the
-    check (exit status 2), nothing printed of the private files."""
+    """Every escape, through one session and (the two seen, and one hidden in a CTE) the command
+    line: refused by the check (exit status 2), nothing printed of the private files."""
     s = open_session(store)
     try:
         for template in ESCAPES:
@@ -153,7 +153,7 @@ def _refused_everywhere(store: Path, subs: dict, capsys) -> None:
             assert s.con.execute("SELECT count(*) FROM events").fetchone()[0] == 2000, stmt
     finally:
         s.close()
-    for template in ESCAPES[:8]:
+    for template in (ESCAPES[0], ESCAPES[6], "WITH x AS (FROM sqlite_scan('{private}', 'secret')) SELECT 1"):
         capsys.readouterr()
         code = cli.main(["sql", str(store), template.format(**subs)])
         got = capsys.readouterr()
