@@ -26,10 +26,10 @@ def register(sub):
         "  iu-tracks query /data/site1 events_per_hour --param start=2026-03-02T08:00:00Z -o per_hour.csv\n"
         "  iu-tracks query /data/site1 --as-of 12 convoys --format json\n"
         "  iu-tracks query --list",
-        description="Run a named, parameterised query (a .sql file of the queries/ library) on a store, "
-        "read-only. Parameters are bound, never pasted into the SQL; their types are checked first. The "
-        "query is checked like iu-tracks sql's (one SELECT; allowed functions only). Options may come "
-        "anywhere on the line.",
+        description="Run a named, parameterised query (a .sql file of the queries/ library) on a store,\n"
+        "read-only. Parameters are bound, never pasted into the SQL; their types are checked first.\n"
+        "The query is checked like iu-tracks sql's (one SELECT; allowed functions only). Options may\n"
+        "come anywhere on the line.",
     )
     p.add_argument("store", type=Path, nargs="?", help="the store directory (not needed with --list)")
     p.add_argument("name", nargs="?", help="the query's name (its file name without .sql)")

@@ -248,12 +248,12 @@ def register(sub):
         "  iu-tracks sql /data/site1 \"FROM events\" -o events.parquet\n"
         "  iu-tracks sql /data/site1 --as-of 12 \"SELECT count(*) FROM tracks\"\n"
         "  iu-tracks sql /data/site1 --print-attach   # lines for the DuckDB CLI",
-        description="Run SQL on a store, read-only and pinned to one snapshot. Every statement is checked "
-        "before any runs: SELECT (and DESCRIBE, SHOW, SUMMARIZE, EXPLAIN), CREATE TEMP TABLE|VIEW name AS "
-        "SELECT and DROP of those; only functions and table functions of an allow list (none that reads a "
-        "file or another database; CALL, SET, ATTACH, COPY, INSERT, ... are refused, exit status 2). "
-        "Options may come before or after the SQL. Tables and what is allowed: docs/sql.md (or .schema "
-        "in the prompt).",
+        description="Run SQL on a store, read-only and pinned to one snapshot. Every statement is checked\n"
+        "before any runs: SELECT (and DESCRIBE, SHOW, SUMMARIZE, EXPLAIN), CREATE TEMP TABLE|VIEW name\n"
+        "AS SELECT and DROP of those, calling only functions and table functions of an allow list: none\n"
+        "that reads a file or another database. CALL, SET, ATTACH, COPY, INSERT, ... are refused (exit\n"
+        "status 2). Options may come before or after the SQL. Tables and what is allowed: docs/sql.md\n"
+        "(or .schema in the prompt).",
     )
     p.add_argument("store", type=Path, help="the store directory")
     p.add_argument("query", nargs="?", default=None,
