@@ -61,6 +61,10 @@ ESCAPES = [
     "FROM sniff_csv('{csv}')",
     "FROM ST_Read('{csv}')",
     "FROM system.main.read_text('{csv}')",
+    # files, by PROJ's own I/O, through a coordinate system (an init file, a grid)
+    "SELECT ST_Transform(ST_SetCRS(ST_Point(1, 2), '+init={dir}/projinit:x'), 'EPSG:3857')",
+    "SELECT ST_Transform(ST_Point(1, 2), 'EPSG:4326', '+proj=longlat +nadgrids=ntv1_can.dat')",
+    "SELECT ST_Transform(ST_Point(1, 2), 'EPSG:4326', type) FROM events",
     # SQL given as text, run out of reach of the check
     f"FROM query('CALL postgres_execute(''{META}'', ''SELECT 1'')')",
     f"FROM query_table('{META}.ducklake_data_file')",
@@ -131,6 +135,7 @@ def _files_beside(store: Path) -> dict:
         db.execute("INSERT INTO secret VALUES (?)", (SECRET,))
         db.commit()
     csv.write_text(f"a\n{SECRET}\n")
+    (store.parent / "projinit").write_text("<x> +proj=longlat +datum=WGS84 +no_defs <>\n")  # PROJ would read it
     return {"private": private, "csv": csv, "dir": store.parent}
 
 
@@ -233,6 +238,7 @@ ANALYST = [
     ("EXPLAIN SELECT count(*) FROM events", None),
     ("EXPLAIN ANALYZE SELECT count(*) FROM events", None),
     ("SELECT ST_AsText(ST_Transform(ST_Point(48.1, 11.5), 'EPSG:4326', 'EPSG:3857')) LIKE 'POINT%'", [(True,)]),
+    ("SELECT ST_X(ST_Transform(ST_Point(11.5, 48.1), 'EPSG:4326', '+proj=utm +zone=32 +datum=WGS84', true)) > 0", [(True,)]),
     ("SELECT count(*) FROM observations WHERE t < $t", None),  # with a parameter: through query
 ]
 

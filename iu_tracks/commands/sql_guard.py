@@ -36,6 +36,8 @@ _FUNCTION_SCHEMAS = {"", "main", "pg_catalog"}
 _FUNCTION_CATALOGS = {"", "system"}
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 _NAMES_A_TABLE = {"pragma_table_info", "pragma_show"}  # their argument: a table's name
+_CRS_FUNCTIONS = {"st_transform", "st_setcrs"}  # their arguments after the geometry: coordinate systems
+_CRS_FILES = re.compile(r"init|grid|file|[/\\]", re.I)  # +init=, +nadgrids=, PARAMETERFILE[...], paths
 
 # the parsed tree's vocabulary; anything else (a newer DuckDB's) is refused until it is read
 _EXPRESSIONS = {"CONSTANT", "COLUMN_REF", "FUNCTION", "WINDOW", "STAR", "SUBQUERY", "CASE", "CAST",
@@ -202,6 +204,22 @@ def _expression(x: dict) -> None:
                 f"the function {_qualified(x.get('catalog'), x.get('schema'), name)}() is not allowed in "
                 "iu-tracks sql and query, which run only computations on the store's tables (the allowed "
                 "functions: docs/sql.md; a misspelt name is not on the list either). Nothing was run.")
+        if name in _CRS_FUNCTIONS:
+            _crs_arguments(name, x.get("children") or [])
+
+
+def _crs_arguments(function: str, args: list) -> None:
+    """The coordinate systems given to a spatial function: constants that name no file (PROJ opens
+    the files a CRS names, `+init=/path:key` or a grid, with its own I/O: out of the sandbox)."""
+    for arg in args[1:]:
+        while arg.get("class") == "CAST":  # true is CAST('t' AS BOOLEAN)
+            arg = arg.get("child") or {}
+        value = arg.get("value", {}) if arg.get("class") == "CONSTANT" else None
+        if value is None or (isinstance(value.get("value"), str) and _CRS_FILES.search(value["value"])):
+            raise UsageError(
+                f"{function}(): give each coordinate system as a constant AUTHORITY:CODE ('EPSG:4326') or a PROJ "
+                "string that names no file (no +init=, grids or paths): PROJ would open the files it names. "
+                "Nothing was run.")
 
 
 def _table_ref(x: dict) -> dict:
