@@ -89,10 +89,13 @@ def _refuse_stored_sql(con: duckdb.DuckDBPyConnection, store: Path, snapshot: in
     place). Macros are read from DuckLake's own table of them (duckdb_functions() lists every
     built-in function too: ~0.1 s)."""
     live = "begin_snapshot <= $s AND (end_snapshot IS NULL OR end_snapshot > $s)"
-    found = con.execute(
-        f"SELECT 'view ' || view_name FROM duckdb_views() WHERE database_name = '{CATALOG}' AND NOT internal "
-        f"UNION ALL SELECT 'macro ' || macro_name FROM __ducklake_metadata_{CATALOG}.ducklake_macro WHERE {live} "
-        "ORDER BY 1", {"s": snapshot}).fetchall()
+    try:
+        found = con.execute(
+            f"SELECT 'view ' || view_name FROM duckdb_views() WHERE database_name = '{CATALOG}' AND NOT internal "
+            f"UNION ALL SELECT 'macro ' || macro_name FROM __ducklake_metadata_{CATALOG}.ducklake_macro "
+            f"WHERE {live} ORDER BY 1", {"s": snapshot}).fetchall()
+    except duckdb.Error as exc:
+        raise StoreError(f"cannot read the views and macros of the store {store}: {exc}") from None
     if found:
         names = ", ".join(r[0] for r in found)
         raise StoreError(f"the store {store} holds SQL of its own ({names}), which iu-tracks never makes and "
