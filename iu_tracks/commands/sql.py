@@ -89,10 +89,13 @@ def _refuse_stored_sql(con: duckdb.DuckDBPyConnection, store: Path, snapshot: in
     place). Macros are read from DuckLake's own table of them (duckdb_functions() lists every
     built-in function too: ~0.1 s)."""
     live = "begin_snapshot <= $s AND (end_snapshot IS NULL OR end_snapshot > $s)"
-    found = con.execute(
-        f"SELECT 'view ' || view_name FROM duckdb_views() WHERE database_name = '{CATALOG}' AND NOT internal "
-        f"UNION ALL SELECT 'macro ' || macro_name FROM __ducklake_metadata_{CATALOG}.ducklake_macro WHERE {live} "
-        "ORDER BY 1", {"s": snapshot}).fetchall()
+    try:
+        found = con.execute(
+            f"SELECT 'view ' || view_name FROM duckdb_views() WHERE database_name = '{CATALOG}' AND NOT internal "
+            f"UNION ALL SELECT 'macro ' || macro_name FROM __ducklake_metadata_{CATALOG}.ducklake_macro "
+            f"WHERE {live} ORDER BY 1", {"s": snapshot}).fetchall()
+    except duckdb.Error as exc:
+        raise StoreError(f"cannot read the views and macros of the store {store}: {exc}") from None
     if found:
         names = ", ".join(r[0] for r in found)
         raise StoreError(f"the store {store} holds SQL of its own ({names}), which iu-tracks never makes and "
@@ -248,12 +251,12 @@ def register(sub):
         "  iu-tracks sql /data/site1 \"FROM events\" -o events.parquet\n"
         "  iu-tracks sql /data/site1 --as-of 12 \"SELECT count(*) FROM tracks\"\n"
         "  iu-tracks sql /data/site1 --print-attach   # lines for the DuckDB CLI",
-        description="Run SQL on a store, read-only and pinned to one snapshot. Every statement is checked "
-        "before any runs: SELECT (and DESCRIBE, SHOW, SUMMARIZE, EXPLAIN), CREATE TEMP TABLE|VIEW name AS "
-        "SELECT and DROP of those; only functions and table functions of an allow list (none that reads a "
-        "file or another database; CALL, SET, ATTACH, COPY, INSERT, ... are refused, exit status 2). "
-        "Options may come before or after the SQL. Tables and what is allowed: docs/sql.md (or .schema "
-        "in the prompt).",
+        description="Run SQL on a store, read-only and pinned to one snapshot. Every statement is checked\n"
+        "before any runs: SELECT (and DESCRIBE, SHOW, SUMMARIZE, EXPLAIN), CREATE TEMP TABLE|VIEW name\n"
+        "AS SELECT and DROP of those, calling only functions and table functions of an allow list: none\n"
+        "that reads a file or another database. CALL, SET, ATTACH, COPY, INSERT, ... are refused (exit\n"
+        "status 2). Options may come before or after the SQL. Tables and what is allowed: docs/sql.md\n"
+        "(or .schema in the prompt).",
     )
     p.add_argument("store", type=Path, help="the store directory")
     p.add_argument("query", nargs="?", default=None,
