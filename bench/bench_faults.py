@@ -52,7 +52,7 @@ FUZZ_HOOK = None  # callable(store, quick) -> dict: the fuzz of readers and TOML
 def build_base(work: Path, quick: bool) -> dict:
     """A base store (two ingests, extracted, a windowed re-extract: files, inlined rows, deletions)
     and the inputs of the writers under test."""
-    n_frames = 300 if quick else 600
+    n_frames = 150 if quick else 600
     files = []
     for i in range(8):
         p = work / f"in{i}.txt"
@@ -100,9 +100,11 @@ def _lock_held(store: Path) -> bool:
         return False
 
 
-def kill_trials(ctx: dict, work: Path, trials: int, rng: random.Random) -> dict:
+def kill_trials(ctx: dict, work: Path, trials: int, rng: random.Random, only=None) -> dict:
     out = {}
     for name, (prepare, command) in _writers(ctx, work).items():
+        if only and name not in only:
+            continue
         start = _copy(ctx["base"], work / f"{name}-start")
         if prepare:
             prepare(start)
@@ -155,11 +157,11 @@ def reader_phase(ctx: dict, work: Path, seconds: float) -> dict:
     th.start()
     t_end = time.time() + seconds - 2
     steps, i = {}, 2
-    while time.time() < t_end:
+    while time.time() < t_end or not steps:  # at least one round of every writer
         cmds = [("ingest", F.ingest_cmd(store, ctx["files"][i % len(ctx["files"])])), ("extract", F.extract_cmd(store)),
                 ("extract-window", F.extract_cmd(store, windowed=True)), ("compact", F.compact_cmd(store))]
         for name, cmd in cmds:
-            if time.time() >= t_end:
+            if time.time() >= t_end and steps.get("compact"):
                 break
             F.run(cmd)
             steps[name] = steps.get(name, 0) + 1
@@ -248,6 +250,8 @@ def main(argv=None) -> dict:
     p.add_argument("--reader-seconds", type=float, default=None, help="readers' run (default 300; --quick 20)")
     p.add_argument("--quick", action="store_true", help="small sizes, for the test and development")
     p.add_argument("--only", choices=["kills", "readers", "disk_full"], action="append", help="run only these parts")
+    p.add_argument("--writers", nargs="+", choices=["ingest", "extract", "extract-window", "compact"],
+                   help="kill only these writers (default: all)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--json", type=Path, help="also write the figures here")
     args = p.parse_args(argv)
@@ -259,7 +263,7 @@ def main(argv=None) -> dict:
         work = Path(tmp)
         ctx = build_base(work, args.quick)
         if "kills" in parts:
-            res["kills"] = kill_trials(ctx, work, trials, random.Random(args.seed))
+            res["kills"] = kill_trials(ctx, work, trials, random.Random(args.seed), args.writers)
         if "readers" in parts:
             res["readers"] = reader_phase(ctx, work, seconds)
         if "disk_full" in parts:
