@@ -12,22 +12,12 @@ import time
 import numpy as np
 from helpers import REPO, run_cli
 
-from iu_tracks.store import connect
+sys.path.insert(0, str(REPO / "bench"))
+from _faults import write_mot  # noqa: E402  (one generator of MOT files for the tests and the fault bench)
+
+from iu_tracks.store import connect  # noqa: E402
 
 START = "2026-06-01T14:00:00Z"
-
-
-def write_mot(path, n_tracks: int, n_frames: int, first_id: int = 1, seed: int = 0) -> int:
-    """A valid MOT file of n_tracks x n_frames boxes (vectorised); returns the row count."""
-    rng = np.random.default_rng(seed)
-    frame = np.tile(np.arange(1, n_frames + 1), n_tracks)
-    ident = np.repeat(np.arange(first_id, first_id + n_tracks), n_frames)
-    left = rng.uniform(0, 1000, n_tracks).repeat(n_frames) + 0.5 * frame
-    top = rng.uniform(0, 500, n_tracks).repeat(n_frames) + 0.2 * frame
-    table = np.column_stack([frame, ident, left, top, np.full_like(left, 30), np.full_like(left, 60),
-                             np.ones_like(left), -np.ones_like(left), -np.ones_like(left), -np.ones_like(left)])
-    np.savetxt(path, table, fmt=["%d", "%d", "%.2f", "%.2f", "%.1f", "%.1f", "%d", "%d", "%d", "%d"], delimiter=",")
-    return len(table)
 
 
 def state(store):
@@ -44,7 +34,7 @@ def state(store):
 
 READER = r"""
 import sys, time
-from iu_tracks.store import connect
+from iu_tracks.store import connect  # noqa: E402
 con = connect(sys.argv[1])
 seen = set()
 deadline = time.time() + float(sys.argv[2])

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import fcntl
 import json
 import logging
@@ -260,8 +261,13 @@ def writer(store, command: str | None = None, scope: str | None = None):
 
 def _environment_fault(exc: BaseException) -> bool:
     """A fault of the machine, not of the input: a full disk, an I/O or permission error."""
-    return isinstance(exc, (OSError, duckdb.IOException, duckdb.PermissionException)) or (
+    if isinstance(exc, OSError):
+        return exc.errno in _STORE_ERRNOS or "No space left" in str(exc)
+    return isinstance(exc, (duckdb.IOException, duckdb.PermissionException)) or (
         isinstance(exc, duckdb.Error) and "disk is full" in str(exc))
+
+
+_STORE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EROFS, errno.EFBIG}
 
 
 def _fault_text(exc: BaseException) -> str:
