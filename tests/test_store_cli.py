@@ -141,8 +141,8 @@ def test_objects_import_bad_geojson_is_a_clear_error(store, tmp_path, mutate, me
 
 def test_compact_merges_small_commits_and_keeps_every_row(store):
     """Many small commits (some inlined in the catalog, some a Parquet file each): `compact`
-    flushes and merges them (each step its own transaction: DuckLake commits data changes or a
-    compaction, not both) and expires the old snapshots; every row is still there."""
+    rewrites them as one file (an ordinary commit) and expires the old snapshots; every row is
+    still there, and the files no snapshot uses are deleted."""
     from iu_tracks.commands.compact import file_count
 
     for k in range(8):
