@@ -276,3 +276,22 @@ def test_a_nul_byte_in_a_track_id_rejects_its_line_only(store, tmp_path):
     assert f"{f}:2: track id holds a NUL character" in p.stderr and "Traceback" not in p.stderr
     assert q(store, "SELECT track_id, count(*) FROM observations GROUP BY 1") == [("cam:ok", 2)]
     assert np.array_equal(q(store, "SELECT n_rejected FROM ingests"), [(1,)])
+
+
+def test_an_event_file_replaced_and_forgotten(shared_data, store):
+    """VIRAT annotated events (sensor NULL, run_id = the ingest): --replace moves them to the
+    corrected start, forget takes them and their members away."""
+    ev = sorted((shared_data / "virat" / "annotations").glob("*.viratdata.events.txt"))[0]
+    run_cli("ingest", store, ev, "--sensor", "cam", "--format", "virat-events", "--fps", "23.976",
+            "--start", WRONG_START, check=0)
+    n, t0 = q(store, "SELECT count(*), epoch_us(min(t_start)) FROM events")[0]
+    n_members = q(store, "SELECT count(*) FROM event_members")[0][0]
+    assert n > 0 and n_members >= n
+    p = run_cli("ingest", store, ev, "--sensor", "cam", "--format", "virat-events", "--fps", "23.976",
+                "--start", START, "--replace", check=0)
+    assert f"({0} observations, {n} events" in p.stderr
+    assert q(store, "SELECT count(*), epoch_us(min(t_start)) FROM events")[0] == (n, t0 - 3600 * 10**6)
+    assert q(store, "SELECT count(*) FROM event_members")[0][0] == n_members
+    assert q(store, "SELECT DISTINCT run_id FROM events") == [(ingest_ids(store)[0],)]
+    run_cli("forget", store, "--ingest", ingest_ids(store)[0], check=0)
+    assert q(store, "SELECT (SELECT count(*) FROM events) + (SELECT count(*) FROM event_members)") == [(0,)]
