@@ -91,6 +91,13 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f"iu-tracks {args.command}: interrupted; nothing was committed", file=sys.stderr)
         return EXIT_FAILED
+    except BrokenPipeError:
+        # the reader of our output went away (`iu-tracks sql ... | head`): stop quietly, and
+        # keep Python from failing again when it flushes stdout at exit
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_FAILED
     except Exception as exc:
         # the one place a fault of the machine (disk full, a path that cannot be written or has
         # gone) becomes an error message; every other exception is a bug and keeps its traceback

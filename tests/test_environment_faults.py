@@ -154,3 +154,18 @@ def test_a_bug_keeps_its_traceback(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(status, "run", broken)
     with pytest.raises(KeyError):
         run_main(capsys, "status", tmp_path)
+
+
+def test_a_reader_that_goes_away_is_no_traceback(tmp_path, capsys):
+    """`iu-tracks sql ... | head -1`: the pipe closes under the command, which stops quietly."""
+    import sys
+
+    store = make_store(capsys, tmp_path / "store")
+    proc = subprocess.Popen([sys.executable, "-m", "iu_tracks", "sql", str(store), "SELECT * FROM range(2000000)",
+                             "--format", "csv"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            cwd=os.path.dirname(os.path.dirname(__file__)))
+    proc.stdout.readline()
+    proc.stdout.close()  # as `head -1` does
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=300) == 1
+    assert err == "", err  # not even "error: Broken pipe"
