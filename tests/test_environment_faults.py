@@ -169,3 +169,22 @@ def test_a_reader_that_goes_away_is_no_traceback(tmp_path, capsys):
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=300) == 1
     assert err == "", err  # not even "error: Broken pipe"
+
+
+def test_a_store_on_a_read_only_file_system(small_disk, tmp_path, capsys):
+    """No permission to write (root passes file modes, not a read-only mount): each writer is
+    a clear error, exit 1, and the store is untouched."""
+    store = make_store(capsys, small_disk / "store")
+    f = tmp_path / "m.txt"
+    f.write_text(mot(20, 2))
+    p = subprocess.run(["mount", "-o", "remount,ro", str(small_disk)], capture_output=True, text=True)
+    if p.returncode != 0:
+        pytest.skip(f"cannot remount the tmpfs read-only: {p.stderr.strip()}")
+    try:
+        for argv in (["ingest", store, f, "--sensor", "cam", "--format", "mot", "--fps", "10", "--start", START],
+                     ["forget", store, "--ingest", "ingest-x"], ["extract", store]):
+            r = run_main(capsys, *argv)
+            assert r.returncode == 1 and "Read-only file system" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    finally:
+        subprocess.run(["mount", "-o", "remount,rw", str(small_disk)], check=False)
+    assert content(store)[:3] == (0, 0, 0)
