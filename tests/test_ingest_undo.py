@@ -11,6 +11,7 @@ import pytest
 from helpers import IDENTITY_H, run_main
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_scaleout import pg_db, pg_ok  # noqa: F401  (fixtures: a PostgreSQL catalog)
 
 from iu_tracks.ingest.undo import split_chains
 from iu_tracks.store import connect
@@ -295,3 +296,18 @@ def test_an_event_file_replaced_and_forgotten(shared_data, store):
     assert q(store, "SELECT DISTINCT run_id FROM events") == [(ingest_ids(store)[0],)]
     run_cli("forget", store, "--ingest", ingest_ids(store)[0], check=0)
     assert q(store, "SELECT (SELECT count(*) FROM events) + (SELECT count(*) FROM event_members)") == [(0,)]
+
+
+def test_replace_and_forget_on_a_postgresql_catalog(pg_db, tmp_path, two_files):
+    a, b = two_files
+    s = tmp_path / "pg"
+    run_cli("init", s, "--origin", "49.8728,8.6512,150", "--catalog", pg_db, check=0)
+    (tmp_path / "H.txt").write_text(IDENTITY_H)
+    run_cli("sensor", "add", s, "cam", "--homography", tmp_path / "H.txt", check=0)
+    ingest(s, a, check=0)
+    ingest(s, b, start=WRONG_START, check=0)
+    ingest(s, b, "--replace", check=0)
+    assert q(s, "SELECT track_id, n_obs FROM tracks ORDER BY 1") == [("cam:1", 700), ("cam:2", 121)]
+    run_cli("forget", s, "--ingest", ingest_ids(s)[0], check=0)
+    assert q(s, "SELECT track_id, n_obs, epoch_us(t_start) FROM tracks ORDER BY 1") == [
+        ("cam:1", 100, START_US + 600 * 10**6), ("cam:2", 121, START_US + 59 * 10**6)]
