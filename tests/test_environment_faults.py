@@ -154,3 +154,37 @@ def test_a_bug_keeps_its_traceback(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(status, "run", broken)
     with pytest.raises(KeyError):
         run_main(capsys, "status", tmp_path)
+
+
+def test_a_reader_that_goes_away_is_no_traceback(tmp_path, capsys):
+    """`iu-tracks sql ... | head -1`: the pipe closes under the command, which stops quietly."""
+    import sys
+
+    store = make_store(capsys, tmp_path / "store")
+    proc = subprocess.Popen([sys.executable, "-m", "iu_tracks", "sql", str(store), "SELECT * FROM range(2000000)",
+                             "--format", "csv"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            cwd=os.path.dirname(os.path.dirname(__file__)))
+    proc.stdout.readline()
+    proc.stdout.close()  # as `head -1` does
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=300) == 1
+    assert err == "", err  # not even "error: Broken pipe"
+
+
+def test_a_store_on_a_read_only_file_system(small_disk, tmp_path, capsys):
+    """No permission to write (root passes file modes, not a read-only mount): each writer is
+    a clear error, exit 1, and the store is untouched."""
+    store = make_store(capsys, small_disk / "store")
+    f = tmp_path / "m.txt"
+    f.write_text(mot(20, 2))
+    p = subprocess.run(["mount", "-o", "remount,ro", str(small_disk)], capture_output=True, text=True)
+    if p.returncode != 0:
+        pytest.skip(f"cannot remount the tmpfs read-only: {p.stderr.strip()}")
+    try:
+        for argv in (["ingest", store, f, "--sensor", "cam", "--format", "mot", "--fps", "10", "--start", START],
+                     ["forget", store, "--ingest", "ingest-x"], ["extract", store]):
+            r = run_main(capsys, *argv)
+            assert r.returncode == 1 and "Read-only file system" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    finally:
+        subprocess.run(["mount", "-o", "remount,rw", str(small_disk)], check=False)
+    assert content(store)[:3] == (0, 0, 0)

@@ -11,6 +11,7 @@ import pytest
 from helpers import IDENTITY_H, run_main
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_scaleout import pg_db, pg_ok  # noqa: F401  (fixtures: a PostgreSQL catalog)
 
 from iu_tracks.ingest.undo import split_chains
 from iu_tracks.store import connect
@@ -276,3 +277,37 @@ def test_a_nul_byte_in_a_track_id_rejects_its_line_only(store, tmp_path):
     assert f"{f}:2: track id holds a NUL character" in p.stderr and "Traceback" not in p.stderr
     assert q(store, "SELECT track_id, count(*) FROM observations GROUP BY 1") == [("cam:ok", 2)]
     assert np.array_equal(q(store, "SELECT n_rejected FROM ingests"), [(1,)])
+
+
+def test_an_event_file_replaced_and_forgotten(shared_data, store):
+    """VIRAT annotated events (sensor NULL, run_id = the ingest): --replace moves them to the
+    corrected start, forget takes them and their members away."""
+    ev = sorted((shared_data / "virat" / "annotations").glob("*.viratdata.events.txt"))[0]
+    run_cli("ingest", store, ev, "--sensor", "cam", "--format", "virat-events", "--fps", "23.976",
+            "--start", WRONG_START, check=0)
+    n, t0 = q(store, "SELECT count(*), epoch_us(min(t_start)) FROM events")[0]
+    n_members = q(store, "SELECT count(*) FROM event_members")[0][0]
+    assert n > 0 and n_members >= n
+    p = run_cli("ingest", store, ev, "--sensor", "cam", "--format", "virat-events", "--fps", "23.976",
+                "--start", START, "--replace", check=0)
+    assert f"({0} observations, {n} events" in p.stderr
+    assert q(store, "SELECT count(*), epoch_us(min(t_start)) FROM events")[0] == (n, t0 - 3600 * 10**6)
+    assert q(store, "SELECT count(*) FROM event_members")[0][0] == n_members
+    assert q(store, "SELECT DISTINCT run_id FROM events") == [(ingest_ids(store)[0],)]
+    run_cli("forget", store, "--ingest", ingest_ids(store)[0], check=0)
+    assert q(store, "SELECT (SELECT count(*) FROM events) + (SELECT count(*) FROM event_members)") == [(0,)]
+
+
+def test_replace_and_forget_on_a_postgresql_catalog(pg_db, tmp_path, two_files):
+    a, b = two_files
+    s = tmp_path / "pg"
+    run_cli("init", s, "--origin", "49.8728,8.6512,150", "--catalog", pg_db, check=0)
+    (tmp_path / "H.txt").write_text(IDENTITY_H)
+    run_cli("sensor", "add", s, "cam", "--homography", tmp_path / "H.txt", check=0)
+    ingest(s, a, check=0)
+    ingest(s, b, start=WRONG_START, check=0)
+    ingest(s, b, "--replace", check=0)
+    assert q(s, "SELECT track_id, n_obs FROM tracks ORDER BY 1") == [("cam:1", 700), ("cam:2", 121)]
+    run_cli("forget", s, "--ingest", ingest_ids(s)[0], check=0)
+    assert q(s, "SELECT track_id, n_obs, epoch_us(t_start) FROM tracks ORDER BY 1") == [
+        ("cam:1", 100, START_US + 600 * 10**6), ("cam:2", 121, START_US + 59 * 10**6)]
