@@ -1,27 +1,42 @@
 """Fragment linking: join the fragments of one mover that a detection gap split into several tracks.
 
 An earlier fragment a is a candidate predecessor of a later fragment b when b starts after a ends,
-within ``max_gap_s``, on the same sensor (unless ``same_sensor_only`` is off) and with the same or
-a compatible class. Its end state is predicted over the gap with the constant-velocity model of
-``iu_tracks.smooth`` (covariance grown by the process noise, plus the uncertainty of b's start);
-the pair is kept when the Mahalanobis distance of b's start from the prediction is inside the
-chi-square gate (2 dof, ``gate_prob``). Links are one-to-one, chosen by
-``scipy.optimize.linear_sum_assignment`` minimising the summed squared Mahalanobis distance, with
-leaving a fragment unlinked priced at half the gate per side (so every gated link is worth
-taking unless it conflicts with a cheaper one). A fragment's end and its start are separate
-sides of the assignment, so chains a -> b -> c come out of one round.
+within ``max_gap_s`` (a ceiling), on the same sensor (unless ``same_sensor_only`` is off) and with
+the same or a compatible class. How long a gap may be is decided by the motion model's
+uncertainty, not by one fixed gap; a's end state is predicted to b's start under two hypotheses:
 
-Velocity agreement: where the fragments carry their mean velocities over their last and first
-``velocity_window_s`` (``HEADING_COLUMNS``), a pair whose directions differ by more than
-``max_turn_deg`` (both speeds at least ``turn_min_speed_mps``) is not a candidate. The position
-gate alone lets through two movers that cross or pass head-on where one is lost and the other
-appears (at the detection range, in the demo scene): the prediction's uncertainty over a gap of
-seconds is metres, and the end velocity of a fragment is too uncertain (~0.7 m/s at q = 1) for a
-full-state Mahalanobis term to reject a walker's reversal; the direction of a 2 s mean velocity
-is well determined, and one mover cannot reverse within a short gap without stopping.
+- **moving**: the constant-velocity model of ``iu_tracks.smooth`` (covariance grown by the process
+  noise ``q_m2ps3`` over the gap, plus the uncertainty of b's start). Where the fragments carry
+  their mean velocities over their last ``velocity_window_s`` (``HEADING_COLUMNS``), the velocity
+  carried over the gap is that mean (its variance 2 var(position) / window^2), not the smoother's
+  instantaneous end velocity, whose variance (~0.5 m^2/s^2 at q = 1) would swamp a gap of seconds.
+  The link is possible while the predicted position's standard deviation (per axis) is at most
+  ``max_pos_std_m``: a few seconds for a walker or a car (at q = 1 and 8 m, about 7 s).
+- **still**: a mover that stood at a's end (mean speed below ``still_speed_mps``) and stands at
+  b's start stayed where it was: its position's variance grows only by ``still_diffusion_m2ps``
+  per second of gap, so a person standing still or a parked car is re-linked after a long
+  occlusion (30 s and more, up to ``max_gap_s``) while a mover's own gate stays metres wide.
 
-Candidates come from a time window (fragments sorted by end time, ``searchsorted`` on each start),
-never from all pairs: the cost is about linear in the number of fragments for realistic data.
+A pair is kept when the Mahalanobis distance of b's start from a hypothesis' prediction is inside
+the chi-square gate (2 dof, ``gate_prob``) and that prediction's standard deviation is within
+``max_pos_std_m``; its cost is the best hypothesis' negative log-likelihood, d2 + ln det S (so a
+tight prediction beats a vague one at the same distance). Links are one-to-one, chosen by
+``scipy.optimize.linear_sum_assignment`` minimising the summed cost, with leaving a fragment
+unlinked priced at half of (gate + ln det of the widest allowed prediction) per side, so every
+gated link is worth taking unless it conflicts with a cheaper one. A fragment's end and its start
+are separate sides of the assignment, so chains a -> b -> c come out of one round.
+
+Velocity agreement: where the fragments carry their mean velocities, a pair whose directions
+differ by more than ``max_turn_deg`` (both speeds at least ``turn_min_speed_mps``) is not a
+candidate. The position gate alone lets through two movers that cross or pass head-on where one
+is lost and the other appears; the direction of a 2 s mean velocity is well determined, and one
+mover cannot reverse within a short gap without stopping.
+
+Candidates come from an index, never from all pairs: moving links from a time window (fragments
+sorted by end time, ``searchsorted`` on each start) only as long as the moving prediction can
+stay within ``max_pos_std_m``; still links from a k-d tree over (x, y, t) of the standing ends,
+queried with the standing starts (a box of the still gate's reach in space and ``max_gap_s`` in
+time). The cost is about linear in the number of fragments for realistic data.
 """
 
 from __future__ import annotations
@@ -68,17 +83,30 @@ HEADING_COLUMNS: dict[str, str] = {
     "end_mean_vy_mps": "mean north velocity over its last velocity_window_s (m/s)",
     "start_mean_vx_mps": "mean east velocity over its first velocity_window_s (m/s); NaN: no turn check at its start",
     "start_mean_vy_mps": "mean north velocity over its first velocity_window_s (m/s)",
+    "end_mean_dt_s": "length of the stretch the end mean velocity is taken over, s (NaN: none)",
 }
-"""Optional columns for the velocity-agreement (turn) gate; ``fragment_summaries`` makes them.
-A frame without them (or with NaN) is gated on position alone."""
+"""Optional columns for the velocity-agreement (turn) gate, the still hypothesis and the velocity
+carried over a gap; ``fragment_summaries`` makes them. A frame without them (or with NaN) is
+gated on position alone, with the smoother's end velocity and no still hypothesis."""
 
 
 @dataclass(frozen=True)
 class LinkParams:
     """Parameters of fragment linking (``[link]`` in an ingest profile)."""
 
-    max_gap_s: float = 5.0
-    """Longest gap between a fragment's end and the next one's start that may be bridged, s (> 0)."""
+    max_gap_s: float = 60.0
+    """Ceiling on the gap between a fragment's end and the next one's start, s (> 0). Within it
+    the motion model's uncertainty decides (``max_pos_std_m``): moving movers link across a few
+    seconds, standing ones across up to this."""
+    max_pos_std_m: float = 8.0
+    """Largest standard deviation (per axis, m, > 0) of the predicted position a link may bridge:
+    the prediction's own uncertainty, growing with the gap, bounds it."""
+    still_speed_mps: float = 0.3
+    """The still hypothesis: both the earlier fragment's mean speed over its last
+    ``velocity_window_s`` and the later one's over its first are below this, m/s (>= 0; 0: off)."""
+    still_diffusion_m2ps: float = 0.05
+    """Growth of a standing mover's position variance per axis over the gap, m^2/s (>= 0): a
+    person shifting on the spot; 30 s add 1.5 m^2."""
     gate_prob: float = 0.99
     """Probability mass of the chi-square (2 dof) gate on the Mahalanobis distance, in (0, 1)."""
     q_m2ps3: float = 1.0
@@ -104,7 +132,9 @@ class LinkParams:
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
-        for name, low, strict in (("max_gap_s", 0.0, True), ("q_m2ps3", 0.0, True), ("start_pos_std_m", 0.0, False),
+        for name, low, strict in (("max_gap_s", 0.0, True), ("max_pos_std_m", 0.0, True),
+                                  ("still_speed_mps", 0.0, False), ("still_diffusion_m2ps", 0.0, False),
+                                  ("q_m2ps3", 0.0, True), ("start_pos_std_m", 0.0, False),
                                   ("max_turn_deg", 0.0, True), ("turn_min_speed_mps", 0.0, False),
                                   ("velocity_window_s", 0.0, True)):
             object.__setattr__(self, name, check_number(owner, name, getattr(self, name), low=low, strict=strict))
@@ -240,6 +270,7 @@ def fragment_summaries(
             "end_mean_vy_mps": mean_velocity(from_end, last, smoothed.y_smooth_m),
             "start_mean_vx_mps": mean_velocity(first, to_start, smoothed.x_smooth_m),
             "start_mean_vy_mps": mean_velocity(first, to_start, smoothed.y_smooth_m),
+            "end_mean_dt_s": np.where(has & (from_end != last), (t[last] - t[np.maximum(from_end, 0)]) / _NS_PER_S, np.nan),
         }
     )
     return frame
@@ -297,23 +328,21 @@ def _validated(frags: pd.DataFrame):
     return ids, t_start, t_end, start, end, cov, can_succeed, can_precede
 
 
+def _optional(frags: pd.DataFrame, ids: np.ndarray, name: str) -> np.ndarray:
+    """An optional numeric column (NaN where absent); an infinite value is an InputError."""
+    if name not in frags.columns:
+        return np.full(len(frags), np.nan)
+    values = pd.to_numeric(frags[name], errors="coerce").to_numpy(dtype=np.float64, na_value=np.nan)
+    inf = np.isinf(values)
+    if inf.any():
+        raise InputError(f"link_fragments: {name} is infinite for fragment(s) {_listed(ids[inf])}; expected finite or NaN")
+    return values
+
+
 def _mean_velocities(frags: pd.DataFrame, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(end, start) mean velocities, [n, 2] each, from the optional HEADING_COLUMNS (NaN if absent)."""
-    out = []
-    for side in ("end", "start"):
-        cols = []
-        for axis in ("vx", "vy"):
-            name = f"{side}_mean_{axis}_mps"
-            if name not in frags.columns:
-                cols.append(np.full(len(frags), np.nan))
-                continue
-            values = pd.to_numeric(frags[name], errors="coerce").to_numpy(dtype=np.float64, na_value=np.nan)
-            inf = np.isinf(values)
-            if inf.any():
-                raise InputError(f"link_fragments: {name} is infinite for fragment(s) {_listed(ids[inf])}; expected finite or NaN")
-            cols.append(values)
-        out.append(np.column_stack(cols))
-    return out[0], out[1]
+    return tuple(np.column_stack([_optional(frags, ids, f"{side}_mean_{axis}_mps") for axis in ("vx", "vy")])
+                 for side in ("end", "start"))
 
 
 def _turn_ok(a: np.ndarray, b: np.ndarray, v_end: np.ndarray, v_start: np.ndarray, params: LinkParams) -> np.ndarray:
@@ -342,26 +371,77 @@ def _candidates(t_start, t_end, can_succeed, can_precede, max_gap_ns):
     return a, b
 
 
-def _mahalanobis2(a, b, t_start, t_end, start, end, cov, q, start_var):
-    """Squared Mahalanobis distance of b's start from a's end state predicted over the gap."""
+def _still_candidates(t_start, t_end, start, end_xy, ends, starts, reach_m, max_gap_ns):
+    """(a, b) of standing ends a and standing starts b with b starting 0..max_gap after a ends and
+    within reach_m in x and y: a k-d tree over (x, y, t) queried with a Chebyshev box."""
+    from scipy.spatial import cKDTree
+
+    if not ends.size or not starts.size:
+        return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+    half = 0.5 * max_gap_ns / _NS_PER_S
+    t_ref = int(min(t_end[ends].min(), t_start[starts].min()))
+
+    def points(xy, t, shift):  # box half-widths reach_m in space and half the gap window in time
+        return np.column_stack((xy[:, 0] / reach_m, xy[:, 1] / reach_m, ((t - t_ref) / _NS_PER_S + shift) / half))
+
+    tree_a = cKDTree(points(end_xy[ends], t_end[ends], half))
+    tree_b = cKDTree(points(start[starts], t_start[starts], 0.0))
+    pairs = tree_a.sparse_distance_matrix(tree_b, 1.0, p=np.inf, output_type="ndarray")
+    a, b = ends[pairs["i"]], starts[pairs["j"]]
+    ok = (t_end[a] < t_start[b]) & (t_start[b] - t_end[a] <= max_gap_ns)
+    return a[ok], b[ok]
+
+
+def _gap_prediction(a, b, t_start, t_end, end, cov, v_mean, mean_var, q):
+    """Moving hypothesis: predicted position (n, 2) and its position covariance (s00, s01, s11) at
+    b's start. The velocity carried over the gap is a's end mean velocity where known (variance
+    mean_var on each axis, uncorrelated with the end position), else the smoother's end state."""
     tau = (t_start[b] - t_end[a]) / _NS_PER_S
     flat = cov.reshape(-1, 16)
 
     def p(i: int) -> np.ndarray:  # entry i of each pair's end covariance, (x, y, vx, vy) row-major
         return np.ascontiguousarray(flat[:, i])[a]
 
-    # position block of F P F' + Q over tau
     tau2 = tau * tau
-    grow = q * tau2 * tau / 3.0 + start_var
+    grow = q * tau2 * tau / 3.0
     s00 = p(0) + 2.0 * tau * p(2) + tau2 * p(10) + grow
     s11 = p(5) + 2.0 * tau * p(7) + tau2 * p(15) + grow
     s01 = p(1) + tau * (p(3) + p(6)) + tau2 * p(11)
-    rx = start[b, 0] - (end[a, 0] + end[a, 2] * tau)
-    ry = start[b, 1] - (end[a, 1] + end[a, 3] * tau)
+    vx, vy = end[a, 2], end[a, 3]
+    known = np.isfinite(v_mean[a]).all(axis=1) & np.isfinite(mean_var[a])
+    if known.any():
+        k = known
+        vx, vy = np.where(k, v_mean[a, 0], vx), np.where(k, v_mean[a, 1], vy)
+        s00 = np.where(k, p(0) + tau2 * mean_var[a] + grow, s00)
+        s11 = np.where(k, p(5) + tau2 * mean_var[a] + grow, s11)
+        s01 = np.where(k, p(1), s01)
+    pred = np.column_stack((end[a, 0] + vx * tau, end[a, 1] + vy * tau))
+    return pred, s00, s01, s11
+
+
+def _mahalanobis2(a, b, t_start, t_end, start, end, cov, q, start_var, v_mean=None, mean_var=None):
+    """Squared Mahalanobis distance of b's start from a's end state predicted over the gap (the
+    moving hypothesis)."""
+    d2, _ = _moving_cost(a, b, t_start, t_end, start, end, cov, q, start_var, v_mean, mean_var)
+    return d2
+
+
+def _d2_logdet(rx, ry, s00, s01, s11):
     det = s00 * s11 - s01 * s01
     with np.errstate(divide="ignore", invalid="ignore"):
         d2 = (s11 * rx * rx - 2.0 * s01 * rx * ry + s00 * ry * ry) / det
-    return np.where(det > 0.0, d2, np.inf)  # a degenerate prediction gates nothing
+        logdet = np.log(det)
+    bad = ~(det > 0.0)  # a degenerate prediction gates nothing
+    return np.where(bad, np.inf, d2), np.where(bad, np.inf, logdet)
+
+
+def _moving_cost(a, b, t_start, t_end, start, end, cov, q, start_var, v_mean=None, mean_var=None):
+    """(d2, ln det S) of the moving hypothesis for the pairs (a, b)."""
+    n = len(t_start)
+    if v_mean is None:
+        v_mean, mean_var = np.full((n, 2), np.nan), np.full(n, np.nan)
+    pred, s00, s01, s11 = _gap_prediction(a, b, t_start, t_end, end, cov, v_mean, mean_var, q)
+    return _d2_logdet(start[b, 0] - pred[:, 0], start[b, 1] - pred[:, 1], s00 + start_var, s01, s11 + start_var)
 
 
 def _assign(a: np.ndarray, b: np.ndarray, d2: np.ndarray, gate: float, n: int) -> np.ndarray:
@@ -394,19 +474,32 @@ def _assign(a: np.ndarray, b: np.ndarray, d2: np.ndarray, gate: float, n: int) -
     return np.concatenate(chosen)
 
 
-def link_fragments(frags: pd.DataFrame, params: LinkParams = LinkParams()) -> pd.DataFrame:
-    """Link fragments into tracks; one output row per input row, in the same order.
-
-    ``frags`` has the columns of ``FRAGMENT_COLUMNS`` (``fragment_summaries`` makes them). Returns
-    ``fragment_id``; ``track_id``, the ids of the fragments of its chain joined by '+' in time
-    order (a fragment that links to nothing keeps its own id); ``prev_fragment_id``, the
-    fragment it continues (missing, NA, for the first of a chain); ``link_d2``, the squared
-    Mahalanobis distance of that link (NaN for the first). The input is not modified.
-    """
-    ids, t_start, t_end, start, end, cov, can_succeed, can_precede = _validated(frags)
+def _gated_pairs(frags, ids, t_start, t_end, start, end, cov, can_succeed, can_precede, params: LinkParams):
+    """Candidate pairs (a, b) inside the gate of either hypothesis, with the best one's d2 and cost."""
     n = ids.size
-    max_gap_ns = int(round(params.max_gap_s * _NS_PER_S))
-    a, b = _candidates(t_start, t_end, can_succeed, can_precede, max_gap_ns)
+    v_end, v_start = _mean_velocities(frags, ids)
+    dt_end = _optional(frags, ids, "end_mean_dt_s")
+    pos_var = cov[:, 0, 0] if n else np.zeros(0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mean_var = 2.0 * pos_var / (dt_end * dt_end)  # (x_end - x_end-dt) / dt, two smoothed positions
+    gate, max_var = params.gate_d2, params.max_pos_std_m ** 2
+    start_var = params.start_pos_std_m ** 2
+    # moving links: only as long as the process noise alone keeps the prediction within max_pos_std_m
+    tau_move = min(params.max_gap_s, (3.0 * max(max_var - start_var, 0.0) / params.q_m2ps3) ** (1.0 / 3.0))
+    a, b = _candidates(t_start, t_end, can_succeed, can_precede, int(round(tau_move * _NS_PER_S)))
+    still_a = np.zeros(0, dtype=np.intp)
+    if params.still_speed_mps > 0:
+        slow_end = can_precede & (np.hypot(v_end[:, 0], v_end[:, 1]) < params.still_speed_mps)
+        slow_start = can_succeed & (np.hypot(v_start[:, 0], v_start[:, 1]) < params.still_speed_mps)
+        # the still gate's reach at the ceiling: sqrt(gate * largest variance) on each axis
+        var_hi = (pos_var[slow_end].max() if slow_end.any() else 0.0) + start_var + \
+            params.still_diffusion_m2ps * params.max_gap_s
+        still_a, still_b = _still_candidates(t_start, t_end, start, end[:, :2], np.flatnonzero(slow_end),
+                                             np.flatnonzero(slow_start), math.sqrt(gate * var_hi) + 1e-9,
+                                             int(round(params.max_gap_s * _NS_PER_S)))
+        if still_a.size:
+            key = np.unique(np.r_[a * n + b, still_a * n + still_b])
+            a, b = key // n, key % n
     ok = np.ones(a.size, dtype=bool)
     if params.same_sensor_only:
         sensor, _ = pd.factorize(frags["sensor"])
@@ -419,14 +512,37 @@ def link_fragments(frags: pd.DataFrame, params: LinkParams = LinkParams()) -> pd
             compatible[code[x], code[y]] = compatible[code[y], code[x]] = True
     ok &= compatible[cls[a], cls[b]]
     if params.max_turn_deg < 180.0 and a.size:
-        v_end, v_start = _mean_velocities(frags, ids)
         ok &= _turn_ok(a, b, v_end, v_start, params)
     a, b = a[ok], b[ok]
-    d2 = _mahalanobis2(a, b, t_start, t_end, start, end, cov, params.q_m2ps3, params.start_pos_std_m**2)
-    gate = params.gate_d2
+    d2, logdet = _moving_cost(a, b, t_start, t_end, start, end, cov, params.q_m2ps3, start_var, v_end, mean_var)
+    d2 = np.where(logdet <= math.log(max_var * max_var), d2, np.inf)  # a vaguer prediction bridges nothing
+    cost = d2 + logdet
+    if params.still_speed_mps > 0 and a.size:
+        still = (np.hypot(v_end[a, 0], v_end[a, 1]) < params.still_speed_mps) & \
+            (np.hypot(v_start[b, 0], v_start[b, 1]) < params.still_speed_mps)
+        tau = (t_start[b] - t_end[a]) / _NS_PER_S
+        var = start_var + params.still_diffusion_m2ps * tau
+        sd2, slog = _d2_logdet(start[b, 0] - end[a, 0], start[b, 1] - end[a, 1], cov[a, 0, 0] + var, cov[a, 0, 1],
+                               cov[a, 1, 1] + var)
+        better = still & (sd2 <= gate) & (sd2 + slog < np.where(d2 <= gate, cost, np.inf))
+        d2, cost = np.where(better, sd2, d2), np.where(better, sd2 + slog, cost)
     inside = d2 <= gate
-    a, b, d2 = a[inside], b[inside], d2[inside]
-    chosen = _assign(a, b, d2, gate, n)
+    return a[inside], b[inside], d2[inside], cost[inside]
+
+
+def link_fragments(frags: pd.DataFrame, params: LinkParams = LinkParams()) -> pd.DataFrame:
+    """Link fragments into tracks; one output row per input row, in the same order.
+
+    ``frags`` has the columns of ``FRAGMENT_COLUMNS`` (``fragment_summaries`` makes them). Returns
+    ``fragment_id``; ``track_id``, the ids of the fragments of its chain joined by '+' in time
+    order (a fragment that links to nothing keeps its own id); ``prev_fragment_id``, the
+    fragment it continues (missing, NA, for the first of a chain); ``link_d2``, the squared
+    Mahalanobis distance of that link (NaN for the first). The input is not modified.
+    """
+    ids, t_start, t_end, start, end, cov, can_succeed, can_precede = _validated(frags)
+    n = ids.size
+    a, b, d2, cost = _gated_pairs(frags, ids, t_start, t_end, start, end, cov, can_succeed, can_precede, params)
+    chosen = _assign(a, b, cost, params.gate_d2 + 4.0 * math.log(params.max_pos_std_m), n)
 
     prev = np.full(n, -1)
     prev[b[chosen]] = a[chosen]

@@ -90,14 +90,15 @@ def score(site: RobustSite, out: dict[str, Path], types=EVENT_TYPES):
 def identity(site: RobustSite, store) -> dict[str, float]:
     """motmetrics' identity measures of the linked tracks against the movers (IDF1, IDP, IDR,
     ID switches, fragmentations, MOTA): per frame, a linked track's observation matches the mover
-    it was made from (distance 0), nothing else."""
+    it was made from (distance 0), nothing else. The truth of a frame is the movers the tracker
+    saw in it: identity alone, not the tracker's misses."""
     import motmetrics as mm
 
     lm = linked_mover(site, store).set_index("track_id")["linked_id"]
     tr = site.tracks
     hyp = ("cam:" + tr["id"].astype(str)).map(lm)
     hyp_code, _ = pd.factorize(hyp)
-    truth = site.scene.samples
+    truth = tr[["frame", "mover_id"]]
     acc = mm.MOTAccumulator(auto_id=False)
     t_by = truth.groupby("frame")["mover_id"]
     o_frame = tr["frame"].to_numpy()
