@@ -63,7 +63,7 @@ def test_linking_recovers_the_planted_tracks(planted, tmp_path):
     truth = links(obs["linked_id"])
     assert len(truth) > 50  # the scene plants enough gaps to measure
     store = make_store(tmp_path / "s", scene, cam)
-    r = ingest_file(store, d / "cam.mot", cam.name, "mot", ReadOptions(fps=10, start_ns=scene.start_ns))
+    r = ingest_file(store, d / "cam.mot", cam.name, "mot", ReadOptions(fps=10, start_ns=scene.start_ns), link=True)
     got = stored_links(store)
     p, rc = precision_recall(links(got.values()), truth)
     print(f"\nlinking on planted gaps: {len(truth)} true links, precision {p:.3f}, recall {rc:.3f}")
@@ -92,10 +92,10 @@ def test_linking_across_two_ingests_matches_one(planted, tmp_path):
     write_mot(a, tmp_path / "a.mot")
     write_mot(b, tmp_path / "b.mot")
     whole = make_store(tmp_path / "whole", scene, cam)
-    ingest_file(whole, d / "cam.mot", cam.name, "mot", ReadOptions(fps=10, start_ns=scene.start_ns))
+    ingest_file(whole, d / "cam.mot", cam.name, "mot", ReadOptions(fps=10, start_ns=scene.start_ns), link=True)
     split = make_store(tmp_path / "split", scene, cam)
     for f in ("a.mot", "b.mot"):
-        ingest_file(split, tmp_path / f, cam.name, "mot", ReadOptions(fps=10, start_ns=scene.start_ns))
+        ingest_file(split, tmp_path / f, cam.name, "mot", ReadOptions(fps=10, start_ns=scene.start_ns), link=True)
     one, two = links(stored_links(whole).values()), links(stored_links(split).values())
     truth = links(obs["linked_id"])
     p, rc = precision_recall(two, truth)
@@ -111,17 +111,26 @@ def test_linking_across_two_ingests_matches_one(planted, tmp_path):
 
 
 def test_no_link_and_the_demo_path(planted, tmp_path):
-    """`iu-tracks ingest` of a MOT file links by default (the demo's path); link=False does not."""
+    """The simulated tracker writes the 9-column (ground-truth) form: `iu-tracks ingest` does not
+    link it by default (annotated ids are identities) and says so; --link links (the demo's
+    path); link=False does not."""
     scene, cam, obs, d = planted
     store = tmp_path / "linked"
     run_cli("init", store, "--origin", ",".join(map(str, scene.origin)), check=0)
     np.savetxt(tmp_path / "H.txt", cam.H)
     run_cli("sensor", "add", store, cam.name, "--homography", tmp_path / "H.txt",
             "--size", f"{cam.width_px}x{cam.height_px}", check=0)
-    p = run_cli("ingest", store, d / "cam.mot", "--sensor", cam.name, "--format", "mot", "--fps", "10",
-                "--start", "2026-06-01T14:00:00Z", check=0)
+    args = ("--sensor", cam.name, "--format", "mot", "--fps", "10", "--start", "2026-06-01T14:00:00Z")
+    p = run_cli("ingest", store, d / "cam.mot", *args, check=0)
     got = stored_links(store)
-    assert sum(1 for v in got.values() if "+" in v) > 50 and "fragments in linked tracks" in p.stderr
+    assert all(k == v for k, v in got.items()) and "linking off: annotated ids (--link links them)" in p.stderr
+    store = tmp_path / "asked"
+    run_cli("init", store, "--origin", ",".join(map(str, scene.origin)), check=0)
+    run_cli("sensor", "add", store, cam.name, "--homography", tmp_path / "H.txt",
+            "--size", f"{cam.width_px}x{cam.height_px}", check=0)
+    p = run_cli("ingest", store, d / "cam.mot", *args, "--link", check=0)
+    got = stored_links(store)
+    assert sum(1 for v in got.values() if "+" in v) > 50 and "linking on: " in p.stderr
     plain = make_store(tmp_path / "plain", scene, cam)
     r = ingest_file(plain, d / "cam.mot", cam.name, "mot", ReadOptions(fps=10, start_ns=scene.start_ns), link=False)
     got = stored_links(plain)

@@ -79,7 +79,8 @@ def run(args) -> int:
         done("objects")
         for s in site.sensors:
             _check(_step(["ingest", store, s.mot_path, "--sensor", s.name, "--format", "mot",
-                          "--fps", s.fps, "--start", s.start_iso]), "ingest")
+                          "--fps", s.fps, "--start", s.start_iso, "--link"]), "ingest")
+        # (--link: the simulated tracker writes the 9-column ground-truth form, not linked by default)
         done("ingest")
         # the rule set whose thresholds are the simulator's definitions of its planted events
         rules = folder("events") / "sim.toml"

@@ -46,7 +46,8 @@ def register(sub):
     p.add_argument("--chip-quality", type=int, metavar="Q", help="chip encoder quality 1..100 (default: the profile's, 90)")
     link = p.add_mutually_exclusive_group()
     link.add_argument("--link", dest="link", action="store_true", default=None,
-                      help="link the sensor's fragments after the write (the default unless the profile says no)")
+                      help="link the sensor's fragments after the write (the default unless the profile says no "
+                      "or the input is annotated: MOT ground truth, VIRAT objects)")
     link.add_argument("--no-link", dest="link", action="store_false", help="do not link fragments")
     return p
 
@@ -80,8 +81,10 @@ def run(args) -> int:
         extra = []
         if r.n_skipped:
             extra.append(f"{r.n_skipped} skipped by the profile (" + ", ".join(f"{k}: {v}" for k, v in r.skip_reasons.items()) + ")")
-        if r.n_linked:
-            extra.append(f"{r.n_linked} fragments in linked tracks")
+        if r.linking == "on":
+            extra.append(f"linking on: {r.n_linked} fragments in linked tracks")
+        elif r.linking and r.n_tracks:
+            extra.append("linking " + (r.linking + " (--link links them)" if "annotated" in r.linking else r.linking))
         if r.n_chips:
             extra.append(f"{r.n_chips} chips")
         log.info("%s: %d rows, %s, %d rejected%s%s", f, r.n_rows, what, r.n_rejected,

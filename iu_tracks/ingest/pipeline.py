@@ -59,6 +59,7 @@ class IngestResult:
     n_tracks: int = 0
     n_events: int = 0        # events written (event formats)
     n_linked: int = 0        # fragments that joined a linked track
+    linking: str = ""        # whether linking ran: "on", "off" (asked or the profile) or "off: annotated ids"
     n_chips: int = 0
     already: bool = False    # the same file was ingested before for this sensor
     rejects: list[str] = field(default_factory=list)
@@ -124,7 +125,8 @@ def ingest_file(store, path, sensor: str, fmt: str | None, opts: ReadOptions, co
     profile or built-in reader) or by `profile` (a Profile or a profile file); one transaction.
 
     `link`: link the sensor's fragments in the ingested time range (default: the profile's
-    [link] enabled). `chips`: cut appearance chips from a video or frames.
+    [link] enabled, except for annotated inputs, whose ids are identities: MOT ground truth,
+    VIRAT objects). `chips`: cut appearance chips from a video or frames.
     """
     path = Path(path).resolve()
     store = Path(store).resolve()
@@ -148,7 +150,6 @@ def ingest_file(store, path, sensor: str, fmt: str | None, opts: ReadOptions, co
     digest_f = early.submit(file_sha256, path)
     parsed_f = early.submit(rd.read, path, opts)
     early.shutdown(wait=False)
-    do_link = prof.link.enabled if link is None else link
 
     def body(con):
         digest = digest_f.result()
@@ -160,6 +161,8 @@ def ingest_file(store, path, sensor: str, fmt: str | None, opts: ReadOptions, co
         clock.step("open")
         parsed = parsed_f.result()
         clock.step("read")
+        do_link = link if link is not None else prof.link.enabled and not parsed.identities
+        result.linking = "on" if do_link else "off: annotated ids" if link is None and prof.link.enabled else "off"
         layout.ensure(con)
         if rd.produces == "events":
             _ingest_events(con, parsed, sensor, path, result)

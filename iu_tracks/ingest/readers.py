@@ -63,6 +63,7 @@ class Parsed:
     extra_rejects: list[str] = field(default_factory=list)  # file:line: reason of companion files
     n_skipped: int = 0
     skip_reasons: dict[str, int] = field(default_factory=dict)
+    identities: bool = False  # the ids are annotated identities (ground truth): not linked unless asked
 
 
 def frame_times_ns(frame: np.ndarray, first_frame: int, opts: ReadOptions) -> np.ndarray:
@@ -251,8 +252,10 @@ class MotReader:
             cls = lut(code[ok])
         else:
             cls = constant_class(int(ok.sum()), opts.default_class)
-        return _parsed(rejects, ok, frame, self.first_frame, ident, cols["left"], cols["top"], cols["width"],
-                       cols["height"], quality, cls, opts)
+        parsed = _parsed(rejects, ok, frame, self.first_frame, ident, cols["left"], cols["top"], cols["width"],
+                         cols["height"], quality, cls, opts)
+        parsed.identities = k == 9  # the ground-truth form: one id per annotated object
+        return parsed
 
 
 def _integral(values: np.ndarray) -> bool:
@@ -322,6 +325,7 @@ class ViratReader:
         cls = _lookup(VIRAT_CLASSES)(code[ok])
         quality = np.full(len(lines), np.nan)
         parsed = _parsed(rejects, ok, frame, self.first_frame, ident, left, top, width, height, quality, cls, opts)
+        parsed.identities = True  # annotations: an object id is one object
         clip = virat_clip(path)
         if clip:
             sid = parsed.rows["source_id"].cat
