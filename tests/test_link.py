@@ -405,3 +405,72 @@ def test_crossing_movers_precision_with_and_without_the_turn_gate(capsys):
               f"with the turn gate P {after[0]:.3f} R {after[1]:.3f}")
     assert before[0] < 0.8  # the scene does fool the position gate
     assert after[0] == 1.0 and after[1] >= before[1] and after[1] >= 0.95
+
+
+def _link_paths(paths, fps=10.0, noise_m=0.2, seed=0, params=LinkParams()):
+    """Fragments (id, t_s array, xy array) through the real path: smooth_tracks ->
+    fragment_summaries -> link_fragments; returns {fragment: track}."""
+    rng = np.random.default_rng(seed)
+    ids, track, t, x, y = [], [], [], [], []
+    for k, (fid, ts, xy) in enumerate(paths):
+        ids.append(fid)
+        track.append(np.full(ts.size, k))
+        t.append(T0 + np.round(ts * S).astype(np.int64))
+        x.append(xy[:, 0] + rng.normal(0, noise_m, ts.size))
+        y.append(xy[:, 1] + rng.normal(0, noise_m, ts.size))
+    track, t, x, y = map(np.concatenate, (track, t, x, y))
+    sm = smooth_tracks(track, t, x, y, SmoothParams(r_m=0.5))
+    n = len(ids)
+    frags = fragment_summaries(np.array(ids, dtype=object), np.full(n, "cam1", dtype=object),
+                               np.full(n, "person", dtype=object), track, t, sm)
+    return track_of(link_fragments(frags, params))
+
+
+def _walk(t0, t1, p0, v, fps=10.0):
+    ts = np.arange(t0, t1, 1.0 / fps)
+    return ts, np.asarray(p0) + (ts - t0)[:, None] * np.asarray(v)
+
+
+def test_a_stopped_person_lost_for_30_s_is_relinked():
+    """Walks in, stands; lost for 30 s while standing; seen again on the spot, then walks off.
+    The moving prediction after 30 s is ~95 m wide (q 30^3 / 3): only the still hypothesis links."""
+    t_a, xy_a = _walk(0, 10, (0, 0), (1.4, 0))
+    stand = np.arange(10, 20, 0.1)
+    t_a, xy_a = np.r_[t_a, stand], np.vstack([xy_a, np.tile(xy_a[-1] + [0.0, 0.0], (stand.size, 1))])
+    spot = xy_a[-1]
+    t_b = np.arange(50, 60, 0.1)
+    t_w, xy_w = _walk(60, 70, spot, (0, 1.4))
+    xy_b = np.vstack([np.tile(spot, (t_b.size, 1)), xy_w])
+    t_b = np.r_[t_b, t_w]
+    # a walker passing the spot during the loss: a fragment that starts 6 m away, moving
+    t_c, xy_c = _walk(35, 45, spot + (6, 0), (1.3, 0.2))
+    got = _link_paths([("cam1:1", t_a, xy_a), ("cam1:2", t_b, xy_b), ("cam1:3", t_c, xy_c)])
+    assert got["cam1:1"] == got["cam1:2"] == "cam1:1+cam1:2"
+    assert got["cam1:3"] == "cam1:3"
+    # without the still hypothesis the 30 s gap is too vague to bridge
+    off = _link_paths([("cam1:1", t_a, xy_a), ("cam1:2", t_b, xy_b)], params=LinkParams(still_speed_mps=0.0))
+    assert off["cam1:1"] == "cam1:1"
+    # and max_gap_s stays the ceiling
+    short = _link_paths([("cam1:1", t_a, xy_a), ("cam1:2", t_b, xy_b)], params=LinkParams(max_gap_s=20.0))
+    assert short["cam1:1"] == "cam1:1"
+
+
+@pytest.mark.parametrize("angle_deg", [30.0, 60.0, 90.0])
+def test_two_walkers_crossing_during_a_4_s_gap_are_not_swapped(angle_deg):
+    """Two walkers cross where both are lost for 4 s; each comes back with a new id on its own
+    line. The assignment links each to its own continuation, never the other's."""
+    c = np.array([50.0, 50.0])
+    out = []
+    for k, heading in enumerate((0.0, angle_deg)):
+        h = np.radians(heading)
+        v = 1.4 * np.array([np.cos(h), np.sin(h)])
+        t0, t1 = 10.0, 30.0
+        ts, xy = _walk(t0, t1, c - v * 20.0, v)  # at the crossing at t = 30 s
+        lost = (ts >= 28.0) & (ts < 32.0)
+        out.append((f"cam1:{10 + k}", ts[ts < 28.0], xy[ts < 28.0]))
+        ts2, xy2 = _walk(32.0, 45.0, c + v * 2.0, v)
+        out.append((f"cam1:{20 + k}", ts2, xy2))
+        assert not lost[ts < 28.0].any()
+    got = _link_paths(out, seed=int(angle_deg))
+    assert got["cam1:10"] == "cam1:10+cam1:20"
+    assert got["cam1:11"] == "cam1:11+cam1:21"

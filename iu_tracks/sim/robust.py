@@ -150,20 +150,45 @@ def make_site(seed: int, minutes: float = 3.0, fps: float | None = None, tracker
         m = _person([p_in, me, p_out], speed, stops={1: wait})
         pair.append(add("person", "meet", arrive - float(np.linalg.norm(me - p_in)) / speed - 1.0, m, group=1))
     planted.append({"group": 1, "type": "MEET", "members": tuple(pair), "attrs": {}})
+    import shapely
+
+    zones = {"kiosk": shapely.Polygon(kiosk.ring_m), "gate": shapely.Polygon(gate.ring_m)}
+
+    def clear(points, through=()):
+        """A path keeps 2 m from the zones it does not go through (a corner clipped for an
+        instant is an ENTER/EXIT pair of no one's intent; a crossing of the kiosk could be a DWELL)."""
+        line = shapely.LineString(points)
+        return all(line.distance(z) >= 2.0 for k, z in zones.items() if k not in through)
+
+    def route(mid=None, through=()):
+        for _ in range(100):
+            side = int(rng.integers(3))
+            p_in, p_out = _edge_point(rng, w, h, side), _edge_point(rng, w, h, (side + 1 + int(rng.integers(2))) % 3)
+            at = mid() if mid is not None else None
+            pts = [p_in] + ([at] if at is not None else []) + [p_out]
+            if clear(pts, through):
+                break
+        return pts
+
     # people who stop alone, and people who dwell at the kiosk
-    for role, target in (("stop", None), ("stop", None), ("dwell", kiosk_c), ("dwell", kiosk_c)):
-        side = int(rng.integers(3))
-        p_in, p_out = _edge_point(rng, w, h, side), _edge_point(rng, w, h, (side + 1 + int(rng.integers(2))) % 3)
-        at = target + rng.uniform(-2.5, 2.5, 2) if target is not None else \
-            np.array([rng.uniform(0.15, 0.85) * w, rng.uniform(0.3, 0.9) * h])
-        m = _person([p_in, at, p_out], rng.uniform(1.0, 1.6), stops={1: rng.uniform(15.0, 35.0) + (10 if target is not None else 0)})
+    for role in ("stop", "stop", "dwell", "dwell"):
+        if role == "dwell":
+            pts = route(lambda: kiosk_c + rng.uniform(-2.5, 2.5, 2), through=("kiosk",))
+        else:  # 10 m and more from the meeting (a stop beside it would be a MEET too)
+            def far():
+                for _ in range(100):
+                    p = np.array([rng.uniform(0.15, 0.85) * w, rng.uniform(0.3, 0.9) * h])
+                    if np.linalg.norm(p - spot) >= 10.0:
+                        return p
+                return p
+            pts = route(far)
+        m = _person(pts, rng.uniform(1.0, 1.6), stops={1: rng.uniform(15.0, 35.0) + (10 if role == "dwell" else 0)})
         add("person", role, rng.uniform(0.0, dur - m.duration_s) if m.duration_s < dur else 0.0, m)
     # walkers crossing, half of them through the gate
     for i in range(n_walkers):
-        side = int(rng.integers(3))
-        p_in, p_out = _edge_point(rng, w, h, side), _edge_point(rng, w, h, (side + 1 + int(rng.integers(2))) % 3)
-        via = [gate_c + rng.uniform(-1.5, 1.5, 2)] if i % 2 == 0 else []
-        m = _person([p_in, *via, p_out], rng.uniform(1.0, 1.7))
+        through = i % 2 == 0
+        pts = route((lambda: gate_c + rng.uniform(-1.5, 1.5, 2)) if through else None, ("gate",) if through else ())
+        m = _person(pts, rng.uniform(1.0, 1.7))
         add("person", "walker", rng.uniform(-10.0, max(dur - m.duration_s * 0.6, 1.0)), m)
     scene = _scene(seed, fps, n_frames, movers, planted, (kiosk, gate), w, h)
     return RobustSite(scene, w, h, observe(scene, tracker, rng=np.random.default_rng([int(seed), 18])),
