@@ -11,7 +11,7 @@ uncertainty, not by one fixed gap; a's end state is predicted to b's start under
   carried over the gap is that mean (its variance 2 var(position) / window^2), not the smoother's
   instantaneous end velocity, whose variance (~0.5 m^2/s^2 at q = 1) would swamp a gap of seconds.
   The link is possible while the predicted position's standard deviation (per axis) is at most
-  ``max_pos_std_m``: a few seconds for a walker or a car (at q = 1 and 8 m, about 7 s).
+  ``max_pos_std_m``: a few seconds for a walker or a car (at q = 1 and 6 m, about 5 s).
 - **still**: a mover that stood at a's end (mean speed below ``still_speed_mps``) and stands at
   b's start stayed where it was: its position's variance grows only by ``still_diffusion_m2ps``
   per second of gap, so a person standing still or a parked car is re-linked after a long
@@ -98,7 +98,7 @@ class LinkParams:
     """Ceiling on the gap between a fragment's end and the next one's start, s (> 0). Within it
     the motion model's uncertainty decides (``max_pos_std_m``): moving movers link across a few
     seconds, standing ones across up to this."""
-    max_pos_std_m: float = 8.0
+    max_pos_std_m: float = 6.0
     """Largest standard deviation (per axis, m, > 0) of the predicted position a link may bridge:
     the prediction's own uncertainty, growing with the gap, bounds it."""
     still_speed_mps: float = 0.3

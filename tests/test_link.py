@@ -118,7 +118,7 @@ def test_class_mismatch_does_not_link_unless_compatible():
 
 def test_gap_too_long_or_not_positive_does_not_link():
     late = frag("cam1:17", 17, 25, (170, 0), (250, 0), (10, 0))  # 7 s gap, exactly on the predicted path
-    # at q = 1 the prediction's std after 7 s is ~10.8 m (q 7^3 / 3 + ...): beyond max_pos_std_m = 8
+    # at q = 1 the prediction's std after 7 s is ~10.8 m (q 7^3 / 3 + ...): beyond max_pos_std_m = 6
     assert link_fragments(frame(A, late))["track_id"].tolist() == ["cam1:3", "cam1:17"]
     wide = LinkParams(max_pos_std_m=12.0)
     assert link_fragments(frame(A, late), wide)["track_id"].tolist() == ["cam1:3+cam1:17"] * 2

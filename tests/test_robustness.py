@@ -1,0 +1,37 @@
+"""Events on a tracker the rules were never tuned for (iu_tracks.sim.robust, not the demo's site),
+through the real command line, scored strictly (bench/bench_robustness.py runs the whole grid):
+the grid's corners on a small site of a held-out seed, each with a floor just under what was
+measured (docs/linking.md)."""
+
+from __future__ import annotations
+
+import pytest
+
+from iu_tracks.sim.robust import TrackerModel, make_site
+from iu_tracks.sim.robust_run import identity, run_cli, score
+
+SEED = 101  # a held-out seed of bench_robustness (the linker was tuned on 1-3)
+CLEAN = TrackerModel(gap_s=0.0, dropout=0.0, noise_m=0.1, with_class=True)
+TARGET = TrackerModel(gap_s=4.0, max_gaps=2, new_id=True, dropout=0.3, noise_m=0.3, with_class=True)
+NO_CLASS = TrackerModel(gap_s=4.0, max_gaps=2, new_id=True, dropout=0.3, noise_m=0.3, with_class=False)
+
+# setting, floor on every type's F1 but CONVOY, CONVOY's floor, IDF1 floor
+CORNERS = [
+    pytest.param(CLEAN, 0.9, 0.9, 0.99, id="clean"),
+    pytest.param(TARGET, 0.9, 0.9, 0.95, id="gap4-newids-drop30-0.3m-class"),
+    # no class column: every track is `unknown` and CONVOY (vehicles) cannot fire until class
+    # inference lands; the other types hold
+    pytest.param(NO_CLASS, 0.9, 0.0, 0.95, id="gap4-newids-drop30-0.3m-noclass"),
+]
+
+
+@pytest.mark.parametrize("tracker, floor, convoy_floor, idf1_floor", CORNERS)
+def test_robustness_corner(tracker, floor, convoy_floor, idf1_floor, tmp_path):
+    site = make_site(SEED, minutes=2.0, tracker=tracker)
+    out = run_cli(site, tmp_path, link=True if tracker.with_class else None)
+    rep = score(site, out)
+    f1 = rep.per_type.set_index("type")["f1"]
+    low = {t: round(v, 3) for t, v in f1.items() if t not in ("ALL", "CONVOY") and v < floor}
+    assert not low, (low, rep.format(20))
+    assert f1["CONVOY"] >= convoy_floor, rep.format(20)
+    assert identity(site, out["store"])["idf1"] >= idf1_floor
