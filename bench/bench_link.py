@@ -2,8 +2,8 @@
 link precision/recall through the real pipeline (smooth_tracks -> fragment_summaries -> link).
 
 Run: .venv/bin/python bench/bench_link.py [--no-demo] [--demo-minutes 10]
-Target: time per fragment about flat as the fragment count grows (candidates from a time window,
-never all pairs). Times are process CPU time (single-threaded), meaningful on a shared, loaded box.
+Target: time per fragment about flat as the fragment count grows (candidates from a time window
+for moving links and a k-d tree over standing ends for still ones, never all pairs). Times are process CPU time (single-threaded), meaningful on a shared, loaded box.
 
 The demo section ingests the demo's generated site (iu_tracks.sim, seed 0, two cameras) as it is
 (no planted gaps: every link is false) and with planted gaps (fragment=True: the truth names
@@ -36,12 +36,15 @@ S = 10**9
 
 
 def summaries(n_frags: int, rng: np.random.Generator, per_hour: int = 20_000) -> pd.DataFrame:
-    """Fragment summaries of straight movers, 4 fragments each, arriving at a steady rate over time."""
+    """Fragment summaries of straight movers, 4 fragments each, arriving at a steady rate over time;
+    one in ten stands still (its gaps 10-40 s: the still hypothesis' k-d tree is exercised too)."""
     movers = n_frags // 4
     span_s = movers / per_hour * 3600 * 4
     start = rng.uniform(0, span_s, movers)
     p0 = rng.uniform(-500, 500, (movers, 2))
     v = rng.normal(0, 6, (movers, 2))
+    still = rng.random(movers) < 0.1
+    v[still] = 0.0
     rows = []
     t = start.copy()
     for k in range(4):
@@ -58,8 +61,11 @@ def summaries(n_frags: int, rng: np.random.Generator, per_hour: int = 20_000) ->
             "end_x_m": pe[:, 0] + rng.normal(0, 0.3, movers), "end_y_m": pe[:, 1] + rng.normal(0, 0.3, movers),
             "end_vx_mps": v[:, 0] + rng.normal(0, 0.2, movers), "end_vy_mps": v[:, 1] + rng.normal(0, 0.2, movers),
             "end_cov": list(np.broadcast_to(np.diag([0.1, 0.1, 0.05, 0.05]), (movers, 4, 4))),
+            "end_mean_vx_mps": v[:, 0] + rng.normal(0, 0.05, movers), "end_mean_vy_mps": v[:, 1] + rng.normal(0, 0.05, movers),
+            "start_mean_vx_mps": v[:, 0] + rng.normal(0, 0.05, movers), "start_mean_vy_mps": v[:, 1] + rng.normal(0, 0.05, movers),
+            "end_mean_dt_s": 2.0,
         }))
-        t = t + dur + rng.uniform(0.5, 3.0, movers)
+        t = t + dur + np.where(still, rng.uniform(10.0, 40.0, movers), rng.uniform(0.5, 3.0, movers))
     return pd.concat(rows, ignore_index=True)
 
 

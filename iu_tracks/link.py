@@ -5,26 +5,25 @@ within ``max_gap_s`` (a ceiling), on the same sensor (unless ``same_sensor_only`
 the same or a compatible class. How long a gap may be is decided by the motion model's
 uncertainty, not by one fixed gap; a's end state is predicted to b's start under two hypotheses:
 
-- **moving**: the constant-velocity model of ``iu_tracks.smooth`` (covariance grown by the process
-  noise ``q_m2ps3`` over the gap, plus the uncertainty of b's start). Where the fragments carry
-  their mean velocities over their last ``velocity_window_s`` (``HEADING_COLUMNS``), the velocity
-  carried over the gap is that mean (its variance 2 var(position) / window^2), not the smoother's
-  instantaneous end velocity, whose variance (~0.5 m^2/s^2 at q = 1) would swamp a gap of seconds.
-  The link is possible while the predicted position's standard deviation (per axis) is at most
-  ``max_pos_std_m``: a few seconds for a walker or a car (at q = 1 and 6 m, about 5 s).
-- **still**: a mover that stood at a's end (mean speed below ``still_speed_mps``) and stands at
-  b's start stayed where it was: its position's variance grows only by ``still_diffusion_m2ps``
-  per second of gap, so a person standing still or a parked car is re-linked after a long
-  occlusion (30 s and more, up to ``max_gap_s``) while a mover's own gate stays metres wide.
+- **moving**: the constant-velocity model of ``iu_tracks.smooth``: a's smoothed end state and its
+  covariance, grown by the process noise ``q_m2ps3`` over the gap, plus the uncertainty of b's
+  start. The link is possible while the predicted position's standard deviation (the geometric
+  mean of the two axes') is at most ``max_pos_std_m``: at q = 1 m^2/s^3 and 8 m, about 5 s for a
+  walker or a car (the smoother's end velocity is uncertain to ~0.7 m/s, which grows as the gap).
+- **still**: a mover that stood at a's end (mean speed over its last ``velocity_window_s`` below
+  ``still_speed_mps``) and stands at b's start stayed where it was: its position's variance grows
+  only by ``still_diffusion_m2ps`` per second of gap, so a person standing still or a parked car
+  is re-linked after a long occlusion (30 s and more, up to ``max_gap_s``) within a gate about
+  2-3 m wide, where the moving prediction would be tens of metres wide.
 
-A pair is kept when the Mahalanobis distance of b's start from a hypothesis' prediction is inside
-the chi-square gate (2 dof, ``gate_prob``) and that prediction's standard deviation is within
-``max_pos_std_m``; its cost is the best hypothesis' negative log-likelihood, d2 + ln det S (so a
-tight prediction beats a vague one at the same distance). Links are one-to-one, chosen by
-``scipy.optimize.linear_sum_assignment`` minimising the summed cost, with leaving a fragment
-unlinked priced at half of (gate + ln det of the widest allowed prediction) per side, so every
-gated link is worth taking unless it conflicts with a cheaper one. A fragment's end and its start
-are separate sides of the assignment, so chains a -> b -> c come out of one round.
+A pair is kept when the squared Mahalanobis distance d2 of b's start from either hypothesis'
+prediction is inside the chi-square gate (2 dof, ``gate_prob``), the smaller of the two being
+the pair's cost. Links are one-to-one, chosen by ``scipy.optimize.linear_sum_assignment``
+minimising the summed d2, with leaving a fragment unlinked priced at half the gate per side (so
+every gated link is worth taking unless it conflicts with a cheaper one). A fragment's end and
+its start are separate sides of the assignment, so chains a -> b -> c come out of one round.
+(Pricing a link by its negative log-likelihood, d2 + ln det S, was tried: it prefers short gaps
+in a conflict and lost convoys at 30 % dropout in tests/events/test_composite_convoy.py.)
 
 Velocity agreement: where the fragments carry their mean velocities, a pair whose directions
 differ by more than ``max_turn_deg`` (both speeds at least ``turn_min_speed_mps``) is not a
@@ -33,10 +32,10 @@ is lost and the other appears; the direction of a 2 s mean velocity is well dete
 mover cannot reverse within a short gap without stopping.
 
 Candidates come from an index, never from all pairs: moving links from a time window (fragments
-sorted by end time, ``searchsorted`` on each start) only as long as the moving prediction can
-stay within ``max_pos_std_m``; still links from a k-d tree over (x, y, t) of the standing ends,
-queried with the standing starts (a box of the still gate's reach in space and ``max_gap_s`` in
-time). The cost is about linear in the number of fragments for realistic data.
+sorted by end time, ``searchsorted`` on each start) only as long as the process noise alone keeps
+the prediction within ``max_pos_std_m``; still links from a k-d tree over (x, y, t) of the
+standing ends, queried with the standing starts (a box of the still gate's reach in space and
+``max_gap_s`` in time). The cost is about linear in the number of fragments for realistic data.
 """
 
 from __future__ import annotations
@@ -83,7 +82,6 @@ HEADING_COLUMNS: dict[str, str] = {
     "end_mean_vy_mps": "mean north velocity over its last velocity_window_s (m/s)",
     "start_mean_vx_mps": "mean east velocity over its first velocity_window_s (m/s); NaN: no turn check at its start",
     "start_mean_vy_mps": "mean north velocity over its first velocity_window_s (m/s)",
-    "end_mean_dt_s": "length of the stretch the end mean velocity is taken over, s (NaN: none)",
 }
 """Optional columns for the velocity-agreement (turn) gate, the still hypothesis and the velocity
 carried over a gap; ``fragment_summaries`` makes them. A frame without them (or with NaN) is
@@ -98,9 +96,10 @@ class LinkParams:
     """Ceiling on the gap between a fragment's end and the next one's start, s (> 0). Within it
     the motion model's uncertainty decides (``max_pos_std_m``): moving movers link across a few
     seconds, standing ones across up to this."""
-    max_pos_std_m: float = 6.0
-    """Largest standard deviation (per axis, m, > 0) of the predicted position a link may bridge:
-    the prediction's own uncertainty, growing with the gap, bounds it."""
+    max_pos_std_m: float = 8.0
+    """Largest standard deviation (m, > 0; the geometric mean of the two axes') of the moving
+    hypothesis' predicted position that a link may bridge: the prediction's own uncertainty,
+    growing with the gap, bounds how long a moving mover may be lost (about 5 s at q = 1)."""
     still_speed_mps: float = 0.3
     """The still hypothesis: both the earlier fragment's mean speed over its last
     ``velocity_window_s`` and the later one's over its first are below this, m/s (>= 0; 0: off)."""
@@ -270,7 +269,6 @@ def fragment_summaries(
             "end_mean_vy_mps": mean_velocity(from_end, last, smoothed.y_smooth_m),
             "start_mean_vx_mps": mean_velocity(first, to_start, smoothed.x_smooth_m),
             "start_mean_vy_mps": mean_velocity(first, to_start, smoothed.y_smooth_m),
-            "end_mean_dt_s": np.where(has & (from_end != last), (t[last] - t[np.maximum(from_end, 0)]) / _NS_PER_S, np.nan),
         }
     )
     return frame
@@ -392,41 +390,14 @@ def _still_candidates(t_start, t_end, start, end_xy, ends, starts, reach_m, max_
     return a[ok], b[ok]
 
 
-def _gap_prediction(a, b, t_start, t_end, end, cov, v_mean, mean_var, q):
-    """Moving hypothesis: predicted position (n, 2) and its position covariance (s00, s01, s11) at
-    b's start. The velocity carried over the gap is a's end mean velocity where known (variance
-    mean_var on each axis, uncorrelated with the end position), else the smoother's end state."""
-    tau = (t_start[b] - t_end[a]) / _NS_PER_S
-    flat = cov.reshape(-1, 16)
-
-    def p(i: int) -> np.ndarray:  # entry i of each pair's end covariance, (x, y, vx, vy) row-major
-        return np.ascontiguousarray(flat[:, i])[a]
-
-    tau2 = tau * tau
-    grow = q * tau2 * tau / 3.0
-    s00 = p(0) + 2.0 * tau * p(2) + tau2 * p(10) + grow
-    s11 = p(5) + 2.0 * tau * p(7) + tau2 * p(15) + grow
-    s01 = p(1) + tau * (p(3) + p(6)) + tau2 * p(11)
-    vx, vy = end[a, 2], end[a, 3]
-    known = np.isfinite(v_mean[a]).all(axis=1) & np.isfinite(mean_var[a])
-    if known.any():
-        k = known
-        vx, vy = np.where(k, v_mean[a, 0], vx), np.where(k, v_mean[a, 1], vy)
-        s00 = np.where(k, p(0) + tau2 * mean_var[a] + grow, s00)
-        s11 = np.where(k, p(5) + tau2 * mean_var[a] + grow, s11)
-        s01 = np.where(k, p(1), s01)
-    pred = np.column_stack((end[a, 0] + vx * tau, end[a, 1] + vy * tau))
-    return pred, s00, s01, s11
-
-
-def _mahalanobis2(a, b, t_start, t_end, start, end, cov, q, start_var, v_mean=None, mean_var=None):
+def _mahalanobis2(a, b, t_start, t_end, start, end, cov, q, start_var):
     """Squared Mahalanobis distance of b's start from a's end state predicted over the gap (the
     moving hypothesis)."""
-    d2, _ = _moving_cost(a, b, t_start, t_end, start, end, cov, q, start_var, v_mean, mean_var)
-    return d2
+    return _moving_cost(a, b, t_start, t_end, start, end, cov, q, start_var)[0]
 
 
 def _d2_logdet(rx, ry, s00, s01, s11):
+    """r' S^-1 r and ln det S for 2x2 S = [[s00, s01], [s01, s11]] (inf where S is degenerate)."""
     det = s00 * s11 - s01 * s01
     with np.errstate(divide="ignore", invalid="ignore"):
         d2 = (s11 * rx * rx - 2.0 * s01 * rx * ry + s00 * ry * ry) / det
@@ -435,13 +406,23 @@ def _d2_logdet(rx, ry, s00, s01, s11):
     return np.where(bad, np.inf, d2), np.where(bad, np.inf, logdet)
 
 
-def _moving_cost(a, b, t_start, t_end, start, end, cov, q, start_var, v_mean=None, mean_var=None):
-    """(d2, ln det S) of the moving hypothesis for the pairs (a, b)."""
-    n = len(t_start)
-    if v_mean is None:
-        v_mean, mean_var = np.full((n, 2), np.nan), np.full(n, np.nan)
-    pred, s00, s01, s11 = _gap_prediction(a, b, t_start, t_end, end, cov, v_mean, mean_var, q)
-    return _d2_logdet(start[b, 0] - pred[:, 0], start[b, 1] - pred[:, 1], s00 + start_var, s01, s11 + start_var)
+def _moving_cost(a, b, t_start, t_end, start, end, cov, q, start_var):
+    """(d2, ln det S) of the moving hypothesis for the pairs (a, b): a's end state (x, y, vx, vy)
+    and covariance predicted over the gap, F P F' + Q, plus b's start variance."""
+    tau = (t_start[b] - t_end[a]) / _NS_PER_S
+    flat = cov.reshape(-1, 16)
+
+    def p(i: int) -> np.ndarray:  # entry i of each pair's end covariance, (x, y, vx, vy) row-major
+        return np.ascontiguousarray(flat[:, i])[a]
+
+    tau2 = tau * tau
+    grow = q * tau2 * tau / 3.0 + start_var
+    s00 = p(0) + 2.0 * tau * p(2) + tau2 * p(10) + grow
+    s11 = p(5) + 2.0 * tau * p(7) + tau2 * p(15) + grow
+    s01 = p(1) + tau * (p(3) + p(6)) + tau2 * p(11)
+    rx = start[b, 0] - (end[a, 0] + end[a, 2] * tau)
+    ry = start[b, 1] - (end[a, 1] + end[a, 3] * tau)
+    return _d2_logdet(rx, ry, s00, s01, s11)
 
 
 def _assign(a: np.ndarray, b: np.ndarray, d2: np.ndarray, gate: float, n: int) -> np.ndarray:
@@ -475,13 +456,10 @@ def _assign(a: np.ndarray, b: np.ndarray, d2: np.ndarray, gate: float, n: int) -
 
 
 def _gated_pairs(frags, ids, t_start, t_end, start, end, cov, can_succeed, can_precede, params: LinkParams):
-    """Candidate pairs (a, b) inside the gate of either hypothesis, with the best one's d2 and cost."""
+    """Candidate pairs (a, b) inside the gate of either hypothesis, with the better one's d2."""
     n = ids.size
     v_end, v_start = _mean_velocities(frags, ids)
-    dt_end = _optional(frags, ids, "end_mean_dt_s")
     pos_var = cov[:, 0, 0] if n else np.zeros(0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        mean_var = 2.0 * pos_var / (dt_end * dt_end)  # (x_end - x_end-dt) / dt, two smoothed positions
     gate, max_var = params.gate_d2, params.max_pos_std_m ** 2
     start_var = params.start_pos_std_m ** 2
     # moving links: only as long as the process noise alone keeps the prediction within max_pos_std_m
@@ -514,9 +492,8 @@ def _gated_pairs(frags, ids, t_start, t_end, start, end, cov, can_succeed, can_p
     if params.max_turn_deg < 180.0 and a.size:
         ok &= _turn_ok(a, b, v_end, v_start, params)
     a, b = a[ok], b[ok]
-    d2, logdet = _moving_cost(a, b, t_start, t_end, start, end, cov, params.q_m2ps3, start_var, v_end, mean_var)
+    d2, logdet = _moving_cost(a, b, t_start, t_end, start, end, cov, params.q_m2ps3, start_var)
     d2 = np.where(logdet <= math.log(max_var * max_var), d2, np.inf)  # a vaguer prediction bridges nothing
-    cost = d2 + logdet
     if params.still_speed_mps > 0 and a.size:
         still = (np.hypot(v_end[a, 0], v_end[a, 1]) < params.still_speed_mps) & \
             (np.hypot(v_start[b, 0], v_start[b, 1]) < params.still_speed_mps)
@@ -524,10 +501,9 @@ def _gated_pairs(frags, ids, t_start, t_end, start, end, cov, can_succeed, can_p
         var = start_var + params.still_diffusion_m2ps * tau
         sd2, slog = _d2_logdet(start[b, 0] - end[a, 0], start[b, 1] - end[a, 1], cov[a, 0, 0] + var, cov[a, 0, 1],
                                cov[a, 1, 1] + var)
-        better = still & (sd2 <= gate) & (sd2 + slog < np.where(d2 <= gate, cost, np.inf))
-        d2, cost = np.where(better, sd2, d2), np.where(better, sd2 + slog, cost)
+        d2 = np.where(still & (sd2 < d2), sd2, d2)
     inside = d2 <= gate
-    return a[inside], b[inside], d2[inside], cost[inside]
+    return a[inside], b[inside], d2[inside]
 
 
 def link_fragments(frags: pd.DataFrame, params: LinkParams = LinkParams()) -> pd.DataFrame:
@@ -541,8 +517,8 @@ def link_fragments(frags: pd.DataFrame, params: LinkParams = LinkParams()) -> pd
     """
     ids, t_start, t_end, start, end, cov, can_succeed, can_precede = _validated(frags)
     n = ids.size
-    a, b, d2, cost = _gated_pairs(frags, ids, t_start, t_end, start, end, cov, can_succeed, can_precede, params)
-    chosen = _assign(a, b, cost, params.gate_d2 + 4.0 * math.log(params.max_pos_std_m), n)
+    a, b, d2 = _gated_pairs(frags, ids, t_start, t_end, start, end, cov, can_succeed, can_precede, params)
+    chosen = _assign(a, b, d2, params.gate_d2, n)
 
     prev = np.full(n, -1)
     prev[b[chosen]] = a[chosen]

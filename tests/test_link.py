@@ -118,7 +118,7 @@ def test_class_mismatch_does_not_link_unless_compatible():
 
 def test_gap_too_long_or_not_positive_does_not_link():
     late = frag("cam1:17", 17, 25, (170, 0), (250, 0), (10, 0))  # 7 s gap, exactly on the predicted path
-    # at q = 1 the prediction's std after 7 s is ~10.8 m (q 7^3 / 3 + ...): beyond max_pos_std_m = 6
+    # at q = 1 the prediction's std after 7 s is ~10.8 m (q 7^3 / 3 + ...): beyond max_pos_std_m = 8
     assert link_fragments(frame(A, late))["track_id"].tolist() == ["cam1:3", "cam1:17"]
     wide = LinkParams(max_pos_std_m=12.0)
     assert link_fragments(frame(A, late), wide)["track_id"].tolist() == ["cam1:3+cam1:17"] * 2
@@ -138,7 +138,7 @@ def test_other_sensor_links_only_when_allowed():
 
 def test_one_to_one_conflict_goes_to_the_lower_cost():
     near = frag("cam1:17", 12, 20, (120, 0.5), (200, 0), (10, 0))
-    nearer = frag("cam1:18", 12, 20, (120, 0.1), (200, 0), (10, 0))  # same gap: the smaller d2 is the lower cost
+    nearer = frag("cam1:18", 12.1, 20, (121, 0.1), (200, 0), (10, 0))
     out = link_fragments(frame(A, near, nearer))
     assert track_of(out) == {"cam1:3": "cam1:3+cam1:18", "cam1:18": "cam1:3+cam1:18", "cam1:17": "cam1:17"}
     # the same with two predecessors competing for one successor

@@ -195,11 +195,11 @@ def _area(ctx, track_mask, inner, outer, t_dwell, types, out):
     # the crossing: just after the last sample outside the boundary before the "in" state began
     lo = A.last_true_before(~inside)[s]
     enter_pos = np.maximum(lo + 1, bs[s])
-    t_enter = b.t_first[idx[enter_pos]]
+    t_enter = _crossing_t(b, ctx.geom, idx[enter_pos] - 1, idx[enter_pos], code[s])
     # ... and just after the last sample inside the boundary before the "out" state
     li = A.last_true_before(inside)[e]
     exit_i = np.minimum(np.where(ended_inside, idx[e], idx[np.maximum(li, s)] + 1), b.n - 1)
-    t_exit = b.t_first[exit_i]
+    t_exit = np.where(ended_inside, b.t_first[exit_i], _crossing_t(b, ctx.geom, exit_i - 1, exit_i, code[s]))
     obj = ctx.name
     for typ, ok, t, where in (("ENTER", ~started_inside, t_enter, idx[enter_pos]),
                               ("EXIT", ~ended_inside, t_exit, exit_i)):
@@ -221,6 +221,32 @@ def _area(ctx, track_mask, inner, outer, t_dwell, types, out):
                   "entered": bool(not si), "exited": bool(not ei)}
                  for d, si, ei in zip(t1[j] - t0[j], started_inside[j], ended_inside[j])]
         out.add("DWELL", t0[j], t1[j], code[s][j], obj=[obj] * len(j), attrs=attrs, score=score)
+
+
+def _crossing_t(b, geom, before, after, code):
+    """When the track crossed the object's boundary between sample `before` and sample `after`
+    (the next one): interpolated along the straight line between them by their distances to the
+    boundary, from the end of `before` to the start of `after`. Where samples are regular this is
+    within one step of `after`'s time; across a detection gap (a linked track's, or sparse
+    sampling) it is the crossing's time, not the gap's end. No sample before (the track's first):
+    `after`'s time."""
+    after = np.asarray(after)
+    t_after = b.t_first[after]
+    ok = (before >= 0) & (before >= b.first[code])
+    if not ok.any():
+        return t_after
+    bi, ai = before[ok], after[ok]
+    edge = shapely.boundary(geom)
+    xm, ym = b.motion["xm"], b.motion["ym"]
+    d0 = shapely.distance(edge, shapely.points(xm[bi], ym[bi]))
+    d1 = shapely.distance(edge, shapely.points(xm[ai], ym[ai]))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w = np.where(d0 + d1 > 0, d0 / (d0 + d1), 1.0)
+    w = np.nan_to_num(w, nan=1.0)
+    t0 = b.t_last[bi]
+    out = t_after.copy()
+    out[ok] = t0 + np.round(w * (t_after[ok] - t0)).astype(np.int64)
+    return out
 
 
 def _distance(ctx, track_mask, typ, near, far, t_max, out):
