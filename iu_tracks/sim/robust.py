@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import shapely
 
 from iu_tracks.sim import layout as L
 from iu_tracks.sim.motion import plan, stationary
@@ -114,7 +115,7 @@ def make_site(seed: int, minutes: float = 3.0, fps: float | None = None, tracker
     kiosk_c = np.array([rng.uniform(0.2, 0.4) * w, rng.uniform(0.55, 0.8) * h])
     gate_c = np.array([rng.uniform(0.6, 0.8) * w, rng.uniform(0.45, 0.7) * h])
     kiosk = L.SiteObject("kiosk", "zone", L._rect(*(kiosk_c[0] + np.array([-5, 5])), *(kiosk_c[1] + np.array([-5, 5]))))
-    gate = L.SiteObject("gate", "zone", L._rect(*(gate_c[0] + np.array([-3, 3])), *(gate_c[1] + np.array([-3, 3]))))
+    gate = L.SiteObject("gate", "zone", L._rect(*(gate_c[0] + np.array([-4, 4])), *(gate_c[1] + np.array([-4, 4]))))
     road_y, road_x = rng.uniform(6.0, 10.0), w - rng.uniform(6.0, 10.0)
     movers: list[Mover] = []
     planted = []
@@ -135,23 +136,6 @@ def make_site(seed: int, minutes: float = 3.0, fps: float | None = None, tracker
         add("vehicle", "single", t0, _vehicle(back, rng.uniform(6.0, 12.0)))
     # a parked car
     add("vehicle", "parked", -1.0, stationary((rng.uniform(0.1, 0.5) * w, road_y + 6.0), 90.0, dur + 2.0))
-    # the meeting: two people from different sides stand 1-1.5 m apart for 20-40 s, then part
-    spot = np.array([rng.uniform(0.4, 0.6) * w, rng.uniform(0.3, 0.45) * h])
-    half = rng.uniform(0.5, 0.75)
-    talk = rng.uniform(20.0, 40.0)
-    t_meet = rng.uniform(0.15, 0.45) * dur
-    pair = []
-    for k, side in enumerate(rng.permutation(3)[:2]):
-        p_in, p_out = _edge_point(rng, w, h, side), _edge_point(rng, w, h, (side + 1) % 3)
-        me = spot + np.array([(-1) ** k * half, 0.0])
-        speed = rng.uniform(1.1, 1.5)
-        arrive = t_meet + k * rng.uniform(2.0, 5.0)  # the second comes a few seconds later
-        wait = talk + (t_meet + 5.0 - arrive)  # both leave together
-        m = _person([p_in, me, p_out], speed, stops={1: wait})
-        pair.append(add("person", "meet", arrive - float(np.linalg.norm(me - p_in)) / speed - 1.0, m, group=1))
-    planted.append({"group": 1, "type": "MEET", "members": tuple(pair), "attrs": {}})
-    import shapely
-
     zones = {"kiosk": shapely.Polygon(kiosk.ring_m), "gate": shapely.Polygon(gate.ring_m)}
 
     def clear(points, through=()):
@@ -160,6 +144,24 @@ def make_site(seed: int, minutes: float = 3.0, fps: float | None = None, tracker
         line = shapely.LineString(points)
         return all(line.distance(z) >= 2.0 for k, z in zones.items() if k not in through)
 
+    # the meeting: two people from different sides stand 1-1.5 m apart for 20-40 s, then part
+    spot = np.array([rng.uniform(0.4, 0.6) * w, rng.uniform(0.3, 0.45) * h])
+    half = rng.uniform(0.5, 0.75)
+    talk = rng.uniform(20.0, 40.0)
+    t_meet = rng.uniform(0.15, 0.45) * dur
+    pair = []
+    for k, side in enumerate(rng.permutation(3)[:2]):
+        me = spot + np.array([(-1) ** k * half, 0.0])
+        for _ in range(100):
+            p_in, p_out = _edge_point(rng, w, h, side), _edge_point(rng, w, h, (side + 1) % 3)
+            if clear([p_in, me, p_out]):
+                break
+        speed = rng.uniform(1.1, 1.5)
+        arrive = t_meet + k * rng.uniform(2.0, 5.0)  # the second comes a few seconds later
+        wait = talk + (t_meet + 5.0 - arrive)  # both leave together
+        m = _person([p_in, me, p_out], speed, stops={1: wait})
+        pair.append(add("person", "meet", arrive - float(np.linalg.norm(me - p_in)) / speed - 1.0, m, group=1))
+    planted.append({"group": 1, "type": "MEET", "members": tuple(pair), "attrs": {}})
     def route(mid=None, through=()):
         for _ in range(100):
             side = int(rng.integers(3))
@@ -171,9 +173,10 @@ def make_site(seed: int, minutes: float = 3.0, fps: float | None = None, tracker
         return pts
 
     # people who stop alone, and people who dwell at the kiosk
-    for role in ("stop", "stop", "dwell", "dwell"):
-        if role == "dwell":
-            pts = route(lambda: kiosk_c + rng.uniform(-2.5, 2.5, 2), through=("kiosk",))
+    for k, role in enumerate(("stop", "stop", "dwell", "dwell")):
+        if role == "dwell":  # the two stand on opposite sides of the kiosk (together they would MEET)
+            side = -3.0 if k == 2 else 3.0
+            pts = route(lambda: kiosk_c + np.array([side, 0.0]) + rng.uniform(-1.0, 1.0, 2), through=("kiosk",))
         else:  # 10 m and more from the meeting (a stop beside it would be a MEET too)
             def far():
                 for _ in range(100):
@@ -187,7 +190,7 @@ def make_site(seed: int, minutes: float = 3.0, fps: float | None = None, tracker
     # walkers crossing, half of them through the gate
     for i in range(n_walkers):
         through = i % 2 == 0
-        pts = route((lambda: gate_c + rng.uniform(-1.5, 1.5, 2)) if through else None, ("gate",) if through else ())
+        pts = route((lambda: gate_c + rng.uniform(-1.0, 1.0, 2)) if through else None, ("gate",) if through else ())
         m = _person(pts, rng.uniform(1.0, 1.7))
         add("person", "walker", rng.uniform(-10.0, max(dur - m.duration_s * 0.6, 1.0)), m)
     scene = _scene(seed, fps, n_frames, movers, planted, (kiosk, gate), w, h)
