@@ -2,8 +2,8 @@
 
 `run_cli` does what a user does with a tracker's file: init, sensor add, objects import,
 ingest (MOT), extract (the default rules), events export; `score` reads the exported CSV and
-scores it strictly against the truth: every exported event of the scored types is matched on its
-own (type, actors, object, interval IoU >= 0.5, point events within 2 s), its actors taken
+scores it strictly against the truth: every exported event of the scored types (FOLLOW among
+vehicles) is matched on its own (type, actors, object, interval IoU >= 0.5, point events within 2 s), its actors taken
 through the linked track ids: a linked track stands for the mover most of its observations come
 from (a fragment is one mover's: the simulated tracker never swaps ids). `identity` gives IDF1,
 ID switches and the rest of motmetrics' identity summary for the linked tracks against the movers.
@@ -84,7 +84,12 @@ def score(site: RobustSite, out: dict[str, Path], types=EVENT_TYPES):
     for c in ("track_a", "track_b"):
         pred[c] = [to_mover.get(t, t) if t else None for t in pred[c]]
     pred["object"] = [o or None for o in pred["object"]]
-    return evaluate(pred[["type", "t_start", "t_end", "track_a", "track_b", "object"]], site.truth, types=list(types))
+    # FOLLOW is scored among vehicles (the planted column and its neighbours on the road): walkers
+    # who happen to share a route for 8 s are borderline cases of the definition on both sides
+    vehicles = {f"m:{m.mover_id}" for m in site.scene.movers if m.cls == "vehicle"}
+    truth = site.truth[(site.truth["type"] != "FOLLOW") | site.truth["track_a"].isin(vehicles)]
+    pred = pred[(pred["type"] != "FOLLOW") | pred["track_a"].isin(vehicles)]
+    return evaluate(pred[["type", "t_start", "t_end", "track_a", "track_b", "object"]], truth, types=list(types))
 
 
 def identity(site: RobustSite, store) -> dict[str, float]:
