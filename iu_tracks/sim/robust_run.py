@@ -31,13 +31,23 @@ def _cli(argv) -> int:
         return main([str(a) for a in argv] + ["--quiet"])
 
 
-def run_cli(site: RobustSite, work, link: bool | None = None, rules=None) -> dict[str, Path]:
+def run_cli(site: RobustSite, work, link: bool | None = None, rules=None, link_params: dict | None = None) -> dict[str, Path]:
     """Files written and the store made from `site` in `work` (a fresh directory). `link`: the
-    ingest's --link / --no-link (None: neither, the format's default)."""
+    ingest's --link / --no-link (None: neither, the format's default). `link_params`: [link]
+    keys to change, ingested with --profile (the shipped MOT profile with those keys changed)."""
     from iu_tracks.errors import IuTracksError
+    from iu_tracks.resources import folder
 
     work = Path(work)
     files = write_inputs(site, work / "inputs")
+    fmt = ["--format", "mot"]
+    if link_params:
+        text = (folder("ingest") / "mot.toml").read_text()
+        lines = [ln for ln in text.splitlines() if ln.split("=")[0].strip() not in link_params]
+        at = lines.index("[link]") + 1
+        lines[at:at] = [f"{k} = {v!r}" for k, v in link_params.items()]
+        (work / "mot.toml").write_text("\n".join(lines) + "\n")
+        fmt = ["--profile", work / "mot.toml"]
     store = work / "store"
     o = site.scene.origin
     start = np.datetime_as_string(np.datetime64(site.scene.start_ns, "ns"), unit="us") + "Z"
@@ -45,7 +55,7 @@ def run_cli(site: RobustSite, work, link: bool | None = None, rules=None) -> dic
     steps = [["init", store, "--origin", f"{o[0]},{o[1]},{o[2]}", "--site", "robust"],
              ["sensor", "add", store, "cam", "--homography", files["homography"], "--size", f"{w}x{h}"],
              ["objects", "import", store, files["objects"]],
-             ["ingest", store, files["mot"], "--sensor", "cam", "--format", "mot", "--fps", site.scene.fps,
+             ["ingest", store, files["mot"], "--sensor", "cam", *fmt, "--fps", site.scene.fps,
               "--start", start] + ([] if link is None else ["--link" if link else "--no-link"]),
              ["extract", store] + ([] if rules is None else ["--rules", rules]),
              ["events", store, "--format", "csv", "-o", work / "events.csv"]]
