@@ -17,11 +17,11 @@ NO_CLASS = TrackerModel(gap_s=4.0, max_gaps=2, new_id=True, dropout=0.3, noise_m
 
 # setting, floor on every type's F1 but CONVOY, CONVOY's floor, IDF1 floor
 CORNERS = [
-    pytest.param(CLEAN, 0.9, 0.9, 0.99, id="clean"),
-    pytest.param(TARGET, 0.9, 0.9, 0.95, id="gap4-newids-drop30-0.3m-class"),
+    pytest.param(CLEAN, 0.95, 0.95, 0.99, id="clean"),  # measured: every type 1.000, IDF1 1.000
+    pytest.param(TARGET, 0.95, 0.95, 0.98, id="gap4-newids-drop30-0.3m-class"),  # 1.000, IDF1 0.994
     # no class column: every track is `unknown` and CONVOY (vehicles) cannot fire until class
     # inference lands; the other types hold
-    pytest.param(NO_CLASS, 0.9, 0.0, 0.95, id="gap4-newids-drop30-0.3m-noclass"),
+    pytest.param(NO_CLASS, 0.95, 0.0, 0.98, id="gap4-newids-drop30-0.3m-noclass"),  # 1.000 but CONVOY 0
 ]
 
 

@@ -95,6 +95,15 @@ def _vehicle(vertices, speed):
     return plan(v, np.full(len(v) - 1, speed), radius_m=8.0, turn_speed_mps=5.0, accel_mps2=1.5, decel_mps2=2.5)
 
 
+def _turn_deg(points) -> float:
+    """The largest change of direction at a vertex of a polyline, degrees."""
+    d = np.diff(np.asarray(points, dtype=float), axis=0)
+    if len(d) < 2:
+        return 0.0
+    h = np.degrees(np.arctan2(d[:, 1], d[:, 0]))
+    return float(np.max(np.abs((np.diff(h) + 180.0) % 360.0 - 180.0)))
+
+
 def _edge_point(rng, w, h, side: int, margin: float = 3.0) -> np.ndarray:
     """A point just outside the plaza on side 0 west, 1 north, 2 east (the road runs south)."""
     if side == 0:
@@ -168,7 +177,7 @@ def make_site(seed: int, minutes: float = 3.0, fps: float | None = None, tracker
             p_in, p_out = _edge_point(rng, w, h, side), _edge_point(rng, w, h, (side + 1 + int(rng.integers(2))) % 3)
             at = mid() if mid is not None else None
             pts = [p_in] + ([at] if at is not None else []) + [p_out]
-            if clear(pts, through):
+            if clear(pts, through) and _turn_deg(pts) <= 120.0:
                 break
         return pts
 
