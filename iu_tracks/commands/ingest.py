@@ -51,7 +51,8 @@ def register(sub):
                    "deleted - observations, tracks, chips, events derived from them - in the same commit")
     link = p.add_mutually_exclusive_group()
     link.add_argument("--link", dest="link", action="store_true", default=None,
-                      help="link the sensor's fragments after the write (the default unless the profile says no)")
+                      help="link the sensor's fragments after the write (the default unless the profile says no "
+                      "or the input is annotated: MOT ground truth, VIRAT objects)")
     link.add_argument("--no-link", dest="link", action="store_false", help="do not link fragments")
     return p
 
@@ -95,8 +96,10 @@ def run(args) -> int:
         extra = []
         if r.n_skipped:
             extra.append(f"{r.n_skipped} skipped by the profile (" + ", ".join(f"{k}: {v}" for k, v in r.skip_reasons.items()) + ")")
-        if r.n_linked:
-            extra.append(f"{r.n_linked} fragments in linked tracks")
+        if r.linking == "on":
+            extra.append(f"linking on: {r.n_linked} fragments in linked tracks")
+        elif r.linking and r.n_tracks:
+            extra.append("linking " + (r.linking + " (--link links them)" if "annotated" in r.linking else r.linking))
         if r.n_chips:
             extra.append(f"{r.n_chips} chips")
         log.info("%s: ingest %s: %d rows, %s, %d rejected%s%s", f, r.ingest_id, r.n_rows, what, r.n_rejected,

@@ -153,5 +153,7 @@ class MotReader:
             cls = lut(code[ok])
         else:
             cls = constant_class(int(ok.sum()), opts.default_class)
-        return _parsed(rejects, ok, frame, self.first_frame, ident, cols["left"], cols["top"], cols["width"],
-                       cols["height"], quality, cls, opts)
+        parsed = _parsed(rejects, ok, frame, self.first_frame, ident, cols["left"], cols["top"], cols["width"],
+                         cols["height"], quality, cls, opts)
+        parsed.identities = k == 9  # the ground-truth form: one id per annotated object
+        return parsed

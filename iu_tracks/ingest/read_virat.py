@@ -63,6 +63,7 @@ class ViratReader:
         cls = _lookup(VIRAT_CLASSES)(code[ok])
         quality = np.full(len(lines), np.nan)
         parsed = _parsed(rejects, ok, frame, self.first_frame, ident, left, top, width, height, quality, cls, opts)
+        parsed.identities = True  # annotations: an object id is one object
         clip = virat_clip(path)
         if clip:
             sid = parsed.rows["source_id"].cat

@@ -35,6 +35,7 @@ class Parsed:
     extra_rejects: list[str] = field(default_factory=list)  # file:line: reason of companion files
     n_skipped: int = 0
     skip_reasons: dict[str, int] = field(default_factory=dict)
+    identities: bool = False  # the ids are annotated identities (ground truth): not linked unless asked
 
 
 def frame_times_ns(frame: np.ndarray, first_frame: int, opts: ReadOptions) -> np.ndarray:
