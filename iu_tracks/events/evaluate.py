@@ -21,7 +21,7 @@ import pandas as pd
 from ..errors import InputError
 
 NS = 1_000_000_000
-SYMMETRIC = {"MEET"}
+SYMMETRIC = {"MEET", "ALONGSIDE"}
 TRUTH_COLUMNS = ["event_id", "type", "t_start", "t_end", "track_a", "track_b", "object"]
 
 

@@ -1,4 +1,4 @@
-"""Type II events (track x track): MEET and FOLLOW.
+"""Type II events (track x track): MEET and FOLLOW (ALONGSIDE: together.py, on the same grid).
 
 Tracks are resampled onto one time grid (ticks of `motion.grid_dt_s`, aligned to the UTC epoch so
 that every window of a run sees the same ticks). Candidate pairs come from a spatio-temporal hash
@@ -32,7 +32,7 @@ _FULL = tuple((dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1))
 
 
 def extract(b, out) -> None:
-    want = [t for t in ("MEET", "FOLLOW") if b.rules.enabled(t)]
+    want = [t for t in ("MEET", "FOLLOW", "ALONGSIDE") if b.rules.enabled(t)]
     if not want or b.n_tracks < 2:
         return
     enabled = np.zeros(b.n_tracks, bool)
@@ -47,6 +47,10 @@ def extract(b, out) -> None:
         _meet(b, g, out)
     if "FOLLOW" in want:
         _follow(b, g, out)
+    if "ALONGSIDE" in want:
+        from .together import alongside
+
+        alongside(b, g, out)
 
 
 def resample(b, track_mask) -> dict:

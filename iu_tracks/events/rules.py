@@ -215,6 +215,28 @@ class Follow:
 
 
 @dataclass(frozen=True)
+class Alongside:
+    """ALONGSIDE: two tracks moving together (side by side or close), same velocity, for at least t_min."""
+
+    enabled: bool = flag(True, "emit the event")
+    classes: tuple = classes_field()
+    d_on_m: float = P(2.0, "m", "moving together begins when the two are this close", positive=True)
+    d_leave_m: float = P(3.0, "m", "it ends when they are farther apart than this (>= d_on)", positive=True)
+    d_along_on_m: float = P(1.0, "m", "... and the one at most this far ahead of the other along their common "
+                            "heading (abreast or close; strangers in file keep a longer spacing)", positive=True)
+    dv_on_mps: float = P(0.4, "mps", "and their velocities (vectors: heading and speed) differ by at most this",
+                         positive=True)
+    dv_leave_mps: float = P(0.8, "mps", "it ends when the velocities differ by more than this (>= dv_on)",
+                            positive=True)
+    v_min_mps: float = P(0.5, "mps", "both must be moving at least this fast (standing together is MEET)",
+                         positive=True)
+    t_min_s: float = P(6.0, "s", "shortest moving together reported")
+    t_min_cut_s: float = P(2.0, "s", "shortest where a track begins or ends while the two are together (the "
+                           "tracker lost one of them; they did not part): fragments keep their walks")
+    merge_gap_s: float = P(2.0, "s", "episodes of one pair closer in time than this are one")
+
+
+@dataclass(frozen=True)
 class Run:
     """The incremental runner's margins."""
 
@@ -234,11 +256,11 @@ class Type2:
 SECTIONS: dict[str, type] = {
     "motion": Motion, "START": Start, "END": End, "STOP": Stop, "TURN": Turn, "SPEED_CHANGE": SpeedChange,
     "ENTER": Enter, "EXIT": Exit, "DWELL": Dwell, "APPROACH": Approach, "DEPART": Depart,
-    "MEET": Meet, "FOLLOW": Follow, "type2": Type2, "run": Run,
+    "MEET": Meet, "FOLLOW": Follow, "ALONGSIDE": Alongside, "type2": Type2, "run": Run,
 }
 EVENT_TYPES = tuple(k for k in SECTIONS if k.isupper())
 TYPE_I = ("ENTER", "EXIT", "DWELL", "APPROACH", "DEPART")
-TYPE_II = ("MEET", "FOLLOW")
+TYPE_II = ("MEET", "FOLLOW", "ALONGSIDE")
 INTRINSIC = ("START", "END", "STOP", "TURN", "SPEED_CHANGE")
 MATCH_KEYS = ("sensor", "class", "object")
 TOP_KEYS = ("name", "description", "override", "composite", "include")
@@ -495,6 +517,8 @@ _ORDER = [
     ("MEET", "d_meet_m", "d_leave_m", False),
     ("MEET", "v_max_mps", "v_leave_mps", False),
     ("FOLLOW", "lag_min_s", "lag_max_s", True),
+    ("ALONGSIDE", "d_on_m", "d_leave_m", False),
+    ("ALONGSIDE", "dv_on_mps", "dv_leave_mps", False),
 ]
 
 

@@ -1,14 +1,16 @@
 """GROUP (events/composites.toml) against the walking groups annotated in ETH / UCY (`groups.txt`).
 
-A GROUP is two people who appear together and leave together (START within 2 s and 2 m, END
-likewise). The truth is the annotated pairs that co-exist for at least 4 s; a recognised pair is
-right if the annotators put the two in one group. Prints the figures (docs/events.md, Composite
-events); the floors are a little under those measured, so a change to the definition or to the
-engine that loses groups, or pairs strangers, fails here.
+A GROUP is two people moving together (an ALONGSIDE of the pair). The truth is the annotated pairs
+that co-exist for at least 4 s; a recognised pair is right if the annotators put the two in one
+group. The same again with every track cut once by a 1 s gap (a new id after it, not linked, as an
+annotated input is not): a GROUP between fragments counts for the people they belong to. Prints the
+figures (docs/events.md, Composite events); the floors are a little under those measured, so a
+change to the definition or to the engine that loses groups, or pairs strangers, fails here.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -18,36 +20,72 @@ from iu_tracks.events.engine import extract
 from iu_tracks.events.rules import load_rules
 
 RULES = load_rules()
-# measured in session 2 (default rule set): precision / recall per sequence
-FLOOR = {"eth": (0.62, 0.66), "hotel": (0.42, 0.95), "zara01": (0.85, 0.75), "students03": (0.68, 0.63)}
+# measured in session 7 (default rule set, GROUP on ALONGSIDE): precision / recall per sequence,
+# whole tracks and tracks cut once by a 1 s gap
+FLOOR = {"eth": (0.76, 0.76), "hotel": (0.60, 0.97), "zara01": (0.81, 0.86), "students03": (0.42, 0.68)}
+FLOOR_CUT = {"eth": (0.77, 0.69), "hotel": (0.73, 0.67), "zara01": (0.83, 0.85), "students03": (0.43, 0.67)}
 
 
-@pytest.fixture(scope="module")
-def figures():
+def cut_once(obs: pd.DataFrame, tracks: pd.DataFrame, gap_s: float = 1.0, seed: int = 0):
+    """Every track cut once, at 30-70 % of its span, by a gap of gap_s; the part after the gap is a
+    new track, id + 'b' (a tracker's new id after losing the person)."""
+    rng = np.random.default_rng(seed)
+    tr = tracks.set_index("track_id")
+    frac = pd.Series(rng.uniform(0.3, 0.7, len(tr)), index=tr.index)
+    tcut = (tr["t_start_ns"] + (tr["t_end_ns"] - tr["t_start_ns"]) * frac).astype(np.int64)
+    tc = tcut.reindex(obs["track_id"]).to_numpy()
+    t = obs["t_ns"].to_numpy()
+    keep = (t < tc) | (t >= tc + int(gap_s * 1e9))
+    o = obs[keep].copy()
+    o["track_id"] = np.where(o["t_ns"].to_numpy() >= tc[keep], o["track_id"] + "b", o["track_id"])
+    o = o.sort_values(["track_id", "t_ns"], kind="stable").reset_index(drop=True)
+    g = o.groupby("track_id")["t_ns"]
+    frags = pd.DataFrame({"track_id": g.min().index, "sensor": tracks["sensor"].iloc[0], "class": "person",
+                          "t_start_ns": g.min().to_numpy(), "t_end_ns": g.max().to_numpy()})
+    return o, frags
+
+
+def _figures(cut: bool) -> pd.DataFrame:
     if not RD.DATA.is_dir():
         pytest.skip(f"the shared data folder {RD.DATA} is not beside the repo")
     rows = []
     for name, (obsmat, groups, fps) in RD.CROWDS.items():
         obs, tracks = RD.load_obsmat(obsmat, fps, name)
+        co = RD.coexisting_pairs(tracks, 4.0)
+        truth = RD.load_groups(groups, name, set(tracks["track_id"])) & co
+        if cut:
+            obs, tracks = cut_once(obs, tracks)
         ev = extract(obs, tracks, None, RULES)
         got = composite.recognise(ev, dict(zip(tracks["track_id"], tracks["class"])), RULES)
         g = got[got["type"] == "GROUP"]
-        pred = {tuple(sorted(p)) for p in zip(g["track_a"], g["track_b"])}
-        co = RD.coexisting_pairs(tracks, 4.0)
-        truth = RD.load_groups(groups, name, set(tracks["track_id"])) & co
+        person = lambda t: t.removesuffix("b")  # noqa: E731  (a fragment's person)
+        pred = {tuple(sorted((person(a), person(b)))) for a, b in zip(g["track_a"], g["track_b"])}
+        pred = {p for p in pred if p[0] != p[1]}
         tp = len(pred & truth)
         rows.append({"sequence": name, "tracks": len(tracks), "truth_pairs": len(truth), "found": len(pred),
                      "tp": tp, "precision": tp / max(1, len(pred)), "recall": tp / max(1, len(truth)),
                      "base_rate": len(truth) / max(1, len(co)), "n_group_events": len(g),
-                     "supported": bool(len(g)) and all(len(a["support"]) == 4 for a in g["attrs"])})
+                     "n_pairs": len({tuple(sorted(p)) for p in zip(g["track_a"], g["track_b"])}),
+                     "supported": bool(len(g)) and all(len(a["support"]) >= 1 for a in g["attrs"])})
     fig = pd.DataFrame(rows)
     tot = fig[["truth_pairs", "found", "tp"]].sum()
     fig.loc[len(fig)] = {"sequence": "ALL", "tracks": fig["tracks"].sum(), **tot.to_dict(),
                          "precision": tot["tp"] / tot["found"], "recall": tot["tp"] / tot["truth_pairs"],
-                         "base_rate": float("nan"), "n_group_events": fig["n_group_events"].sum(), "supported": True}
+                         "base_rate": float("nan"), "n_group_events": fig["n_group_events"].sum(),
+                         "n_pairs": fig["n_pairs"].sum(), "supported": True}
     with pd.option_context("display.width", 250):
-        print("\nGROUP vs groups.txt\n" + fig.round(3).to_string(index=False))
+        print(f"\nGROUP vs groups.txt{' (tracks cut once by 1 s)' if cut else ''}\n" + fig.round(3).to_string(index=False))
     return fig.set_index("sequence")
+
+
+@pytest.fixture(scope="module")
+def figures():
+    return _figures(cut=False)
+
+
+@pytest.fixture(scope="module")
+def figures_cut():
+    return _figures(cut=True)
 
 
 def test_groups_against_the_annotations(figures):
@@ -57,41 +95,38 @@ def test_groups_against_the_annotations(figures):
         assert row["precision"] >= p and row["recall"] >= r, (seq, row.to_dict())
         # far above chance: a pair of co-existing people is a group pair this often
         assert row["precision"] >= 5 * row["base_rate"], (seq, row.to_dict())
-    assert figures.loc["ALL", "precision"] >= 0.65 and figures.loc["ALL", "recall"] >= 0.70
+    assert figures.loc["ALL", "precision"] >= 0.55 and figures.loc["ALL", "recall"] >= 0.78
 
 
-def test_one_group_per_pair_with_its_four_events(figures):
-    """Each pair is one GROUP (its episode), supported by the two STARTs and the two ENDs."""
-    assert (figures["n_group_events"] == figures["found"]).all()
+def test_groups_survive_fragmented_tracks(figures_cut):
+    for seq, (p, r) in FLOOR_CUT.items():
+        row = figures_cut.loc[seq]
+        assert row["precision"] >= p and row["recall"] >= r, (seq, row.to_dict())
+
+
+def test_one_group_per_pair_episode(figures):
+    """Each pair's walks within max_gap_s are one GROUP, supported by its ALONGSIDE events."""
+    assert (figures["n_group_events"] >= figures["n_pairs"]).all()
+    assert (figures["n_group_events"] <= 1.2 * figures["n_pairs"]).all()
     assert figures["supported"].all()
 
 
-def _point(typ, t_s, track, x, y):
-    t = 1_767_225_600 * 10**9 + int(t_s * 1e9)
-    return {"type": typ, "t_start_ns": t, "t_end_ns": t, "track_a": track, "track_b": None, "object": None,
-            "members": [track], "attrs": {"x_m": float(x), "y_m": float(y)}, "score": 1.0}
+def _along(t0_s, t1_s, a, b, x):
+    t = 1_767_225_600 * 10**9
+    return {"type": "ALONGSIDE", "t_start_ns": t + int(t0_s * 1e9), "t_end_ns": t + int(t1_s * 1e9), "track_a": a,
+            "track_b": b, "object": None, "members": [a, b],
+            "attrs": {"x_m": float(x), "y_m": 0.0, "d_mean_m": 1.0, "duration_s": t1_s - t0_s}, "score": 1.0}
 
 
 def test_planted_group_and_near_misses():
-    """A pair that comes and goes together is a GROUP; each near-miss breaks one constraint."""
-    rows, classes = [], {}
-
-    def pair(name, a, b, cls_b="person"):
-        """a, b: (start s, start x, end s, end x) of two people walking along y = 0 (tiles 1 km apart)."""
-        off = 1000.0 * len(classes)
-        for k, (t0, x0, t1, x1) in (("a", a), ("b", b)):
-            tr = f"cam:{name}-{k}"
-            classes[tr] = "person" if k == "a" else cls_b
-            rows.extend([_point("START", t0 + off / 10, tr, off + x0, 0.0), _point("END", t1 + off / 10, tr, off + x1, 0.0)])
-    pair("group", (0, 0, 40, 50), (1.2, 1.0, 40.5, 51.5))
-    pair("late", (0, 0, 40, 50), (6.0, 1.0, 40.5, 51.5))          # the second appears 6 s later
-    pair("apart", (0, 0, 40, 50), (0.5, 6.0, 40.5, 56.0))         # ... 6 m away, and leaves 6 m away
-    pair("parted", (0, 0, 40, 50), (0.5, 1.0, 70.0, 80.0))        # came together, left 30 s apart
-    pair("car", (0, 0, 40, 50), (0.5, 1.0, 40.5, 51.0), "vehicle")  # a person and a vehicle
-    ev = pd.DataFrame(rows)
+    """Two people alongside, twice within 10 s, are one GROUP; a person alongside a vehicle, or an
+    unknown mover, is none (GROUP's roles are people)."""
+    classes = {"cam:a": "person", "cam:b": "person", "cam:c": "person", "cam:car": "vehicle", "cam:u": "unknown"}
+    ev = pd.DataFrame([_along(0, 20, "cam:a", "cam:b", 0), _along(26, 40, "cam:a", "cam:b", 30),
+                       _along(0, 20, "cam:c", "cam:car", 1000), _along(0, 20, "cam:c", "cam:u", 2000)])
     got = composite.recognise(ev, classes, RULES)
     g = got[got["type"] == "GROUP"]
-    assert [tuple(m) for m in g["members"]] == [("cam:group-a", "cam:group-b")]
+    assert [tuple(m) for m in g["members"]] == [("cam:a", "cam:b")]
     r = g.iloc[0]
-    assert r["score"] == 1.0 and r["attrs"]["roles"] == ["p1", "p2"] and len(r["attrs"]["support"]) == 4
-    assert (r["t_end_ns"] - r["t_start_ns"]) / 1e9 == pytest.approx(40.5)  # first START to last END
+    assert r["score"] == 1.0 and r["attrs"]["roles"] == ["p1", "p2"] and len(r["attrs"]["support"]) == 2
+    assert (r["t_end_ns"] - r["t_start_ns"]) / 1e9 == pytest.approx(40.0)  # the union of the two walks

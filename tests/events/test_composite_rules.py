@@ -21,7 +21,7 @@ def test_shipped_definitions_load():
     # the default rule set (a plain `iu-tracks extract`) recognises the same composites
     assert R.load_rules().composites == rs.composites
     grp = next(c for c in rs.composites if c.type == "GROUP")
-    assert grp.symmetric and grp.role_classes("p1") == ("person",) and len(grp.constraints) == 4
+    assert grp.symmetric and grp.role_classes("p1") == ("person",) and [e.type for e in grp.events] == ["ALONGSIDE"]
     conv = next(c for c in rs.composites if c.type == "CONVOY")
     assert conv.kind == "chain" and conv.min_members == 3 and conv.classes == ("vehicle",)
     esc = next(c for c in rs.composites if c.type == "ESCORT")
