@@ -35,7 +35,8 @@ from .. import geo
 from ..errors import InputError, UsageError
 from ..store import transact
 from ..store import site as store_site
-from . import layout, linking, motion
+from ..store.schema import add_missing_columns
+from . import classify, layout, linking, motion
 from .parquet import TableWriter
 from .profile import Profile, find_profile
 from .readers import Parsed, ReadOptions, reader_for
@@ -164,7 +165,7 @@ def ingest_file(store, path, sensor: str, fmt: str | None, opts: ReadOptions, co
         if rd.produces == "events":
             _ingest_events(con, parsed, sensor, path, result)
         else:
-            _ingest_observations(con, parsed, sensor, prof, path, result, clock, chips, do_link)
+            _ingest_observations(con, parsed, sensor, prof, path, result, clock, chips, do_link, opts.default_class)
         if result.already:  # a chips-only pass: its own run row, no second ingest row
             details = {"file": str(path), "sensor": sensor, "format": prof.name, "chips": result.n_chips}
             con.execute("INSERT INTO runs VALUES (?, 'chips', ?, now(), NULL, NULL, NULL, 'ok', ?, ?)",
@@ -212,13 +213,14 @@ class Obs:
     track_aggs: dict | None = None      # per track: n, t0, t1, x0, x1, y0, y1 (set by the smoother)
     motion: dict | None = None          # smoothed columns in by_track order (not in cols)
     from_track: np.ndarray | None = None  # per row, its position in by_track (the inverse order)
+    track_class_source: np.ndarray | None = None  # per track: input / default / inferred (classify.assign)
 
     def __len__(self) -> int:
         return len(self.track)
 
 
 def _ingest_observations(con, parsed: Parsed, sensor, prof: Profile, path, result: IngestResult, clock,
-                         chips: ChipOptions, do_link: bool) -> None:
+                         chips: ChipOptions, do_link: bool, default_class: str = "unknown") -> None:
     model = sensor_model(con, sensor)
     origin = store_site(con)
     rows = parsed.rows
@@ -226,6 +228,9 @@ def _ingest_observations(con, parsed: Parsed, sensor, prof: Profile, path, resul
     with ThreadPoolExecutor(1) as pool:
         by_track = pool.submit(_reject_duplicates, rows, parsed.rejects)
         obs, by_track = georegister(rows, sensor, model, origin, parsed.rejects, prof.coords.image_point, by_track)
+    # the class where the file gives none: inferred from size and speed (class_source)
+    obs.track_class, obs.track_class_source = classify.assign(obs, rows["class"].cat.categories, default_class, model,
+                                                              prof.coords.image_point)
     clock.step("georegister")
     result.n_valid = len(obs)
     if result.already:  # chips for a file ingested before: no observation is written again
@@ -657,6 +662,8 @@ def _refresh_tracks(con, obs: Obs, fresh: np.ndarray, ingest_id: str) -> int:
         "track_id": pa.array(obs.names[touched], pa.string()),
         "source_id": pa.array(obs.source_ids[touched], pa.string()),
         "class": pa.array(obs.track_class[touched], pa.string()),
+        "class_source": pa.array([None] * len(touched) if obs.track_class_source is None
+                                 else obs.track_class_source[touched], pa.string()),
         "t_start": pa.array(t0 // 1000, pa.int64()).cast(TS),
         "t_end": pa.array(t1 // 1000, pa.int64()).cast(TS),
         "n_obs": pa.array(cnt, pa.int64()),
@@ -664,6 +671,7 @@ def _refresh_tracks(con, obs: Obs, fresh: np.ndarray, ingest_id: str) -> int:
         "y_min_m": _float(y0, len(touched)), "y_max_m": _float(y1, len(touched)),
     })
     sensor = obs.names[0].split(":", 1)[0] if len(obs.names) else ""
+    add_missing_columns(con, "tracks")  # a store made before tracks.class_source
     con.register("iu_touched", new)
     con.execute("""
         CREATE OR REPLACE TEMP TABLE iu_tracks_new AS
@@ -672,11 +680,12 @@ def _refresh_tracks(con, obs: Obs, fresh: np.ndarray, ingest_id: str) -> int:
                n.n_obs + coalesce(k.n_obs, 0) AS n_obs,
                least(n.x_min_m, k.x_min_m) AS x_min_m, greatest(n.x_max_m, k.x_max_m) AS x_max_m,
                least(n.y_min_m, k.y_min_m) AS y_min_m, greatest(n.y_max_m, k.y_max_m) AS y_max_m,
-               coalesce(k.linked_id, n.track_id) AS linked_id, ?::VARCHAR AS ingest_id
+               coalesce(k.linked_id, n.track_id) AS linked_id, ?::VARCHAR AS ingest_id,
+               CASE WHEN k.track_id IS NULL THEN n.class_source ELSE k.class_source END AS class_source
         FROM iu_touched n LEFT JOIN tracks k ON k.track_id = n.track_id""", [sensor, ingest_id])
     con.unregister("iu_touched")
     con.execute("DELETE FROM tracks WHERE track_id IN (SELECT track_id FROM temp.iu_tracks_new)")
-    con.execute("INSERT INTO tracks SELECT * FROM temp.iu_tracks_new")
+    con.execute("INSERT INTO tracks BY NAME SELECT * FROM temp.iu_tracks_new")
     con.execute("DROP TABLE temp.iu_tracks_new")
     return int(touched.size)
 

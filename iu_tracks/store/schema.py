@@ -30,6 +30,9 @@ TABLES: dict[str, list[tuple[str, str, str]]] = {
         ("sensor", "VARCHAR", "sensor name"),
         ("source_id", "VARCHAR", "the tracker's own id of the track"),
         ("class", "VARCHAR", "mover class: person, vehicle, bicycle, ... or 'unknown'"),
+        ("class_source", "VARCHAR", "where the class came from: 'input' (the file), 'default' (the profile's "
+         "[classes] default or --class), 'inferred' (size and speed: iu_tracks.ingest.classify); NULL in rows "
+         "written before the column existed"),
         ("t_start", "TIMESTAMPTZ", "first sample"),
         ("t_end", "TIMESTAMPTZ", "last sample"),
         ("n_obs", "BIGINT", "number of observations"),
@@ -151,6 +154,20 @@ def create_statements(catalog: str) -> list[str]:
         body = ", ".join(f'"{c}" {t}' for c, t, _ in cols)
         out.append(f'CREATE TABLE IF NOT EXISTS {catalog}."{table}" ({body})')
     return out
+
+
+# columns added after schema version 1 (no version bump: a writer adds them to an older store, whose
+# existing rows then hold NULL there; readers of an older store that was never written to since
+# do not see them)
+ADDED = {"tracks": ["class_source"]}
+
+
+def add_missing_columns(con, table: str) -> None:
+    """ALTER TABLE ... ADD COLUMN for the `ADDED` columns `table` of an older store lacks (in a writer)."""
+    have = {r[0] for r in con.execute(f'DESCRIBE "{table}"').fetchall()}
+    for c, t, _ in TABLES[table]:
+        if c in ADDED.get(table, ()) and c not in have:
+            con.execute(f'ALTER TABLE "{table}" ADD COLUMN "{c}" {t}')
 
 
 def columns(table: str) -> list[str]:

@@ -1,0 +1,176 @@
+"""Mover class from size and speed, for tracks whose input gives none (`class_source = 'inferred'`).
+
+Evidence, per track, all columnar:
+- **Size** (image boxes only): the box's width in metres is the ground distance between its
+  bottom corners through the sensor model; its height in metres is its height in pixels at the same
+  scale (an upright mover at the foot point's depth has the same metres per pixel across and up, for
+  a pinhole camera without roll). For a top-down view (`image_point = 'centre'`) the box is the
+  mover's footprint: its two sides through the model. Medians over up to `SIZE_SAMPLES` rows.
+- **Speed**: over a baseline of at least `BASELINE_S` (so position noise does not read as speed),
+  the track's median and 90th percentile.
+
+Decision (`decide`): a box at least `VEHICLE_WIDTH_M` wide, or clearly wider than tall
+(`VEHICLE_ASPECT`) and at least `VEHICLE_MIN_WIDTH_M` wide, is a vehicle; any other box at most
+`PERSON_WIDTH_M` wide is a person (standing, sitting or half hidden: the height varies, the width
+much less) unless its median speed is faster than a person runs; no size evidence:
+a sustained `VEHICLE_SPEED_MPS` or more is a vehicle, a walk (median and 90th percentile within
+walking speeds) a person; else `unknown` (the evidence is weak: a parked car seen without a box,
+a cyclist, a box of odd shape).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+NS = 1_000_000_000
+BASELINE_S = 1.0          # speeds over at least this long
+SIZE_SAMPLES = 32         # rows per track whose boxes are projected
+SPEED_SAMPLES = 256       # rows per track whose speed is measured
+PERSON_WIDTH_M = 1.3      # a box at most this wide (and not a vehicle's shape) is a person
+VEHICLE_WIDTH_M = 1.5     # a box this wide is a vehicle
+VEHICLE_ASPECT = 0.9      # a box at most this tall for its width ...
+VEHICLE_MIN_WIDTH_M = 1.1  # ... and at least this wide is a vehicle
+TOPDOWN_PERSON_M = 3.0    # top-down footprint (an annotator's box, generous): the longer side at most this is a person
+TOPDOWN_VEHICLE_M = 3.5   # ... at least this long a vehicle
+RUN_MPS = 3.5             # a person-sized box with a median speed above this is not a pedestrian
+VEHICLE_SPEED_MPS = 4.0   # no size: a 90th percentile speed this high is a vehicle
+WALK_MPS = (0.3, 2.2)     # no size: median and 90th percentile within these is a person
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """Per track: median box width / height in metres (NaN without boxes), speeds in m/s (NaN when
+    the track is shorter than the baseline)."""
+
+    width_m: np.ndarray
+    height_m: np.ndarray
+    aspect: np.ndarray        # box height / width in pixels
+    speed_p50_mps: np.ndarray
+    speed_p90_mps: np.ndarray
+
+
+def track_speeds(track: np.ndarray, t_ns: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, n_tracks: int,
+                 order: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per track, the median and 90th percentile of the speed over >= BASELINE_S (NaN if none),
+    from up to SPEED_SAMPLES rows of each track."""
+    o = np.lexsort((t_ns, track)) if order is None else order
+    tr, t = track[o].astype(np.int64), t_ns[o]
+    if not len(t):
+        return np.full(n_tracks, np.nan), np.full(n_tracks, np.nan)
+    key = (tr << 40) + (t - t.min()) // 1000  # (track, us): sorted
+    i = _sample_rows(tr, n_tracks, SPEED_SAMPLES)
+    # each sampled row's partner: the first row of its track at least a baseline later
+    j = np.minimum(np.searchsorted(key, key[i] + int(BASELINE_S * 1e6)), len(tr) - 1)
+    ok = tr[j] == tr[i]
+    oi, oj = o[i], o[j]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sp = np.hypot(x_m[oj] - x_m[oi], y_m[oj] - y_m[oi]) / ((t[j] - t[i]) / NS)
+    sp = np.where(ok & np.isfinite(sp), sp, np.nan)
+    return tuple(_quantiles(tr[i], sp, n_tracks, (0.5, 0.9)))
+
+
+def _quantiles(track: np.ndarray, v: np.ndarray, n_tracks: int, qs) -> list[np.ndarray]:
+    """Per-track quantiles of v (NaN ignored; NaN for a track without a finite value)."""
+    fin = np.isfinite(v)
+    tr, v = track[fin], v[fin]
+    o = np.lexsort((v, tr))
+    tr, v = tr[o], v[o]
+    cnt = np.bincount(tr, minlength=n_tracks)
+    start = np.r_[0, np.cumsum(cnt)[:-1]]
+    out = []
+    for q in qs:
+        pos = start + np.floor(q * np.maximum(cnt - 1, 0)).astype(np.int64)
+        out.append(np.where(cnt > 0, v[np.minimum(pos, max(len(v) - 1, 0))] if len(v) else np.nan, np.nan))
+    return out
+
+
+def _sample_rows(track: np.ndarray, n_tracks: int, most: int) -> np.ndarray:
+    """About `most` rows of each track (at most 2 x), spread over its rows in their order."""
+    o = np.argsort(track, kind="stable")
+    tr = track[o]
+    cnt = np.bincount(tr, minlength=n_tracks)
+    start = np.r_[0, np.cumsum(cnt)[:-1]]
+    rank = np.arange(len(tr)) - start[tr]
+    stride = np.maximum(cnt // most, 1)
+    return o[rank % stride[tr] == 0]
+
+
+def box_sizes(track, n_tracks, boxes, model, t_ns, image_point="foot") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per track: median box width and height in metres through `model`, and the pixel aspect."""
+    left, top, w, h = boxes
+    rows = _sample_rows(track, n_tracks, SIZE_SAMPLES)
+    rows = rows[np.isfinite(w[rows]) & (w[rows] > 0) & np.isfinite(h[rows]) & (h[rows] > 0)]
+    l_, t_, w_, h_, tt = left[rows], top[rows], w[rows], h[rows], t_ns[rows]
+    if image_point == "centre":  # top-down: the footprint's two sides
+        cy, cx = t_ + h_ / 2, l_ + w_ / 2
+        pts = np.concatenate([np.column_stack([l_, cy]), np.column_stack([l_ + w_, cy]),
+                              np.column_stack([cx, t_]), np.column_stack([cx, t_ + h_])])
+    else:  # the bottom corners
+        foot = t_ + h_
+        pts = np.concatenate([np.column_stack([l_, foot]), np.column_stack([l_ + w_, foot])])
+    g = np.asarray(model.image_to_ground(pts, np.tile(tt, len(pts) // max(len(tt), 1))), dtype=np.float64)
+    n = len(rows)
+    width = np.hypot(g[:n, 0] - g[n:2 * n, 0], g[:n, 1] - g[n:2 * n, 1])
+    if image_point == "centre":
+        height = np.hypot(g[2 * n:3 * n, 0] - g[3 * n:, 0], g[2 * n:3 * n, 1] - g[3 * n:, 1])
+    else:
+        height = h_ * width / w_
+    tr = track[rows].astype(np.int64)
+    wm, hm, asp = (_quantiles(tr, v, n_tracks, (0.5,))[0] for v in (width, height, h_ / w_))
+    return wm, hm, asp
+
+
+def evidence(track, n_tracks, t_ns, x_m, y_m, boxes=None, model=None, image_point="foot", order=None) -> Evidence:
+    """The size and speed evidence of every track (rows in any order; `order`: their (track, time) order)."""
+    p50, p90 = track_speeds(track, t_ns, x_m, y_m, n_tracks, order)
+    if boxes is not None and model is not None:
+        wm, hm, asp = box_sizes(track, n_tracks, boxes, model, t_ns, image_point)
+    else:
+        wm = hm = asp = np.full(n_tracks, np.nan)
+    return Evidence(wm, hm, asp, p50, p90)
+
+
+def decide(ev: Evidence, image_point: str = "foot") -> np.ndarray:
+    """person / vehicle / unknown per track (object array) from its evidence (rules above)."""
+    w, h, a, p50, p90 = ev.width_m, ev.height_m, ev.aspect, ev.speed_p50_mps, ev.speed_p90_mps
+    sized = np.isfinite(w) & np.isfinite(h)
+    fast = p50 > RUN_MPS
+    if image_point == "centre":
+        long_ = np.fmax(w, h)
+        veh = sized & (long_ >= TOPDOWN_VEHICLE_M)
+        per = sized & (long_ <= TOPDOWN_PERSON_M) & ~fast
+    else:
+        veh = sized & ((w >= VEHICLE_WIDTH_M) | ((a <= VEHICLE_ASPECT) & (w >= VEHICLE_MIN_WIDTH_M)))
+        per = sized & ~veh & (w <= PERSON_WIDTH_M) & ~fast
+    lo, hi = WALK_MPS
+    veh |= ~sized & (p90 >= VEHICLE_SPEED_MPS)
+    per |= ~sized & (p50 >= lo) & (p90 <= hi)
+    out = np.full(len(w), "unknown", dtype=object)
+    out[per] = "person"
+    out[veh] = "vehicle"
+    return out
+
+
+def given_by_input(categories, default_class: str) -> bool:
+    """True if the rows' classes (their categories) came from the input: a reader without a class
+    column gives every row the default (the profile's [classes] default, or --class), one category."""
+    cats = list(categories)
+    return not (len(cats) <= 1 and (not cats or cats[0] == default_class))
+
+
+def assign(obs, categories, default_class: str, model, image_point: str = "foot") -> tuple[np.ndarray, np.ndarray]:
+    """(class, class_source) per track of an ingest's `obs` (pipeline.Obs; `categories`: its rows'
+    class categories): `input` where the file
+    gave classes, `default` where the profile or --class named one, else `inferred` from the
+    tracks' size and speed (`unknown` where the evidence is weak)."""
+    n = len(obs.names)
+    if given_by_input(categories, default_class):
+        return obs.track_class, np.full(n, "input", dtype=object)
+    if default_class != "unknown":
+        return obs.track_class, np.full(n, "default", dtype=object)
+    c = obs.cols
+    boxes = (c["box_left_px"], c["box_top_px"], c["box_width_px"], c["box_height_px"]) if "box_width_px" in c else None
+    ev = evidence(obs.track, n, c["t_ns"], c["x_m"], c["y_m"], boxes, model, image_point, obs.by_track)
+    return decide(ev, image_point), np.full(n, "inferred", dtype=object)
