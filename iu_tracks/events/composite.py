@@ -109,8 +109,19 @@ def _iso(ns: int) -> str:
 
 def _chain(pre: _Prepared, c: Composite) -> pd.DataFrame:
     rows_f = pre.rows(c.relation)
-    rows_f = rows_f[pre.class_ok(pre.a[rows_f], c.classes) & pre.class_ok(pre.b[rows_f], c.classes)
-                    & (pre.b[rows_f] >= 0)]
+    ok_a, ok_b = pre.class_ok(pre.a[rows_f], c.classes), pre.class_ok(pre.b[rows_f], c.classes)
+    if c.classes and np.isfinite(c.unknown_v_min_mps):
+        # an `unknown` track (no class given, none inferred) is a member in a link at the members' speeds
+        unk = lambda code: (code >= 0) & (pre.cls[np.maximum(code, 0)] == "unknown")  # noqa: E731
+        may = ~(ok_a & ok_b) & (unk(pre.a[rows_f]) | unk(pre.b[rows_f]))
+        if may.any():
+            fast = np.zeros(len(rows_f), bool)
+            sp = np.array([(a or {}).get("speed_mean_mps", np.nan) for a in pre.ev["attrs"].iloc[rows_f[may]]],
+                          dtype=np.float64)
+            fast[may] = sp >= c.unknown_v_min_mps
+            ok_a |= fast & unk(pre.a[rows_f])
+            ok_b |= fast & unk(pre.b[rows_f])
+    rows_f = rows_f[ok_a & ok_b & (pre.b[rows_f] >= 0)]
     if len(rows_f) < c.min_members - 1:
         return pd.DataFrame()
     n = len(rows_f)

@@ -20,7 +20,7 @@ ALLEN = ("before", "meets", "overlaps", "during", "starts", "finishes", "equals"
 RELATIONS = ALLEN + ("intersects", "near")
 NAME_KEYS = ("kind", "description", "roles", "track_a", "track_b", "events", "constraints", "require",
              "t_min_s", "max_gap_s", "window_s", "interval", "symmetric", "relation", "min_members",
-             "classes")
+             "classes", "unknown_v_min_mps")
 
 
 @dataclass(frozen=True)
@@ -69,6 +69,7 @@ class Composite:
     relation: str = "FOLLOW"   # chain: the binary event type, track_a following track_b
     min_members: int = 3       # chain: at least this many tracks linked at once
     classes: tuple = ()        # chain: mover classes of the members; empty = any
+    unknown_v_min_mps: float = math.inf  # chain: an `unknown`-class track is a member in a link this fast (m/s)
 
     def role_classes(self, role: str) -> tuple:
         return dict(self.roles).get(role, ())
@@ -154,7 +155,7 @@ def _composite(name: str, d, where: str) -> Composite:
                   "window_s"):
             if k in d:
                 raise ConfigError(f"{where}: {k!r} is for kind = \"pattern\"; a chain has relation, "
-                                  f"min_members, classes, t_min_s, max_gap_s")
+                                  f"min_members, classes, unknown_v_min_mps, t_min_s, max_gap_s")
         mm = _num(d, "min_members", where, 3, integer=True)
         if mm < 2:
             raise ConfigError(f"{where} min_members: expected at least 2 tracks, got {mm!r}")
@@ -163,8 +164,8 @@ def _composite(name: str, d, where: str) -> Composite:
             raise ConfigError(f"{where} relation: {rel!r}; a chain is made of FOLLOW events (track_a follows track_b)")
         return Composite(**common, relation=rel, min_members=int(mm),
                          classes=_classes(d.get("classes", []), f"{where} classes"), roles=(("leader", ()), ("follower", ())),
-                         track_a="leader")
-    for k in ("relation", "min_members", "classes"):
+                         track_a="leader", unknown_v_min_mps=_num(d, "unknown_v_min_mps", where, math.inf))
+    for k in ("relation", "min_members", "classes", "unknown_v_min_mps"):
         if k in d:
             raise ConfigError(f"{where}: {k!r} is for kind = \"chain\"")
     roles_raw = d.get("roles")

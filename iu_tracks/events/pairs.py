@@ -371,6 +371,7 @@ def _follow(b, g, out):
     gap = _same_tick_distance(g, f, tl)
     cl, cg, cn = A.cumsum0(lag_s), A.cumsum0(np.nan_to_num(gap)), A.cumsum0(np.isfinite(gap).astype(float))
     cd = A.cumsum0(lat)
+    cs = A.cumsum0(np.hypot(g["vx"][f], g["vy"][f]))  # the follower's speed (finite: vx, vy are)
     n_rows = e - s + 1
     lag_mean = (cl[e + 1] - cl[s]) / n_rows
     ng = cn[e + 1] - cn[s]
@@ -378,9 +379,10 @@ def _follow(b, g, out):
         gap_mean = np.where(ng > 0, (cg[e + 1] - cg[s]) / ng, np.nan)
     lat_mean = (cd[e + 1] - cd[s]) / n_rows
     score = n_rows / (k[e] - k[s] + 1)
+    sp_mean = (cs[e + 1] - cs[s]) / n_rows
     attrs = [{"lag_mean_s": float(a), "gap_mean_m": None if not np.isfinite(c) else float(c),
-              "path_offset_mean_m": float(o), "duration_s": float((k[e_] - k[s_]) * dt) / NS}
-             for a, c, o, s_, e_ in zip(lag_mean, gap_mean, lat_mean, s, e)]
+              "path_offset_mean_m": float(o), "speed_mean_mps": float(v), "duration_s": float((k[e_] - k[s_]) * dt) / NS}
+             for a, c, o, v, s_, e_ in zip(lag_mean, gap_mean, lat_mean, sp_mean, s, e)]
     out.add("FOLLOW", k[s] * dt, k[e] * dt, tf[s], tl[s], attrs=attrs, score=score)
 
 

@@ -102,15 +102,15 @@ def link(obs: pd.DataFrame) -> pd.DataFrame:
     return obs.sort_values(["track_id", "t_ns"], kind="stable").reset_index(drop=True)
 
 
-def run(dropout: float, seed=0):
+def run(dropout: float, seed=0, cls="vehicle", rules_file="sim.toml"):
     movers, truth = road_scene(seed=seed)
     rng = np.random.default_rng(100 + seed)
     obs, owner = observe(movers, dropout, rng)
     obs = link(obs)
     g = obs.groupby("track_id")["t_ns"]
-    tracks = pd.DataFrame({"track_id": g.min().index, "sensor": "cam", "class": "vehicle",
+    tracks = pd.DataFrame({"track_id": g.min().index, "sensor": "cam", "class": cls,
                            "t_start_ns": g.min().to_numpy(), "t_end_ns": g.max().to_numpy()})
-    rules = load_rules(folder("events") / "sim.toml")
+    rules = load_rules(folder("events") / rules_file)
     ev = extract(obs[["track_id", "t_ns", "x_m", "y_m"]], tracks, None, rules)
     comp = composite.recognise(ev, dict(zip(tracks["track_id"], tracks["class"])), rules)
     conv = comp[comp["type"] == "CONVOY"].reset_index(drop=True)
@@ -166,3 +166,37 @@ def test_leader_first_and_roles(result):
         assert a["roles"][0] == "leader" and len(a["roles"]) == len(conv.at[i, "members"])
         assert len(a["support"]) >= 2 and 0 < conv.at[i, "score"] <= 1
         assert {x["track"] for x in a["membership"]} == set(conv.at[i, "members"])
+
+
+def test_unknown_class_column_is_a_convoy():
+    """No class column and none inferred (every track `unknown`), the default rule set: the columns
+    at 8-10 m/s are still CONVOYs (CONVOY admits an unknown track in a FOLLOW at >= 4 m/s), the same
+    ones as when the tracks are vehicles. (default.toml's FOLLOW reaches 30 s back, so the car 25 s
+    behind a following pair makes a column of three too: the precision is the rule set's, not the
+    class's.)"""
+    m, jac, conv, _, _ = run(0.15, cls="unknown", rules_file="default.toml")
+    mv, _, conv_v, _, _ = run(0.15, cls="vehicle", rules_file="default.toml")
+    print(f"\nCONVOY, default.toml, dropout 15 %, class unknown: P {m['precision']:.3f} R {m['recall']:.3f} "
+          f"(n_pred {m['n_pred']}); class vehicle: P {mv['precision']:.3f} R {mv['recall']:.3f} (n_pred {mv['n_pred']})")
+    assert m["recall"] >= 0.9 and len(jac) and jac.min() >= 0.75, m
+    key = lambda c: sorted(zip(c["t_start_ns"], c["t_end_ns"], c["members"].map(tuple)))  # noqa: E731
+    assert key(conv) == key(conv_v)
+
+
+def test_unknown_walkers_in_file_are_no_convoy():
+    """A column of four unknown-class movers at 1.4 m/s follow each other (FOLLOW) but are no
+    CONVOY: at walking speed an unknown track is not taken for a vehicle; as vehicles they are."""
+    movers = [mover(f"w{j}", "unknown", 2.0 * j, (0.0, 0.0), 0, [("cruise", 60, 1.4)], v0=1.4) for j in range(4)]
+    rng = np.random.default_rng(5)
+    obs = pd.concat([pd.DataFrame({"track_id": f"cam:{m.track_id}", "t_ns": m.t, "x_m": m.x + rng.normal(0, 0.1, len(m.t)),
+                                   "y_m": m.y + rng.normal(0, 0.1, len(m.t))}) for m in movers], ignore_index=True)
+    obs = obs.sort_values(["track_id", "t_ns"]).reset_index(drop=True)
+    g = obs.groupby("track_id")["t_ns"]
+    rules = load_rules()
+    for cls, n_convoys in (("unknown", 0), ("vehicle", 1)):
+        tracks = pd.DataFrame({"track_id": g.min().index, "sensor": "cam", "class": cls,
+                               "t_start_ns": g.min().to_numpy(), "t_end_ns": g.max().to_numpy()})
+        ev = extract(obs, tracks, None, rules)
+        assert (ev["type"] == "FOLLOW").sum() >= 3
+        comp = composite.recognise(ev, dict(zip(tracks["track_id"], tracks["class"])), rules)
+        assert (comp["type"] == "CONVOY").sum() == n_convoys if len(comp) else n_convoys == 0, cls

@@ -1,0 +1,158 @@
+"""The mover class where the input has none (iu_tracks.ingest.classify) and tracks.class_source.
+
+Real labels: VIRAT objects (oblique camera, homography) and SDD (top-down drone) carry classes;
+they are read, georegistered, hidden from the classifier, and its answers are counted against them.
+Planted: a MOT tracker file without classes ingested into a store (person-sized boxes walking,
+vehicle-sized boxes driving); class_source is input / default / inferred as the input says; a
+store whose tracks table predates class_source gets the column from its next ingest.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+from helpers import SHARED_DATA
+
+from iu_tracks import geo
+from iu_tracks.ingest import classify
+from iu_tracks.ingest.pipeline import georegister, ingest_file
+from iu_tracks.ingest.profile import find_profile
+from iu_tracks.ingest.readers import ReadOptions, reader_for
+from iu_tracks.store import Site, connect, init_store, writer
+
+T0 = 1780322400 * 10**9
+
+
+def _inferred(path, profile, model, image_point, opts):
+    """(truth class, inferred class) per track of a labelled file, its labels hidden."""
+    p = reader_for(find_profile(profile, None)).read(path, opts)
+    obs, _ = georegister(p.rows, "s", model, Site(0.0, 0.0, 0.0), p.rejects, image_point)
+    c = obs.cols
+    ev = classify.evidence(obs.track, len(obs.names), c["t_ns"], c["x_m"], c["y_m"],
+                           (c["box_left_px"], c["box_top_px"], c["box_width_px"], c["box_height_px"]), model,
+                           image_point, obs.by_track)
+    return pd.DataFrame({"truth": obs.track_class, "got": classify.decide(ev, image_point)})
+
+
+def _accuracy(df: pd.DataFrame) -> tuple[float, int]:
+    pv = df[df["truth"].isin(["person", "vehicle"])]
+    return float((pv["truth"] == pv["got"]).mean()), len(pv)
+
+
+def test_virat_classes_from_size_and_speed():
+    """VIRAT's 199 person / vehicle tracks (190 / 9): measured 1.00 (the thresholds were set on this
+    data, so it is also the check that they stay put); floor a little under the target of 0.95."""
+    ann = SHARED_DATA / "virat" / "annotations"
+    if not ann.is_dir():
+        pytest.skip(f"no VIRAT annotations at {ann}")
+    parts = []
+    for f in sorted(ann.glob("*.viratdata.objects.txt")):
+        scene = f.name[len("VIRAT_S_"):len("VIRAT_S_") + 4]
+        h = SHARED_DATA / "virat" / "homography" / f"VIRAT_{scene}_homography_img2world.txt"
+        model = geo.HomographySensor.from_matrix(geo.read_h_txt(h), 0.0, (640, 360))
+        parts.append(_inferred(f, "virat", model, "foot", ReadOptions(fps=23.976, start_ns=T0)))
+    df = pd.concat(parts)
+    acc, n = _accuracy(df)
+    print(f"\nVIRAT inferred class: accuracy {acc:.3f} on {n} person / vehicle tracks\n"
+          + pd.crosstab(df["truth"], df["got"]).to_string())
+    assert n >= 150 and acc >= 0.95
+
+
+def test_sdd_top_down_footprints():
+    """SDD (top-down; the annotators' boxes are loose, the scale estimated): measured 0.74 on 65
+    person / vehicle tracks of nexus video5 and deathCircle video2; cyclists mostly `unknown`."""
+    root = SHARED_DATA / "sdd"
+    if not root.is_dir():
+        pytest.skip(f"no SDD at {root}")
+    text = (root / "estimated_scales.yaml").read_text()
+    parts = []
+    for scene, video in (("nexus", "video5"), ("deathCircle", "video2")):
+        scale = float(re.search(scene + r":\n(?:.*\n)*?\s+" + video + r":\n\s+scale: ([0-9.]+)", text).group(1))
+        model = geo.HomographySensor.from_matrix(np.array([[scale, 0, 0], [0, -scale, 0], [0, 0, 1.0]]))
+        parts.append(_inferred(root / scene / video / "annotations.txt", "sdd", model, "centre",
+                               ReadOptions(start_ns=T0)))
+    df = pd.concat(parts)
+    acc, n = _accuracy(df)
+    print(f"\nSDD inferred class: accuracy {acc:.3f} on {n} person / vehicle tracks\n"
+          + pd.crosstab(df["truth"], df["got"]).to_string())
+    assert n >= 60 and acc >= 0.70
+    assert not ((df["truth"] == "person") & (df["got"] == "vehicle")).mean() > 0.15
+
+
+def test_decide_on_known_evidence():
+    """The rules on hand-made evidence: sizes decide where there are boxes, speeds where not."""
+    nan = np.nan
+    ev = classify.Evidence(
+        width_m=np.array([0.6, 2.0, 1.2, 0.6, nan, nan, nan, nan]),
+        height_m=np.array([1.7, 1.5, 1.0, 1.7, nan, nan, nan, nan]),
+        aspect=np.array([2.8, 0.75, 0.8, 2.8, nan, nan, nan, nan]),
+        speed_p50_mps=np.array([1.3, 0.0, 5.0, 6.0, 1.3, 9.0, 0.0, nan]),
+        speed_p90_mps=np.array([1.6, 0.1, 6.0, 7.0, 1.6, 10.0, 0.0, nan]))
+    assert list(classify.decide(ev)) == ["person", "vehicle", "vehicle", "unknown", "person", "vehicle",
+                                         "unknown", "unknown"]
+
+
+def _store(tmp_path, scale=0.025):
+    s = tmp_path / "s"
+    init_store(s, Site(49.87, 8.65, 150.0))
+    model = geo.HomographySensor.from_matrix(np.diag([scale, scale, 1.0]))
+    with writer(s, "test") as con:
+        d = model.to_dict(embed_terrain=True)
+        con.execute("INSERT INTO sensors VALUES (?, ?, ?, ?, ?, now())", ["cam", d["kind"], json.dumps(d), 1280, 720])
+    return s
+
+
+def _mot_file(path, with_class: bool, id0: int = 1):
+    """Two walkers (30 x 80 px boxes = 0.75 x 2 m at 1.4 m/s) and two cars (180 x 80 px = 4.5 x 2 m,
+    8 m/s), 10 fps for 20 s, 0.025 m per pixel; MOT tracker output (10 columns) or ground truth (9)."""
+    lines = []
+    for tid, (w, h, v) in enumerate([(30, 80, 1.4), (30, 80, 1.4), (180, 80, 8.0), (180, 80, 8.0)], start=id0):
+        for f in range(1, 201):
+            left = 100 + (f - 1) * 0.1 * v / 0.025
+            top = 200 + 150 * (tid - id0)
+            rest = f"1,{1 if w < 100 else 3},1" if with_class else "1,-1,-1,-1"
+            lines.append(f"{f},{tid},{left:.1f},{top:.1f},{w},{h},{rest}")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _tracks(store):
+    con = connect(store)
+    try:
+        return con.execute("SELECT track_id, class, class_source FROM tracks ORDER BY track_id").fetchall()
+    finally:
+        con.close()
+
+
+def test_ingest_infers_the_class_and_says_so(tmp_path):
+    s = _store(tmp_path)
+    opts = ReadOptions(fps=10.0, start_ns=T0)
+    ingest_file(s, _mot_file(tmp_path / "trk.txt", False), "cam", "mot", opts, link=False)
+    assert _tracks(s) == [("cam:1", "person", "inferred"), ("cam:2", "person", "inferred"),
+                          ("cam:3", "vehicle", "inferred"), ("cam:4", "vehicle", "inferred")]
+    s2 = _store(tmp_path / "b")
+    ingest_file(s2, _mot_file(tmp_path / "gt.txt", True), "cam", "mot", opts, link=False)
+    assert {(c, src) for _, c, src in _tracks(s2)} == {("person", "input"), ("vehicle", "input")}
+    s3 = _store(tmp_path / "c")
+    ingest_file(s3, _mot_file(tmp_path / "trk.txt", False), "cam", "mot", ReadOptions(fps=10.0, start_ns=T0,
+                                                                                    default_class="person"), link=False)
+    assert {(c, src) for _, c, src in _tracks(s3)} == {("person", "default")}
+
+
+def test_older_store_gets_the_column(tmp_path):
+    """A tracks table without class_source (a store made before it): the next ingest adds the
+    column; the rows written before hold NULL there."""
+    s = _store(tmp_path)
+    opts = ReadOptions(fps=10.0, start_ns=T0)
+    ingest_file(s, _mot_file(tmp_path / "a.txt", False), "cam", "mot", opts, link=False)
+    with writer(s, "test") as con:
+        con.execute("ALTER TABLE tracks DROP COLUMN class_source")
+    ingest_file(s, _mot_file(tmp_path / "b.txt", False, id0=11), "cam", "mot", opts, link=False)
+    rows = _tracks(s)
+    assert [r[2] for r in rows if r[0] in ("cam:1", "cam:2", "cam:3", "cam:4")] == [None] * 4
+    assert {(r[1], r[2]) for r in rows if r[0] in ("cam:11", "cam:12", "cam:13", "cam:14")} == {
+        ("person", "inferred"), ("vehicle", "inferred")}
