@@ -20,7 +20,8 @@ def register(sub):
         "--since/--until each sensor resumes where the last run's events became final; with them, the "
         "events starting in [since, until) are replaced. Re-running a window gives the same events.")
     p.add_argument("store", type=Path, help="the store directory")
-    p.add_argument("--rules", type=Path, default=None, help="rule set TOML (default: the shipped events/default.toml)")
+    p.add_argument("--rules", type=Path, default=None, help="rule set TOML (default: the one the store's ingest profiles name, e.g. "
+                   "events/gps-vehicles.toml for bods; else the shipped events/default.toml)")
     p.add_argument("--since", default=None, help="window start, ISO 8601 UTC (e.g. 2026-01-02T00:00:00Z)")
     p.add_argument("--until", default=None, help="window end (exclusive), ISO 8601 UTC")
     p.add_argument("--executor", choices=["local", "dask"], default="local",
@@ -58,7 +59,8 @@ def run(args) -> int:
     if not args.quiet:
         lo, hi = summary["window"]
         print(f"run {summary['run_id']}: {summary['n_events']} events from {summary['n_obs']} observations "
-              f"(window {lo or 'start'} .. {hi or 'end'}; {summary['deleted']} earlier events replaced)")
+              f"(window {lo or 'start'} .. {hi or 'end'}; {summary['deleted']} earlier events replaced; "
+              f"rules {summary['rules_file']})")
         for typ, n in summary["counts"].items():
             print(f"  {typ:<13} {n}")
     return 0

@@ -27,7 +27,7 @@ import pandas as pd
 import pyarrow as pa
 
 from ..store import transact
-from . import composite, engine
+from . import composite, engine, ruleset
 from .rules import load_rules
 
 log = logging.getLogger("iu_tracks")
@@ -157,6 +157,8 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
     events on a Dask cluster instead of in this process; the run still commits once, here.
     Returns a summary: run_id, window, counts by type, and more.
     """
+    if rules_path is None:  # the rule set the store's ingest profiles name (ruleset.py), else the default
+        rules_path = ruleset.named_by_store(store)
     rules = load_rules(rules_path)
     M = int(rules.margin_s() * NS)
     stages = ["read", "extract", "write"]
@@ -229,6 +231,7 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
                                                scope="extract")
     step(2)
     return {"run_id": run_id, "window": (_iso(win_lo), _iso(win_hi)), "counts": counts, "rules": rules.sha256,
+            "rules_file": rules.source,
             **{k: details[k] for k in ("n_events", "n_obs", "deleted", "incremental", "sensors", "obs_without_position")}}
 
 

@@ -247,6 +247,8 @@ class Profile:
     smooth: SmoothParams = opt(SmoothParams(), "", "[smooth] (iu_tracks.smooth.SmoothParams)")
     link: LinkSpec = opt(LinkSpec(), "", "[link]")
     chips: ChipsSpec = opt(ChipsSpec(), "", "[chips]")
+    rules: str = opt("", "", "the event rule set this data needs, used by `extract` without --rules: a file of "
+                     "events/ (e.g. \"gps-vehicles.toml\") or a path beside the profile; empty = events/default.toml")
     path: Path | None = opt(None, "", "the file the profile was loaded from")
 
 
@@ -289,13 +291,13 @@ def _columns(data: dict, where: str) -> ColumnsSpec:
 def profile_from_dict(data: dict, source: str, name: str = "") -> Profile:
     """Build and validate a Profile from a parsed TOML document; `source` names it in errors."""
     data = dict(data)
-    top = {k: data.pop(k) for k in ("name", "description", "reader") if k in data}
+    top = {k: data.pop(k) for k in ("name", "description", "reader", "rules") if k in data}
     tables = {"source", "columns", "time", "coords", "classes", "skip", "smooth", "link", "chips"}
     unknown = sorted(set(data) - tables)
     if unknown:
         raise ConfigError(f"{source}: unknown key(s) or table(s) {', '.join(map(repr, unknown))}; expected "
-                          f"name, description, reader and tables {', '.join(sorted(tables))}")
-    for key in ("name", "description"):
+                          f"name, description, reader, rules and tables {', '.join(sorted(tables))}")
+    for key in ("name", "description", "rules"):
         if key in top and not isinstance(top[key], str):
             _fail(source, key, top[key], "text")
     reader = top.get("reader", "table")
@@ -340,7 +342,7 @@ def profile_from_dict(data: dict, source: str, name: str = "") -> Profile:
     chips.check(f"{source} [chips]")
     prof = Profile(name=top.get("name") or name, description=top.get("description", ""), reader=reader,
                    source=src, columns=cols, time=tim, coords=crd, classes=cla, skip=tuple(skips),
-                   smooth=smooth, link=link, chips=chips)
+                   smooth=smooth, link=link, chips=chips, rules=top.get("rules", ""))
     _check_consistency(prof, source)
     return prof
 
