@@ -8,7 +8,7 @@
    thread (and a check that its events are the same), and called one track at a time (what a
    per-track loop costs). Also printed: the two-thread critical path (per-thread CPU times: what
    the wall time would be on two idle cores) and, at 10 Hz, the CPU time of each stage.
-2. Type II (MEET, FOLLOW): cost per observation at 1k, 2k, 5k and 10k tracks at constant density
+2. Type II (MEET, FOLLOW, ALONGSIDE): cost per observation at 1k, 2k, 5k and 10k tracks at constant density
    (the area grows with the number of tracks), relative to 1k; baseline: an all-pairs search
    (every pair of tracks present at a tick, distances at that tick: the same-tick half of the
    candidate search only, so a lower bound of what all pairs cost), timed on a sample of ticks
@@ -36,6 +36,7 @@ import shapely
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from iu_tracks.events import engine, pairs  # noqa: E402
+from iu_tracks.events.together import alongside  # noqa: E402
 from iu_tracks.events.rules import load_rules, rules_from_dict  # noqa: E402
 
 NS = 1_000_000_000
@@ -171,7 +172,8 @@ def critical_path(obs, tracks, objs, rules, repeat=3):
 
 
 def bench_intrinsic(quick):
-    rules = rules_from_dict({"MEET": {"enabled": False}, "FOLLOW": {"enabled": False}}, source="bench")
+    rules = rules_from_dict({"MEET": {"enabled": False}, "FOLLOW": {"enabled": False}, "ALONGSIDE": {"enabled": False}},
+                            source="bench")
     print(f"1. intrinsic + Type I (target: >= 5 M obs/s; {engine.default_threads(10**6)} thread(s) by default here)")
     for rate in (10, 25):
         n_tracks = 1000 if quick else 2000
@@ -220,7 +222,8 @@ def bench_intrinsic(quick):
 # and a walker at >= 1 m/s leaves 1.5 m in under 1.5 s < t_min (no walking stretch is a stay):
 # both then find the planted stands (5 s in every 25 s), which the figures below check.
 
-STOP_ONLY = ("START", "END", "TURN", "SPEED_CHANGE", "ENTER", "EXIT", "DWELL", "APPROACH", "DEPART", "MEET", "FOLLOW")
+STOP_ONLY = ("START", "END", "TURN", "SPEED_CHANGE", "ENTER", "EXIT", "DWELL", "APPROACH", "DEPART", "MEET", "FOLLOW",
+             "ALONGSIDE")
 STAY_RADIUS_M = 1.5
 
 
@@ -340,7 +343,7 @@ def all_pairs_lagged(g, ticks, lag_ticks, chunk=200):
 
 
 def bench_pairs(quick):
-    print("2. Type II (MEET + FOLLOW) at constant density (one track per 400 m2), 60 s at 10 Hz "
+    print("2. Type II (MEET + FOLLOW + ALONGSIDE) at constant density (one track per 400 m2), 60 s at 10 Hz "
           "(targets: cost per obs within 3x of the 1k cost; >= 50x all pairs at 5k)")
     rules = load_rules()
     base_cost = None
@@ -353,14 +356,15 @@ def bench_pairs(quick):
         t_grid, g = best(lambda: pairs.resample(b, every), repeat=2)
         t_meet, _ = best(lambda: pairs._meet(b, g, engine.Events(b)), repeat=2)
         t_fol, _ = best(lambda: pairs._follow(b, g, engine.Events(b)), repeat=2)
+        t_al, _ = best(lambda: alongside(b, g, engine.Events(b)), repeat=2)
         out = engine.Events(b)
         pairs.extract(b, out)
         n_ev = sum(len(p["t0"]) for p in out.parts)
-        t = t_grid + t_meet + t_fol
+        t = t_grid + t_meet + t_fol + t_al
         cost = t / len(obs) * 1e9
         base_cost = base_cost or cost
         line = (f"   {n_tracks:>6,} tracks, {len(obs):>9,} obs: {t:6.3f} s (grid {t_grid:.3f}, MEET {t_meet:.3f}, "
-                f"FOLLOW {t_fol:.3f}), {n_ev:>5} events, {cost:6.1f} ns/obs = {cost / base_cost:4.2f}x the 1k cost per obs"
+                f"FOLLOW {t_fol:.3f}, ALONGSIDE {t_al:.3f}), {n_ev:>5} events, {cost:6.1f} ns/obs = {cost / base_cost:4.2f}x the 1k cost per obs"
                 f" [{'met' if cost <= 3 * base_cost else 'MISSED'}: <= 3x]")
         if n_tracks == 5000:
             all_ticks = np.unique(g["k"])

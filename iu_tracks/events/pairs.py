@@ -146,8 +146,12 @@ def same_tick_pairs(k, x, y, cell):
     ucx = (uniq >> 16) & _MASK16
     ucy = uniq & _MASK16
     I, J = [], []
-    # within a cell: i < j
-    i, j = _join(uniq, starts, cnt, uniq, starts, cnt, uniq)
+    # within a cell: i < j (only cells of two or more samples: no key lookup needed)
+    many = np.flatnonzero(cnt > 1)
+    c = cnt[many]
+    owner, off = A.expand_ranges(np.zeros(len(many), np.int64), c * c)
+    i = starts[many][owner] + off // c[owner]
+    j = starts[many][owner] + off % c[owner]
     keep = i < j
     I.append(i[keep])
     J.append(j[keep])
@@ -190,18 +194,19 @@ def lagged_pairs(k, x, y, cell, lag_ticks, follower, leader, parts=1):
     ucy = funiq & _MASK16
     F, L = [], []
     back = -(-int(lag_ticks) // B)  # buckets before the follower's that can hold its leaders
+    # tick and position in key order: the joins' positions run in that order (cache-friendly gathers)
+    kf, xf, yf, kl, xl, yl = k[fs], x[fs], y[fs], k[ls], x[ls], y[ls]
     for dtb in range(0, -back - 1, -1):
         ok = tb + dtb >= 0
         for dx, dy in _FULL:
             tgt = np.where(ok, _pack(np.maximum(tb + dtb, 0), ucx + dx, ucy + dy), -1)
             i, j = _join(funiq, fstarts, fcnt, luniq, lstarts, lcnt, tgt)
-            f, l_ = fs[i], ls[j]
-            lag = k[f] - k[l_]
+            lag = kf[i] - kl[j]
             keep = (lag >= 0) & (lag <= lag_ticks)
-            f, l_ = f[keep], l_[keep]
-            keep = np.hypot(x[f] - x[l_], y[f] - y[l_]) <= cell
-            F.append(f[keep])
-            L.append(l_[keep])
+            i, j = i[keep], j[keep]
+            keep = np.hypot(xf[i] - xl[j], yf[i] - yl[j]) <= cell
+            F.append(fs[i[keep]])
+            L.append(ls[j[keep]])
     return np.concatenate(F), np.concatenate(L)
 
 
@@ -211,7 +216,8 @@ def _pairable(b, ta, tb):
     keep = ta != tb
     if b.rules.base("type2").same_sensor_only:
         _, code = np.unique(np.asarray(b.sensor, dtype=str), return_inverse=True)  # per track, small
-        keep &= code[ta] == code[tb]
+        if code.max(initial=0) > 0:  # one sensor: every pair is of one sensor
+            keep &= code[ta] == code[tb]
     return keep
 
 

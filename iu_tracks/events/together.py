@@ -92,8 +92,10 @@ def _segment_ticks(g) -> tuple[np.ndarray, np.ndarray]:
     """First and last grid tick of each segment (grid samples are in segment, then tick, order)."""
     seg, k = g["seg"], g["k"]
     n_seg = int(seg.max()) + 1 if len(seg) else 0
-    first = np.full(n_seg, np.iinfo(np.int64).max, np.int64)
-    last = np.full(n_seg, np.iinfo(np.int64).min, np.int64)
-    np.minimum.at(first, seg, k)
-    np.maximum.at(last, seg, k)
+    first = np.zeros(n_seg, np.int64)
+    last = np.zeros(n_seg, np.int64)
+    if len(seg):
+        st = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]])
+        en = np.r_[st[1:] - 1, len(seg) - 1]
+        first[seg[st]], last[seg[st]] = k[st], k[en]
     return first, last
