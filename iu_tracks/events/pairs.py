@@ -1,4 +1,4 @@
-"""Type II events (track x track): MEET and FOLLOW.
+"""Type II events (track x track): MEET and FOLLOW (ALONGSIDE: together.py, on the same grid).
 
 Tracks are resampled onto one time grid (ticks of `motion.grid_dt_s`, aligned to the UTC epoch so
 that every window of a run sees the same ticks). Candidate pairs come from a spatio-temporal hash
@@ -32,7 +32,7 @@ _FULL = tuple((dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1))
 
 
 def extract(b, out) -> None:
-    want = [t for t in ("MEET", "FOLLOW") if b.rules.enabled(t)]
+    want = [t for t in ("MEET", "FOLLOW", "ALONGSIDE") if b.rules.enabled(t)]
     if not want or b.n_tracks < 2:
         return
     enabled = np.zeros(b.n_tracks, bool)
@@ -47,6 +47,10 @@ def extract(b, out) -> None:
         _meet(b, g, out)
     if "FOLLOW" in want:
         _follow(b, g, out)
+    if "ALONGSIDE" in want:
+        from .together import alongside
+
+        alongside(b, g, out)
 
 
 def resample(b, track_mask) -> dict:
@@ -142,8 +146,12 @@ def same_tick_pairs(k, x, y, cell):
     ucx = (uniq >> 16) & _MASK16
     ucy = uniq & _MASK16
     I, J = [], []
-    # within a cell: i < j
-    i, j = _join(uniq, starts, cnt, uniq, starts, cnt, uniq)
+    # within a cell: i < j (only cells of two or more samples: no key lookup needed)
+    many = np.flatnonzero(cnt > 1)
+    c = cnt[many]
+    owner, off = A.expand_ranges(np.zeros(len(many), np.int64), c * c)
+    i = starts[many][owner] + off // c[owner]
+    j = starts[many][owner] + off % c[owner]
     keep = i < j
     I.append(i[keep])
     J.append(j[keep])
@@ -186,18 +194,19 @@ def lagged_pairs(k, x, y, cell, lag_ticks, follower, leader, parts=1):
     ucy = funiq & _MASK16
     F, L = [], []
     back = -(-int(lag_ticks) // B)  # buckets before the follower's that can hold its leaders
+    # tick and position in key order: the joins' positions run in that order (cache-friendly gathers)
+    kf, xf, yf, kl, xl, yl = k[fs], x[fs], y[fs], k[ls], x[ls], y[ls]
     for dtb in range(0, -back - 1, -1):
         ok = tb + dtb >= 0
         for dx, dy in _FULL:
             tgt = np.where(ok, _pack(np.maximum(tb + dtb, 0), ucx + dx, ucy + dy), -1)
             i, j = _join(funiq, fstarts, fcnt, luniq, lstarts, lcnt, tgt)
-            f, l_ = fs[i], ls[j]
-            lag = k[f] - k[l_]
+            lag = kf[i] - kl[j]
             keep = (lag >= 0) & (lag <= lag_ticks)
-            f, l_ = f[keep], l_[keep]
-            keep = np.hypot(x[f] - x[l_], y[f] - y[l_]) <= cell
-            F.append(f[keep])
-            L.append(l_[keep])
+            i, j = i[keep], j[keep]
+            keep = np.hypot(xf[i] - xl[j], yf[i] - yl[j]) <= cell
+            F.append(fs[i[keep]])
+            L.append(ls[j[keep]])
     return np.concatenate(F), np.concatenate(L)
 
 
@@ -207,7 +216,8 @@ def _pairable(b, ta, tb):
     keep = ta != tb
     if b.rules.base("type2").same_sensor_only:
         _, code = np.unique(np.asarray(b.sensor, dtype=str), return_inverse=True)  # per track, small
-        keep &= code[ta] == code[tb]
+        if code.max(initial=0) > 0:  # one sensor: every pair is of one sensor
+            keep &= code[ta] == code[tb]
     return keep
 
 
@@ -367,6 +377,7 @@ def _follow(b, g, out):
     gap = _same_tick_distance(g, f, tl)
     cl, cg, cn = A.cumsum0(lag_s), A.cumsum0(np.nan_to_num(gap)), A.cumsum0(np.isfinite(gap).astype(float))
     cd = A.cumsum0(lat)
+    cs = A.cumsum0(np.hypot(g["vx"][f], g["vy"][f]))  # the follower's speed (finite: vx, vy are)
     n_rows = e - s + 1
     lag_mean = (cl[e + 1] - cl[s]) / n_rows
     ng = cn[e + 1] - cn[s]
@@ -374,9 +385,10 @@ def _follow(b, g, out):
         gap_mean = np.where(ng > 0, (cg[e + 1] - cg[s]) / ng, np.nan)
     lat_mean = (cd[e + 1] - cd[s]) / n_rows
     score = n_rows / (k[e] - k[s] + 1)
+    sp_mean = (cs[e + 1] - cs[s]) / n_rows
     attrs = [{"lag_mean_s": float(a), "gap_mean_m": None if not np.isfinite(c) else float(c),
-              "path_offset_mean_m": float(o), "duration_s": float((k[e_] - k[s_]) * dt) / NS}
-             for a, c, o, s_, e_ in zip(lag_mean, gap_mean, lat_mean, s, e)]
+              "path_offset_mean_m": float(o), "speed_mean_mps": float(v), "duration_s": float((k[e_] - k[s_]) * dt) / NS}
+             for a, c, o, v, s_, e_ in zip(lag_mean, gap_mean, lat_mean, sp_mean, s, e)]
     out.add("FOLLOW", k[s] * dt, k[e] * dt, tf[s], tl[s], attrs=attrs, score=score)
 
 
