@@ -5,14 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from helpers import IDENTITY_H, SHARED_DATA, run_cli
+from helpers import IDENTITY_H, need_shared, run_cli
 
 
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
-    if not SHARED_DATA.is_dir():
-        pytest.skip(f"the shared data folder {SHARED_DATA} is not beside the repo")
-    return SHARED_DATA
+    """../shared/data beside the project root (helpers.SHARED_DATA); skips with a reason if absent."""
+    return need_shared()
 
 
 @pytest.fixture

@@ -8,8 +8,20 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = REPO.parent / "shared" / "data"
+# The corpus beside the project root, read in place; IU_TRACKS_SHARED_DATA points elsewhere (or at
+# nothing, to check that every test reading it skips when it is absent).
+SHARED_DATA = Path(os.environ.get("IU_TRACKS_SHARED_DATA") or REPO.parent / "shared" / "data")
 IDENTITY_H = "1 0 0\n0 1 0\n0 0 1\n"
+
+
+def need_shared(*parts: str) -> Path:
+    """The shared data path `SHARED_DATA/parts...`; skips the calling test with a reason when absent."""
+    import pytest
+
+    path = SHARED_DATA.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"the shared data {path} is not beside the repo")
+    return path
 
 
 def run_cli(*args, check=None, env=None, timeout=600) -> subprocess.CompletedProcess:

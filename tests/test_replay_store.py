@@ -17,11 +17,11 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import SHARED_DATA as SHARED
 
 from iu_tracks.geo import homography, lvcs_to_geodetic
 from iu_tracks.store import Site, connect, init_store, writer
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 VIRAT = SHARED / "virat"
 VIRAT_CLIP = "VIRAT_S_010003_01_000111_000137"
 VIRAT_FPS = 23.976

@@ -17,6 +17,7 @@ import random
 import sqlite3
 import sys
 import time
+import warnings
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -78,7 +79,15 @@ class Location:
         return bool(self.data_path and self.data_path.startswith("s3://"))
 
 
+# duckdb 1.5.5 hands TIMESTAMPTZ columns to pandas (`.df()`, `fetch_df`) with
+# DataFrame.drop(inplace=True), which pandas 3.1 deprecates (Pandas4Warning) in every such call: a
+# warning about duckdb's internals the user can do nothing about. Silenced for that message only,
+# from the first connection on (pyproject's pytest filterwarnings carries the same line).
+PANDAS_HANDOFF_WARNING = r"The inplace keyword in DataFrame\.drop is deprecated"
+
+
 def _raw_connection(loc: Location = Location(), spatial: bool = True) -> duckdb.DuckDBPyConnection:
+    warnings.filterwarnings("ignore", PANDAS_HANDOFF_WARNING, DeprecationWarning)
     con = duckdb.connect(config=dict(extensions.CONNECTION_CONFIG))
     extensions.load(con, [e for e in loc.extensions if spatial or e != "spatial"])
     con.execute("SET TimeZone = 'UTC'")

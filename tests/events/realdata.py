@@ -12,7 +12,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from helpers import SHARED_DATA as DATA  # noqa: E402 - tests/helpers.py: one place for the path
+
 NS = 1_000_000_000
 T0 = 1_767_225_600 * NS
 

@@ -23,9 +23,7 @@ FLOOR = {"eth": (0.62, 0.66), "hotel": (0.42, 0.95), "zara01": (0.85, 0.75), "st
 
 
 @pytest.fixture(scope="module")
-def figures():
-    if not RD.DATA.is_dir():
-        pytest.skip(f"the shared data folder {RD.DATA} is not beside the repo")
+def figures(shared_data):
     rows = []
     for name, (obsmat, groups, fps) in RD.CROWDS.items():
         obs, tracks = RD.load_obsmat(obsmat, fps, name)

@@ -15,7 +15,7 @@ from iu_tracks.events.rules import load_rules
 from iu_tracks.resources import folder
 
 
-def test_eth_ucy_group_pairs():
+def test_eth_ucy_group_pairs(shared_data):
     """Prints, per sequence, the share of annotated group pairs that get MEET / FOLLOW, and the
     share of co-existing non-group pairs that do (the false-positive rate).
 
@@ -44,7 +44,7 @@ def test_eth_ucy_group_pairs():
         assert by.loc[seq, "other_MEET|FOLLOW"] <= ceiling[seq], (seq, by.loc[seq, "other_MEET|FOLLOW"])
 
 
-def test_bus_stops_against_movingpandas():
+def test_bus_stops_against_movingpandas(shared_data):
     """STOP on BODS buses (a fix every ~30 s) against MovingPandas' TrajectoryStopDetector.
 
     MovingPandas: all fixes within a 20 m diameter for at least 60 s. Ours (events/gps-vehicles.toml):
@@ -78,9 +78,9 @@ def test_bus_stops_against_movingpandas():
     assert m["n_truth"] >= 30 and m["f1"] >= 0.55
 
 
-def test_virat_truth_reader():
+def test_virat_truth_reader(shared_data):
     """VIRAT mapping files: 6 entering and 8 exiting a facility across the 11 clips (SOURCE.md)."""
-    ann = RD.DATA / "virat" / "annotations"
+    ann = shared_data / "virat" / "annotations"
     frames = []
     for mp in sorted(ann.glob("*.mapping.txt")):
         clip = mp.name.split(".")[0]

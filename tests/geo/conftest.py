@@ -1,25 +1,11 @@
-"""Shared fixtures for the georegistration tests: the shared data directory, synthetic cameras."""
+"""Fixtures for the georegistration tests: synthetic cameras (the shared data is tests/conftest.py's)."""
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from iu_tracks.geo import FrameCamera
-
-# The corpus lives beside the project root and is read in place, never copied into the repo.
-SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
-
-
-@pytest.fixture(scope="session")
-def shared_data() -> Path:
-    """/work/shared/data (or wherever `shared/` sits beside the checkout); skips if absent."""
-    if not SHARED_DATA.is_dir():
-        pytest.skip(f"shared data directory {SHARED_DATA} is not present")
-    return SHARED_DATA
-
 
 def _look_at(centre: object, target: object) -> np.ndarray:
     """World -> camera rotation of a camera at `centre` looking at `target`, image up ~ world up."""
