@@ -281,9 +281,9 @@ def test_a_reader_sees_before_or_after_a_commit_never_between(tmp_path):
             if proc.poll() is not None:
                 break
     finally:
-        proc.wait(timeout=120)
+        _, err = proc.communicate(timeout=120)  # waits and closes the pipes
         pinned.close()
-    assert proc.returncode == 0, proc.stderr.read()
+    assert proc.returncode == 0, err
     e, m, me = con.execute(check).fetchone()
     con.close()
     assert (e, m) == (n_commits * k, 2 * n_commits * k)

@@ -20,7 +20,8 @@ def register(sub):
         "--since/--until each sensor resumes where the last run's events became final; with them, the "
         "events starting in [since, until) are replaced. Re-running a window gives the same events.")
     p.add_argument("store", type=Path, help="the store directory")
-    p.add_argument("--rules", type=Path, default=None, help="rule set TOML (default: the shipped events/default.toml)")
+    p.add_argument("--rules", type=Path, default=None, metavar="FILE|NAME",
+                   help="a rule set TOML, or a shipped rule set's name, e.g. sim or gps-vehicles (default: events/default.toml)")
     p.add_argument("--since", default=None, help="window start, ISO 8601 UTC (e.g. 2026-01-02T00:00:00Z)")
     p.add_argument("--until", default=None, help="window end (exclusive), ISO 8601 UTC")
     p.add_argument("--executor", choices=["local", "dask"], default="local",

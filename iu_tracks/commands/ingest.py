@@ -34,7 +34,7 @@ def register(sub):
     p.add_argument("files", type=Path, nargs="+", metavar="FILE")
     p.add_argument("--sensor", required=True, help="sensor the file comes from")
     p.add_argument("--format", metavar="NAME", help=f"input format: {', '.join(formats)}")
-    p.add_argument("--profile", type=Path, metavar="FILE.toml", help="an ingest profile file instead of --format")
+    p.add_argument("--profile", type=Path, metavar="FILE.toml", help="an ingest profile file (or a shipped profile's name) instead of --format")
     p.add_argument("--fps", type=float, help="frame rate, frames per second (formats timed by frame number)")
     p.add_argument("--start", help="UTC time of the first frame (MOT frame 1, VIRAT frame 0), ISO 8601")
     p.add_argument("--class", dest="default_class", default="unknown",

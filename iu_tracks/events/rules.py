@@ -327,8 +327,11 @@ def default_path() -> Path:
 
 
 def load_rules(path=None) -> RuleSet:
-    """Load and validate a rule set (None: the shipped `events/default.toml`); ConfigError names the key."""
-    path = Path(path) if path is not None else default_path()
+    """Load and validate a rule set: a file, or a shipped rule set's name (`sim` -> events/sim.toml;
+    None: events/default.toml); ConfigError names the key."""
+    from ..resources import resolve
+
+    path = resolve("events", path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:

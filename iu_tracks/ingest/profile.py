@@ -420,9 +420,12 @@ def shipped_profiles() -> dict[str, Path]:
 
 
 def find_profile(fmt: str | None, profile_path=None) -> Profile:
-    """The profile for `--format NAME` (ingest/NAME.toml) or `--profile FILE.toml`."""
+    """The profile for `--format NAME` (ingest/NAME.toml) or `--profile FILE.toml` (or a shipped
+    profile's name)."""
     if profile_path is not None:
-        prof = load_profile(profile_path)
+        from ..resources import resolve
+
+        prof = load_profile(resolve("ingest", profile_path))
         if fmt and fmt != prof.name:
             raise UsageError(f"--format {fmt!r} and --profile {profile_path} (format {prof.name!r}) disagree; give one")
         return prof

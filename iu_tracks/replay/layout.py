@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
-from ..resources import folder
+from ..resources import folder, resolve
 
 VIEW_KINDS = ("map", "ground", "camera", "timeline", "log", "chips", "info")
 CONTAINER_KINDS = ("horizontal", "vertical", "grid", "tabs")
@@ -124,17 +124,7 @@ def default_layout_path() -> Path:
 
 def resolve_layout_path(layout: str | Path | None) -> Path:
     """A layout file: a path, or the name of a shipped layout (`review` -> replay/review.toml)."""
-    if layout is None:
-        return default_layout_path()
-    p = Path(layout)
-    if p.is_file():
-        return p
-    if p.suffix == "" and p.parent == Path("."):
-        shipped = folder("replay") / f"{p.name}.toml"
-        if shipped.is_file():
-            return shipped
-    known = sorted(x.stem for x in folder("replay").glob("*.toml"))
-    raise ConfigError(f"layout {str(layout)!r} is neither a file nor a shipped layout (shipped: {', '.join(known)})")
+    return resolve("replay", layout)
 
 
 def load_layout(layout: str | Path | None = None) -> Layout:
