@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from datetime import datetime
 from pathlib import Path
 
 from ..store import connect
@@ -20,31 +21,70 @@ def register(sub):
 
 
 def status(con, n_runs: int = 5) -> dict:
-    """Per sensor: tracks, observations, data extent, last ingest, watermark and lag (seconds of
-    data not yet final); and the last runs."""
+    """Per sensor: tracks, observations, data extent, last ingest; `final_until` (events starting
+    before it are final: the watermark), `extracted_until` (the data's end when the last extract
+    ran: events after `final_until` up to it are provisional, re-derived by the next run) and
+    `lag_s` (seconds of data not yet extracted at all: the data's end now minus extracted_until);
+    and the last runs."""
     sensors = con.execute("""
-        WITH obs AS (SELECT sensor, count(*) AS n_tracks, sum(n_obs) AS n_obs, max(t_end) AS data_until
-                     FROM tracks GROUP BY sensor),
+        WITH obs AS (SELECT sensor, count(*) AS n_tracks, sum(n_obs) AS n_obs, min(t_start) AS data_from,
+                            max(t_end) AS data_until FROM tracks GROUP BY sensor),
              ing AS (SELECT sensor, max(r.finished) AS last_ingest FROM ingests i JOIN runs r ON r.run_id = i.ingest_id
                      GROUP BY sensor)
-        SELECT s.name, s.kind, coalesce(obs.n_tracks, 0), coalesce(obs.n_obs, 0), obs.data_until,
-               ing.last_ingest, w.covered_until,
-               CASE WHEN obs.data_until IS NULL THEN NULL
-                    WHEN w.covered_until IS NULL THEN NULL
-                    ELSE greatest(epoch(obs.data_until) - epoch(w.covered_until), 0) END AS lag_s
+        SELECT s.name, s.kind, coalesce(obs.n_tracks, 0), coalesce(obs.n_obs, 0), obs.data_from, obs.data_until,
+               ing.last_ingest, w.covered_until, r.details
         FROM sensors s LEFT JOIN obs ON obs.sensor = s.name LEFT JOIN ing ON ing.sensor = s.name
-        LEFT JOIN extract_watermarks w ON w.sensor = s.name
+        LEFT JOIN extract_watermarks w ON w.sensor = s.name LEFT JOIN runs r ON r.run_id = w.run_id
         ORDER BY s.name""").fetchall()
     runs = con.execute("""SELECT run_id, kind, started, finished, window_start, window_end, status
                           FROM runs ORDER BY started DESC NULLS LAST LIMIT ?""", [n_runs]).fetchall()
     iso = lambda t: None if t is None else t.isoformat().replace("+00:00", "Z")  # noqa: E731
+    out = []
+    for name, kind, n_tracks, n_obs, data_from, data_until, last_ingest, final, details in sensors:
+        seen = json.loads(details).get("sensors", {}).get(name, {}).get("to") if details else None
+        seen = None if seen is None else _dt(seen)
+        lag = None if seen is None or data_until is None else max((data_until - seen).total_seconds(), 0.0)
+        out.append(dict(name=name, kind=kind, tracks=n_tracks, observations=int(n_obs), data_from=iso(data_from),
+                        data_until=iso(data_until), last_ingest=iso(last_ingest), final_until=iso(final),
+                        extracted_until=iso(seen), lag_s=lag))
     return {
-        "sensors": [dict(name=r[0], kind=r[1], tracks=r[2], observations=int(r[3]), data_until=iso(r[4]),
-                         last_ingest=iso(r[5]), watermark=iso(r[6]),
-                         lag_s=None if r[7] is None else float(r[7])) for r in sensors],
+        "sensors": out,
         "runs": [dict(run_id=r[0], kind=r[1], started=iso(r[2]), finished=iso(r[3]), window_start=iso(r[4]),
                       window_end=iso(r[5]), status=r[6]) for r in runs],
     }
+
+
+def _dt(text: str) -> datetime:
+    return datetime.fromisoformat(text.replace("Z", "+00:00"))
+
+
+def _minutes(a: str, b: str) -> float:
+    return (_dt(b) - _dt(a)).total_seconds() / 60.0
+
+
+def _final(s: dict) -> str:
+    if s["final_until"] is None:
+        return "not extracted"
+    return "none yet" if _dt(s["final_until"]) <= _dt(s["data_from"]) else s["final_until"]
+
+
+def in_words(s: dict) -> str:
+    """One sensor's extraction state as a sentence (`status` prints one per sensor)."""
+    if s["data_until"] is None:
+        return f"{s['name']}: no tracks yet"
+    if s["final_until"] is None or s["extracted_until"] is None:
+        return f"{s['name']}: not extracted yet (run iu-tracks extract)"
+    final, seen = s["final_until"], s["extracted_until"]
+    if _final(s) == "none yet":
+        text = (f"{s['name']}: no events final yet; all {_minutes(s['data_from'], seen):.1f} minutes of data are "
+                f"provisional and are re-derived on the next run (an event is final once the data goes "
+                f"{_minutes(final, seen):.1f} minutes past it)")
+    else:
+        text = (f"{s['name']}: events final up to {final}; the last {_minutes(final, seen):.1f} minutes are "
+                "provisional and are re-derived on the next run")
+    if s["lag_s"]:
+        text += f"; {s['lag_s']:.0f} s of data since {seen} not extracted yet"
+    return text
 
 
 def run(args) -> int:
@@ -54,11 +94,13 @@ def run(args) -> int:
         print(json.dumps(st, indent=1))
         return 0
     w = sys.stdout.write
-    w(f"{'sensor':<12}{'kind':<12}{'tracks':>8}{'obs':>10}  {'data until':<28}{'last ingest':<28}{'watermark':<28}{'lag s':>8}\n")
+    w(f"{'sensor':<12}{'kind':<12}{'tracks':>8}{'obs':>10}  {'data until':<28}{'last ingest':<28}{'final until':<28}{'lag s':>8}\n")
     for s in st["sensors"]:
         lag = "-" if s["lag_s"] is None else f"{s['lag_s']:.0f}"
         w(f"{s['name']:<12}{s['kind']:<12}{s['tracks']:>8}{s['observations']:>10}  {s['data_until'] or '-':<28}"
-          f"{s['last_ingest'] or '-':<28}{s['watermark'] or 'not extracted':<28}{lag:>8}\n")
+          f"{s['last_ingest'] or '-':<28}{_final(s):<28}{lag:>8}\n")
+    w("\n" + "".join(in_words(s) + "\n" for s in st["sensors"]))
+    w("(lag: seconds of data after the last extract's end; final until: events starting before it are final)\n")
     w("\nlast runs:\n")
     for r in st["runs"]:
         window = f" window {r['window_start']} .. {r['window_end']}" if r["window_start"] else ""
