@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from helpers import run_cli
+from helpers import REPO, run_cli
 
 from iu_tracks.events.evaluate import evaluate, read_truth, stored_events
 from iu_tracks.store import connect
@@ -102,3 +105,54 @@ def test_the_summary_shows_composites_found_against_planted(demo):
         else:
             assert f"{typ} {stored.get(typ, 0)} found (none planted)" in line, (typ, line)
     assert (truth["type"] == "CONVOY").sum() > 0  # the 3-minute site plants convoys
+
+
+# -- the README's tour, run as printed --------------------------------------------------------------
+
+def tour_block() -> list[str]:
+    """The lines of the ```sh block under README.md's "## A short tour"."""
+    text = (REPO / "README.md").read_text()
+    section = text[text.index("## A short tour"):]
+    block = section[section.index("```sh\n") + 6:]
+    return block[:block.index("```")].splitlines()
+
+
+def _figures(text: str) -> dict:
+    """type -> (truth, found, precision, recall) from the demo's table or evaluate's."""
+    rows = {}
+    for ln in text.splitlines():
+        f = ln.split()
+        if len(f) >= 5 and f[0].replace("_", "").isupper() and f[1].isdigit() and f[2].isdigit():
+            rows[f[0]] = f
+    return rows
+
+
+def test_the_readme_tour_runs_as_printed_and_gives_the_demo_figures(demo, tmp_path):
+    """Each line of the tour as printed, in bash, from a folder whose .venv/bin holds `iu-tracks`
+    (this checkout's); only the demo's folder and the store (the D= and S= lines) are moved to
+    the test's. The closing `evaluate` must print the demo's own figures."""
+    out, p = demo
+    lines = tour_block()
+    assert lines[0] == ". .venv/bin/activate"
+    assert lines[1].startswith("D=/tmp/iu-tracks-demo/site ") and lines[2].startswith("S=/tmp/site1 ")
+    assert lines[-1].startswith("iu-tracks evaluate $S --truth $D/truth.csv")
+    lines[1], lines[2] = f"D={out / 'site'}", f"S={tmp_path / 'site1'}"
+    bin_ = tmp_path / ".venv" / "bin"
+    bin_.mkdir(parents=True)
+    (bin_ / "iu-tracks").write_text(f'#!/bin/sh\nPYTHONPATH="{REPO}" exec "{sys.executable}" -m iu_tracks "$@"\n')
+    (bin_ / "iu-tracks").chmod(0o755)
+    (bin_ / "activate").write_text(f'PATH="{bin_}:$PATH"\n')
+    script = "set -e\n" + "".join(f"echo '+ {i}'\n{ln}\n" for i, ln in enumerate(lines))
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env["PATH"] = "/usr/bin:/bin"  # no other iu-tracks: the activate line must put it there
+    res = subprocess.run(["bash", "-c", script], cwd=tmp_path, capture_output=True, text=True, env=env,
+                         timeout=900)
+    assert res.returncode == 0, (res.stdout[-3000:], res.stderr[-3000:])
+    assert (tmp_path / "events.csv").is_file() and (tmp_path / "window.rrd").is_file()
+    assert "events final up to" in res.stdout or "no events final yet" in res.stdout
+    evaluated = _figures(res.stdout[res.stdout.rindex(f"+ {len(lines) - 1}"):])
+    summary = _figures(p.stdout[p.stdout.index("against the planted truth"):p.stdout.index("composites")])
+    assert "ALL" in summary and set(evaluated) == set(summary)
+    for typ, (_, truth, found, prec, rec) in summary.items():
+        e = evaluated[typ]  # type truth pred tp fp fn prec recall f1
+        assert (e[1], e[2], e[6], e[7]) == (truth, found, prec, rec), (typ, e, summary[typ])

@@ -82,8 +82,7 @@ def run(args) -> int:
                           "--fps", s.fps, "--start", s.start_iso]), "ingest")
         done("ingest")
         # the rule set whose thresholds are the simulator's definitions of its planted events
-        rules = folder("events") / "sim.toml"
-        _check(_step(["extract", store, "--rules", rules]), "extract")
+        _check(_step(["extract", store, "--rules", "sim"]), "extract")
         done("extract")
         exports = {fmt: out / f"events.{fmt}" for fmt in ("csv", "parquet", "json")}
         for fmt, path in exports.items():
