@@ -156,3 +156,26 @@ def test_the_readme_tour_runs_as_printed_and_gives_the_demo_figures(demo, tmp_pa
     for typ, (_, truth, found, prec, rec) in summary.items():
         e = evaluated[typ]  # type truth pred tp fp fn prec recall f1
         assert (e[1], e[2], e[6], e[7]) == (truth, found, prec, rec), (typ, e, summary[typ])
+
+
+def test_a_replay_of_a_convoy_opens_on_its_own_lane_and_actors(demo, tmp_path):
+    """`replay --event ID`: the event's bar and its actors' track bars on a timeline of their own
+    above the others (which sort by type: a CONVOY's lanes come after the APPROACHes)."""
+    from iu_tracks.replay.source import event_actors, find_event
+    from test_replay import Recording
+
+    out, _ = demo
+    con = connect(out / "store")
+    eid = con.execute("SELECT event_id FROM events WHERE type = 'CONVOY' ORDER BY t_start LIMIT 1").fetchone()[0]
+    actors = list(dict.fromkeys(event_actors(find_event(con, eid))))
+    assert len(actors) >= 2
+    run_cli("replay", out / "store", "--event", eid, "-o", tmp_path / "c.rrd", check=0, timeout=600)
+    rec = Recording(tmp_path / "c.rrd")
+    _, states = rec.rows("/timeline/selection/event/000", "StateChange:state")
+    assert [s[0] for s in states if s] == [eid]
+    lanes = rec.under("/timeline/selection/actors/")
+    assert [next(s[0] for s in rec.rows(p, "StateChange:state")[1] if s) for p in lanes] == actors
+    bp = Recording(tmp_path / "c.rrd", store="blueprint")
+    origins = [v[0] if isinstance(v, list) else v for e in bp.entities for rb in bp.static.get(e, []) + bp.temporal.get(e, [])
+               for n in rb.schema.names if n.endswith("space_origin") for v in rb.column(n).to_pylist()]
+    assert sum("/timeline/selection" in v for v in origins) == 1 and sum(v == "/timeline" for v in origins) == 1, origins

@@ -1,4 +1,4 @@
-"""Helpers shared by the commands: argument types, time parsing, progress."""
+"""Helpers shared by the commands: argument types, time parsing (progress: iu_tracks/progress.py)."""
 
 from __future__ import annotations
 
@@ -34,14 +34,3 @@ def parse_time_ns(text: str) -> int:
 
 def iso_from_ns(t_ns: int) -> str:
     return str(np.datetime64(int(t_ns), "ns").astype("datetime64[us]")) + "Z"
-
-
-def show_progress(args) -> bool:
-    """Progress bars only on a terminal and not with --quiet."""
-    return sys.stderr.isatty() and not getattr(args, "quiet", False)
-
-
-def progress(args, total=None, desc="", unit="it"):
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit=unit, disable=not show_progress(args), file=sys.stderr, leave=False)

@@ -6,6 +6,7 @@ import logging
 from pathlib import Path
 
 from ..errors import UsageError
+from ..progress import for_command
 from ..store import CATALOG, connect, transact
 from ._util import command_parser
 
@@ -35,7 +36,7 @@ def file_count(store) -> int:
                for t in tables)
 
 
-def compact(store, keep_days: float, grace_hours: float) -> dict:
+def compact(store, keep_days: float, grace_hours: float, progress=None) -> dict:
     if keep_days < 0 or grace_hours < 0:
         raise UsageError("--keep-snapshots and --grace-hours must be >= 0")
     before = file_count(store)
@@ -50,10 +51,12 @@ def compact(store, keep_days: float, grace_hours: float) -> dict:
     for sql, params in steps:
         # transact: on a shared catalog a writer committing meanwhile makes the step run again
         transact(store, lambda con: con.execute(sql, params), "iu-tracks compact", scope="compact")
+        progress and progress.step(sql.split("ducklake_")[1].split("(")[0])  # an iu_tracks.progress.Progress
     return {"files_before": before, "files_after": file_count(store)}
 
 
 def run(args) -> int:
-    r = compact(args.store, args.keep_snapshots, args.grace_hours)
+    with for_command(args, "compact", "steps") as bar:
+        r = compact(args.store, args.keep_snapshots, args.grace_hours, progress=bar)
     log.info("compacted: %d live data files before, %d after", r["files_before"], r["files_after"])
     return 0

@@ -10,7 +10,8 @@ from pathlib import Path
 
 from ..errors import UsageError
 from ..resources import folder
-from ._util import command_parser, progress
+from ..progress import for_command
+from ._util import command_parser
 
 log = logging.getLogger("iu_tracks")
 MARKER = ".iu-tracks-demo"
@@ -61,10 +62,8 @@ def run(args) -> int:
     steps = ["generate", "init", "sensors", "objects", "ingest", "extract", "export", "evaluate"]
     if not args.no_replay:
         steps.append("replay")
-    with progress(args, total=len(steps), desc="demo", unit="step") as bar:
-        def done(name):
-            bar.set_postfix_str(name)
-            bar.update(1)
+    with for_command(args, "demo", "steps", total=len(steps)) as bar:
+        done = bar.step
 
         site = write_site(out / "site", seed=args.seed, minutes=args.minutes)
         done("generate")

@@ -6,7 +6,8 @@ import logging
 from pathlib import Path
 
 from ..errors import UsageError
-from ._util import command_parser, parse_time_ns, progress
+from ..progress import for_command
+from ._util import command_parser, parse_time_ns
 
 log = logging.getLogger("iu_tracks")
 
@@ -48,14 +49,10 @@ def run(args) -> int:
         executor = DaskExecutor(scheduler=args.scheduler, workers=args.workers, partition_s=args.partition_s)
     elif args.scheduler:
         raise UsageError("--scheduler needs --executor dask")
-    with progress(args, total=3, desc="extract", unit="step") as bar:
-        def report(stage, done, total):
-            bar.set_description(f"extract: {stage}")
-            bar.n = done
-            bar.refresh()
-
-        summary = run_extract(args.store, rules_path=args.rules, since_ns=since, until_ns=until, progress=report,
-                              executor=executor)
+    with for_command(args, "extract", "observations") as bar:
+        summary = run_extract(args.store, rules_path=args.rules, since_ns=since, until_ns=until,
+                              progress=lambda stage, done, total: bar.phase(stage), executor=executor)
+        bar.close(summary["n_obs"])
     if not args.quiet:
         lo, hi = summary["window"]
         print(f"run {summary['run_id']}: {summary['n_events']} events from {summary['n_obs']} observations "

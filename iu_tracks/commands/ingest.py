@@ -11,7 +11,8 @@ from ..errors import UsageError
 from ..ingest.pipeline import ChipOptions, ingest_file
 from ..ingest.profile import BUILTIN_READERS, shipped_profiles
 from ..ingest.readers import ReadOptions
-from ._util import command_parser, parse_time_ns, progress
+from ..progress import for_command
+from ._util import command_parser, parse_time_ns
 
 log = logging.getLogger("iu_tracks")
 MAX_REJECTS_SHOWN = 100
@@ -63,9 +64,10 @@ def run(args) -> int:
     chips = ChipOptions(args.video, args.frames, args.chip_format, args.chip_quality)
     status = EXIT_OK
     for f in args.files:
-        with progress(args, total=6, desc=f"ingest {f.name}", unit="step") as bar:
+        with for_command(args, f"ingest {f.name}", "steps") as bar:
             r = ingest_file(args.store, f, args.sensor, args.format, opts, progress=bar, profile=args.profile,
                             chips=chips, link=args.link)
+            bar.close(r.n_rows, "rows")
         if r.already and not chips.wanted:
             log.info("%s: already ingested for sensor %s; nothing added", f, args.sensor)
             continue

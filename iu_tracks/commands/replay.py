@@ -11,7 +11,8 @@ import time
 from pathlib import Path
 
 from ..errors import UsageError
-from ._util import command_parser, parse_time_ns, progress
+from ..progress import for_command
+from ._util import command_parser, parse_time_ns
 
 log = logging.getLogger("iu_tracks")
 
@@ -50,13 +51,10 @@ def run(args) -> int:
         raise UsageError(f"--port {args.port}: expected a TCP port in 1..65534")
     start = parse_time_ns(args.start) if args.start else None
     end = parse_time_ns(args.end) if args.end else None
-    bar = progress(args, desc="replay", unit="obs")
-    try:
+    with for_command(args, "replay", "rows") as bar:
         summary = write_replay(args.store, out=args.output, start_ns=start, end_ns=end, sensors=args.sensor,
                                tracks=args.track, event_id=args.event, spawn=args.spawn, web=args.web,
                                port=args.port, layout=args.layout, progress=bar.update)
-    finally:
-        bar.close()
     for msg in summary["messages"]:
         log.warning("note: %s", msg)
     if summary["window"]:

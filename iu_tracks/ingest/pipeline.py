@@ -114,7 +114,7 @@ class _Clock:
         r.cpu_main[name] = r.cpu_main.get(name, 0.0) + main - self.m
         self.t, self.c, self.m = now, cpu, main
         if self.progress is not None:
-            self.progress.update(1)
+            self.progress.step(name)  # an iu_tracks.progress.Progress
 
 
 def ingest_file(store, path, sensor: str, fmt: str | None, opts: ReadOptions, command: str | None = None,

@@ -8,7 +8,7 @@ panel on its interval.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import rerun as rr
 import rerun.blueprint as rrb
@@ -28,6 +28,7 @@ class ViewData:
     ground_bounds_m: tuple[float, float, float, float] | None = None  # x0, x1, y0, y1 (LVCS)
     trails: dict[str, float | None] = field(default_factory=dict)  # entity -> frames per s (None: no frame timeline)
     holds: dict[str, tuple[float, float | None]] = field(default_factory=dict)  # entity -> (hold_s, fps)
+    selected_event: bool = False  # the replay opens on an event: its lanes go on top (set by build)
 
 
 def _back(seconds: float, fps: float | None) -> rrb.VisibleTimeRanges:
@@ -74,7 +75,13 @@ def _views(layout: Layout, name: str, data: ViewData) -> list:
                                            overrides=_overrides(E.camera(sensor), data, p.trail_s), **kw))
         return views
     if spec.kind == "timeline":
-        return [rrb.StateTimelineView(origin=E.TIMELINE, name=spec.name)]
+        rest = rrb.StateTimelineView(origin=E.TIMELINE, name=spec.name,
+                                     contents=["+ $origin/**", f"- {E.TIMELINE_SELECTION}/**"])
+        if not data.selected_event:
+            return [rest]
+        # the event's own lane and its actors' first, above every other lane (which sort by type)
+        top = rrb.StateTimelineView(origin=E.TIMELINE_SELECTION, name=f"{spec.name}: the selected event")
+        return [rrb.Vertical(top, rest, row_shares=[1, 3])]
     if spec.kind == "log":
         return [rrb.TextLogView(origin=E.EVENTS, name=spec.name)]
     if spec.kind == "chips":
@@ -106,6 +113,7 @@ def _node(layout: Layout, name: str, data: ViewData) -> list:
 
 
 def build(layout: Layout, scene: Scene, data: ViewData) -> rrb.Blueprint:
+    data = replace(data, selected_event=scene.selection.event is not None)
     root = _node(layout, layout.root, data)
     panel: dict = {"timeline": "time"}
     sel = scene.selection

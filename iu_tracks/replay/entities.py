@@ -16,6 +16,7 @@ GROUND = "/ground"
 LVCS = "/ground/lvcs"  # carries the y-flip: LVCS y is north (up), a 2D view's y is down
 CAMERAS = "/cameras"
 TIMELINE = "/timeline"
+TIMELINE_SELECTION = "/timeline/selection"  # the selected event's bar and its actors' (the timeline's top)
 EVENTS = "/events"
 SELECTION = "/selection"
 INFO = "/info"

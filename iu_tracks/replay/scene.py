@@ -402,6 +402,7 @@ def log_events(rec: rr.RecordingStream, scene: Scene, layout: Layout) -> int:
         labels = [x.split(": ", 1)[1].split(" [", 1)[0] or kind for x in np.array(text, dtype=object)[m].tolist()]
         labels = [f"{kind} {lab}" for lab in labels]
         _lanes(rec, lambda k, kind=kind: E.event_lane(kind, k), ids[m], labels, colors, s[m], e[m])
+    log_selected_lanes(rec, scene, layout)
     # the log: one row per event at its start (events sorted by start)
     when = np.maximum(t0, scene.window.start_ns)
     one = np.arange(len(when) + 1, dtype=np.int32)
@@ -411,6 +412,33 @@ def log_events(rec: rr.RecordingStream, scene: Scene, layout: Layout) -> int:
         C.column(rr.TextLog.descriptor_color(), pa.array(np.array([st.event_color(k) for k in types.tolist()], dtype=np.uint32)), one),
     ])
     return ev.num_rows
+
+
+def log_selected_lanes(rec: rr.RecordingStream, scene: Scene, layout: Layout) -> int:
+    """The selected event's bar (/timeline/selection/event/000) and its actors' track bars, in the
+    event's actor order (/timeline/selection/actors/NNN): the blueprint shows them above the
+    other lanes, which sort by type and sensor (a CONVOY's would come after the APPROACHes).
+    Returns the actors' lanes."""
+    ev, window = scene.selection.event, scene.window
+    if ev is None or window is None:
+        return 0
+    st, p = layout.style, layout.params
+    s, e = _display_interval(np.array([ev["t_start_ns"]], dtype=np.int64), np.array([ev["t_end_ns"]], dtype=np.int64),
+                             window, p.min_event_s)
+    _lanes(rec, lambda k: f"{E.TIMELINE_SELECTION}/event/{k:03d}", np.array([ev["event_id"]], dtype=object),
+           [f"{ev['type']} {ev['event_id']}"], np.array([st.event_color(ev["type"])], dtype=np.uint32), s, e)
+    tr = scene.tracks
+    ids = tr.column("track_id").to_pylist() if tr.num_rows else []
+    rows = [ids.index(t) for t in scene.selection.tracks if t in ids]  # per actor (a few), in the event's order
+    if not rows:
+        return 0
+    cls = tr.column("class").to_pylist()
+    s, e = _display_interval(tr.column("t_start_ns").to_numpy()[rows], tr.column("t_end_ns").to_numpy()[rows],
+                             window, p.min_event_s)
+    for k, i in enumerate(rows):  # a lane per actor, in order (not packed)
+        _lanes(rec, lambda _, k=k: f"{E.TIMELINE_SELECTION}/actors/{k:03d}", np.array([ids[i]], dtype=object),
+               [ids[i]], np.array([st.class_color(cls[i])], dtype=np.uint32), s[k:k + 1], e[k:k + 1])
+    return len(rows)
 
 
 def log_info(rec: rr.RecordingStream, scene: Scene, store: str, messages: list[str]) -> None:
