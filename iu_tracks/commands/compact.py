@@ -51,7 +51,8 @@ def compact(store, keep_days: float, grace_hours: float, progress=None) -> dict:
     for sql, params in steps:
         # transact: on a shared catalog a writer committing meanwhile makes the step run again
         transact(store, lambda con: con.execute(sql, params), "iu-tracks compact", scope="compact")
-        progress and progress.step(sql.split("ducklake_")[1].split("(")[0])  # an iu_tracks.progress.Progress
+        if progress is not None:  # an iu_tracks.progress.Progress: the step by its DuckLake name
+            progress.step(sql.split("(")[0].removeprefix("CALL ducklake_"))
     return {"files_before": before, "files_after": file_count(store)}
 
 
