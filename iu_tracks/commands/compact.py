@@ -6,6 +6,7 @@ import logging
 from pathlib import Path
 
 from ..errors import UsageError
+from ..progress import for_command
 from ..store import CATALOG, connect, transact
 from ..store.core import COMPACT_AUTHOR, COMPACT_MESSAGE
 from ._util import command_parser
@@ -63,7 +64,7 @@ def _rewrite_small(con, table: str) -> int:
     return parts
 
 
-def compact(store, keep_days: float, grace_hours: float) -> dict:
+def compact(store, keep_days: float, grace_hours: float, progress=None) -> dict:
     """Merge small files, expire old snapshots, delete the files no snapshot needs.
 
     Every step is an ordinary commit or touches only what no kept snapshot uses: DuckLake's own
@@ -91,10 +92,13 @@ def compact(store, keep_days: float, grace_hours: float) -> dict:
     ]
     for sql, params in steps:
         transact(store, lambda con, q=sql, a=params: con.execute(q, a), "iu-tracks compact", scope="compact")
+        if progress is not None:  # an iu_tracks.progress.Progress: the step by its DuckLake name
+            progress.step(sql.split("(")[0].removeprefix("CALL ducklake_"))
     return {"files_before": before, "files_after": file_count(store)}
 
 
 def run(args) -> int:
-    r = compact(args.store, args.keep_snapshots, args.grace_hours)
+    with for_command(args, "compact", "steps") as bar:
+        r = compact(args.store, args.keep_snapshots, args.grace_hours, progress=bar)
     log.info("compacted: %d live data files before, %d after", r["files_before"], r["files_after"])
     return 0

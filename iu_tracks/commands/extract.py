@@ -6,7 +6,8 @@ import logging
 from pathlib import Path
 
 from ..errors import UsageError
-from ._util import command_parser, parse_time_ns, progress
+from ..progress import for_command
+from ._util import command_parser, parse_time_ns
 
 log = logging.getLogger("iu_tracks")
 
@@ -20,8 +21,9 @@ def register(sub):
         "--since/--until each sensor resumes where the last run's events became final; with them, the "
         "events starting in [since, until) are replaced. Re-running a window gives the same events.")
     p.add_argument("store", type=Path, help="the store directory")
-    p.add_argument("--rules", type=Path, default=None, help="rule set TOML (default: the one the store's ingest profiles name, e.g. "
-                   "events/gps-vehicles.toml for bods; else the shipped events/default.toml)")
+    p.add_argument("--rules", type=Path, default=None, metavar="FILE|NAME",
+                   help="a rule set TOML, or a shipped rule set's name, e.g. sim or gps-vehicles (default: the one the "
+                   "store's ingest profiles name, e.g. gps-vehicles for bods; else events/default.toml)")
     p.add_argument("--since", default=None, help="window start, ISO 8601 UTC (e.g. 2026-01-02T00:00:00Z)")
     p.add_argument("--until", default=None, help="window end (exclusive), ISO 8601 UTC")
     p.add_argument("--executor", choices=["local", "dask"], default="local",
@@ -48,14 +50,10 @@ def run(args) -> int:
         executor = DaskExecutor(scheduler=args.scheduler, workers=args.workers, partition_s=args.partition_s)
     elif args.scheduler:
         raise UsageError("--scheduler needs --executor dask")
-    with progress(args, total=3, desc="extract", unit="step") as bar:
-        def report(stage, done, total):
-            bar.set_description(f"extract: {stage}")
-            bar.n = done
-            bar.refresh()
-
-        summary = run_extract(args.store, rules_path=args.rules, since_ns=since, until_ns=until, progress=report,
-                              executor=executor)
+    with for_command(args, "extract", "observations") as bar:
+        summary = run_extract(args.store, rules_path=args.rules, since_ns=since, until_ns=until,
+                              progress=lambda stage, done, total: bar.phase(stage), executor=executor)
+        bar.close(summary["n_obs"])
     if not args.quiet:
         lo, hi = summary["window"]
         print(f"run {summary['run_id']}: {summary['n_events']} events from {summary['n_obs']} observations "

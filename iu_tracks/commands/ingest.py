@@ -11,7 +11,8 @@ from ..errors import UsageError
 from ..ingest.pipeline import ChipOptions, NothingLanded, ingest_file
 from ..ingest.profile import BUILTIN_READERS, shipped_profiles
 from ..ingest.readers import ReadOptions
-from ._util import command_parser, parse_time_ns, progress
+from ..progress import for_command
+from ._util import command_parser, parse_time_ns
 
 log = logging.getLogger("iu_tracks")
 MAX_REJECTS_SHOWN = 100
@@ -36,7 +37,7 @@ def register(sub):
     p.add_argument("files", type=Path, nargs="+", metavar="FILE")
     p.add_argument("--sensor", required=True, help="sensor the file comes from")
     p.add_argument("--format", metavar="NAME", help=f"input format: {', '.join(formats)}")
-    p.add_argument("--profile", type=Path, metavar="FILE.toml", help="an ingest profile file instead of --format")
+    p.add_argument("--profile", type=Path, metavar="FILE.toml", help="an ingest profile file (or a shipped profile's name) instead of --format")
     p.add_argument("--fps", type=float, help="frame rate, frames per second (formats timed by frame number)")
     p.add_argument("--start", help="UTC time of the first frame (MOT frame 1, VIRAT frame 0), ISO 8601")
     p.add_argument("--class", dest="default_class", default="unknown",
@@ -70,9 +71,10 @@ def run(args) -> int:
     status = EXIT_OK
     for f in args.files:
         try:
-            with progress(args, total=6, desc=f"ingest {f.name}", unit="step") as bar:
+            with for_command(args, f"ingest {f.name}", "steps") as bar:
                 r = ingest_file(args.store, f, args.sensor, args.format, opts, progress=bar, profile=args.profile,
                                 chips=chips, link=args.link, replace=args.replace)
+                bar.close(r.n_rows, "rows")
         except NothingLanded as exc:
             show_rejects(exc.result.rejects)
             raise

@@ -349,8 +349,11 @@ def default_path() -> Path:
 
 
 def load_rules(path=None) -> RuleSet:
-    """Load and validate a rule set (None: the shipped `events/default.toml`); ConfigError names the key."""
-    path = Path(path) if path is not None else default_path()
+    """Load and validate a rule set: a file, or a shipped rule set's name (`sim` -> events/sim.toml;
+    None: events/default.toml); ConfigError names the key."""
+    from ..resources import resolve
+
+    path = resolve("events", path)
     data = load_toml(path, "rule set")
     inc = data.pop("include", None)
     if inc is not None:
