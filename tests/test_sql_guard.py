@@ -17,6 +17,8 @@ from pathlib import Path
 
 import duckdb
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from test_scaleout import PG_SOCKET, _psql, pg_db, pg_ok  # noqa: F401 - PostgreSQL fixtures
 from test_sql import store_state
 from test_sql_scene import EVENTS, ORIGIN, scene_for
@@ -24,7 +26,7 @@ from test_sql_scene import EVENTS, ORIGIN, scene_for
 from iu_tracks import cli, queries
 from iu_tracks.commands import sql_functions
 from iu_tracks.commands.sql import execute, open_session, parse_statements, run_text
-from iu_tracks.commands.sql_guard import check_select
+from iu_tracks.commands.sql_guard import check_select, check_statements
 from iu_tracks.errors import ConfigError, UsageError
 from iu_tracks.store import init_store, writer
 from iu_tracks.store import extensions
@@ -335,3 +337,32 @@ def test_a_store_holding_views_or_macros_is_not_opened(tmp_path, capsys):
         w.execute("DROP VIEW recent")
     assert cli.main(["sql", str(store), "SELECT abs(-1) AS a", "--format", "csv"]) == 0
     assert capsys.readouterr().out.splitlines() == ['"a"', "1"]
+
+
+_TOKENS = ["SELECT", "FROM", "events", "read_text('/etc/hostname')", "(", ")", ",", ";", "1", "'x'", "WITH",
+           "a", "AS", "CALL", "EXPLAIN", "CREATE", "TEMP", "TABLE", "DROP", "VIEW", "PRAGMA", "SET", "abs(",
+           "sqlite_scan(", "range(3)", "JOIN", "ON", "true", "--", "/*", "*/", "$p", "ATTACH", "UNION", "*",
+           "ST_Transform(", "'EPSG:4326'", "lambda x:", "x", "[", "]", "::", "INT", '"', "BEGIN", "COMMIT"]
+
+
+@pytest.fixture(scope="module")
+def plain():
+    con = duckdb.connect()
+    yield con
+    con.close()
+
+
+@settings(max_examples=300, deadline=None)
+@given(parts=st.lists(st.sampled_from(_TOKENS), max_size=14) | st.text(max_size=60).map(lambda t: [t]))
+def test_any_text_is_checked_or_refused_as_a_usage_error(plain, parts):
+    """No input makes the check fail otherwise (a traceback); what it lets through is one statement
+    each, naming none of the refused readers."""
+    try:
+        checked = check_statements(plain, " ".join(parts))
+    except UsageError:
+        return
+    for c in checked:
+        (one,) = plain.extract_statements(c.sql)
+        if c.kind == "SELECT":
+            tree = plain.execute("SELECT json_serialize_sql($q)", {"q": c.sql}).fetchone()[0]
+            assert '"function_name":"read_text"' not in tree and '"function_name":"sqlite_scan"' not in tree
