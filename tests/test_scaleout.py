@@ -254,3 +254,21 @@ def test_ingest_committed_during_an_extract_is_extracted_by_the_next(scaled_stor
     want = connect(store).execute("SELECT event_id FROM events ORDER BY 1").fetchall()
     assert got == want and len(want) > 20
     assert connect(store).execute("SELECT count(*) FROM events WHERE t_start < '2026-06-01T13:30:00Z'").fetchone()[0] > 0
+
+
+def test_sql_reads_no_other_object_of_the_bucket(scaled_store, capsys):
+    """On a store whose data is on S3, the session's S3 credentials reach the whole bucket: sql
+    and query let no statement name an object (nor call a reader of one)."""
+    from iu_tracks import cli
+
+    store, client, bucket = scaled_store
+    client.put_object(Bucket=bucket, Key="private/secret.csv", Body=b"a\ns3cr3t\n")
+    url = f"s3://{bucket}/private/secret.csv"
+    for stmt in (f"FROM read_csv('{url}')", f"FROM '{url}'", f"FROM read_text('{url}')",
+                 f"SELECT * FROM glob('s3://{bucket}/*')", f"COPY (SELECT 1) TO 's3://{bucket}/site/x.csv'"):
+        capsys.readouterr()
+        assert cli.main(["sql", str(store), stmt]) == 2, stmt
+        got = capsys.readouterr()
+        assert "Nothing was run" in got.err and "s3cr3t" not in got.out + got.err
+    keys = sorted(o["Key"] for o in client.list_objects_v2(Bucket=bucket).get("Contents", []))
+    assert keys == ["private/secret.csv"] + [k for k in keys if k.startswith("site/")] and "site/x.csv" not in keys
