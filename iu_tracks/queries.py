@@ -313,7 +313,7 @@ def _check_one_select(path: Path, sql: str) -> None:
     from .commands.sql_guard import check_select
 
     try:  # the check every statement of iu-tracks sql and query passes, here when the library loads
-        check_select(_PARSER[0], stmts[0].query)
+        check_select(stmts[0].query)
     except UsageError as exc:
         raise ConfigError(f"{path}: {exc}") from None
 

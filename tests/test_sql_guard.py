@@ -280,7 +280,7 @@ def test_every_named_query_passes_the_check_unchanged():
     assert len(lib) >= 15
     for q in lib.values():
         (st,) = con.extract_statements(q.sql)
-        assert check_select(con, st.query) == st.query, q.name
+        assert check_select(st.query) == st.query, q.name
 
 
 def test_a_named_query_calling_a_refused_function_does_not_load(tmp_path):

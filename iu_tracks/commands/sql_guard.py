@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import re
+import threading
 from dataclasses import dataclass
 
 import duckdb
@@ -84,14 +85,33 @@ class Checked:
     named_parameters: frozenset
 
 
-def check_statements(con: duckdb.DuckDBPyConnection, text: str) -> list[Checked]:
-    """Every statement of `text`, checked (UsageError naming what is refused; nothing has run)."""
+_LOCAL = threading.local()
+
+
+def _parser() -> duckdb.DuckDBPyConnection:
+    """This thread's plain in-memory connection, for DuckDB's parser alone. A session's own would
+    parse the same (an extension's parser is asked only when DuckDB's fails, and then the check
+    refuses), but each statement on it starts a transaction on the catalog: 2.5 times slower on
+    a PostgreSQL catalog."""
+    con = getattr(_LOCAL, "con", None)
+    if con is None:
+        con = _LOCAL.con = duckdb.connect(config={"autoload_known_extensions": False,
+                                                  "autoinstall_known_extensions": False})
+    return con
+
+
+def _split(text: str) -> list:
     try:
-        stmts = con.extract_statements(text)
+        return _parser().extract_statements(text)
     except duckdb.Error as exc:
         raise UsageError(str(exc)) from None
+
+
+def check_statements(con: duckdb.DuckDBPyConnection, text: str) -> list[Checked]:
+    """Every statement of `text`, checked (UsageError naming what is refused; nothing has run);
+    `con` is the session they will run in (asked which temporary tables it has)."""
     temps: set[str] = set()  # temporary tables and views made by earlier statements of `text`
-    return [_check(con, st, temps) for st in stmts]
+    return [_check(con, st, temps) for st in _split(text)]
 
 
 def _kind(st) -> str:
@@ -102,14 +122,14 @@ def _check(con, st, temps: set[str]) -> Checked:
     kind = _kind(st)
     params = frozenset(st.named_parameters)
     if kind == "SELECT":
-        return Checked(check_select(con, st.query), kind, params)
+        return Checked(check_select(st.query), kind, params)
     if kind == "TRANSACTION" and (m := _TRANSACTION.match(st.query)):
         return Checked(_TRANSACTIONS[m["verb"].upper()], kind, params)
     if kind == "EXPLAIN" and (m := _EXPLAIN.match(st.query)):
-        inner = _one_select(con, m["rest"], "EXPLAIN")
+        inner = _one_select(m["rest"], "EXPLAIN")
         return Checked(f"EXPLAIN {'ANALYZE ' if m['analyze'] else ''}{inner}", kind, params)
     if kind == "CREATE" and (m := _CREATE.match(st.query)):
-        inner = _one_select(con, m["rest"], "CREATE TEMP")
+        inner = _one_select(m["rest"], "CREATE TEMP")
         name = m["name"].strip('"')
         temps.add(name.lower())
         sql = (f"CREATE {'OR REPLACE ' if m['replace'] else ''}TEMP {m['kind'].upper()} "
@@ -149,20 +169,17 @@ def _is_temp(con, name: str) -> bool:
     return con.execute(q, {"n": name}).fetchone()[0] > 0
 
 
-def _one_select(con, text: str, what: str) -> str:
+def _one_select(text: str, what: str) -> str:
     """`text` as one checked SELECT (the body of an EXPLAIN or CREATE TEMP ... AS)."""
-    try:
-        stmts = con.extract_statements(text)
-    except duckdb.Error as exc:
-        raise UsageError(str(exc)) from None
+    stmts = _split(text)
     if len(stmts) != 1 or _kind(stmts[0]) != "SELECT":
         raise _refused(what, f"{what} is let through only with one SELECT")
-    return check_select(con, stmts[0].query)
+    return check_select(stmts[0].query)
 
 
-def check_select(con: duckdb.DuckDBPyConnection, text: str) -> str:
+def check_select(text: str) -> str:
     """`text`, one SELECT, if every function and table it names is allowed (UsageError if not)."""
-    raw = con.execute("SELECT json_serialize_sql($q)", {"q": text}).fetchone()[0]
+    raw = _parser().execute("SELECT json_serialize_sql($q)", {"q": text}).fetchone()[0]
     tree = json.loads(raw)
     if tree.get("error"):
         raise UsageError(f"this SELECT cannot be checked, so it is refused: {tree.get('error_message')}. "
