@@ -188,7 +188,7 @@ def execute(session: Session, stmt: Checked, params: dict | None = None) -> Resu
     con = session.con
     try:
         con.execute(stmt.sql, params) if params is not None else con.execute(stmt.sql)
-        if con.description is None:
+        if con.description is None or stmt.kind == "TRANSACTION":  # BEGIN, COMMIT: an empty "Success"
             return None
         names = [d[0] for d in con.description]
         types = [str(d[1]) for d in con.description]
