@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from iu_tracks import geo
-from iu_tracks.ingest import fields, motion, pipeline, readers
+from iu_tracks.ingest import fields, motion, pipeline, readers, write
 from iu_tracks.ingest.pipeline import ingest_file
 from iu_tracks.ingest.readers import MotReader, ReadOptions
 from iu_tracks.store import CATALOG, Site, connect, init_store, writer
@@ -67,7 +67,7 @@ def test_overlapped_writes_store_what_a_sequential_ingest_stores(tmp_path, monke
     smoother's on each whole track."""
     mot = mot_file(tmp_path / "cam.txt")
     monkeypatch.setattr(motion, "CHUNK_ROWS", 400)
-    monkeypatch.setattr(pipeline, "WRITE_BATCH_ROWS", 500)
+    monkeypatch.setattr(write, "WRITE_BATCH_ROWS", 500)
     real_smoothed = pipeline.ObservationWriter.smoothed
     queued = []
 
