@@ -46,8 +46,8 @@ _DUCKDB_FAULTS = ("IOException", "PermissionException", "OutOfMemoryException")
 
 
 def environment_fault(exc: BaseException) -> EnvironmentFault | None:
-    """`exc` as an EnvironmentFault when it is one (an OSError, or a DuckDB I/O, permission or
-    memory error), else None. DuckDB is not imported for this: if it is not loaded, none of its
+    """`exc` as an EnvironmentFault when it is one (an OSError, a MemoryError, or a DuckDB I/O,
+    permission or memory error), else None. DuckDB is not imported for this: if it is not loaded, none of its
     errors can have been raised."""
     import errno
     import sys
@@ -60,6 +60,8 @@ def environment_fault(exc: BaseException) -> EnvironmentFault | None:
             text += ": " + " -> ".join(where)
     elif duckdb is not None and isinstance(exc, tuple(getattr(duckdb, n) for n in _DUCKDB_FAULTS)):
         text = str(exc)
+    elif isinstance(exc, MemoryError):
+        text = f"not enough memory{f' ({exc})' if str(exc) else ''}"
     else:
         return None
     if getattr(exc, "errno", None) == errno.ENOSPC or "no space left" in text.lower() or "disk is full" in text.lower():

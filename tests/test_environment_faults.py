@@ -139,6 +139,7 @@ def test_which_exceptions_are_faults_of_the_machine():
     assert "Permission denied: /etc/z" in str(environment_fault(PermissionError(errno.EACCES, "Permission denied", "/etc/z")))
     assert "the disk is full" in str(environment_fault(duckdb.IOException("IO Error: No space left on device")))
     assert environment_fault(duckdb.IOException("IO Error: Cannot open file")) is not None
+    assert str(environment_fault(MemoryError())) == "not enough memory"
     # bugs are not faults of the machine: they keep their tracebacks
     for bug in (ValueError("x"), KeyError("k"), duckdb.BinderException("b"), duckdb.ParserException("p"),
                 duckdb.InternalException("i")):
