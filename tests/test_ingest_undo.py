@@ -180,7 +180,7 @@ def test_events_derived_from_a_forgotten_ingest_are_invalidated_and_re_derived(s
     wm = q(store, "SELECT epoch_us(covered_until) FROM extract_watermarks")[0][0]
     assert wm > START_US + 180 * 10**6  # track 2 (minutes 1 to 3) is behind the watermark
     p = run_cli("forget", store, "--ingest", ib, check=0)
-    assert "derived events invalidated" in p.stderr and "the next extract re-derives cam" in p.stderr
+    assert "derived events invalidated; the next extract re-derives cam from 2026-06-01T14:00:00.000000Z" in p.stderr
     assert q(store, "SELECT count(*) FROM event_members WHERE track_id = 'cam:2'") == [(0,)]
     assert q(store, "SELECT count(*) FROM events WHERE 'cam:2' IN members OR track_a = 'cam:2'") == [(0,)]
     assert q(store, "SELECT epoch_us(covered_until) FROM extract_watermarks")[0][0] == START_US  # track 1 (touched) starts there

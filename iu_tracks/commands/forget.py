@@ -11,7 +11,7 @@ from pathlib import Path
 from ..ingest import undo
 from ..ingest.pipeline import new_run_id
 from ..store import transact
-from ._util import command_parser
+from ._util import command_parser, iso_from_ns
 
 log = logging.getLogger("iu_tracks")
 
@@ -45,9 +45,9 @@ def run(args) -> int:
         return done
 
     for d in transact(args.store, body, command):
-        moved = ", ".join(f"{s}" for s in d["watermarks_moved"])
+        moved = ", ".join(f"{s} from {iso_from_ns(t_us * 1000)}" for s, t_us in d["watermarks_moved"].items())
         log.info("forgot ingest %s (%s, sensor %s): %d observations, %d tracks deleted, %d tracks recomputed, "
                  "%d chips, %d events, %d derived events invalidated%s", d["ingest_id"], d["file"], d["sensor"],
                  d["observations"], d["tracks_deleted"], d["tracks_kept"], d.get("chips", 0), d["events"],
-                 d["events_invalidated"], f"; the next extract re-derives {moved} from the ingest's start" if moved else "")
+                 d["events_invalidated"], f"; the next extract re-derives {moved}" if moved else "")
     return 0
