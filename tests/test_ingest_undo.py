@@ -204,6 +204,9 @@ def test_replace_and_forget_take_the_chips_and_background_along(tmp_path):
     assert q(s, "SELECT count(*) FROM backgrounds") == [(0,)]
     ingest(s, f, "--replace", "--video", video, fps="10", check=0)
     assert q(s, "SELECT count(*) FROM chips") == [(n_chips,)]
+    # the export reads around the deleted chips of the first ingest (ChipReader's files have deletions)
+    run_cli("chips", s, "cam:1", "-o", tmp_path / "out", check=0)
+    assert len(list((tmp_path / "out").glob("*.jpg"))) == 40
     run_cli("forget", s, "--ingest", ingest_ids(s)[0], check=0)
     assert q(s, "SELECT count(*) FROM chips UNION ALL SELECT count(*) FROM backgrounds "
                 "UNION ALL SELECT count(*) FROM observations UNION ALL SELECT count(*) FROM tracks") == [(0,)] * 4
