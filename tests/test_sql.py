@@ -127,6 +127,26 @@ def test_output_usage_errors_and_an_incomplete_file_never_appears(scene, tmp_pat
     assert sql(capsys, tmp_path / "not-a-store", "SELECT 1")[0] == 1
 
 
+def test_output_to_a_fifo_is_written_in_place_not_replaced(scene, tmp_path, capsys):
+    """-o naming something that is not a regular file (a FIFO here; /dev/stdout or /dev/full
+    alike) is written to, never renamed over: a rename would replace the device with a file."""
+    import os
+    import stat
+    import threading
+
+    fifo = tmp_path / "out.csv"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_text()))
+    reader.start()
+    code, _, err = sql(capsys, scene.store, "SELECT 1 AS one, 'x' AS two", "-o", fifo, "--format", "csv")
+    reader.join(timeout=30)
+    assert code == 0, err
+    assert stat.S_ISFIFO(fifo.stat().st_mode)
+    assert got and [r for r in __import__("csv").reader(io.StringIO(got[0]))] == [["one", "two"], ["1", "x"]]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.csv"]  # no part file left beside it
+
+
 # ---- read-only ------------------------------------------------------------------------------------
 
 def test_writes_are_refused_and_the_store_is_unchanged(scene, capsys, tmp_path):

@@ -168,6 +168,11 @@ class _Output:
             return self.fh
         if not self.path.parent.is_dir():
             raise UsageError(f"-o {self.path}: the folder {self.path.parent} does not exist")
+        if self.path.exists() and not self.path.is_file():
+            # a device, a pipe (/dev/stdout, a FIFO): written in place; a rename would replace it
+            self.fh = open(self.path, "wb" if self.binary else "w", encoding=None if self.binary else "utf-8",
+                           newline="" if not self.binary else None)
+            return self.fh
         self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.part")
         self.fh = open(self.tmp, "wb" if self.binary else "w", encoding=None if self.binary else "utf-8", newline="" if not self.binary else None)
         return self.fh
@@ -177,6 +182,8 @@ class _Output:
             self.fh.flush()
             return
         self.fh.close()
+        if self.tmp is None:
+            return
         if exc_type is None:
             os.replace(self.tmp, self.path)
         else:
