@@ -417,6 +417,8 @@ def link_fragments(frags: pd.DataFrame, params: LinkParams = LinkParams()) -> pd
     for x, y in params.compatible_classes:
         if x in code and y in code:
             compatible[code[x], code[y]] = compatible[code[y], code[x]] = True
+    if "unknown" in code:  # no class given and none inferred (too little evidence): it may be either
+        compatible[code["unknown"], :] = compatible[:, code["unknown"]] = True
     ok &= compatible[cls[a], cls[b]]
     if params.max_turn_deg < 180.0 and a.size:
         v_end, v_start = _mean_velocities(frags, ids)

@@ -116,6 +116,12 @@ def test_class_mismatch_does_not_link_unless_compatible():
     assert link_fragments(frame(A, person), params)["track_id"].tolist() == ["cam1:3+cam1:17"] * 2
 
 
+def test_unknown_class_links_with_any():
+    """`unknown` (no class given and too little evidence to infer one) is compatible with every class."""
+    unknown = dict(B, **{"class": "unknown"})
+    assert link_fragments(frame(A, unknown))["track_id"].tolist() == ["cam1:3+cam1:17"] * 2
+
+
 def test_gap_too_long_or_not_positive_does_not_link():
     late = frag("cam1:17", 17, 25, (170, 0), (250, 0), (10, 0))  # 7 s gap, exactly on the predicted path
     assert link_fragments(frame(A, late))["track_id"].tolist() == ["cam1:3", "cam1:17"]

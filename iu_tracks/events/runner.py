@@ -73,11 +73,12 @@ def _iso(ns) -> str | None:
 
 
 def _read_tracks(con) -> pd.DataFrame:
-    """Linked tracks: fragments mapped onto their linked id, extent over all fragments."""
+    """Linked tracks: fragments mapped onto their linked id, extent over all fragments, class the
+    fragments' most common known one (a short fragment may have too little evidence for a class)."""
     return con.execute("""
         SELECT COALESCE(linked_id, track_id) AS track_id,
                min(sensor) AS sensor,
-               COALESCE(mode(class), 'unknown') AS class,
+               COALESCE(mode(class) FILTER (WHERE class <> 'unknown'), 'unknown') AS class,
                epoch_ns(min(t_start)) AS t_start_ns,
                epoch_ns(max(t_end)) AS t_end_ns
         FROM tracks GROUP BY 1 ORDER BY 1
