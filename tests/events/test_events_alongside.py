@@ -1,0 +1,115 @@
+"""ALONGSIDE on planted scenes: moving together found, its look-alikes (in file, passing, crossing,
+standing together, a brief brush) not; fragments keep their walk; the parameters are validated."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import evscenes as S
+from iu_tracks.errors import ConfigError
+from iu_tracks.events.engine import extract
+from iu_tracks.events.rules import load_rules, rules_from_dict
+
+RULES = load_rules()
+WALK = [("cruise", 15, 1.3), ("turn", 90, 4), ("cruise", 15, 1.3)]
+
+
+def run(sc, seed=0, noise_m=0.3, dropout=0.1):
+    obs, tracks = sc.observations(np.random.default_rng(seed), noise_m=noise_m, dropout=dropout)
+    return extract(obs, tracks, None, RULES), obs, tracks
+
+
+def _along(ev):
+    return ev[ev["type"] == "ALONGSIDE"].reset_index(drop=True)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_side_by_side_is_alongside(seed):
+    """Two walkers 0.7 m apart, a turn on the way (34 s): one ALONGSIDE over nearly all of it. They
+    turn alike, so the offset keeps its direction: abreast before the turn, in file (0.7 m) after."""
+    sc = S.Scene()
+    S.side_by_side(sc, 1, 0, 0, 0)
+    ev, _, tracks = run(sc, seed)
+    a = _along(ev)
+    assert len(a) == 1, a
+    r = a.iloc[0]
+    assert (r["track_a"], r["track_b"]) == ("cam:1", "cam:2")  # track_a < track_b
+    assert (r["t_end_ns"] - r["t_start_ns"]) / 1e9 >= 28.0
+    assert 0.3 <= r["attrs"]["abreast_share"] <= 0.7 and r["attrs"]["d_mean_m"] == pytest.approx(0.7, abs=0.25)
+    assert r["attrs"]["speed_mean_mps"] == pytest.approx(1.3, abs=0.15) and r["score"] >= 0.9
+    assert not ev["type"].isin(["FOLLOW", "MEET"]).any()
+
+
+def test_close_behind_is_alongside_in_file_is_follow():
+    """0.5 s behind (0.65 m) is together; 3 s behind (3.9 m) is FOLLOW, not ALONGSIDE."""
+    for delay, along, follow in ((0.5, 1, 0), (3.0, 0, 1)):
+        sc = S.Scene()
+        sc.add(S.mover("cam:1", "person", 0.0, (0, 0), 0, WALK, v0=1.3))
+        sc.add(S.mover("cam:2", "person", delay, (0, 0), 0, WALK, v0=1.3))
+        ev, _, _ = run(sc)
+        assert len(_along(ev)) == along and (ev["type"] == "FOLLOW").sum() == follow, (delay, ev["type"].tolist())
+
+
+def test_look_alikes_are_not_alongside():
+    sc = S.Scene()
+    # passing each other 1 m apart in opposite directions
+    sc.add(S.mover("cam:1", "person", 0.0, (0, 0), 0, [("cruise", 30, 1.3)], v0=1.3))
+    sc.add(S.mover("cam:2", "person", 0.0, (1.0, 39.0), 180, [("cruise", 30, 1.3)], v0=1.3))
+    # crossing paths at right angles, at the same time
+    sc.add(S.mover("cam:3", "person", 0.0, (500, 0), 0, [("cruise", 30, 1.3)], v0=1.3))
+    sc.add(S.mover("cam:4", "person", 0.0, (480.5, 19.5), 90, [("cruise", 30, 1.3)], v0=1.3))
+    # abreast but 4 m apart (beyond d_on)
+    sc.add(S.mover("cam:5", "person", 0.0, (1000, 0), 0, [("cruise", 30, 1.3)], v0=1.3))
+    sc.add(S.mover("cam:6", "person", 0.0, (1004.0, 0), 0, [("cruise", 30, 1.3)], v0=1.3))
+    # two cars in neighbouring lanes at different speeds (8 and 11 m/s)
+    sc.add(S.mover("cam:7", "vehicle", 0.0, (2000, 0), 0, [("cruise", 20, 8.0)], v0=8.0))
+    sc.add(S.mover("cam:8", "vehicle", 0.0, (2003.5, -30), 0, [("cruise", 20, 11.0)], v0=11.0))
+    ev, _, _ = run(sc)
+    assert len(_along(ev)) == 0, _along(ev)[["track_a", "track_b", "t_start_ns", "t_end_ns"]]
+
+
+def test_standing_together_is_meet_not_alongside():
+    sc = S.Scene()
+    S.meet(sc, 1, 0, 0, 0)
+    ev, _, _ = run(sc)
+    assert (ev["type"] == "MEET").sum() == 1
+    a = _along(ev)
+    assert len(a) == 0, a
+
+
+def test_a_fragmented_walk_keeps_its_pieces():
+    """One of the two is lost for 1 s mid-walk and comes back with a new id: an ALONGSIDE with each
+    fragment (the first ends, the second begins, while together: t_min_cut), covering the walk."""
+    sc = S.Scene()
+    S.side_by_side(sc, 1, 0, 0, 0)
+    obs, tracks = sc.observations(np.random.default_rng(3), noise_m=0.3, dropout=0.0)
+    t = obs["t_ns"].to_numpy()
+    mid = int(np.median(t))
+    late = (obs["track_id"] == "cam:2").to_numpy() & (t >= mid)
+    gone = (obs["track_id"] == "cam:2").to_numpy() & (t >= mid - 10**9) & (t < mid)
+    obs = obs[~gone].copy()
+    obs.loc[late[~gone], "track_id"] = "cam:9"
+    obs = obs.sort_values(["track_id", "t_ns"]).reset_index(drop=True)
+    g = obs.groupby("track_id")["t_ns"]
+    tracks = pd.DataFrame({"track_id": g.min().index, "sensor": "cam", "class": "person",
+                           "t_start_ns": g.min().to_numpy(), "t_end_ns": g.max().to_numpy()})
+    a = _along(extract(obs, tracks, None, RULES))
+    assert sorted(zip(a["track_a"], a["track_b"])) == [("cam:1", "cam:2"), ("cam:1", "cam:9")]
+    covered = ((a["t_end_ns"] - a["t_start_ns"]).sum()) / 1e9
+    assert covered >= 25.0
+    # without the cut rule (t_min_cut = t_min) the short piece before the cut may go; the walk is
+    # still found where a piece is long enough: never more pieces than with it
+    strict = rules_from_dict({"ALONGSIDE": {"t_min_cut_s": 6.0}})
+    assert len(_along(extract(obs, tracks, None, strict))) <= len(a)
+
+
+def test_parameters_are_validated():
+    with pytest.raises(ConfigError, match="d_on_m"):
+        rules_from_dict({"ALONGSIDE": {"d_on_m": 4.0, "d_leave_m": 3.0}})
+    with pytest.raises(ConfigError, match="dv_on_mps"):
+        rules_from_dict({"ALONGSIDE": {"dv_on_mps": 1.0, "dv_leave_mps": 0.5}})
+    with pytest.raises(ConfigError, match="v_min_mps"):
+        rules_from_dict({"ALONGSIDE": {"v_min_mps": 0}})
+    assert rules_from_dict({"ALONGSIDE": {"d_on_m": "150 cm"}}).base("ALONGSIDE").d_on_m == pytest.approx(1.5)
