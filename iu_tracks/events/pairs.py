@@ -387,7 +387,8 @@ def _follow(b, g, out):
     score = n_rows / (k[e] - k[s] + 1)
     sp_mean = (cs[e + 1] - cs[s]) / n_rows
     attrs = [{"lag_mean_s": float(a), "gap_mean_m": None if not np.isfinite(c) else float(c),
-              "path_offset_mean_m": float(o), "speed_mean_mps": float(v), "duration_s": float((k[e_] - k[s_]) * dt) / NS}
+              "path_offset_mean_m": float(o), "speed_mean_mps": float(v),
+              "duration_s": float((k[e_] - k[s_]) * dt) / NS}
              for a, c, o, v, s_, e_ in zip(lag_mean, gap_mean, lat_mean, sp_mean, s, e)]
     out.add("FOLLOW", k[s] * dt, k[e] * dt, tf[s], tl[s], attrs=attrs, score=score)
 

@@ -177,7 +177,8 @@ def test_unknown_class_column_is_a_convoy():
     m, jac, conv, _, _ = run(0.15, cls="unknown", rules_file="default.toml")
     mv, _, conv_v, _, _ = run(0.15, cls="vehicle", rules_file="default.toml")
     print(f"\nCONVOY, default.toml, dropout 15 %, class unknown: P {m['precision']:.3f} R {m['recall']:.3f} "
-          f"(n_pred {m['n_pred']}); class vehicle: P {mv['precision']:.3f} R {mv['recall']:.3f} (n_pred {mv['n_pred']})")
+          f"(n_pred {m['n_pred']}); class vehicle: P {mv['precision']:.3f} R {mv['recall']:.3f} "
+          f"(n_pred {mv['n_pred']})")
     assert m["recall"] >= 0.9 and len(jac) and jac.min() >= 0.75, m
     key = lambda c: sorted(zip(c["t_start_ns"], c["t_end_ns"], c["members"].map(tuple)))  # noqa: E731
     assert key(conv) == key(conv_v)
@@ -188,8 +189,9 @@ def test_unknown_walkers_in_file_are_no_convoy():
     CONVOY: at walking speed an unknown track is not taken for a vehicle; as vehicles they are."""
     movers = [mover(f"w{j}", "unknown", 2.0 * j, (0.0, 0.0), 0, [("cruise", 60, 1.4)], v0=1.4) for j in range(4)]
     rng = np.random.default_rng(5)
-    obs = pd.concat([pd.DataFrame({"track_id": f"cam:{m.track_id}", "t_ns": m.t, "x_m": m.x + rng.normal(0, 0.1, len(m.t)),
-                                   "y_m": m.y + rng.normal(0, 0.1, len(m.t))}) for m in movers], ignore_index=True)
+    obs = pd.concat([pd.DataFrame({"track_id": f"cam:{m.track_id}", "t_ns": m.t,
+                                   "x_m": m.x + rng.normal(0, 0.1, len(m.t)), "y_m": m.y + rng.normal(0, 0.1, len(m.t))})
+                     for m in movers], ignore_index=True)
     obs = obs.sort_values(["track_id", "t_ns"]).reset_index(drop=True)
     g = obs.groupby("track_id")["t_ns"]
     rules = load_rules()

@@ -74,7 +74,8 @@ def _figures(cut: bool) -> pd.DataFrame:
                          "base_rate": float("nan"), "n_group_events": fig["n_group_events"].sum(),
                          "n_pairs": fig["n_pairs"].sum(), "supported": True}
     with pd.option_context("display.width", 250):
-        print(f"\nGROUP vs groups.txt{' (tracks cut once by 1 s)' if cut else ''}\n" + fig.round(3).to_string(index=False))
+        title = "GROUP vs groups.txt" + (" (tracks cut once by 1 s)" if cut else "")
+        print(f"\n{title}\n" + fig.round(3).to_string(index=False))
     return fig.set_index("sequence")
 
 

@@ -111,7 +111,8 @@ def test_mixed_store_gets_the_default_and_a_warning(tmp_path, caplog):
     g.write_text("id,t,x,y\n" + "".join(f"1,{i},{1.2 * i},0\n" for i in range(30)))
     prof = tmp_path / "walk.toml"
     prof.write_text('[source]\nkind = "csv"\ndelimiter = ","\nheader = true\n[columns]\nid = "id"\ntime = "t"\n'
-                    'x_m = "x"\ny_m = "y"\n[time]\nbase = "epoch_s"\n[coords]\nframe = "lvcs"\n[link]\nenabled = false\n')
+                    'x_m = "x"\ny_m = "y"\n[time]\nbase = "epoch_s"\n[coords]\nframe = "lvcs"\n'
+                    '[link]\nenabled = false\n')
     ingest_file(s, g, "cam", None, ReadOptions(start_ns=1_767_225_600 * 10**9), profile=prof)
     with caplog.at_level(logging.WARNING, logger="iu_tracks"):
         assert ruleset.named_by_store(s) is None
