@@ -15,7 +15,6 @@ import re
 import numpy as np
 import pandas as pd
 import pytest
-from helpers import SHARED_DATA
 
 from iu_tracks import geo
 from iu_tracks.ingest import classify
@@ -43,16 +42,16 @@ def _accuracy(df: pd.DataFrame) -> tuple[float, int]:
     return float((pv["truth"] == pv["got"]).mean()), len(pv)
 
 
-def test_virat_classes_from_size_and_speed():
+def test_virat_classes_from_size_and_speed(shared_data):
     """VIRAT's 199 person / vehicle tracks (190 / 9): measured 1.00 (the thresholds were set on this
     data, so it is also the check that they stay put); floor a little under the target of 0.95."""
-    ann = SHARED_DATA / "virat" / "annotations"
+    ann = shared_data / "virat" / "annotations"
     if not ann.is_dir():
         pytest.skip(f"no VIRAT annotations at {ann}")
     parts = []
     for f in sorted(ann.glob("*.viratdata.objects.txt")):
         scene = f.name[len("VIRAT_S_"):len("VIRAT_S_") + 4]
-        h = SHARED_DATA / "virat" / "homography" / f"VIRAT_{scene}_homography_img2world.txt"
+        h = shared_data / "virat" / "homography" / f"VIRAT_{scene}_homography_img2world.txt"
         model = geo.HomographySensor.from_matrix(geo.read_h_txt(h), 0.0, (640, 360))
         parts.append(_inferred(f, "virat", model, "foot", ReadOptions(fps=23.976, start_ns=T0)))
     df = pd.concat(parts)
@@ -62,10 +61,10 @@ def test_virat_classes_from_size_and_speed():
     assert n >= 150 and acc >= 0.95
 
 
-def test_sdd_top_down_footprints():
+def test_sdd_top_down_footprints(shared_data):
     """SDD (top-down; the annotators' boxes are loose, the scale estimated): measured 0.74 on 65
     person / vehicle tracks of nexus video5 and deathCircle video2; cyclists mostly `unknown`."""
-    root = SHARED_DATA / "sdd"
+    root = shared_data / "sdd"
     if not root.is_dir():
         pytest.skip(f"no SDD at {root}")
     text = (root / "estimated_scales.yaml").read_text()

@@ -10,7 +10,6 @@ import logging
 import numpy as np
 import pandas as pd
 import pytest
-from helpers import SHARED_DATA
 
 from iu_tracks.errors import ConfigError
 from iu_tracks.events import ruleset
@@ -52,11 +51,11 @@ def test_shipped_profiles_name_loadable_rule_sets():
     assert named == {"ais-suez": "ais-vessels", "bods": "gps-vehicles"}
 
 
-def test_ais_stops_with_a_plain_extract(tmp_path):
+def test_ais_stops_with_a_plain_extract(shared_data, tmp_path):
     """AIS, Suez, 20-24 March 2021 (256 vessels, the queue after the Ever Given grounding):
     measured 289 STOPs of 186 vessels, median 7.3 h, 10-90 % 2.1-24.9 h (the default rule set finds
     none: its windows are seconds long, the fixes a median 12 minutes apart)."""
-    f = SHARED_DATA / "ais-suez-evergiven" / "boat-positions.csv"
+    f = shared_data / "ais-suez-evergiven" / "boat-positions.csv"
     if not f.is_file():
         pytest.skip(f"no AIS sample at {f}")
     s = _store(tmp_path / "s", (30.5, 32.4, 0.0), ("ais",))
@@ -80,11 +79,11 @@ def test_ais_stops_with_a_plain_extract(tmp_path):
     assert np.mean(np.array(spread) <= 1000.0) >= 0.9
 
 
-def test_bods_stops_with_a_plain_extract(tmp_path):
+def test_bods_stops_with_a_plain_extract(shared_data, tmp_path):
     """BODS route 14 (16 trips, a fix every ~30 s): the profile names gps-vehicles.toml; measured
     31 STOPs of 14 trips, median 132 s, through ingest (the engine reads the smoothed positions; on
     the raw fixes, test_events_realdata: 42). The default rule set: none."""
-    f = SHARED_DATA / "bods-liverpool-bus" / "route14_outbound.csv"
+    f = shared_data / "bods-liverpool-bus" / "route14_outbound.csv"
     if not f.is_file():
         pytest.skip(f"no BODS sample at {f}")
     s = _store(tmp_path / "s", (53.4084, -2.9916, 50.0), ("bus",))
@@ -101,8 +100,8 @@ def test_bods_stops_with_a_plain_extract(tmp_path):
     assert len(_stops(s)) == 0
 
 
-def test_mixed_store_gets_the_default_and_a_warning(tmp_path, caplog):
-    f = SHARED_DATA / "bods-liverpool-bus" / "route14_outbound.csv"
+def test_mixed_store_gets_the_default_and_a_warning(shared_data, tmp_path, caplog):
+    f = shared_data / "bods-liverpool-bus" / "route14_outbound.csv"
     if not f.is_file():
         pytest.skip(f"no BODS sample at {f}")
     s = _store(tmp_path / "s", (53.4084, -2.9916, 50.0), ("bus", "cam"))
