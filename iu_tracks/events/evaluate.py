@@ -1,8 +1,8 @@
 """Precision and recall of events against ground truth, per type.
 
 Matching is one-to-one within a type: a predicted and a true event can match when their actors
-agree (track_a, track_b and object; MEET's and ALONGSIDE's two actors in either order; a linked track 'c:1+c:7'
-agrees with either of its fragments) and, in time, when their temporal IoU is at least `iou`,
+agree (track_a, track_b and object; MEET's and ALONGSIDE's two actors in either order; a linked
+track 'c:1+c:7' agrees with either of its fragments) and, in time, when their temporal IoU is at least `iou`,
 or, for a point event, when the times are within `point_tol_s`. Candidate pairs are taken best
 first (greedy, highest overlap), the usual rule for detection benchmarks.
 
