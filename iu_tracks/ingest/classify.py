@@ -27,7 +27,7 @@ import numpy as np
 NS = 1_000_000_000
 BASELINE_S = 1.0          # speeds over at least this long
 SIZE_SAMPLES = 32         # rows per track whose boxes are projected
-SPEED_SAMPLES = 256       # rows per track whose speed is measured
+SPEED_SAMPLES = 64        # rows per track whose speed is measured
 PERSON_WIDTH_M = 1.3      # a box at most this wide (and not a vehicle's shape) is a person
 VEHICLE_WIDTH_M = 1.5     # a box this wide is a vehicle
 VEHICLE_ASPECT = 0.9      # a box at most this tall for its width ...
@@ -87,13 +87,13 @@ def _quantiles(track: np.ndarray, v: np.ndarray, n_tracks: int, qs) -> list[np.n
 
 
 def _sample_rows(track: np.ndarray, n_tracks: int, most: int) -> np.ndarray:
-    """About `most` rows of each track (at most 2 x), spread over its rows in their order."""
+    """At most `most` rows of each track, spread over its rows in their order."""
     o = np.argsort(track, kind="stable")
     tr = track[o]
     cnt = np.bincount(tr, minlength=n_tracks)
     start = np.r_[0, np.cumsum(cnt)[:-1]]
     rank = np.arange(len(tr)) - start[tr]
-    stride = np.maximum(cnt // most, 1)
+    stride = np.maximum(-(-cnt // most), 1)
     return o[rank % stride[tr] == 0]
 
 

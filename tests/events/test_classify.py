@@ -15,6 +15,8 @@ import re
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from iu_tracks import geo
 from iu_tracks.ingest import classify
@@ -155,3 +157,17 @@ def test_older_store_gets_the_column(tmp_path):
     assert [r[2] for r in rows if r[0] in ("cam:1", "cam:2", "cam:3", "cam:4")] == [None] * 4
     assert {(r[1], r[2]) for r in rows if r[0] in ("cam:11", "cam:12", "cam:13", "cam:14")} == {
         ("person", "inferred"), ("vehicle", "inferred")}
+
+
+@given(st.lists(st.tuples(st.integers(0, 7), st.floats(0, 50, allow_nan=False)), min_size=1, max_size=200))
+@settings(max_examples=60, deadline=None)
+def test_per_track_quantiles_equal_a_sort_per_track(rows):
+    tr = np.array([r[0] for r in rows], np.int64)
+    v = np.array([r[1] for r in rows])
+    q50, q90 = classify._quantiles(tr, v, 8, (0.5, 0.9))
+    for k in range(8):
+        r = np.sort(v[tr == k])
+        if not len(r):
+            assert np.isnan(q50[k]) and np.isnan(q90[k])
+        else:
+            assert q50[k] == r[int(np.floor(0.5 * (len(r) - 1)))] and q90[k] == r[int(np.floor(0.9 * (len(r) - 1)))]
