@@ -488,6 +488,8 @@ def _gated_pairs(frags, ids, t_start, t_end, start, end, cov, can_succeed, can_p
     for x, y in params.compatible_classes:
         if x in code and y in code:
             compatible[code[x], code[y]] = compatible[code[y], code[x]] = True
+    if "unknown" in code:  # no class given and none inferred (too little evidence): it may be either
+        compatible[code["unknown"], :] = compatible[:, code["unknown"]] = True
     ok &= compatible[cls[a], cls[b]]
     if params.max_turn_deg < 180.0 and a.size:
         ok &= _turn_ok(a, b, v_end, v_start, params)

@@ -15,7 +15,8 @@ import re
 import numpy as np
 import pandas as pd
 import pytest
-from helpers import SHARED_DATA
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from iu_tracks import geo
 from iu_tracks.ingest import classify
@@ -43,16 +44,16 @@ def _accuracy(df: pd.DataFrame) -> tuple[float, int]:
     return float((pv["truth"] == pv["got"]).mean()), len(pv)
 
 
-def test_virat_classes_from_size_and_speed():
+def test_virat_classes_from_size_and_speed(shared_data):
     """VIRAT's 199 person / vehicle tracks (190 / 9): measured 1.00 (the thresholds were set on this
     data, so it is also the check that they stay put); floor a little under the target of 0.95."""
-    ann = SHARED_DATA / "virat" / "annotations"
+    ann = shared_data / "virat" / "annotations"
     if not ann.is_dir():
         pytest.skip(f"no VIRAT annotations at {ann}")
     parts = []
     for f in sorted(ann.glob("*.viratdata.objects.txt")):
         scene = f.name[len("VIRAT_S_"):len("VIRAT_S_") + 4]
-        h = SHARED_DATA / "virat" / "homography" / f"VIRAT_{scene}_homography_img2world.txt"
+        h = shared_data / "virat" / "homography" / f"VIRAT_{scene}_homography_img2world.txt"
         model = geo.HomographySensor.from_matrix(geo.read_h_txt(h), 0.0, (640, 360))
         parts.append(_inferred(f, "virat", model, "foot", ReadOptions(fps=23.976, start_ns=T0)))
     df = pd.concat(parts)
@@ -62,10 +63,10 @@ def test_virat_classes_from_size_and_speed():
     assert n >= 150 and acc >= 0.95
 
 
-def test_sdd_top_down_footprints():
+def test_sdd_top_down_footprints(shared_data):
     """SDD (top-down; the annotators' boxes are loose, the scale estimated): measured 0.74 on 65
     person / vehicle tracks of nexus video5 and deathCircle video2; cyclists mostly `unknown`."""
-    root = SHARED_DATA / "sdd"
+    root = shared_data / "sdd"
     if not root.is_dir():
         pytest.skip(f"no SDD at {root}")
     text = (root / "estimated_scales.yaml").read_text()
@@ -156,3 +157,17 @@ def test_older_store_gets_the_column(tmp_path):
     assert [r[2] for r in rows if r[0] in ("cam:1", "cam:2", "cam:3", "cam:4")] == [None] * 4
     assert {(r[1], r[2]) for r in rows if r[0] in ("cam:11", "cam:12", "cam:13", "cam:14")} == {
         ("person", "inferred"), ("vehicle", "inferred")}
+
+
+@given(st.lists(st.tuples(st.integers(0, 7), st.floats(0, 50, allow_nan=False)), min_size=1, max_size=200))
+@settings(max_examples=60, deadline=None)
+def test_per_track_quantiles_equal_a_sort_per_track(rows):
+    tr = np.array([r[0] for r in rows], np.int64)
+    v = np.array([r[1] for r in rows])
+    q50, q90 = classify._quantiles(tr, v, 8, (0.5, 0.9))
+    for k in range(8):
+        r = np.sort(v[tr == k])
+        if not len(r):
+            assert np.isnan(q50[k]) and np.isnan(q90[k])
+        else:
+            assert q50[k] == r[int(np.floor(0.5 * (len(r) - 1)))] and q90[k] == r[int(np.floor(0.9 * (len(r) - 1)))]
