@@ -27,8 +27,12 @@ def register(sub):
         "DIR (default ./iu-tracks-demo) is replaced if an earlier demo made it.")
     p.add_argument("dir", type=Path, nargs="?", default=Path("iu-tracks-demo"), metavar="DIR")
     p.add_argument("--seed", type=int, default=0, help="random seed of the generated site (default 0)")
-    p.add_argument("--minutes", type=float, default=10.0, help="length of the generated scene (default 10)")
+    p.add_argument("--minutes", type=float, default=None,
+                   help="length of the generated scene (default 10; 3 with --video)")
     p.add_argument("--no-replay", action="store_true", help="skip writing the replay file")
+    p.add_argument("--video", action="store_true",
+                   help="render each camera's video (iu_tracks.sim.render) and ingest it: chips, backgrounds, "
+                   "the replay's camera views reconstituted (~1 minute of CPU for the 3-minute site)")
     return p
 
 
@@ -65,7 +69,8 @@ def run(args) -> int:
     with for_command(args, "demo", "steps", total=len(steps)) as bar:
         done = bar.step
 
-        site = write_site(out / "site", seed=args.seed, minutes=args.minutes)
+        minutes = args.minutes if args.minutes is not None else (VIDEO_MINUTES if args.video else 10.0)
+        site = write_site(out / "site", seed=args.seed, minutes=minutes, video=args.video)
         done("generate")
         o = site.origin
         _check(_step(["init", store, "--origin", f"{o[0]},{o[1]},{o[2]}", "--site", "demo"]), "init")
@@ -76,8 +81,10 @@ def run(args) -> int:
         done("sensors")
         _check(_step(["objects", "import", store, site.objects_geojson]), "objects import")
         done("objects")
+        fmt = ["--profile", _chips_profile(out / "site")] if args.video else ["--format", "mot"]
         for s in site.sensors:
-            _check(_step(["ingest", store, s.mot_path, "--sensor", s.name, "--format", "mot",
+            video = [] if s.video_path is None else ["--video", s.video_path]
+            _check(_step(["ingest", store, s.mot_path, "--sensor", s.name, *fmt, *video,
                           "--fps", s.fps, "--start", s.start_iso]), "ingest")
         done("ingest")
         # the rule set whose thresholds are the simulator's definitions of its planted events
@@ -97,6 +104,22 @@ def run(args) -> int:
             done("replay")
     _summary(con, out, store, site, exports, report, replay_path, time.time() - t0, args)
     return 0
+
+
+CHIP_EVERY = 10  # frames: a chip a second per track at the demo's 10 fps
+VIDEO_MINUTES = 3.0  # the site's length with --video: rendering takes ~7 ms of CPU a frame and camera (10 minutes: ~170 s)
+
+
+def _chips_profile(site_dir: Path) -> Path:
+    """ingest/mot.toml with a chip every CHIP_EVERY frames (every box's would be 400 000 chips)."""
+    text = (folder("ingest") / "mot.toml").read_text()
+    if "\nevery = 1\n" not in text:
+        from ..errors import IuTracksError
+
+        raise IuTracksError("ingest/mot.toml has no [chips] every = 1 line for the demo to change")
+    path = site_dir / "mot-demo.toml"
+    path.write_text(text.replace("\nevery = 1\n", f"\nevery = {CHIP_EVERY}\n"))
+    return path
 
 
 def _check(status: int, what: str) -> None:
@@ -139,13 +162,21 @@ def _summary(con, out, store, site, exports, report, replay_path, seconds, args)
         w(f"  {r.type:<13}{r.n_truth:>7}{r.n_pred:>7}{r.precision:>11.3f}{r.recall:>8.3f}\n")
     w("\n" + _composite_line(report, dict(by_type)) + "\n")
     w(f"\nstore         {store}\n")
-    w(f"site files    {site.objects_geojson.parent}  (homographies, MOT files, objects, truth)\n")
+    w(f"site files    {site.objects_geojson.parent}  (homographies, MOT files, objects, truth"
+      + (", a video per camera)\n" if site.sensors[0].video_path else ")\n"))
     w("events        " + "  ".join(str(p) for p in exports.values()) + "\n")
     if replay_path:
-        w(f"replay        {replay_path}\n")
+        w(f"replay        {replay_path}" + ("  (each camera view: its video reconstituted, the background "
+                                             "with the chips pasted in their boxes)\n" if site.sensors[0].video_path else "\n"))
     w("\nnext:\n")
     if replay_path:
         w(f"  rerun {replay_path}\n")
+    if site.sensors[0].video_path:
+        tid = con.execute("SELECT track_id FROM tracks ORDER BY t_end - t_start DESC LIMIT 1").fetchone()[0]
+        w(f"  iu-tracks replay {store} --track {tid} -o track.rrd   (the track's chips in the \"Selected chips\" view)\n")
+    else:
+        w(f"  iu-tracks demo {out}-video --video   (a 3-minute site with a video per camera: the replay's "
+          "camera views reconstituted, chips)\n")
     w(f"  iu-tracks sql {store} \"SELECT type, count(*) FROM events GROUP BY type\"\n")
     w(f"  iu-tracks evaluate {store} --truth {site.truth_csv}\n")
     w(f"  iu-tracks events {store} --format csv -o follow.csv --type FOLLOW\n")

@@ -24,6 +24,7 @@ class SensorFiles:
     start_iso: str  # time of MOT frame 1
     width_px: int
     height_px: int
+    video_path: Path | None = None  # the camera's frames (mp4), with write_site(video=True)
 
 
 @dataclass(frozen=True)
@@ -65,11 +66,13 @@ def write_site(
     dropout: float = 0.0,
     fragment: bool = False,
     cameras: tuple[Camera, ...] | None = None,
+    video: bool = False,
 ) -> SiteFiles:
     """Generate a site and write it to out_dir (created if missing; our files are overwritten).
 
     Files: `<cam>.homography.txt`, `<cam>.mot.txt` per camera, `objects.geojson`, `truth.csv`,
-    `site.json` (origin, sensors, summary). Deterministic for a seed.
+    `site.json` (origin, sensors, summary), and with `video` `<cam>.mp4`, every frame as the
+    camera sees it (iu_tracks.sim.render; the cameras rendered in parallel). Deterministic for a seed.
     """
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -88,7 +91,15 @@ def write_site(
         np.savetxt(h_path, cam.H, fmt="%.17g")
         mot_path = out / f"{cam.name}.mot.txt"
         write_mot(obs, mot_path)
-        sensors.append(SensorFiles(cam.name, h_path, mot_path, scene.fps, start_iso, cam.width_px, cam.height_px))
+        sensors.append(SensorFiles(cam.name, h_path, mot_path, scene.fps, start_iso, cam.width_px, cam.height_px,
+                                   out / f"{cam.name}.mp4" if video else None))
+    if video:
+        from concurrent.futures import ThreadPoolExecutor
+
+        from iu_tracks.sim.render import write_video
+
+        with ThreadPoolExecutor(len(cams)) as pool:  # OpenCV draws and encodes without the GIL
+            list(pool.map(lambda cs: write_video(scene, cs[0], cs[1].video_path), zip(cams, sensors)))
     truth = truth_events(scene, cams, observations)
     truth_path = out / "truth.csv"
     truth[CSV_COLUMNS].to_csv(truth_path, index=False, lineterminator="\n")
@@ -107,6 +118,7 @@ def write_site(
         "origin": {"lat_deg": scene.origin[0], "lon_deg": scene.origin[1], "h_m": scene.origin[2]},
         "sensors": [{**{k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(s).items()},
                      "homography_path": s.homography_path.name, "mot_path": s.mot_path.name,
+                     "video_path": s.video_path.name if s.video_path else None,
                      "camera": {"position_m": list(c.position_m), "azimuth_deg": c.azimuth_deg,
                                 "tilt_deg": c.tilt_deg, "focal_px": c.focal_px}}
                     for s, c in zip(sensors, cams)],
