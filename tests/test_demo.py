@@ -26,6 +26,20 @@ def demo(tmp_path_factory):
     return out, p
 
 
+def test_the_demo_ingests_its_videos(demo):
+    """Each camera's video (sim.render) goes in with --video: a chip a second per track and a
+    background. (Before the summary test, whose second run replaces the demo without video.)"""
+    out, p = demo
+    assert "a video per camera" in p.stdout and "video reconstituted" in p.stdout and "--track" in p.stdout
+    con = connect(out / "store")
+    for sensor in ("cam1", "cam2"):
+        assert (out / "site" / f"{sensor}.mp4").stat().st_size > 1_000_000
+        n_obs, n_chips = con.execute("SELECT (SELECT count(*) FROM observations WHERE sensor = ?), "
+                                     "(SELECT count(*) FROM chips WHERE sensor = ?)", [sensor, sensor]).fetchone()
+        assert n_obs / 12 < n_chips <= n_obs / 8, (sensor, n_obs, n_chips)  # every 10th frame of each track
+        assert con.execute("SELECT count(*) FROM backgrounds WHERE sensor = ?", [sensor]).fetchone()[0] == 1
+
+
 def test_demo_prints_a_summary_and_writes_its_files(demo):
     out, p = demo
     for f in ("store/store.json", "events.csv", "events.parquet", "events.json", "site/truth.csv",
@@ -36,19 +50,6 @@ def test_demo_prints_a_summary_and_writes_its_files(demo):
     # a second run replaces the demo's own directory
     p2 = run_cli("demo", out, "--minutes", "3", "--seed", "1", "--no-replay", check=0, timeout=1200)
     assert "observations" in p2.stdout and not list((out / "site").glob("*.mp4"))
-
-
-def test_the_demo_ingests_its_videos(demo):
-    """Each camera's video (sim.render) goes in with --video: a chip a second per track and a background."""
-    out, p = demo
-    assert "a video per camera" in p.stdout and "video reconstituted" in p.stdout and "--track" in p.stdout
-    con = connect(out / "store")
-    for sensor in ("cam1", "cam2"):
-        assert (out / "site" / f"{sensor}.mp4").stat().st_size > 1_000_000
-        n_obs, n_chips = con.execute("SELECT (SELECT count(*) FROM observations WHERE sensor = ?), "
-                                     "(SELECT count(*) FROM chips WHERE sensor = ?)", [sensor, sensor]).fetchone()
-        assert n_obs / 12 < n_chips <= n_obs / 8, (sensor, n_obs, n_chips)  # every 10th frame of each track
-        assert con.execute("SELECT count(*) FROM backgrounds WHERE sensor = ?", [sensor]).fetchone()[0] == 1
 
 
 def test_every_valid_mot_row_landed(demo):
