@@ -11,9 +11,9 @@
    ingest writes as a pyarrow file (the write path before bench-driven tuning).
 2. chips: one track's chips in a random 10 s window from a store of --chips chips (default 1 M;
    incompressible ~1.5 KB blobs, like JPEG chips), written the way ingest writes them: p50/p99 of
-   the query (`iu-tracks chips`' read; the same with one thread and one snapshot; and
-   iu_tracks.ingest.chips.ChipReader, footers indexed once, row groups read by pyarrow), bytes read
-   per query, wall and process CPU time (on a loaded box wall is mostly waiting for a core).
+   the query (`iu-tracks chips`' read on a plain connection; the same with one thread in one
+   transaction; and on `iu-tracks chips`' own connection, attached at a pinned snapshot with its
+   Parquet footers cached, one thread), all through DuckDB, bytes read per query, wall and process CPU time (on a loaded box wall is mostly waiting for a core).
    Baseline: the same chips in one time-ordered INSERT without the layout (default row groups, no
    track order).
 3. window: a 60 s window of observations from 24 hourly ingests (>= 8 M rows): the fraction of
@@ -44,6 +44,7 @@ sys.path.insert(0, str(REPO))
 
 from iu_tracks import geo  # noqa: E402
 from iu_tracks.store import CATALOG, Site, connect, init_store, writer  # noqa: E402
+from iu_tracks.store.snapshot import connect_pinned  # noqa: E402
 
 START_NS = 1780322400 * 10**9
 ORIGIN = Site(49.8728, 8.6512, 150.0)
@@ -221,21 +222,16 @@ def bench_chips(work: Path, n_chips: int, queries: int = 200) -> None:
         print(f"   {variant}: wrote {len(track):,} chips, {size / 1e9:.2f} GB, in {time.perf_counter() - t0:.1f} s")
     lat, cpu_p99 = {}, {}
     runs = [("layout", "layout", False), ("layout, point-lookup reader", "layout", True),
-            ("layout, ChipReader (footer index, pyarrow)", "layout", "index"), ("baseline", "baseline", False)]
+            ("layout, pinned snapshot (iu-tracks chips' connection)", "layout", "pinned"), ("baseline", "baseline", False)]
     for label, variant, tuned in runs:
         s, size = stores[variant]
-        con = connect(s)
+        con = connect_pinned(s)[0] if tuned == "pinned" else connect(s)
         con.execute("SET enable_external_file_cache = false")
         read = read_chips
-        if tuned is True:  # a chip viewer's connection: one thread for tiny scans, one snapshot per burst
+        if tuned:  # a chip viewer's connection: one thread for tiny scans
             con.execute("SET threads = 1")
+        if tuned is True:  # one snapshot per burst
             con.execute("BEGIN TRANSACTION")
-        elif tuned == "index":  # iu_tracks.ingest.chips.ChipReader: footers read once, then pyarrow
-            t0, c0 = time.perf_counter(), time.process_time()
-            reader = chipmod.ChipReader(con)
-            print(f"   ChipReader: index of {reader._file.size:,} row groups made in {time.perf_counter() - t0:.2f} s "
-                  f"({time.process_time() - c0:.2f} s CPU), once per viewer session; by_sql={reader.by_sql}")
-            read = lambda c, tracks, lo, hi: reader.read(tracks, lo, hi)  # noqa: E731
         qrng = np.random.default_rng(7)
         times, cpus, reads, counts = [], [], [], []
         for _ in range(queries):
@@ -262,14 +258,14 @@ def bench_chips(work: Path, n_chips: int, queries: int = 200) -> None:
     floor = (time.perf_counter() - t0) / 50 * 1e3
     con.close()
     print(f"   the store's floor: a query of a 1-row table takes {floor:.1f} ms (DuckLake reads its SQLite catalog)")
-    idx = "layout, ChipReader (footer index, pyarrow)"
-    best = min(lat["layout"], lat["layout, point-lookup reader"], lat[idx])
-    print(f"   baseline p99 / layout p99 = {lat['baseline'] / lat['layout']:.1f}x, / ChipReader p99 = "
-          f"{lat['baseline'] / lat[idx]:.1f}x; target p99 < 20 ms: {'met' if best < 20 else 'NOT met'} "
+    idx = "layout, pinned snapshot (iu-tracks chips' connection)"
+    print(f"   baseline p99 / layout p99 = {lat['baseline'] / lat['layout']:.1f}x, / pinned p99 = "
+          f"{lat['baseline'] / lat[idx]:.1f}x; target p99 < 20 ms (iu-tracks chips' connection): "
+          f"{'met' if lat[idx] < 20 else 'NOT met'} "
           f"(default reader {lat['layout']:.1f} ms, point-lookup reader {lat['layout, point-lookup reader']:.1f} ms, "
-          f"ChipReader {lat[idx]:.1f} ms)")
+          f"pinned {lat[idx]:.1f} ms)")
     print(f"   (wall on a loaded box is mostly waiting for a core: CPU p99 point-lookup reader "
-          f"{cpu_p99['layout, point-lookup reader']:.1f} ms, ChipReader {cpu_p99[idx]:.1f} ms; "
+          f"{cpu_p99['layout, point-lookup reader']:.1f} ms, pinned {cpu_p99[idx]:.1f} ms; "
           f"load average {os.getloadavg()[0]:.1f})")
 
 

@@ -1,37 +1,30 @@
-"""Replay throughput and memory, with baselines measured in the same run.
+"""Replay throughput and memory, against today's code (a baseline checkout) in the same run.
 
-    python bench/bench_replay.py [--quick] [--obs N] [--big N] [--keep DIR]
+    python bench/bench_replay.py [--quick] [--obs N] [--big N] [--keep DIR] [--baseline DIR]
 
 A synthetic store (one camera at 25 fps, walkers and cars in two classes, boxes, ground and
 WGS84 positions, no chips) is written once, then:
 1. store -> .rrd: `write_replay(store, out=...)` for the whole window of N observations (default
-   1 million), observations per second, end to end (DuckDB read, grouping, Arrow building,
-   send_columns, file written and closed).
-   Printed with the phases (the start: the window, its scan, the tracks and sensors, the first
-   window read; streaming the observations; the events; closing the file), and whether the replay
-   opened a DuckDB connection (it reads this store's files and catalog directly).
-2. Baseline A, bare send_columns: the very column batches the replay sends (boxes, ground
-   points and trail segments, map points and trail segments), built beforehand in memory, sent
-   with rr.send_columns to an .rrd file and closed, two ways: all at once, and flushed window by
-   window as the replay feeds the sink; the faster is the baseline. Replay / A is the replay's
-   efficiency. Printed with its ceiling at the replay's CPU time: a replay takes at least its CPU
-   time (all threads: reading, building, rerun's sink) over the cores it may use, so replay / A
-   is at most cores x A / replay CPU, however well the work overlaps.
-3. Baseline B, the per-row path: the same data logged with rr.log one observation at a time
-   (an entity per track, a call per view), timed on the first --rows observations and
-   extrapolated to all of them (printed as such).
-4. Peak memory of a replay of a --big window (default 10 million observations), measured in a
-   fresh subprocess: its own high-water resident set (VmHWM of /proc/self/status), and optionally
-   tracemalloc (Python heap peak). Not ru_maxrss: on Linux a child's ru_maxrss starts from the
-   high-water mark of the process that spawned it (exec keeps the larger of the two), so after
-   this script has built a 10M store in pandas it reported the builder's peak, not the replay's.
-5. Replay / bare on that --big window (in this process): the steady-state ratio, with the fixed
-   costs of a replay (opening the store, the scene's queries) spread over 10x the observations.
-6. A replay with chips (no target in the issue; where the light-table view's cost is): the --obs
-   store with a chip every --chips-every samples (~1.5 KB each), against figure 1's replay of the
-   same observations without chips.
-Times are the best of --repeat runs; the machine's load average is printed with them. Every timed run
-writes a new file (`fresh`): the previous output is removed before the clock starts.
+   1 million), observations per second, end to end (opening the store at its newest snapshot, the
+   DuckDB reads, grouping, Arrow building, send_columns, file written and closed). Each side runs
+   in fresh processes, --rounds of them alternating with the baseline's (--baseline DIR: another
+   checkout of iu-tracks, e.g. /work/main or a `git stash`ed tree, whose `iu_tracks` is imported
+   instead), each process the best of --repeat replays; printed with the phases and stages of the
+   best run, and new / baseline. Targets: >= 1.5 M obs/s, within 1.25x of the baseline's time.
+2. Per-row path: the same data logged with rr.log one observation at a time (an entity per
+   track, a call per view), timed on the first --rows observations and extrapolated to all of
+   them (printed as such).
+3. Peak memory of a replay of a --big window (default 10 million observations), measured in a
+   fresh subprocess (and the baseline's in another): its own high-water resident set (VmHWM of
+   /proc/self/status), and optionally tracemalloc (Python heap peak). Not ru_maxrss: on Linux a
+   child's ru_maxrss starts from the high-water mark of the process that spawned it (exec keeps
+   the larger of the two), so after this script has built a 10M store in pandas it reported the
+   builder's peak, not the replay's. Target: < 1 GiB.
+4. A replay with chips (no target; where the light-table view's cost is): the --obs store with a
+   chip every --chips-every samples (~1.5 KB each), against figure 1's replay of the same
+   observations without chips.
+The machine's load average is printed with the figures. Every timed run writes a new file
+(`fresh`): the previous output is removed before the clock starts.
 """
 
 from __future__ import annotations
@@ -50,7 +43,8 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
 
 from iu_tracks.geo import lvcs_to_geodetic  # noqa: E402
 from iu_tracks.ingest import layout  # noqa: E402
@@ -160,7 +154,7 @@ def add_chips(path: Path, every: int, seed: int = 1) -> int:
 
 
 def chips_run(a, base: Path, tmp: Path, plain_s: float) -> None:
-    """6. A replay with chips: the --obs store again, with a chip every --chips-every samples."""
+    """4. A replay with chips: the --obs store again, with a chip every --chips-every samples."""
     from iu_tracks.replay import write_replay
 
     store = base / f"store-{a.obs}-chips-{a.chips_every}"
@@ -175,49 +169,9 @@ def chips_run(a, base: Path, tmp: Path, plain_s: float) -> None:
         runs.append(write_replay(store, out=out, layout=a.layout))
     s = min(runs, key=lambda r: r["seconds"])
     mb = (tmp / "chips.rrd").stat().st_size / 1e6
-    print(f"6. with chips: {s['n_observations']:,} observations and {s['n_chips']:,} chips ({mb:.0f} MB) in {s['seconds']:.2f} s "
+    print(f"4. with chips: {s['n_observations']:,} observations and {s['n_chips']:,} chips ({mb:.0f} MB) in {s['seconds']:.2f} s "
           f"({s['n_chips'] / s['stage_seconds']['chips'] / 1e3:.0f} k chips/s in the chips stage of "
           f"{s['stage_seconds']['chips']:.2f} s); the same observations without chips took {plain_s:.2f} s (figure 1)")
-
-
-def best(f, repeat: int):
-    ts, out = [], None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = f()
-        ts.append(time.perf_counter() - t)
-    return min(ts), out
-
-
-def bare_arrays(store: Path, layout: str | None = None):
-    """Every column batch the replay sends for the observations, read and built before timing."""
-    from iu_tracks.replay import source
-    from iu_tracks.replay.layout import load_layout
-    from iu_tracks.replay.source import Scene
-    from iu_tracks.replay.stream import ObservationStream
-
-    lay = load_layout(layout)
-    con = source.connect(store)
-    window, selection = source.resolve_window(con, None, None, None, None, None, 0.0)
-    tracks = source.read_tracks(con, window, None)
-    infos = source.read_sensors(con, window, None, tracks)
-    scene = Scene(window=window, selection=selection, sensors=infos, tracks=tracks,
-                  events=source.read_events(con, window, None), n_obs=0, site=source.read_site(con))
-    sends = []
-
-    class Capture:  # stands in for the recording stream: keeps what would be sent
-        def send_columns(self, path, times, cols):
-            sends.append((path, times, cols))
-
-    stream = ObservationStream(Capture(), lay, scene)
-    ids, _ = source.track_codes(tracks)
-    cuts = []  # where each streamed window's batches end
-    for lo, hi, _ in source.plan_windows(con, window, None, lay.params.window_rows):
-        stream.log_window(source.read_observations(con, lo, hi, None, lay.params.max_gap_s, ids), lo * 1000)
-        cuts.append(len(sends))
-    stream.send_prepared()
-    con.close()
-    return sends, cuts
 
 
 def fresh(out: Path) -> Path:
@@ -229,49 +183,61 @@ def fresh(out: Path) -> Path:
     return out
 
 
-def send_bare(sends, out: Path, cuts=None) -> None:
-    """The batches to an .rrd file; with `cuts`, flushed after each window's batches (the sink fed
-    window by window, as the replay feeds it), else all sent at once and flushed at the end."""
-    import rerun as rr
-
-    rec = rr.RecordingStream("bench-bare", recording_id="bare")
-    rec.save(str(out))
-    ends = set(cuts or ())
-    for i, (path, times, cols) in enumerate(sends, 1):
-        rec.send_columns(path, times, cols)
-        if i in ends:
-            rec.flush()
-    rec.flush()
-    rec.disconnect()
-
-
-def time_bare(sends, cuts, out: Path, repeat: int) -> dict:
-    """Best wall time (and its CPU) of both ways of sending: all at once, and window by window.
-    The baseline is the faster: rerun's sink slows with a large backlog (10 M observations' batches
-    sent at once took 1.6x per observation what 1 M did)."""
-    out_ = {}
-    for way, c in (("at once", None), ("per window", cuts)):
-        runs = []
-        for _ in range(repeat):
-            fresh(out)
-            c0, t0 = time.process_time(), time.perf_counter()
-            send_bare(sends, out, c)
-            runs.append((time.perf_counter() - t0, time.process_time() - c0))
-        out_[way] = min(runs)
-    best = min(out_, key=lambda k: out_[k][0])
-    return {"ways": out_, "best": best, "wall": out_[best][0], "cpu": out_[best][1]}
+_RUN_CHILD = """
+import json, sys, time
+sys.path.insert(0, {repo!r})
+from iu_tracks.replay import write_replay
+runs = []
+for _ in range({repeat!r}):
+    try:
+        __import__("os").unlink({out!r})
+    except FileNotFoundError:
+        pass
+    c0 = time.process_time()
+    s = write_replay({store!r}, out={out!r}, layout={layout!r})
+    runs.append({{"seconds": s["seconds"], "cpu": time.process_time() - c0, "n": s["n_observations"], "n_boxes": s["n_boxes"],
+                  "windows": s["windows"], "entities": len(s["entities"]), "phases": s["phase_seconds"],
+                  "stages": s["stage_seconds"]}})
+print(json.dumps(runs))
+"""
 
 
-def _ceiling(bare_s: float, replay_cpu_s: float) -> str:
-    """The most replay / bare could be with the replay's CPU time: its wall time is at least its
-    CPU time (every thread's: reading, building and rerun's sink) over the cores it may use."""
-    cores = len(os.sched_getaffinity(0))
-    return (f"ceiling of replay / bare at this CPU time, every core busy from start to end: {cores} cores x bare "
-            f"{bare_s:.3f} s / replay CPU {replay_cpu_s:.3f} s = {cores * bare_s / replay_cpu_s:.0%}")
+def replay_runs(repo: Path, store: Path, out: Path, layout: str | None, repeat: int) -> list[dict]:
+    """`repeat` replays of `store` in a fresh process importing iu_tracks from `repo`."""
+    code = _RUN_CHILD.format(repo=str(repo), store=str(store), out=str(out), layout=layout, repeat=repeat)
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    if p.returncode != 0:
+        raise RuntimeError(f"the replay run of {repo} failed ({p.returncode}):\n{p.stderr[-3000:]}")
+    return json.loads(p.stdout.strip().splitlines()[-1])
 
 
-def _ways(b: dict) -> str:
-    return "; ".join(f"{k} {w:.2f} s wall, {c:.2f} s CPU" for k, (w, c) in b["ways"].items())
+def throughput(a, store: Path, tmp: Path) -> float:
+    """1. store -> .rrd, new and baseline alternating in fresh processes; the new code's best time."""
+    sides = {"new": REPO} | ({"baseline": a.baseline} if a.baseline else {})
+    best: dict[str, dict] = {}
+    for r in range(a.rounds):
+        for side, repo in sides.items():
+            runs = replay_runs(repo, store, tmp / f"{side}.rrd", a.layout, a.repeat)
+            top = min(runs, key=lambda x: x["seconds"])
+            assert top["n_boxes"] == top["n"], (top["n_boxes"], top["n"])
+            times = ", ".join(f"{x['seconds']:.3f}" for x in runs)
+            print(f"   round {r + 1}, {side}: {times} s "
+                  f"(load {os.getloadavg()[0]:.2f})")
+            if side not in best or top["seconds"] < best[side]["seconds"]:
+                best[side] = top
+    s = best["new"]
+    n, dt = s["n"], s["seconds"]
+    ok = "met" if n / dt >= 1.5e6 else "NOT met"
+    print(f"1. store -> .rrd: {n:,} observations ({s['windows']} streamed windows, {s['entities']} entities) in {dt:.3f} s wall, "
+          f"{s['cpu']:.2f} s CPU: {n / dt / 1e6:.2f} M obs/s end to end [>= 1.5 M obs/s: {ok}]")
+    print(f"   phases: {', '.join(f'{k} {v:.3f} s' for k, v in s['phases'].items())}")
+    print(f"   observation stages (main thread): {', '.join(f'{k} {v:.3f} s' for k, v in s['stages'].items())}")
+    if "baseline" in best:
+        b = best["baseline"]
+        ratio = dt / b["seconds"]
+        print(f"   baseline ({a.baseline}): {b['seconds']:.3f} s wall, {b['cpu']:.2f} s CPU = {n / b['seconds'] / 1e6:.2f} M obs/s; "
+              f"new / baseline {ratio:.2f}x [within 1.25x: {'met' if ratio <= 1.25 else 'NOT met'}]")
+    return dt
 
 
 def per_row(store: Path, out: Path, max_obs: int) -> tuple[float, int]:
@@ -282,7 +248,7 @@ def per_row(store: Path, out: Path, max_obs: int) -> tuple[float, int]:
 
     from iu_tracks.replay import source
 
-    con = source.connect(store)
+    con, _ = source.connect(store)
     df = con.execute(
         "SELECT track_id, epoch_ns(t) AS t_ns, frame, box_left_px, box_top_px, box_width_px, box_height_px, x_m, y_m, "
         "lat_deg, lon_deg FROM observations ORDER BY t, track_id LIMIT ?", [max_obs]).df()
@@ -332,9 +298,8 @@ def _own_hwm_kb() -> int:
         return next(int(line.split()[1]) for line in f if line.startswith("VmHWM:"))
 
 
-def memory_run(store: Path, out: Path, layout: str | None, trace: bool) -> dict:
-    code = _MEM_CHILD.format(repo=str(Path(__file__).resolve().parents[1]), store=str(store), out=str(fresh(out)),
-                             layout=layout, trace=trace)
+def memory_run(repo: Path, store: Path, out: Path, layout: str | None, trace: bool) -> dict:
+    code = _MEM_CHILD.format(repo=str(repo), store=str(store), out=str(fresh(out)), layout=layout, trace=trace)
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     if p.returncode != 0:
         raise RuntimeError(f"the memory run failed ({p.returncode}):\n{p.stderr[-3000:]}")
@@ -342,47 +307,22 @@ def memory_run(store: Path, out: Path, layout: str | None, trace: bool) -> dict:
 
 
 def _memory(a, base: Path, tmp: Path) -> int:
+    """3. the --big window's peak memory, the new code's and the baseline's (fresh processes)."""
     big = base / f"store-{a.big}"
     if not (big / "store.json").exists():
         t = time.perf_counter()
         build_store(big, a.big)
         print(f"built a store of {a.big:,} observations in {time.perf_counter() - t:.1f} s")
-    m = memory_run(big, tmp / "big.rrd", a.layout, a.tracemalloc)
-    heap = f", Python heap peak (tracemalloc, slows the run) {m['py_peak'] / 2**20:.0f} MiB" if a.tracemalloc else ""
-    ok = "met" if m["hwm_kb"] < 2048 * 1024 else "MISSED"
-    print(f"4. memory: a {m['n']:,}-observation window ({m['windows']} streamed windows) in {m['seconds']:.1f} s "
-          f"= {m['n'] / m['seconds'] / 1e6:.2f} M obs/s; peak RSS of the replay process (VmHWM) "
-          f"{m['hwm_kb'] / 1024:.0f} MiB{heap}; limit 2048 MiB [{ok}]")
-    print(f"   (its ru_maxrss, which on Linux includes this parent's peak of {_own_hwm_kb() / 1024:.0f} MiB "
-          f"when larger: {m['maxrss_kb'] / 1024:.0f} MiB)")
-    if a.big_ratio:
-        _big_ratio(a, big, tmp)
+    for side, repo in {"new": REPO, **({"baseline": a.baseline} if a.baseline else {})}.items():
+        m = memory_run(repo, big, tmp / "big.rrd", a.layout, a.tracemalloc)
+        heap = f", Python heap peak (tracemalloc, slows the run) {m['py_peak'] / 2**20:.0f} MiB" if a.tracemalloc else ""
+        ok = "met" if m["hwm_kb"] < 1024 * 1024 else "MISSED"
+        print(f"3. memory, {side}: a {m['n']:,}-observation window ({m['windows']} streamed windows) in {m['seconds']:.1f} s "
+              f"= {m['n'] / m['seconds'] / 1e6:.2f} M obs/s; peak RSS of the replay process (VmHWM) "
+              f"{m['hwm_kb'] / 1024:.0f} MiB{heap}; limit 1024 MiB [{ok}]")
+        print(f"   (its ru_maxrss, which on Linux includes this parent's peak of {_own_hwm_kb() / 1024:.0f} MiB "
+              f"when larger: {m['maxrss_kb'] / 1024:.0f} MiB)")
     return 0
-
-
-def _big_ratio(a, big: Path, tmp: Path) -> None:
-    """5. replay / bare on the big window, where the fixed costs of a replay (opening the store,
-    the scene's catalog queries, filling and draining the pipeline) weigh less: the steady-state
-    ratio. In this process, best of --repeat replays and of --repeat bare sends each way (bare
-    varies by +-40 % from run to run here: its best is the honest baseline)."""
-    from iu_tracks.replay import write_replay
-
-    runs = []
-    for _ in range(a.repeat):
-        fresh(tmp / "big.rrd")
-        c0 = time.process_time()
-        s = write_replay(big, out=tmp / "big.rrd", layout=a.layout)
-        runs.append((s["seconds"], time.process_time() - c0, s))
-    dt, cpu, s = min(runs, key=lambda r: r[0])
-    n = s["n_observations"]
-    stream_s = s["phase_seconds"]["observations"] + s["phase_seconds"]["close"]
-    sends, cuts = bare_arrays(big, a.layout)
-    b = time_bare(sends, cuts, tmp / "bare-big.rrd", a.repeat)
-    del sends
-    print(f"5. the {n:,}-observation window in this process: replay {dt:.2f} s wall, {cpu:.2f} s CPU = {n / dt / 1e6:.2f} M obs/s; "
-          f"bare send_columns of its {s['windows']} windows' batches: {_ways(b)}; "
-          f"replay / bare ({b['best']}): end to end {b['wall'] / dt:.0%}, streaming {b['wall'] / stream_s:.0%}")
-    print(f"   {_ceiling(b['wall'], cpu)}")
 
 
 def main() -> int:
@@ -393,15 +333,15 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--rows", type=int, default=5000, help="observations timed for the per-row baseline")
     ap.add_argument("--keep", type=Path, help="keep the stores here (reused when present)")
-    ap.add_argument("--memory-only", action="store_true", help="only the memory run (4.)")
+    ap.add_argument("--memory-only", action="store_true", help="only the memory run (3.)")
     ap.add_argument("--window-rows", type=int, help="replay.window_rows (default: the default layout's)")
     ap.add_argument("--tracemalloc", action="store_true", help="also trace the Python heap in the memory run (slow)")
-    ap.add_argument("--chips-every", type=int, default=5, help="6.: a chip every N-th sample of each track (0: skip 6.)")
-    ap.add_argument("--no-big-ratio", dest="big_ratio", action="store_false",
-                    help="skip 5., replay / bare on the --big window (needs memory for its batches: ~1.2 GB per 10 M)")
+    ap.add_argument("--chips-every", type=int, default=5, help="4.: a chip every N-th sample of each track (0: skip 4.)")
+    ap.add_argument("--baseline", type=Path, help="a checkout of today's code to compare with (its iu_tracks is imported)")
+    ap.add_argument("--rounds", type=int, default=3, help="1.: fresh processes per side, alternating")
     a = ap.parse_args()
     if a.quick:
-        a.obs, a.big, a.repeat = 200_000, 1_000_000, 1
+        a.obs, a.big, a.repeat, a.rounds = 200_000, 1_000_000, 1, 1
     tmp = Path(tempfile.mkdtemp(prefix="bench-replay-"))
     base = a.keep or tmp
     base.mkdir(parents=True, exist_ok=True)
@@ -418,41 +358,12 @@ def main() -> int:
             t = time.perf_counter()
             build_store(store, a.obs)
             print(f"built a store of {a.obs:,} observations in {time.perf_counter() - t:.1f} s")
-        from iu_tracks.replay import write_replay
-
-        out = tmp / "replay.rrd"
-        runs = []
-        for _ in range(a.repeat):
-            fresh(out)
-            c0 = time.process_time()
-            summary = write_replay(store, out=out, layout=a.layout)
-            runs.append((summary["seconds"], time.process_time() - c0, summary))
-        dt, cpu, summary = min(runs, key=lambda r: r[0])
-        n = summary["n_observations"]
-        assert summary["n_boxes"] == n, (summary["n_boxes"], n)
-        ph = summary["phase_seconds"]
-        stream_s = ph["observations"] + ph["close"]
-        print(f"1. store -> .rrd: {n:,} observations ({summary['windows']} streamed windows, {len(summary['entities'])} entities, "
-              f"{out.stat().st_size / 1e6:.0f} MB) in {dt:.2f} s wall, {cpu:.2f} s CPU: {n / dt / 1e6:.2f} M obs/s end to end")
-        opened = (f"its DuckDB connection opened in {summary['store_open_seconds']:.2f} s" if summary["store_opened"]
-                  else "no DuckDB connection opened (files and catalog read directly)")
-        print(f"   phases: {', '.join(f'{k} {v:.2f} s' for k, v in ph.items())}; streaming (observations + close) "
-              f"{stream_s:.2f} s = {n / stream_s / 1e6:.2f} M obs/s; {opened}")
-        print(f"   observation stages (main thread): {', '.join(f'{k} {v:.2f} s' for k, v in summary['stage_seconds'].items())}")
-        sends, cuts = bare_arrays(store, a.layout)
-        b = time_bare(sends, cuts, tmp / "bare.rrd", a.repeat)
-        dt_bare, cpu_bare = b["wall"], b["cpu"]
-        print(f"2. bare send_columns of the same {len(sends)} column batches (built beforehand): {_ways(b)}; the faster "
-              f"({b['best']}) = {n / dt_bare / 1e6:.2f} M obs/s")
-        print(f"   replay / bare throughput: streaming {dt_bare / stream_s:.0%}, end to end {dt_bare / dt:.0%} "
-              f"(CPU time: {cpu_bare / cpu:.0%})")
-        print(f"   {_ceiling(dt_bare, cpu)}")
-        del sends
+        dt = throughput(a, store, tmp)
         dt_rows, n_rows = per_row(store, tmp / "rows.rrd", a.rows)
-        est = dt_rows / n_rows * n
-        print(f"3. per-row rr.log (one call per observation and view, an entity per track): {n_rows:,} observations in "
-              f"{dt_rows:.2f} s, extrapolated to {n:,}: {est:.0f} s = {n / est / 1e6:.4f} M obs/s; "
-              f"replay is {est / dt:.0f}x faster end to end ({est / stream_s:.0f}x streaming)")
+        est = dt_rows / n_rows * a.obs
+        print(f"2. per-row rr.log (one call per observation and view, an entity per track): {n_rows:,} observations in "
+              f"{dt_rows:.2f} s, extrapolated to {a.obs:,}: {est:.0f} s = {a.obs / est / 1e6:.4f} M obs/s; "
+              f"replay is {est / dt:.0f}x faster end to end")
         _memory(a, base, tmp)
         if a.chips_every:
             chips_run(a, base, tmp, dt)

@@ -173,28 +173,6 @@ def test_export_a_window(made, tmp_path):
     assert sorted(p.name for p in out.iterdir()) == sorted([r["file"] for r in index] + ["index.csv"])
 
 
-def test_export_through_chip_reader_equals_the_sql_export(made, tmp_path, monkeypatch):
-    """The command reads through ChipReader; forced through SQL (read_chips) it writes the same
-    files, bytes and index, for a window and for whole tracks."""
-    from iu_tracks.ingest import chips as chipmod
-
-    d, store, *_ = made
-    used = []
-    real = chipmod.ChipReader.read
-    monkeypatch.setattr(chipmod.ChipReader, "read", lambda self, *a: used.append(self.by_sql) or real(self, *a))
-    for track, start, end in [("cam:2", "2026-06-01T14:00:01Z", "2026-06-01T14:00:02Z"), ("cam:3", None, None),
-                              ("cam:1", "2026-06-01T14:00:03.05Z", None)]:
-        fast, slow = tmp_path / f"fast_{track[-1]}", tmp_path / f"slow_{track[-1]}"
-        assert _export(store, track, fast, start, end) == 0
-        with monkeypatch.context() as m:
-            m.setattr(chipmod.ChipReader, "read", lambda self, tracks, lo, hi: chips_cmd.read_chips(self.con, tracks, lo, hi))
-            assert _export(store, track, slow, start, end) == 0
-        files = sorted(p.name for p in fast.iterdir())
-        assert len(files) > 1 and files == sorted(p.name for p in slow.iterdir())
-        assert all((fast / f).read_bytes() == (slow / f).read_bytes() for f in files)
-    assert used == [False, False, False]  # the footer index answered, not the SQL fallback
-
-
 @pytest.mark.skipif("chips" not in COMMANDS, reason="`chips` is not in iu_tracks.cli.COMMANDS yet (the lead registers commands)")
 def test_export_on_the_command_line(made, tmp_path):
     d, store, *_ = made
@@ -289,42 +267,46 @@ def write_video_sized(path: Path, frames) -> Path:
     return path
 
 
-@pytest.mark.parametrize("by_catalog", [False, True], ids=["files-from-duckdb", "files-from-the-catalog"])
-def test_chip_reader_answers_as_the_sql_read(made, tmp_path, by_catalog):
-    """ChipReader (row groups picked from the footers, read by pyarrow) gives read_chips' rows, in
-    its order, for whole tracks, windows, several fragments and nothing; after a deletion it goes
-    through SQL and still agrees. Its file list from DuckDB, or from the store's catalog file."""
+def _chips_by_hand(con, tracks: list[str], lo_us, hi_us) -> list[tuple]:
+    """read_chips' answer from every chip of the store, filtered and ordered in Python."""
+    rows = con.execute("SELECT track_id, epoch_us(t), format, width_px, height_px, image FROM chips").fetchall()
+    keep = [r for r in rows if r[0] in tracks and (lo_us is None or r[1] >= lo_us) and (hi_us is None or r[1] <= hi_us)]
+    return sorted(keep, key=lambda r: (r[1], r[0]))
+
+
+def test_chip_reads_are_the_stores_chips(made, tmp_path):
+    """read_chips (the command's read, through DuckDB on a connection at a pinned snapshot) gives
+    the chips of the tracks in [lo, hi], ordered by time and track, for whole tracks, windows,
+    several fragments and nothing; after a deletion, the chips left."""
     import shutil
 
-    from iu_tracks.ingest.chips import ChipReader
+    from iu_tracks.store.snapshot import connect_pinned
 
     d, store, rows, *_ = made
     s = tmp_path / "copy"
     shutil.copytree(store, s)
-    con = connect(s)
-    reader = ChipReader(con, s if by_catalog else None)
-    assert not reader.by_sql and reader._file.size >= 1
+    con, _ = connect_pinned(s)
     t0 = START_NS // 1000
     cases = [(["cam:1"], None, None), (["cam:2"], t0 + 1_000_000, t0 + 2_000_000), (["cam:1", "cam:3"], t0 + 500_000, None),
              (["cam:3"], None, t0 + 300_000), (["cam:2"], t0 + 99_000_000, None), (["cam:9"], None, None)]
     for tracks, lo, hi in cases:
-        want = chips_cmd.read_chips(con, tracks, lo, hi)
-        assert reader.read(tracks, lo, hi) == want
-    assert len(reader.read(["cam:2"], t0 + 1_000_000, t0 + 2_000_000)) == 11
-    con.close()
+        assert chips_cmd.read_chips(con, tracks, lo, hi) == _chips_by_hand(con, tracks, lo, hi)
+    assert len(chips_cmd.read_chips(con, ["cam:2"], t0 + 1_000_000, t0 + 2_000_000)) == 11
+    before = len(chips_cmd.read_chips(con, ["cam:1"], None, None))
     with writer(s, "test") as w:
         w.execute("DELETE FROM chips WHERE track_id = 'cam:1' AND t < make_timestamptz(?)", [t0 + 1_000_000])
-    con = connect(s)
-    after = ChipReader(con, s if by_catalog else None)
-    assert after.by_sql  # deletions (DuckLake keeps small ones in its catalog): DuckDB applies them
-    got = after.read(["cam:1"], None, None)
-    assert got == chips_cmd.read_chips(con, ["cam:1"], None, None) and len(got) == len(reader.read(["cam:1"], None, None)) - 10
+    assert len(chips_cmd.read_chips(con, ["cam:1"], None, None)) == before  # the pinned snapshot
+    con.close()
+    con, _ = connect_pinned(s)
+    got = chips_cmd.read_chips(con, ["cam:1"], None, None)
+    assert got == _chips_by_hand(con, ["cam:1"], None, None) and len(got) == before - 10
 
 
-def test_chip_reader_across_many_row_groups(tmp_path, monkeypatch):
-    """Row groups of 16 chips: a window spans several, of more than one track; still read_chips' answer."""
+def test_chip_reads_across_many_row_groups(tmp_path, monkeypatch):
+    """Row groups of 16 chips: a window spans several, of more than one track; still the chips of the window."""
+    import pyarrow.parquet as pq
+
     from iu_tracks.ingest import layout
-    from iu_tracks.ingest.chips import ChipReader
 
     monkeypatch.setattr(layout, "CHIP_ROW_GROUP_ROWS", 16)
     frames, rows = scene(40)
@@ -333,10 +315,10 @@ def test_chip_reader_across_many_row_groups(tmp_path, monkeypatch):
     store = make_store(tmp_path / "store")
     ingest_file(store, mot, "cam", "mot", ReadOptions(fps=FPS, start_ns=START_NS), chips=ChipOptions(video=video))
     con = connect(store)
-    reader = ChipReader(con)
-    assert not reader.by_sql and reader._file.size >= 8
+    files = [f for (f,) in con.execute("SELECT data_file FROM ducklake_list_files('lake', 'chips')").fetchall()]
+    assert sum(pq.ParquetFile(f).metadata.num_row_groups for f in files) >= 8
     t0 = START_NS // 1000
     for tracks, lo, hi in [(["cam:1", "cam:2", "cam:3"], None, None), (["cam:2", "cam:3"], t0 + 700_000, t0 + 3_100_000),
                            (["cam:1"], t0 + 1_550_000, t0 + 1_650_000)]:
-        want = chips_cmd.read_chips(con, tracks, lo, hi)
-        assert want and reader.read(tracks, lo, hi) == want
+        want = _chips_by_hand(con, tracks, lo, hi)
+        assert want and chips_cmd.read_chips(con, tracks, lo, hi) == want

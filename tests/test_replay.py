@@ -617,11 +617,10 @@ def test_scrambled_rows_and_a_track_missing_from_the_tracks_table(tmp_path):
     assert rec.instances("/map/tracks/cam/unknown/positions", "GeoPoints:positions") == (obs["class"] == "unknown").sum()
 
 
-def test_chips_read_from_the_files_are_the_sql_chips(virat, default_replay, tmp_path):
-    """The replay's chip batches read straight from the chips' files (replay.chips.DirectChips, the
-    frames joined in numpy) are source.read_chips' rows; and a replay reading them so is the replay
-    reading them by SQL (replay.direct_reads = false), chip slot by chip slot, with the frames."""
-    from iu_tracks.replay import chips as chipmod
+def test_chip_images_carry_their_observations_frames(virat, default_replay):
+    """The chip batches (source.read_chips) are the chips of the chip tracks in the span, in time
+    order, each with the frame of the observation at its track and time (null where there is
+    none); in the recording, the slots' image rows are on the frame timeline too."""
     from iu_tracks.replay import source
     from iu_tracks.store import connect
 
@@ -629,40 +628,19 @@ def test_chips_read_from_the_files_are_the_sql_chips(virat, default_replay, tmp_
     con = connect(store)
     tracks = [r[0] for r in con.execute("SELECT DISTINCT track_id FROM chips ORDER BY 1").fetchall()][::2]  # some of them
     source.set_chip_tracks(con, tracks)
-    direct = chipmod.DirectChips(con, store, pa.array(tracks, pa.utf8()))
-    assert direct.ok
     lo, hi = con.execute("SELECT epoch_us(min(t)), epoch_us(max(t)) + 1 FROM observations").fetchone()
-    cols = ["sensor", "track_id", "t_ns", "frame", "format", "width_px", "height_px", "image"]
-    key = [(c, "ascending") for c in ("t_ns", "track_id")]
-    poses = source.chip_sizes_asof(source.read_chip_poses(con, lo, hi), source.chip_sizes(con, lo, hi))
-    at_chip = con.execute("SELECT epoch_us(t) FROM chips WHERE list_contains(?, track_id) ORDER BY t "
-                          "LIMIT 1 OFFSET (SELECT count(*) // 2 FROM chips WHERE list_contains(?, track_id))",
-                          [tracks, tracks]).fetchone()[0]
-    for a, b in ((lo, hi), (lo + (hi - lo) // 3, lo + (hi - lo) // 2), (lo, at_chip), (at_chip, hi), (hi, hi + 10**6)):
-        want = source.read_chips(con, a, b).select(cols).sort_by(key)
-        for p in (poses, None):  # frames from the poses, or all by SQL
-            got = chipmod._with_frames(con, direct.read(a, b), p, a, b).select(cols).sort_by(key)
-            assert got.to_pylist() == want.to_pylist()
-        assert (want.num_rows > 0) == (a < hi)
+    frames = {(k, t): f for k, t, f in con.execute("SELECT track_id, epoch_ns(t), frame FROM observations").fetchall()}
+    chips = con.execute("SELECT track_id, epoch_ns(t) FROM chips WHERE image IS NOT NULL").fetchall()
+    for a, b in ((lo, hi), (lo + (hi - lo) // 3, lo + (hi - lo) // 2), (hi, hi + 10**6)):
+        got = source.read_chips(con, a, b)
+        keys = list(zip(got.column("track_id").to_pylist(), got.column("t_ns").to_pylist()))
+        want = sorted((t, k) for k, t in chips if k in tracks and a * 1000 <= t < b * 1000)
+        assert [(t, k) for k, t in keys] == want and (len(want) > 0) == (a < hi)
+        assert got.column("frame").to_pylist() == [frames.get(key) for key in keys]
     assert pc.sum(pc.is_valid(source.read_chips(con, lo, hi).column("frame"))).as_py() > 0
     con.close()
-    layout = tmp_path / "sql.toml"
-    layout.write_text("[replay]\ndirect_reads = false\n")
-    out = tmp_path / "sql.rrd"
-    s = write_replay(store, out=out, layout=layout)
-    by_files, by_sql = default_replay[2], Recording(out)
-    slots = by_files.under("/cameras/virat/chips/")
-    assert slots and slots == by_sql.under("/cameras/virat/chips/") and s["n_chips"] == default_replay[1]["n_chips"]
-    for e in slots:
-        for comp in ("EncodedImage:blob", "Transform3D:scale"):
-            ta, va = by_files.rows(e, comp)
-            tb, vb = by_sql.rows(e, comp)
-            assert np.array_equal(ta, tb) and va == vb
-
-    def image_frames(rec: Recording) -> list[tuple]:
-        """(slot, time, frame) of every chip image row that is on the frame timeline."""
-        return sorted((e, t, f) for e in slots for rb in rec.temporal[e]
-                      if "EncodedImage:blob" in rb.schema.names and "frame" in rb.schema.names
-                      for t, f in zip(rb.column("time").cast(pa.int64()).to_pylist(), rb.column("frame").to_pylist()))
-
-    assert image_frames(by_files) == image_frames(by_sql) and image_frames(by_sql)
+    rec = default_replay[2]
+    slots = rec.under("/cameras/virat/chips/")
+    on_frames = [(e, f) for e in slots for rb in rec.temporal[e]
+                 if "EncodedImage:blob" in rb.schema.names and "frame" in rb.schema.names for f in rb.column("frame").to_pylist()]
+    assert slots and on_frames and default_replay[1]["n_chips"] > 0

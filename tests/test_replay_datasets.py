@@ -143,27 +143,19 @@ def test_a_whole_real_store_replays_with_an_instance_per_observation(real_store,
     n_obs, n_tracks = con.execute("SELECT (SELECT count(*) FROM observations), (SELECT count(*) FROM tracks)").fetchone()
     con.close()
     assert (s["n_observations"], s["n_tracks"]) == (n_obs, n_tracks)
-    assert s["observation_reads"] == "parquet"  # the ingest's files, read directly
 
 
-def test_a_window_in_the_middle_by_files_and_by_sql(real_store, tmp_path):
+def test_a_window_in_the_middle(real_store, tmp_path):
     """From the 30 % to the 70 % observation (VIRAT's window spans the hour between its clips):
     both ends are instants with observations, included."""
     name, store = real_store
     lo, hi = _quantiles(store, 0.3, 0.7)
     want = expected(store, lo, hi)
     assert want and sum(want.values()) < sum(expected(store).values())
-    sql_layout = tmp_path / "sql.toml"
-    sql_layout.write_text("[replay]\ndirect_reads = false\n")
-    got = {}
-    for how, layout in (("files", None), ("sql", str(sql_layout))):
-        out = tmp_path / f"{name}-{how}.rrd"
-        s = write_replay(store, out=out, start_ns=lo, end_ns=hi, layout=layout)
-        assert s["observation_reads"] == ("parquet" if how == "files" else "sql")
-        verify(out)
-        got[how] = counted(out)
-    assert got["files"] == want
-    assert got["sql"] == want
+    out = tmp_path / f"{name}.rrd"
+    write_replay(store, out=out, start_ns=lo, end_ns=hi)
+    verify(out)
+    assert counted(out) == want
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -142,7 +142,7 @@ seen = []
 while time.time() < deadline:
     last = os.path.exists(stop)  # one more replay after the writer is done
     s = write_replay(sys.argv[1], out=out)
-    seen.append((s["n_observations"], s["n_boxes"], s["observation_reads"], s["n_tracks"]))
+    seen.append((s["n_observations"], s["n_boxes"], s["snapshot"], s["n_tracks"]))
     if last:
         break
 print(seen)
@@ -159,8 +159,8 @@ def _committed(store) -> tuple[int, int]:
 
 def test_replays_during_ingests_read_committed_snapshots(store, tmp_path):
     """Replays in a loop while ingests commit: each completes and shows one committed state of the
-    store - its observations and its tracks from the same snapshot (the replay pins the catalog's
-    snapshot once: store.catalog.pin; its direct reads and its DuckDB connection see that one)."""
+    store - its observations and its tracks from the same snapshot (the replay's connection is
+    attached at the store's newest snapshot when it starts: store.snapshot.connect_pinned)."""
     sizes = [write_mot(tmp_path / f"f{i}.txt", 30, 200, first_id=1000 * i, seed=i) for i in range(3)]
     run_cli("ingest", store, tmp_path / "f0.txt", "--sensor", "cam", "--format", "mot", "--fps", "10",
             "--start", START, check=0)
@@ -175,8 +175,12 @@ def test_replays_during_ingests_read_committed_snapshots(store, tmp_path):
     (tmp_path / "stop").touch()
     out, err = replayer.communicate(timeout=120)
     assert replayer.returncode == 0, err
-    seen = eval(out)  # a list of (observations, boxes, reads, tracks) tuples printed by the replayer
+    seen = eval(out)  # a list of (observations, boxes, snapshot, tracks) tuples printed by the replayer
     assert {n for n, _, _, _ in seen} <= set(np.cumsum(sizes).tolist()), f"replayed partial totals {seen}"
     assert {(n, tracks) for n, _, _, tracks in seen} <= states, f"observations and tracks of different snapshots: {seen}"
-    assert all(n == boxes and reads == "parquet" for n, boxes, reads, _ in seen)
+    assert all(n == boxes for n, boxes, _, _ in seen)
+    by_snapshot: dict[int, set] = {}
+    for n, _, snap, tracks in seen:
+        by_snapshot.setdefault(snap, set()).add((n, tracks))
+    assert all(len(v) == 1 for v in by_snapshot.values()), f"one snapshot, one state: {seen}"
     assert len({n for n, _, _, _ in seen}) >= 2 and seen[-1][0] == sum(sizes)  # it replayed while the writer wrote

@@ -8,7 +8,7 @@ import re
 from pathlib import Path
 
 from ..errors import InputError, UsageError
-from ..store import connect
+from ..store.snapshot import connect_pinned
 from ._util import command_parser, iso_from_ns, parse_time_ns
 
 log = logging.getLogger("iu_tracks")
@@ -63,27 +63,17 @@ def read_chips(con, tracks: list[str], lo_us: int | None, hi_us: int | None):
                        f"WHERE {' AND '.join(where)} ORDER BY t, track_id", params).fetchall()
 
 
-def window_chips(con, tracks: list[str], lo_us: int | None, hi_us: int | None, store=None):
-    """read_chips' rows, read through ChipReader: only the row groups whose (track_id, t) ranges
-    can hold them (p99 7.9 ms against 26 ms through SQL on a store of 1 M chips,
-    bench/bench_ingest.py --only chips). ChipReader itself answers through SQL (read_chips)
-    where only DuckDB gives the right rows: deletions, inlined rows, a remote data path."""
-    from ..ingest.chips import ChipReader
-
-    return ChipReader(con, store).read(tracks, lo_us, hi_us)
-
-
 def run(args) -> int:
     lo = parse_time_ns(args.start) // 1000 if args.start else None
     hi = parse_time_ns(args.end) // 1000 if args.end else None
     if lo is not None and hi is not None and hi < lo:
         raise UsageError(f"--end {args.end} is before --start {args.start}")
-    con = connect(args.store)
+    con, _ = connect_pinned(args.store)  # the track, its fragments and their chips: one snapshot
     tracks = fragments(con, args.track_id)
     known = con.execute("SELECT count(*) FROM tracks WHERE track_id IN (SELECT unnest(?::VARCHAR[]))", [tracks]).fetchone()[0]
     if not known:
         raise InputError(f"track {args.track_id!r} is not in the store")
-    chips = window_chips(con, tracks, lo, hi, args.store)
+    chips = read_chips(con, tracks, lo, hi)
     out = args.output
     if out.exists() and not out.is_dir():
         raise UsageError(f"-o {out}: exists and is not a directory")

@@ -25,7 +25,6 @@ import rerun as rr
 from . import columns as C
 from . import entities as E
 from . import source
-from .direct import TimeIndexed, in_values
 from .lanes import pack
 from .scene import DRAW_CHIPS, media_type
 from .source import Scene
@@ -50,81 +49,6 @@ def reencode(images: pa.Array, size: tuple[int, int]) -> pa.Array:
     return pa.array(out, type=pa.binary())
 
 
-class DirectChips(TimeIndexed):
-    """The replay's chip batches straight from the chips' Parquet files (pyarrow), as
-    direct.DirectObservations reads observations: the snapshot's files and footers once, each row
-    group a batch overlaps decoded once (ingest writes chips in time slabs of rows sorted by track,
-    so consecutive batches share row groups), kept until the batches have passed it. `ok` False
-    where the files alone do not give the answer (store.files.table_files): then SQL
-    (source.read_chips). `tracks`: the chip tracks whose chips are read."""
-
-    COLUMNS = ["track_id", "t", "sensor", "format", "width_px", "height_px", "image"]
-
-    def __init__(self, con, store, tracks: pa.Array):
-        self.tracks = tracks
-        self._cache: dict[int, tuple[np.ndarray, np.ndarray, pa.Table]] = {}
-        super().__init__(con, "chips", self.COLUMNS, ("track_id",), store)
-
-    def read(self, lo_us: int, hi_us: int) -> pa.Table:
-        """The tracks' chips with an image and lo_us <= t < hi_us, in no particular order: sensor,
-        track_id, t_ns, format, width_px, height_px, image (source.read_chips' columns but frame)."""
-        hit = np.flatnonzero((self._t1 >= lo_us) & (self._t0 < hi_us))
-        parts = []
-        for k in hit.tolist():  # the row groups the batch overlaps
-            if k not in self._cache:  # decoded once; each batch then copies only its own rows (one filter)
-                raw = self._files[int(self._file[k])].read_row_group(int(self._group[k]), columns=self.COLUMNS, use_threads=False)
-                wanted = pc.and_(in_values(raw.column("track_id"), self.tracks), pc.is_valid(raw.column("image")))
-                t_us = pc.cast(raw.column("t"), pa.int64()).combine_chunks()
-                self._cache[k] = (t_us.to_numpy(zero_copy_only=False), pc.fill_null(wanted, False).to_numpy(zero_copy_only=False),
-                                  raw.set_column(raw.schema.get_field_index("t"), "t_ns", pc.multiply(t_us, 1000)))
-            t_us, wanted, table = self._cache[k]
-            keep = wanted & (t_us >= lo_us) & (t_us < hi_us)
-            if keep.all():
-                parts.append(table)
-            elif keep.any():
-                parts.append(table.filter(pa.array(keep)))
-        for k in [k for k in self._cache if self._t1[k] < hi_us]:  # later batches start at hi_us
-            del self._cache[k]
-        cols = ["sensor", "track_id", "t_ns", "format", "width_px", "height_px", "image"]
-        if not parts:
-            return pa.table({c: pa.array([], t) for c, t in zip(cols, (pa.utf8(), pa.utf8(), pa.int64(), pa.utf8(), pa.int32(),
-                                                                        pa.int32(), pa.binary()))})
-        out = pa.concat_tables(parts) if len(parts) > 1 else parts[0]
-        return pa.table({c: out.column(c).cast(pa.utf8()) if c in ("sensor", "track_id", "format") else out.column(c)
-                         for c in cols})
-
-
-def _with_frames(con, chips: pa.Table, poses: pa.Table | None, lo_us: int, hi_us: int) -> pa.Table:
-    """`chips` (DirectChips.read) with `frame`, the frame of the observation at each chip's track and
-    time (source.read_chips' LEFT JOIN), null where there is none: from `poses` (the chip tracks'
-    boxes of the same span, read already), and by SQL for the chips whose observation they lack."""
-    frame = np.full(chips.num_rows, -1, dtype=np.int64)
-    found = np.zeros(chips.num_rows, dtype=bool)
-    if poses is not None and poses.num_rows and chips.num_rows:
-        t = poses.column("t_ns")  # the poses of this batch's span only
-        poses = poses.filter(pc.and_(pc.greater_equal(t, lo_us * 1000), pc.less(t, hi_us * 1000)))
-        at, found = source.exact_rows(chips, poses)
-        pf = pc.fill_null(poses.column("frame"), -1).to_numpy(zero_copy_only=False).astype(np.int64)
-        frame[found] = pf[at[found]]
-        found[found] = pf[at[found]] >= 0  # a pose without a frame: ask SQL as for any other
-    if not found.all():  # observations the poses do not hold (no box), or no poses at all
-        rest = chips.filter(pa.array(~found)).select(["track_id", "t_ns"])
-        con.register("_iu_chip_keys", rest)
-        try:
-            obs = con.execute(
-                "SELECT o.track_id, epoch_ns(o.t) AS t_ns, o.frame FROM observations o SEMI JOIN _iu_chip_keys k "
-                "ON k.track_id = o.track_id AND k.t_ns = epoch_ns(o.t) "
-                "WHERE o.t >= make_timestamptz(?) AND o.t < make_timestamptz(?) AND o.frame IS NOT NULL",
-                [lo_us, hi_us]).to_arrow_table()
-        finally:
-            con.unregister("_iu_chip_keys")
-        if obs.num_rows:
-            idx = np.flatnonzero(~found)
-            at, hit = source.exact_rows(rest, obs)
-            frame[idx[hit]] = obs.column("frame").to_numpy(zero_copy_only=False).astype(np.int64)[at[hit]]
-    return chips.append_column("frame", pa.array(frame, pa.int64(), mask=frame < 0))
-
-
 def _runs_by_key(key: np.ndarray, values: np.ndarray, paths: list[str]):
     """(paths[k], the values of key k) for each run of equal keys (key sorted, or at least grouped)."""
     if not len(key):
@@ -138,9 +62,8 @@ class ChipSlots:
     """Slot assignment of the window's tracks that have chips, and the logging of their chips."""
 
     def __init__(self, rec: rr.RecordingStream, con, scene: Scene, max_slots: int, chip_px, messages: list[str],
-                 with_chips: pa.Table | None = None, store=None):
-        """`with_chips`: source.tracks_with_chips of the scene, if read already (else read here);
-        `store`, the store's directory: the chips are then read from its files where they can be."""
+                 with_chips: pa.Table | None = None):
+        """`with_chips`: source.tracks_with_chips of the scene, if read already (else read here)."""
         self.rec = rec
         self.con = con
         self.scene = scene
@@ -188,14 +111,10 @@ class ChipSlots:
         chip_tracks = set(ids.tolist())
         self.selected = [t for t in scene.selection.tracks if t in chip_tracks]
         self.selected_arr = pa.array(self.selected, type=pa.utf8())
-        self.direct = None  # the chips' files, read directly (DirectChips), where they give the answer
         self._newest: pa.Table | None = None  # each chip track's newest chip (size) of the spans logged so far
         if self.active:  # a replay without chips registers nothing (a registration waits for the catalog)
             chip_tracks = sorted(set(self.track_ids.tolist()) | set(self.selected))
             source.set_chip_tracks(con, chip_tracks)
-            if store is not None:
-                direct = DirectChips(con, store, pa.array(chip_tracks, pa.utf8()))
-                self.direct = direct if direct.ok else None
         self._clear_slots()
         self._place_selected()
 
@@ -234,7 +153,6 @@ class ChipSlots:
     def log_window(self, lo_us: int, hi_us: int, first: bool) -> None:
         if not self.active:
             return
-        poses = None
         if len(self.track_ids):
             poses = source.read_chip_poses(self.con, lo_us, hi_us)
             if self.chip_px is None:  # the chips' sizes since the last span, after each track's newest before it
@@ -249,10 +167,7 @@ class ChipSlots:
             t = pa.array(np.full(before.num_rows, self.scene.window.start_ns - 1, dtype=np.int64))
             self._log_images(before.set_column(before.schema.get_field_index("t_ns"), "t_ns", t))
         for a, b in source.plan_chip_batches(self.con, lo_us, hi_us, CHIP_BATCH_ROWS):  # in time order
-            if self.direct is None:
-                self._log_images(source.read_chips(self.con, a, b))
-            else:  # each slot's rows are put in time order by _by_slot
-                self._log_images(_with_frames(self.con, self.direct.read(a, b), poses, a, b))
+            self._log_images(source.read_chips(self.con, a, b))
 
     def _slots_of(self, ids: pa.Array) -> np.ndarray:
         idx = pc.index_in(ids, value_set=self.lookup)

@@ -31,7 +31,6 @@ class ReplayParams:
     chip_slots: int = 64  # most chips pasted at once per camera
     chip_px: tuple[int, int] | None = None  # None = "store": chips as stored; (w, h) = re-encoded to that size
     window_rows: int = 250_000  # observations per streamed window
-    direct_reads: bool = True  # observations straight from the Parquet files where they give the answer (else SQL)
     selection_pad_s: float = 5.0  # margin around a selected event / track
     min_event_s: float = 1.0  # shortest event bar on the timeline
     footprint_max_range_m: float = 300.0  # cut of an oblique camera's ground footprint
@@ -192,10 +191,6 @@ def _params(path: Path, t: dict) -> ReplayParams:
             raise ConfigError(f"{path}: replay.chip_px = {v!r}; expected \"store\" or [width, height] in pixels (2..4096)")
     if "window_rows" in t:
         kw["window_rows"] = _number(path, "replay.window_rows", t["window_rows"], minimum=1, integer=True)
-    if "direct_reads" in t:
-        if not isinstance(t["direct_reads"], bool):
-            raise ConfigError(f"{path}: replay.direct_reads = {t['direct_reads']!r}; expected true or false")
-        kw["direct_reads"] = t["direct_reads"]
     if "hold_s" in t:
         v = t["hold_s"]
         kw["hold_s"] = None if v == "auto" else _number(path, "replay.hold_s", v, minimum=0.0)

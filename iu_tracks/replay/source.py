@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import threading
-import time
 from dataclasses import dataclass, field
 
 import duckdb
@@ -95,112 +93,27 @@ class Scene:
     messages: list[str] = field(default_factory=list)
 
 
-def connect(store, snapshot: int | None = None) -> duckdb.DuckDBPyConnection:
-    """The replay's read-only connection (at `snapshot` if given: the state its direct reads see)."""
-    from ..store import connect as store_connect
+def connect(store) -> tuple[duckdb.DuckDBPyConnection, int]:
+    """The replay's read-only connection, attached at the store's newest snapshot (every query of
+    the replay, on it or its cursors, reads that one committed state), and the snapshot's id."""
+    from ..store.snapshot import connect_pinned
 
-    # the replay's SQL needs no spatial function
-    return store_connect(store, read_only=True, spatial=False,
-                         as_of=None if snapshot is None else f"SNAPSHOT_VERSION {int(snapshot)}")
-
-
-class Opener:
-    """The replay's own connection to the store (attached at `snapshot`, if given: the one its
-    direct reads are pinned at), and a cursor per worker thread, opened on first use, once, by the
-    first thread that needs one. Why: a replay that reads all it needs from the files
-    and the catalog (direct reads, inlined rows, tables the catalog says are empty) opens none, and
-    opening one is ~70 ms of CPU (DuckDB loading its extensions, DuckLake attaching the catalog, the
-    first query's catalog load). The cursors are made with the connection, before any query: a
-    cursor made while another thread's DuckLake query ran could wait for that query and longer (seen:
-    a worker stuck in its USE for the whole replay, and the pool's shutdown waiting 0.6 s for it)."""
-
-    def __init__(self, store, n_cursors: int, snapshot: int | None = None):
-        self.store, self.n_cursors, self.snapshot = store, n_cursors, snapshot
-        self._lock = threading.Lock()
-        self._got = None  # (connection, cursors), or what opening them raised
-        self.seconds = 0.0  # how long opening took
-
-    def get(self, k: int | None = None):
-        """The connection (k None) or cursor k, opened now if not yet."""
-        with self._lock:
-            if self._got is None:
-                t = time.perf_counter()
-                try:
-                    raw = connect(self.store, self.snapshot)
-                    # every streamed window scans the same Parquet files: parse their footers once
-                    # (DuckLake's files are immutable, and this connection is the replay's own)
-                    raw.execute("SET parquet_metadata_cache = true")
-                    # The replay is its own pipeline (a reader thread, the builder, rerun's sink):
-                    # DuckDB's intra-query threads only oversubscribe the cores (measured on 2 cores:
-                    # ~15 % more CPU for no gain in wall time), and one thread reads a window (~2.7 M
-                    # rows/s) faster than the sink writes.
-                    raw.execute("SET threads = 1")
-                    self._got = (raw, [cursor(raw) for _ in range(self.n_cursors)])
-                except Exception as exc:
-                    self._got = exc
-                self.seconds = time.perf_counter() - t
-        if isinstance(self._got, Exception):
-            raise self._got
-        raw, cursors = self._got
-        return raw if k is None else cursors[k]
-
-    @property
-    def opened(self) -> bool:
-        return isinstance(self._got, tuple)
+    con, snapshot = connect_pinned(store, spatial=False)  # the replay's SQL needs no spatial function
+    # The replay is its own pipeline (a reader thread, the builder, rerun's sink): DuckDB's
+    # intra-query threads only oversubscribe the cores (measured on 2 cores: ~15 % more CPU for no
+    # gain in wall time), and one thread reads a window faster than the sink writes it.
+    con.execute("SET threads = 1")
+    con.execute("BEGIN TRANSACTION")  # as each cursor's (cursor)
+    return con, snapshot
 
 
-class OneAtATime:
-    """A DuckDB connection (or cursor) whose queries, and those of the cursors made from it, run
-    one at a time (a lock shared by all of them). Why: the replay queries from several threads, and
-    two DuckLake queries at once on a SQLite catalog can stall on its lock for ~1 s (seen: a
-    2-worker scene pool where one query took 1.0 s instead of 0.03 s, in every other replay);
-    DuckLake's catalog work does not run in parallel anyway. Results are read after the lock is
-    released (DuckDB materialises a result in `execute`). Everything else is the connection's.
-    `lazy(opener, k)` makes one of an Opener's connection (k None) or cursors, opened on first use."""
+def arrow(con, sql: str, params=None) -> pa.Table:
+    """A query's result, streamed from DuckDB as Arrow record batches (one Table of their chunks)."""
+    reader = con.execute(sql, params).to_arrow_reader(BATCH_ROWS)
+    return pa.Table.from_batches(list(reader), schema=reader.schema)
 
-    def __init__(self, con, lock=None):
-        self._target = con
-        self._opener: tuple[Opener, int | None] | None = None
-        self._lock = lock if lock is not None else threading.Lock()
 
-    @classmethod
-    def lazy(cls, opener: Opener, k: int | None, lock) -> "OneAtATime":
-        out = cls(None, lock)
-        out._opener = (opener, k)
-        return out
-
-    @property
-    def _con(self):
-        if self._target is None:
-            self._target = self._opener[0].get(self._opener[1])
-        return self._target
-
-    def close(self) -> None:
-        """Close it; nothing to do for a lazy one whose store was never opened."""
-        if self._target is None and not (self._opener is not None and self._opener[0].opened):
-            return
-        self._con.close()
-
-    def execute(self, *args, **kwargs):
-        with self._lock:
-            self._con.execute(*args, **kwargs)
-        return self
-
-    def register(self, *args, **kwargs):
-        with self._lock:
-            self._con.register(*args, **kwargs)
-        return self
-
-    def unregister(self, *args, **kwargs):
-        with self._lock:
-            self._con.unregister(*args, **kwargs)
-        return self
-
-    def cursor(self):
-        return OneAtATime(self._con.cursor(), self._lock)
-
-    def __getattr__(self, name):
-        return getattr(self._con, name)
+BATCH_ROWS = 65_536  # rows per Arrow record batch streamed from a query
 
 
 def _sensor_clause(sensors, column: str) -> tuple[str, list]:
@@ -346,28 +259,9 @@ def read_sensors(con, window: Window | None, sensors, tracks: pa.Table | None = 
     return sensor_infos(read_sensor_rows(con, sensors), scan, tracks)
 
 
-def _small_table(store, table: str, columns: list[str]) -> list[tuple] | None:
-    """A small table's rows as tuples of `columns`, read without SQL (store.files.read_table: its
-    files and the rows inlined in the catalog), or None (also without `store`): then SQL answers."""
-    if store is None:
-        return None
-    from ..store.files import read_table
-
-    t = read_table(store, table, columns)
-    return None if t is None else list(zip(*(t.column(c).to_pylist() for c in columns)))  # a few rows
-
-
-SENSOR_COLUMNS = ["name", "kind", "model_json", "image_width_px", "image_height_px"]
-
-
-def read_sensor_rows(con, sensors, store=None) -> dict[str, tuple]:
+def read_sensor_rows(con, sensors) -> dict[str, tuple]:
     """The sensors table's rows (of `sensors`, or all), by name in name order: (name, kind,
-    model_json text, width_px, height_px); with `store`, read without SQL where that can give the
-    answer (_small_table), else by SQL."""
-    rows = _small_table(store, "sensors", SENSOR_COLUMNS)
-    if rows is not None:
-        keep = None if sensors is None else set(sensors)
-        return {r[0]: r for r in sorted(rows, key=lambda r: (r[0] is None, r[0] or "")) if keep is None or r[0] in keep}  # a few rows
+    model_json text, width_px, height_px)."""
     clause, params = _sensor_clause(sensors, "name")
     rows = con.execute(
         f"SELECT name, kind, CAST(model_json AS VARCHAR), image_width_px, image_height_px FROM sensors WHERE true{clause} ORDER BY name",
@@ -416,15 +310,8 @@ def sensor_infos(meta: dict[str, tuple], scan: "WindowScan | None", tracks: pa.T
     return out
 
 
-def read_tracks(con, window: Window, sensors, store=None) -> pa.Table:
-    """The tracks overlapping the window; with `store` (its directory), from the tracks' Parquet
-    files where the catalog says they hold the table (direct.read_tracks), else by SQL."""
-    if store is not None:
-        from .direct import read_tracks as from_files
-
-        table = from_files(store, window.lo_us, window.hi_us, sensors)
-        if table is not None:
-            return table
+def read_tracks(con, window: Window, sensors) -> pa.Table:
+    """The tracks overlapping the window (class null as 'unknown'), by sensor, start and id."""
     clause, params = _sensor_clause(sensors, "sensor")
     return con.execute(
         "SELECT track_id, sensor, COALESCE(class, 'unknown') AS class, epoch_ns(t_start) AS t_start_ns, "
@@ -463,9 +350,9 @@ def read_backgrounds(con, sensors) -> pa.Table:
     ).to_arrow_table()
 
 
-# What read_objects, read_backgrounds, read_events and tracks_with_chips give for a table the
-# catalog says is empty (store.files.empty_tables): the replay skips the query (a DuckLake query
-# costs ~10-40 ms of CPU, whatever it reads). Their schemas are the queries' own (tested).
+# What read_objects, read_backgrounds, read_events and tracks_with_chips give for an empty table
+# (empty_tables): the replay skips their queries (each costs 15-40 ms of CPU on an empty table,
+# one count of all four ~25 ms). Their schemas are the queries' own (tested).
 _S, _I64 = pa.utf8(), pa.int64()
 EMPTY_RESULTS = {
     "objects": pa.schema([("name", _S), ("kind", _S), ("wkb", pa.binary()), ("wkb_wgs84", pa.binary())]),
@@ -478,6 +365,12 @@ EMPTY_RESULTS = {
 }
 
 
+def empty_tables(con, tables) -> frozenset[str]:
+    """Those of `tables` without a row (one query)."""
+    counts = con.execute("SELECT " + ", ".join(f'(SELECT count(*) FROM "{t}")' for t in tables)).fetchone()
+    return frozenset(t for t, n in zip(tables, counts) if n == 0)
+
+
 def empty_result(table: str) -> pa.Table:
     """The replay's query of `table` (a key of EMPTY_RESULTS) when the table is empty."""
     return EMPTY_RESULTS[table].empty_table()
@@ -485,12 +378,12 @@ def empty_result(table: str) -> pa.Table:
 
 @dataclass(frozen=True)
 class WindowScan:
-    """One scan of the window's observations: counts per sensor and time bucket (the grid that
-    plan_windows cuts on), with what read_sensors needs per sensor."""
+    """One scan of the window's observations: counts per time bucket (the grid that plan_windows
+    cuts on), with what read_sensors needs per sensor."""
 
     window: Window
     bucket_us: int
-    table: pa.Table  # sensor, b, n: rows per sensor and time bucket
+    table: pa.Table  # b, n: rows per time bucket (of every sensor replayed)
     totals: pa.Table  # per sensor: sensor, n, n_boxes, n_frames, frame_min, frame_max, t_min_us, t_max_us
 
     def per_sensor(self) -> dict[str, tuple]:
@@ -533,34 +426,43 @@ class WindowScan:
         return out
 
 
-def scan_window(con, window: Window, sensors, direct=None) -> WindowScan:
-    """Counts per sensor and time bucket of the window's observations: from `direct`'s files
-    (direct.DirectObservations, when its `ok`), else by SQL."""
+def sensor_totals(con, window: Window | None, sensors) -> pa.Table:
+    """Per sensor, the observations of the window (None: all of them): sensor, n, n_boxes,
+    n_frames, frame_min, frame_max, t_min_us, t_max_us (one aggregate query)."""
+    clause, params = _sensor_clause(sensors, "sensor")
+    where, args = f"WHERE true{clause}", params
+    if window is not None:
+        where, args = f"WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?){clause}", [window.lo_us, window.hi_us, *params]
+    return con.execute(
+        "SELECT sensor, count(*) AS n, count(box_left_px) AS n_boxes, count(frame) AS n_frames, min(frame) AS frame_min, "
+        f"max(frame) AS frame_max, epoch_us(min(t)) AS t_min_us, epoch_us(max(t)) AS t_max_us FROM observations {where} "
+        "GROUP BY sensor", args).to_arrow_table()
+
+
+def totals_bounds(totals: pa.Table) -> tuple[int, int] | None:
+    """(first, last) observation time, UTC ns, of sensor_totals; None without observations."""
+    if totals.num_rows == 0:
+        return None
+    return 1000 * pc.min(totals.column("t_min_us")).as_py(), 1000 * pc.max(totals.column("t_max_us")).as_py()
+
+
+def scan_window(con, window: Window, sensors, totals: pa.Table | None = None) -> WindowScan:
+    """The window's observations counted: per sensor (sensor_totals; `totals` if the caller has
+    them for this window already) and per time bucket (their times streamed as Arrow record
+    batches and counted in numpy: a bucket is a range of times, so no hash aggregate is needed,
+    and memory is one batch)."""
     span = window.hi_us - window.lo_us
     bucket = max(1, -(-span // 20_000))
-    if direct is not None and direct.ok:
-        return WindowScan(window, bucket, *direct.scan(window.lo_us, window.hi_us, bucket))
     clause, params = _sensor_clause(sensors, "sensor")
-    table = con.execute(
-        "SELECT sensor, (epoch_us(t) - ?) // ? AS b, count(*) AS n, count(box_left_px) AS n_boxes, count(frame) AS n_frames, "
-        "min(frame) AS frame_min, max(frame) AS frame_max, min(epoch_us(t)) AS t_min_us, max(epoch_us(t)) AS t_max_us "
-        f"FROM observations WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?){clause} GROUP BY sensor, b",
-        [window.lo_us, bucket, window.lo_us, window.hi_us, *params],
-    ).to_arrow_table()
-    agg = table.group_by("sensor").aggregate([
-        ("n", "sum"), ("n_boxes", "sum"), ("n_frames", "sum"), ("frame_min", "min"), ("frame_max", "max"),
-        ("t_min_us", "min"), ("t_max_us", "max")])
-    totals = agg.rename_columns([c.rsplit("_", 1)[0] if c != "sensor" else c for c in agg.column_names])
-    return WindowScan(window, bucket, table.select(["sensor", "b", "n"]), totals)
-
-
-def open_direct(con, sensors, store=None):
-    """The store's observation files for direct reads, or None where they cannot give the answer
-    (direct.DirectObservations)."""
-    from .direct import DirectObservations
-
-    d = DirectObservations(con, sensors, store=store)
-    return d if d.ok else None
+    where = f"FROM observations WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?){clause}"
+    args = [window.lo_us, window.hi_us, *params]
+    if totals is None:
+        totals = sensor_totals(con, window, sensors)
+    n = np.zeros(-(-span // bucket), dtype=np.int64)
+    for batch in con.execute(f"SELECT epoch_us(t) {where}", args).to_arrow_reader(BATCH_ROWS):
+        n += np.bincount((batch.column(0).to_numpy() - window.lo_us) // bucket, minlength=len(n))
+    b = np.flatnonzero(n)
+    return WindowScan(window, bucket, pa.table({"b": pa.array(b, pa.int64()), "n": pa.array(n[b], pa.int64())}), totals)
 
 
 def plan_windows(con, window: Window, sensors, max_rows: int) -> list[tuple[int, int, int]]:
@@ -574,7 +476,7 @@ def plan_windows(con, window: Window, sensors, max_rows: int) -> list[tuple[int,
 # those ids (a store whose tracks table misses it) keeps its id and sensor as strings
 # (orphan_track, orphan_sensor), so nothing is dropped (nor its trail across window edges).
 _OBS_SQL = """
-SELECT track_id, epoch_ns(t) AS t_ns, frame, box_left_px, box_top_px, box_width_px, box_height_px,
+SELECT track_id, t, frame, box_left_px, box_top_px, box_width_px, box_height_px,
        x_m, y_m, lat_deg, lon_deg
 FROM observations
 WHERE t >= make_timestamptz(?) AND t < make_timestamptz(?){clause}
@@ -598,7 +500,7 @@ def read_observations(con, lo_us: int, hi_us: int, sensors, lookback_s: float, i
     (then orphan_track and orphan_sensor hold its id and sensor; null elsewhere)."""
     clause, params = _sensor_clause(sensors, "sensor")
     look_us = int(math.ceil(lookback_s * 1e6))
-    raw = con.execute(_OBS_SQL.format(clause=clause), [lo_us - look_us, hi_us, *params]).to_arrow_table()
+    raw = arrow(con, _OBS_SQL.format(clause=clause), [lo_us - look_us, hi_us, *params])
     track = raw.column("track_id")
     code = pc.index_in(track, value_set=ids).cast(pa.int32())
     orphan_track = orphan_sensor = pa.nulls(raw.num_rows, pa.utf8())
@@ -615,8 +517,10 @@ def read_observations(con, lo_us: int, hi_us: int, sensors, lookback_s: float, i
             con.unregister("_iu_replay_orphans")
         where = pc.index_in(orphan_track, value_set=pairs.column("track_id"))
         orphan_sensor = pc.take(pairs.column("sensor"), where)
-    return pa.table({"code": code, "orphan_track": orphan_track, "orphan_sensor": orphan_sensor,
-                     **{name: raw.column(name) for name in raw.column_names[1:]}})
+    # t as int64 ns in Arrow (a view of the microseconds, times 1000): cheaper than epoch_ns in SQL
+    t_ns = pc.multiply(raw.column("t").cast(pa.int64()), 1000)
+    return pa.table({"code": code, "orphan_track": orphan_track, "orphan_sensor": orphan_sensor, "t_ns": t_ns,
+                     **{name: raw.column(name) for name in raw.column_names[2:]}})
 
 
 class ObservationReader:
@@ -624,26 +528,20 @@ class ObservationReader:
     and pyarrow release the GIL): the first window is read as soon as this is made (while the
     scene is logged), each next one while the previous is being logged; two windows at most are
     in memory. Iterate for (lo_us, hi_us, rows, table); close() when done (also after an error).
-    `ids` are the window's track ids (track_codes): a row's code is its track's position. Windows come
-    straight from the Parquet files where `direct` (open_direct's DirectObservations) is given,
-    else through SQL (read_observations). `arrange(table, lo_us)`, if given, runs on the read
-    thread on each non-empty window, and its result is what the iteration yields."""
+    `cur` is a cursor of the replay's connection for this reader alone; `ids` are the window's
+    track ids (track_codes): a row's code is its track's position. `arrange(table, lo_us)`, if
+    given, runs on the read thread on each non-empty window, and its result is what the iteration
+    yields."""
 
-    def __init__(self, con, plan: list[tuple[int, int, int]], sensors, lookback_s: float, ids: pa.Array,
-                 direct=None, arrange=None):
+    def __init__(self, cur, plan: list[tuple[int, int, int]], sensors, lookback_s: float, ids: pa.Array, arrange=None):
         from concurrent.futures import ThreadPoolExecutor
 
         self.plan, self.sensors, self.lookback_s = plan, sensors, lookback_s
         self._arrange = arrange
-        self._cur = self._pool = self._next = self._first = None
-        self.direct = direct if direct is not None and direct.ok else None
+        self._cur, self._ids = cur, ids
+        self._pool = self._next = self._first = None
         if not plan:
             return
-        if self.direct is None:  # a cursor of its own for the SQL reads (direct reads need no connection)
-            self._cur = cursor(con)
-        self._ids = ids
-        if self.direct is not None:
-            self.direct.ids = self._ids
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="replay-read")
         self._next = self._first = self._submit(0)
 
@@ -654,10 +552,7 @@ class ObservationReader:
 
     def _read(self, i: int):
         lo, hi, _ = self.plan[i]
-        if self.direct is not None:
-            table = self.direct.read(lo, hi, self.lookback_s)
-        else:
-            table = read_observations(self._cur, lo, hi, self.sensors, self.lookback_s, self._ids)
+        table = read_observations(self._cur, lo, hi, self.sensors, self.lookback_s, self._ids)
         return table if self._arrange is None or table.num_rows == 0 else self._arrange(table, lo)
 
     def _submit(self, i: int):
@@ -676,25 +571,17 @@ class ObservationReader:
         if self._next is not None:
             self._next.cancel()
         self._pool.shutdown(wait=True)
-        if self._cur is not None:
-            self._cur.close()
         self._pool = None
 
 
 def cursor(con):
-    """A new cursor on the store's connection, on the store's catalog (for another thread)."""
+    """A new cursor on the store's connection, on the store's catalog (for another thread), in a
+    read transaction of its own (DuckLake keeps what it read of the catalog for the transaction:
+    ~2 ms less per query)."""
     cur = con.cursor()
     cur.execute(f"USE {_catalog()}")
+    cur.execute("BEGIN TRANSACTION")
     return cur
-
-
-def on_cursor(con, fn, *args):
-    """fn(cursor, *args) on a cursor of its own: lets scene queries run in threads at once."""
-    cur = cursor(con)
-    try:
-        return fn(cur, *args)
-    finally:
-        cur.close()
 
 
 def _catalog() -> str:
@@ -860,12 +747,8 @@ def tracks_with_chips(con, window: Window, sensors) -> pa.Table:
     ).to_arrow_table()
 
 
-def read_site(con, store=None) -> tuple[float, float, float]:
-    """The site's LVCS origin (lat, lon degrees, height m); with `store`, read without SQL when there
-    is one site row (_small_table), else by SQL."""
-    rows = _small_table(store, "sites", ["lat0_deg", "lon0_deg", "h0_m"])
-    if rows is not None and len(rows) == 1:  # several: SQL's LIMIT 1 picks one
-        return tuple(float(v) for v in rows[0])
+def read_site(con) -> tuple[float, float, float]:
+    """The site's LVCS origin (lat, lon degrees, height m)."""
     row = con.execute("SELECT lat0_deg, lon0_deg, h0_m FROM sites LIMIT 1").fetchone()
     if row is None:
         raise StoreError("the store has no site row (was it made with iu-tracks init?)")

@@ -20,7 +20,6 @@ import pyarrow as pa
 import rerun as rr
 
 from ..errors import IuTracksError, UsageError
-from ..store import catalog, files
 from . import entities as E
 from . import scene as S
 from . import source
@@ -156,28 +155,19 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
     if spawn and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise UsageError("--spawn opens a window, and there is no display here (DISPLAY / WAYLAND_DISPLAY unset): "
                          "use -o FILE.rrd or --web")
-    # The store's connection is opened when a query first needs it (source.Opener): a replay by
-    # files (direct_reads) of a store whose small tables are inlined in its catalog needs none.
-    # One committed state for the whole replay: the catalog's newest snapshot, read once; every
-    # direct read goes through `pinned` and the connection is attached at it, so a writer
-    # committing meanwhile changes nothing the replay sees (store.catalog.pin; where the catalog
-    # cannot tell, each read sees the newest snapshot at its own time).
-    pinned = catalog.pin(store)
-    lock = threading.Lock()
-    opener = source.Opener(store, n_cursors=2, snapshot=pinned.snapshot if isinstance(pinned, catalog.Pinned) else None)
-    con = source.OneAtATime.lazy(opener, None, lock)
-    # The scene's queries run on cursors of their own in threads, one at a time (OneAtATime: two
-    # at once can stall on the SQLite catalog's lock), queued in the order they are needed:
-    # DuckLake's catalog work (most of a small query's cost) does not run in parallel anyway, so
-    # the queue order is what decides how soon the observations start streaming. The tracks and the
-    # window scan come first (the observation reader needs them); the tracks with chips, the
-    # objects and backgrounds (for the chip slots, the blueprint and the static scene, logged
-    # between two windows once they are in) and the events (logged after the observations) are
-    # queried once the first window is read, while the observations stream.
-    # One cursor per worker thread (the Opener's, made with the connection: a cursor and its USE
-    # cost a catalog round of their own, as much as a small query), closed after the pool.
-    local, cursors = threading.local(), [source.OneAtATime.lazy(opener, k, lock) for k in range(2)]
-    free = list(cursors)
+    # One committed state for the whole replay: the connection is attached at the store's newest
+    # snapshot (store.snapshot.connect_pinned), and every query, on it or on its cursors, reads
+    # that one, however many commits a writer makes meanwhile.
+    con, snapshot = source.connect(store)
+    # The scene's queries run on cursors of their own in two threads, queued in the order they are
+    # needed: the tracks and the window scan first (the observation reader needs them); the tracks
+    # with chips, the objects and backgrounds (for the chip slots, the blueprint and the static
+    # scene, logged between two windows once they are in) and the events (logged after the
+    # observations) once the first window is read, while the observations stream. The observation
+    # reader has a cursor of its own. All cursors are made here, before any query runs: a cursor
+    # made while another thread's DuckLake query ran could wait for that query and longer.
+    local, cursors = threading.local(), [source.cursor(con) for _ in range(3)]
+    free = cursors[:2]
     free_lock = threading.Lock()
 
     def open_cursor() -> None:
@@ -197,41 +187,33 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         def query(fn, *args):
             return pool.submit(on_worker, fn, *args)
 
-        # tables the catalog says are empty need no query (most stores have no backgrounds or chips)
-        empty = files.empty_tables(pinned, ("objects", "backgrounds", "events", "chips"))
-
         def query_after(first, fn, *args, table=None):
             """fn's query once the first observation window is read (its catalog work first); none
-            when `table` is empty."""
-            if table in empty:
-                done: Future = Future()
-                done.set_result(source.empty_result(table))
-                return done
-
+            when `table` is empty (empty_f)."""
             def run():
                 if first is not None:
                     wait([first])
+                if table is not None and table in empty_f.result():
+                    return source.empty_result(table)
                 return fn(local.cur, *args)
             return pool.submit(run)
 
-        # what the files and the catalog give without SQL, where they can (replay.direct_reads)
-        by_files = pinned if lay.params.direct_reads else None
-        # the observation files' index needs no window: it is made while the window is resolved
-        direct_f = query(source.open_direct, sensors, by_files) if by_files else None
-        def data_bounds():  # the window of all the data, from the files' footers where they can say
-            direct = direct_f.result()
-            return direct.bounds() if direct is not None else None
-
+        # all the data (no window, no selection): the window is its first and last observation,
+        # from the per-sensor totals, which are then the window's (one aggregate query, not two)
+        totals = None
+        if start_ns is None and end_ns is None and event_id is None and not tracks:
+            totals = source.sensor_totals(con, None, sensors)
         window, selection = source.resolve_window(con, start_ns, end_ns, sensors, tracks, event_id, lay.params.selection_pad_s,
-                                                  data_bounds if direct_f is not None else None)
-        first = direct = scan = None
+                                                  None if totals is None else lambda: source.totals_bounds(totals))
+        first = scan = None
         if window is not None:
-            tracks_f = query(source.read_tracks, window, sensors, by_files)
-            direct = direct_f.result() if direct_f is not None else None  # one file index: the scan and the reads
-            scan_f = query(source.scan_window, window, sensors, direct)
+            tracks_f = query(source.read_tracks, window, sensors)
+            scan_f = query(source.scan_window, window, sensors, totals if totals is not None and totals.num_rows else None)
         # the sensors' rows are for the views (kinds, models, image sizes), not for the streamed
-        # windows: queried after the tracks and the scan, the first SQL of a replay by files
-        meta_f = query(source.read_sensor_rows, sensors, by_files)
+        # windows: queried after the tracks and the scan
+        meta_f = query(source.read_sensor_rows, sensors)
+        # most stores have no objects, backgrounds or chips: their queries are skipped
+        empty_f = query(source.empty_tables, ("objects", "backgrounds", "events", "chips"))
         if window is not None:
             tracks_t = tracks_f.result()
             scan = scan_f.result()
@@ -251,12 +233,12 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
             def arrange(table, lo_us):  # on the read thread: sorting a window overlaps building the previous one
                 return Arranged(table, lo_us * 1000, track_index)
 
-            reader = source.ObservationReader(con, scan.plan(lay.params.window_rows), sensors, lay.params.max_gap_s,
-                                              track_index.ids, direct, arrange)
+            reader = source.ObservationReader(cursors[2], scan.plan(lay.params.window_rows), sensors, lay.params.max_gap_s,
+                                              track_index.ids, arrange)
             first = reader.first
             with_chips_f = query_after(first, lambda cur: source.tracks_with_chips(cur, window, list(all_sensors())), table="chips")
         objects_f = query_after(first, source.read_objects, table="objects")
-        site_f = query_after(first, source.read_site, by_files)  # for the static scene: the objects and footprints
+        site_f = query_after(first, source.read_site)  # for the static scene: the objects and footprints
         backgrounds_f = query_after(first, source.read_backgrounds, sensors, table="backgrounds")
         if window is not None:
             events_f = query_after(first, source.read_events, window, sensors, table="events")
@@ -268,7 +250,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         elif n_obs == 0:
             messages.append(f"no observations between {source._iso(window.start_ns)} and {source._iso(window.end_ns)}"
                             + (f" for sensors {', '.join(sensors)}" if sensors else ""))
-        summary: dict = {"store": str(store), "layout": str(lay.path), "n_observations": n_obs,
+        summary: dict = {"store": str(store), "snapshot": snapshot, "layout": str(lay.path), "n_observations": n_obs,
                          "window": None if window is None else [source._iso(window.start_ns), source._iso(window.end_ns)],
                          "selection": {"event": selection.event["event_id"] if selection.event else None,
                                        "tracks": list(selection.tracks)}}
@@ -276,7 +258,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         sinks = _sinks(rec, out, spawn, web, port, lay.params.web_memory_limit, summary)
         rec.set_sinks(*sinks)
         try:
-            result = _log(rec, con, lay, scene, sensors, progress, phase, t_begin, str(store), by_files, meta_f, all_sensors,
+            result = _log(rec, con, lay, scene, sensors, progress, phase, t_begin, str(store), meta_f, all_sensors,
                           objects_f, backgrounds_f, site_f, reader, with_chips_f, events_f, flusher, track_index)
         except BaseException:
             rec.disconnect()
@@ -304,14 +286,12 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
         "seconds": round(time.perf_counter() - t_begin, 3),
         "phase_seconds": {k: round(v, 3) for k, v in
                           {**phase, "close": time.perf_counter() - t_begin - sum(phase.values())}.items()},
-        "store_opened": opener.opened,  # whether any query needed SQL (source.Opener)
-        "store_open_seconds": round(opener.seconds, 3),
     })
     return summary
 
 
 def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progress, phase: dict,
-         t_begin: float, store: str, by_files, meta_f: Future, all_sensors, objects_f: Future, backgrounds_f: Future, site_f: Future,
+         t_begin: float, store: str, meta_f: Future, all_sensors, objects_f: Future, backgrounds_f: Future, site_f: Future,
          reader: source.ObservationReader | None, with_chips: Future | None, events: Future | None,
          flusher: ThreadPoolExecutor, track_index: TrackIndex | None) -> dict:
     """Everything into the recording: the observations by window, with the blueprint, the static
@@ -365,7 +345,7 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
     if window is not None and scene.n_obs:
         def chip_slots() -> ChipSlots:
             return ChipSlots(rec, con, scene, lay.params.chip_slots, lay.params.chip_px, messages,
-                             with_chips.result() if with_chips is not None else None, by_files)
+                             with_chips.result() if with_chips is not None else None)
 
         windows = iter(reader)
         scene_queries = [f for f in (meta_f, objects_f, backgrounds_f, site_f, with_chips) if f is not None]
@@ -441,8 +421,6 @@ def _log(rec: rr.RecordingStream, con, lay: Layout, scene: Scene, sensors, progr
         "footprints": done["footprints"],
         "cameras": done["cameras"],
         "windows": n_windows,
-        # where the observations came from: the Parquet files directly, or SQL (replay.direct_reads)
-        "observation_reads": None if reader is None or not reader.plan else ("parquet" if reader.direct is not None else "sql"),
         "instances": dict(sorted(stream.instances.items())),
         "entities": sorted(set(stream.instances) | (chips.slot_paths | chips.selected_paths if chips else set())),
     }

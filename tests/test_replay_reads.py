@@ -1,8 +1,9 @@
-"""The replay's direct Parquet reads (replay/direct.py) against the SQL they stand in for.
+"""What the replay reads through DuckDB (replay/source.py) against what the store holds.
 
-A window's rows and the window scan read straight from the files must be what the SQL returns
-on the same store: the same rows (as multisets), the same aggregates; where the files alone
-cannot give the answer (deleted rows, rows inlined in the catalog) the reader must say so.
+Every read of a replay goes through one read-only connection attached at the store's newest
+snapshot (store.snapshot.connect_pinned). The window scan, the streamed windows, the tracks, the
+sensors and the site must be what was written (pandas references), the windows must hold every
+row once, and a pinned connection must keep its snapshot while a writer commits.
 """
 
 from __future__ import annotations
@@ -15,11 +16,11 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from iu_tracks.replay import source, write_replay
-from iu_tracks.replay.direct import DirectObservations
 from iu_tracks.store import Site, connect, init_store, writer
+from iu_tracks.store.snapshot import connect_pinned
 
-from test_replay import Recording, _scrambled_store
-from test_replay_store import T0_NS, _insert, _tracks_sql
+from test_replay import _scrambled_store
+from test_replay_store import T0_NS, _insert, _tracks_sql, virat  # noqa: F401 (virat: a fixture)
 
 
 def _with_ground_tracker(path, n: int = 900):
@@ -39,106 +40,99 @@ def _with_ground_tracker(path, n: int = 900):
     return g
 
 
-def _rows(table: pa.Table) -> pd.DataFrame:
-    """A window's rows as a frame in one canonical order (the reads promise no order)."""
-    df = table.to_pandas()
-    df["orphan_track"] = df["orphan_track"].fillna("")
-    return df.sort_values(["t_ns", "code", "orphan_track", "x_m"], na_position="first").reset_index(drop=True)
-
-
 @pytest.fixture(scope="module")
 def two_sensor_store(tmp_path_factory):
-    path = tmp_path_factory.mktemp("direct") / "store"
-    _scrambled_store(path)  # camera rows in three shuffled files, one track missing from `tracks`
-    _with_ground_tracker(path)
-    return path
+    """The camera's rows in three shuffled files (track cam:5 missing from `tracks`), the ground
+    tracker's in one; and both as written (t_ns, frame and box_left_px null where not written)."""
+    path = tmp_path_factory.mktemp("reads") / "store"
+    cam = _scrambled_store(path)
+    gps = _with_ground_tracker(path)
+    written = pd.concat([cam.drop(columns=["class"]), gps], ignore_index=True)
+    return path, written
 
 
-@pytest.mark.parametrize("by_catalog", [False, True], ids=["files-from-duckdb", "files-from-the-catalog"])
 @pytest.mark.parametrize("sensors", [None, ("cam",), ("gps",)])
-def test_windows_and_scan_equal_the_sql(two_sensor_store, sensors, by_catalog):
-    con = connect(two_sensor_store)
+def test_windows_and_scan_are_the_rows_written(two_sensor_store, sensors):
+    """The window scan's per-sensor totals are the written rows' (count, boxes, frames, first and
+    last frame and time); the planned windows, read by SQL, hold every row of the window once (a
+    window's rows before its start are the trails' look-back), the orphan track's by id and sensor."""
+    store, written = two_sensor_store
+    want = written if sensors is None else written[written["sensor"].isin(sensors)]
+    con, _ = source.connect(store)
     window, _ = source.resolve_window(con, None, None, sensors, None, None, 0.0)
+    assert (window.start_ns, window.end_ns) == (want["t_ns"].min(), want["t_ns"].max())
+    scan = source.scan_window(con, window, sensors)
+    for name, rows in want.groupby("sensor"):
+        frames = rows["frame"].dropna() if "frame" in rows else pd.Series([], dtype=float)
+        got = scan.per_sensor()[name]
+        assert got[:4] == (name, len(rows), rows["box_left_px"].notna().sum() if "box_left_px" in rows else 0, len(frames))
+        assert got[4:6] == ((int(frames.min()), int(frames.max())) if len(frames) else (None, None))
+        assert got[6:] == (rows["t_ns"].min(), rows["t_ns"].max())
+    assert set(scan.per_sensor()) == set(want["sensor"])
     tracks = source.read_tracks(con, window, sensors)
     ids, _ = source.track_codes(tracks)
-    direct = DirectObservations(con, sensors, ids, store=two_sensor_store if by_catalog else None)
-    assert direct.ok
-    sql_scan = source.scan_window(con, window, sensors)
-    file_scan = source.scan_window(con, window, sensors, direct)
-    key = [("sensor", "ascending"), ("b", "ascending")]
-    assert file_scan.table.sort_by(key).equals(sql_scan.table.sort_by(key))
-    assert file_scan.per_sensor() == sql_scan.per_sensor() and len(sql_scan.per_sensor()) == (2 if sensors is None else 1)
-    mid = (window.start_ns + window.end_ns) // 2  # row groups cut by the window's edges: decoded, not footers
-    part = source.Window(window.start_ns + (mid - window.start_ns) // 3, mid + 40_000_000)
-    a, b = source.scan_window(con, part, sensors), source.scan_window(con, part, sensors, direct)
-    assert b.table.sort_by(key).equals(a.table.sort_by(key))
-    assert b.per_sensor() == a.per_sensor() and a.table.num_rows
-    plan = sql_scan.plan(300)
+    plan = scan.plan(300)
     assert len(plan) >= 4
-    n_orphans = 0
+    parts = []
     for lo, hi, rows in plan:
-        a = source.read_observations(con, lo, hi, sensors, 3.0, ids)
-        b = direct.read(lo, hi, 3.0)
-        assert a.num_rows == b.num_rows >= rows
-        pd.testing.assert_frame_equal(_rows(a), _rows(b), check_dtype=False)
-        n_orphans += b.column("code").null_count
+        table = source.read_observations(con, lo, hi, sensors, 3.0, ids)
+        inside = table.filter(pa.compute.greater_equal(table.column("t_ns"), lo * 1000))
+        assert inside.num_rows == rows and table.num_rows >= rows
+        parts.append(inside)
     con.close()
-    assert (n_orphans > 0) == (sensors != ("gps",)), "the camera's orphan track is read (by id and sensor)"
+    got = pa.concat_tables(parts).to_pandas()
+    track = np.where(got["code"].isna(), got["orphan_track"], np.asarray(ids.to_pylist(), dtype=object)[got["code"].fillna(0).astype(int)])
+    assert sorted(zip(track, got["t_ns"])) == sorted(zip(want["track_id"], want["t_ns"]))
+    orphans = got[got["code"].isna()]
+    assert (len(orphans) > 0) == (sensors != ("gps",)), "the camera's orphan track is read (by id and sensor)"
+    assert set(orphans["orphan_track"]) <= {"cam:5"} and set(orphans["orphan_sensor"]) <= {"cam"}
 
 
-def test_deleted_or_inlined_rows_send_the_reads_to_sql(tmp_path):
+def test_inserted_and_deleted_rows_are_replayed_as_committed(tmp_path):
+    """A row DuckLake keeps in its catalog (a small insert) and deleted rows (a delete file): the
+    replay shows what the store holds after both."""
     store = tmp_path / "s"
-    _scrambled_store(store)
-    files = "SELECT count(*) FROM ducklake_list_files('lake', 'observations')"
-    con = connect(store)
-    assert DirectObservations(con, None).ok
-    n_files = con.execute(files).fetchone()[0]
-    con.close()
-    with writer(store, "test") as con:  # a handful of rows: DuckLake may keep them in its catalog
+    obs = _scrambled_store(store)
+    with writer(store, "test") as con:  # a handful of rows: DuckLake keeps them in its catalog
         _insert(con, "observations", pd.DataFrame({"track_id": ["cam:99"], "sensor": ["cam"], "t_ns": [T0_NS], "x_m": [1.0]}))
-    con = connect(store)
-    inlined = con.execute(files).fetchone()[0] == n_files
-    assert DirectObservations(con, None).ok is not inlined
-    con.close()
     with writer(store, "test") as con:
         con.execute("DELETE FROM observations WHERE track_id = 'cam:1'")
-    con = connect(store)
-    assert not DirectObservations(con, None).ok and not DirectObservations(con, None, store=store).ok
-    con.close()
     s = write_replay(store, out=tmp_path / "r.rrd")
-    assert s["observation_reads"] == "sql" and s["n_boxes"] == s["n_observations"] - 1  # the added row has no box
+    n = len(obs) - int((obs["track_id"] == "cam:1").sum()) + 1
+    assert s["n_observations"] == n and s["n_boxes"] == n - 1  # the added row has no box
 
 
-@pytest.fixture(scope="module")
-def files_only_store(tmp_path_factory):
-    """Observations and tracks in Parquet files only; the sensor and the site inlined in the catalog."""
-    path = tmp_path_factory.mktemp("files-only") / "store"
-    _scrambled_store(path)
-    return path
+def test_a_moved_store_is_read_where_it_is_now(tmp_path):
+    store = tmp_path / "s"
+    obs = _scrambled_store(store)
+    moved = tmp_path / "elsewhere"
+    store.rename(moved)
+    s = write_replay(moved, out=tmp_path / "r.rrd")
+    assert s["n_observations"] == s["n_boxes"] == len(obs)
 
 
-@pytest.mark.parametrize("which", ["two_sensor_store", "files_only_store"])
-def test_a_replay_by_files_is_the_replay_by_sql(which, request, tmp_path):
-    """The same recording by files and by SQL; by files, neither store needs its DuckDB connection
-    (the two-sensor store's tracks are partly inlined in the catalog, the other's are in a file)."""
-    store = request.getfixturevalue(which)
-    recs = {}
-    for direct in (True, False):
-        layout = tmp_path / f"l{direct}.toml"
-        layout.write_text(f"[replay]\nwindow_rows = 500\ndirect_reads = {str(direct).lower()}\n")
-        out = tmp_path / f"r{direct}.rrd"
-        s = write_replay(store, out=out, layout=layout)
-        assert s["observation_reads"] == ("parquet" if direct else "sql")
-        assert s["store_opened"] == (not direct)
-        recs[direct] = (s, Recording(out))
-    (a, ra), (b, rb) = recs[True], recs[False]
-    assert a["instances"] == b["instances"] and a["windows"] == b["windows"] >= 4
-    for entity in a["instances"]:
-        for comp in ("Boxes2D:centers", "Points2D:positions", "GeoPoints:positions", "LineStrips2D:strips"):
-            ta, va = ra.rows(entity, comp)
-            tb, vb = rb.rows(entity, comp)
-            assert np.array_equal(ta, tb)
-            assert [sorted(map(str, v)) for v in va] == [sorted(map(str, v)) for v in vb]
+def test_a_pinned_connection_reads_its_snapshot_while_a_writer_commits(tmp_path):
+    """store.snapshot.connect_pinned: the connection and its cursors see the snapshot that was the
+    newest when it opened - rows in files and rows inlined in the catalog - after a writer has
+    committed more; a new connection sees the new state, at a later snapshot."""
+    store = tmp_path / "s"
+    init_store(store, Site(48.0, 11.0, 500.0))
+    with writer(store, "test") as con:
+        con.execute("INSERT INTO tracks (track_id, sensor, n_obs) SELECT 'a:' || i, 'a', i FROM range(30) r(i)")
+        con.execute("INSERT INTO sensors VALUES ('a', 'ground', NULL, NULL, NULL, now())")
+    pinned, snapshot = connect_pinned(store)
+    cur = source.cursor(pinned)
+    with writer(store, "test") as con:
+        con.execute("INSERT INTO tracks (track_id, sensor, n_obs) SELECT 'b:' || i, 'b', i FROM range(30) r(i)")
+        con.execute("INSERT INTO sensors VALUES ('b', 'ground', NULL, NULL, NULL, now())")
+        con.execute("INSERT INTO events (event_id, type) VALUES ('e1', 'STOP')")
+    counts = "SELECT (SELECT count(*) FROM tracks), (SELECT count(*) FROM sensors), (SELECT count(*) FROM events)"
+    assert pinned.execute(counts).fetchone() == cur.execute(counts).fetchone() == (30, 1, 0)
+    assert source.read_sensor_rows(cur, None).keys() == {"a"}
+    later, newer = connect_pinned(store)
+    assert later.execute(counts).fetchone() == (60, 2, 1) and newer > snapshot
+    for c in (cur, pinned, later):
+        c.close()
 
 
 def _plan_by_bucket(b: list[int], n: list[int], lo_us: int, hi_us: int, bucket: int, max_rows: int) -> list:
@@ -188,25 +182,6 @@ def test_plan_covers_the_window_in_bounded_windows(counts, max_rows):
             biggest = max(per_bucket[k] for k in b if lo <= window.lo_us + k * 10 < hi)
             assert rows <= max(quarter, biggest)
     assert plan == _plan_by_bucket(b, n, window.lo_us, window.hi_us, 10, max_rows)
-
-
-def test_queries_from_cursors_run_one_at_a_time():
-    """A query waits while another holds the replay's query lock, then runs and gives its result."""
-    import threading
-
-    import duckdb
-
-    lock = threading.Lock()
-    cur = source.OneAtATime(duckdb.connect(), lock).cursor()
-    got = []
-    lock.acquire()  # as if another cursor's query were running
-    worker = threading.Thread(target=lambda: got.append(cur.execute("SELECT 42").fetchone()[0]))
-    worker.start()
-    worker.join(0.3)
-    assert worker.is_alive() and not got, "the query ran while the lock was held"
-    lock.release()
-    worker.join(10)
-    assert got == [42]
 
 
 def _asof_by_hand(poses: pd.DataFrame, chips: pd.DataFrame) -> list[tuple]:
@@ -266,33 +241,61 @@ def test_sensor_classes_and_sample_intervals_are_the_pandas_reference(rows):
     assert source._median_intervals(tracks) == pytest.approx(want_interval, rel=1e-12)
 
 
-def _tracks_equal_the_sql(store, con) -> int:
-    """direct.read_tracks against source.read_tracks' SQL over windows and sensor filters; the
-    number of comparisons where the files answered."""
-    from iu_tracks.replay import direct as D
+_QUERIES = {
+    "objects": lambda con, w: source.read_objects(con),
+    "backgrounds": lambda con, w: source.read_backgrounds(con, None),
+    "events": lambda con, w: source.read_events(con, w, None),
+    "chips": lambda con, w: source.tracks_with_chips(con, w, None),
+}
 
-    whole, _ = source.resolve_window(con, None, None, None, None, None, 0.0)
+
+@pytest.mark.parametrize("table", sorted(_QUERIES))
+def test_the_result_for_an_empty_table_is_the_querys_own(table, tmp_path, virat):  # noqa: F811
+    """The replay skips the query of a table empty_tables names (the VIRAT store has rows in each,
+    a store of observations only none): what it uses instead has the query's schema."""
+    store = tmp_path / "s"
+    _scrambled_store(store)
+    window = source.Window(0, 2**62)
+    for path, empty in ((store, True), (virat[0], False)):
+        con, _ = source.connect(path)
+        got = _QUERIES[table](con, window)
+        assert (table in source.empty_tables(con, list(_QUERIES))) is empty
+        con.close()
+        assert (got.num_rows == 0) is empty
+        assert got.schema == source.empty_result(table).schema, (table, path)
+
+
+def _tracks_reference(tracks: pd.DataFrame, window, sensors) -> list[tuple]:
+    """read_tracks' rows by pandas: overlapping the window, of the sensors, class null as 'unknown'."""
+    t = tracks[(tracks["t_start_ns"] < window.hi_us * 1000) & (tracks["t_end_ns"] >= window.lo_us * 1000)]
+    if sensors is not None:
+        t = t[t["sensor"].isin(sensors)]
+    t = t.assign(**{"class": t["class"].fillna("unknown")}).sort_values(["sensor", "t_start_ns", "track_id"])
+    return list(zip(t["track_id"], t["sensor"], t["class"], t["t_start_ns"].astype("int64"), t["n_obs"]))
+
+
+def _tracks_match(store, tracks: pd.DataFrame) -> int:
+    """source.read_tracks against the pandas reference over windows and sensor filters; the
+    number of non-empty answers."""
+    con, _ = source.connect(store)
+    whole = source.Window(int(tracks["t_start_ns"].min()), int(tracks["t_end_ns"].max()))
     third = (whole.end_ns - whole.start_ns) // 3
     answered = 0
     for window in (whole, source.Window(whole.start_ns + third, whole.start_ns + 2 * third),
                    source.Window(whole.end_ns + 1, whole.end_ns + 10**9)):
         for sensors in (None, ("cam",), ("gps",), ("nope",)):
-            got = D.read_tracks(store, window.lo_us, window.hi_us, sensors)
-            if got is not None:
-                want = source.read_tracks(con, window, sensors)
-                assert got.equals(want), (window, sensors)
-                answered += 1
+            got = source.read_tracks(con, window, sensors)
+            rows = list(zip(*(got.column(c).to_pylist() for c in ("track_id", "sensor", "class", "t_start_ns", "n_obs"))))
+            assert rows == _tracks_reference(tracks, window, sensors), (window, sensors)
+            answered += bool(rows)
+    con.close()
     return answered
 
 
-def test_tracks_read_without_sql_are_the_sql_and_defer_to_it(tmp_path):
-    """The tracks overlapping a window, read from the tracks' Parquet files minus their delete
-    files' positions plus the rows inlined in the catalog (store.files.read_table), are read_tracks'
-    SQL answer (rows, order, types): tracks in one file, after a DELETE (a delete file), after an
-    UPDATE (a delete file and the new row inlined, its timestamps as the catalog's text), with rows
-    inlined beside a file. Rows inlined under two schema versions are left to SQL (None)."""
-    from iu_tracks.replay import direct as D
-
+def test_tracks_overlapping_a_window_through_updates_and_deletes(tmp_path):
+    """The tracks overlapping a window (rows, order, the class null as 'unknown') are the written
+    ones: in one file, after an UPDATE (a delete file and the new row inlined in the catalog) and
+    a DELETE."""
     store = tmp_path / "s"
     init_store(store, Site(48.1, 11.5, 500.0))
     rng = np.random.default_rng(5)
@@ -303,38 +306,20 @@ def test_tracks_read_without_sql_are_the_sql_and_defer_to_it(tmp_path):
                            "class": [None if i == 4 else ("car", "person")[i % 2] for i in range(n)],
                            "t_start_ns": t0, "t_end_ns": t0 + rng.integers(0, 4 * 10**9, n) // 1000 * 1000,
                            "n_obs": rng.integers(1, 300, n), "x_min_m": rng.normal(0, 9, n), "x_max_m": rng.normal(20, 9, n),
-                           "y_min_m": rng.normal(0, 9, n), "y_max_m": np.where(np.arange(n) == 7, np.nan, rng.normal(20, 9, n))})
+                           "y_min_m": rng.normal(0, 9, n), "y_max_m": rng.normal(20, 9, n)})
+    tracks = tracks.astype({"t_start_ns": "Int64", "t_end_ns": "Int64"})
     tracks.loc[9, ["t_start_ns", "t_end_ns"]] = None
     with writer(store, "test") as con:
-        con.execute("INSERT INTO observations (track_id, sensor, t) VALUES ('cam:1', 'cam', make_timestamptz(?)), "
-                    "('cam:1', 'cam', make_timestamptz(?))", [T0_NS // 1000, (T0_NS + 12 * 10**9) // 1000])
-        _insert(con, "tracks", tracks.astype({"t_start_ns": "Int64", "t_end_ns": "Int64"}))
-    con = connect(store)
-    assert _tracks_equal_the_sql(store, con) == 12
-    got = D.read_tracks(store, 0, 2**61, None)
-    assert got.num_rows == n - 1 and "unknown" in got.column("class").to_pylist()  # the untimed track overlaps nothing
-    con.close()
+        _insert(con, "tracks", tracks)
+    timed = tracks.dropna(subset=["t_start_ns"])
+    assert _tracks_match(store, timed) >= 6
     with writer(store, "test") as con:
         con.execute("UPDATE tracks SET class = NULL, t_end = t_end + INTERVAL 1 SECOND WHERE track_id = 'cam:2'")
         con.execute("DELETE FROM tracks WHERE track_id = 'cam:5'")
-    con = connect(store)
-    assert _tracks_equal_the_sql(store, con) == 12
-    assert D.read_tracks(store, 0, 2**61, None).num_rows == n - 2
-    con.close()
-    store2 = tmp_path / "s2"
-    _scrambled_store(store2)
-    _with_ground_tracker(store2)  # 9 more tracks, inlined in the catalog beside the camera's file
-    con = connect(store2)
-    assert _tracks_equal_the_sql(store2, con) == 12
-    con.close()
-    with writer(store2, "test") as con:
-        con.execute("ALTER TABLE tracks ADD COLUMN note VARCHAR")
-        con.execute("INSERT INTO tracks (track_id, sensor, t_start, t_end, n_obs) VALUES ('cam:77', 'cam', now(), now(), 1)")
-    assert D.read_tracks(store2, 0, 2**61, None) is None  # inlined rows of two schema versions
-    con = connect(store2)
-    w = source.Window(0, 2**62)
-    assert source.read_tracks(con, w, None, store=store2).equals(source.read_tracks(con, w, None))
-    con.close()
+    timed = timed[timed["track_id"] != "cam:5"].copy()
+    timed.loc[timed["track_id"] == "cam:2", "class"] = None
+    timed.loc[timed["track_id"] == "cam:2", "t_end_ns"] += 10**9
+    assert _tracks_match(store, timed) >= 6
 
 
 _NAMES = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), min_size=1, max_size=12)
@@ -347,44 +332,25 @@ _NAMES = st.text(st.characters(blacklist_categories=("Cs",), blacklist_character
                 min_size=1, max_size=8, unique_by=lambda r: r[0]),
        st.floats(-90, 90), st.floats(-180, 180), st.floats(-500, 9000), st.integers(0, 7))
 @example([("o'brien", "cam'era", {"k": "v'"}, 1280, None)], 48.137, 11.575, 519.0, 0)
-def test_sensor_and_site_rows_from_the_catalog_are_the_sql(tmp_path_factory, rows, lat, lon, h, drop):
-    """The sensors' rows and the site read without SQL from the catalog's inlined rows
-    (store.files.read_table) are the SQL's: text (quotes, any Unicode), JSON text, integers,
-    nulls, doubles from their stored text; a deleted row is gone from both."""
+def test_sensor_and_site_rows_are_the_rows_written(tmp_path_factory, rows, lat, lon, h, drop):
+    """The sensors' rows (kept inlined in the catalog by DuckLake) and the site are what was
+    written: text (quotes, any Unicode), JSON text, integers, nulls, doubles; a deleted row is gone."""
     import json
-
-    from iu_tracks.store.files import read_table
 
     store = tmp_path_factory.mktemp("inlined") / "s"
     init_store(store, Site(lat, lon, h))
+    gone = rows[drop % len(rows)][0]
     with writer(store, "test") as con:
         for name, kind, model, w, hh in rows:
             con.execute("INSERT INTO sensors VALUES (?, ?, ?, ?, ?, now())",
                         [name, kind, None if model is None else json.dumps(model), w, hh])
-        con.execute("DELETE FROM sensors WHERE name = ?", [rows[drop % len(rows)][0]])
-    con = connect(store)
-    want = source.read_sensor_rows(con, None)
-    assert source.read_sensor_rows(con, None, store) == want and len(want) == len(rows) - 1
+        con.execute("DELETE FROM sensors WHERE name = ?", [gone])
+    con, _ = source.connect(store)
+    got = source.read_sensor_rows(con, None)
+    want = {name: (name, kind, None if model is None else json.dumps(model), w, hh)
+            for name, kind, model, w, hh in sorted(rows) if name != gone}
+    assert got == want and list(got) == sorted(want)
     some = [rows[0][0], "not-a-sensor"]
-    assert source.read_sensor_rows(con, some, store) == source.read_sensor_rows(con, some)
-    assert source.read_site(con, store) == source.read_site(con) == (lat, lon, h)
-    assert read_table(store, "sites", ["lat0_deg", "lon0_deg", "h0_m"]).to_pylist() == [
-        {"lat0_deg": lat, "lon0_deg": lon, "h0_m": h}]
+    assert source.read_sensor_rows(con, some) == {k: v for k, v in want.items() if k in some}
+    assert source.read_site(con) == (lat, lon, h)
     con.close()
-
-
-def test_sensor_rows_in_a_file_are_the_sql_and_unknown_columns_are_left_to_it(tmp_path):
-    """30 sensors: past DuckLake's inlining limit, a Parquet file, read from it as the SQL reads
-    them; a column the table has not, or a directory that is not a store: None (SQL answers)."""
-    from iu_tracks.store.files import read_table
-
-    store = tmp_path / "s"
-    init_store(store, Site(48.0, 11.0, 500.0))
-    cols = ["name", "kind", "model_json", "image_width_px", "image_height_px"]
-    with writer(store, "test") as con:
-        con.execute("INSERT INTO sensors SELECT 's' || i, 'ground', NULL, NULL, NULL, now() FROM range(30) r(i)")
-    con = connect(store)
-    assert source.read_sensor_rows(con, None, store) == source.read_sensor_rows(con, None) and len(source.read_sensor_rows(con, None)) == 30
-    con.close()
-    assert read_table(store, "sensors", ["name", "no_such_column"]) is None
-    assert read_table(tmp_path / "not-a-store", "sensors", cols) is None
