@@ -12,8 +12,9 @@
 2. chips: one track's chips in a random 10 s window from a store of --chips chips (default 1 M;
    incompressible ~1.5 KB blobs, like JPEG chips), written the way ingest writes them: p50/p99 of
    the query (`iu-tracks chips`' read on a plain connection; the same with one thread in one
-   transaction; and on `iu-tracks chips`' own connection, attached at a pinned snapshot with its
-   Parquet footers cached, one thread), all through DuckDB, bytes read per query, wall and process CPU time (on a loaded box wall is mostly waiting for a core).
+   transaction; and the same on a connection attached at a pinned snapshot with its Parquet
+   footers cached, store.snapshot.connect_pinned, as `iu-tracks chips` opens), all through DuckDB,
+   bytes read per query, wall and process CPU time (on a loaded box wall is mostly waiting for a core).
    Baseline: the same chips in one time-ordered INSERT without the layout (default row groups, no
    track order).
 3. window: a 60 s window of observations from 24 hourly ingests (>= 8 M rows): the fraction of
@@ -222,15 +223,14 @@ def bench_chips(work: Path, n_chips: int, queries: int = 200) -> None:
         print(f"   {variant}: wrote {len(track):,} chips, {size / 1e9:.2f} GB, in {time.perf_counter() - t0:.1f} s")
     lat, cpu_p99 = {}, {}
     runs = [("layout", "layout", False), ("layout, point-lookup reader", "layout", True),
-            ("layout, pinned snapshot (iu-tracks chips' connection)", "layout", "pinned"), ("baseline", "baseline", False)]
+            ("layout, pinned snapshot, footers cached", "layout", "pinned"), ("baseline", "baseline", False)]
     for label, variant, tuned in runs:
         s, size = stores[variant]
         con = connect_pinned(s)[0] if tuned == "pinned" else connect(s)
         con.execute("SET enable_external_file_cache = false")
         read = read_chips
-        if tuned:  # a chip viewer's connection: one thread for tiny scans
-            con.execute("SET threads = 1")
-        if tuned is True:  # one snapshot per burst
+        if tuned:  # a chip viewer's connection: one thread for tiny scans, one read transaction (DuckLake
+            con.execute("SET threads = 1")  # keeps what it read of the catalog for it)
             con.execute("BEGIN TRANSACTION")
         qrng = np.random.default_rng(7)
         times, cpus, reads, counts = [], [], [], []
@@ -258,9 +258,9 @@ def bench_chips(work: Path, n_chips: int, queries: int = 200) -> None:
     floor = (time.perf_counter() - t0) / 50 * 1e3
     con.close()
     print(f"   the store's floor: a query of a 1-row table takes {floor:.1f} ms (DuckLake reads its SQLite catalog)")
-    idx = "layout, pinned snapshot (iu-tracks chips' connection)"
+    idx = "layout, pinned snapshot, footers cached"
     print(f"   baseline p99 / layout p99 = {lat['baseline'] / lat['layout']:.1f}x, / pinned p99 = "
-          f"{lat['baseline'] / lat[idx]:.1f}x; target p99 < 20 ms (iu-tracks chips' connection): "
+          f"{lat['baseline'] / lat[idx]:.1f}x; target p99 < 20 ms (pinned): "
           f"{'met' if lat[idx] < 20 else 'NOT met'} "
           f"(default reader {lat['layout']:.1f} ms, point-lookup reader {lat['layout, point-lookup reader']:.1f} ms, "
           f"pinned {lat[idx]:.1f} ms)")

@@ -227,7 +227,7 @@ def write_replay(store, out=None, start_ns=None, end_ns=None, sensors=None, trac
             return source.sensor_infos(meta_f.result(), scan, tracks_t)
 
         if n_obs:
-            # the reader starts before the sensors' query is in (the store may still be opening)
+            # the reader starts before the sensors' query is in
             track_index = TrackIndex(tracks_t)
 
             def arrange(table, lo_us):  # on the read thread: sorting a window overlaps building the previous one
