@@ -21,6 +21,7 @@ from iu_tracks.store.snapshot import connect_pinned
 
 from test_replay import _scrambled_store
 from test_replay_store import T0_NS, _insert, _tracks_sql, virat  # noqa: F401 (virat: a fixture)
+from test_scaleout import pg_db, pg_ok  # noqa: F401 (fixtures)
 
 
 def _with_ground_tracker(path, n: int = 900):
@@ -354,3 +355,27 @@ def test_sensor_and_site_rows_are_the_rows_written(tmp_path_factory, rows, lat, 
     assert source.read_sensor_rows(con, some) == {k: v for k, v in want.items() if k in some}
     assert source.read_site(con) == (lat, lon, h)
     con.close()
+
+
+def test_a_postgresql_catalog_is_pinned_and_replayed(tmp_path, pg_db):
+    """A store whose catalog is in PostgreSQL (data in the store's folder): its newest snapshot is
+    asked through DuckLake, the pinned connection keeps it while a writer commits, and a replay
+    reads all its rows."""
+    from iu_tracks.store import Location
+
+    store = tmp_path / "s"
+    init_store(store, Site(48.1, 11.5, 500.0), location=Location(catalog_dsn=pg_db))
+    rows = pd.DataFrame({"track_id": [f"cam:{i % 4}" for i in range(40)], "sensor": "cam",
+                         "t_ns": T0_NS + np.arange(40) * 40_000_000, "frame": np.arange(40),
+                         "box_left_px": 1.0, "box_top_px": 2.0, "box_width_px": 3.0, "box_height_px": 4.0, "x_m": 1.0, "y_m": 2.0})
+    with writer(store, "test") as con:
+        con.execute("INSERT INTO sensors VALUES ('cam', 'camera', NULL, 640, 480, now())")
+        _insert(con, "observations", rows)
+        _tracks_sql(con, rows.assign(**{"class": "person"}))
+    pinned, snapshot = connect_pinned(store)
+    with writer(store, "test") as con:
+        _insert(con, "observations", rows.assign(t_ns=rows["t_ns"] + 10**10))
+    assert pinned.execute("SELECT count(*) FROM observations").fetchone()[0] == 40
+    pinned.close()
+    s = write_replay(store, out=tmp_path / "r.rrd")
+    assert s["snapshot"] > snapshot and s["n_observations"] == s["n_boxes"] == 80
