@@ -379,3 +379,16 @@ def test_a_postgresql_catalog_is_pinned_and_replayed(tmp_path, pg_db):
     pinned.close()
     s = write_replay(store, out=tmp_path / "r.rrd")
     assert s["snapshot"] > snapshot and s["n_observations"] == s["n_boxes"] == 80
+
+
+def test_sensor_rows_in_a_file_are_the_rows_written(tmp_path):
+    """30 sensors: past DuckLake's inlining limit, a Parquet file; read as written, by name."""
+    store = tmp_path / "s"
+    init_store(store, Site(48.0, 11.0, 500.0))
+    with writer(store, "test") as con:
+        con.execute("INSERT INTO sensors SELECT 's' || i, 'ground', NULL, NULL, NULL, now() FROM range(30) r(i)")
+    con, _ = source.connect(store)
+    assert con.execute("SELECT count(*) FROM ducklake_list_files('lake', 'sensors')").fetchone()[0] >= 1
+    assert source.read_sensor_rows(con, None) == {f"s{i}": (f"s{i}", "ground", None, None, None)
+                                                  for i in sorted(range(30), key=lambda i: f"s{i}")}
+    con.close()
