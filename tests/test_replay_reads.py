@@ -225,7 +225,7 @@ def test_chip_sizes_as_of_each_pose(pose_keys, chip_keys, scale):
                           st.one_of(st.none(), st.integers(0, 40))), min_size=1, max_size=30))
 @example([("cam", "car", 0, 4_000_000_000, 101), ("cam", "car", 5, 5, 2), ("gps", "person", None, 9, 3)])
 def test_sensor_classes_and_sample_intervals_are_the_pandas_reference(rows):
-    """read_sensors' per-sensor classes and median sample interval (pyarrow / numpy) against the
+    """sensor_infos' per-sensor classes and median sample interval (pyarrow / numpy) against the
     same reductions in pandas: classes as sorted unique (sensor, class) pairs, the interval as the
     median over tracks of more than one sample of (t_end - t_start) / (n_obs - 1), kept if > 0."""
     tracks = pa.table({"sensor": [r[0] for r in rows], "class": [r[1] for r in rows],

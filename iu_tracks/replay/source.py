@@ -249,16 +249,6 @@ def _median_intervals(tracks: pa.Table) -> dict[str, float]:
     return out
 
 
-def read_sensors(con, window: Window | None, sensors, tracks: pa.Table | None = None,
-                 scan: "WindowScan | None" = None) -> dict[str, SensorInfo]:
-    """The sensors of the replay with their observation counts in the window; classes and typical
-    sampling intervals come from `tracks` (read_tracks), the counts from `scan` (scan_window; made
-    here without it), so this costs one scan of observations, shared with plan_windows."""
-    if window is not None and scan is None:
-        scan = scan_window(con, window, sensors)
-    return sensor_infos(read_sensor_rows(con, sensors), scan, tracks)
-
-
 def read_sensor_rows(con, sensors) -> dict[str, tuple]:
     """The sensors table's rows (of `sensors`, or all), by name in name order: (name, kind,
     model_json text, width_px, height_px)."""
@@ -271,9 +261,10 @@ def read_sensor_rows(con, sensors) -> dict[str, tuple]:
 
 
 def sensor_infos(meta: dict[str, tuple], scan: "WindowScan | None", tracks: pa.Table | None) -> dict[str, SensorInfo]:
-    """read_sensors' answer from the sensors' rows (read_sensor_rows; {} gives what the
-    observations alone say: what the streamed windows need, not the views), the window scan (None
-    without a window) and the tracks."""
+    """The replay's sensors with their observation counts in the window, from the sensors' rows
+    (read_sensor_rows; {} gives what the observations alone say: what the streamed windows need,
+    not the views), the window scan (None without a window; its counts) and the tracks (classes
+    and typical sampling intervals)."""
     stats: dict[str, tuple] = {}
     classes: dict[str, list[str]] = {}
     interval: dict[str, float] = {}
@@ -378,8 +369,8 @@ def empty_result(table: str) -> pa.Table:
 
 @dataclass(frozen=True)
 class WindowScan:
-    """One scan of the window's observations: counts per time bucket (the grid that plan_windows
-    cuts on), with what read_sensors needs per sensor."""
+    """One scan of the window's observations: counts per time bucket (the grid that plan cuts the
+    streamed windows on), with what sensor_infos needs per sensor."""
 
     window: Window
     bucket_us: int
@@ -463,11 +454,6 @@ def scan_window(con, window: Window, sensors, totals: pa.Table | None = None) ->
         n += np.bincount((batch.column(0).to_numpy() - window.lo_us) // bucket, minlength=len(n))
     b = np.flatnonzero(n)
     return WindowScan(window, bucket, pa.table({"b": pa.array(b, pa.int64()), "n": pa.array(n[b], pa.int64())}), totals)
-
-
-def plan_windows(con, window: Window, sensors, max_rows: int) -> list[tuple[int, int, int]]:
-    """Streamed windows of about `max_rows` observations each (WindowScan.plan)."""
-    return scan_window(con, window, sensors).plan(max_rows)
 
 
 # Each observation's track comes as an integer code: its position in the window's track ids
