@@ -16,9 +16,9 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ORDER = ["geo", "smooth", "ingest", "link", "events", "composite", "replay", "sql", "compact", "soak", "postgis"]
+ORDER = ["geo", "smooth", "ingest", "link", "events", "composite", "replay", "sql", "compact", "faults", "soak", "postgis"]
 # what --quick means for each script (smaller sizes); the others are quick enough as they are
-QUICK = {n: ["--quick"] for n in ("events", "composite", "replay", "sql", "compact", "postgis")}
+QUICK = {n: ["--quick"] for n in ("events", "composite", "replay", "sql", "compact", "faults", "postgis")}
 QUICK |= {"ingest": ["--rows", "1000000", "--chips", "100000"], "soak": ["--hours", "2", "--sensors", "2"]}
 
 
