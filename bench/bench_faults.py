@@ -143,10 +143,10 @@ def kill_trials(ctx: dict, work: Path, trials: int, rng: random.Random, only=Non
     return out
 
 
-def reader_phase(ctx: dict, work: Path, seconds: float) -> dict:
+def reader_phase(ctx: dict, work: Path, seconds: float, per_kind: int = 1) -> dict:
     """Readers during a loop of every writer; each answer checked against its snapshot."""
     store = _copy(ctx["base"], work / "readers")
-    procs = F.start_readers(store, seconds)
+    procs = F.start_readers(store, seconds, kinds=("api", "attach") * per_kind)
     answers, stop = [], threading.Event()
 
     def sql_loop():
@@ -248,6 +248,8 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--trials", type=int, default=None, help="kills of each writer (default 50; --quick 3)")
     p.add_argument("--reader-seconds", type=float, default=None, help="readers' run (default 300; --quick 20)")
+    p.add_argument("--readers", type=int, default=1, metavar="N",
+                   help="reader processes of each kind (API, plain ATTACH; default 1)")
     p.add_argument("--quick", action="store_true", help="small sizes, for the test and development")
     p.add_argument("--only", choices=["kills", "readers", "disk_full"], action="append", help="run only these parts")
     p.add_argument("--writers", nargs="+", choices=["ingest", "extract", "extract-window", "compact"],
@@ -265,7 +267,7 @@ def main(argv=None) -> dict:
         if "kills" in parts:
             res["kills"] = kill_trials(ctx, work, trials, random.Random(args.seed), args.writers)
         if "readers" in parts:
-            res["readers"] = reader_phase(ctx, work, seconds)
+            res["readers"] = reader_phase(ctx, work, seconds, args.readers)
         if "disk_full" in parts:
             res["disk_full"] = disk_full(ctx, work)
         if FUZZ_HOOK is not None:
