@@ -109,7 +109,15 @@ class LinkParams:
     gate_prob: float = 0.99
     """Probability mass of the chi-square (2 dof) gate on the Mahalanobis distance, in (0, 1)."""
     q_m2ps3: float = 1.0
-    """White-noise acceleration spectral density for the prediction over the gap, m^2/s^3 (> 0)."""
+    """White-noise acceleration spectral density for the prediction over the gap, m^2/s^3 (> 0),
+    for a mover at rest or walking (see ``q_speed_ref_mps``)."""
+    q_speed_ref_mps: float = 0.0
+    """Speed scale of the process noise, m/s (>= 0; 0: off): a mover at end speed v is predicted
+    with q (1 + (v / q_speed_ref_mps)^2), and the largest prediction it may bridge grows alike
+    (``max_pos_std_m`` times the square root of that factor), so a fast mover may be lost about as
+    long as a walker. Why: sideways acceleration is speed times turn rate; a car that brakes and
+    turns a corner during a gap of 4 s leaves a constant-velocity prediction by 20 m and more, in
+    both directions (an anisotropic noise, across the heading only, did not link it)."""
     start_pos_std_m: float = 1.0
     """Standard deviation of a fragment's start position along x and y, m (>= 0), added to the gate."""
     same_sensor_only: bool = True
@@ -133,6 +141,7 @@ class LinkParams:
         owner = type(self).__name__
         for name, low, strict in (("max_gap_s", 0.0, True), ("max_pos_std_m", 0.0, True),
                                   ("still_speed_mps", 0.0, False), ("still_diffusion_m2ps", 0.0, False),
+                                  ("q_speed_ref_mps", 0.0, False),
                                   ("q_m2ps3", 0.0, True), ("start_pos_std_m", 0.0, False),
                                   ("max_turn_deg", 0.0, True), ("turn_min_speed_mps", 0.0, False),
                                   ("velocity_window_s", 0.0, True)):
@@ -408,7 +417,8 @@ def _d2_logdet(rx, ry, s00, s01, s11):
 
 def _moving_cost(a, b, t_start, t_end, start, end, cov, q, start_var):
     """(d2, ln det S) of the moving hypothesis for the pairs (a, b): a's end state (x, y, vx, vy)
-    and covariance predicted over the gap, F P F' + Q, plus b's start variance."""
+    and covariance predicted over the gap, F P F' + Q (q a number or one per pair), plus b's
+    start variance."""
     tau = (t_start[b] - t_end[a]) / _NS_PER_S
     flat = cov.reshape(-1, 16)
 
@@ -492,8 +502,12 @@ def _gated_pairs(frags, ids, t_start, t_end, start, end, cov, can_succeed, can_p
     if params.max_turn_deg < 180.0 and a.size:
         ok &= _turn_ok(a, b, v_end, v_start, params)
     a, b = a[ok], b[ok]
-    d2, logdet = _moving_cost(a, b, t_start, t_end, start, end, cov, params.q_m2ps3, start_var)
-    d2 = np.where(logdet <= math.log(max_var * max_var), d2, np.inf)  # a vaguer prediction bridges nothing
+    scale = 1.0
+    if params.q_speed_ref_mps > 0 and a.size:
+        scale = 1.0 + (np.hypot(end[a, 2], end[a, 3]) / params.q_speed_ref_mps) ** 2
+    d2, logdet = _moving_cost(a, b, t_start, t_end, start, end, cov, params.q_m2ps3 * scale, start_var)
+    # a vaguer prediction bridges nothing (a faster mover's cap grows with its process noise)
+    d2 = np.where(logdet <= math.log(max_var * max_var) + 2.0 * np.log(scale), d2, np.inf)
     if params.still_speed_mps > 0 and a.size:
         still = (np.hypot(v_end[a, 0], v_end[a, 1]) < params.still_speed_mps) & \
             (np.hypot(v_start[b, 0], v_start[b, 1]) < params.still_speed_mps)
