@@ -53,6 +53,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from iu_tracks.errors import ConfigError, InputError
+from iu_tracks.link_index import _candidates, _still_candidates
 from iu_tracks.smooth import Smoothed, check_number, params_from_mapping
 
 __all__ = ["FRAGMENT_COLUMNS", "HEADING_COLUMNS", "LinkParams", "fragment_summaries", "link_fragments"]
@@ -361,42 +362,6 @@ def _turn_ok(a: np.ndarray, b: np.ndarray, v_end: np.ndarray, v_start: np.ndarra
     fast = (sa >= params.turn_min_speed_mps) & (sb >= params.turn_min_speed_mps) & (sa > 0.0) & (sb > 0.0)
     turned = dot < math.cos(math.radians(params.max_turn_deg)) * sa * sb
     return ~(fast & turned)  # NaN velocities compare False: no check
-
-
-def _candidates(t_start, t_end, can_succeed, can_precede, max_gap_ns):
-    """All (a, b) with t_end[a] in [t_start[b] - max_gap, t_start[b]): sorted end times + searchsorted."""
-    pred = np.flatnonzero(can_precede)
-    pred = pred[np.argsort(t_end[pred], kind="stable")]
-    ends = t_end[pred]
-    succ = np.flatnonzero(can_succeed)
-    lo = np.searchsorted(ends, t_start[succ] - max_gap_ns, side="left")
-    hi = np.searchsorted(ends, t_start[succ], side="left")
-    count = hi - lo
-    b = np.repeat(succ, count)
-    within = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
-    a = pred[np.repeat(lo, count) + within]
-    return a, b
-
-
-def _still_candidates(t_start, t_end, start, end_xy, ends, starts, reach_m, max_gap_ns):
-    """(a, b) of standing ends a and standing starts b with b starting 0..max_gap after a ends and
-    within reach_m in x and y: a k-d tree over (x, y, t) queried with a Chebyshev box."""
-    from scipy.spatial import cKDTree
-
-    if not ends.size or not starts.size:
-        return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
-    half = 0.5 * max_gap_ns / _NS_PER_S
-    t_ref = int(min(t_end[ends].min(), t_start[starts].min()))
-
-    def points(xy, t, shift):  # box half-widths reach_m in space and half the gap window in time
-        return np.column_stack((xy[:, 0] / reach_m, xy[:, 1] / reach_m, ((t - t_ref) / _NS_PER_S + shift) / half))
-
-    tree_a = cKDTree(points(end_xy[ends], t_end[ends], half))
-    tree_b = cKDTree(points(start[starts], t_start[starts], 0.0))
-    pairs = tree_a.sparse_distance_matrix(tree_b, 1.0, p=np.inf, output_type="ndarray")
-    a, b = ends[pairs["i"]], starts[pairs["j"]]
-    ok = (t_end[a] < t_start[b]) & (t_start[b] - t_end[a] <= max_gap_ns)
-    return a[ok], b[ok]
 
 
 def _mahalanobis2(a, b, t_start, t_end, start, end, cov, q, start_var):
