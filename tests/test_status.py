@@ -41,7 +41,7 @@ def test_final_provisional_and_lag(store, tmp_path, capsys):
     assert s["extracted_until"] == "2026-06-01T14:20:00Z" and s["lag_s"] == 0.0
     assert s["final_until"] == "2026-06-01T14:14:00Z"
     assert in_words(s) == ("cam: events final up to 2026-06-01T14:14:00Z; the last 6.0 minutes are provisional "
-                           "and are re-derived on the next run")
+                           "and are re-derived by the next extract that has new data")
     # five more minutes ingested, not yet extracted: the lag is those five minutes, not the margin
     walker(tmp_path / "b.txt", 2, 1201, 1501)
     ingest(store, tmp_path / "b.txt", capsys)
@@ -61,7 +61,22 @@ def test_data_shorter_than_the_margin_is_all_provisional(store, tmp_path, capsys
     s = state(store)
     assert s["lag_s"] == 0.0
     assert in_words(s) == ("cam: no events final yet; all 3.0 minutes of data are provisional and are re-derived "
-                           "on the next run (an event is final once the data goes 6.0 minutes past it)")
+                           "by the next extract that has new data (an event is final once the data goes 6.0 minutes past it)")
     capsys.readouterr()
     assert cli_main(["status", str(store)]) == 0
     assert "none yet" in capsys.readouterr().out
+
+
+def test_status_after_the_only_ingest_is_forgotten(store, tmp_path, capsys):
+    walker(tmp_path / "a.txt", 1, 1, 181)
+    ingest(store, tmp_path / "a.txt", capsys)
+    assert cli_main(["extract", str(store), "-q"]) == 0
+    con = connect(store)
+    (ingest_id,) = con.execute("SELECT ingest_id FROM ingests").fetchone()
+    con.close()
+    assert cli_main(["forget", str(store), "--ingest", ingest_id, "-q"]) == 0
+    s = state(store)
+    assert s["data_until"] is None and in_words(s) == "cam: no tracks yet"
+    capsys.readouterr()
+    assert cli_main(["status", str(store)]) == 0
+    assert "cam" in capsys.readouterr().out

@@ -75,6 +75,8 @@ def _minutes(a: str, b: str) -> float:
 def _final(s: dict) -> str:
     if s["final_until"] is None:
         return "not extracted"
+    if s["data_from"] is None:  # no tracks (any more: `forget` may have removed them all)
+        return s["final_until"]
     return "none yet" if _dt(s["final_until"]) <= _dt(s["data_from"]) else s["final_until"]
 
 
@@ -87,11 +89,11 @@ def in_words(s: dict) -> str:
     final, seen = s["final_until"], s["extracted_until"]
     if _final(s) == "none yet":
         text = (f"{s['name']}: no events final yet; all {_minutes(s['data_from'], seen):.1f} minutes of data are "
-                f"provisional and are re-derived on the next run (an event is final once the data goes "
+                f"provisional and are re-derived by the next extract that has new data (an event is final once the data goes "
                 f"{_minutes(final, seen):.1f} minutes past it)")
     else:
         text = (f"{s['name']}: events final up to {final}; the last {_minutes(final, seen):.1f} minutes are "
-                "provisional and are re-derived on the next run")
+                "provisional and are re-derived by the next extract that has new data")
     if s["lag_s"]:
         text += f"; {s['lag_s']:.0f} s of data since {seen} not extracted yet"
     return text
