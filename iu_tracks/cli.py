@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import re
 import sys
 
 from . import __version__
@@ -72,8 +73,24 @@ def setup_logging(args) -> None:
     logging.basicConfig(level=level, format="%(message)s", stream=sys.stderr, force=True)
 
 
+_NEGATIVE_VALUE = re.compile(r"-\d[\d.eE]*(,[-+]?[\d.eE]+)+")
+
+
+def _negative_values(argv: list[str]) -> list[str]:
+    """`--origin -33.86,151.21,10`: argparse takes a value that starts with '-' and is not a plain
+    negative number for an option, so a southern latitude or western longitude list is joined to
+    its option as `--origin=-33.86,...` (the form argparse reads)."""
+    out: list[str] = []
+    for a in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and _NEGATIVE_VALUE.fullmatch(a):
+            out[-1] = f"{out[-1]}={a}"
+        else:
+            out.append(a)
+    return out
+
+
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
+    argv = _negative_values(sys.argv[1:] if argv is None else [str(a) for a in argv])
     parser = build_parser(argv[0] if argv and argv[0] in COMMANDS else None)
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):

@@ -108,7 +108,7 @@ def test_replace_moves_rows_landed_at_the_wrong_time_in_one_commit(store, two_fi
     ingest(store, a, start=WRONG_START, check=0)
     (wrong,) = ingest_ids(store)
     p = ingest(store, a, check=0)
-    assert "already ingested" in p.stderr  # without --replace the file is not read again
+    assert "already ingested" in p.stderr and "--replace" in p.stderr  # without it the file is not read again
     p = ingest(store, a, "--replace", check=0)
     assert f"replaced ingest {wrong} (600 observations" in p.stderr
     (new,) = ingest_ids(store)

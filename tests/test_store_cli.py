@@ -41,6 +41,15 @@ def test_init_refuses_an_existing_store_and_a_bad_origin(store, tmp_path):
     assert p.returncode == 2 and "LAT,LON,H" in p.stderr
 
 
+def test_init_takes_a_southern_western_origin_as_written(tmp_path):
+    """`--origin -33.86,-151.21,10` (a value starting with '-'), not only `--origin=-33.86,...`."""
+    p = run_cli("init", tmp_path / "s", "--origin", "-33.86,-151.21,-10")
+    assert p.returncode == 0, p.stderr
+    con = connect(tmp_path / "s")
+    assert con.execute("SELECT lat0_deg, lon0_deg, h0_m FROM sites").fetchone() == (-33.86, -151.21, -10.0)
+    con.close()
+
+
 def test_not_a_store_is_a_clear_error(tmp_path):
     with pytest.raises(StoreError, match="not an iu-tracks store"):
         connect(tmp_path)

@@ -53,11 +53,28 @@ def query_events(con, types=None, start_ns=None, end_ns=None, iso_times=True, jo
     return con.execute(sql, params).fetch_arrow_table()
 
 
+def _known_types(con, asked: list[str]) -> list[str]:
+    """The --type values as the store spells them (`follow` -> FOLLOW); a type the store holds no
+    event of is kept (a scheduled export may ask before the first one) with a warning naming the
+    types it does hold, so a typo does not pass for "none happened"."""
+    have = [r[0] for r in con.execute("SELECT DISTINCT type FROM events ORDER BY 1").fetchall()]
+    by_upper = {t.upper(): t for t in have}
+    out = []
+    for t in asked:
+        if t not in have and t.upper() in by_upper:
+            t = by_upper[t.upper()]
+        elif t not in have:
+            log.warning("no events of type %r in the store (its types: %s)", t, ", ".join(have) or "none yet")
+        out.append(t)
+    return out
+
+
 def run(args) -> int:
     con = connect(args.store, read_only=True)
     start = parse_time_ns(args.start) if args.start else None
     end = parse_time_ns(args.end) if args.end else None
-    table = query_events(con, args.type, start, end, iso_times=args.format != "parquet",
+    types = _known_types(con, args.type) if args.type else None
+    table = query_events(con, types, start, end, iso_times=args.format != "parquet",
                          joined_members=args.format == "csv")
     args.output.parent.mkdir(parents=True, exist_ok=True)
     if args.format == "parquet":

@@ -79,7 +79,8 @@ def run(args) -> int:
             show_rejects(exc.result.rejects)
             raise
         if r.already and not chips.wanted:
-            log.info("%s: already ingested for sensor %s; nothing added", f, args.sensor)
+            log.info("%s: already ingested for sensor %s; nothing added (to ingest it again with other "
+                     "options, e.g. a corrected --start or --fps: --replace)", f, args.sensor)
             continue
         if r.already:
             log.info("%s: already ingested for sensor %s; %d chips added", f, args.sensor, r.n_chips)

@@ -69,6 +69,16 @@ def test_export_lists_the_members_leader_first(store, tmp_path):
     assert len(rows) == 1 and rows[0]["members"] == "cam:1;cam:2;cam:3;cam:4" and rows[0]["track_a"] == "cam:1"
 
 
+def test_export_by_type_takes_any_case_and_warns_of_a_type_the_store_lacks(store, tmp_path):
+    path, _, _ = store
+    out = tmp_path / "ev.csv"
+    p = run_cli("events", path, "--format", "csv", "-o", out, "--type", "convoy", check=0)
+    assert [r["type"] for r in csv.DictReader(out.open())] == ["CONVOY"] and "no events of type" not in p.stderr
+    p = run_cli("events", path, "--format", "csv", "-o", out, "--type", "CONVOI", check=0)
+    assert list(csv.DictReader(out.open())) == []
+    assert "no events of type 'CONVOI' in the store (its types: " in p.stderr and "CONVOY" in p.stderr
+
+
 def test_windows_and_reruns_give_the_same_composites(store, tmp_path):
     """Re-running, and two windows split inside the convoy, give the same CONVOY (same id)."""
     import shutil
