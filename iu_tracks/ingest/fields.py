@@ -13,6 +13,7 @@ expected for every bad row.
 from __future__ import annotations
 
 import codecs
+import os
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -43,28 +44,33 @@ def read_lines(source) -> tuple[pa.StringArray, "Rejects"]:
     """Every line of a text file (a path or an Arrow buffer) as an Arrow string array (line
     numbers are index + 1), and the Rejects of its lines with the lines that are not UTF-8
     already rejected (their text decoded with U+FFFD, so no later check reads them as blank).
-    A UTF-8 byte-order mark is dropped."""
+    Lines end at '\n' (a '\r' before it is dropped; any other byte is the line's, so no byte
+    of a hostile file changes the line count); a final newline adds no line; a UTF-8
+    byte-order mark opening a file (a path) is dropped; a buffer is a block of iter_line_blocks
+    (which drops it), so three such bytes starting a later block are a line's."""
     if isinstance(source, (str, Path)):
         source = pa.py_buffer(Path(source).read_bytes())
-    if source.size >= 3 and source[:3].to_pybytes() == BOM:
-        source = source[3:]
-    if source.size == 0:
-        return pa.array([], pa.string()), Rejects(0)
-    opts = pacsv.ReadOptions(column_names=["line"], block_size=1 << 24)
-    # \x01 does not occur in these text formats: the whole line is one field
-    parse = pacsv.ParseOptions(delimiter="\x01", quote_char=False, escape_char=False,
-                               ignore_empty_lines=False, newlines_in_values=False)
-    # read as bytes (no UTF-8 check), then validated in one cast: a bad byte costs its line only
-    conv = pacsv.ConvertOptions(column_types={"line": pa.binary()}, strings_can_be_null=False,
-                                quoted_strings_can_be_null=False, check_utf8=False)
-    try:
-        table = pacsv.read_csv(pa.BufferReader(source), read_options=opts, parse_options=parse, convert_options=conv)
-    except pa.ArrowInvalid as exc:
-        raise InputError(f"cannot read the file as text: {exc}") from None
-    raw = table.column("line").combine_chunks()  # one value per physical line (a final newline adds none)
+        if source.size >= 3 and source[:3].to_pybytes() == BOM:
+            source = source[3:]
+    data = np.frombuffer(source, dtype=np.uint8)
+    nl = np.flatnonzero(data == 10)
+    starts = np.r_[0, nl + 1]
+    ends = np.r_[nl, len(data)]
+    if starts[-1] == len(data):
+        starts, ends = starts[:-1], ends[:-1]
+    cr = (ends > starts) & (data[np.maximum(ends - 1, 0)] == 13) if len(data) else np.zeros(0, bool)
+    cr &= ends < len(data)  # '\r\n' only: a '\r' ending the file is the last line's
+    ends = ends - cr
+    keep = np.ones(len(data), dtype=bool)
+    keep[nl] = False
+    keep[ends[cr]] = False
+    body = data[keep]  # one copy: the lines without their line ends
+    offsets = np.r_[0, np.cumsum(ends - starts)]
+    kind, off_type = (pa.binary(), np.int32) if len(body) < 2**31 else (pa.large_binary(), np.int64)
+    raw = pa.Array.from_buffers(kind, len(starts), [None, pa.py_buffer(offsets.astype(off_type)), pa.py_buffer(body)])
     rejects = Rejects(len(raw))
     try:
-        return raw.cast(pa.string()), rejects
+        return raw.cast(pa.string()), rejects  # one validating cast: a bad byte costs its line only
     except pa.ArrowInvalid:
         return _decode_lines(raw, rejects), rejects
 
@@ -83,7 +89,8 @@ codecs.register_error("iu_tracks_mark", _mark_bad_byte)
 def _decode_lines(raw: pa.BinaryArray, rejects: "Rejects") -> pa.StringArray:
     """Lines with bytes that are not UTF-8: rejected (naming the first bad byte), their text
     decoded with U+FFFD. One decode of the block; Python work only per bad byte and bad line."""
-    offsets = np.frombuffer(raw.buffers()[1], dtype=np.int32)[raw.offset: raw.offset + len(raw) + 1]
+    width = np.int64 if pa.types.is_large_binary(raw.type) else np.int32
+    offsets = np.frombuffer(raw.buffers()[1], dtype=width)[raw.offset: raw.offset + len(raw) + 1]
     data = raw.buffers()[2]
     lo, hi = int(offsets[0]), int(offsets[-1])
     body = data[lo:hi].to_pybytes()
@@ -103,19 +110,23 @@ def _decode_lines(raw: pa.BinaryArray, rejects: "Rejects") -> pa.StringArray:
         reason[i] = f"not UTF-8 text: byte 0x{body[p]:02x} at column {p - start + 1}"
         texts.append(body[start:int(offsets[i + 1]) - lo].decode("utf-8", errors="replace"))
     rejects.add(bad, reason)
-    return pc.replace_with_mask(raw.view(pa.string()), pa.array(bad), pa.array(texts, pa.string()))
+    text = raw.view(pa.large_string() if pa.types.is_large_binary(raw.type) else pa.string())
+    return pc.replace_with_mask(text, pa.array(bad), pa.array(texts, text.type))
 
 
 def iter_line_blocks(path: Path, block_bytes: int = BLOCK_BYTES) -> Iterator[pa.Buffer]:
     """The file's bytes in blocks that end at a line end (the last block may not), BOM removed.
     Each block is read straight into its own buffer (one copy: the kernel's)."""
     with open(path, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
         carry = b""
         first = True
         while True:
-            buf = bytearray(len(carry) + block_bytes)
+            # no larger than what is left: a small file costs no 32 MiB allocation
+            room = min(block_bytes, max(size - f.tell(), 0))
+            buf = bytearray(len(carry) + room)
             buf[: len(carry)] = carry
-            n = f.readinto(memoryview(buf)[len(carry):])
+            n = f.readinto(memoryview(buf)[len(carry):]) if room else 0
             end = len(carry) + n
             start = 0
             if first:
@@ -353,6 +364,10 @@ def fast_numeric_block(buf: pa.Buffer, sep: str, k: int, use: list[int], ints: t
     numbers (float64)."""
     if not _is_utf8(buf):
         return None  # a bad byte rejects its line, even in a column not read: the per-line path
+    if _lone_cr(buf):
+        return None  # Arrow's CSV parser ends a line at a lone '\r'; lines end at '\n' only
+    if buf.size >= 3 and buf[:3].to_pybytes() == BOM:
+        return None  # Arrow's CSV parser drops it: in a later block it is a line's text
     if ints:
         out = _fast_numeric_block(buf, sep, k, use, ints)
         if out is not None:
@@ -360,14 +375,25 @@ def fast_numeric_block(buf: pa.Buffer, sep: str, k: int, use: list[int], ints: t
     return _fast_numeric_block(buf, sep, k, use, ())
 
 
+def _whole(buf: pa.Buffer) -> pa.BinaryArray:
+    """The block as one binary value (no copy)."""
+    return pa.Array.from_buffers(pa.binary(), 1, [None, pa.py_buffer(np.array([0, buf.size], np.int32)), buf])
+
+
 def _is_utf8(buf: pa.Buffer) -> bool:
     """The whole block is UTF-8 (one validating cast, no copy)."""
-    one = pa.Array.from_buffers(pa.binary(), 1, [None, pa.py_buffer(np.array([0, buf.size], np.int32)), buf])
     try:
-        one.cast(pa.string())
+        _whole(buf).cast(pa.string())
     except pa.ArrowInvalid:
         return False
     return True
+
+
+def _lone_cr(buf: pa.Buffer) -> bool:
+    """The block has a '\r' that is not part of a '\r\n'."""
+    one = _whole(buf)
+    n_cr = pc.count_substring(one, "\r")[0].as_py()
+    return bool(n_cr) and n_cr != pc.count_substring(one, "\r\n")[0].as_py()
 
 
 def _fast_numeric_block(buf, sep, k, use, ints):

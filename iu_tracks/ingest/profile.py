@@ -260,9 +260,14 @@ def _check_ref(where, key, ref):
         _fail(where, key, ref, "a 1-based column number or a column name")
 
 
-def _table(cls, data: dict, where: str, skip=()):
+def _as_table(data, where: str) -> dict:
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a table, got {type(data).__name__}")
+    return data
+
+
+def _table(cls, data: dict, where: str, skip=()):
+    _as_table(data, where)
     known = {f.name for f in dataclasses.fields(cls)} - set(skip)
     unknown = sorted(set(data) - known)
     if unknown:
@@ -313,7 +318,7 @@ def profile_from_dict(data: dict, source: str, name: str = "") -> Profile:
     tim.check(f"{source} [time]")
     crd = _table(CoordsSpec, data.get("coords", {}), f"{source} [coords]")
     crd.check(f"{source} [coords]")
-    cls_data = dict(data.get("classes", {}))
+    cls_data = dict(_as_table(data.get("classes", {}), f"{source} [classes]"))
     if "map" in cls_data and "unknown" not in cls_data:
         cls_data["unknown"] = "reject"
     elif "map" not in cls_data and "unknown" not in cls_data:
@@ -332,7 +337,7 @@ def profile_from_dict(data: dict, source: str, name: str = "") -> Profile:
         rule.check(f"{source} [[skip]] #{i + 1}")
         skips.append(rule)
     smooth = SmoothParams.from_mapping(data.get("smooth", {}), f"{source} [smooth]")
-    link_raw = dict(data.get("link", {}))
+    link_raw = dict(_as_table(data.get("link", {}), f"{source} [link]"))
     enabled = link_raw.pop("enabled", True)
     if not isinstance(enabled, bool):
         _fail(f"{source} [link]", "enabled", enabled, "true or false")

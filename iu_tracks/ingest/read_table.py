@@ -84,13 +84,16 @@ class TableReader:
             if index is None and not p.source.header:
                 index = self._index_by_number()
             data = ~rj.blank
+            need = max(index.values(), default=-1) + 1 if index else 0
             if k is None and data.any():
-                k = int(np.bincount(counts[data]).argmax())
+                # the most common count of the lines wide enough for the profile: a run of short
+                # bad lines does not make the valid ones "too many columns"
+                wide = data & (counts >= need)
+                k = int(np.bincount(counts[wide if wide.any() else data]).argmax())
             if k is not None:
                 bad = data & (counts != k)
                 rj.add(bad, _count_reasons(counts, bad, k))
                 fields = take_fields(fields_list, counts == k, k)
-                need = max(index.values(), default=-1) + 1 if index else 0
                 if need > k:
                     raise InputError(f"{path}: the profile {p.name!r} reads column {need}, the file has {k} columns")
                 blocks.append(self._block_values(fields, index, rj))
