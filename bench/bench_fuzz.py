@@ -25,8 +25,8 @@ sys.path.insert(0, str(REPO / "tests"))
 from hypothesis import HealthCheck, Phase, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from fuzz_inputs import (Tally, check_reader, check_toml, load_doc, mutated_doc, reader_targets,  # noqa: E402
-                         table_file, toml_targets, virat_events_file, vsp_file)
+from fuzz_inputs import (Tally, check_reader, check_toml, file_strategy, load_doc, mutated_doc,  # noqa: E402
+                         reader_targets, toml_targets)
 
 
 def _run(n: int, strategy, check) -> None:
@@ -37,14 +37,6 @@ def _run(n: int, strategy, check) -> None:
     def case(value):
         check(value)
     case()
-
-
-def _file(target):
-    if target.name == "vsp":
-        return vsp_file()
-    if target.name == "virat-events":
-        return virat_events_file()
-    return table_file(target)
 
 
 def main(argv=None) -> int:
@@ -62,7 +54,7 @@ def main(argv=None) -> int:
         for name, target in readers.items():
             before, t0 = dict(tally.found), time.perf_counter()
             n0 = tally.cases
-            _run(per_reader, _file(target), lambda v, t=target, nm=name: tally.add(nm, check_reader(t, v[0], v[1], tmp)))
+            _run(per_reader, file_strategy(target), lambda v, t=target, nm=name: tally.add(nm, check_reader(t, v[0], v[1], tmp)))
             rows.append((f"reader {name}", tally.cases - n0, _delta(before, tally.found), time.perf_counter() - t0))
         for name, (path, loader) in tomls.items():
             before, t0 = dict(tally.found), time.perf_counter()

@@ -285,6 +285,15 @@ def virat_events_file(draw) -> tuple[bytes, list[str]]:
     return b"\n".join(out) + b"\n", [str(e[0]) for e in events]
 
 
+def file_strategy(target: Target):
+    """The files of `target`: (bytes, what must land: valid line numbers, or event ids)."""
+    if target.name == "vsp":
+        return vsp_file()
+    if target.name == "virat-events":
+        return virat_events_file()
+    return table_file(target)
+
+
 # -- the checks --------------------------------------------------------------------------------------
 
 def check_reader(target: Target, data: bytes, valid, tmp: Path):
@@ -443,5 +452,5 @@ def load_doc(path: Path) -> dict:
     return tomllib.loads(path.read_text(encoding="utf-8"))
 
 
-__all__ = ["Tally", "Target", "check_reader", "check_toml", "load_doc", "mutated_doc", "reader_targets",
-           "table_file", "toml_targets", "virat_events_file", "vsp_file"]
+__all__ = ["Tally", "Target", "check_reader", "check_toml", "file_strategy", "load_doc", "mutated_doc",
+           "reader_targets", "toml_targets"]

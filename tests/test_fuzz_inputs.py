@@ -4,8 +4,7 @@ runs >= 10,000): typed errors and per-line rejects only, never a traceback; no v
 from __future__ import annotations
 
 import pytest
-from fuzz_inputs import (check_reader, check_toml, load_doc, mutated_doc, reader_targets, table_file, toml_targets,
-                         virat_events_file, vsp_file)
+from fuzz_inputs import check_reader, check_toml, file_strategy, load_doc, mutated_doc, reader_targets, toml_targets
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -21,20 +20,12 @@ def test_every_shipped_profile_is_fuzzed():
     assert set(shipped_profiles()) <= set(READERS) and len(TOMLS) >= len(shipped_profiles()) + 2
 
 
-def _file(target):
-    if target.name == "vsp":
-        return vsp_file()
-    if target.name == "virat-events":
-        return virat_events_file()
-    return table_file(target)
-
-
 @pytest.mark.parametrize("name", sorted(READERS))
 @FUZZ
 @given(data=st.data())
 def test_reader_fuzz(tmp_path_factory, name, data):
     target = READERS[name]
-    content, valid = data.draw(_file(target))
+    content, valid = data.draw(file_strategy(target))
     found = check_reader(target, content, valid, tmp_path_factory.mktemp("f"))
     assert found is None, found
 
