@@ -263,7 +263,7 @@ def _structure(path: Path, t: dict) -> tuple[str, dict[str, ContainerSpec], dict
         return "main", containers, views
     views: dict[str, ViewSpec] = {}
     raw_views = t.get("views", {})
-    _only(path, "layout.views", raw_views, set(raw_views))
+    _only(path, "layout.views", raw_views, set(raw_views) if isinstance(raw_views, dict) else set())
     for name, v in raw_views.items():
         where = f"layout.views.{name}"
         _only(path, where, v, {"kind", "name"})
@@ -275,7 +275,7 @@ def _structure(path: Path, t: dict) -> tuple[str, dict[str, ContainerSpec], dict
         views[name] = ViewSpec(v["kind"], title)
     containers: dict[str, ContainerSpec] = {}
     raw_containers = t.get("containers", {})
-    _only(path, "layout.containers", raw_containers, set(raw_containers))
+    _only(path, "layout.containers", raw_containers, set(raw_containers) if isinstance(raw_containers, dict) else set())
     for name, c in raw_containers.items():
         where = f"layout.containers.{name}"
         _only(path, where, c, {"kind", "children", "shares"})
@@ -295,7 +295,7 @@ def _structure(path: Path, t: dict) -> tuple[str, dict[str, ContainerSpec], dict
             shares = tuple(_number(path, f"{where}.shares", s, minimum=0.0, strict=True) for s in shares)
         containers[name] = ContainerSpec(c["kind"], tuple(children), shares)
     root = t.get("root", "main")
-    if root not in containers and root not in views:
+    if not isinstance(root, str) or (root not in containers and root not in views):
         raise ConfigError(f"{path}: layout.root = {root!r} names no container or view")
     # every child must exist, and the tree must be a tree (no cycles, no sharing)
     seen: set[str] = set()
