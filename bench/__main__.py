@@ -16,10 +16,11 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ORDER = ["geo", "smooth", "ingest", "link", "events", "composite", "replay", "sql", "compact", "soak", "postgis"]
+ORDER = ["geo", "smooth", "ingest", "link", "events", "composite", "replay", "sql", "compact", "soak", "postgis", "fuzz"]
 # what --quick means for each script (smaller sizes); the others are quick enough as they are
 QUICK = {n: ["--quick"] for n in ("events", "composite", "replay", "sql", "compact", "postgis")}
-QUICK |= {"ingest": ["--rows", "1000000", "--chips", "100000"], "soak": ["--hours", "2", "--sensors", "2"]}
+QUICK |= {"ingest": ["--rows", "1000000", "--chips", "100000"], "soak": ["--hours", "2", "--sensors", "2"],
+          "fuzz": ["--cases", "1000"]}
 
 
 def main(argv=None) -> int:

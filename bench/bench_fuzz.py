@@ -23,7 +23,6 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
 
 from hypothesis import HealthCheck, Phase, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
 
 from fuzz_inputs import (Tally, check_reader, check_toml, file_strategy, load_doc, mutated_doc,  # noqa: E402
                          reader_targets, toml_targets)
