@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from iu_tracks import geo
-from iu_tracks.ingest import fields, motion, pipeline, readers
+from iu_tracks.ingest import fields, motion, pipeline, read_mot, readers
 from iu_tracks.ingest.pipeline import ingest_file
 from iu_tracks.ingest.readers import MotReader, ReadOptions
 from iu_tracks.store import CATALOG, Site, connect, init_store, writer
@@ -178,7 +178,7 @@ def test_fast_integer_blocks_mixed_with_checked_blocks(tmp_path, monkeypatch):
     (tmp_path / "bad.txt").write_text("\n".join(lines) + "\n")
     whole = MotReader().read(tmp_path / "bad.txt", OPTS)
     real = fields.iter_line_blocks
-    monkeypatch.setattr(readers, "iter_line_blocks", lambda p: real(p, 4096))
+    monkeypatch.setattr(read_mot, "iter_line_blocks", lambda p: real(p, 4096))
     blocks = MotReader().read(tmp_path / "bad.txt", OPTS)
     assert len(list(real(tmp_path / "bad.txt", 4096))) > 5
     assert whole.rejects.messages(mot) == blocks.rejects.messages(mot) and len(whole.rejects.messages(mot)) == 2

@@ -54,8 +54,8 @@ def register(sub):
                    "camera.json's image_size)")
     a.add_argument("--front-px", metavar="U,V",
                    help="a pixel that sees the ground: fixes the homography's sign (default with --size: the "
-                   "side of the horizon the whole image is on, an error if the horizon crosses it; without: "
-                   "where H[2].(u, v, 1) > 0; docs/geo.md)")
+                   "side of the horizon the whole image is on, or the bottom centre's, with a warning, if the "
+                   "horizon crosses it; without: where H[2].(u, v, 1) > 0; docs/geo.md)")
     a.add_argument("--reregister", action="store_true",
                    help="replace the model of a sensor that has observations and recompute their ground "
                    "positions, motion and track extents through the new one (one commit); without it, "

@@ -13,6 +13,7 @@ The ground is a plane z = ground_z_m of the LVCS or a `Terrain`.
 from __future__ import annotations
 
 import abc
+import logging
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -123,8 +124,9 @@ class HomographySensor(SensorModel):
                     image_size: tuple[int, int] | None = None) -> HomographySensor:
         """`front_px`: a pixel that sees the ground (its side of the horizon is valid). Else
         `image_size` (W, H px): the sign is normalised so the whole image is on the valid side
-        (w > 0); a homography is defined up to scale, so -H is the same map. GeometryError when
-        the horizon crosses the image, since which side is ground cannot then be known."""
+        (w > 0); a homography is defined up to scale, so -H is the same map. When the horizon
+        crosses the image, the bottom centre's side is taken (an upright camera sees the ground
+        below its horizon) with a warning naming the corners: give `front_px` to choose."""
         if front_px is None and image_size is not None:
             front_px = image_front_px(H, image_size)
         return cls(homography(H, front_px=front_px), float(_check_ground(ground_z_m)))
@@ -145,7 +147,8 @@ class HomographySensor(SensorModel):
 
 def image_front_px(H: object, image_size: tuple[int, int]) -> tuple[float, float]:
     """A pixel of a W x H image on the side of the horizon (w = H[2].(u, v, 1) = 0) where the whole
-    image lies; GeometryError naming the corners on each side when the horizon crosses it."""
+    image lies; when the horizon crosses the image, the bottom centre pixel, with a warning
+    naming the corners on each side."""
     m = np.asarray(H, dtype=np.float64).reshape(3, 3)
     w_px, h_px = image_size
     corners = np.array([[-0.5, -0.5], [w_px - 0.5, -0.5], [-0.5, h_px - 0.5], [w_px - 0.5, h_px - 0.5]])
@@ -156,10 +159,12 @@ def image_front_px(H: object, image_size: tuple[int, int]) -> tuple[float, float
     names = ["top left", "top right", "bottom left", "bottom right"]
     pos = [n for n, x, t in zip(names, w, tol) if x > t]
     neg = [n for n, x, t in zip(names, w, tol) if x < -t]
-    raise GeometryError(f"homography: its horizon (w = 0) crosses the {w_px}x{h_px} image ({', '.join(pos) or 'none'} "
-                        f"on one side; {', '.join(neg) or 'none'} on the other): which side sees the ground cannot "
-                        "be known from the matrix; give --front-px U,V, a pixel that sees the ground (often the "
-                        f"bottom centre, {w_px // 2},{h_px - 1})")
+    front = (float(w_px // 2), float(h_px - 1))
+    logging.getLogger("iu_tracks").warning(
+        "homography: its horizon (w = 0) crosses the %dx%d image (%s on one side; %s on the other); the side of "
+        "the bottom centre (%d,%d) is taken as the ground, as for an upright camera; give --front-px U,V, a pixel "
+        "that sees the ground, to choose", w_px, h_px, ", ".join(pos) or "none", ", ".join(neg) or "none", *front)
+    return front
 
 
 @dataclass(frozen=True, eq=False)

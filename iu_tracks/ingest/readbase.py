@@ -41,8 +41,8 @@ def frame_times_ns(frame: np.ndarray, first_frame: int, opts: ReadOptions) -> np
     """Frame numbers -> UTC ns, rounded to whole microseconds (the store's resolution)."""
     if opts.fps is None or opts.start_ns is None:
         raise UsageError("this format is timed by frame number: give --fps and --start")
-    if not opts.fps > 0:
-        raise UsageError(f"--fps {opts.fps}: expected a positive number of frames per second")
+    if not (opts.fps > 0 and np.isfinite(opts.fps)):
+        raise UsageError(f"--fps {opts.fps}: expected a positive, finite number of frames per second")
     step_us = 1e6 / opts.fps
     if frame.dtype.kind in "iu" and step_us.is_integer() and len(frame) and \
             int(np.abs(frame).max()) + abs(first_frame) < 2**52 // max(int(step_us), 1):

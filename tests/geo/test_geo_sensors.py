@@ -224,19 +224,22 @@ def test_homography_sign_normalised_to_the_image(sign: float) -> None:
     assert sensor.transform.matrix[2] @ [640, 360, 1] > 0  # stored normalised: the store needs no front_px
 
 
-def test_homography_horizon_across_the_image_needs_a_front_pixel() -> None:
+@pytest.mark.parametrize("tilt", [1.0, -1.0])
+def test_homography_horizon_across_the_image_takes_the_bottom_with_a_warning(caplog, tilt: float) -> None:
     """cv2.findHomography's H[2,2] = 1 puts the top-left pixel (sky, above the horizon) at w > 0
-    and the ground at w < 0: the side is not the matrix's to say. With the image size it is an
-    error naming the corners; a front pixel settles it."""
-    from iu_tracks.errors import GeometryError
-
+    and the ground at w < 0: the side is not the matrix's to say. With the image size the bottom
+    centre's side is taken, with a warning naming the corners; a front pixel chooses."""
     c = np.array([0.0, 0.0, 10.0])  # looking 5 degrees down: the horizon is in the image
     cam = FrameCamera.from_centre(K, _look(c, np.array([0.0, 114.3, 0.0])), c, None, (1280, 720))
-    H = _cv2_homography(cam)
-    assert H[2] @ [640, 700, 1] < 0 < H[2] @ [0, 0, 1]
-    with pytest.raises(GeometryError, match=r"crosses the 1280x720 image .*--front-px U,V.*640,719"):
-        HomographySensor.from_matrix(H, image_size=(1280, 720))
-    sensor = HomographySensor.from_matrix(H, front_px=(640, 719), image_size=(1280, 720))
+    H = tilt * _cv2_homography(cam)
+    assert tilt * (H[2] @ [640, 700, 1]) < 0 < tilt * (H[2] @ [0, 0, 1])
+    with caplog.at_level("WARNING", logger="iu_tracks"):
+        sensor = HomographySensor.from_matrix(H, image_size=(1280, 720))
+    assert "crosses the 1280x720 image (" in caplog.text
+    assert "top left, top right on " in caplog.text and "bottom left, bottom right on " in caplog.text
+    assert "--front-px" in caplog.text
     ground = np.column_stack([np.linspace(0, 1279, 30), np.full(30, 700.0)])
     np.testing.assert_allclose(sensor.image_to_ground(ground), cam.back_project_to_plane(ground), atol=1e-5)
     assert np.isnan(sensor.image_to_ground([[640.0, 5.0]])).all()  # the sky
+    chosen = HomographySensor.from_matrix(H, front_px=(640, 5), image_size=(1280, 720))  # the user's word wins
+    assert np.isnan(chosen.image_to_ground(ground)).all()
