@@ -43,8 +43,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", type=int, default=10_000, help="cases in all (default 10,000)")
     args = ap.parse_args(argv)
     readers, tomls = reader_targets(), toml_targets()
-    per_reader = max(1, (2 * args.cases // 3) // len(readers))
-    per_toml = max(1, (args.cases - per_reader * len(readers)) // len(tomls))
+    per_reader = max(1, -(-2 * args.cases // 3 // len(readers)))  # rounded up: at least --cases in all
+    per_toml = max(1, -(-(args.cases - per_reader * len(readers)) // len(tomls)))
     tally = Tally()
     rows = []
     t_all = time.perf_counter()
