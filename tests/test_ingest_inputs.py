@@ -281,3 +281,14 @@ def test_deep_toml_is_a_config_error(tmp_path, loader):
     f.write_bytes(b"name = \"caf\xe9\"\n")
     with pytest.raises(ConfigError, match="not UTF-8"):
         load(f)
+
+
+def test_a_character_split_across_two_lines_rejects_both(tmp_path):
+    """'\\xc3' ending one line and '\\xa9' starting the next are 'é' only if the newline between them
+    is ignored: both lines are bad (found by the fuzz: a line-end-free decode let them through)."""
+    f = tmp_path / "m.txt"
+    f.write_bytes(b"1,1,1,1,2,2,1,-1,-1,-1\n2,1,1,1,2,2,1,-1,-1,x\xc3\n\xa92,1,1,1,2,2,1,-1,-1,-1\n3,1,1,1,2,2,1,-1,-1,-1\n")
+    p = MotReader().read(f, ReadOptions(fps=1, start_ns=0))
+    assert list(p.rows["frame"]) == [1, 3]
+    assert [m.split(": ", 1)[1] for m in p.rejects.messages(f)] == [
+        "not UTF-8 text: byte 0xc3 at column 24", "not UTF-8 text: byte 0xa9 at column 1"]

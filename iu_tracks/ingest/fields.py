@@ -71,7 +71,7 @@ def read_lines(source) -> tuple[pa.StringArray, "Rejects"]:
     try:
         return raw.cast(pa.string()), rejects  # one validating cast: a bad byte costs its line only
     except pa.ArrowInvalid:
-        return _decode_lines(raw, rejects), rejects
+        return _decode_lines(raw, rejects, source, starts, ends), rejects
 
 
 _BAD_BYTES = threading.local()
@@ -85,32 +85,34 @@ def _mark_bad_byte(exc: UnicodeDecodeError):
 codecs.register_error("iu_tracks_mark", _mark_bad_byte)
 
 
-def _decode_lines(raw: pa.BinaryArray, rejects: "Rejects") -> pa.StringArray:
+def _decode_lines(raw: pa.BinaryArray, rejects: "Rejects", source: pa.Buffer, starts: np.ndarray,
+                  ends: np.ndarray) -> pa.StringArray:
     """Lines with bytes that are not UTF-8: rejected (naming the first bad byte), their text
-    decoded with U+FFFD. One decode of the block; Python work only per bad byte and bad line."""
-    width = np.int64 if pa.types.is_large_binary(raw.type) else np.int32
-    offsets = np.frombuffer(raw.buffers()[1], dtype=width)[raw.offset: raw.offset + len(raw) + 1]
-    data = raw.buffers()[2]
-    lo, hi = int(offsets[0]), int(offsets[-1])
-    body = data[lo:hi].to_pybytes()
+    decoded with U+FFFD. One decode of the block with its line ends (a '\n' ends any partial
+    sequence, so two halves of a character on two lines are both bad lines); Python work only per
+    bad byte and bad line."""
+    text = source.to_pybytes()
     _BAD_BYTES.pos = []
-    body.decode("utf-8", errors="iu_tracks_mark")
+    text.decode("utf-8", errors="iu_tracks_mark")
     pos = np.asarray(_BAD_BYTES.pos, dtype=np.int64)
     del _BAD_BYTES.pos
-    line = np.searchsorted(offsets - lo, pos, side="right") - 1
-    first = np.r_[True, line[1:] != line[:-1]]
+    line = np.searchsorted(starts, pos, side="right") - 1
+    inside = (line >= 0) & (pos < ends[np.maximum(line, 0)])  # not a line end's byte (none is bad)
+    line, pos = line[inside], pos[inside]
+    first = np.r_[True, line[1:] != line[:-1]] if len(line) else np.zeros(0, bool)
     line, pos = line[first], pos[first]  # the first bad byte of each bad line
     bad = np.zeros(len(raw), dtype=bool)
     bad[line] = True
     reason = np.full(len(raw), None, dtype=object)
     texts = []
     for i, p in zip(line, pos):  # the bad lines only
-        start = int(offsets[i]) - lo
-        reason[i] = f"not UTF-8 text: byte 0x{body[p]:02x} at column {p - start + 1}"
-        texts.append(body[start:int(offsets[i + 1]) - lo].decode("utf-8", errors="replace"))
+        reason[i] = f"not UTF-8 text: byte 0x{text[p]:02x} at column {p - starts[i] + 1}"
+        texts.append(text[starts[i]:ends[i]].decode("utf-8", errors="replace"))
     rejects.add(bad, reason)
-    text = raw.view(pa.large_string() if pa.types.is_large_binary(raw.type) else pa.string())
-    return pc.replace_with_mask(text, pa.array(bad), pa.array(texts, text.type))
+    view = raw.view(pa.large_string() if pa.types.is_large_binary(raw.type) else pa.string())
+    out = pc.replace_with_mask(view, pa.array(bad), pa.array(texts, view.type))
+    out.validate(full=True)  # every line now UTF-8
+    return out
 
 
 def iter_line_blocks(path: Path, block_bytes: int = BLOCK_BYTES) -> Iterator[pa.Buffer]:
