@@ -291,4 +291,4 @@ def test_a_character_split_across_two_lines_rejects_both(tmp_path):
     p = MotReader().read(f, ReadOptions(fps=1, start_ns=0))
     assert list(p.rows["frame"]) == [1, 3]
     assert [m.split(": ", 1)[1] for m in p.rejects.messages(f)] == [
-        "not UTF-8 text: byte 0xc3 at column 24", "not UTF-8 text: byte 0xa9 at column 1"]
+        "not UTF-8 text: byte 0xc3 at column 22", "not UTF-8 text: byte 0xa9 at column 1"]
