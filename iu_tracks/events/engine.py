@@ -610,7 +610,7 @@ def extract(obs: pd.DataFrame, tracks: pd.DataFrame, objects: pd.DataFrame | Non
     """
     if len(obs) == 0:
         return empty_events()
-    from . import intrinsic, pairs, site
+    from . import intrinsic, pairs, site, tripwire
 
     with _gc_paused():
         b = prepare(obs, tracks, rules, threads)
@@ -621,7 +621,8 @@ def extract(obs: pd.DataFrame, tracks: pd.DataFrame, objects: pd.DataFrame | Non
         # their events are joined in the one-thread order (frame() breaks ties by that order)
         obj_frame = _objects_input(objects)
         both(lambda: intrinsic.extract(b, own),
-             lambda: site.extract(b, obj_frame, objs) if obj_frame is not None else None,
+             lambda: (site.extract(b, obj_frame, objs), tripwire.extract(b, obj_frame, objs))
+             if obj_frame is not None else None,
              b.threads if obj_frame is not None else 1)
         out = Events(b)
         out.parts = own.parts + objs.parts

@@ -185,6 +185,34 @@ class Depart:
 
 
 @dataclass(frozen=True)
+class LineCross:
+    """LINE_CROSS: a track crosses a line (LineString object) from one side to the other (tripwire)."""
+
+    enabled: bool = flag(True, "emit the event")
+    classes: tuple = classes_field()
+    band_m: float = P(0.5, "m", "a side counts only this far from the line (hysteresis band: a foot point "
+                      "jittering on the line crosses it once)")
+
+
+@dataclass(frozen=True)
+class Appear:
+    """APPEAR: a track starts inside an object or within d of it (a mover coming out of a door)."""
+
+    enabled: bool = flag(False, "emit the event (off unless a rule set turns it on)")
+    classes: tuple = classes_field()
+    d_m: float = P(2.0, "m", "the first sample is at most this far from the object (0 = inside or on it)")
+
+
+@dataclass(frozen=True)
+class Vanish:
+    """VANISH: a track ends inside an object or within d of it (a mover going in at a door)."""
+
+    enabled: bool = flag(False, "emit the event (off unless a rule set turns it on)")
+    classes: tuple = classes_field()
+    d_m: float = P(2.0, "m", "the last sample is at most this far from the object (0 = inside or on it)")
+
+
+@dataclass(frozen=True)
 class Meet:
     """MEET: two tracks within d_meet of each other, both slow, for at least t_min."""
 
@@ -256,10 +284,13 @@ class Type2:
 SECTIONS: dict[str, type] = {
     "motion": Motion, "START": Start, "END": End, "STOP": Stop, "TURN": Turn, "SPEED_CHANGE": SpeedChange,
     "ENTER": Enter, "EXIT": Exit, "DWELL": Dwell, "APPROACH": Approach, "DEPART": Depart,
+    "LINE_CROSS": LineCross, "APPEAR": Appear, "VANISH": Vanish,
     "MEET": Meet, "FOLLOW": Follow, "ALONGSIDE": Alongside, "type2": Type2, "run": Run,
 }
 EVENT_TYPES = tuple(k for k in SECTIONS if k.isupper())
-TYPE_I = ("ENTER", "EXIT", "DWELL", "APPROACH", "DEPART")
+TYPE_I = ("ENTER", "EXIT", "DWELL", "APPROACH", "DEPART", "LINE_CROSS", "APPEAR", "VANISH")
+# sections added after rule hashes were first stored: left out of the hash while at their defaults
+_LATER = ("LINE_CROSS", "APPEAR", "VANISH")
 TYPE_II = ("MEET", "FOLLOW", "ALONGSIDE")
 INTRINSIC = ("START", "END", "STOP", "TURN", "SPEED_CHANGE")
 MATCH_KEYS = ("sensor", "class", "object")
@@ -411,7 +442,7 @@ def rules_from_dict(data: dict, source: str = "<dict>") -> RuleSet:
                           f"as [composite.*] here")
     composites = parse_composites(data.get("composite", {}), where, EVENT_TYPES)
     canon = {
-        "sections": {sec: _canon(p) for sec, p in sections},
+        "sections": {sec: _canon(p) for sec, p in sections if sec not in _LATER or p != SECTIONS[sec]()},
         "overrides": [
             {"sensor": list(o.sensor), "class": list(o.cls), "object": list(o.object),
              "sections": {s: dict(ch) for s, ch in o.sections}} for o in overrides
