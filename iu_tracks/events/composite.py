@@ -24,6 +24,7 @@ import pandas as pd
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from . import composite_lang as lang
 from .composite_rules import Composite, Constraint
 
 NS = 1_000_000_000
@@ -75,6 +76,8 @@ class _Prepared:
         bounds = np.searchsorted(tc[order], np.arange(len(tn) + 1))
         self._rows = {str(t): order[bounds[k]:bounds[k + 1]] for k, t in enumerate(tn)}
         self._xy = {}
+        self.obj_name = ev["object"].to_numpy(object)
+        self.obj = pd.factorize(pd.Series(self.obj_name, dtype=object), use_na_sentinel=True)[0].astype(np.int64)
 
     def rows(self, typ: str) -> np.ndarray:
         return self._rows.get(typ, np.zeros(0, np.int64))
@@ -271,13 +274,17 @@ def _bound_table(pre: _Prepared, c: Composite, bnd) -> pd.DataFrame:
     ok = pre.class_ok(pre.a[rows], c.role_classes(bnd.actor))
     if bnd.other:
         ok &= pre.class_ok(pre.b[rows], c.role_classes(bnd.other)) & (pre.b[rows] >= 0)
+    if bnd.objects or bnd.object_kinds:
+        ok &= lang.object_mask(pre, rows, bnd)
+    if bnd.where:
+        ok &= lang.pred_mask(pre.ev, rows, bnd.where)
     x, y = pre.xy(bnd.type)
     idx = rows[ok]
     o = np.argsort(idx, kind="stable")
     idx = idx[o]
     return pd.DataFrame({"i": idx, "t0": pre.t0[idx], "t1": pre.t1[idx], "a": pre.a[idx],
                          "b": pre.b[idx] if bnd.other else np.full(len(idx), -1, np.int64),
-                         "x": x[ok][o], "y": y[ok][o]})
+                         "x": x[ok][o], "y": y[ok][o], "obj": pre.obj[idx]})
 
 
 def _join(tables: dict, c: Composite) -> pd.DataFrame:
@@ -295,6 +302,8 @@ def _join(tables: dict, c: Composite) -> pd.DataFrame:
         frm = [f'e_{first.label} AS "{first.label}"']
         seen = [first]
         for bnd in c.events[1:]:
+            if bnd.absence is not None:
+                continue
             L = bnd.label
             sql.append(f'"{L}".i AS "i_{L}"')
             cond = []
@@ -320,6 +329,8 @@ def _join(tables: dict, c: Composite) -> pd.DataFrame:
             else:
                 cond.append(f'"{L}".t0 <= "{first.label}".t1 + {W}')
                 cond.append(f'"{L}".t1 >= "{first.label}".t0 - {W}')
+            if bnd.same_object:
+                cond.append(f'"{L}".obj = "{bnd.same_object}".obj AND "{L}".obj >= 0')
             join = "LEFT JOIN" if bnd.optional else "JOIN"
             frm.append(f'{join} e_{L} AS "{L}" ON ' + " AND ".join(cond))
             seen.append(bnd)
@@ -372,13 +383,15 @@ def _holds(k: Constraint, cols: dict) -> np.ndarray:
 def _pattern(pre: _Prepared, c: Composite) -> pd.DataFrame:
     ev = pre.ev
     tables = {b.label: _bound_table(pre, c, b) for b in c.events}
-    if any(len(tables[b.label]) == 0 for b in c.events if not b.optional):
+    absent = [b for b in c.events if b.absence is not None]
+    present_b = [b for b in c.events if b.absence is None]
+    if any(len(tables[b.label]) == 0 for b in present_b if not b.optional):
         return pd.DataFrame()
     cand = _join(tables, c)
     if not len(cand):
         return pd.DataFrame()
     cols = {}
-    for b in c.events:
+    for b in present_b:
         t = tables[b.label]
         ti = t["i"].to_numpy(np.int64)
         ii = cand[f"i_{b.label}"]
@@ -394,6 +407,7 @@ def _pattern(pre: _Prepared, c: Composite) -> pd.DataFrame:
             "t0": take("t0", np.nan, np.float64), "t1": take("t1", np.nan, np.float64),
             "x": take("x", np.nan, np.float64), "y": take("y", np.nan, np.float64),
             "a": take("a", -1, np.int64), "b": take("b", -1, np.int64) if b.other else None,
+            "obj": take("obj", -1, np.int64),
         }
     n = len(cand)
     held = np.zeros((len(c.constraints), n), bool)
@@ -404,10 +418,12 @@ def _pattern(pre: _Prepared, c: Composite) -> pd.DataFrame:
     ok = held[req].all(axis=0) & (held.sum(axis=0) >= need) if len(c.constraints) else np.ones(n, bool)
     # the roles' tracks
     role_track = {}
-    for b in c.events:
+    for b in present_b:
         for role, col in ((b.actor, "a"), (b.other, "b")):
             if role and role not in role_track and not b.optional:
                 role_track[role] = cols[b.label][col]
+    for b in absent:  # no such event in the window: a row with one fails
+        ok &= ~lang.absent_mask(pre, c, b, tables[b.label], cols, role_track)
     if c.interval[0] in ("union", "intersection"):
         s = np.vstack([cols[lab]["t0"] for lab in c.interval[1:]])
         e = np.vstack([cols[lab]["t1"] for lab in c.interval[1:]])
@@ -446,7 +462,7 @@ def _pattern(pre: _Prepared, c: Composite) -> pd.DataFrame:
     res["ep"] = np.cumsum(new)
     agg = res.groupby("ep").agg(ts=("ts", "min"), te=("te", "max"), score=("score", "max"))
     best = res.loc[res.groupby("ep")["score"].idxmax()].set_index("ep")
-    used = np.unique(np.concatenate([cols[b.label]["i"][sel][cols[b.label]["present"][sel]] for b in c.events]))
+    used = np.unique(np.concatenate([cols[b.label]["i"][sel][cols[b.label]["present"][sel]] for b in present_b]))
     sid_of = dict(zip(used, support_ids(ev.iloc[used])))  # ids of the supporting events only
     rows = []
     members_of_ep = res.groupby("ep")["row"].apply(list)
@@ -455,7 +471,7 @@ def _pattern(pre: _Prepared, c: Composite) -> pd.DataFrame:
         tracks = [str(pre.names[int(bst[f"r_{x}"])]) for x in order]
         sup = {}
         for row in members_of_ep[ep]:
-            for b in c.events:
+            for b in present_b:
                 i = cols[b.label]["i"][row]
                 if cols[b.label]["present"][row] and sid_of[i] not in sup:
                     sup[str(sid_of[i])] = (int(cols[b.label]["t0"][row]), b.label)
@@ -465,7 +481,13 @@ def _pattern(pre: _Prepared, c: Composite) -> pd.DataFrame:
         attrs = {"roles": list(order), "support": sup, "support_labels": sup_types,
                  "constraints": {f"{k.relation}({k.a},{k.b})": bool(h) for k, h in zip(c.constraints, hb)},
                  "duration_s": (int(r["te"]) - int(r["ts"])) / NS}
+        attrs["constraints"].update({f"absent({b.label})": True for b in absent})
+        obj = None
+        if c.object:
+            oi = cols[c.object]["i"][int(bst["row"])]
+            obj = pre.obj_name[oi] if isinstance(pre.obj_name[oi], str) else None
+            attrs["object_from"] = c.object
         rows.append({"type": c.type, "t_start_ns": int(r["ts"]), "t_end_ns": int(r["te"]), "track_a": tracks[0],
-                     "track_b": tracks[1] if c.track_b else None, "object": None, "members": tracks,
+                     "track_b": tracks[1] if c.track_b else None, "object": obj, "members": tracks,
                      "attrs": attrs, "score": float(r["score"])})
     return pd.DataFrame(rows)

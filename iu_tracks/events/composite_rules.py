@@ -12,15 +12,20 @@ missing. `kind = "chain"` is the other form: a chain of a binary relation (CONVO
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 from ..errors import ConfigError
+from .composite_lang import check_labels, parse_binding
+
+_LATER = ("objects", "object_kinds", "same_object", "where", "absence", "object")
 
 ALLEN = ("before", "meets", "overlaps", "during", "starts", "finishes", "equals")
 RELATIONS = ALLEN + ("intersects", "near")
 NAME_KEYS = ("kind", "description", "roles", "track_a", "track_b", "events", "constraints", "require",
              "t_min_s", "max_gap_s", "window_s", "interval", "symmetric", "relation", "min_members",
-             "classes", "unknown_v_min_mps")
+             "classes", "unknown_v_min_mps", "object")
+_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 
 
 @dataclass(frozen=True)
@@ -32,6 +37,11 @@ class Binding:
     actor: str               # role of the event's track_a
     other: str | None = None  # role of its track_b (Type II events)
     optional: bool = False   # the composite may be recognised without it (its constraints then fail)
+    objects: tuple = ()      # the event's object is one of these names (empty = any)
+    object_kinds: tuple = () # ... of one of these kinds (attrs.kind; empty = any)
+    same_object: str | None = None  # ... the object of this other bound event
+    where: tuple = ()        # composite_lang.Pred, ...: predicates on its attributes
+    absence: object = None   # composite_lang.Absence: the event must NOT exist (in this window / place)
 
 
 @dataclass(frozen=True)
@@ -70,6 +80,7 @@ class Composite:
     min_members: int = 3       # chain: at least this many tracks linked at once
     classes: tuple = ()        # chain: mover classes of the members; empty = any
     unknown_v_min_mps: float = math.inf  # chain: an `unknown`-class track is a member in a link this fast (m/s)
+    object: str | None = None  # pattern: the composite's object is this bound event's object
 
     def role_classes(self, role: str) -> tuple:
         return dict(self.roles).get(role, ())
@@ -82,8 +93,9 @@ def parse_composites(raw, where: str, event_types) -> tuple:
     out = []
     for name in sorted(raw):
         w = f"{where}: [composite.{name}]"
-        if not (isinstance(name, str) and name.isupper() and name.replace("_", "").isalnum()):
-            raise ConfigError(f"{w}: a composite's name is an upper-case event type, e.g. CONVOY")
+        if not (isinstance(name, str) and _NAME.match(name)):
+            raise ConfigError(f"{w}: a composite's name is a word of letters, digits and _ starting with a "
+                              f"letter, e.g. CONVOY or FACILITY_ENTER")
         if name in event_types:
             raise ConfigError(f"{w}: {name} is a primitive event type; give the composite another name")
         out.append(_composite(name, raw[name], w))
@@ -152,7 +164,7 @@ def _composite(name: str, d, where: str) -> Composite:
                   t_min_s=_num(d, "t_min_s", where, 0.0), max_gap_s=_num(d, "max_gap_s", where, 0.0))
     if kind == "chain":
         for k in ("roles", "events", "constraints", "require", "interval", "symmetric", "track_a", "track_b",
-                  "window_s"):
+                  "window_s", "object"):
             if k in d:
                 raise ConfigError(f"{where}: {k!r} is for kind = \"pattern\"; a chain has relation, "
                                   f"min_members, classes, unknown_v_min_mps, t_min_s, max_gap_s")
@@ -187,26 +199,26 @@ def _composite(name: str, d, where: str) -> Composite:
         w = f"{where} events.{label}"
         if not isinstance(e, dict):
             raise ConfigError(f"{w}: must be a table, got {e!r}")
-        for k in e:
-            if k not in ("type", "actor", "other", "optional"):
-                raise ConfigError(f"{w}: unknown key {k!r}; expected type, actor, other, optional")
+        ext = parse_binding(e, w, _num, role_names)
         typ = _str(e, "type", w)
         if not typ:
             raise ConfigError(f"{w}: needs type (a primitive event type, e.g. \"STOP\")")
         actor = _str(e, "actor", w)
-        if actor not in role_names:
+        if not (actor is None and "absence" in ext) and actor not in role_names:
             raise ConfigError(f"{w} actor: expected one of the roles {', '.join(role_names)}, got {actor!r}")
         other = _str(e, "other", w)
         if other is not None and other not in role_names:
             raise ConfigError(f"{w} other: expected one of the roles {', '.join(role_names)}, got {other!r}")
-        events.append(Binding(label, typ.upper(), actor, other, _bool(e, "optional", w, False)))
-    if events[0].optional:
-        raise ConfigError(f"{where} events.{events[0].label}: the first event anchors the pattern and cannot be optional")
-    bound = {r for b in events for r in (b.actor, b.other) if r}
+        events.append(Binding(label, typ.upper(), actor, other, _bool(e, "optional", w, False), **ext))
+    if events[0].optional or events[0].absence is not None:
+        raise ConfigError(f"{where} events.{events[0].label}: the first event anchors the pattern and cannot be "
+                          f"optional or absent")
+    check_labels(events, where)
+    bound = {r for b in events if b.absence is None for r in (b.actor, b.other) if r}
     unbound = [r for r in role_names if r not in bound]
     if unbound:
         raise ConfigError(f"{where} roles: role {unbound[0]!r} is bound by no event")
-    labels = [b.label for b in events]
+    labels = [b.label for b in events if b.absence is None]
     cons = []
     raw_c = d.get("constraints", [])
     if not isinstance(raw_c, list):
@@ -251,7 +263,7 @@ def _composite(name: str, d, where: str) -> Composite:
     if isinstance(iv, str):
         if iv not in ("union", "intersection"):
             raise ConfigError(f"{where} interval: expected \"union\", \"intersection\" or [start ref, end ref], got {iv!r}")
-        interval = (iv,) + tuple(b.label for b in events if not b.optional)
+        interval = (iv,) + tuple(b.label for b in events if not b.optional and b.absence is None)
     elif isinstance(iv, list) and iv and iv[0] in ("union", "intersection"):
         labs = iv[1:]
         if not labs or not all(isinstance(x, str) and x in labels for x in labs):
@@ -272,9 +284,13 @@ def _composite(name: str, d, where: str) -> Composite:
     sym = _bool(d, "symmetric", where, False)
     if sym and (tb is None or dict(roles)[ta] != dict(roles)[tb]):
         raise ConfigError(f"{where} symmetric: needs track_b, with the same classes as track_a")
+    obj = _str(d, "object", where, None)
+    if obj is not None and (obj not in labels or next(b for b in events if b.label == obj).optional):
+        raise ConfigError(f"{where} object: expected the label of a bound event (not optional, not absent) "
+                          f"whose object the composite takes ({', '.join(labels)}), got {obj!r}")
     return Composite(**common, roles=roles, track_a=ta, track_b=tb, events=tuple(events), constraints=tuple(cons),
                      require=int(req), window_s=_num(d, "window_s", where, 60.0, positive=True),
-                     interval=interval, symmetric=sym)
+                     interval=interval, symmetric=sym, object=obj)
 
 
 def canon(c: Composite) -> dict:
@@ -283,7 +299,9 @@ def canon(c: Composite) -> dict:
 
     def conv(v):
         if dataclasses.is_dataclass(v):
-            return {k: conv(x) for k, x in dataclasses.asdict(v).items()}
+            # fields added to the language later are left out at their defaults: old hashes stay
+            return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)
+                    if not (f.name in _LATER and getattr(v, f.name) == f.default)}
         if isinstance(v, (list, tuple)):
             return [conv(x) for x in v]
         if isinstance(v, float) and math.isinf(v):

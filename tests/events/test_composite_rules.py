@@ -54,7 +54,7 @@ def _with(mutate):
     (lambda c: c["CONVOY"].update(min_members=1), ["min_members"]),
     (lambda c: c["CONVOY"].update(roles={"a": []}), ["CONVOY", "'roles' is for kind = \"pattern\""]),
     (lambda c: c.update(STOP={"kind": "chain"}), ["STOP is a primitive event type"]),
-    (lambda c: c.update(convoy2={"kind": "chain"}), ["upper-case"]),
+    (lambda c: c.update(**{"convoy-2": {"kind": "chain"}}), ["a composite's name is a word"]),
     (lambda c: c["RENDEZVOUS"]["constraints"][2].update(min_s=30, max_s=10), ["min_s = 30", "max_s = 10"]),
 ])
 def test_bad_definitions_name_the_key(mutate, words):
