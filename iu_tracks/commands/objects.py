@@ -25,7 +25,8 @@ def register(sub):
                       epilog="Example:\n  iu-tracks objects import /data/site1 site.geojson",
                       formatter_class=p.formatter_class)
     a.add_argument("store", type=Path)
-    a.add_argument("file", type=Path, metavar="FILE.geojson")
+    a.add_argument("file", type=Path, metavar="FILE.geojson|FILE.toml",
+                   help="GeoJSON, or a site file drawn in image pixels (events/sites/*.toml, docs/events.md)")
     a.add_argument("--max-distance-km", type=float, default=MAX_DISTANCE_M / 1e3, metavar="KM",
                    help="refuse an object with a vertex farther than this from the site origin (default "
                    f"{MAX_DISTANCE_M / 1e3:g} km; catches lon/lat swapped)")
@@ -41,10 +42,21 @@ def run(args) -> int:
     km = args.max_distance_km
     if not (math.isfinite(km) and km > 0):
         raise UsageError(f"--max-distance-km {km}: expected a positive number of km")
-    features = read_geojson(args.file)
+    if args.file.suffix.lower() == ".toml":  # a site file drawn in image pixels (events/sitefile.py)
+        from ..events.sitefile import load_site, objects_frame
+
+        scenes = load_site(args.file)
+
+        def make(s):
+            return objects_frame(scenes, s.lat0_deg, s.lon0_deg, s.h0_m, f"site file {args.file}")
+    else:
+        features = read_geojson(args.file)
+
+        def make(s):
+            return features_to_frame(features, args.file, s.lat0_deg, s.lon0_deg, s.h0_m, km * 1e3)
+
     def write(con):  # all inside: on a shared catalog a conflict runs it again
-        s = site(con)
-        frame = features_to_frame(features, args.file, s.lat0_deg, s.lon0_deg, s.h0_m, km * 1e3)
+        frame = make(site(con))
         write_objects(con, frame)
         return frame
 

@@ -166,11 +166,15 @@ def _fragments(tid: str) -> list[str]:
     return tid.split("+")
 
 
-def evaluate(pred, truth, iou: float = 0.5, point_tol_s: float = 2.0, types=None) -> Report:
+def evaluate(pred, truth, iou: float = 0.5, point_tol_s: float = 2.0, types=None, mapping=None,
+             match_object: bool = True) -> Report:
     """Per-type precision, recall and F1 of `pred` against `truth` (both event frames).
 
     Frames need type, t_start(_ns), t_end(_ns), track_a and optionally track_b, object. `types`
-    limits the evaluation (default: the types present in the truth).
+    limits the evaluation (default: the types present in the truth). `mapping` {A: B} scores the
+    predicted events of type A as type B, in place of the predicted events of type B (a composite
+    FACILITY_ENTER exported as ENTER); `match_object=False` leaves objects out of the matching
+    (truth that names no object, e.g. VIRAT's doors).
     """
     if not 0 < iou <= 1:
         raise InputError(f"iou {iou!r} must be in (0, 1]")
@@ -178,6 +182,10 @@ def evaluate(pred, truth, iou: float = 0.5, point_tol_s: float = 2.0, types=None
         raise InputError(f"point_tol_s {point_tol_s!r} must be >= 0")
     P = _norm(pd.DataFrame(pred), "predicted events")
     T = _norm(pd.DataFrame(truth), "truth")
+    if mapping:
+        P = apply_map(P, mapping)
+    if not match_object:
+        P["object"], T["object"] = None, None
     if types is None:
         types = sorted(set(T["type"]))
     types = [t.upper() for t in types]
@@ -224,6 +232,95 @@ def evaluate(pred, truth, iou: float = 0.5, point_tol_s: float = 2.0, types=None
     fas = P[P["type"].isin(types) & ~P.index.isin(p_used)]
     return Report(per_type=per_type, matches=mdf, misses=misses.reset_index(drop=True),
                   false_alarms=fas.reset_index(drop=True), iou=iou, point_tol_s=point_tol_s)
+
+
+def apply_map(P: pd.DataFrame, mapping: dict) -> pd.DataFrame:
+    """Predicted events of type A renamed B ({A: B}, upper-case); B's own predicted events dropped."""
+    m = {str(a).upper(): str(b).upper() for a, b in mapping.items()}
+    typ = P["type"].to_numpy(object)
+    replaced = np.isin(typ, list(set(m.values()) - set(m))) & ~np.isin(typ, list(m))
+    out = P[~replaced].copy()
+    out["type"] = [m.get(t, t) for t in out["type"]]
+    return out.reset_index(drop=True)
+
+
+def parse_map(items) -> dict:
+    """["FACILITY_ENTER=ENTER", ...] -> {A: B}; InputError for a malformed item."""
+    out = {}
+    for it in items or ():
+        a, sep, b = str(it).partition("=")
+        if not sep or not a.strip() or not b.strip():
+            raise InputError(f"--map {it!r}: expected PREDICTED_TYPE=TRUTH_TYPE, e.g. FACILITY_ENTER=ENTER")
+        if a.strip().upper() in out:
+            raise InputError(f"--map {it!r}: {a.strip()} is mapped twice")
+        out[a.strip().upper()] = b.strip().upper()
+    return out
+
+
+def read_truth_json(path) -> pd.DataFrame:
+    """Truth as JSON: a list of events (or {"events": [...]}) with the CSV's keys (t_start, t_end
+    ISO 8601, or t_start_ns, t_end_ns)."""
+    from ..textfiles import load_json
+
+    path = Path(path)
+    doc = load_json(path, "truth file")
+    rows = doc.get("events") if isinstance(doc, dict) else doc
+    if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
+        raise InputError(f"truth file {path}: expected a list of events (objects), or {{\"events\": [...]}}")
+    for i, r in enumerate(rows, start=1):
+        if not r.get("type") or not r.get("track_a") or not (r.get("t_start") or r.get("t_start_ns") is not None):
+            raise InputError(f"truth file {path}, event {i}: needs type, track_a and t_start (or t_start_ns)")
+    if not rows:
+        return _norm(pd.DataFrame(columns=TRUTH_COLUMNS), str(path))
+    df = pd.DataFrame(rows)
+    for c in ("t_start_ns", "t_end_ns"):
+        if c in df.columns and df[c].isna().any():
+            raise InputError(f"truth file {path}: {c} is missing for some events")
+    if "t_end" in df.columns:
+        df["t_end"] = [e if isinstance(e, str) and e else s for s, e in zip(df["t_start"], df["t_end"])]
+    return _norm(df, f"truth file {path}")
+
+
+def read_virat_truth_files(path, sensor, fps: float, start_ns: int) -> pd.DataFrame:
+    """VIRAT mapping files (a file, or every *.viratdata.mapping.txt in a folder) as truth, with
+    the track ids the `virat` ingest format gives (SENSOR:CLIP.ID); the facility events name no
+    object (VIRAT draws no door) and their person only. `sensor` and `start_ns` (frame 0): one
+    value, or per clip or scene ({"0100": "v0100", "010000_03": ...}: the clip's own key wins;
+    clips of no sensor are skipped)."""
+    from ..ingest.read_virat import virat_clip, virat_track_id
+
+    path = Path(path)
+    files = sorted(path.glob("*.viratdata.mapping.txt")) if path.is_dir() else [path]
+    if not files:
+        raise InputError(f"VIRAT truth {path}: no *.viratdata.mapping.txt file")
+    parts = []
+    for f in files:
+        if f.name.endswith(".events.txt"):
+            f = f.with_name(f.name.replace(".events.txt", ".mapping.txt"))
+        objs = f.with_name(f.name.replace(".mapping.txt", ".objects.txt"))
+        start_ref = 0
+        df = read_virat_truth(f, fps, start_ref, "S", facility=None, objects_file=objs if objs.exists() else None)
+        clip = virat_clip(f)
+        sname, t0 = _per_clip(sensor, clip), _per_clip(start_ns, clip)
+        if sname is None:
+            continue
+        if t0 is None:
+            raise InputError(f"VIRAT truth {f}: no start time given for clip {clip}")
+        df = df.assign(t_start_ns=df["t_start_ns"] - start_ref + t0, t_end_ns=df["t_end_ns"] - start_ref + t0)
+        for c in ("track_a", "track_b"):
+            df[c] = [None if v is None else f"{sname}:{virat_track_id(clip, int(v.split(':')[1]))}" for v in df[c]]
+        df.loc[df["type"].isin(["ENTER", "EXIT"]), "track_b"] = None
+        parts.append(df)
+    if not parts:
+        raise InputError(f"VIRAT truth {path}: no clip of the scenes {', '.join(sensor)}")
+    return pd.concat(parts, ignore_index=True)
+
+
+def _per_clip(value, clip):
+    if not isinstance(value, dict):
+        return value
+    clip = clip or ""
+    return value.get(clip, value.get(clip[:4]))
 
 
 def _metrics(typ, n_t, n_p, tp) -> dict:
