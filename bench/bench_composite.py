@@ -39,17 +39,20 @@ def day_of_events(n_target: int, rng) -> tuple[pd.DataFrame, dict, int, int]:
     classes = {**{v: "vehicle" for v in veh}, **{p: "person" for p in per}}
     parts = []
 
-    def add(typ, t0, dur, a, b=None, x=None, y=None):
+    def add(typ, t0, dur, a, b=None, x=None, y=None, obj=None):
         n = len(t0)
         t0 = (T0 + t0 * NS).astype(np.int64)
         t1 = t0 + (dur * NS).astype(np.int64)
         if x is None:
             attrs = [{} for _ in range(n)]
+        elif obj is not None:
+            attrs = [{"x_m": float(u), "y_m": float(w), "object": o, "kind": "entrance", "d_m": 0.5}
+                     for u, w, o in zip(x, y, obj)]
         else:
             attrs = [{"x_m": float(u), "y_m": float(w)} for u, w in zip(x, y)]
         members = [[p] if b is None else [p, q] for p, q in zip(a, b if b is not None else a)]
         parts.append(pd.DataFrame({"type": typ, "t_start_ns": t0, "t_end_ns": t1, "track_a": a,
-                                   "track_b": b if b is not None else None, "object": None,
+                                   "track_b": b if b is not None else None, "object": obj,
                                    "members": members, "attrs": attrs, "score": 1.0}))
 
     xy = lambda n: (rng.uniform(-1000, 1000, n), rng.uniform(-1000, 1000, n))  # noqa: E731
@@ -58,12 +61,17 @@ def day_of_events(n_target: int, rng) -> tuple[pd.DataFrame, dict, int, int]:
     add("START", ts, np.zeros(len(allt)), allt, None, *xy(len(allt)))
     add("END", ts + rng.uniform(30, 600, len(allt)), np.zeros(len(allt)), allt, None, *xy(len(allt)))
     rest = n_target - 2 * len(allt)
-    share = {"STOP": 0.15, "TURN": 0.3, "SPEED_CHANGE": 0.15, "ENTER": 0.12, "EXIT": 0.12, "MEET": 0.04, "FOLLOW": 0.12}
+    share = {"STOP": 0.15, "TURN": 0.3, "SPEED_CHANGE": 0.15, "ENTER": 0.09, "EXIT": 0.09, "MEET": 0.04, "FOLLOW": 0.12,
+             "APPEAR": 0.03, "VANISH": 0.03}
+    doors = np.array([f"door{k}" for k in range(200)], dtype=object)
     for typ, f in share.items():
         n = int(rest * f)
         if typ == "FOLLOW":
             a, b = veh[rng.integers(0, nv, n)], veh[rng.integers(0, nv, n)]
             add(typ, rng.uniform(0, DAY, n), rng.uniform(5, 60, n), a, b)
+        elif typ in ("APPEAR", "VANISH"):  # at doors (events/virat.toml's composites bind them)
+            who = per[rng.integers(0, np_, n)]
+            add(typ, rng.uniform(0, DAY, n), np.zeros(n), who, None, *xy(n), obj=doors[rng.integers(0, len(doors), n)])
         elif typ == "MEET":
             a, b = per[rng.integers(0, np_, n)], per[rng.integers(0, np_, n)]
             add(typ, rng.uniform(0, DAY, n), rng.uniform(10, 120, n), a, b, *xy(n))
@@ -122,6 +130,15 @@ def main(argv=None) -> int:
     print(f"load average {os.getloadavg()[0]:.1f}; generated {len(ev):,} primitive events "
           f"({ev['type'].nunique()} types) in {time.perf_counter() - t:.1f} s")
     rules = load_rules()  # the default set: it includes events/composites.toml
+    # ... and every other shipped set's composites (events/virat.toml: objects, absence)
+    import dataclasses
+
+    from iu_tracks.resources import folder
+
+    names = {c.type for c in rules.composites}
+    extra = [c for p in sorted(folder("events").glob("*.toml")) if p.name not in ("default.toml", "composites.toml")
+             for c in load_rules(p).composites if c.type not in names]
+    rules = dataclasses.replace(rules, composites=rules.composites + tuple(extra))
 
     # baselines in the same run
     t = time.perf_counter()

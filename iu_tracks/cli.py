@@ -17,7 +17,7 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_REJECTED = 0, 1, 2, 3
 
 # order is the order of `iu-tracks --help`
 COMMANDS = [
-    "init", "sensor", "objects", "ingest", "forget", "chips", "extract", "events", "evaluate",
+    "init", "sensor", "objects", "ingest", "forget", "chips", "extract", "events", "evaluate", "explain",
     "replay", "sql", "query", "status", "compact", "demo",
 ]
 

@@ -16,6 +16,7 @@ store makes them) and its actors' roles (`attrs.roles`, aligned with `members`).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 
@@ -76,8 +77,15 @@ class _Prepared:
         bounds = np.searchsorted(tc[order], np.arange(len(tn) + 1))
         self._rows = {str(t): order[bounds[k]:bounds[k + 1]] for k, t in enumerate(tn)}
         self._xy = {}
-        self.obj_name = ev["object"].to_numpy(object)
-        self.obj = pd.factorize(pd.Series(self.obj_name, dtype=object), use_na_sentinel=True)[0].astype(np.int64)
+
+    @functools.cached_property
+    def obj_name(self) -> np.ndarray:
+        return self.ev["object"].to_numpy(object)
+
+    @functools.cached_property
+    def obj(self) -> np.ndarray:
+        """Object codes (-1 = none), read only by definitions that bind objects."""
+        return pd.factorize(pd.Series(self.obj_name, dtype=object), use_na_sentinel=True)[0].astype(np.int64)
 
     def rows(self, typ: str) -> np.ndarray:
         return self._rows.get(typ, np.zeros(0, np.int64))
@@ -284,7 +292,11 @@ def _bound_table(pre: _Prepared, c: Composite, bnd) -> pd.DataFrame:
     idx = idx[o]
     return pd.DataFrame({"i": idx, "t0": pre.t0[idx], "t1": pre.t1[idx], "a": pre.a[idx],
                          "b": pre.b[idx] if bnd.other else np.full(len(idx), -1, np.int64),
-                         "x": x[ok][o], "y": y[ok][o], "obj": pre.obj[idx]})
+                         "x": x[ok][o], "y": y[ok][o], "obj": pre.obj[idx] if _binds_objects(c) else np.full(len(idx), -1, np.int64)})
+
+
+def _binds_objects(c: Composite) -> bool:
+    return bool(c.object) or any(b.same_object for b in c.events)
 
 
 def _join(tables: dict, c: Composite) -> pd.DataFrame:
@@ -448,6 +460,9 @@ def _pattern(pre: _Prepared, c: Composite) -> pd.DataFrame:
     # one composite per episode of the same actors: overlapping candidates (or closer than
     # max_gap) are merged; the best-scoring one gives the interval's constraints
     keys = [f"r_{r}" for r in order]
+    if c.object:  # a composite with an object: one episode per object too
+        res["r__obj"] = cols[c.object]["obj"][res["row"].to_numpy()]
+        keys.append("r__obj")
     res = res.sort_values(keys + ["ts", "te"], kind="stable").reset_index(drop=True)
     same = np.ones(len(res), bool)
     for k in keys:
@@ -461,33 +476,39 @@ def _pattern(pre: _Prepared, c: Composite) -> pd.DataFrame:
     new = ~same | (res["ts"].to_numpy(np.int64) > prev_max + int(c.max_gap_s * NS))
     res["ep"] = np.cumsum(new)
     agg = res.groupby("ep").agg(ts=("ts", "min"), te=("te", "max"), score=("score", "max"))
-    best = res.loc[res.groupby("ep")["score"].idxmax()].set_index("ep")
+    best = res.loc[res.groupby("ep")["score"].idxmax()].set_index("ep").loc[agg.index]
     used = np.unique(np.concatenate([cols[b.label]["i"][sel][cols[b.label]["present"][sel]] for b in present_b]))
     sid_of = dict(zip(used, support_ids(ev.iloc[used])))  # ids of the supporting events only
     rows = []
-    members_of_ep = res.groupby("ep")["row"].apply(list)
-    for ep, r in agg.iterrows():  # a loop over recognised episodes (few)
-        bst = best.loc[ep]
-        tracks = [str(pre.names[int(bst[f"r_{x}"])]) for x in order]
+    ep_rows = res.groupby("ep")["row"].apply(list).loc[agg.index].tolist()
+    # plain arrays: the loop below runs once per recognised episode
+    role_codes = [best[f"r_{x}"].to_numpy(np.int64) for x in order]
+    best_row = best["row"].to_numpy(np.int64)
+    ts_v, te_v, sc_v = agg["ts"].to_numpy(np.int64), agg["te"].to_numpy(np.int64), agg["score"].to_numpy(np.float64)
+    per_b = [(b.label, cols[b.label]["i"], cols[b.label]["present"], cols[b.label]["t0"]) for b in present_b]
+    names = [f"{k.relation}({k.a},{k.b})" for k in c.constraints]
+    absent_names = {f"absent({b.label})": True for b in absent}
+    obj_i = cols[c.object]["i"] if c.object else None
+    for q in range(len(agg)):  # a loop over recognised episodes
+        tracks = [str(pre.names[rc[q]]) for rc in role_codes]
         sup = {}
-        for row in members_of_ep[ep]:
-            for b in present_b:
-                i = cols[b.label]["i"][row]
-                if cols[b.label]["present"][row] and sid_of[i] not in sup:
-                    sup[str(sid_of[i])] = (int(cols[b.label]["t0"][row]), b.label)
+        for row in ep_rows[q]:
+            for lab, ii, pr, t0c in per_b:
+                if pr[row]:
+                    sid = str(sid_of[ii[row]])
+                    if sid not in sup:
+                        sup[sid] = (int(t0c[row]), lab)
         order_s = sorted(sup, key=lambda x: (sup[x][0], x))  # in time order, whatever the input's order
-        sup, sup_types = order_s, [sup[x][1] for x in order_s]
-        hb = held[:, int(bst["row"])]
-        attrs = {"roles": list(order), "support": sup, "support_labels": sup_types,
-                 "constraints": {f"{k.relation}({k.a},{k.b})": bool(h) for k, h in zip(c.constraints, hb)},
-                 "duration_s": (int(r["te"]) - int(r["ts"])) / NS}
-        attrs["constraints"].update({f"absent({b.label})": True for b in absent})
+        hb = held[:, best_row[q]]
+        attrs = {"roles": list(order), "support": order_s, "support_labels": [sup[x][1] for x in order_s],
+                 "constraints": {**dict(zip(names, hb.tolist())), **absent_names},
+                 "duration_s": int(te_v[q] - ts_v[q]) / NS}
         obj = None
         if c.object:
-            oi = cols[c.object]["i"][int(bst["row"])]
-            obj = pre.obj_name[oi] if isinstance(pre.obj_name[oi], str) else None
+            o = pre.obj_name[obj_i[best_row[q]]]
+            obj = o if isinstance(o, str) else None
             attrs["object_from"] = c.object
-        rows.append({"type": c.type, "t_start_ns": int(r["ts"]), "t_end_ns": int(r["te"]), "track_a": tracks[0],
+        rows.append({"type": c.type, "t_start_ns": int(ts_v[q]), "t_end_ns": int(te_v[q]), "track_a": tracks[0],
                      "track_b": tracks[1] if c.track_b else None, "object": obj, "members": tracks,
-                     "attrs": attrs, "score": float(r["score"])})
+                     "attrs": attrs, "score": float(sc_v[q])})
     return pd.DataFrame(rows)
