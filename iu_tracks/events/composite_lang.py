@@ -169,7 +169,8 @@ def pred_mask(ev: pd.DataFrame, rows: np.ndarray, preds) -> np.ndarray:
     for p in preds:
         col = attr_column(ev, rows, p.key)
         if isinstance(p.value, str):
-            v = np.array([str(x) if x is not None else None for x in col], dtype=object)
+            v = np.array([None if x is None else str(x).lower() if isinstance(x, bool) else str(x) for x in col],
+                         dtype=object)
             r = (v == p.value) if p.op == "==" else (v != p.value) & (col != None)  # noqa: E711
         else:
             num = pd.to_numeric(pd.Series(col, dtype=object), errors="coerce").to_numpy(np.float64)
