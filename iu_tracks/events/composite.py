@@ -32,11 +32,12 @@ NS = 1_000_000_000
 TICK_NS = NS // 2  # time step of a chain's membership timeline
 
 
-def recognise(ev: pd.DataFrame, classes: dict, rules) -> pd.DataFrame:
+def recognise(ev: pd.DataFrame, classes: dict, rules, tracks=None) -> pd.DataFrame:
     """The composites of `rules` over the primitive events `ev` (the engine's columns).
 
-    `classes` maps track_id -> mover class (a role's classes test it). Returns rows in the
-    engine's columns; `ev` is not modified.
+    `classes` maps track_id -> mover class (a role's classes test it). `tracks`
+    (composite_tracks.TrackData) gives the samples that `[[composite.X.tracks]]` tests read;
+    without it those tests fail. Returns rows in the engine's columns; `ev` is not modified.
     """
     from .engine import EVENT_COLUMNS, empty_events
 
@@ -44,6 +45,7 @@ def recognise(ev: pd.DataFrame, classes: dict, rules) -> pd.DataFrame:
     if len(ev) == 0 or not rules.composites:
         return empty_events()
     pre = _Prepared(ev, classes)
+    pre.track_data, pre.classes = tracks, classes
     for c in rules.composites:
         out = _chain(pre, c) if c.kind == "chain" else _pattern(pre, c)
         if len(out):
@@ -447,6 +449,11 @@ def _pattern(pre: _Prepared, c: Composite) -> pd.DataFrame:
         ok &= (te - ts) >= c.t_min_s * NS
     if c.symmetric:
         ok &= pre.rank[role_track[c.track_a]] < pre.rank[role_track[c.track_b]]
+    if c.tracks:
+        from .composite_tracks import track_mask
+
+        spans = {"": (ts, te), **{b.label: (cols[b.label]["t0"], cols[b.label]["t1"]) for b in present_b}}
+        ok = track_mask(c.tracks, pre.names, role_track, spans, ok, pre.classes, pre.track_data)
     sel = np.flatnonzero(ok)
     if not len(sel):
         return pd.DataFrame()

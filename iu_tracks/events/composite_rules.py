@@ -17,14 +17,15 @@ from dataclasses import dataclass
 
 from ..errors import ConfigError
 from .composite_lang import check_labels, parse_binding
+from .composite_tracks import parse_tracks
 
-_LATER = ("objects", "object_kinds", "same_object", "where", "absence", "object")
+_LATER = ("objects", "object_kinds", "same_object", "where", "absence", "object", "tracks")
 
 ALLEN = ("before", "meets", "overlaps", "during", "starts", "finishes", "equals")
 RELATIONS = ALLEN + ("intersects", "near")
 NAME_KEYS = ("kind", "description", "roles", "track_a", "track_b", "events", "constraints", "require",
              "t_min_s", "max_gap_s", "window_s", "interval", "symmetric", "relation", "min_members",
-             "classes", "unknown_v_min_mps", "object")
+             "classes", "unknown_v_min_mps", "object", "tracks")
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 
 
@@ -81,6 +82,7 @@ class Composite:
     classes: tuple = ()        # chain: mover classes of the members; empty = any
     unknown_v_min_mps: float = math.inf  # chain: an `unknown`-class track is a member in a link this fast (m/s)
     object: str | None = None  # pattern: the composite's object is this bound event's object
+    tracks: tuple = ()         # pattern: composite_tracks.TrackTest, ...: predicates on the actors' tracks
 
     def role_classes(self, role: str) -> tuple:
         return dict(self.roles).get(role, ())
@@ -164,7 +166,7 @@ def _composite(name: str, d, where: str) -> Composite:
                   t_min_s=_num(d, "t_min_s", where, 0.0), max_gap_s=_num(d, "max_gap_s", where, 0.0))
     if kind == "chain":
         for k in ("roles", "events", "constraints", "require", "interval", "symmetric", "track_a", "track_b",
-                  "window_s", "object"):
+                  "window_s", "object", "tracks"):
             if k in d:
                 raise ConfigError(f"{where}: {k!r} is for kind = \"pattern\"; a chain has relation, "
                                   f"min_members, classes, unknown_v_min_mps, t_min_s, max_gap_s")
@@ -290,7 +292,8 @@ def _composite(name: str, d, where: str) -> Composite:
                           f"whose object the composite takes ({', '.join(labels)}), got {obj!r}")
     return Composite(**common, roles=roles, track_a=ta, track_b=tb, events=tuple(events), constraints=tuple(cons),
                      require=int(req), window_s=_num(d, "window_s", where, 60.0, positive=True),
-                     interval=interval, symmetric=sym, object=obj)
+                     interval=interval, symmetric=sym, object=obj,
+                     tracks=parse_tracks(d.get("tracks"), where, _num, role_names, labels))
 
 
 def canon(c: Composite) -> dict:

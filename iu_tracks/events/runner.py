@@ -308,7 +308,12 @@ def _with_composites(con, ev, read, tracks, rules, windows, sensor_of) -> pd.Dat
     base = pd.concat(parts, ignore_index=True) if len(parts) > 1 else ev
     if len(parts) > 1:  # an event both read again and stored once
         base = base.drop_duplicates(["type", "track_a", "track_b", "object", "t_start_ns"]).reset_index(drop=True)
-    comp = composite.recognise(base, dict(zip(tracks["track_id"], tracks["class"])), rules)
+    data = None
+    if any(c.tracks for c in rules.composites):  # [[composite.X.tracks]] tests read the samples
+        from .composite_tracks import from_store
+
+        data = from_store(con)
+    comp = composite.recognise(base, dict(zip(tracks["track_id"], tracks["class"])), rules, tracks=data)
     comp = _owned(comp, sensor_of, windows)
     if not len(comp):
         return ev

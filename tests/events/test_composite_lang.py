@@ -10,6 +10,7 @@ from iu_tracks.events import composite
 from iu_tracks.events.engine import EVENT_COLUMNS
 from iu_tracks.events.rules import rules_from_dict
 
+import numpy as np
 import pandas as pd
 
 NS = 1_000_000_000
@@ -129,3 +130,55 @@ def test_bad_clauses_name_the_key(mutate, words):
     assert "lang.toml" in msg and "FACILITY_ENTER" in msg
     for w in words:
         assert w in msg, msg
+
+
+def _frames():
+    t = T0 + np.arange(0, 11) * NS
+    rows = []
+    for tid, x, y in (("cam:1", 0.0, 0.0), ("cam:2", 1.0, 0.0), ("cam:3", 10.0, 0.0)):
+        rows.append(pd.DataFrame({"track_id": tid, "t_ns": t + (3 if tid == "cam:2" else 0) * NS // 10,
+                                  "x_m": x + 0.02 * np.arange(11), "y_m": y, "speed_mps": 0.2}))
+    obs = pd.concat(rows, ignore_index=True)
+    info = pd.DataFrame({"track_id": ["cam:1", "cam:2", "cam:3"], "class_source": ["input", "inferred", "input"]})
+    return obs, info
+
+
+def _together(**test):
+    return {"roles": {"p": ["person"], "r": ["person"]}, "track_a": "p", "track_b": "r", "symmetric": True,
+            "events": {"s": {"type": "STOP", "actor": "p"}, "q": {"type": "STOP", "actor": "r"}},
+            "constraints": [{"relation": "intersects", "a": "s", "b": "q"}],
+            "tracks": [{"test": "distance", "a": "p", "b": "r", "max_m": 2.0, "share": 0.8, "during": "s"}, test]}
+
+
+def test_track_predicates():
+    from iu_tracks.events.composite_tracks import TrackData
+
+    obs, info = _frames()
+    data = TrackData.from_frames(obs, info)
+    ev = _ev([("STOP", 0, 10, t, None, {}) for t in ("cam:1", "cam:2", "cam:3")])
+    slow = _rules(T=_together(test="speed", role="p", max_mps=0.5))
+    out = composite.recognise(ev, CLASSES, slow, tracks=data)
+    assert list(zip(out["track_a"], out["track_b"])) == [("cam:1", "cam:2")]  # cam:3 is 9-10 m away
+    assert composite.recognise(ev, CLASSES, _rules(T=_together(test="speed", role="p", max_mps=0.1)),
+                               tracks=data).empty
+    assert composite.recognise(ev, CLASSES, slow).empty  # no samples given: the tests fail
+    src = _rules(T=_together(test="class_source", role="r", values=["inferred"]))
+    assert list(composite.recognise(ev, CLASSES, src, tracks=data)["track_b"]) == ["cam:2"]
+    cls = _rules(T=_together(test="class", role="p", values=["vehicle"]))
+    assert composite.recognise(ev, CLASSES, cls, tracks=data).empty
+
+
+@pytest.mark.parametrize("test, words", [
+    ({"test": "speeed", "role": "p"}, ["tracks #2 test", "'speeed'"]),
+    ({"test": "speed", "role": "q"}, ["tracks #2 role", "'q'"]),
+    ({"test": "speed", "role": "p", "min_mps": 2, "max_mps": 1}, ["min_mps = 2 must be <= max_mps = 1"]),
+    ({"test": "speed", "role": "p", "share": 1.5}, ["share", "[0, 1]"]),
+    ({"test": "speed", "role": "p", "max_m": 1}, ["max_m: not a key of test = 'speed'"]),
+    ({"test": "class", "role": "p", "values": "person"}, ["values", "list of names"]),
+    ({"test": "speed", "role": "p", "during": "zz"}, ["during", "'zz'"]),
+])
+def test_bad_track_tests_name_the_key(test, words):
+    with pytest.raises(ConfigError) as e:
+        _rules(T=_together(**test))
+    for w in words:
+        assert w in str(e.value), str(e.value)
