@@ -47,6 +47,9 @@ def _all_composites():
         raw = tomllib.loads(p.read_text())
         for name, d in raw.get("composite", {}).items():
             out[f"{p.stem}.{name}"] = (name, d)
+    for param in _doc_blocks():  # the docs' examples too (track tests, absence)
+        for name, d in param.values[0].get("composite", {}).items():
+            out[f"{param.id}.{name}"] = (name, d)
     return out
 
 
@@ -80,7 +83,8 @@ def _set(d, path, value, delete=False):
 @given(which=st.sampled_from(sorted(COMPOSITES)), pick=st.integers(0, 10_000), junk=JUNK,
        op=st.sampled_from(["set", "delete", "rename", "add"]), key=st.sampled_from(
            ["absent", "after", "before", "within_s", "near", "d_max_m", "where", "object", "object_kind",
-            "same_object", "optional", "actor", "type", "interval", "require", "zzz"]))
+            "same_object", "optional", "actor", "type", "interval", "require", "tracks", "test", "share",
+            "during", "values", "role", "max_m", "zzz"]))
 def test_mutations_give_config_errors_only(which, pick, junk, op, key):
     name, d = COMPOSITES[which]
     d = copy.deepcopy(d)
