@@ -101,7 +101,7 @@ class _Prepared:
     def xy(self, typ: str):
         """x_m, y_m of the events of `typ` (aligned with rows(typ)), read once per type."""
         if typ not in self._xy:
-            self._xy[typ] = _xy(self.ev["attrs"].iloc[self.rows(typ)])
+            self._xy[typ] = lang.xy_columns(self.ev["attrs"].iloc[self.rows(typ)])
         return self._xy[typ]
 
 
@@ -256,27 +256,6 @@ def _chain_episodes(a: np.ndarray, b: np.ndarray, t0: np.ndarray, t1: np.ndarray
 
 
 # -- patterns ---------------------------------------------------------------------------------
-
-def _xy(attrs: pd.Series) -> tuple[np.ndarray, np.ndarray]:
-    """attrs x_m / y_m of the selected events (NaN where absent), converted by Arrow in one pass."""
-    import pyarrow as pa
-
-    try:
-        st = pa.array(attrs.tolist(), from_pandas=True)
-        out = []
-        for k in ("x_m", "y_m"):
-            if pa.types.is_struct(st.type) and st.type.get_field_index(k) >= 0:
-                f = st.field(k).cast(pa.float64())
-                out.append(np.asarray(f.to_numpy(zero_copy_only=False), dtype=np.float64))
-            else:
-                out.append(np.full(len(attrs), np.nan))
-        return out[0], out[1]
-    except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError):
-        # attributes of mixed kinds under one key: read them one by one
-        x = np.array([a.get("x_m", np.nan) if isinstance(a, dict) else np.nan for a in attrs], dtype=np.float64)
-        y = np.array([a.get("y_m", np.nan) if isinstance(a, dict) else np.nan for a in attrs], dtype=np.float64)
-        return x, y
-
 
 def _bound_table(pre: _Prepared, c: Composite, bnd) -> pd.DataFrame:
     """The events a binding may take: rows `i` of the frame (ascending), times, track codes, position."""

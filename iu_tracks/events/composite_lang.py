@@ -149,6 +149,28 @@ def check_labels(events, where: str) -> None:
 
 # -- evaluation ---------------------------------------------------------------------------------
 
+def xy_columns(attrs: pd.Series) -> tuple[np.ndarray, np.ndarray]:
+    """attrs x_m / y_m of the selected events (NaN where absent), converted by Arrow in one pass."""
+    import pyarrow as pa
+
+    try:
+        st = pa.array(attrs.tolist(), from_pandas=True)
+        out = []
+        for k in ("x_m", "y_m"):
+            if pa.types.is_struct(st.type) and st.type.get_field_index(k) >= 0:
+                f = st.field(k).cast(pa.float64())
+                out.append(np.asarray(f.to_numpy(zero_copy_only=False), dtype=np.float64))
+            else:
+                out.append(np.full(len(attrs), np.nan))
+        return out[0], out[1]
+    except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError):
+        # attributes of mixed kinds under one key: read them one by one
+        x = np.array([a.get("x_m", np.nan) if isinstance(a, dict) else np.nan for a in attrs], dtype=np.float64)
+        y = np.array([a.get("y_m", np.nan) if isinstance(a, dict) else np.nan for a in attrs], dtype=np.float64)
+        return x, y
+
+
+
 def attr_column(ev: pd.DataFrame, rows: np.ndarray, key: str) -> np.ndarray:
     """attrs[key] of the selected rows (object array, None where absent); `duration_s` and `score`
     fall back to the event's own interval and score."""
