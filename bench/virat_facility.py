@@ -44,7 +44,7 @@ def clips(data=DATA):
     return [(virat_clip(f), f, str(BASE + np.timedelta64(3600 * k, "s")) + "Z") for k, f in enumerate(files)]
 
 
-def build(store: Path, data=DATA) -> list:
+def build(store: Path, data=DATA, cli=cli) -> list:
     """The store, ingested and extracted; returns the clips (clip, objects file, start)."""
     site = load_site(SITE)
     cli("init", store, "--origin", "38.9,-77.0,0", "-q")
@@ -62,7 +62,7 @@ def build(store: Path, data=DATA) -> list:
     return cs
 
 
-def score(store: Path, cs, data=DATA, out_json: Path | None = None) -> dict:
+def score(store: Path, cs, data=DATA, out_json: Path | None = None, cli=cli) -> dict:
     args = ["evaluate", store, "--truth", data / "annotations", "--truth-format", "virat", "--point-tol", "2"]
     for clip, _, start in cs:
         args += ["--sensor", f"{clip}=v{clip}", "--start", f"{clip}={start}"]
