@@ -16,6 +16,7 @@ store makes them) and its actors' roles (`attrs.roles`, aligned with `members`).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 
@@ -24,17 +25,19 @@ import pandas as pd
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from . import composite_lang as lang
 from .composite_rules import Composite, Constraint
 
 NS = 1_000_000_000
 TICK_NS = NS // 2  # time step of a chain's membership timeline
 
 
-def recognise(ev: pd.DataFrame, classes: dict, rules) -> pd.DataFrame:
+def recognise(ev: pd.DataFrame, classes: dict, rules, tracks=None) -> pd.DataFrame:
     """The composites of `rules` over the primitive events `ev` (the engine's columns).
 
-    `classes` maps track_id -> mover class (a role's classes test it). Returns rows in the
-    engine's columns; `ev` is not modified.
+    `classes` maps track_id -> mover class (a role's classes test it). `tracks`
+    (composite_tracks.TrackData) gives the samples that `[[composite.X.tracks]]` tests read;
+    without it those tests fail. Returns rows in the engine's columns; `ev` is not modified.
     """
     from .engine import EVENT_COLUMNS, empty_events
 
@@ -42,6 +45,7 @@ def recognise(ev: pd.DataFrame, classes: dict, rules) -> pd.DataFrame:
     if len(ev) == 0 or not rules.composites:
         return empty_events()
     pre = _Prepared(ev, classes)
+    pre.track_data, pre.classes = tracks, classes
     for c in rules.composites:
         out = _chain(pre, c) if c.kind == "chain" else _pattern(pre, c)
         if len(out):
@@ -76,6 +80,15 @@ class _Prepared:
         self._rows = {str(t): order[bounds[k]:bounds[k + 1]] for k, t in enumerate(tn)}
         self._xy = {}
 
+    @functools.cached_property
+    def obj_name(self) -> np.ndarray:
+        return self.ev["object"].to_numpy(object)
+
+    @functools.cached_property
+    def obj(self) -> np.ndarray:
+        """Object codes (-1 = none), read only by definitions that bind objects."""
+        return pd.factorize(pd.Series(self.obj_name, dtype=object), use_na_sentinel=True)[0].astype(np.int64)
+
     def rows(self, typ: str) -> np.ndarray:
         return self._rows.get(typ, np.zeros(0, np.int64))
 
@@ -88,7 +101,7 @@ class _Prepared:
     def xy(self, typ: str):
         """x_m, y_m of the events of `typ` (aligned with rows(typ)), read once per type."""
         if typ not in self._xy:
-            self._xy[typ] = _xy(self.ev["attrs"].iloc[self.rows(typ)])
+            self._xy[typ] = lang.xy_columns(self.ev["attrs"].iloc[self.rows(typ)])
         return self._xy[typ]
 
 
@@ -244,40 +257,27 @@ def _chain_episodes(a: np.ndarray, b: np.ndarray, t0: np.ndarray, t1: np.ndarray
 
 # -- patterns ---------------------------------------------------------------------------------
 
-def _xy(attrs: pd.Series) -> tuple[np.ndarray, np.ndarray]:
-    """attrs x_m / y_m of the selected events (NaN where absent), converted by Arrow in one pass."""
-    import pyarrow as pa
-
-    try:
-        st = pa.array(attrs.tolist(), from_pandas=True)
-        out = []
-        for k in ("x_m", "y_m"):
-            if pa.types.is_struct(st.type) and st.type.get_field_index(k) >= 0:
-                f = st.field(k).cast(pa.float64())
-                out.append(np.asarray(f.to_numpy(zero_copy_only=False), dtype=np.float64))
-            else:
-                out.append(np.full(len(attrs), np.nan))
-        return out[0], out[1]
-    except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError):
-        # attributes of mixed kinds under one key: read them one by one
-        x = np.array([a.get("x_m", np.nan) if isinstance(a, dict) else np.nan for a in attrs], dtype=np.float64)
-        y = np.array([a.get("y_m", np.nan) if isinstance(a, dict) else np.nan for a in attrs], dtype=np.float64)
-        return x, y
-
-
 def _bound_table(pre: _Prepared, c: Composite, bnd) -> pd.DataFrame:
     """The events a binding may take: rows `i` of the frame (ascending), times, track codes, position."""
     rows = pre.rows(bnd.type)
     ok = pre.class_ok(pre.a[rows], c.role_classes(bnd.actor))
     if bnd.other:
         ok &= pre.class_ok(pre.b[rows], c.role_classes(bnd.other)) & (pre.b[rows] >= 0)
+    if bnd.objects or bnd.object_kinds:
+        ok &= lang.object_mask(pre, rows, bnd)
+    if bnd.where:
+        ok &= lang.pred_mask(pre.ev, rows, bnd.where)
     x, y = pre.xy(bnd.type)
     idx = rows[ok]
     o = np.argsort(idx, kind="stable")
     idx = idx[o]
     return pd.DataFrame({"i": idx, "t0": pre.t0[idx], "t1": pre.t1[idx], "a": pre.a[idx],
                          "b": pre.b[idx] if bnd.other else np.full(len(idx), -1, np.int64),
-                         "x": x[ok][o], "y": y[ok][o]})
+                         "x": x[ok][o], "y": y[ok][o], "obj": pre.obj[idx] if _binds_objects(c) else np.full(len(idx), -1, np.int64)})
+
+
+def _binds_objects(c: Composite) -> bool:
+    return bool(c.object) or any(b.same_object for b in c.events)
 
 
 def _join(tables: dict, c: Composite) -> pd.DataFrame:
@@ -295,6 +295,8 @@ def _join(tables: dict, c: Composite) -> pd.DataFrame:
         frm = [f'e_{first.label} AS "{first.label}"']
         seen = [first]
         for bnd in c.events[1:]:
+            if bnd.absence is not None:
+                continue
             L = bnd.label
             sql.append(f'"{L}".i AS "i_{L}"')
             cond = []
@@ -320,6 +322,8 @@ def _join(tables: dict, c: Composite) -> pd.DataFrame:
             else:
                 cond.append(f'"{L}".t0 <= "{first.label}".t1 + {W}')
                 cond.append(f'"{L}".t1 >= "{first.label}".t0 - {W}')
+            if bnd.same_object:
+                cond.append(f'"{L}".obj = "{bnd.same_object}".obj AND "{L}".obj >= 0')
             join = "LEFT JOIN" if bnd.optional else "JOIN"
             frm.append(f'{join} e_{L} AS "{L}" ON ' + " AND ".join(cond))
             seen.append(bnd)
@@ -372,13 +376,15 @@ def _holds(k: Constraint, cols: dict) -> np.ndarray:
 def _pattern(pre: _Prepared, c: Composite) -> pd.DataFrame:
     ev = pre.ev
     tables = {b.label: _bound_table(pre, c, b) for b in c.events}
-    if any(len(tables[b.label]) == 0 for b in c.events if not b.optional):
+    absent = [b for b in c.events if b.absence is not None]
+    present_b = [b for b in c.events if b.absence is None]
+    if any(len(tables[b.label]) == 0 for b in present_b if not b.optional):
         return pd.DataFrame()
     cand = _join(tables, c)
     if not len(cand):
         return pd.DataFrame()
     cols = {}
-    for b in c.events:
+    for b in present_b:
         t = tables[b.label]
         ti = t["i"].to_numpy(np.int64)
         ii = cand[f"i_{b.label}"]
@@ -394,6 +400,7 @@ def _pattern(pre: _Prepared, c: Composite) -> pd.DataFrame:
             "t0": take("t0", np.nan, np.float64), "t1": take("t1", np.nan, np.float64),
             "x": take("x", np.nan, np.float64), "y": take("y", np.nan, np.float64),
             "a": take("a", -1, np.int64), "b": take("b", -1, np.int64) if b.other else None,
+            "obj": take("obj", -1, np.int64),
         }
     n = len(cand)
     held = np.zeros((len(c.constraints), n), bool)
@@ -404,10 +411,12 @@ def _pattern(pre: _Prepared, c: Composite) -> pd.DataFrame:
     ok = held[req].all(axis=0) & (held.sum(axis=0) >= need) if len(c.constraints) else np.ones(n, bool)
     # the roles' tracks
     role_track = {}
-    for b in c.events:
+    for b in present_b:
         for role, col in ((b.actor, "a"), (b.other, "b")):
             if role and role not in role_track and not b.optional:
                 role_track[role] = cols[b.label][col]
+    for b in absent:  # no such event in the window: a row with one fails
+        ok &= ~lang.absent_mask(pre, c, b, tables[b.label], cols, role_track)
     if c.interval[0] in ("union", "intersection"):
         s = np.vstack([cols[lab]["t0"] for lab in c.interval[1:]])
         e = np.vstack([cols[lab]["t1"] for lab in c.interval[1:]])
@@ -419,6 +428,11 @@ def _pattern(pre: _Prepared, c: Composite) -> pd.DataFrame:
         ok &= (te - ts) >= c.t_min_s * NS
     if c.symmetric:
         ok &= pre.rank[role_track[c.track_a]] < pre.rank[role_track[c.track_b]]
+    if c.tracks:
+        from .composite_tracks import track_mask
+
+        spans = {"": (ts, te), **{b.label: (cols[b.label]["t0"], cols[b.label]["t1"]) for b in present_b}}
+        ok = track_mask(c.tracks, pre.names, role_track, spans, ok, pre.classes, pre.track_data)
     sel = np.flatnonzero(ok)
     if not len(sel):
         return pd.DataFrame()
@@ -432,6 +446,9 @@ def _pattern(pre: _Prepared, c: Composite) -> pd.DataFrame:
     # one composite per episode of the same actors: overlapping candidates (or closer than
     # max_gap) are merged; the best-scoring one gives the interval's constraints
     keys = [f"r_{r}" for r in order]
+    if c.object:  # a composite with an object: one episode per object too
+        res["r__obj"] = cols[c.object]["obj"][res["row"].to_numpy()]
+        keys.append("r__obj")
     res = res.sort_values(keys + ["ts", "te"], kind="stable").reset_index(drop=True)
     same = np.ones(len(res), bool)
     for k in keys:
@@ -445,27 +462,39 @@ def _pattern(pre: _Prepared, c: Composite) -> pd.DataFrame:
     new = ~same | (res["ts"].to_numpy(np.int64) > prev_max + int(c.max_gap_s * NS))
     res["ep"] = np.cumsum(new)
     agg = res.groupby("ep").agg(ts=("ts", "min"), te=("te", "max"), score=("score", "max"))
-    best = res.loc[res.groupby("ep")["score"].idxmax()].set_index("ep")
-    used = np.unique(np.concatenate([cols[b.label]["i"][sel][cols[b.label]["present"][sel]] for b in c.events]))
+    best = res.loc[res.groupby("ep")["score"].idxmax()].set_index("ep").loc[agg.index]
+    used = np.unique(np.concatenate([cols[b.label]["i"][sel][cols[b.label]["present"][sel]] for b in present_b]))
     sid_of = dict(zip(used, support_ids(ev.iloc[used])))  # ids of the supporting events only
     rows = []
-    members_of_ep = res.groupby("ep")["row"].apply(list)
-    for ep, r in agg.iterrows():  # a loop over recognised episodes (few)
-        bst = best.loc[ep]
-        tracks = [str(pre.names[int(bst[f"r_{x}"])]) for x in order]
+    ep_rows = res.groupby("ep")["row"].apply(list).loc[agg.index].tolist()
+    # plain arrays: the loop below runs once per recognised episode
+    role_codes = [best[f"r_{x}"].to_numpy(np.int64) for x in order]
+    best_row = best["row"].to_numpy(np.int64)
+    ts_v, te_v, sc_v = agg["ts"].to_numpy(np.int64), agg["te"].to_numpy(np.int64), agg["score"].to_numpy(np.float64)
+    per_b = [(b.label, cols[b.label]["i"], cols[b.label]["present"], cols[b.label]["t0"]) for b in present_b]
+    names = [f"{k.relation}({k.a},{k.b})" for k in c.constraints]
+    absent_names = {f"absent({b.label})": True for b in absent}
+    obj_i = cols[c.object]["i"] if c.object else None
+    for q in range(len(agg)):  # a loop over recognised episodes
+        tracks = [str(pre.names[rc[q]]) for rc in role_codes]
         sup = {}
-        for row in members_of_ep[ep]:
-            for b in c.events:
-                i = cols[b.label]["i"][row]
-                if cols[b.label]["present"][row] and sid_of[i] not in sup:
-                    sup[str(sid_of[i])] = (int(cols[b.label]["t0"][row]), b.label)
+        for row in ep_rows[q]:
+            for lab, ii, pr, t0c in per_b:
+                if pr[row]:
+                    sid = str(sid_of[ii[row]])
+                    if sid not in sup:
+                        sup[sid] = (int(t0c[row]), lab)
         order_s = sorted(sup, key=lambda x: (sup[x][0], x))  # in time order, whatever the input's order
-        sup, sup_types = order_s, [sup[x][1] for x in order_s]
-        hb = held[:, int(bst["row"])]
-        attrs = {"roles": list(order), "support": sup, "support_labels": sup_types,
-                 "constraints": {f"{k.relation}({k.a},{k.b})": bool(h) for k, h in zip(c.constraints, hb)},
-                 "duration_s": (int(r["te"]) - int(r["ts"])) / NS}
-        rows.append({"type": c.type, "t_start_ns": int(r["ts"]), "t_end_ns": int(r["te"]), "track_a": tracks[0],
-                     "track_b": tracks[1] if c.track_b else None, "object": None, "members": tracks,
-                     "attrs": attrs, "score": float(r["score"])})
+        hb = held[:, best_row[q]]
+        attrs = {"roles": list(order), "support": order_s, "support_labels": [sup[x][1] for x in order_s],
+                 "constraints": {**dict(zip(names, hb.tolist())), **absent_names},
+                 "duration_s": int(te_v[q] - ts_v[q]) / NS}
+        obj = None
+        if c.object:
+            o = pre.obj_name[obj_i[best_row[q]]]
+            obj = o if isinstance(o, str) else None
+            attrs["object_from"] = c.object
+        rows.append({"type": c.type, "t_start_ns": int(ts_v[q]), "t_end_ns": int(te_v[q]), "track_a": tracks[0],
+                     "track_b": tracks[1] if c.track_b else None, "object": obj, "members": tracks,
+                     "attrs": attrs, "score": float(sc_v[q])})
     return pd.DataFrame(rows)
