@@ -245,7 +245,9 @@ def _crossing_t(b, geom, before, after, code):
     w = np.nan_to_num(w, nan=1.0)
     t0 = b.t_last[bi]
     out = t_after.copy()
-    out[ok] = t0 + np.round(w * (t_after[ok] - t0)).astype(np.int64)
+    # whole microseconds (the store's resolution): the weight's last bits depend on how the
+    # positions were summed, which differs between one run and windowed runs of the same data
+    out[ok] = t0 + np.round(w * (t_after[ok] - t0) / 1000.0).astype(np.int64) * 1000
     return out
 
 
