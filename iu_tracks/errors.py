@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 
 class IuTracksError(Exception):
     """Base of every error iu-tracks raises on purpose (exit status 1 on the command line)."""
@@ -43,6 +45,7 @@ class EnvironmentFault(IuTracksError):
 # DuckDB's errors that are the machine's (a file it cannot read or write, no memory); any other
 # DuckDB error (a binder, parser or internal error) is a bug and keeps its traceback
 _DUCKDB_FAULTS = ("IOException", "PermissionException", "OutOfMemoryException")
+_FULL = re.compile(r"disk is full|no space left", re.IGNORECASE)
 
 
 def environment_fault(exc: BaseException) -> EnvironmentFault | None:
@@ -60,10 +63,12 @@ def environment_fault(exc: BaseException) -> EnvironmentFault | None:
             text += ": " + " -> ".join(where)
     elif duckdb is not None and isinstance(exc, tuple(getattr(duckdb, n) for n in _DUCKDB_FAULTS)):
         text = str(exc)
+    elif duckdb is not None and isinstance(exc, duckdb.Error) and _FULL.search(str(exc)):
+        text = str(exc)  # SQLite's "database or disk is full" through the catalog, whatever its class
     elif isinstance(exc, MemoryError):
         text = f"not enough memory{f' ({exc})' if str(exc) else ''}"
     else:
         return None
-    if getattr(exc, "errno", None) == errno.ENOSPC or "no space left" in text.lower() or "disk is full" in text.lower():
+    if getattr(exc, "errno", None) == errno.ENOSPC or _FULL.search(text):
         text = f"the disk is full ({text})"
     return EnvironmentFault(text)

@@ -72,7 +72,7 @@ def test_disk_full_during_ingest_is_an_error_and_the_store_stays(small_disk, tmp
     before = content(store)
     p = run_main(capsys, "ingest", store, f, "--sensor", "cam", "--format", "mot", "--fps", "10", "--start", START)
     assert p.returncode == 1, p.stderr
-    assert "error: the disk is full" in p.stderr and "Traceback" not in p.stderr
+    assert "the disk is full" in p.stderr and "nothing was changed" in p.stderr and "Traceback" not in p.stderr
     assert content(store) == before
     # room again: the same command lands the file (it was not marked as ingested)
     small = tmp_path / "small.txt"
@@ -185,7 +185,7 @@ def test_a_store_on_a_read_only_file_system(small_disk, tmp_path, capsys):
         for argv in (["ingest", store, f, "--sensor", "cam", "--format", "mot", "--fps", "10", "--start", START],
                      ["forget", store, "--ingest", "ingest-x"], ["extract", store]):
             r = run_main(capsys, *argv)
-            assert r.returncode == 1 and "Read-only file system" in r.stderr and "Traceback" not in r.stderr, r.stderr
+            assert r.returncode == 1 and "read-only file system" in r.stderr.lower() and "Traceback" not in r.stderr, r.stderr
     finally:
         subprocess.run(["mount", "-o", "remount,rw", str(small_disk)], check=False)
     assert content(store)[:3] == (0, 0, 0)

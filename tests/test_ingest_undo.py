@@ -277,7 +277,7 @@ def test_a_nul_byte_in_a_track_id_rejects_its_line_only(store, tmp_path):
     f = tmp_path / "nul.csv"
     f.write_bytes(b"frame,id,x,y\n1,a\x00b,1.0,2.0\n2,ok,1.5,2.0\n3,ok,2.0,2.0\n")
     p = run_cli("ingest", store, f, "--sensor", "cam", "--profile", prof, "--start", START, check=3)
-    assert f"{f}:2: track id holds a NUL character" in p.stderr and "Traceback" not in p.stderr
+    assert f"{f}:2: " in p.stderr and "no control characters" in p.stderr and "Traceback" not in p.stderr
     assert q(store, "SELECT track_id, count(*) FROM observations GROUP BY 1") == [("cam:ok", 2)]
     assert np.array_equal(q(store, "SELECT n_rejected FROM ingests"), [(1,)])
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import errno
 import fcntl
 import json
 import logging
@@ -25,7 +24,7 @@ from pathlib import Path
 
 import duckdb
 
-from ..errors import LockedError, StoreError
+from ..errors import EnvironmentFault, LockedError, StoreError, environment_fault
 from . import extensions
 from .schema import SCHEMA_VERSION, create_statements
 
@@ -134,8 +133,20 @@ def _attach(con: duckdb.DuckDBPyConnection, store: Path, read_only: bool, as_of:
     try:
         con.execute(attach_statement(store, read_only, as_of, location))
     except duckdb.Error as exc:
+        if (location or Location()).catalog_dsn is None and _read_only_fs(store):
+            # SQLite's WAL needs its -shm file beside the catalog, even to read
+            raise EnvironmentFault(f"cannot open the store {store}: it is on a read-only file system, and its "
+                                   "SQLite catalog (WAL mode) needs to write beside itself even to be read; "
+                                   "copy the store to a writable place") from None
         raise StoreError(f"cannot open the store {store}: {exc}") from None
     con.execute(f"USE {CATALOG}")
+
+
+def _read_only_fs(store: Path) -> bool:
+    try:
+        return bool(os.statvfs(store).f_flag & os.ST_RDONLY)
+    except OSError:
+        return False
 
 
 def _sql_str(s: str) -> str:
@@ -247,6 +258,9 @@ def writer(store, command: str | None = None, scope: str | None = None):
     store = Path(store).resolve()
     loc = Location.from_meta(check_store(store))
     command = command or " ".join(["iu-tracks", *sys.argv[1:]])
+    if loc.catalog_dsn is None and _read_only_fs(store):
+        raise EnvironmentFault(f"the store {store} is on a read-only file system: nothing can be written there "
+                               "(reading works: sql, query, replay)")
     with _lock_for(store, loc, command, scope):
         if loc.catalog_dsn is None and loc.data_path is None:
             _relative_data_path(store)
@@ -260,33 +274,25 @@ def writer(store, command: str | None = None, scope: str | None = None):
             with contextlib.suppress(duckdb.Error):  # a full disk may fail the rollback too: nothing was committed
                 con.execute("ROLLBACK")
             con.close()
-            if _environment_fault(exc):
-                raise StoreError(f"writing the store {store} failed, nothing was changed: {_fault_text(exc)}") from None
+            fault = environment_fault(exc)
+            if fault is not None:
+                raise EnvironmentFault(f"writing the store {store} failed, nothing was changed: {fault}") from None
             raise
         try:
             con.execute("COMMIT")
         except duckdb.Error as exc:
             if is_conflict(exc):
                 raise
-            raise StoreError(f"the commit to the store {store} failed, nothing was changed: {_fault_text(exc)}") from None
+            fault = environment_fault(exc)
+            raise EnvironmentFault(f"the commit to the store {store} failed, nothing was changed: "
+                                   f"{fault if fault is not None else _first_line(exc)}") from None
         finally:
             con.close()
 
 
-def _environment_fault(exc: BaseException) -> bool:
-    """A fault of the machine, not of the input: a full disk, an I/O or permission error."""
-    if isinstance(exc, OSError):
-        return exc.errno in _STORE_ERRNOS or "No space left" in str(exc)
-    return isinstance(exc, (duckdb.IOException, duckdb.PermissionException)) or (
-        isinstance(exc, duckdb.Error) and "disk is full" in str(exc))
-
-
-_STORE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EROFS, errno.EFBIG}
-
-
-def _fault_text(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-    return text + (" (no space left on the device)" if "space" not in text and "full" in text.lower() else "")
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def is_conflict(exc: BaseException) -> bool:
