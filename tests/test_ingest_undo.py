@@ -82,10 +82,11 @@ def snapshot(store) -> dict:
 
 @pytest.fixture
 def two_files(tmp_path):
-    """A: track 1 for 10 minutes (1 fps); B: track 1 goes on for 100 s more, track 2 for 2 minutes."""
+    """A: track 1 for 10 minutes (1 fps, walking at 1 m/s: no STOP holds the watermark back); B: track 1
+    goes on for 100 s more, track 2 for 2 minutes."""
     a, b = tmp_path / "a.txt", tmp_path / "b.txt"
-    a.write_text(mot((f, 1, 100 + f * 0.5, 200) for f in range(1, 601)))
-    b.write_text(mot([(f, 1, 100 + f * 0.5, 200) for f in range(601, 701)] +
+    a.write_text(mot((f, 1, 100 + f * 1.0, 200) for f in range(1, 601)))
+    b.write_text(mot([(f, 1, 100 + f * 1.0, 200) for f in range(601, 701)] +
                      [(f, 2, 400, 100 + f * 0.3) for f in range(60, 181)]))
     return a, b
 

@@ -94,6 +94,7 @@ def test_the_commands_report_their_phases_when_not_on_a_terminal(store, tmp_path
     p = run_cli("replay", store, "-o", tmp_path / "r.rrd", check=0)
     assert re.search(r"^replay: done in \d+\.\d s \(\d+ rows", p.stderr, re.M), p.stderr
     p = run_cli("compact", store, check=0)
-    assert "compact: merge_adjacent_files" in p.stderr and "compact: done in" in p.stderr
+    assert "compact: rewrite observations" in p.stderr and "compact: expire_snapshots" in p.stderr
+    assert "compact: done in" in p.stderr
     p = run_cli("extract", store, "-q", check=0)
     assert p.stderr == "" and p.stdout == ""

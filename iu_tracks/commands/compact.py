@@ -84,6 +84,8 @@ def compact(store, keep_days: float, grace_hours: float, progress=None) -> dict:
     for table in tables:
         # transact: on a shared catalog a writer committing meanwhile makes the step run again
         transact(store, lambda con, t=table: _rewrite_small(con, t), "iu-tracks compact", scope="compact")
+        if progress is not None:  # an iu_tracks.progress.Progress: one step per table
+            progress.step(f"rewrite {table}")
     keep_s = max(keep_days * 86400.0, grace_hours * 3600.0)
     steps = [  # each its own transaction: DuckLake commits changes or a compaction, not both
         (f"CALL ducklake_expire_snapshots('{CATALOG}', older_than => now() - to_seconds(?))", [keep_s]),
