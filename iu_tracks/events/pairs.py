@@ -84,9 +84,14 @@ def resample(b, track_mask) -> dict:
         return v[j] + (v[j2] - v[j]) * w
 
     vx, vy = np.nan_to_num(lerp(m["vx"])), np.nan_to_num(lerp(m["vy"]))
+    # observed: the tick is on a sample or between two samples closer than a data gap (of the
+    # segment's own spacing: a sparse tracker's every spacing is no gap)
+    n_seg = np.maximum(sl - sf, 1)
+    gap_ns = np.maximum(b.rules.base("type2").data_gap_s * NS, 3.0 * (b.t[sl] - b.t[sf]) / n_seg)
+    obs = (span < gap_ns[owner]) | (T == b.t[j])
     # speed NaN where either neighbour's speed is one-sided (rules then hold their state)
     return {"k": k, "x": lerp(m["xm"]), "y": lerp(m["ym"]), "vx": vx, "vy": vy,
-            "sp": lerp(m["speed_q"]), "track": b.code[j], "seg": sidx, "dt": dt}
+            "sp": lerp(m["speed_q"]), "track": b.code[j], "seg": sidx, "dt": dt, "obs": obs}
 
 
 def _pack(tb, cx, cy):
@@ -229,10 +234,12 @@ def _pair_param(b, section, name, ta, tb):
     return np.where(same, per_track[ta], base)
 
 
-def _pair_runs(pair_key, k, on, off, merge_ticks, min_ticks):
+def _pair_runs(pair_key, k, on, off, merge_ticks, min_ticks, hold=None):
     """Runs of the hysteresis state of each pair over ticks (absent ticks are off).
 
     Inputs are sorted by (pair_key, k). Returns (start, end) positions of the runs kept.
+    `hold` = (g, ta, tb): runs are also joined through a break of up to `[type2] hold_max_s`
+    whose ticks where both tracks are observed number at most the merge gap (`_unobserved`).
     """
     gs = A.group_starts(pair_key)
     gs[1:] |= (k[1:] != k[:-1] + 1)
@@ -243,12 +250,43 @@ def _pair_runs(pair_key, k, on, off, merge_ticks, min_ticks):
     # merge runs of the same pair separated by a short gap (measured in ticks)
     pk = pair_key
     gap = k[s[1:]] - k[e[:-1]]
+    if hold is not None:
+        g, ta, tb, hold_ticks = hold
+        # a break's unobserved ticks (either track without data) do not count towards its length
+        cand = np.flatnonzero((pk[s[1:]] == pk[e[:-1]]) & (gap > merge_ticks[s[1:]]) & (gap <= hold_ticks))
+        if len(cand):
+            gap = gap.copy()
+            q = e[:-1][cand]
+            gap[cand] -= _unobserved(g, ta[q], tb[q], k[q] + 1, gap[cand] - 1)
     join = (pk[s[1:]] == pk[e[:-1]]) & (gap <= merge_ticks[s[1:]])
     keep = np.r_[True, ~join]
     last = np.r_[np.flatnonzero(keep)[1:] - 1, len(s) - 1]
     s, e = s[keep], e[last]
     ok = (k[e] - k[s]) >= min_ticks[s]
     return s[ok], e[ok]
+
+
+def _hold(b, g, ta, tb):
+    """The `hold` argument of `_pair_runs` for pairs (ta, tb) on grid `g` (None: off)."""
+    hold_s = b.rules.base("type2").hold_max_s
+    return None if hold_s <= 0 else (g, ta, tb, int(np.floor(hold_s * NS / g["dt"] + 1e-9)))
+
+
+def _unobserved(g, ta, tb, k0, n):
+    """Per break: how many of the ticks k0 .. k0 + n - 1 have track ta or track tb unobserved
+    (no grid sample there, e.g. between two segments, or a tick inside a data gap)."""
+    owner, off = A.expand_ranges(np.zeros(len(n), np.int64), np.maximum(n, 0))
+    kk = k0[owner] + off
+    kmin = min(int(g["k"].min()), int(kk.min(initial=g["k"].min())))
+    key = g["track"].astype(np.int64) * (1 << 33) + (g["k"] - kmin)  # sorted: track, then tick
+
+    def seen(t):
+        q = t[owner].astype(np.int64) * (1 << 33) + (kk - kmin)
+        pos = np.minimum(np.searchsorted(key, q), len(key) - 1)
+        return (key[pos] == q) & g["obs"][pos]
+
+    blind = ~(seen(ta) & seen(tb))
+    return np.bincount(owner, weights=blind, minlength=len(n)).astype(np.int64)
 
 
 def _meet(b, g, out):
@@ -281,7 +319,7 @@ def _meet(b, g, out):
     on = (d <= pp("d_meet_m")) & (spa <= v_max) & (spb <= v_max)
     off = (d > pp("d_leave_m")) | (spa > v_leave) | (spb > v_leave)
     s, e = _pair_runs(pk, k, on, off, np.floor(pp("merge_gap_s") * NS / dt + 1e-9).astype(np.int64),
-                      np.ceil(pp("t_min_s") * NS / dt - 1e-9).astype(np.int64))
+                      np.ceil(pp("t_min_s") * NS / dt - 1e-9).astype(np.int64), _hold(b, g, ta, tb))
     if not len(s):
         return
     # closest approach within each run
@@ -370,7 +408,7 @@ def _follow(b, g, out):
     on = np.ones(len(f), bool)
     pp = lambda name: _pair_param(b, "FOLLOW", name, tf, tl)  # noqa: E731
     s, e = _pair_runs(pk, k, on, ~on, np.floor(pp("merge_gap_s") * NS / dt + 1e-9).astype(np.int64),
-                      np.ceil(pp("t_min_s") * NS / dt - 1e-9).astype(np.int64))
+                      np.ceil(pp("t_min_s") * NS / dt - 1e-9).astype(np.int64), _hold(b, g, tf, tl))
     if not len(s):
         return
     # gap: distance to the leader at the same tick, where the leader has a sample then

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import arrays as A
-from .pairs import _pair_param, _pair_runs, _pairable, same_tick_pairs
+from .pairs import _hold, _pair_param, _pair_runs, _pairable, same_tick_pairs
 
 NS = A.NS
 
@@ -63,7 +63,7 @@ def alongside(b, g, out) -> None:
     ticks = lambda name: np.ceil(pp(name) * NS / dt - 1e-9).astype(np.int64)  # noqa: E731
     t_cut = ticks("t_min_cut_s")
     s, e = _pair_runs(pk, k, on, off, np.floor(pp("merge_gap_s") * NS / dt + 1e-9).astype(np.int64),
-                      np.minimum(t_cut, ticks("t_min_s")))
+                      np.minimum(t_cut, ticks("t_min_s")), _hold(b, g, ta, tb))
     # a run cut by a track's (segment's) first or last tick was ended by the tracker losing one of
     # the two, not by their parting: it needs only t_min_cut (fragmented tracks keep their walks)
     seg_first, seg_last = _segment_ticks(g)
