@@ -46,7 +46,9 @@ def _stop(b, out) -> None:
     radius = b.sample_param("STOP", "radius_m")
     if np.any(np.asarray(radius) > 0) and len(s):
         s, e = _extend_runs(b, s, e, seg, radius)
-    s, e = A.merge_runs(s, e, b.t_first, seg, _ns(b.sample_param("STOP", "merge_gap_s")), b.t_last)
+    merge_ns = _ns(b.sample_param("STOP", "merge_gap_s"))
+    s, e = A.merge_runs(s, e, b.t_first, seg, merge_ns, b.t_last)
+    s, e = _hold_across_segments(b, s, e, seg, merge_ns)
     dur = b.t_last[e] - b.t_first[s]
     keep = dur >= _ns(_at(b.sample_param("STOP", "t_min_s"), s))
     s, e = s[keep], e[keep]
@@ -63,6 +65,34 @@ def _stop(b, out) -> None:
     attrs = [{"x_m": x, "y_m": y, "duration_s": d}
              for x, y, d in zip(px.tolist(), py.tolist(), ((b.t_last[e] - b.t_first[s]) / NS).tolist())]
     out.add("STOP", b.t_first[s], b.t_last[e], b.code[s], attrs=attrs, score=score)
+
+
+def _hold_across_segments(b, s, e, seg, merge_ns):
+    """Join a stop that ends at its segment's last bin with one of the same track that begins at the
+    next segment's first bin (each within merge_gap of the edge), across a gap of at most
+    STOP.hold_max_s, where the two stops' mean positions are within STOP.hold_d_m."""
+    if len(s) < 2:
+        return s, e
+    m = b.motion
+    a, c = e[:-1], s[1:]
+    hold_ns = _ns(_at(b.sample_param("STOP", "hold_max_s"), c))
+    if not np.any(hold_ns > 0):
+        return s, e
+    sf = np.flatnonzero(m["seg_start"])
+    sl = np.r_[sf[1:] - 1, b.n - 1]
+    cw = A.cumsum0(b.w)
+    x0, y0 = m["xm"][0], m["ym"][0]
+    cx, cy = A.cumsum0(b.w * (m["xm"] - x0)), A.cumsum0(b.w * (m["ym"] - y0))
+    nw = cw[e + 1] - cw[s]
+    px, py = (cx[e + 1] - cx[s]) / nw, (cy[e + 1] - cy[s]) / nw
+    mg_a, mg_c = _at(merge_ns, a), _at(merge_ns, c)
+    join = ((b.code[a] == b.code[c]) & (seg[c] == seg[a] + 1)
+            & (b.t_last[sl[seg[a]]] - b.t_last[a] <= mg_a) & (b.t_first[c] - b.t_first[sf[seg[c]]] <= mg_c)
+            & (b.t_first[c] - b.t_last[a] <= hold_ns)
+            & (np.hypot(px[1:] - px[:-1], py[1:] - py[:-1]) <= _at(b.sample_param("STOP", "hold_d_m"), c)))
+    keep = np.r_[True, ~join]
+    last = np.r_[np.flatnonzero(keep)[1:] - 1, len(s) - 1]
+    return s[keep], e[last]
 
 
 def _extend_runs(b, s, e, seg, radius):

@@ -101,6 +101,10 @@ class Stop:
     merge_gap_s: float = P(1.0, "s", "two stops of one track closer in time than this are one stop")
     radius_m: float = P(0.0, "m", "a stop grows over the neighbouring samples within this distance of its "
                         "position (sparse fixes: the first and last fix of a dwell); 0 = off")
+    hold_max_s: float = P(10.0, "s", "a stop holds through a data gap up to this long that breaks the track "
+                          "into two segments (motion.gap_max_s) when both sides stop at its edges, at one spot "
+                          "(hold_d_m): the mover was not seen leaving; 0 = off")
+    hold_d_m: float = P(2.0, "m", "... the two sides' mean positions at most this far apart", positive=True)
 
 
 @dataclass(frozen=True)

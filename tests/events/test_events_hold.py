@@ -69,3 +69,17 @@ def test_a_break_while_both_are_observed_is_kept():
     # longer than hold_max: kept apart
     s, e = pairs._pair_runs(pk, kk, on, ~on, merge, tmin, (_grid(tr, both, seen), ta, tb, 8))
     assert len(s) == 2
+
+
+def test_a_stop_across_a_segment_break_is_one_stop():
+    """A walker stands 30 s and is lost for 8 s of it (> motion.gap_max_s: two segments): one STOP,
+    at the spot; a walker lost 8 s while standing who reappears 5 m away has stopped twice."""
+    for shift, n_stops in ((0.0, 1), (5.0, 2)):
+        sc = S.Scene()
+        m = sc.add(S.mover("cam:1", "person", 0, (0, 0), 90, [("cruise", 10, 1.4), ("ramp", 0, 1.5), ("hold", 30),
+                                                              ("ramp", 1.4, 1.5), ("cruise", 10, 1.4)], v0=1.4))
+        S.with_gap(m, 18.0, 26.0)
+        m.x = np.where((m.t - m.t[0]) / S.NS > 26.0, m.x + shift, m.x)
+        obs, tracks = sc.observations(np.random.default_rng(0), noise_m=0.3, dropout=0.1)
+        ev = extract(obs, tracks, sc.objects_frame(), RULES)
+        assert (ev["type"] == "STOP").sum() == n_stops, (shift, ev[ev["type"] == "STOP"])
