@@ -18,11 +18,12 @@ NO_CLASS = TrackerModel(gap_s=4.0, max_gaps=2, new_id=True, dropout=0.3, noise_m
 # setting, floor on every type's F1, floors of the types measured lower, IDF1 floor
 CORNERS = [
     pytest.param(CLEAN, 0.95, {}, 0.99, id="clean"),  # measured: every type 1.000, IDF1 1.000
-    pytest.param(TARGET, 0.95, {}, 0.98, id="gap4-newids-drop30-0.3m-class"),  # 1.000, IDF1 0.994
-    # no class column: every track is `unknown`, so CONVOY (vehicles) cannot fire until class
-    # inference lands, and the cars get the people's FOLLOW thresholds (d_path 1.5 m, not 2.0):
-    # one FOLLOW of the column comes out split (0.857)
-    pytest.param(NO_CLASS, 0.95, {"CONVOY": 0.0, "FOLLOW": 0.85}, 0.98, id="gap4-newids-drop30-0.3m-noclass"),
+    pytest.param(TARGET, 0.95, {}, 0.98, id="gap4-newids-drop30-0.3m-class"),  # 1.000, IDF1 1.000
+    # no class column: every track is `unknown`, and the cars get the people's FOLLOW thresholds
+    # (d_path 1.5 m, not 2.0); the FOLLOW that split there (0.857) holds through the follower's
+    # data gap ([type2] hold_max_s): measured every type 1.000 (CONVOY too; its floor stays 0 as
+    # CONVOY of unknown tracks is the composites' rule), IDF1 1.000
+    pytest.param(NO_CLASS, 0.95, {"CONVOY": 0.0}, 0.98, id="gap4-newids-drop30-0.3m-noclass"),
 ]
 
 
