@@ -1,0 +1,139 @@
+"""`compute_site_tracks`: the store's tracks of several sensors associated into `site_tracks`.
+
+Reads the smoothed states per (linked) sensor track and whole second, propagates each sensor's
+pixel noise through its model (iu_tracks.site.worldlines), associates, and replaces the
+`site_tracks` and `site_track_links` tables in one transaction. The whole store is associated
+each time (not incremental yet); the same store gives the same ids.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from datetime import datetime, timezone
+
+import numpy as np
+import pandas as pd
+
+from ..errors import InputError
+from ..store import transact
+from ..store.schema import TABLES
+from .worldlines import AssociationParams, associate, position_covariance, site_track_names
+
+log = logging.getLogger("iu_tracks")
+NS = 1_000_000_000
+
+
+def ensure_tables(con) -> None:
+    """Create the site-track tables in a store made before they existed (inside a writer transaction)."""
+    for table in ("site_tracks", "site_track_links"):
+        body = ", ".join(f'"{c}" {t}' for c, t, _ in TABLES[table])
+        con.execute(f'CREATE TABLE IF NOT EXISTS "{table}" ({body})')
+
+
+def read_per_second(con) -> pd.DataFrame:
+    """One row per (linked sensor track, whole UTC second): mean smoothed position (raw where no
+    smoothed one), velocity and image point."""
+    return con.execute("""
+        SELECT COALESCE(tr.linked_id, o.track_id) AS track, any_value(o.sensor) AS sensor,
+               any_value(COALESCE(tr.class, 'unknown')) AS cls,
+               CAST(floor(epoch_ns(o.t) / 1e9) AS BIGINT) AS s,
+               avg(COALESCE(o.x_smooth_m, o.x_m)) AS x, avg(COALESCE(o.y_smooth_m, o.y_m)) AS y,
+               avg(COALESCE(o.vx_mps, 0)) AS vx, avg(COALESCE(o.vy_mps, 0)) AS vy,
+               avg(o.u_px) AS u, avg(o.v_px) AS v
+        FROM observations o JOIN tracks tr ON tr.track_id = o.track_id
+        WHERE o.x_m IS NOT NULL AND o.y_m IS NOT NULL
+        GROUP BY 1, 4 ORDER BY 1, 4
+    """).fetch_df()
+
+
+def add_covariance(con, sec: pd.DataFrame, params: AssociationParams) -> pd.DataFrame:
+    """sec with cxx, cxy, cyy (m^2): each sensor's model Jacobian at the image point, or
+    ground_sigma_m for a sensor without one (or a second without an image point)."""
+    from ..ingest.sensors import sensor_model
+
+    cov = np.full((len(sec), 3), np.nan)
+    for name, idx in sec.groupby("sensor").indices.items():
+        uv = sec[["u", "v"]].to_numpy()[idx]
+        has = np.isfinite(uv).all(axis=1)
+        try:
+            model = sensor_model(con, name)
+            t = (sec["s"].to_numpy()[idx][has] * NS + NS // 2).astype(np.int64)
+            cov[idx[has]] = position_covariance(model, uv[has], t, params)
+        except InputError:  # a ground sensor: no image model
+            pass
+    g2, f2 = params.ground_sigma_m ** 2, params.floor_m ** 2
+    bad = ~np.isfinite(cov).all(axis=1)
+    cov[bad] = [g2 + f2, 0.0, g2 + f2]
+    return sec.assign(cxx=cov[:, 0], cxy=cov[:, 1], cyy=cov[:, 2])
+
+
+def _track_intervals(con) -> pd.DataFrame:
+    return con.execute("""
+        SELECT COALESCE(linked_id, track_id) AS track, min(sensor) AS sensor,
+               min(t_start) AS t_start, max(t_end) AS t_end, epoch_ns(min(t_start)) AS first_ns
+        FROM tracks GROUP BY 1
+    """).fetch_df()
+
+
+def site_track_rows(mem: pd.DataFrame, links: pd.DataFrame, intervals: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The site_tracks rows (and the links, named by their site track) from the association."""
+    from .worldlines import group_classes
+
+    m = mem.merge(intervals[["track", "t_start", "t_end", "first_ns"]], on="track")
+    names = site_track_names(m)
+    m["site_track_id"] = m["g"].map(names)
+    lk = links.assign(site_track_id=links["track_a"].map(m.set_index("track")["site_track_id"]))
+    score = lk.groupby("site_track_id")["score"].min()
+    m = m.sort_values(["g", "first_ns", "track"])
+    m["member"] = [{"track_id": a, "sensor": b, "t_start": c, "t_end": d}
+                   for a, b, c, d in zip(m["track"], m["sensor"], m["t_start"], m["t_end"])]
+    cls = group_classes(m)
+    g = m.groupby("site_track_id", sort=False)
+    rows = pd.DataFrame({
+        "class": g["g"].first().map(cls), "t_start": g["t_start"].min(), "t_end": g["t_end"].max(),
+        "n_members": g.size(), "sensors": g["sensor"].agg(lambda s: sorted(set(s))),
+        "members": g["member"].agg(list),
+    })
+    rows["score"] = score.reindex(rows.index).fillna(1.0)
+    return rows.reset_index(), lk
+
+
+def compute_site_tracks(store, params: AssociationParams = AssociationParams()) -> dict:
+    """Associate the store's tracks across sensors and replace its site tracks; returns counts."""
+    run_id = "associate-" + datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
+
+    def body(con):
+        ensure_tables(con)
+        sec = read_per_second(con)
+        if sec.empty:
+            mem = pd.DataFrame(columns=["track", "sensor", "cls", "t0", "t1", "g"])
+            links = pd.DataFrame(columns=["kind", "track_a", "track_b", "t0_s", "t1_s", "gap_s", "distance_m", "score"])
+        else:
+            mem, links = associate(add_covariance(con, sec, params), params)
+        rows, lk = site_track_rows(mem, links, _track_intervals(con))
+        rows["run_id"] = run_id
+        lk = lk.assign(run_id=run_id,
+                       t_start=pd.to_datetime(lk["t0_s"].astype("int64"), unit="s", utc=True),
+                       t_end=pd.to_datetime(lk["t1_s"].astype("int64"), unit="s", utc=True))
+        con.execute("DELETE FROM site_tracks")
+        con.execute("DELETE FROM site_track_links")
+        cols = [c for c, _, _ in TABLES["site_tracks"]]
+        con.register("_st", rows[cols])
+        con.execute(f"INSERT INTO site_tracks SELECT {', '.join(cols)} FROM _st")
+        lcols = [c for c, _, _ in TABLES["site_track_links"]]
+        con.register("_stl", lk[lcols])
+        con.execute(f"INSERT INTO site_track_links SELECT {', '.join(lcols)} FROM _stl")
+        kinds = lk["kind"].value_counts()
+        details = {"site_tracks": int(len(rows)), "multi_member": int((rows["n_members"] > 1).sum()),
+                   "overlaps": int(kinds.get("overlap", 0)), "handoffs": int(kinds.get("handoff", 0))}
+        now = datetime.now(timezone.utc)
+        con.execute("INSERT INTO runs (run_id, kind, started, finished, status, command, details) "
+                    "VALUES (?, 'associate', ?, ?, 'ok', 'associate', ?)", [run_id, now, now, json.dumps(details)])
+        return details
+
+    return transact(store, body, "associate", scope="extract")
+
+
+def sensor_count(con) -> int:
+    return int(con.execute("SELECT count(DISTINCT sensor) FROM tracks").fetchone()[0])

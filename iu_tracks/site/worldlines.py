@@ -1,0 +1,277 @@
+"""Cross-sensor association: the tracks of several sensors joined into site tracks (world-lines).
+
+Input: one row per (sensor track, whole second) with the smoothed ground state and its 2x2
+covariance (`per_second`); the covariance is the pixel noise propagated through the sensor model
+(first order: the image-to-ground Jacobian by central differences), so a far-field track of a
+camera is metres wide and a near-field one decimetres.
+
+- Overlapping views: candidate pairs of tracks of different sensors come from a spatio-temporal
+  index (same second, neighbouring ground cells), never all pairs. A candidate is tested over the
+  whole common time: the mean squared Mahalanobis distance of the two smoothed positions on the
+  1 s grid, chi-square gated. Accepted pairs are assigned one-to-one per time (scipy
+  `linear_sum_assignment` per connected group of a sensor pair, then again for the pairs whose
+  tracks do not overlap in time with the partners already chosen).
+- Hand-offs between views that do not overlap: the end of one (already associated) group to the
+  start of a group of another sensor, within `max_gap_s`, gated by a constant-velocity
+  prediction both ways (position covariance grown with the gap), assigned globally per hand-off
+  zone (a connected group of candidate hand-offs).
+
+A site track is named by its members' ids joined with '|' in order of first appearance; a site
+track with one member keeps that member's id.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.stats import chi2
+
+
+@dataclass(frozen=True)
+class AssociationParams:
+    """Parameters of the association, each with its unit."""
+
+    sigma_px: float = 2.0  # pixel noise of the georegistered image point (foot point), pixels
+    floor_m: float = 0.5  # least position standard deviation (model error, smoothing lag), metres
+    ground_sigma_m: float = 3.0  # position standard deviation of a sensor that reports ground positions
+    cell_m: float = 15.0  # ground cell of the spatio-temporal index; pairs farther apart at one second are not candidates
+    min_overlap_s: int = 2  # fewest common seconds for an overlap association
+    p_gate: float = 0.999  # chi-square gate probability
+    n_eff_max: int = 4  # most independent samples credited to an overlap (smoothed errors are correlated)
+    max_gap_s: float = 20.0  # longest hand-off gap, seconds
+    min_gap_s: float = -1.0  # hand-offs may start this much before the other track ends, seconds
+    q0_mps: float = 0.25  # velocity uncertainty of a constant-velocity prediction, m/s
+    q1: float = 0.1  # ... plus this fraction of the speed
+    gap_cost_per_s: float = 0.05  # tie-break: prefer short gaps (cost units per second)
+
+
+def _inv2(a, b, c):
+    """Inverse of [[a, b], [b, c]] as (a', b', c')."""
+    det = a * c - b * b
+    return c / det, -b / det, a / det
+
+
+def _mahal2(dx, dy, sxx, sxy, syy):
+    ia, ib, ic = _inv2(sxx, sxy, syy)
+    return ia * dx * dx + 2 * ib * dx * dy + ic * dy * dy
+
+
+def position_covariance(model, uv_px: np.ndarray, t_ns: np.ndarray | None, params: AssociationParams) -> np.ndarray:
+    """(N, 3) covariance (xx, xy, yy) of ground points georegistered from pixels (N, 2): sigma_px
+    propagated through the model's Jacobian (central differences, 1 px), plus floor_m^2."""
+    n = len(uv_px)
+    out = np.full((n, 3), np.nan)
+    if n == 0:
+        return out
+    steps = (np.array([1.0, 0.0]), np.array([0.0, 1.0]))
+    cols = []
+    for e in steps:
+        hi = model.image_to_ground(uv_px + e, t_ns)[:, :2]
+        lo = model.image_to_ground(uv_px - e, t_ns)[:, :2]
+        cols.append((hi - lo) / 2.0)
+    ju, jv = cols  # d(x, y)/du, d(x, y)/dv, metres per pixel
+    s2, f2 = params.sigma_px ** 2, params.floor_m ** 2
+    out[:, 0] = s2 * (ju[:, 0] ** 2 + jv[:, 0] ** 2) + f2
+    out[:, 1] = s2 * (ju[:, 0] * ju[:, 1] + jv[:, 0] * jv[:, 1])
+    out[:, 2] = s2 * (ju[:, 1] ** 2 + jv[:, 1] ** 2) + f2
+    return out
+
+
+def _assign(edges: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
+    """One-to-one choice among weighted edges (columns a, b, cost): linear_sum_assignment per
+    connected group (a group of one edge is taken as it is, without a solver call)."""
+    if edges.empty:
+        return edges
+    ia, ua = pd.factorize(edges[a])
+    ib, ub = pd.factorize(edges[b])
+    n = len(ua) + len(ub)
+    g = coo_matrix((np.ones(len(edges)), (ia, len(ua) + ib)), shape=(n, n))
+    _, comp = connected_components(g, directed=False)
+    e = edges.assign(_ia=ia, _ib=ib, _g=comp[ia])
+    size = e.groupby("_g")["_g"].transform("size")
+    keep = [e.index[size.to_numpy() == 1]]
+    for _, grp in e[size.to_numpy() > 1].groupby("_g"):
+        ra, rb = pd.factorize(grp["_ia"])[0], pd.factorize(grp["_ib"])[0]
+        big = grp["cost"].max() * 10 + 1e6  # a pair that is not a candidate is never chosen
+        m = np.full((ra.max() + 1, rb.max() + 1), big)
+        m[ra, rb] = grp["cost"].to_numpy()
+        r, c = linear_sum_assignment(m)
+        ok = m[r, c] < big
+        pick = pd.DataFrame({"_r": r[ok], "_c": c[ok]})
+        sel = pd.DataFrame({"_r": ra, "_c": rb, "_i": grp.index}).merge(pick, on=["_r", "_c"])
+        keep.append(pd.Index(sel["_i"]))
+    idx = keep[0].append(keep[1:]) if len(keep) > 1 else keep[0]
+    return edges.loc[idx.sort_values()]
+
+
+def overlap_candidates(sec: pd.DataFrame, params: AssociationParams) -> pd.DataFrame:
+    """Pairs (track_a, track_b) of different sensors (sensor_a < sensor_b) within one cell of each
+    other at some second: the same second and neighbouring cells of the ground grid."""
+    c = params.cell_m
+    key = sec[["track", "sensor", "s"]].assign(cx=np.floor(sec["x"] / c).astype(np.int64),
+                                                cy=np.floor(sec["y"] / c).astype(np.int64))
+    nb = [key.assign(cx=key["cx"] + dx, cy=key["cy"] + dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
+    near = key.merge(pd.concat(nb, ignore_index=True), on=["s", "cx", "cy"], suffixes=("_a", "_b"))
+    near = near[near["sensor_a"] < near["sensor_b"]]
+    return near[["track_a", "track_b"]].drop_duplicates().reset_index(drop=True)
+
+
+def overlap_tests(sec: pd.DataFrame, pairs: pd.DataFrame, params: AssociationParams) -> pd.DataFrame:
+    """Each candidate pair tested over its whole common time: n common seconds, mean squared
+    Mahalanobis distance, mean distance, gate and score (exp(-mean d2 / 2))."""
+    cols = ["track", "s", "x", "y", "cxx", "cxy", "cyy"]
+    a = pairs.merge(sec[cols].rename(columns={"track": "track_a"}), on="track_a")
+    ab = a.merge(sec[cols].rename(columns={"track": "track_b"}), on=["track_b", "s"], suffixes=("_a", "_b"))
+    dx, dy = ab["x_a"] - ab["x_b"], ab["y_a"] - ab["y_b"]
+    ab["d2"] = _mahal2(dx, dy, ab["cxx_a"] + ab["cxx_b"], ab["cxy_a"] + ab["cxy_b"], ab["cyy_a"] + ab["cyy_b"])
+    ab["d"] = np.hypot(dx, dy)
+    t = ab.groupby(["track_a", "track_b"], sort=False).agg(n=("d2", "size"), mean_d2=("d2", "mean"),
+                                                           mean_d_m=("d", "mean"), t0=("s", "min"),
+                                                           t1=("s", "max")).reset_index()
+    k = np.minimum(t["n"], params.n_eff_max)
+    t["gate"] = chi2.ppf(params.p_gate, 2 * k) / k
+    t["ok"] = (t["n"] >= params.min_overlap_s) & (t["mean_d2"] <= t["gate"])
+    t["score"] = np.exp(-0.5 * t["mean_d2"])
+    return t
+
+
+def _compatible(cand: pd.DataFrame, chosen: pd.DataFrame, spans: pd.DataFrame) -> pd.Series:
+    """For each candidate (track_a, track_b): neither track overlaps in time a partner, of the
+    other's sensor, already chosen for the other side."""
+    span = spans.set_index("track")
+    bad = np.zeros(len(cand), bool)
+    for me, other in (("track_a", "track_b"), ("track_b", "track_a")):
+        # partners already chosen for `me`, of the sensor of `other`
+        m = cand[[me, other]].reset_index(drop=True).reset_index().merge(chosen[[me, other]].rename(columns={other: "_p"}), on=me)
+        if m.empty:
+            continue
+        s_o, s_p = span.loc[m[other]], span.loc[m["_p"]]
+        same = s_o["sensor"].to_numpy() == s_p["sensor"].to_numpy()
+        over = (s_o["t0"].to_numpy() <= s_p["t1"].to_numpy()) & (s_p["t0"].to_numpy() <= s_o["t1"].to_numpy())
+        bad[m.loc[same & over, "index"].to_numpy()] = True
+    return pd.Series(~bad, index=cand.index)
+
+
+def associate_overlaps(sec: pd.DataFrame, params: AssociationParams, rounds: int = 3) -> pd.DataFrame:
+    """Accepted overlap links (track_a, track_b, n, mean_d2, score, ...), one-to-one per time."""
+    tests = overlap_tests(sec, overlap_candidates(sec, params), params)
+    cand = tests[tests["ok"]].assign(cost=lambda d: d["mean_d2"])
+    spans = track_spans(sec)
+    chosen = cand.iloc[:0]
+    for _ in range(rounds):
+        if cand.empty:
+            break
+        cand = cand[_compatible(cand, chosen, spans)] if len(chosen) else cand
+        pick = _assign(cand, "track_a", "track_b")
+        if pick.empty:
+            break
+        chosen = pd.concat([chosen, pick])
+        cand = cand.drop(pick.index)
+    return chosen.reset_index(drop=True)
+
+
+def track_spans(sec: pd.DataFrame) -> pd.DataFrame:
+    """Per track: sensor, class, first and last second, and the state (x, y, vx, vy, cov) there."""
+    g = sec.sort_values(["track", "s"]).groupby("track", sort=False)
+    first, last = g.head(1).set_index("track"), g.tail(1).set_index("track")
+    st = ["x", "y", "vx", "vy", "cxx", "cxy", "cyy"]
+    out = first[["sensor", "cls"]].copy()
+    out["t0"], out["t1"] = first["s"], last.loc[out.index, "s"]
+    for c in st:
+        out[c + "_0"], out[c + "_1"] = first[c], last.loc[out.index, c]
+    return out.reset_index()
+
+
+def _groups(tracks: pd.Index, links: pd.DataFrame) -> np.ndarray:
+    """Connected-group label of each track given links (track_a, track_b)."""
+    pos = pd.Series(np.arange(len(tracks)), index=tracks)
+    n = len(tracks)
+    if links.empty:
+        return np.arange(n)
+    ia, ib = pos.loc[links["track_a"]].to_numpy(), pos.loc[links["track_b"]].to_numpy()
+    return connected_components(coo_matrix((np.ones(len(ia)), (ia, ib)), shape=(n, n)), directed=False)[1]
+
+
+def group_classes(sp: pd.DataFrame) -> pd.Series:
+    """Per group g: its members' most common known class (column cls), else 'unknown'."""
+    k = sp[sp["cls"] != "unknown"].groupby(["g", "cls"]).size().rename("n").reset_index()
+    k = k.sort_values(["g", "n", "cls"], ascending=[True, False, True]).drop_duplicates("g")
+    out = pd.Series("unknown", index=pd.Index(sp["g"].unique()), dtype=object)
+    out.loc[k["g"].to_numpy()] = k["cls"].to_numpy()
+    return out
+
+
+def _group_ends(spans: pd.DataFrame, group: np.ndarray) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Per overlap group: its first member's start state and its last member's end state."""
+    sp = spans.assign(g=group)
+    first = sp.sort_values(["t0", "track"]).groupby("g", sort=False).head(1)
+    last = sp.sort_values(["t1", "track"]).groupby("g", sort=False).tail(1)
+    cls = group_classes(sp)
+    return (first.assign(gcls=first["g"].map(cls).to_numpy()), last.assign(gcls=last["g"].map(cls).to_numpy()))
+
+
+def handoff_candidates(spans: pd.DataFrame, group: np.ndarray, params: AssociationParams) -> pd.DataFrame:
+    """Gated hand-offs from the end of one overlap group to the start of another (a different
+    sensor), each with its symmetric constant-velocity Mahalanobis distance d2 and cost."""
+    starts, ends = _group_ends(spans, group)
+    w = max(params.max_gap_s, 1.0)
+    ends = ends.assign(b=np.floor(ends["t1"] / w).astype(np.int64))
+    sb = np.floor(starts["t0"] / w).astype(np.int64)
+    st = pd.concat([starts.assign(b=sb + k) for k in (-1, 0, 1)], ignore_index=True)
+    m = ends.merge(st, on="b", suffixes=("_e", "_s"))
+    gap = m["t0_s"] - m["t1_e"]
+    same_cls = (m["gcls_e"] == m["gcls_s"]) | (m["gcls_e"] == "unknown") | (m["gcls_s"] == "unknown")
+    m = m[(m["g_e"] != m["g_s"]) & (m["sensor_e"] != m["sensor_s"]) & same_cls
+          & (gap >= params.min_gap_s) & (gap <= params.max_gap_s)].copy()
+    dt = (m["t0_s"] - m["t1_e"]).astype(float)
+    d2 = []
+    for (px, py, vx, vy), (ox, oy), sgn in (
+            (("x_1_e", "y_1_e", "vx_1_e", "vy_1_e"), ("x_0_s", "y_0_s"), 1.0),
+            (("x_0_s", "y_0_s", "vx_0_s", "vy_0_s"), ("x_1_e", "y_1_e"), -1.0)):
+        q2 = ((params.q0_mps + params.q1 * np.hypot(m[vx], m[vy])) * dt) ** 2
+        dx = m[ox] - (m[px] + sgn * m[vx] * dt)
+        dy = m[oy] - (m[py] + sgn * m[vy] * dt)
+        d2.append(_mahal2(dx, dy, m["cxx_1_e"] + m["cxx_0_s"] + q2, m["cxy_1_e"] + m["cxy_0_s"],
+                          m["cyy_1_e"] + m["cyy_0_s"] + q2))
+    m["d2"] = (d2[0] + d2[1]) / 2.0
+    m["gap_s"] = dt
+    m["distance_m"] = np.hypot(m["x_0_s"] - m["x_1_e"], m["y_0_s"] - m["y_1_e"])
+    m = m[m["d2"] <= chi2.ppf(params.p_gate, 2)]
+    m = m.assign(cost=m["d2"] + params.gap_cost_per_s * m["gap_s"].abs(), score=np.exp(-0.5 * m["d2"]))
+    return m.rename(columns={"track_e": "track_a", "track_s": "track_b"}).reset_index(drop=True)
+
+
+def associate(sec: pd.DataFrame, params: AssociationParams = AssociationParams()) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Site tracks from per-second states (`sec`: track, sensor, cls, s, x, y, vx, vy, cxx, cxy, cyy).
+
+    Returns (membership: track -> site_track_id, score; links: kind 'overlap' or 'handoff',
+    track_a, track_b, t0_s, t1_s, gap_s, distance_m, score)."""
+    spans = track_spans(sec)
+    tracks = pd.Index(spans["track"])
+    over = associate_overlaps(sec, params)
+    g0 = _groups(tracks, over)
+    hand = handoff_candidates(spans, g0, params)
+    hand = _assign(hand, "g_e", "g_s")  # globally per hand-off zone: a connected group of candidates
+    links = pd.concat([
+        pd.DataFrame({"kind": "overlap", "track_a": over["track_a"], "track_b": over["track_b"],
+                      "t0_s": over["t0"], "t1_s": over["t1"], "gap_s": 0.0, "distance_m": over["mean_d_m"],
+                      "score": over["score"]}),
+        pd.DataFrame({"kind": "handoff", "track_a": hand["track_a"], "track_b": hand["track_b"],
+                      "t0_s": hand["t1_e"], "t1_s": hand["t0_s"], "gap_s": hand["gap_s"],
+                      "distance_m": hand["distance_m"], "score": hand["score"]}),
+    ], ignore_index=True)
+    group = _groups(tracks, links)
+    mem = spans[["track", "sensor", "cls", "t0", "t1"]].assign(g=group)
+    return mem, links
+
+
+def site_track_names(members: pd.DataFrame) -> pd.Series:
+    """Per group g: its members' ids (column track) joined with '|' in order of first appearance
+    (column first_ns, ties by id); a group of one keeps its member's id."""
+    m = members.sort_values(["g", "first_ns", "track"])
+    return m.groupby("g", sort=False)["track"].agg("|".join)
