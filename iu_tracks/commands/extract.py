@@ -19,7 +19,8 @@ def register(sub):
         description="Derive the primitive events (START, END, STOP, TURN, SPEED_CHANGE, ENTER, EXIT, DWELL, "
         "APPROACH, DEPART, MEET, FOLLOW) of the stored tracks and store them in one transaction. Without "
         "--since/--until each sensor resumes where the last run's events became final; with them, the "
-        "events starting in [since, until) are replaced. Re-running a window gives the same events.")
+        "events starting in [since, until) are replaced. Re-running a window gives the same events. A store with more than one sensor then "
+        "has its tracks associated across sensors into site_tracks (docs/worldlines.md).")
     p.add_argument("store", type=Path, help="the store directory")
     p.add_argument("--rules", type=Path, default=None, metavar="FILE|NAME",
                    help="a rule set TOML, or a shipped rule set's name, e.g. sim or gps-vehicles (default: the one the "
@@ -54,6 +55,7 @@ def run(args) -> int:
         summary = run_extract(args.store, rules_path=args.rules, since_ns=since, until_ns=until,
                               progress=lambda stage, done, total: bar.phase(stage), executor=executor)
         bar.close(summary["n_obs"])
+    site = _site_tracks(args.store)
     if not args.quiet:
         lo, hi = summary["window"]
         print(f"run {summary['run_id']}: {summary['n_events']} events from {summary['n_obs']} observations "
@@ -61,4 +63,20 @@ def run(args) -> int:
               f"rules {summary['rules_file']})")
         for typ, n in summary["counts"].items():
             print(f"  {typ:<13} {n}")
+        if site:
+            print(f"site tracks: {site['site_tracks']} ({site['multi_member']} seen by more than one sensor track; "
+                  f"{site['overlaps']} overlap links, {site['handoffs']} hand-offs)")
     return 0
+
+
+def _site_tracks(store):
+    """Cross-sensor association into site_tracks when the store has more than one sensor."""
+    from ..site.site_tracks import compute_site_tracks, sensor_count
+    from ..store import connect
+
+    con = connect(store)
+    try:
+        n = sensor_count(con)
+    finally:
+        con.close()
+    return compute_site_tracks(store) if n > 1 else None
