@@ -41,6 +41,8 @@ VALID = {
     "speed_distribution": {},
     "first_last_sighting": {},
     "run_events": dict(run_id="extract-2"),
+    "site_track_members": {},
+    "handoffs": {},
 }
 
 

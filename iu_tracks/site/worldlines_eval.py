@@ -45,7 +45,8 @@ def idf1(truth: pd.DataFrame, membership: pd.DataFrame) -> dict:
     import motmetrics as mm
 
     t = truth.merge(membership, on="track_id", how="left")
-    t["site_track_id"] = t["site_track_id"].fillna("unassociated:" + t["track_id"])
+    st = t["site_track_id"].astype(object)
+    t["site_track_id"] = st.where(st.notna(), "unassociated:" + t["track_id"].astype(str))
     t["hyp"] = pd.factorize(t["site_track_id"])[0]  # motmetrics takes numeric ids
     pairs = t[["s", "mover_id", "hyp"]].drop_duplicates()
     acc = mm.MOTAccumulator(auto_id=False)

@@ -1,0 +1,168 @@
+"""Cross-sensor association into site tracks (iu_tracks.site.worldlines, site_tracks)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from iu_tracks import cli
+from iu_tracks.geo import HomographySensor
+from iu_tracks.site.site_tracks import compute_site_tracks
+from iu_tracks.site.worldlines import AssociationParams, associate, position_covariance, site_track_names
+from iu_tracks.site.worldlines_eval import handoffs, idf1, membership, sim_truth
+from iu_tracks.store import connect
+
+P = AssociationParams()
+
+
+class _Scaled:
+    """A sensor model x = a u, y = b v (metres per pixel a, b): a known Jacobian."""
+
+    def __init__(self, a, b):
+        self.a, self.b = a, b
+
+    def image_to_ground(self, uv, t_ns=None):
+        return np.column_stack([self.a * uv[:, 0], self.b * uv[:, 1], np.zeros(len(uv))])
+
+
+def test_pixel_noise_propagates_through_the_jacobian():
+    uv = np.array([[10.0, 20.0], [300.0, 400.0]])
+    cov = position_covariance(_Scaled(0.5, 3.0), uv, None, P)
+    f2, s2 = P.floor_m ** 2, P.sigma_px ** 2
+    assert cov == pytest.approx(np.array([[s2 * 0.25 + f2, 0.0, s2 * 9.0 + f2]] * 2))
+
+
+def test_far_field_pixels_are_metres_wide_near_field_decimetres():
+    from iu_tracks.sim.camera import default_cameras
+
+    cam = default_cameras()[0]
+    model = HomographySensor.from_matrix(cam.H, image_size=(cam.width_px, cam.height_px))
+    uv = np.array([[640.0, 700.0], [640.0, 120.0]])  # near the image's bottom, near its top
+    cov = position_covariance(model, uv, None, AssociationParams(floor_m=0.0))
+    sd = np.sqrt(cov[:, 0] + cov[:, 2])
+    assert sd[0] < 0.15 and sd[1] > 0.5 and sd[1] > 10 * sd[0]
+    # the analytic Jacobian of the projective map x = (H0 . p) / (H2 . p)
+    H = cam.H
+    p = np.column_stack([uv, np.ones(2)])
+    n, w = p @ H[:2].T, p @ H[2]
+    J = (H[None, :2, :2] * w[:, None, None] - n[:, :, None] * H[None, 2, :2][:, None, :]) / w[:, None, None] ** 2
+    C = P.sigma_px ** 2 * J @ J.transpose(0, 2, 1)
+    assert cov == pytest.approx(np.column_stack([C[:, 0, 0], C[:, 0, 1], C[:, 1, 1]]), rel=1e-4)
+
+
+def _walk(track, sensor, t0, t1, x0, y0, vx, vy, sd=0.3, cls="person", seed=0):
+    s = np.arange(t0, t1 + 1)
+    rng = np.random.default_rng(seed)
+    x = x0 + vx * (s - t0) + rng.normal(0, sd, len(s))
+    y = y0 + vy * (s - t0) + rng.normal(0, sd, len(s))
+    return pd.DataFrame({"track": track, "sensor": sensor, "cls": cls, "s": s, "x": x, "y": y, "vx": vx, "vy": vy,
+                         "cxx": sd ** 2 + P.floor_m ** 2, "cxy": 0.0, "cyy": sd ** 2 + P.floor_m ** 2})
+
+
+def _names(sec):
+    mem, links = associate(sec, P)
+    mem = mem.assign(first_ns=mem["t0"])
+    return set(site_track_names(mem)), links
+
+
+def test_overlap_pairs_side_by_side_walkers_right_and_keeps_strangers_apart():
+    sec = pd.concat([
+        # two walkers 2.5 m apart seen by both cameras for 30 s
+        _walk("a:1", "a", 0, 30, 0, 0, 1.2, 0, seed=1), _walk("a:2", "a", 0, 30, 0, 2.5, 1.2, 0, seed=2),
+        _walk("b:7", "b", 5, 30, 6, 2.5, 1.2, 0, seed=3), _walk("b:8", "b", 0, 25, 0, 0, 1.2, 0, seed=4),
+        # a stranger: near a:1 at one second only (crossing), never the same mover
+        _walk("b:9", "b", 0, 30, 18, -15, 0, 1.0, seed=5),
+    ], ignore_index=True)
+    names, links = _names(sec)
+    assert names == {"a:1|b:8", "a:2|b:7", "b:9"}
+    assert set(links["kind"]) == {"overlap"}
+
+
+def test_handoff_links_the_walker_who_crosses_a_blind_stretch_not_the_one_going_elsewhere():
+    sec = pd.concat([
+        _walk("a:1", "a", 0, 20, 0, 0, 1.5, 0, seed=1),  # ends at x = 30 m, t = 20 s
+        _walk("b:4", "b", 28, 50, 42, 0, 1.5, 0, seed=2),  # 8 s on, where 1.5 m/s brings it
+        _walk("b:5", "b", 27, 50, 30, 25, 0, 1.5, seed=3),  # starts 25 m off the path
+        _walk("a:2", "a", 100, 120, 0, 0, 1.5, 0, seed=4),  # long after: no candidate
+    ], ignore_index=True)
+    names, links = _names(sec)
+    assert names == {"a:1|b:4", "b:5", "a:2"}
+    h = links[links["kind"] == "handoff"]
+    assert list(zip(h["track_a"], h["track_b"])) == [("a:1", "b:4")]
+    assert h["gap_s"].iloc[0] == 8
+
+
+def test_one_to_one_per_time_but_a_track_may_pair_with_two_successive_ones():
+    sec = pd.concat([
+        _walk("a:1", "a", 0, 40, 0, 0, 1.0, 0, seed=1),
+        _walk("b:1", "b", 0, 15, 0, 0, 1.0, 0, seed=2),  # b lost the walker at 15 s ...
+        _walk("b:2", "b", 22, 40, 22, 0, 1.0, 0, seed=3),  # ... and found it again
+    ], ignore_index=True)
+    names, _ = _names(sec)
+    assert names == {"a:1|b:1|b:2"}
+
+
+SITE = dict(seed=3, minutes=3.0, n_people=60, n_vehicles=24)
+
+
+@pytest.fixture(scope="module")
+def site_store(tmp_path_factory):
+    from iu_tracks.sim import write_site
+
+    out = tmp_path_factory.mktemp("worldlines")
+    site = write_site(out / "site", **SITE)
+    store = out / "store"
+    o = site.origin
+    assert cli.main(["init", str(store), "--origin", f"{o[0]},{o[1]},{o[2]}", "--quiet"]) == 0
+    for s in site.sensors:
+        assert cli.main(["sensor", "add", str(store), s.name, "--homography", str(s.homography_path),
+                         "--size", f"{s.width_px}x{s.height_px}", "--quiet"]) == 0
+        assert cli.main(["ingest", str(store), str(s.mot_path), "--sensor", s.name, "--format", "mot",
+                         "--fps", str(s.fps), "--start", s.start_iso, "--link", "--quiet"]) in (0, 3)
+    assert cli.main(["extract", str(store), "--rules", "sim", "--quiet"]) == 0  # computes site tracks too
+    return store
+
+
+def test_extract_makes_site_tracks_that_find_the_movers(site_store):
+    con = connect(site_store)
+    truth = sim_truth(**SITE)
+    m = idf1(truth, membership(con))
+    # measured 0.97 (2026-12-22); without association (every sensor track alone) it is far lower
+    assert m["idf1"] >= 0.93
+    alone = idf1(truth, pd.DataFrame({"track_id": [], "site_track_id": []}))
+    assert alone["idf1"] < m["idf1"] - 0.1
+    h = handoffs(con, truth, P.max_gap_s)
+    assert h["handoff_precision"] >= 0.5 or h["handoffs_found"] == 0
+    # every stored track is in exactly one site track; one-member site tracks keep the track's id
+    st = con.execute("SELECT site_track_id, n_members, [m.track_id FOR m IN members] AS ids FROM site_tracks").fetch_df()
+    ids = [i for row in st["ids"] for i in row]
+    linked = con.execute("SELECT DISTINCT COALESCE(linked_id, track_id) FROM tracks").fetchall()
+    assert sorted(ids) == sorted(r[0] for r in linked)
+    one = st[st["n_members"] == 1]
+    assert (one["site_track_id"] == one["ids"].str[0]).all()
+    multi = st[st["n_members"] > 1]
+    assert len(multi) and (multi["site_track_id"] == multi["ids"].str.join("|")).all()
+
+
+def test_a_rerun_gives_the_same_site_tracks(site_store):
+    def read():
+        con = connect(site_store)
+        try:
+            return con.execute("SELECT site_track_id, score FROM site_tracks ORDER BY 1").fetchall()
+        finally:
+            con.close()
+
+    before = read()
+    compute_site_tracks(site_store)
+    assert read() == before
+
+
+def test_named_queries_read_the_site_tracks(site_store, capsys):
+    assert cli.main(["query", str(site_store), "site_track_members", "--param", "min_members=2",
+                     "--format", "csv"]) == 0
+    out = capsys.readouterr().out.replace('"', "").splitlines()
+    assert out[0].startswith("site_track_id,class,ord,member")
+    assert len(out) > 2
+    assert cli.main(["query", str(site_store), "handoffs", "--format", "csv"]) == 0
+    assert capsys.readouterr().out.replace('"', "").startswith("site_track_id,from_track")
