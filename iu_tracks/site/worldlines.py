@@ -92,21 +92,23 @@ def _assign(edges: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
     n = len(ua) + len(ub)
     g = coo_matrix((np.ones(len(edges)), (ia, len(ua) + ib)), shape=(n, n))
     _, comp = connected_components(g, directed=False)
-    e = edges.assign(_ia=ia, _ib=ib, _g=comp[ia])
-    size = e.groupby("_g")["_g"].transform("size")
-    keep = [e.index[size.to_numpy() == 1]]
-    for _, grp in e[size.to_numpy() > 1].groupby("_g"):
-        ra, rb = pd.factorize(grp["_ia"])[0], pd.factorize(grp["_ib"])[0]
-        big = grp["cost"].max() * 10 + 1e6  # a pair that is not a candidate is never chosen
-        m = np.full((ra.max() + 1, rb.max() + 1), big)
-        m[ra, rb] = grp["cost"].to_numpy()
+    g = comp[ia]
+    cost = edges["cost"].to_numpy(dtype=float)
+    size = np.bincount(g, minlength=n)[g]
+    keep = size == 1
+    multi = np.flatnonzero(~keep)
+    for rows in pd.Series(multi).groupby(g[multi]).indices.values():
+        pos = multi[rows]
+        ra, ua_ = pd.factorize(ia[pos])
+        rb, ub_ = pd.factorize(ib[pos])
+        big = cost[pos].max() * 10 + 1e6  # a pair that is not a candidate is never chosen
+        m = np.full((len(ua_), len(ub_)), big)
+        m[ra, rb] = cost[pos]
         r, c = linear_sum_assignment(m)
         ok = m[r, c] < big
-        pick = pd.DataFrame({"_r": r[ok], "_c": c[ok]})
-        sel = pd.DataFrame({"_r": ra, "_c": rb, "_i": grp.index}).merge(pick, on=["_r", "_c"])
-        keep.append(pd.Index(sel["_i"]))
-    idx = keep[0].append(keep[1:]) if len(keep) > 1 else keep[0]
-    return edges.loc[idx.sort_values()]
+        chosen = np.isin(ra * len(ub_) + rb, r[ok] * len(ub_) + c[ok])
+        keep[pos[chosen]] = True
+    return edges[keep]
 
 
 def overlap_candidates(sec: pd.DataFrame, params: AssociationParams) -> pd.DataFrame:
@@ -251,6 +253,9 @@ def associate(sec: pd.DataFrame, params: AssociationParams = AssociationParams()
 
     Returns (membership: track -> site_track_id, score; links: kind 'overlap' or 'handoff',
     track_a, track_b, t0_s, t1_s, gap_s, distance_m, score)."""
+    codes, names = pd.factorize(sec["track"])  # integer keys: the joins below are on tracks
+    scodes, snames = pd.factorize(sec["sensor"], sort=True)  # sorted: sensor_a < sensor_b keeps its meaning
+    sec = sec.assign(track=codes, sensor=scodes)
     spans = track_spans(sec)
     tracks = pd.Index(spans["track"])
     over = associate_overlaps(sec, params)
@@ -267,6 +272,9 @@ def associate(sec: pd.DataFrame, params: AssociationParams = AssociationParams()
     ], ignore_index=True)
     group = _groups(tracks, links)
     mem = spans[["track", "sensor", "cls", "t0", "t1"]].assign(g=group)
+    mem["track"], mem["sensor"] = names[mem["track"].to_numpy()], snames[mem["sensor"].to_numpy()]
+    for c in ("track_a", "track_b"):
+        links[c] = names[links[c].to_numpy(dtype=np.int64)]
     return mem, links
 
 
