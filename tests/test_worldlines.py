@@ -166,3 +166,19 @@ def test_named_queries_read_the_site_tracks(site_store, capsys):
     assert len(out) > 2
     assert cli.main(["query", str(site_store), "handoffs", "--format", "csv"]) == 0
     assert capsys.readouterr().out.replace('"', "").startswith("site_track_id,from_track")
+
+
+def test_extract_again_without_new_tracks_leaves_the_site_tracks_alone(site_store):
+    def runs():
+        con = connect(site_store)
+        try:
+            return con.execute("SELECT count(*) FROM runs WHERE kind = 'associate'").fetchone()[0]
+        finally:
+            con.close()
+
+    n = runs()
+    assert cli.main(["extract", str(site_store), "--rules", "sim", "--quiet"]) == 0
+    assert runs() == n
+    assert compute_site_tracks(site_store, if_changed=True) == {"skipped": True}
+    compute_site_tracks(site_store, AssociationParams(max_gap_s=5.0), if_changed=True)  # other parameters: a run
+    assert runs() == n + 1

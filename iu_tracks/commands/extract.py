@@ -63,7 +63,7 @@ def run(args) -> int:
               f"rules {summary['rules_file']})")
         for typ, n in summary["counts"].items():
             print(f"  {typ:<13} {n}")
-        if site:
+        if site and not site.get("skipped"):
             print(f"site tracks: {site['site_tracks']} ({site['multi_member']} seen by more than one sensor track; "
                   f"{site['overlaps']} overlap links, {site['handoffs']} hand-offs)")
     return 0
@@ -79,4 +79,4 @@ def _site_tracks(store):
         n = sensor_count(con)
     finally:
         con.close()
-    return compute_site_tracks(store) if n > 1 else None
+    return compute_site_tracks(store, if_changed=True) if n > 1 else None

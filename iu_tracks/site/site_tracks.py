@@ -99,12 +99,40 @@ def site_track_rows(mem: pd.DataFrame, links: pd.DataFrame, intervals: pd.DataFr
     return rows.reset_index(), lk
 
 
-def compute_site_tracks(store, params: AssociationParams = AssociationParams()) -> dict:
-    """Associate the store's tracks across sensors and replace its site tracks; returns counts."""
+def _fingerprint(con, params: AssociationParams) -> str:
+    """What the association reads, in short: every track's id, size, link and class, and the parameters."""
+    h = con.execute("""
+        SELECT md5(COALESCE(string_agg(track_id || ':' || n_obs || ':' || COALESCE(linked_id, '') || ':'
+                                       || COALESCE(class, '') || ':' || epoch_us(t_end), ',' ORDER BY track_id), ''))
+        FROM tracks""").fetchone()[0]
+    return f"{h}:{params!r}"
+
+
+def _last_fingerprint(con) -> str | None:
+    row = con.execute("SELECT details->>'fingerprint' FROM runs WHERE kind = 'associate' "
+                      "ORDER BY started DESC LIMIT 1").fetchone()
+    return row[0] if row else None
+
+
+def compute_site_tracks(store, params: AssociationParams = AssociationParams(), if_changed: bool = False) -> dict:
+    """Associate the store's tracks across sensors and replace its site tracks; returns counts.
+    `if_changed`: do nothing (and say `skipped`) when neither the tracks nor the parameters have
+    changed since the last association run."""
+    from ..store import connect
+
     run_id = "associate-" + datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
+    if if_changed:
+        con = connect(store)
+        try:
+            fp, last = _fingerprint(con, params), _last_fingerprint(con)
+        finally:
+            con.close()
+        if fp == last:
+            return {"skipped": True}
 
     def body(con):
         ensure_tables(con)
+        fingerprint = _fingerprint(con, params)
         sec = read_per_second(con)
         if sec.empty:
             mem = pd.DataFrame(columns=["track", "sensor", "cls", "t0", "t1", "g"])
@@ -126,7 +154,8 @@ def compute_site_tracks(store, params: AssociationParams = AssociationParams()) 
         con.execute(f"INSERT INTO site_track_links SELECT {', '.join(lcols)} FROM _stl")
         kinds = lk["kind"].value_counts()
         details = {"site_tracks": int(len(rows)), "multi_member": int((rows["n_members"] > 1).sum()),
-                   "overlaps": int(kinds.get("overlap", 0)), "handoffs": int(kinds.get("handoff", 0))}
+                   "overlaps": int(kinds.get("overlap", 0)), "handoffs": int(kinds.get("handoff", 0)),
+                   "fingerprint": fingerprint}
         now = datetime.now(timezone.utc)
         con.execute("INSERT INTO runs (run_id, kind, started, finished, status, command, details) "
                     "VALUES (?, 'associate', ?, ?, 'ok', 'associate', ?)", [run_id, now, now, json.dumps(details)])
