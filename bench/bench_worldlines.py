@@ -38,10 +38,19 @@ def _cpu(fn):
     return out, time.process_time() - t0
 
 
-def build_store(root: Path, seed: int, minutes: float) -> Path:
+def blind_cameras():
+    """Two narrow cameras on the south side looking north at the main road, 60 m either side of the
+    middle: a blind stretch of ~90 m between their views (a vehicle crosses it in seconds)."""
+    from iu_tracks.sim.camera import Camera
+
+    return (Camera("cam1", (-60.0, -80.0, 12.0), azimuth_deg=0.0, tilt_deg=30.0, focal_px=1400.0),
+            Camera("cam2", (60.0, -80.0, 12.0), azimuth_deg=0.0, tilt_deg=30.0, focal_px=1400.0))
+
+
+def build_store(root: Path, seed: int, minutes: float, cameras=None) -> Path:
     from iu_tracks.sim import write_site
 
-    site = write_site(root / "site", seed=seed, minutes=minutes)
+    site = write_site(root / "site", seed=seed, minutes=minutes, cameras=cameras)
     store = root / "store"
     o = site.origin
     cli.main(["init", str(store), "--origin", f"{o[0]},{o[1]},{o[2]}", "--quiet"])
@@ -68,16 +77,16 @@ def identity(store: Path, truth: pd.DataFrame, params: AssociationParams, label:
     return {**m, **h, "cpu_s": cpu}
 
 
-def demo_section(seed: int, minutes: float) -> None:
+def demo_section(seed: int, minutes: float, cameras=None, label: str = "demo site") -> None:
     from iu_tracks.events.runner import run_extract
 
     with tempfile.TemporaryDirectory(prefix="bench-worldlines-") as tmp:
-        store = build_store(Path(tmp), seed, minutes)
-        truth = sim_truth(seed=seed, minutes=minutes)
+        store = build_store(Path(tmp), seed, minutes, cameras)
+        truth = sim_truth(seed=seed, minutes=minutes, cameras=cameras)
         con = connect(store)
         n_tracks, n_obs = con.execute("SELECT count(*), sum(n_obs) FROM tracks").fetchone()
         con.close()
-        print(f"demo site: seed {seed}, {minutes:g} min, 2 cameras, {n_tracks} tracks, {n_obs} observations, "
+        print(f"{label}: seed {seed}, {minutes:g} min, 2 cameras, {n_tracks} tracks, {n_obs} observations, "
               f"{truth['mover_id'].nunique()} movers seen")
         _, t_extract = _cpu(lambda: run_extract(store, rules_path="sim"))
         alone = idf1(truth, pd.DataFrame({"track_id": [], "site_track_id": []}))
@@ -129,10 +138,13 @@ def main(argv=None) -> int:
     p.add_argument("--minutes", type=float, default=10.0)
     p.add_argument("--scale", default="1000,4000", help="synthetic mover counts (comma separated; empty: skip)")
     p.add_argument("--no-demo", action="store_true")
+    p.add_argument("--no-blind", action="store_true", help="skip the site with a blind stretch between the views")
     args = p.parse_args(argv)
     print(f"load average: {open('/proc/loadavg').read().split()[:3]}")
     if not args.no_demo:
         demo_section(args.seed, args.minutes)
+    if not args.no_blind:
+        demo_section(args.seed, args.minutes, blind_cameras(), "blind-stretch site (bench cameras, views apart)")
     if args.scale:
         scale_section([int(x) for x in args.scale.split(",")])
     return 0

@@ -13,9 +13,9 @@ NS = 1_000_000_000
 
 
 def sim_truth(seed: int = 0, minutes: float = 10.0, n_people: int = 200, n_vehicles: int = 80, fps: float = 10.0,
-              start: str = "2026-06-01T14:00:00Z", noise_px: float = 1.0) -> pd.DataFrame:
+              start: str = "2026-06-01T14:00:00Z", noise_px: float = 1.0, cameras=None) -> pd.DataFrame:
     """(track_id 'cam:id', mover_id, s whole UTC second) of every box of write_site(seed, ...)
-    with its default cameras, no dropout and no fragments (the demo's site)."""
+    with its cameras (default: the demo's two), no dropout and no fragments."""
     from ..sim.camera import default_cameras
     from ..sim.observe import observe
     from ..sim.scene import make_scene
@@ -23,7 +23,7 @@ def sim_truth(seed: int = 0, minutes: float = 10.0, n_people: int = 200, n_vehic
     scene = make_scene(seed, minutes=minutes, n_people=n_people, n_vehicles=n_vehicles, fps=fps, start=start)
     rng = np.random.default_rng([int(seed), 1])  # the draws of write_site, camera by camera
     parts = []
-    for cam in default_cameras():
+    for cam in (cameras if cameras is not None else default_cameras()):
         o = observe(scene, cam, noise_px=noise_px, rng=rng)
         parts.append(pd.DataFrame({"track_id": o["track_id"], "mover_id": o["mover_id"],
                                    "s": o["t_ns"].to_numpy() // NS}))
