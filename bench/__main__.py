@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ORDER = ["geo", "smooth", "ingest", "forget", "link", "robustness", "events", "composite", "replay", "sql", "compact", "soak", "postgis"]
+ORDER = ["geo", "smooth", "ingest", "forget", "link", "robustness", "events", "composite", "worldlines", "replay", "sql", "compact", "soak", "postgis"]
 # what --quick means for each script (smaller sizes); the others are quick enough as they are
 QUICK = {n: ["--quick"] for n in ("events", "composite", "replay", "sql", "compact", "postgis")}
 QUICK |= {"ingest": ["--rows", "1000000", "--chips", "100000"], "forget": ["--rows", "100000", "--tracks", "200"], "soak": ["--hours", "2", "--sensors", "2"]}
