@@ -182,3 +182,18 @@ def test_extract_again_without_new_tracks_leaves_the_site_tracks_alone(site_stor
     assert compute_site_tracks(site_store, if_changed=True) == {"skipped": True}
     compute_site_tracks(site_store, AssociationParams(max_gap_s=5.0), if_changed=True)  # other parameters: a run
     assert runs() == n + 1
+
+
+def test_fused_state_is_the_covariance_weighted_mean():
+    from iu_tracks.site.worldlines import fused_states
+
+    sec = pd.DataFrame({"track": ["a:1", "b:1", "a:1", "a:2"], "s": [5, 5, 6, 5], "x": [0.0, 10.0, 1.0, 50.0],
+                        "y": [0.0, 10.0, 1.0, 50.0], "cxx": [1.0, 4.0, 1.0, 2.0], "cxy": [0.0, 0.0, 0.0, 0.0],
+                        "cyy": [4.0, 1.0, 4.0, 2.0]})
+    f = fused_states(sec, pd.Series({"a:1": "a:1|b:1", "b:1": "a:1|b:1", "a:2": "a:2"}))
+    row = f[(f["site_track_id"] == "a:1|b:1") & (f["s"] == 5)].iloc[0]
+    # x: weights 1 and 1/4 -> (0 + 10/4) / 1.25 = 2, variance 0.8; y: weights 1/4 and 1 -> 8
+    assert (row["x"], row["y"], row["cxx"], row["cyy"], row["n"]) == pytest.approx((2.0, 8.0, 0.8, 0.8, 2))
+    alone = f[f["site_track_id"] == "a:2"].iloc[0]
+    assert (alone["x"], alone["cxx"], alone["n"]) == pytest.approx((50.0, 2.0, 1))
+    assert len(f) == 3

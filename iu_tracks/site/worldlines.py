@@ -283,3 +283,19 @@ def site_track_names(members: pd.DataFrame) -> pd.Series:
     (column first_ns, ties by id); a group of one keeps its member's id."""
     m = members.sort_values(["g", "first_ns", "track"])
     return m.groupby("g", sort=False)["track"].agg("|".join)
+
+
+def fused_states(sec: pd.DataFrame, site_of: pd.Series) -> pd.DataFrame:
+    """Per (site track, second): the covariance-weighted mean of its members' positions
+    (information form: P = (sum C_i^-1)^-1, x = P sum C_i^-1 x_i), so a position does not jump
+    where a second sensor joins or leaves. `site_of`: track -> site_track_id. Columns
+    site_track_id, s, x, y, cxx, cxy, cyy, n (members that second)."""
+    ia, ib, ic = _inv2(sec["cxx"].to_numpy(), sec["cxy"].to_numpy(), sec["cyy"].to_numpy())
+    x, y = sec["x"].to_numpy(), sec["y"].to_numpy()
+    w = pd.DataFrame({"site_track_id": sec["track"].map(site_of).to_numpy(), "s": sec["s"].to_numpy(),
+                      "ia": ia, "ib": ib, "ic": ic, "hx": ia * x + ib * y, "hy": ib * x + ic * y, "n": 1})
+    g = w.groupby(["site_track_id", "s"], sort=True).sum().reset_index()
+    pxx, pxy, pyy = _inv2(g["ia"], g["ib"], g["ic"])
+    return pd.DataFrame({"site_track_id": g["site_track_id"], "s": g["s"],
+                         "x": pxx * g["hx"] + pxy * g["hy"], "y": pxy * g["hx"] + pyy * g["hy"],
+                         "cxx": pxx, "cxy": pxy, "cyy": pyy, "n": g["n"]})
