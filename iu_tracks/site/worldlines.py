@@ -45,8 +45,8 @@ class AssociationParams:
     n_eff_max: int = 4  # most independent samples credited to an overlap (smoothed errors are correlated)
     max_gap_s: float = 20.0  # longest hand-off gap, seconds
     min_gap_s: float = -1.0  # hand-offs may start this much before the other track ends, seconds
-    q0_mps: float = 0.25  # velocity uncertainty of a constant-velocity prediction, m/s
-    q1: float = 0.1  # ... plus this fraction of the speed
+    q0_mps: float = 0.15  # velocity uncertainty of a constant-velocity prediction, m/s
+    q1: float = 0.05  # ... plus this fraction of the speed
     gap_cost_per_s: float = 0.05  # tie-break: prefer short gaps (cost units per second)
 
 
