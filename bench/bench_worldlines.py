@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 from iu_tracks import cli  # noqa: E402
 from iu_tracks.site.site_tracks import compute_site_tracks  # noqa: E402
 from iu_tracks.site.worldlines import AssociationParams, associate  # noqa: E402
-from iu_tracks.site.worldlines_eval import handoffs, idf1, membership, sim_truth  # noqa: E402
+from iu_tracks.site.worldlines_eval import blind_cameras, handoffs, idf1, membership, sim_truth  # noqa: E402
 from iu_tracks.store import connect  # noqa: E402
 
 
@@ -36,15 +36,6 @@ def _cpu(fn):
     t0 = time.process_time()
     out = fn()
     return out, time.process_time() - t0
-
-
-def blind_cameras():
-    """Two narrow cameras on the south side looking north at the main road, 60 m either side of the
-    middle: a blind stretch of ~90 m between their views (a vehicle crosses it in seconds)."""
-    from iu_tracks.sim.camera import Camera
-
-    return (Camera("cam1", (-60.0, -80.0, 12.0), azimuth_deg=0.0, tilt_deg=30.0, focal_px=1400.0),
-            Camera("cam2", (60.0, -80.0, 12.0), azimuth_deg=0.0, tilt_deg=30.0, focal_px=1400.0))
 
 
 def build_store(root: Path, seed: int, minutes: float, cameras=None) -> Path:

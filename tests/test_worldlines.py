@@ -10,7 +10,7 @@ from iu_tracks import cli
 from iu_tracks.geo import HomographySensor
 from iu_tracks.site.site_tracks import compute_site_tracks
 from iu_tracks.site.worldlines import AssociationParams, associate, position_covariance, site_track_names
-from iu_tracks.site.worldlines_eval import handoffs, idf1, membership, sim_truth
+from iu_tracks.site.worldlines_eval import blind_cameras, handoffs, idf1, membership, sim_truth
 from iu_tracks.store import connect
 
 P = AssociationParams()
@@ -106,12 +106,10 @@ def test_one_to_one_per_time_but_a_track_may_pair_with_two_successive_ones():
 SITE = dict(seed=3, minutes=3.0, n_people=60, n_vehicles=24)
 
 
-@pytest.fixture(scope="module")
-def site_store(tmp_path_factory):
+def _build(out, site_kw):
     from iu_tracks.sim import write_site
 
-    out = tmp_path_factory.mktemp("worldlines")
-    site = write_site(out / "site", **SITE)
+    site = write_site(out / "site", **site_kw)
     store = out / "store"
     o = site.origin
     assert cli.main(["init", str(store), "--origin", f"{o[0]},{o[1]},{o[2]}", "--quiet"]) == 0
@@ -124,16 +122,36 @@ def site_store(tmp_path_factory):
     return store
 
 
+@pytest.fixture(scope="module")
+def site_store(tmp_path_factory):
+    return _build(tmp_path_factory.mktemp("worldlines"), SITE)
+
+
+BLIND = dict(seed=3, minutes=4.0, n_people=60, n_vehicles=40)
+
+
+def test_handoffs_across_a_blind_stretch_between_two_views(tmp_path):
+    site = dict(BLIND, cameras=blind_cameras())
+    con = connect(_build(tmp_path, site))
+    truth = sim_truth(**site)
+    h = handoffs(con, truth, P.max_gap_s)
+    # measured (2026-12-22): precision 1.000 of 20 found, recall 0.909 of 22 truth hand-offs
+    assert h["handoffs_truth"] >= 15
+    assert h["handoff_precision"] >= 0.95 and h["handoff_recall"] >= 0.85
+    alone = idf1(truth, pd.DataFrame({"track_id": [], "site_track_id": []}))
+    assert idf1(truth, membership(con))["idf1"] > alone["idf1"] + 0.04  # measured 0.80 against 0.74
+
+
 def test_extract_makes_site_tracks_that_find_the_movers(site_store):
     con = connect(site_store)
     truth = sim_truth(**SITE)
     m = idf1(truth, membership(con))
-    # measured 0.97 (2026-12-22); without association (every sensor track alone) it is far lower
-    assert m["idf1"] >= 0.93
+    # measured 0.995 (2026-12-22); every sensor track alone: 0.79
+    assert m["idf1"] >= 0.98
     alone = idf1(truth, pd.DataFrame({"track_id": [], "site_track_id": []}))
     assert alone["idf1"] < m["idf1"] - 0.1
     h = handoffs(con, truth, P.max_gap_s)
-    assert h["handoff_precision"] >= 0.5 or h["handoffs_found"] == 0
+    assert h["handoff_precision"] >= 0.99 or h["handoffs_found"] == 0  # measured 1.0 of 2
     # every stored track is in exactly one site track; one-member site tracks keep the track's id
     st = con.execute("SELECT site_track_id, n_members, [m.track_id FOR m IN members] AS ids FROM site_tracks").fetch_df()
     ids = [i for row in st["ids"] for i in row]

@@ -12,6 +12,15 @@ import pandas as pd
 NS = 1_000_000_000
 
 
+def blind_cameras():
+    """Two narrow cameras on the south side looking north at the main road, 60 m either side of the
+    middle: a blind stretch of ~90 m between their views (a vehicle crosses it in seconds)."""
+    from ..sim.camera import Camera
+
+    return (Camera("cam1", (-60.0, -80.0, 12.0), azimuth_deg=0.0, tilt_deg=30.0, focal_px=1400.0),
+            Camera("cam2", (60.0, -80.0, 12.0), azimuth_deg=0.0, tilt_deg=30.0, focal_px=1400.0))
+
+
 def sim_truth(seed: int = 0, minutes: float = 10.0, n_people: int = 200, n_vehicles: int = 80, fps: float = 10.0,
               start: str = "2026-06-01T14:00:00Z", noise_px: float = 1.0, cameras=None) -> pd.DataFrame:
     """(track_id 'cam:id', mover_id, s whole UTC second) of every box of write_site(seed, ...)
