@@ -16,8 +16,8 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ORDER = ["geo", "smooth", "ingest", "forget", "link", "robustness", "events", "composite", "replay", "sql", "compact",
-         "faults", "fuzz", "soak", "postgis"]
+ORDER = ["geo", "smooth", "ingest", "forget", "link", "robustness", "events", "composite", "worldlines", "replay", "sql",
+         "compact", "faults", "fuzz", "soak", "postgis"]
 # what --quick means for each script (smaller sizes); the others are quick enough as they are
 QUICK = {n: ["--quick"] for n in ("events", "composite", "replay", "sql", "compact", "faults", "postgis")}
 QUICK |= {"ingest": ["--rows", "1000000", "--chips", "100000"], "forget": ["--rows", "100000", "--tracks", "200"],

@@ -42,6 +42,8 @@ VALID = {
     "first_last_sighting": {},
     "run_events": dict(run_id="extract-2"),
     "ingests": {},
+    "site_track_members": {},
+    "handoffs": {},
 }
 
 
