@@ -220,7 +220,7 @@ def test_ingest_committed_during_an_extract_is_extracted_by_the_next(scaled_stor
     class Hold:  # the ingest's progress: its first step is inside the transaction
         n = 0
 
-        def update(self, k):
+        def step(self, name):  # an iu_tracks.progress.Progress's step
             Hold.n += 1
             if Hold.n == 1:
                 ingest_in_txn.set()
