@@ -50,7 +50,7 @@ def query_events(con, types=None, start_ns=None, end_ns=None, iso_times=True, jo
     members = "array_to_string(members, ';') AS members" if joined_members else "members"
     sql = f"""SELECT event_id, type, {times}, track_a, track_b, object, {members}, attrs, score, run_id
               FROM events WHERE {' AND '.join(where)} ORDER BY t_start, type, event_id"""
-    return con.execute(sql, params).fetch_arrow_table()
+    return con.execute(sql, params).to_arrow_table()
 
 
 def _known_types(con, asked: list[str]) -> list[str]:
