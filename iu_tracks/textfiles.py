@@ -46,3 +46,21 @@ def parse_json(text: str, where: str):
 def load_json(path, what: str):
     """A JSON file as Python values; InputError naming `what` and the path for any fault of the file."""
     return parse_json(read_text(path, what), str(path))
+
+
+def table_array(raw, where: str, keys, form: str) -> list[tuple[str, dict]]:
+    """A TOML array of tables whose keys are among `keys`, as (where-of-the-item, table) pairs;
+    ConfigError naming the item and the key otherwise. `form` is the array's TOML spelling, for
+    the message (e.g. "[[composite.X.tracks]]")."""
+    if not isinstance(raw, list):
+        raise ConfigError(f"{where}: expected an array of tables ({form})")
+    out = []
+    for i, d in enumerate(raw):
+        w = f"{where} #{i + 1}"
+        if not isinstance(d, dict):
+            raise ConfigError(f"{w}: must be a table, got {d!r}")
+        bad = [k for k in d if k not in keys]
+        if bad:
+            raise ConfigError(f"{w}: unknown key {bad[0]!r}; expected {', '.join(keys)}")
+        out.append((w, d))
+    return out

@@ -32,6 +32,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import ConfigError
+from ..textfiles import table_array
 from . import arrays as A
 
 NS = 1_000_000_000
@@ -55,16 +56,8 @@ class TrackTest:
 def parse_tracks(raw, where: str, num, roles, labels) -> tuple:
     if raw is None:
         return ()
-    if not isinstance(raw, list):
-        raise ConfigError(f"{where} tracks: expected an array of tables ([[...tracks]])")
     out = []
-    for i, d in enumerate(raw):
-        w = f"{where} tracks #{i + 1}"
-        if not isinstance(d, dict):
-            raise ConfigError(f"{w}: must be a table, got {d!r}")
-        bad = [k for k in d if k not in KEYS]
-        if bad:
-            raise ConfigError(f"{w}: unknown key {bad[0]!r}; expected {', '.join(KEYS)}")
+    for w, d in table_array(raw, f"{where} tracks", KEYS, "[[...tracks]]"):
         test = d.get("test")
         if test not in TESTS:
             raise ConfigError(f"{w} test: expected one of {', '.join(TESTS)}, got {test!r}")

@@ -26,7 +26,7 @@ import pandas as pd
 import shapely
 
 from ..errors import ConfigError
-from ..textfiles import load_toml
+from ..textfiles import load_toml, table_array
 
 SCENE_KEYS = ("homography", "front_px", "offset_m", "object", "description")
 OBJECT_KEYS = ("name", "kind", "pixels", "line", "description")
@@ -64,16 +64,7 @@ def load_site(path) -> dict:
         front = _numbers(d["front_px"], (2,), f"{w} front_px")
         off = _numbers(d.get("offset_m", [0, 0]), (2,), f"{w} offset_m")
         objs = []
-        raw = d.get("object", [])
-        if not isinstance(raw, list):
-            raise ConfigError(f"{w} object: expected [[scene.{sc}.object]] tables")
-        for i, o in enumerate(raw):
-            wo = f"{w} object #{i + 1}"
-            if not isinstance(o, dict):
-                raise ConfigError(f"{wo}: must be a table")
-            bad = [k for k in o if k not in OBJECT_KEYS]
-            if bad:
-                raise ConfigError(f"{wo}: unknown key {bad[0]!r}; expected {', '.join(OBJECT_KEYS)}")
+        for wo, o in table_array(d.get("object", []), f"{w} object", OBJECT_KEYS, f"[[scene.{sc}.object]]"):
             name, kind, line = o.get("name"), o.get("kind", "area"), o.get("line", False)
             if not (isinstance(name, str) and name) or name in names:
                 raise ConfigError(f"{wo} name: expected a name unique in the file, got {name!r}")
