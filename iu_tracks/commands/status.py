@@ -65,7 +65,9 @@ def status(con, n_runs: int = 5, n_ingests: int | None = 5) -> dict:
 
 
 def _dt(text: str) -> datetime:
-    return datetime.fromisoformat(text.replace("Z", "+00:00"))
+    from ..queries import parse_timestamp  # the one reader of ISO time text
+
+    return parse_timestamp(text, "status")
 
 
 def _minutes(a: str, b: str) -> float:
