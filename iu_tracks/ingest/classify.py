@@ -20,12 +20,14 @@ sets it is measured on, tests/events/test_classify.py: VIRAT's misses were looke
 frame-edge rule was added, so VIRAT is not fully held out; SDD was looked at, nothing changed for
 it; MOTChallenge TUD drove nothing.)
 - Oblique view (`image_point = 'foot'`): a box at least `WIDTH_SPLIT_M` wide is a vehicle (any
-  view of a car is at least its width); a narrower one that is taller than wide (`ASPECT_SPLIT`) is
-  a person, unless its median speed is faster than a person runs (`RUN_MPS`). A narrow box of
-  neither shape (squat: a person sitting, crouching or hidden below the head; a car's sliver) is
-  left to the speed: the aspect split is not lowered toward an upright car's 1.0, because a camera
-  looking down sees a car's top too, so its box is taller than the car (by its length times the
-  sine of the depression: VIRAT's car 010201_04.30, 1.58 m wide, has an aspect of 1.13).
+  view of a car is at least its width); one no wider than the widest person (`PERSON_MAX_M`) is a
+  person whatever its shape (squat: sitting, crouching, or hidden below the waist by a car; no
+  view of a car is that narrow, and the frame's slivers are left out above), unless its median
+  speed is faster than a person runs (`RUN_MPS`). In the band between the two widths, a box taller
+  than wide (`ASPECT_SPLIT`) is a person; a squat one (a car partly hidden, two people side by side)
+  is left to the speed: the aspect split is not lowered toward an upright car's 1.0, because a
+  camera looking down sees a car's top too, so its box is taller than the car (by its length times
+  the sine of the depression: VIRAT's car 010201_04.30, 1.58 m wide, has an aspect of 1.13).
 - Top-down (`'centre'`): the footprint's longer side at least `TOPDOWN_SPLIT_M` is a vehicle (a
   car's length), a shorter one a person (unless it runs faster than a person).
 - Size undecided or absent: a sustained `VEHICLE_SPEED_MPS` or more (90th percentile) is a
@@ -177,7 +179,8 @@ def decide(ev: Evidence, image_point: str = "foot") -> np.ndarray:
         shaped = sized & ~veh  # a person's footprint
     else:
         veh = sized & (w >= WIDTH_SPLIT_M)
-        shaped = sized & ~veh & (a >= ASPECT_SPLIT)  # a person's shape: narrow and taller than wide
+        # a person's size: no wider than a person, or in the band and taller than wide
+        shaped = sized & ~veh & ((w <= PERSON_MAX_M) | (a >= ASPECT_SPLIT))
     per = shaped & ~fast
     open_ = ~veh & ~shaped  # size undecided (or none): the speed decides; a person's shape too fast: unknown
     lo, hi = WALK_MPS

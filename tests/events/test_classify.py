@@ -53,15 +53,15 @@ def _accuracy(df: pd.DataFrame) -> tuple[float, int]:
 def test_virat_classes_from_size_and_speed(shared_data):
     """VIRAT's 199 person / vehicle tracks (190 / 9), 1280 x 720 frames. Thresholds derived from
     physical sizes (classify.py), none fitted here; but VIRAT's misses were looked at when the
-    frame-edge rule was added, so it is not fully held out. Measured 0.920 (175 people, 8 vehicles
-    right): every miss an abstention `unknown`, no person taken for a vehicle or the reverse. Of
-    the 15 people `unknown`: 7 squat boxes of people standing still, 0.2-0.5 m tall (5 cut by the
-    frame's bottom, 2 ending 20 px above it); 5 small and squat (0.6-1.0 m wide, 0.7-1.3 m tall,
-    aspect 1.03-1.23, 4 of them far), shorter than a person standing and no taller than a car;
-    3 seen only cut by the frame's side (their width is not measured). Before the frame-edge rule:
-    0.935 (those 3 were called people from a narrowness the frame had made, and a person cut by
-    the frame's bottom measured 1.29 m wide, 1 cm under the vehicle split). The target was 0.95;
-    the floor is just under the measurement."""
+    frame-edge rule and the person-width rule were added, so it is not fully held out. Measured
+    0.955 (182 people, 8 vehicles right; the target 0.95): every miss an abstention `unknown`, no
+    person taken for a vehicle or the reverse. Of the 8 people `unknown`: 7 seen only in boxes cut
+    by the frame, standing still (no size, no speed); one jogging (2.3 m/s) in a box 1.03 m wide,
+    aspect 1.23 (the band between a person's and a car's width, squat). The vehicle `unknown`: a
+    parked car 1.22 m wide, aspect 0.85 (the band, squat). Before the person-width rule (a box no
+    wider than a person, 1.0 m, is a person whatever its shape): 0.920, with 7 squat people 0.37-0.99
+    m wide left to a speed they did not have (standing, sitting, or hidden below the waist). Before
+    the frame-edge rule: 0.935."""
     ann = shared_data / "virat" / "annotations"
     if not ann.is_dir():
         pytest.skip(f"no VIRAT annotations at {ann}")
@@ -75,7 +75,7 @@ def test_virat_classes_from_size_and_speed(shared_data):
     acc, n = _accuracy(df)
     print(f"\nVIRAT inferred class: accuracy {acc:.3f} on {n} person / vehicle tracks\n"
           + pd.crosstab(df["truth"], df["got"]).to_string())
-    assert n >= 150 and acc >= 0.91
+    assert n >= 150 and acc >= 0.945
     swapped = df["truth"].isin(["person", "vehicle"]) & df["got"].isin(["person", "vehicle"]) & (df["truth"] != df["got"])
     assert not swapped.any()
 
