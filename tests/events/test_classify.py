@@ -143,13 +143,15 @@ def test_decide_on_known_evidence():
     """The rules on hand-made evidence: sizes decide where there are boxes, speeds where not."""
     nan = np.nan
     ev = classify.Evidence(
-        width_m=np.array([0.6, 2.0, 1.2, 0.6, nan, nan, nan, nan]),
-        height_m=np.array([1.7, 1.5, 1.0, 1.7, nan, nan, nan, nan]),
-        aspect=np.array([2.8, 0.75, 0.8, 2.8, nan, nan, nan, nan]),
-        speed_p50_mps=np.array([1.3, 0.0, 5.0, 6.0, 1.3, 9.0, 0.0, nan]),
-        speed_p90_mps=np.array([1.6, 0.1, 6.0, 7.0, 1.6, 10.0, 0.0, nan]))
+        width_m=np.array([0.6, 2.0, 1.2, 0.6, nan, nan, nan, nan, 0.5, 1.1, 1.1]),
+        height_m=np.array([1.7, 1.5, 1.0, 1.7, nan, nan, nan, nan, 0.5, 1.0, 1.6]),
+        aspect=np.array([2.8, 0.75, 0.8, 2.8, nan, nan, nan, nan, 1.0, 0.9, 1.45]),
+        speed_p50_mps=np.array([1.3, 0.0, 5.0, 6.0, 1.3, 9.0, 0.0, nan, 0.0, 0.0, 0.0]),
+        speed_p90_mps=np.array([1.6, 0.1, 6.0, 7.0, 1.6, 10.0, 0.0, nan, 0.0, 0.0, 0.0]))
+    # the last three: squat and no wider than a person (standing, half hidden); squat in the band
+    # between a person's and a car's width (speed decides: none); tall in the band
     assert list(classify.decide(ev)) == ["person", "vehicle", "vehicle", "unknown", "person", "vehicle",
-                                         "unknown", "unknown"]
+                                         "unknown", "unknown", "person", "unknown", "person"]
 
 
 def _store(tmp_path, scale=0.025):
