@@ -51,6 +51,7 @@ import numpy as np
 import pandas as pd
 
 from iu_tracks.errors import ConfigError, InputError
+from iu_tracks.link_carry import better, carried_ends
 from iu_tracks.link_index import _assign, _candidates, _far_candidates, _still_candidates
 from iu_tracks.link_long import unambiguous
 from iu_tracks.link_path import far_cost
@@ -62,6 +63,9 @@ __all__ = ["FRAGMENT_COLUMNS", "HEADING_COLUMNS", "LinkParams", "fragment_summar
 
 _NS_PER_S = 1e9
 _MAX_LISTED = 5
+
+CARRY_ROUNDS = 4  # a chain is offered on through at most this many short fragments in a row
+
 
 @dataclass(frozen=True)
 class LinkParams:
@@ -384,6 +388,54 @@ def _gated_pairs(frags, ids, t_start, t_end, start, end, cov, can_succeed, can_p
     return a[inside], b[inside], d2[inside]
 
 
+def _carried_rounds(frags, ids, t_start, t_end, start, end, cov, can_succeed, can_precede, params: LinkParams,
+                    a, b, d2, rounds: int = CARRY_ROUNDS):
+    """The chosen links (a, b, d2) and those of further rounds: a chain whose last fragment is too
+    short for an end state of its own (one measurement; a few) is offered on with the state
+    carried through it from its predecessor (``iu_tracks.link_carry``), to the starts no link
+    has claimed."""
+    n = ids.size
+    end, cov, can_precede = end.copy(), cov.copy(), can_precede.copy()
+    v_end = _optional(frags, ids, "end_mean_vx_mps").copy(), _optional(frags, ids, "end_mean_vy_mps").copy()
+    done = np.zeros(n, dtype=bool)
+    start_var = params.start_pos_std_m ** 2
+    for _ in range(rounds):
+        has_succ = np.zeros(n, dtype=bool)
+        has_succ[a] = True
+        tail = ~has_succ[b] & ~done[b]
+        ta, tb = a[tail], b[tail]
+        if not tb.size:
+            break
+        done[tb] = True
+        own_var = cov[tb, 0, 0]
+        end_var = np.full(n, start_var)
+        end_var[tb] = np.where(np.isfinite(own_var), own_var, start_var)
+        pos = np.where(np.isfinite(end[tb, :2]), end[tb, :2], start[tb])
+        meas = end.copy()
+        meas[tb, :2] = pos
+        scale = 1.0 + (np.hypot(end[ta, 2], end[ta, 3]) / params.q_speed_ref_mps) ** 2 \
+            if params.q_speed_ref_mps > 0 else 1.0
+        x, P = carried_ends(ta, tb, t_end, meas, cov, end_var, params.q_m2ps3 * scale)
+        use = better(cov[tb], P, can_precede[tb]) & np.isfinite(x).all(axis=1) & np.isfinite(P).all(axis=(1, 2))
+        if not use.any():
+            break
+        fill = tb[use]
+        end[fill], cov[fill] = x[use], P[use]
+        can_precede[fill] = True
+        v_end[0][fill], v_end[1][fill] = x[use, 2], x[use, 3]
+        more = frags.assign(end_mean_vx_mps=v_end[0], end_mean_vy_mps=v_end[1])
+        has_pred = np.zeros(n, dtype=bool)
+        has_pred[b] = True
+        offered = np.zeros(n, dtype=bool)
+        offered[fill] = True
+        a2, b2, d22 = _gated_pairs(more, ids, t_start, t_end, start, end, cov, can_succeed & ~has_pred, offered, params)
+        ch = _assign(a2, b2, d22, params.gate_d2, n)
+        if not ch.size:
+            break
+        a, b, d2 = np.r_[a, a2[ch]], np.r_[b, b2[ch]], np.r_[d2, d22[ch]]
+    return a, b, d2
+
+
 def link_fragments(frags: pd.DataFrame, params: LinkParams = LinkParams()) -> pd.DataFrame:
     """Link fragments into tracks; one output row per input row, in the same order.
 
@@ -397,11 +449,13 @@ def link_fragments(frags: pd.DataFrame, params: LinkParams = LinkParams()) -> pd
     n = ids.size
     a, b, d2 = _gated_pairs(frags, ids, t_start, t_end, start, end, cov, can_succeed, can_precede, params)
     chosen = _assign(a, b, d2, params.gate_d2, n)
+    a, b, d2 = _carried_rounds(frags, ids, t_start, t_end, start, end, cov, can_succeed, can_precede, params,
+                               a[chosen], b[chosen], d2[chosen])
 
     prev = np.full(n, -1)
-    prev[b[chosen]] = a[chosen]
+    prev[b] = a
     link_d2 = np.full(n, np.nan)
-    link_d2[b[chosen]] = d2[chosen]
+    link_d2[b] = d2
     # chain root of every fragment by pointer jumping (chains are acyclic: each link goes forward in time)
     root = np.where(prev >= 0, prev, np.arange(n))
     while True:
