@@ -432,6 +432,8 @@ def _follow(b, g, out):
     s, e = _pair_runs(pk, k, on, ~on, np.floor(pp("merge_gap_s") * NS / dt + 1e-9).astype(np.int64),
                       np.ceil(pp("t_min_s") * NS / dt - 1e-9).astype(np.int64),
                       _hold(b, g, tf, tl, np.round(lag_s * NS / dt).astype(np.int64)))
+    keep = ~_skips_a_leader(k, s, e, tf, tl)
+    s, e = s[keep], e[keep]
     if not len(s):
         return
     # gap: distance to the leader at the same tick, where the leader has a sample then
@@ -452,6 +454,29 @@ def _follow(b, g, out):
               "duration_s": float((k[e_] - k[s_]) * dt) / NS}
              for a, c, o, v, s_, e_ in zip(lag_mean, gap_mean, lat_mean, sp_mean, s, e)]
     out.add("FOLLOW", k[s] * dt, k[e] * dt, tf[s], tl[s], attrs=attrs, score=score)
+
+
+def _skips_a_leader(k, s, e, tf, tl, cover: float = 0.5) -> np.ndarray:
+    """Per FOLLOW run (A, C): True where, for at least `cover` of it, A also follows some B that
+    follows C. A column of n movers makes n - 1 FOLLOWs; A takes B's leader C for its own only
+    while B's path has a hole (B lost by the tracker at the lag), and that is B's FOLLOW of C."""
+    r = len(s)
+    out = np.zeros(r, dtype=bool)
+    if r < 3:
+        return out
+    import pandas as pd
+
+    runs = pd.DataFrame({"i": np.arange(r), "a": tf[s], "c": tl[s], "k0": k[s], "k1": k[e]})
+    x = runs.merge(runs.rename(columns={"i": "j", "c": "b", "k0": "k0_ab", "k1": "k1_ab"}), on="a")
+    x = x[x["b"] != x["c"]].merge(runs.rename(columns={"i": "m", "a": "b", "k0": "k0_bc", "k1": "k1_bc"}),
+                                  on=["b", "c"])
+    if not len(x):
+        return out
+    lo = np.maximum(np.maximum(x["k0"], x["k0_ab"]), x["k0_bc"]).to_numpy()
+    hi = np.minimum(np.minimum(x["k1"], x["k1_ab"]), x["k1_bc"]).to_numpy()
+    skip = (hi - lo) >= cover * (x["k1"] - x["k0"]).to_numpy()
+    out[x["i"].to_numpy()[skip]] = True
+    return out
 
 
 def _project(g, f, l_):
