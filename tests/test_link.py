@@ -173,6 +173,47 @@ def test_fragment_without_velocity_is_only_a_successor():
     assert link_fragments(frame(A, single))["track_id"].tolist() == ["cam1:3+cam1:17"] * 2
 
 
+def test_a_chain_is_carried_through_a_one_measurement_fragment():
+    """A car at 10 m/s: A (0-10 s), lost 4 s, seen once (14 s: no velocity of its own), lost 4 s,
+    then C from 18 s. The single fragment links to A; the chain goes on to C with A's state carried
+    through it (predicted to 14 s, updated with its position). Without carrying, C stays apart: the
+    single fragment can only be a successor, and A's end is taken."""
+    single = frag("cam1:5", 14, 14, (140, 0.3), (140, 0.3), (np.nan, np.nan), vel_var=np.nan)
+    C = frag("cam1:9", 18, 25, (180, -0.2), (250, 0), (10, 0))
+    got = link_fragments(frame(A, single, C))
+    assert got["track_id"].tolist() == ["cam1:3+cam1:5+cam1:9"] * 3
+    assert got["prev_fragment_id"].tolist()[1:] == ["cam1:3", "cam1:5"]
+    # the carried state predicts where C starts: one 60 m off is not linked
+    far = dict(C, start_y_m=60.0)
+    assert link_fragments(frame(A, single, far))["track_id"].tolist()[2] == "cam1:9"
+    # a long fragment keeps its own, better determined end state: no second round
+    own = frag("cam1:5", 12, 16, (120, 0), (160, 0), (10, 0), vel_var=0.01)
+    assert link_fragments(frame(A, own, C))["track_id"].tolist() == ["cam1:3+cam1:5+cam1:9"] * 3
+
+
+def test_carried_end_is_a_kalman_step():
+    """link_carry.carried_ends against a hand-written predict + update of one link."""
+    from iu_tracks.link_carry import carried_ends
+
+    t_end = np.array([0, 2 * S], dtype=np.int64)
+    end = np.array([[0.0, 0.0, 10.0, 0.0], [21.0, 1.0, np.nan, np.nan]])
+    P0 = np.diag([0.25, 0.25, 0.04, 0.04])
+    cov = np.stack([P0, np.full((4, 4), np.nan)])
+    x, P = carried_ends(np.array([0]), np.array([1]), t_end, end, cov, np.array([0.0, 0.5]), 1.0)
+    tau, q = 2.0, 1.0
+    F = np.eye(4)
+    F[0, 2] = F[1, 3] = tau
+    Q1 = q * np.array([[tau ** 3 / 3, tau ** 2 / 2], [tau ** 2 / 2, tau]])
+    Q = np.zeros((4, 4))
+    Q[np.ix_([0, 2], [0, 2])] = Q1
+    Q[np.ix_([1, 3], [1, 3])] = Q1
+    xp, Pp = F @ end[0], F @ P0 @ F.T + Q
+    H = np.eye(4)[:2]
+    K = Pp @ H.T @ np.linalg.inv(H @ Pp @ H.T + 0.5 * np.eye(2))
+    np.testing.assert_allclose(x[0], xp + K @ (end[1, :2] - xp[:2]))
+    np.testing.assert_allclose(P[0], (np.eye(4) - K @ H) @ Pp, atol=1e-12)
+
+
 def test_bad_input_is_an_input_error():
     with pytest.raises(InputError, match="fragment_id 'cam1:3' appear more than once"):
         link_fragments(frame(A, dict(B, fragment_id="cam1:3")))
