@@ -102,3 +102,24 @@ def test_a_stop_across_a_segment_break_is_one_stop():
         obs, tracks = sc.observations(np.random.default_rng(0), noise_m=0.3, dropout=0.1)
         ev = extract(obs, tracks, sc.objects_frame(), RULES)
         assert (ev["type"] == "STOP").sum() == n_stops, (shift, ev[ev["type"] == "STOP"])
+
+
+def test_a_follower_does_not_take_its_leaders_leader_through_a_hole():
+    """A column of three cars; the middle one is lost for 10 s on the straight. Its follower then
+    finds the lead car nearest ahead on its path for a while, but that is the middle car's FOLLOW:
+    the column gives two FOLLOWs, (2 -> 1) and (3 -> 2), each held through the hole."""
+    sc = S.Scene()
+    S.column(sc, 1, 0, 0, 0, n=3, headway_s=2.5, v=10.0)
+    S.with_gap(sc.movers[1], 1.0, 11.0)  # without the test: (cam:3 -> cam:1) for 10 s as well
+    obs, tracks = sc.observations(np.random.default_rng(1), noise_m=0.3, dropout=0.1)
+    fol = extract(obs, tracks, sc.objects_frame(), RULES)
+    fol = fol[fol["type"] == "FOLLOW"]
+    assert sorted(zip(fol["track_a"], fol["track_b"])) == [("cam:2", "cam:1"), ("cam:3", "cam:2")], fol
+    # the run that skips: found by the pair search, dropped by _skips_a_leader
+    # runs (A=0 -> C=2), (A=0 -> B=1), (B=1 -> C=2), ticks 0-9 each, two rows per run (start, end)
+    k = np.array([0, 9, 0, 9, 0, 9])
+    s, e = np.array([0, 2, 4]), np.array([1, 3, 5])
+    tf, tl = np.array([0, 0, 0, 0, 1, 1]), np.array([2, 2, 1, 1, 2, 2])
+    assert pairs._skips_a_leader(k, s, e, tf, tl).tolist() == [True, False, False]
+    k = np.array([0, 9, 0, 3, 0, 9])  # A follows B for 3 of the 9 ticks only: kept
+    assert pairs._skips_a_leader(k, s, e, tf, tl).tolist() == [False, False, False]
