@@ -160,8 +160,9 @@ def main(argv) -> int:
             print(f"\n{name}: false pairs\n" + fp.round(2).to_string(index=False))
             print(f"\n{name}: missed pairs\n" + fn.round(2).to_string(index=False))
     fp, fn = pd.concat(fps), pd.concat(fns)
-    print("\nfalse pairs by class\n" + pd.crosstab(fp["class"], fp["sequence"], margins=True).to_string())
-    print("\nmissed pairs by class\n" + pd.crosstab(fn["class"], fn["sequence"], margins=True).to_string())
+    for what, df in (("false", fp), ("missed", fn)):
+        table = pd.crosstab(df["class"], df["sequence"], margins=True).to_string() if "class" in df and len(df) else "none"
+        print(f"\n{what} pairs by class\n" + table)
     return 0
 
 
