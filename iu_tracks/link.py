@@ -402,7 +402,8 @@ def _carried_rounds(frags, ids, t_start, t_end, start, end, cov, can_succeed, ca
     for _ in range(rounds):
         has_succ = np.zeros(n, dtype=bool)
         has_succ[a] = True
-        tail = ~has_succ[b] & ~done[b]
+        # a chain's last fragment with a known end position (one that left the view has none: no successor)
+        tail = ~has_succ[b] & ~done[b] & np.isfinite(end[b, :2]).all(axis=1)
         ta, tb = a[tail], b[tail]
         if not tb.size:
             break
@@ -410,12 +411,9 @@ def _carried_rounds(frags, ids, t_start, t_end, start, end, cov, can_succeed, ca
         own_var = cov[tb, 0, 0]
         end_var = np.full(n, start_var)
         end_var[tb] = np.where(np.isfinite(own_var), own_var, start_var)
-        pos = np.where(np.isfinite(end[tb, :2]), end[tb, :2], start[tb])
-        meas = end.copy()
-        meas[tb, :2] = pos
         scale = 1.0 + (np.hypot(end[ta, 2], end[ta, 3]) / params.q_speed_ref_mps) ** 2 \
             if params.q_speed_ref_mps > 0 else 1.0
-        x, P = carried_ends(ta, tb, t_end, meas, cov, end_var, params.q_m2ps3 * scale)
+        x, P = carried_ends(ta, tb, t_end, end, cov, end_var, params.q_m2ps3 * scale)
         use = better(cov[tb], P, can_precede[tb]) & np.isfinite(x).all(axis=1) & np.isfinite(P).all(axis=(1, 2))
         if not use.any():
             break

@@ -186,6 +186,9 @@ def test_a_chain_is_carried_through_a_one_measurement_fragment():
     # the carried state predicts where C starts: one 60 m off is not linked
     far = dict(C, start_y_m=60.0)
     assert link_fragments(frame(A, single, far))["track_id"].tolist()[2] == "cam1:9"
+    # a fragment that left the view (the linker clears its end) is not offered on
+    gone = dict(single, end_x_m=np.nan, end_y_m=np.nan)
+    assert link_fragments(frame(A, gone, C))["track_id"].tolist() == ["cam1:3+cam1:5", "cam1:3+cam1:5", "cam1:9"]
     # a long fragment keeps its own, better determined end state: no second round
     own = frag("cam1:5", 12, 16, (120, 0), (160, 0), (10, 0), vel_var=0.01)
     assert link_fragments(frame(A, own, C))["track_id"].tolist() == ["cam1:3+cam1:5+cam1:9"] * 3
