@@ -52,7 +52,10 @@ def grid(quick: bool) -> list[tuple[str, TrackerModel]]:
     out += [(f"jitter {j * 1000:g} ms", replace(BASE, jitter_s=j)) for j in (0.02, 0.05)]
     out += [("gap 8 s without the class column", replace(BASE, gap_s=8.0, with_class=False)),
             ("gap 15 s without the class column", replace(BASE, gap_s=15.0, with_class=False)),
-            ("5 Hz frame rate (never tuned on)", replace(BASE, fps=5.0))]
+            ("5 Hz frame rate (never tuned on)", replace(BASE, fps=5.0)),
+            ("5 Hz, gap 8 s", replace(BASE, fps=5.0, gap_s=8.0)),
+            ("5 Hz, gap 8 s, no class column", replace(BASE, fps=5.0, gap_s=8.0, with_class=False)),
+            ("30 Hz frame rate", replace(BASE, fps=30.0))]
     return out
 
 
