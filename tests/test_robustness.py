@@ -15,6 +15,7 @@ CLEAN = TrackerModel(gap_s=0.0, dropout=0.0, noise_m=0.1, with_class=True)
 TARGET = TrackerModel(gap_s=4.0, max_gaps=2, new_id=True, dropout=0.3, noise_m=0.3, with_class=True)
 NO_CLASS = TrackerModel(gap_s=4.0, max_gaps=2, new_id=True, dropout=0.3, noise_m=0.3, with_class=False)
 GAP8 = TrackerModel(gap_s=8.0, max_gaps=2, new_id=True, dropout=0.3, noise_m=0.3, with_class=False)
+HZ5 = TrackerModel(gap_s=4.0, max_gaps=2, new_id=True, dropout=0.3, noise_m=0.3, with_class=True, fps=5.0)
 
 # setting, floor on every type's F1, floors of the types measured lower, IDF1 floor
 CORNERS = [
@@ -37,7 +38,7 @@ CORNERS = [
 
 @pytest.mark.parametrize("tracker, floor, lower, idf1_floor", CORNERS)
 def test_robustness_corner(tracker, floor, lower, idf1_floor, tmp_path):
-    site = make_site(SEED, minutes=2.0, tracker=tracker)
+    site = make_site(SEED, minutes=2.0, tracker=tracker, fps=tracker.fps)
     out = run_cli(site, tmp_path, link=True if tracker.with_class else None)
     rep = score(site, out)
     f1 = rep.per_type.set_index("type")["f1"]
@@ -45,3 +46,15 @@ def test_robustness_corner(tracker, floor, lower, idf1_floor, tmp_path):
     print(f"\n{tracker}: " + ", ".join(f"{t} {v:.3f}" for t, v in f1.items()))
     assert not low, (low, rep.format(20))
     assert identity(site, out["store"])["idf1"] >= idf1_floor
+
+
+def test_robustness_at_5_hz(tmp_path):
+    """The target setting at 5 Hz on held-out seed 103's 3-minute site. A car re-acquired for one
+    frame between two gaps is a fragment with no velocity of its own: its chain is carried through
+    it (link_carry.py); and a follower does not take its leader's leader while the leader is lost
+    (pairs._skips_a_leader). Before both: FOLLOW 0.286 here; measured every type 1.000."""
+    site = make_site(103, minutes=3.0, tracker=HZ5, fps=HZ5.fps)
+    out = run_cli(site, tmp_path, link=True)
+    f1 = score(site, out).per_type.set_index("type")["f1"]
+    print("\n5 Hz: " + ", ".join(f"{t} {v:.3f}" for t, v in f1.items()))
+    assert (f1 >= 0.95).all(), f1.to_dict()
