@@ -8,8 +8,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import re
 import sys
+import threading
 
 from . import __version__
 from .errors import IuTracksError, UsageError, environment_fault
@@ -63,7 +65,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
             raise
         p = mod.register(sub)
         add_common(p)
-        p.set_defaults(_run=mod.run, _parser=p)
+        p.set_defaults(_run=mod.run, _parser=p, _fast_exit=getattr(mod, "fast_exit", None))
     return parser
 
 
@@ -90,7 +92,11 @@ def _negative_values(argv: list[str]) -> list[str]:
     return out
 
 
+_done: dict = {}  # what `main` ran: `entry` decides from it how the process ends
+
+
 def main(argv=None) -> int:
+    _done.clear()
     argv = _negative_values(sys.argv[1:] if argv is None else [str(a) for a in argv])
     parser = build_parser(argv[0] if argv and argv[0] in COMMANDS else None)
     args, extra = parser.parse_known_args(argv)
@@ -101,7 +107,9 @@ def main(argv=None) -> int:
         return EXIT_USAGE
     setup_logging(args)
     try:
-        return int(args._run(args) or EXIT_OK)
+        rc = int(args._run(args) or EXIT_OK)
+        _done["args"] = args  # (returned normally: the command's output and commit are complete)
+        return rc
     except UsageError as exc:
         print(f"iu-tracks {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -114,8 +122,6 @@ def main(argv=None) -> int:
     except BrokenPipeError:
         # the reader of our output went away (`iu-tracks sql ... | head`): stop quietly, and
         # keep Python from failing again when it flushes stdout at exit
-        import os
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_FAILED
     except Exception as exc:
@@ -130,5 +136,35 @@ def main(argv=None) -> int:
         return EXIT_FAILED
 
 
+def entry() -> None:
+    """The `iu-tracks` program (and `python -m iu_tracks`): `main`, then the process' exit. A
+    command that says it may (`fast_exit(args)` in its module: everything it wrote is committed
+    and closed, and nothing of it runs at exit) ends the process without the interpreter's
+    teardown of its modules and arrays (0.2-0.3 s after an extract of 3 M observations), once
+    its output is flushed; any other command, or one that failed, exits as usual."""
+    rc = main()
+    args = _done.get("args")
+    fast = getattr(args, "_fast_exit", None)
+    if fast is not None and fast(args) and _alone():
+        try:
+            logging.shutdown()  # (flushes the log handlers: stderr)
+            sys.stdout.flush()
+            sys.stderr.flush()
+        except (OSError, ValueError):  # a reader gone, a stream closed: the usual exit reports it
+            sys.exit(rc)
+        os._exit(rc)
+    sys.exit(rc)
+
+
+def _alone() -> bool:
+    """No other thread that the usual exit would wait for (a daemon thread, e.g. tqdm's monitor,
+    it would not), and no child process of multiprocessing's (a local Dask cluster's workers)
+    that it would end, is left."""
+    if any(not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        return False
+    mp = sys.modules.get("multiprocessing")
+    return mp is None or not mp.active_children()
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

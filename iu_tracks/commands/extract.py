@@ -86,6 +86,12 @@ def run(args) -> int:
     return 0
 
 
+def fast_exit(args) -> bool:
+    """The process may end without the interpreter's teardown (cli.entry): the run committed in
+    `transact` and closed its connections; a Dask executor's client and cluster end at exit."""
+    return args.executor == "local"
+
+
 def _site_tracks(store):
     """Cross-sensor association into site_tracks (a store with more than one sensor; imported
     only then: it loads scipy's statistics)."""

@@ -1,0 +1,52 @@
+"""How the `iu-tracks` process ends (cli.entry): an extract ends without the interpreter's
+teardown once its output is flushed and its transaction committed; what it wrote is all there."""
+
+from __future__ import annotations
+
+import argparse
+import re
+
+import duckdb
+from helpers import run_cli
+
+from iu_tracks import cli
+from iu_tracks.commands import extract
+from iu_tracks.store import connect
+
+MOT = "".join(f"{f},{i},{100 + 3 * f + 40 * i},{200 + f},20,40,1,-1,-1,-1\n" for f in range(1, 301) for i in range(3))
+
+
+def test_an_extract_that_exits_early_has_flushed_and_committed_everything(store, tmp_path):
+    f = tmp_path / "a.txt"
+    f.write_text(MOT)
+    run_cli("ingest", store, f, "--sensor", "cam", "--format", "mot", "--fps", "10",
+            "--start", "2026-06-01T14:00:00Z", "-q", check=0)
+    p = run_cli("extract", store, check=0)  # stdout and stderr are pipes: block-buffered, flushed at the end
+    n = int(re.search(r"^run extract-\S+: (\d+) events from 900 observations", p.stdout, re.M)[1])
+    assert n > 0 and re.search(r"^extract: done in .*\(900 observations", p.stderr, re.M), p.stderr
+    con = connect(store)
+    try:
+        assert con.execute("SELECT count(*) FROM events").fetchone()[0] == n
+        assert con.execute("SELECT status FROM runs WHERE kind = 'extract'").fetchall() == [("ok",)]
+        assert con.execute("SELECT count(*) FROM extract_watermarks").fetchone()[0] == 1
+    finally:
+        con.close()
+    p = run_cli("extract", store, check=0)  # the watermark and the run's snapshot were committed
+    assert "nothing new since the last extract" in p.stderr, p.stderr
+    assert not (store / "writer.lock").read_text()  # the lock was given back before the exit
+
+
+def test_a_failed_command_exits_with_its_status(tmp_path):
+    p = run_cli("extract", tmp_path / "no-store", check=1)
+    assert "is not an iu-tracks store" in p.stderr
+
+
+def test_only_a_local_extract_may_skip_the_teardown():
+    assert extract.fast_exit(argparse.Namespace(executor="local"))
+    assert not extract.fast_exit(argparse.Namespace(executor="dask"))  # its cluster ends at exit
+    assert cli._alone()
+
+
+def test_main_in_this_process_returns(store, capsys):
+    assert cli.main(["extract", str(store), "-q"]) == 0  # (entry alone ends a process)
+    assert isinstance(duckdb.connect(), duckdb.DuckDBPyConnection)
