@@ -72,12 +72,21 @@ def read_obs(con, lo_ns: int, hi_ns: int, image: bool = False) -> pd.DataFrame:
     t = table.column("t_ns").to_numpy()
     # the store keeps a file's rows by track and time (and DuckDB's scan keeps their order): then
     # the stable sort would be the identity, and is skipped with its copies of every column
-    order = None if _sorted_by(code, t) else np.lexsort((t, code))
+    order = None if _sorted_by(code, t) else _order(code, t)
     pick = (lambda a: a) if order is None else (lambda a: a[order])  # noqa: E731
     cols = {"track_id": pd.arrays.ArrowExtensionArray(pc.take(lids, pa.array(pick(code)))), "t_ns": pick(t)}
     for c in numbers:
         cols[c] = pick(table.column(c).to_numpy(zero_copy_only=False))
     return pd.DataFrame(cols, copy=False)  # (copy=False: no block of all the float columns copied)
+
+
+def _order(code: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The stable sort by (code, t). Rows in time order (a MOT file's rows are by frame, every
+    track's interleaved) need only the stable sort by code, which for codes of 16 bits is numpy's
+    radix sort: 3 M rows in about a third of the time of the lexsort."""
+    if len(t) > 1 and int(code.max()) < 2**16 and int(code.min()) >= 0 and bool(np.all(t[1:] >= t[:-1])):
+        return np.argsort(code.astype(np.uint16), kind="stable")
+    return np.lexsort((t, code))
 
 
 def _sorted_by(code: np.ndarray, t: np.ndarray) -> bool:
