@@ -34,6 +34,10 @@ def resolve(ref: str, beside: Path | None = None) -> Path:
 
 def profile_rules(profile_ref: str | None, fmt: str | None) -> Path | None:
     """The rule file named by the profile an ingest used (its path, else its --format name), or None."""
+    if not (profile_ref and Path(profile_ref).is_file()):
+        shipped = _shipped_profile(fmt or profile_ref)
+        if shipped is not None:
+            return shipped[0]
     from ..ingest.profile import find_profile
 
     try:
@@ -48,6 +52,26 @@ def profile_rules(profile_ref: str | None, fmt: str | None) -> Path | None:
     if not prof.rules:
         return None
     return resolve(prof.rules, prof.path.parent if prof.path is not None else None)
+
+
+def _shipped_profile(name: str | None) -> tuple[Path | None] | None:
+    """(the rule file,) a shipped profile ingest/NAME.toml names (find_profile's first choice for a
+    name), read as TOML alone: the profile loader imports the ingest, smoothing and linking
+    modules and looks for every reader plug-in (0.1-0.2 s of an extract's start-up) to tell no
+    more than its top-level `rules`. None when there is no such file (a plug-in's reader)."""
+    from ..resources import folder
+    from ..textfiles import load_toml
+
+    if not name or "/" in name or "\\" in name:
+        return None
+    try:
+        path = folder("ingest") / f"{name}.toml"
+    except FileNotFoundError:
+        return None
+    if not path.is_file():
+        return None
+    ref = load_toml(path, "profile").get("rules")
+    return (resolve(ref, path.parent) if ref else None,)
 
 
 def named_by_store(store, con=None) -> Path | None:

@@ -51,6 +51,17 @@ def test_shipped_profiles_name_loadable_rule_sets():
     assert named == {"ais-suez": "ais-vessels", "bods": "gps-vehicles"}
 
 
+def test_a_shipped_profile_names_the_rule_set_its_loader_does():
+    """profile_rules reads a shipped profile's `rules` alone (without the profile loader)."""
+    for name, path in shipped_profiles().items():
+        prof = find_profile(name)
+        want = ruleset.resolve(prof.rules, prof.path.parent) if prof.rules else None
+        assert ruleset.profile_rules(None, name) == want, name
+        assert ruleset.profile_rules(name, None) == want, name
+        assert ruleset.profile_rules(str(path), name) == want, name  # (a file: loaded)
+    assert ruleset._shipped_profile("no-such-format") is None and ruleset._shipped_profile(None) is None
+
+
 def test_ais_stops_with_a_plain_extract(shared_data, tmp_path):
     """AIS, Suez, 20-24 March 2021 (256 vessels, the queue after the Ever Given grounding):
     measured 289 STOPs of 186 vessels, median 7.3 h, 10-90 % 2.1-24.9 h (the default rule set finds
