@@ -34,10 +34,9 @@ def resolve(ref: str, beside: Path | None = None) -> Path:
 
 def profile_rules(profile_ref: str | None, fmt: str | None) -> Path | None:
     """The rule file named by the profile an ingest used (its path, else its --format name), or None."""
-    if not (profile_ref and Path(profile_ref).is_file()):
-        shipped = _shipped_profile(fmt or profile_ref)
-        if shipped is not None:
-            return shipped[0]
+    shipped = _shipped_profile(profile_ref if profile_ref and Path(profile_ref).is_file() else fmt or profile_ref)
+    if shipped is not None:
+        return shipped[0]
     from ..ingest.profile import find_profile
 
     try:
@@ -54,21 +53,31 @@ def profile_rules(profile_ref: str | None, fmt: str | None) -> Path | None:
     return resolve(prof.rules, prof.path.parent if prof.path is not None else None)
 
 
-def _shipped_profile(name: str | None) -> tuple[Path | None] | None:
-    """(the rule file,) a shipped profile ingest/NAME.toml names (find_profile's first choice for a
-    name), read as TOML alone: the profile loader imports the ingest, smoothing and linking
-    modules and looks for every reader plug-in (0.1-0.2 s of an extract's start-up) to tell no
-    more than its top-level `rules`. None when there is no such file (a plug-in's reader)."""
+def _shipped_profile(ref: str | None) -> tuple[Path | None] | None:
+    """(the rule file,) a shipped profile names: `ref` a name NAME (find_profile's first choice
+    for it is ingest/NAME.toml) or that file's path (an ingest records the file it used), read
+    as TOML alone. The profile loader imports the ingest, smoothing and linking modules and looks
+    for every reader plug-in (0.1-0.2 s of an extract's start-up) to tell no more than its
+    top-level `rules`. None for any other profile (a file of the user's, a plug-in's reader)."""
     from ..resources import folder
     from ..textfiles import load_toml
 
-    if not name or "/" in name or "\\" in name:
+    if not ref:
         return None
     try:
-        path = folder("ingest") / f"{name}.toml"
+        shipped = folder("ingest").resolve()
     except FileNotFoundError:
         return None
-    if not path.is_file():
+    p = Path(ref)
+    if p.is_file():
+        path = p.resolve()
+        if path.parent != shipped or path.suffix != ".toml":
+            return None
+    elif p.name == ref:
+        path = shipped / f"{ref}.toml"
+        if not path.is_file():
+            return None
+    else:
         return None
     ref = load_toml(path, "profile").get("rules")
     return (resolve(ref, path.parent) if ref else None,)

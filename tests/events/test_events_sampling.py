@@ -58,8 +58,17 @@ def test_a_shipped_profile_names_the_rule_set_its_loader_does():
         want = ruleset.resolve(prof.rules, prof.path.parent) if prof.rules else None
         assert ruleset.profile_rules(None, name) == want, name
         assert ruleset.profile_rules(name, None) == want, name
-        assert ruleset.profile_rules(str(path), name) == want, name  # (a file: loaded)
+        assert ruleset.profile_rules(str(path), name) == want, name  # (the file an ingest records)
+        assert ruleset._shipped_profile(str(path)) == (want,)
     assert ruleset._shipped_profile("no-such-format") is None and ruleset._shipped_profile(None) is None
+
+
+def test_a_profile_file_of_the_users_is_loaded(tmp_path):
+    mine = tmp_path / "bods.toml"
+    mine.write_text((folder("ingest") / "bods.toml").read_text().replace('rules = "gps-vehicles.toml"',
+                                                                          'rules = "ais-vessels.toml"'))
+    assert ruleset._shipped_profile(str(mine)) is None
+    assert ruleset.profile_rules(str(mine), "bods") == ruleset.resolve("ais-vessels.toml")
 
 
 def test_ais_stops_with_a_plain_extract(shared_data, tmp_path):
