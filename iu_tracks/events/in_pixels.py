@@ -44,7 +44,6 @@ def for_store(store, rules, executor=None, con=None):
     """The rule set to run on `store`: `rules` itself, or in pixels when its sensor is an
     image-only camera (such a store has that one sensor). `con`: a connection to the store to
     read it on (default: one of its own)."""
-    from ..ingest.sensors import model_from_dict
     from ..store import connect
 
     own = con is None
@@ -59,6 +58,8 @@ def for_store(store, rules, executor=None, con=None):
     if executor is not None:
         raise UsageError(f"sensor {rows[0][0]!r} is an image-only camera (tracks in pixels): extract it with the "
                          "local executor (--executor dask loads the rule set in metres on its workers)")
+    from ..ingest.sensors import model_from_dict  # (only then: it loads the sensor models, pyproj's too)
+
     model = model_from_dict(json.loads(rows[0][1]))
     log.info("sensor %s is an image-only camera: rule parameters in pixels at %g px/m (docs/events.md)",
              rows[0][0], model.px_per_m)
