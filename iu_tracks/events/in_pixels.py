@@ -16,12 +16,16 @@ import json
 import logging
 
 from ..errors import UsageError
-from ..geo.sensors_image_only import KIND, scale_power
 
 log = logging.getLogger("iu_tracks")
+# geo.sensors_image_only.KIND (tests/geo/test_geo_image_only.py: the same), named here: importing
+# iu_tracks.geo loads every sensor model (0.1-0.2 s of the start-up of every extract)
+KIND = "image_only"
 
 
 def _scaled(key: str, value, s: float):
+    from ..geo.sensors_image_only import scale_power
+
     p = scale_power(key)
     if p and isinstance(value, (int, float)) and not isinstance(value, bool):
         return value * s ** p

@@ -62,6 +62,13 @@ def test_metre_parameters_are_scaled_by_their_unit_suffix():
         assert b == (a * 50.0 ** scale_power(f.name) if scale_power(f.name) and not isinstance(a, bool) else a), f.name
 
 
+def test_the_rules_name_the_image_only_kind_as_the_model_does():
+    from iu_tracks.events import in_pixels
+    from iu_tracks.geo import sensors_image_only
+
+    assert in_pixels.KIND == sensors_image_only.KIND
+
+
 def test_a_rule_set_in_pixels_scales_lengths_and_speeds_only_and_has_its_own_hash():
     rules = load_rules()
     px = rules_in_pixels(rules, ImageOnlySensor((640, 480), 100.0))
