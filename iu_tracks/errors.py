@@ -46,6 +46,8 @@ class EnvironmentFault(IuTracksError):
 # DuckDB error (a binder, parser or internal error) is a bug and keeps its traceback
 _DUCKDB_FAULTS = ("IOException", "PermissionException", "OutOfMemoryException")
 _FULL = re.compile(r"disk is full|no space left", re.IGNORECASE)
+# SQLite's own (Python's sqlite3, on the store's catalog) that are the machine's: SQLITE_IOERR, SQLITE_FULL
+_SQLITE_FAULT = re.compile(r"disk I/O error|database or disk is full", re.IGNORECASE)
 
 
 def environment_fault(exc: BaseException) -> EnvironmentFault | None:
@@ -56,6 +58,7 @@ def environment_fault(exc: BaseException) -> EnvironmentFault | None:
     import sys
 
     duckdb = sys.modules.get("duckdb")
+    sqlite3 = sys.modules.get("sqlite3")
     if isinstance(exc, OSError):
         where = [str(f) for f in (exc.filename, exc.filename2) if f is not None]
         text = exc.strerror or str(exc)  # pyarrow's OSErrors carry only a message
@@ -65,6 +68,8 @@ def environment_fault(exc: BaseException) -> EnvironmentFault | None:
         text = str(exc)
     elif duckdb is not None and isinstance(exc, duckdb.Error) and _FULL.search(str(exc)):
         text = str(exc)  # SQLite's "database or disk is full" through the catalog, whatever its class
+    elif sqlite3 is not None and isinstance(exc, sqlite3.OperationalError) and _SQLITE_FAULT.search(str(exc)):
+        text = f"the store's SQLite catalog: {exc}"
     elif isinstance(exc, MemoryError):
         text = f"not enough memory{f' ({exc})' if str(exc) else ''}"
     else:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import errno
 import os
+import sqlite3
 import subprocess
 import uuid
 
@@ -140,6 +141,9 @@ def test_which_exceptions_are_faults_of_the_machine():
     assert "the disk is full" in str(environment_fault(duckdb.IOException("IO Error: No space left on device")))
     assert environment_fault(duckdb.IOException("IO Error: Cannot open file")) is not None
     assert str(environment_fault(MemoryError())) == "not enough memory"
+    assert "disk I/O error" in str(environment_fault(sqlite3.OperationalError("disk I/O error")))
+    assert "the disk is full" in str(environment_fault(sqlite3.OperationalError("database or disk is full")))
+    assert environment_fault(sqlite3.OperationalError("no such table: x")) is None  # a bug
     # bugs are not faults of the machine: they keep their tracebacks
     for bug in (ValueError("x"), KeyError("k"), duckdb.BinderException("b"), duckdb.ParserException("p"),
                 duckdb.InternalException("i")):
