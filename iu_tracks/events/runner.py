@@ -27,7 +27,7 @@ import pandas as pd
 import pyarrow as pa
 
 from ..errors import UsageError
-from ..store import CATALOG, connect, transact
+from ..store import CATALOG, transact
 from ..store.core import COMPACT_AUTHOR, COMPACT_MESSAGE
 from ..timetext import iso_ns
 from . import composite, engine, in_pixels, ruleset
@@ -157,8 +157,6 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
     A store with more than one sensor has its events made on site tracks (iu_tracks.site.site_events),
     unless `per_sensor`. Returns a summary: run_id, window, counts by type, and more.
     """
-    rules_path, rules = _rules_for(store, rules_path, executor)
-    M = int(rules.margin_s() * NS)
     stages = ["read", "extract", "write"]
     step = (lambda i: progress(stages[i], i, len(stages))) if progress else (lambda i: None)
     run_id = "extract-" + datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:8]
@@ -166,7 +164,10 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
     incremental = since_ns is None and until_ns is None
 
     def body(con):
-        # a shared catalog may make this run again (commit conflict): everything is read here
+        # a shared catalog may make this run again (commit conflict): everything is read here,
+        # the rule set too (on this connection: attaching the store again costs 0.1-0.3 s)
+        rules_file, rules = _rules_for(store, rules_path, executor, con)
+        M = int(rules.margin_s() * NS)
         ensure_tables(con)
         step(0)
         runs_seen = con.execute("SELECT max(rowid) FROM runs").fetchone()[0]
@@ -201,7 +202,7 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
             step(1)
             from .distributed import dask_extract
 
-            ev, n_obs = dask_extract(executor, store, rules_path, active, extents, tracks, objects,
+            ev, n_obs = dask_extract(executor, store, rules_file, active, extents, tracks, objects,
                                      sensor_of, data_end)
         if rules.composites and len(ev):
             ev = _with_composites(con, ev, read[0] if read else None, tracks, rules, active, sensor_of)
@@ -218,9 +219,9 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
             "obs_without_position": int(no_pos), "runs_seen": runs_seen, "snapshot_read": snapshot_read,
             "site": site_counts, "per_sensor": not site}
         win_lo, win_hi, counts = _record_run(con, run_id, started, rules, ev, active, extents, safe, details)
-        return win_lo, win_hi, counts, details, len(extents)
+        return win_lo, win_hi, counts, details, len(extents), rules
 
-    win_lo, win_hi, counts, details, n_sensors = transact(store, body, " ".join(["iu-tracks", *sys.argv[1:]]) or "run_extract",
+    win_lo, win_hi, counts, details, n_sensors, rules = transact(store, body, " ".join(["iu-tracks", *sys.argv[1:]]) or "run_extract",
                                                scope="extract")
     step(2)
     return {"run_id": run_id, "window": (_iso(win_lo), _iso(win_hi)), "counts": counts, "rules": rules.sha256,
@@ -230,16 +231,13 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
                                 "site", "per_sensor")}}
 
 
-def _rules_for(store, rules_path, executor):
+def _rules_for(store, rules_path, executor, con):
     """(path, rule set) of a run: the file given, else the one the store's ingest profiles name
-    (ruleset.py), else the default; in pixels for an image-only camera's store (in_pixels.py)."""
-    con = connect(store, spatial=False)  # (one connection for both: attaching the store costs 0.1-0.3 s)
-    try:
-        if rules_path is None:
-            rules_path = ruleset.named_by_store(store, con)
-        return rules_path, in_pixels.for_store(store, load_rules(rules_path), executor, con)
-    finally:
-        con.close()
+    (ruleset.py), else the default; in pixels for an image-only camera's store (in_pixels.py).
+    `con`: the run's connection to the store."""
+    if rules_path is None:
+        rules_path = ruleset.named_by_store(store, con)
+    return rules_path, in_pixels.for_store(store, load_rules(rules_path), executor, con)
 
 
 def _windows(con, extents, sha, since_ns, until_ns) -> dict:
