@@ -170,14 +170,15 @@ def same_tick_pairs(k, x, y, cell):
     return i[keep], j[keep]
 
 
-def lagged_pairs(k, x, y, cell, lag_ticks, follower, leader, parts=1, apart=None):
+def lagged_pairs(k, x, y, cell, lag_ticks, follower, leader, apart=None):
     """Directed pairs (f, l): f among `follower` samples, l among `leader` samples, within `cell`
     metres, with 0 <= k[f] - k[l] <= lag_ticks (and, with `apart`, a group code per sample, e.g.
-    the track: apart[f] != apart[l], tested before the distance; the pairs kept keep their order).
+    the track: apart[f] != apart[l], tested before the distance).
 
-    Time buckets are a `parts`-th of the lag window, so a follower's bucket is joined with the
-    `parts` + 1 buckets that can hold its leaders (finer buckets cut the candidates that the lag
-    test drops, at the cost of more joins: 1 was the fastest in bench/bench_events.py).
+    The leaders are sorted once by (cell, tick); a follower's candidates in each of the nine cells
+    around its own are then one range of them, found by two binary searches: the ticks within its
+    lag window, and no others (a join of time buckets would gather twice as many and drop half by
+    the lag test). Pairs come by neighbour cell, then follower, then the leader's tick.
     """
     fin = np.isfinite(x) & np.isfinite(y)  # a sample without a position (NaN) pairs with nothing
     fi = np.flatnonzero(np.asarray(follower, bool) & fin)
@@ -185,41 +186,46 @@ def lagged_pairs(k, x, y, cell, lag_ticks, follower, leader, parts=1, apart=None
     e = np.zeros(0, np.int64)
     if not len(fi) or not len(li):
         return e, e
-    B = max(1, -(-(int(lag_ticks) + 1) // parts))
-    kmin = k.min()
-    cxf, cyf = _cells(x[fi], y[fi], cell)
-    cxl, cyl = _cells(x[li], y[li], cell)
-    fkeys = _pack((k[fi] - kmin) // B, cxf, cyf)
-    lkeys = _pack((k[li] - kmin) // B, cxl, cyl)
-    forder, funiq, fstarts, fcnt = _index(fkeys)
-    lorder, luniq, lstarts, lcnt = _index(lkeys)
-    fs, ls = fi[forder], li[lorder]  # samples in key order
-    tb = funiq >> 32
-    ucx = (funiq >> 16) & _MASK16
-    ucy = funiq & _MASK16
-    F, L = [], []
-    back = -(-int(lag_ticks) // B)  # buckets before the follower's that can hold its leaders
-    # tick and position in key order: the joins' positions run in that order (cache-friendly gathers)
-    kr = k - kmin
-    if kr.max(initial=0) < 2**31:  # ticks from the first as int32: the lag test gathers half the bytes
-        kr = kr.astype(np.int32)
-    kf, xf, yf, kl, xl, yl = kr[fs], x[fs], y[fs], kr[ls], x[ls], y[ls]
+    # ticks as ranks among the leaders' own (fewer than 2**32: they fit the key beside the cell)
+    ticks = np.unique(k[li])
+    ls, lks = _by_cell_and_tick(li, k, x, y, cell, ticks)
+    # the followers in the same order: each neighbour cell's searches then run in increasing
+    # order, and the gathers below through memory in it
+    fs = ls if np.array_equal(fi, li) else _by_cell_and_tick(fi, k, x, y, cell, ticks)[0]
+    kf = k[fs]
+    lo = np.searchsorted(ticks, kf - int(lag_ticks)).astype(np.uint64)  # first leader tick >= k - lag
+    hi = np.searchsorted(ticks, kf, side="right").astype(np.uint64)  # past the last one <= k
+    xl, yl = x[ls], y[ls]
+    xf, yf = x[fs], y[fs]
     af, al = (None, None) if apart is None else (apart[fs], apart[ls])
-    for dtb in range(0, -back - 1, -1):
-        ok = tb + dtb >= 0
-        for dx, dy in _FULL:
-            tgt = np.where(ok, _pack(np.maximum(tb + dtb, 0), ucx + dx, ucy + dy), -1)
-            i, j = _join(funiq, fstarts, fcnt, luniq, lstarts, lcnt, tgt)
-            lag = kf[i] - kl[j]
-            keep = (lag >= 0) & (lag <= lag_ticks)
+    cxf, cyf = _cells(xf, yf, cell)
+    F, L = [], []
+    for dx, dy in _FULL:
+        base = _cell_id(cxf + dx, cyf + dy) << np.uint64(32)
+        a = np.searchsorted(lks, base | lo)
+        n = np.searchsorted(lks, base | hi) - a
+        i, j = A.expand_ranges(a, n)  # (follower, leader in key order)
+        if af is not None:
+            keep = af[i] != al[j]
             i, j = i[keep], j[keep]
-            if af is not None:
-                keep = af[i] != al[j]
-                i, j = i[keep], j[keep]
-            keep = np.hypot(xf[i] - xl[j], yf[i] - yl[j]) <= cell
-            F.append(fs[i[keep]])
-            L.append(ls[j[keep]])
+        keep = np.hypot(xf[i] - xl[j], yf[i] - yl[j]) <= cell
+        F.append(fs[i[keep]])
+        L.append(ls[j[keep]])
     return np.concatenate(F), np.concatenate(L)
+
+
+def _by_cell_and_tick(idx, k, x, y, cell, ticks):
+    """Samples `idx` sorted by (cell, tick), and their keys: the cell id above 32 bits, the rank
+    of the tick among `ticks` below."""
+    cx, cy = _cells(x[idx], y[idx], cell)
+    key = (_cell_id(cx, cy) << np.uint64(32)) | np.searchsorted(ticks, k[idx]).astype(np.uint64)
+    order = np.argsort(key, kind="stable")
+    return idx[order], key[order]
+
+
+def _cell_id(cx, cy):
+    """(cell x, cell y) -> one uint64 below 2**32 (wrapping at 2**16 as `_pack`)."""
+    return (((cx & _MASK16) << 16) | (cy & _MASK16)).astype(np.uint64)
 
 
 def _pairable(b, ta, tb):
