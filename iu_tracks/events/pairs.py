@@ -165,9 +165,19 @@ def same_tick_pairs(k, x, y, cell):
         J.append(j)
     i = order[np.concatenate(I)]
     j = order[np.concatenate(J)]
-    d = np.hypot(x[i] - x[j], y[j] - y[i])
-    keep = d <= cell
+    keep = _within(x[i] - x[j], y[j] - y[i], cell)
     return i[keep], j[keep]
+
+
+def _within(dx, dy, r) -> np.ndarray:
+    """np.hypot(dx, dy) <= r, exactly as that, at the cost of a square for most rows: hypot (a
+    libm call per row) only for those whose square sum is within a hair of r squared (a sum of
+    squares has an error far below 1e-9, and one that overflows is of a distance beyond any r)."""
+    with np.errstate(over="ignore"):
+        near = np.flatnonzero(dx * dx + dy * dy <= (r * (1 + 1e-9)) ** 2)
+    out = np.zeros(len(dx), bool)
+    out[near] = np.hypot(dx[near], dy[near]) <= r
+    return out
 
 
 def lagged_pairs(k, x, y, cell, lag_ticks, follower, leader, apart=None):
@@ -208,7 +218,7 @@ def lagged_pairs(k, x, y, cell, lag_ticks, follower, leader, apart=None):
         if af is not None:
             keep = af[i] != al[j]
             i, j = i[keep], j[keep]
-        keep = np.hypot(xf[i] - xl[j], yf[i] - yl[j]) <= cell
+        keep = _within(xf[i] - xl[j], yf[i] - yl[j], cell)
         F.append(fs[i[keep]])
         L.append(ls[j[keep]])
     return np.concatenate(F), np.concatenate(L)

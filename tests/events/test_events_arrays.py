@@ -166,3 +166,12 @@ def test_bin_window_bounds_brute_force(steps, w, nseg):
     for i in range(len(kbin)):
         inside = [j for j in range(len(kbin)) if seg[j] == seg[i] and abs(kbin[j] - kbin[i]) <= w]
         assert lo[i] == min(inside) and hi[i] == max(inside)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.floats(-1e6, 1e6), st.floats(-1e6, 1e6)), max_size=40), st.floats(0.0, 1e3))
+def test_within_is_the_hypot_test(d, r):
+    dx = np.array([p[0] for p in d] + [3.0, -3.0, 1e200, 0.1 + 0.2], float)
+    dy = np.array([p[1] for p in d] + [4.0, 4.0, 1e200, 0.0], float)
+    for rr in (r, 5.0, 0.3, np.nextafter(5.0, 0.0)):
+        assert pairs._within(dx, dy, rr).tolist() == (np.hypot(dx, dy) <= rr).tolist()
