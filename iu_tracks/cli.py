@@ -6,6 +6,8 @@ Exit codes: 0 done, 1 failed (nothing written), 2 usage, 3 done with rejected in
 from __future__ import annotations
 
 import argparse
+import contextlib
+import gc
 import importlib
 import logging
 import os
@@ -106,6 +108,33 @@ def main(argv=None) -> int:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
     setup_logging(args)
+    with _collector_paused(getattr(args, "_fast_exit", None) is not None and args._fast_exit(args)):
+        return _run(args)
+
+
+_entry = {"paused_gc": False}  # `entry` started the process with the collector off
+
+
+@contextlib.contextmanager
+def _collector_paused(pause: bool):
+    """A command that ends its process fast (`fast_exit`) runs without the cyclic garbage
+    collector, as `entry` starts (the imports, pandas' most, make some hundred thousand objects
+    and few cycles, and the collector's walks over them cost 0.05-0.1 s of an extract; the
+    engine pauses it anyway); any other command with it, as usual."""
+    if _entry["paused_gc"] and not pause:
+        _entry["paused_gc"] = False
+        gc.enable()
+    was = gc.isenabled()
+    if pause:
+        gc.disable()
+    try:
+        yield
+    finally:
+        if pause and was:
+            gc.enable()
+
+
+def _run(args) -> int:
     try:
         rc = int(args._run(args) or EXIT_OK)
         _done["args"] = args  # (returned normally: the command's output and commit are complete)
@@ -142,6 +171,9 @@ def entry() -> None:
     and closed, and nothing of it runs at exit) ends the process without the interpreter's
     teardown of its modules and arrays (0.2-0.3 s after an extract of 3 M observations), once
     its output is flushed; any other command, or one that failed, exits as usual."""
+    if gc.isenabled():  # (until `main` knows the command: `_collector_paused`)
+        gc.disable()
+        _entry["paused_gc"] = True
     rc = main()
     args = _done.get("args")
     fast = getattr(args, "_fast_exit", None)

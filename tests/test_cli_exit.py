@@ -4,6 +4,7 @@ teardown once its output is flushed and its transaction committed; what it wrote
 from __future__ import annotations
 
 import argparse
+import gc
 import re
 
 import duckdb
@@ -47,6 +48,24 @@ def test_only_a_local_extract_may_skip_the_teardown():
     assert cli._alone()
 
 
-def test_main_in_this_process_returns(store, capsys):
+def test_main_in_this_process_returns_with_the_collector_on(store, capsys):
     assert cli.main(["extract", str(store), "-q"]) == 0  # (entry alone ends a process)
-    assert isinstance(duckdb.connect(), duckdb.DuckDBPyConnection)
+    assert isinstance(duckdb.connect(), duckdb.DuckDBPyConnection) and gc.isenabled()
+
+
+def test_the_collector_is_off_while_a_fast_command_runs_only(monkeypatch):
+    seen = []
+    monkeypatch.setattr(cli, "_run", lambda args: seen.append(gc.isenabled()) or 0)
+    with cli._collector_paused(True):
+        cli._run(None)
+    with cli._collector_paused(False):
+        cli._run(None)
+    assert seen == [False, True] and gc.isenabled()
+    monkeypatch.setitem(cli._entry, "paused_gc", True)  # as `entry` starts a process
+    gc.disable()
+    try:
+        with cli._collector_paused(False):  # any other command: back on
+            cli._run(None)
+    finally:
+        gc.enable()
+    assert seen[-1] is True and not cli._entry["paused_gc"]
