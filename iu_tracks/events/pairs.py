@@ -402,7 +402,8 @@ def _follow(b, g, out):
     cos_min = float(np.cos(np.radians(np.max(tp("angle_max_deg")[ok_track]))))
     vfx, vfy, vlx, vly = g["vx"][f], g["vy"][f], g["vx"][l_], g["vy"][l_]
     dot = vfx * vlx + vfy * vly
-    keep = _pairable(b, tf, tl) & ~(dot < cos_min * np.hypot(vfx, vfy) * np.hypot(vlx, vly))
+    spd = np.hypot(g["vx"], g["vy"])  # per grid sample, gathered per pair below (the same numbers)
+    keep = _pairable(b, tf, tl) & ~(dot < cos_min * spd[f] * spd[l_])
     f, l_, tf, tl = f[keep], l_[keep], tf[keep], tl[keep]
     if not len(f):
         return
@@ -424,7 +425,7 @@ def _follow(b, g, out):
     lag_s = (g["k"][f] * dt - tau) / NS
     vfx, vfy, vlx, vly = g["vx"][f], g["vy"][f], g["vx"][l_], g["vy"][l_]
     with np.errstate(invalid="ignore", divide="ignore"):
-        cosang = (vfx * vlx + vfy * vly) / (np.hypot(vfx, vfy) * np.hypot(vlx, vly))
+        cosang = (vfx * vlx + vfy * vly) / (spd[f] * spd[l_])
     pp = lambda name: _pair_param(b, "FOLLOW", name, tf, tl)  # noqa: E731
     v_min = pp("v_min_mps")
     valid = ((lat <= pp("d_path_m")) & (lag_s >= pp("lag_min_s")) & (lag_s <= pp("lag_max_s"))
@@ -454,7 +455,7 @@ def _follow(b, g, out):
     gap = _same_tick_distance(g, f, tl)
     cl, cg, cn = A.cumsum0(lag_s), A.cumsum0(np.nan_to_num(gap)), A.cumsum0(np.isfinite(gap).astype(float))
     cd = A.cumsum0(lat)
-    cs = A.cumsum0(np.hypot(g["vx"][f], g["vy"][f]))  # the follower's speed (finite: vx, vy are)
+    cs = A.cumsum0(spd[f])  # the follower's speed (finite: vx, vy are)
     n_rows = e - s + 1
     lag_mean = (cl[e + 1] - cl[s]) / n_rows
     ng = cn[e + 1] - cn[s]
