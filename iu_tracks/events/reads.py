@@ -58,7 +58,7 @@ def read_obs(con, lo_ns: int, hi_ns: int, image: bool = False) -> pd.DataFrame:
     numbers = OBS_NUMBERS + (IMAGE_NUMBERS if image else ())
     frags = con.execute("SELECT track_id, COALESCE(linked_id, track_id) AS lid FROM tracks").to_arrow_table()
     table = con.execute(f"""
-        SELECT o.track_id, epoch_ns(o.t) AS t_ns, {", ".join(f"o.{c}" for c in numbers)}
+        SELECT o.track_id, o.t, {", ".join(f"o.{c}" for c in numbers)}
         FROM observations o WHERE {" AND ".join(where)}
     """, params).to_arrow_table()
     lids = pc.unique(frags.column("lid"))
@@ -69,7 +69,8 @@ def read_obs(con, lo_ns: int, hi_ns: int, image: bool = False) -> pd.DataFrame:
         keep = pc.is_valid(code)
         table, code = table.filter(keep), code.filter(keep)
     code = code.to_numpy()
-    t = table.column("t_ns").to_numpy()
+    # (the timestamps as Arrow's, to ns in one cast: DuckDB's epoch_ns per row cost 0.02 s more)
+    t = table.column("t").cast(pa.timestamp("ns", "UTC")).cast(pa.int64()).to_numpy()
     # the store keeps a file's rows by track and time (and DuckDB's scan keeps their order): then
     # the stable sort would be the identity, and is skipped with its copies of every column
     order = None if _sorted_by(code, t) else _order(code, t)
