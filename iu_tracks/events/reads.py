@@ -35,9 +35,11 @@ def read_tracks(con) -> pd.DataFrame:
 
 def read_objects(con) -> pd.DataFrame:
     df = con.execute("SELECT name, kind, ST_AsWKB(geometry) AS wkb FROM objects WHERE geometry IS NOT NULL").fetch_df()
-    import shapely
+    geoms = np.zeros(0, object)
+    if len(df):  # (shapely imported only then: 10-25 ms of a run on a site without objects)
+        import shapely
 
-    geoms = shapely.from_wkb([bytes(w) for w in df["wkb"]]) if len(df) else np.zeros(0, object)
+        geoms = shapely.from_wkb([bytes(w) for w in df["wkb"]])
     return pd.DataFrame({"name": df["name"], "kind": df["kind"], "geometry": list(geoms)})
 
 
