@@ -328,7 +328,7 @@ def extract(obs: pd.DataFrame, tracks: pd.DataFrame, objects: pd.DataFrame | Non
     """
     if len(obs) == 0:
         return empty_events()
-    from . import intrinsic, pairs, site, tripwire
+    from . import intrinsic, pairs
     from .rules import motion_terms, site_plugins
 
     with _gc_paused():
@@ -337,7 +337,9 @@ def extract(obs: pd.DataFrame, tracks: pd.DataFrame, objects: pd.DataFrame | Non
         out = Events(b)  # (frame() breaks ties by the order the rules add their events)
         intrinsic.extract(b, out)
         obj_frame = _objects_input(objects)
-        if obj_frame is not None:
+        if obj_frame is not None:  # (the site rules, and shapely, imported only then)
+            from . import site, tripwire
+
             site.extract(b, obj_frame, out)
             tripwire.extract(b, obj_frame, out)
             site_plugins(b, obj_frame, out)
