@@ -165,19 +165,30 @@ def same_tick_pairs(k, x, y, cell):
         J.append(j)
     i = order[np.concatenate(I)]
     j = order[np.concatenate(J)]
-    d = np.hypot(x[i] - x[j], y[j] - y[i])
-    keep = d <= cell
+    keep = _within(x[i] - x[j], y[j] - y[i], cell)
     return i[keep], j[keep]
 
 
-def lagged_pairs(k, x, y, cell, lag_ticks, follower, leader, parts=1, apart=None):
+def _within(dx, dy, r) -> np.ndarray:
+    """np.hypot(dx, dy) <= r, exactly as that, at the cost of a square for most rows: hypot (a
+    libm call per row) only for those whose square sum is within a hair of r squared (a sum of
+    squares has an error far below 1e-9, and one that overflows is of a distance beyond any r)."""
+    with np.errstate(over="ignore"):
+        near = np.flatnonzero(dx * dx + dy * dy <= (r * (1 + 1e-9)) ** 2)
+    out = np.zeros(len(dx), bool)
+    out[near] = np.hypot(dx[near], dy[near]) <= r
+    return out
+
+
+def lagged_pairs(k, x, y, cell, lag_ticks, follower, leader, apart=None):
     """Directed pairs (f, l): f among `follower` samples, l among `leader` samples, within `cell`
     metres, with 0 <= k[f] - k[l] <= lag_ticks (and, with `apart`, a group code per sample, e.g.
-    the track: apart[f] != apart[l], tested before the distance; the pairs kept keep their order).
+    the track: apart[f] != apart[l], tested before the distance).
 
-    Time buckets are a `parts`-th of the lag window, so a follower's bucket is joined with the
-    `parts` + 1 buckets that can hold its leaders (finer buckets cut the candidates that the lag
-    test drops, at the cost of more joins: 1 was the fastest in bench/bench_events.py).
+    The leaders are sorted once by (cell, tick); a follower's candidates in each of the nine cells
+    around its own are then one range of them, found by two binary searches: the ticks within its
+    lag window, and no others (a join of time buckets would gather twice as many and drop half by
+    the lag test). Pairs come by neighbour cell, then follower, then the leader's tick.
     """
     fin = np.isfinite(x) & np.isfinite(y)  # a sample without a position (NaN) pairs with nothing
     fi = np.flatnonzero(np.asarray(follower, bool) & fin)
@@ -185,41 +196,46 @@ def lagged_pairs(k, x, y, cell, lag_ticks, follower, leader, parts=1, apart=None
     e = np.zeros(0, np.int64)
     if not len(fi) or not len(li):
         return e, e
-    B = max(1, -(-(int(lag_ticks) + 1) // parts))
-    kmin = k.min()
-    cxf, cyf = _cells(x[fi], y[fi], cell)
-    cxl, cyl = _cells(x[li], y[li], cell)
-    fkeys = _pack((k[fi] - kmin) // B, cxf, cyf)
-    lkeys = _pack((k[li] - kmin) // B, cxl, cyl)
-    forder, funiq, fstarts, fcnt = _index(fkeys)
-    lorder, luniq, lstarts, lcnt = _index(lkeys)
-    fs, ls = fi[forder], li[lorder]  # samples in key order
-    tb = funiq >> 32
-    ucx = (funiq >> 16) & _MASK16
-    ucy = funiq & _MASK16
-    F, L = [], []
-    back = -(-int(lag_ticks) // B)  # buckets before the follower's that can hold its leaders
-    # tick and position in key order: the joins' positions run in that order (cache-friendly gathers)
-    kr = k - kmin
-    if kr.max(initial=0) < 2**31:  # ticks from the first as int32: the lag test gathers half the bytes
-        kr = kr.astype(np.int32)
-    kf, xf, yf, kl, xl, yl = kr[fs], x[fs], y[fs], kr[ls], x[ls], y[ls]
+    # ticks as ranks among the leaders' own (fewer than 2**32: they fit the key beside the cell)
+    ticks = np.unique(k[li])
+    ls, lks = _by_cell_and_tick(li, k, x, y, cell, ticks)
+    # the followers in the same order: each neighbour cell's searches then run in increasing
+    # order, and the gathers below through memory in it
+    fs = ls if np.array_equal(fi, li) else _by_cell_and_tick(fi, k, x, y, cell, ticks)[0]
+    kf = k[fs]
+    lo = np.searchsorted(ticks, kf - int(lag_ticks)).astype(np.uint64)  # first leader tick >= k - lag
+    hi = np.searchsorted(ticks, kf, side="right").astype(np.uint64)  # past the last one <= k
+    xl, yl = x[ls], y[ls]
+    xf, yf = x[fs], y[fs]
     af, al = (None, None) if apart is None else (apart[fs], apart[ls])
-    for dtb in range(0, -back - 1, -1):
-        ok = tb + dtb >= 0
-        for dx, dy in _FULL:
-            tgt = np.where(ok, _pack(np.maximum(tb + dtb, 0), ucx + dx, ucy + dy), -1)
-            i, j = _join(funiq, fstarts, fcnt, luniq, lstarts, lcnt, tgt)
-            lag = kf[i] - kl[j]
-            keep = (lag >= 0) & (lag <= lag_ticks)
+    cxf, cyf = _cells(xf, yf, cell)
+    F, L = [], []
+    for dx, dy in _FULL:
+        base = _cell_id(cxf + dx, cyf + dy) << np.uint64(32)
+        a = np.searchsorted(lks, base | lo)
+        n = np.searchsorted(lks, base | hi) - a
+        i, j = A.expand_ranges(a, n)  # (follower, leader in key order)
+        if af is not None:
+            keep = af[i] != al[j]
             i, j = i[keep], j[keep]
-            if af is not None:
-                keep = af[i] != al[j]
-                i, j = i[keep], j[keep]
-            keep = np.hypot(xf[i] - xl[j], yf[i] - yl[j]) <= cell
-            F.append(fs[i[keep]])
-            L.append(ls[j[keep]])
+        keep = _within(xf[i] - xl[j], yf[i] - yl[j], cell)
+        F.append(fs[i[keep]])
+        L.append(ls[j[keep]])
     return np.concatenate(F), np.concatenate(L)
+
+
+def _by_cell_and_tick(idx, k, x, y, cell, ticks):
+    """Samples `idx` sorted by (cell, tick), and their keys: the cell id above 32 bits, the rank
+    of the tick among `ticks` below."""
+    cx, cy = _cells(x[idx], y[idx], cell)
+    key = (_cell_id(cx, cy) << np.uint64(32)) | np.searchsorted(ticks, k[idx]).astype(np.uint64)
+    order = np.argsort(key, kind="stable")
+    return idx[order], key[order]
+
+
+def _cell_id(cx, cy):
+    """(cell x, cell y) -> one uint64 below 2**32 (wrapping at 2**16 as `_pack`)."""
+    return (((cx & _MASK16) << 16) | (cy & _MASK16)).astype(np.uint64)
 
 
 def _pairable(b, ta, tb):
@@ -386,7 +402,8 @@ def _follow(b, g, out):
     cos_min = float(np.cos(np.radians(np.max(tp("angle_max_deg")[ok_track]))))
     vfx, vfy, vlx, vly = g["vx"][f], g["vy"][f], g["vx"][l_], g["vy"][l_]
     dot = vfx * vlx + vfy * vly
-    keep = _pairable(b, tf, tl) & ~(dot < cos_min * np.hypot(vfx, vfy) * np.hypot(vlx, vly))
+    spd = np.hypot(g["vx"], g["vy"])  # per grid sample, gathered per pair below (the same numbers)
+    keep = _pairable(b, tf, tl) & ~(dot < cos_min * spd[f] * spd[l_])
     f, l_, tf, tl = f[keep], l_[keep], tf[keep], tl[keep]
     if not len(f):
         return
@@ -408,7 +425,7 @@ def _follow(b, g, out):
     lag_s = (g["k"][f] * dt - tau) / NS
     vfx, vfy, vlx, vly = g["vx"][f], g["vy"][f], g["vx"][l_], g["vy"][l_]
     with np.errstate(invalid="ignore", divide="ignore"):
-        cosang = (vfx * vlx + vfy * vly) / (np.hypot(vfx, vfy) * np.hypot(vlx, vly))
+        cosang = (vfx * vlx + vfy * vly) / (spd[f] * spd[l_])
     pp = lambda name: _pair_param(b, "FOLLOW", name, tf, tl)  # noqa: E731
     v_min = pp("v_min_mps")
     valid = ((lat <= pp("d_path_m")) & (lag_s >= pp("lag_min_s")) & (lag_s <= pp("lag_max_s"))
@@ -440,7 +457,7 @@ def _follow(b, g, out):
     gap = _same_tick_distance(g, f, tl)
     cl, cg, cn = A.cumsum0(lag_s), A.cumsum0(np.nan_to_num(gap)), A.cumsum0(np.isfinite(gap).astype(float))
     cd = A.cumsum0(lat)
-    cs = A.cumsum0(np.hypot(g["vx"][f], g["vy"][f]))  # the follower's speed (finite: vx, vy are)
+    cs = A.cumsum0(spd[f])  # the follower's speed (finite: vx, vy are)
     n_rows = e - s + 1
     lag_mean = (cl[e + 1] - cl[s]) / n_rows
     ng = cn[e + 1] - cn[s]

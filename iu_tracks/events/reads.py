@@ -35,9 +35,11 @@ def read_tracks(con) -> pd.DataFrame:
 
 def read_objects(con) -> pd.DataFrame:
     df = con.execute("SELECT name, kind, ST_AsWKB(geometry) AS wkb FROM objects WHERE geometry IS NOT NULL").fetch_df()
-    import shapely
+    geoms = np.zeros(0, object)
+    if len(df):  # (shapely imported only then: 10-25 ms of a run on a site without objects)
+        import shapely
 
-    geoms = shapely.from_wkb([bytes(w) for w in df["wkb"]]) if len(df) else np.zeros(0, object)
+        geoms = shapely.from_wkb([bytes(w) for w in df["wkb"]])
     return pd.DataFrame({"name": df["name"], "kind": df["kind"], "geometry": list(geoms)})
 
 
@@ -58,7 +60,7 @@ def read_obs(con, lo_ns: int, hi_ns: int, image: bool = False) -> pd.DataFrame:
     numbers = OBS_NUMBERS + (IMAGE_NUMBERS if image else ())
     frags = con.execute("SELECT track_id, COALESCE(linked_id, track_id) AS lid FROM tracks").to_arrow_table()
     table = con.execute(f"""
-        SELECT o.track_id, epoch_ns(o.t) AS t_ns, {", ".join(f"o.{c}" for c in numbers)}
+        SELECT o.track_id, o.t, {", ".join(f"o.{c}" for c in numbers)}
         FROM observations o WHERE {" AND ".join(where)}
     """, params).to_arrow_table()
     lids = pc.unique(frags.column("lid"))
@@ -69,15 +71,25 @@ def read_obs(con, lo_ns: int, hi_ns: int, image: bool = False) -> pd.DataFrame:
         keep = pc.is_valid(code)
         table, code = table.filter(keep), code.filter(keep)
     code = code.to_numpy()
-    t = table.column("t_ns").to_numpy()
+    # (the timestamps as Arrow's, to ns in one cast: DuckDB's epoch_ns per row cost 0.02 s more)
+    t = table.column("t").cast(pa.timestamp("ns", "UTC")).cast(pa.int64()).to_numpy()
     # the store keeps a file's rows by track and time (and DuckDB's scan keeps their order): then
     # the stable sort would be the identity, and is skipped with its copies of every column
-    order = None if _sorted_by(code, t) else np.lexsort((t, code))
+    order = None if _sorted_by(code, t) else _order(code, t)
     pick = (lambda a: a) if order is None else (lambda a: a[order])  # noqa: E731
     cols = {"track_id": pd.arrays.ArrowExtensionArray(pc.take(lids, pa.array(pick(code)))), "t_ns": pick(t)}
     for c in numbers:
         cols[c] = pick(table.column(c).to_numpy(zero_copy_only=False))
     return pd.DataFrame(cols, copy=False)  # (copy=False: no block of all the float columns copied)
+
+
+def _order(code: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The stable sort by (code, t). Rows in time order (a MOT file's rows are by frame, every
+    track's interleaved) need only the stable sort by code, which for codes of 16 bits is numpy's
+    radix sort: 3 M rows in about a third of the time of the lexsort."""
+    if len(t) > 1 and int(code.max()) < 2**16 and int(code.min()) >= 0 and bool(np.all(t[1:] >= t[:-1])):
+        return np.argsort(code.astype(np.uint16), kind="stable")
+    return np.lexsort((t, code))
 
 
 def _sorted_by(code: np.ndarray, t: np.ndarray) -> bool:
