@@ -42,6 +42,21 @@ def _predict_cov(a, b, c, d, q):
     return pa, pb, pc
 
 
+def _predict_cov_scalar(a: float, b: float, c: float, d: float, q: float) -> tuple[float, float, float]:
+    """`_predict_cov` of one covariance: the same operations in the same order."""
+    qc = d * q
+    qb = qc * d
+    qb *= 0.5
+    qa = qb * d
+    qa *= 2.0 / 3.0
+    pb = b + d * c
+    pa = (b + pb) * d
+    pa += a
+    pa += qa
+    pb += qb
+    return pa, pb, c + qc
+
+
 class _Core:
     """The samples from each track's second measurement on, in step-major order.
 
@@ -115,10 +130,99 @@ class _Core:
         below = np.flatnonzero(self.n_k[1:] <= tail_width)
         if below.size and last - below[0] >= tail_min_steps:
             k_switch = int(below[0])
-        self._forward_loop(k_switch)
+        even = self._even_step()
+        if even is None:
+            self._forward_loop(k_switch)
+        else:
+            seq = self._forward_even(k_switch, even)
         if k_switch < last:
             self._tail(k_switch)
-        self._backward_loop(k_switch)
+        if even is None:
+            self._backward_loop(k_switch)
+        else:
+            self._backward_even(k_switch, even, seq)
+
+    def _even_step(self) -> float | None:
+        """The one step (s) of every sample, if every step is that one and nothing is missing;
+        else None. Then the filtered covariance at step k is the same for every track (it depends
+        on the steps and the measurements' presence, not on their values): one scalar recursion,
+        and the per-step loops do only the means (and the smoothed covariance, which also depends
+        on where a track ends), with the same operations in the same order: the same bits."""
+        if self.w is not None or not self.dt.size:
+            return None
+        d0 = self.dt[0]
+        return float(d0) if (self.dt == d0).all() else None
+
+    def _forward_even(self, k_end: int, d: float) -> list[tuple[float, float, float]]:
+        """`_forward_loop` for an even step `d`: returns the filtered covariance of steps 0..k_end."""
+        q, r2 = self.q, self.r2
+        pos, vel = self.pos, self.vel
+        off, n_k = self.off, self.n_k
+        a, b, c = float(self.fa[0]), float(self.fb[0]), float(self.fc[0])
+        seq = [(a, b, c)]
+        for k in range(1, k_end + 1):
+            pa, pb, pc = _predict_cov_scalar(a, b, c, d, q)
+            g = 1.0 / (pa + r2)
+            k1 = pa * g
+            k2 = pb * g
+            c = pc - k2 * pb
+            g *= r2
+            a = pa * g
+            b = pb * g
+            seq.append((a, b, c))
+            n = n_k[k]
+            cur = slice(off[k], off[k] + n)
+            prv = slice(off[k - 1], off[k - 1] + n)
+            p, v, vp = pos[:, cur], vel[:, cur], vel[:, prv]
+            pred = vp * d
+            pred += pos[:, prv]
+            p -= pred  # innovation
+            np.multiply(p, k2, out=v)
+            v += vp
+            p *= k1
+            p += pred
+        hi = off[k_end + 1]
+        reps = n_k[1:k_end + 1]
+        for arr, col in zip((self.fa, self.fb, self.fc), zip(*seq[1:])):
+            arr[off[1]:hi] = np.repeat(np.array(col), reps)
+        return seq
+
+    def _backward_even(self, k_start: int, d: float, seq) -> None:
+        """`_backward_loop` for an even step `d`, with the filtered covariances `seq` of
+        `_forward_even`: the RTS gains are scalars of the step."""
+        q = self.q
+        pos, vel, fa, fb, fc = self.pos, self.vel, self.fa, self.fb, self.fc
+        off, n_k = self.off, self.n_k
+        for k in range(k_start - 1, -1, -1):
+            n = n_k[k + 1]
+            cur = slice(off[k], off[k] + n)
+            nxt = slice(off[k + 1], off[k + 1] + n)
+            e11, e12, e21, e22, l11, l12, l22 = _rts_terms(*seq[k], d, q)
+            p, v = pos[:, cur], vel[:, cur]
+            dp = pos[:, nxt] - p
+            dp -= v * d
+            dv = vel[:, nxt] - v
+            p += e11 * dp + e12 * dv
+            dp *= e21
+            dv *= e22
+            v += dp
+            v += dv
+            # P_s = L + E P_s,next E'
+            a, b, c = fa[cur], fb[cur], fc[cur]
+            sa, sb, sc = fa[nxt], fb[nxt], fc[nxt]
+            h1 = e11 * sa + e12 * sb
+            h2 = e11 * sb + e12 * sc
+            np.multiply(h1, e11, out=a)
+            a += h2 * e12
+            a += l11
+            np.multiply(h1, e21, out=b)
+            b += h2 * e22
+            b += l12
+            h1 = e21 * sa + e22 * sb
+            h2 = e21 * sb + e22 * sc
+            np.multiply(h1, e21, out=c)
+            c += h2 * e22
+            c += l22
 
     def _forward_loop(self, k_end: int) -> None:
         dt, w, q, r2 = self.dt, self.w, self.q, self.r2

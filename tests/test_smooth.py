@@ -365,3 +365,22 @@ def test_params_are_validated():
     with pytest.raises(ConfigError, match=r"ingest/x.toml: unknown key\(s\) 'r'"):
         SmoothParams.from_mapping({"r": 1.0}, "ingest/x.toml")
     assert SmoothParams.from_mapping({"r_m": 2, "q_m2ps3": 0.5}) == SmoothParams(q_m2ps3=0.5, r_m=2.0)
+
+
+@pytest.mark.parametrize("path", sorted(PATHS))
+@pytest.mark.parametrize("lengths", [[300] * 40, [900, 700, 3, 2, 1] + [60] * 30])
+def test_even_steps_give_the_general_loops_bits(monkeypatch, path, lengths):
+    """Every step one value, nothing missing: the scalar covariance recursion (_Core._even_step)
+    gives bit for bit what the per-track loops give."""
+    from iu_tracks.smooth_core import _Core
+
+    rng = np.random.default_rng(len(lengths))
+    track = np.repeat(np.arange(len(lengths)), lengths)
+    t = T0 + np.concatenate([np.arange(k) for k in lengths]) * (S // 25)
+    x, y = np.cumsum(rng.normal(0, 0.3, track.size)), np.cumsum(rng.normal(0, 0.3, track.size))
+    p = SmoothParams(q_m2ps3=0.5, r_m=0.7)
+    even = _smooth_tracks(track, t, x, y, p, *PATHS[path]).columns()
+    monkeypatch.setattr(_Core, "_even_step", lambda self: None)
+    loops = _smooth_tracks(track, t, x, y, p, *PATHS[path]).columns()
+    for name, values in loops.items():
+        np.testing.assert_array_equal(even[name], values, err_msg=name)
