@@ -291,7 +291,8 @@ def _ingest_observations(con, parsed: Parsed, sensor, prof: Profile, path, resul
         obs.from_track[by_track] = np.arange(n)
         _, summaries = motion.smooth_obs(obs, by_track, prof.smooth, sensor, want_summaries=do_link,
                                          velocity_window_s=prof.link.params.velocity_window_s,
-                                         out=obs.motion, on_chunk=out.smoothed, track_order=True)
+                                         out=obs.motion, on_chunk=out.smoothed, track_order=True,
+                                         order_key=out.track_key)
         clock.step("smooth")
         # the last batches are still being encoded: the tracks table is refreshed and the
         # fragments linked meanwhile (the linker registers the files first if it must read

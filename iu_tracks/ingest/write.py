@@ -19,6 +19,7 @@ if TYPE_CHECKING:
 
 WRITE_BATCH_ROWS = 1_000_000  # rows per data file (~100 MB): a short time span each
 TS = pa.timestamp("us", tz="UTC")
+ALL = np.iinfo(np.int64).max  # ObservationWriter.smoothed: every track is final
 
 
 OBS_COLUMNS = ["track_id", "sensor", "t", "frame", "u_px", "v_px", "box_left_px", "box_top_px", "box_width_px",
@@ -90,7 +91,7 @@ def write_observations(con, obs: Obs, sensor: str, origin, ingest_id: str,
     their tracks. Returns (rows written, tracks touched)."""
     out = ObservationWriter(con, obs, sensor, origin, ingest_id, batch_rows)
     try:
-        out.smoothed(len(obs.names))
+        out.smoothed(ALL)
         return out.close()
     except BaseException:
         out.abort()
@@ -113,6 +114,7 @@ class ObservationWriter:
         self.next = 0
         self.out = None
         self.registered = False
+        self.track_key = None  # per track, the first batch holding a row of it (the smoothing order)
         if n_fresh == 0:
             self.batches, self.need = [], np.zeros(0, np.int64)
             return
@@ -126,9 +128,15 @@ class ObservationWriter:
                 order = order[np.argsort(t_ns[order], kind="stable")]
         self.batches = [slice(lo, min(lo + batch_rows, n_fresh)) if order is None else order[lo:lo + batch_rows]
                         for lo in range(0, n_fresh, batch_rows)]
-        # a batch can go once its highest track code is smoothed
+        # the tracks are smoothed in the order of the first batch holding them (then by code); a
+        # batch can go once every track with a key up to its highest is smoothed
         track = obs.track if order is None else obs.track[order]
-        self.need = np.maximum.reduceat(track, np.arange(0, n_fresh, batch_rows)).astype(np.int64)
+        first = np.arange(0, n_fresh, batch_rows)
+        key = np.zeros(len(obs.names), np.int64)  # tracks without fresh rows: smoothed first
+        for b in range(len(first) - 1, -1, -1):  # the earliest batch of a track writes last
+            key[track[first[b]:first[b] + batch_rows]] = b
+        self.track_key = key
+        self.need = np.maximum.reduceat(key[track], first)
         self.out = TableWriter(con, "observations", row_group_rows=table_layout.OBS_ROW_GROUP_ROWS)
 
     @staticmethod
@@ -156,10 +164,10 @@ class ObservationWriter:
             fresh[stored.column("row").to_numpy()] = False
         return fresh
 
-    def smoothed(self, code: int) -> None:
-        """Tracks <= `code` are final: queue the batches that hold no other track (without
-        waiting: a queued batch is built only when a writer thread takes it)."""
-        while self.next < len(self.batches) and self.need[self.next] <= code:
+    def smoothed(self, key: int) -> None:
+        """The tracks of `track_key` <= `key` are final: queue the batches that hold no other
+        track (without waiting: a queued batch is built only when a writer thread takes it)."""
+        while self.next < len(self.batches) and self.need[self.next] <= key:
             idx = self.batches[self.next]
             n = (idx.stop - idx.start) if isinstance(idx, slice) else len(idx)
             self.out.write(functools.partial(_batch_table, self.obs, idx, self.sensor, self.ingest_id, self.to_geo),
@@ -171,7 +179,7 @@ class ObservationWriter:
         files and register them (else `register()` does, later)."""
         if self.n_fresh == 0:
             return 0, 0
-        self.smoothed(len(self.obs.names))  # every track is final now
+        self.smoothed(ALL)  # every track is final now
         n_tracks = _refresh_tracks(self.con, self.obs, self.fresh, self.ingest_id)
         if register:
             self.register()
