@@ -10,6 +10,7 @@ import numpy as np
 import pyarrow as pa
 
 from .. import geo
+from ..parallel import Tasks
 from ..store.schema import add_missing_columns
 from . import table_layout
 from .parquet import TableWriter
@@ -42,8 +43,15 @@ def _float(a: np.ndarray | None, n: int) -> pa.Array:
     return pa.Array.from_buffers(pa.float64(), n, [valid, pa.py_buffer(a)], null_count=k)
 
 
-def _batch_table(obs: Obs, idx, sensor: str, ingest_id: str, to_geo) -> pa.Table:
-    """Rows `idx` (a slice or an index array) as an Arrow table in the observations' column order."""
+def _wgs84(obs: Obs, idx, to_geo) -> np.ndarray:
+    """(N, 3) lat, lon, h of rows `idx` (a slice or an index array), from their LVCS position."""
+    c = obs.cols
+    return to_geo.apply(np.column_stack([c["x_m"][idx], c["y_m"][idx], c["z_m"][idx]]))
+
+
+def _batch_table(obs: Obs, idx, sensor: str, ingest_id: str, to_geo, llh=None) -> pa.Table:
+    """Rows `idx` (a slice or an index array) as an Arrow table in the observations' column order
+    (`llh`: their `_wgs84`, or a Future of it, if already under way)."""
     c = obs.cols
     take = (lambda a: a[idx]) if not isinstance(idx, slice) else (lambda a: a[idx])
     track = take(obs.track)
@@ -52,7 +60,7 @@ def _batch_table(obs: Obs, idx, sensor: str, ingest_id: str, to_geo) -> pa.Table
     if "lat_deg" in c:
         lat, lon, h = take(c["lat_deg"]), take(c["lon_deg"]), take(c["h_m"])
     else:
-        llh = to_geo.apply(np.column_stack([take(c["x_m"]), take(c["y_m"]), take(c["z_m"])]))
+        llh = llh.result() if hasattr(llh, "result") else llh if llh is not None else _wgs84(obs, idx, to_geo)
         lat, lon, h = llh[:, 0], llh[:, 1], llh[:, 2]
     at = []  # the rows' positions in the smoother's (track, time) order, when first needed
 
@@ -115,6 +123,7 @@ class ObservationWriter:
         self.out = None
         self.registered = False
         self.track_key = None  # per track, the first batch holding a row of it (the smoothing order)
+        self.geo_pool, self.geo = None, None  # the batches' WGS84 positions, under way
         if n_fresh == 0:
             self.batches, self.need = [], np.zeros(0, np.int64)
             return
@@ -138,6 +147,11 @@ class ObservationWriter:
         self.track_key = key
         self.need = np.maximum.reduceat(key[track], first)
         self.out = TableWriter(con, "observations", row_group_rows=table_layout.OBS_ROW_GROUP_ROWS)
+        # the WGS84 positions need no smoothed value: worked out while the smoother runs (one
+        # thread; numpy's trigonometry releases the GIL), each batch's as the batch will ask
+        if "lat_deg" not in obs.cols:
+            self.geo_pool = Tasks(1, name="ingest-wgs84")
+            self.geo = [self.geo_pool.submit(_wgs84, obs, idx, self.to_geo) for idx in self.batches]
 
     @staticmethod
     def _fresh(con, obs: Obs, sensor: str) -> np.ndarray:
@@ -170,8 +184,11 @@ class ObservationWriter:
         while self.next < len(self.batches) and self.need[self.next] <= key:
             idx = self.batches[self.next]
             n = (idx.stop - idx.start) if isinstance(idx, slice) else len(idx)
-            self.out.write(functools.partial(_batch_table, self.obs, idx, self.sensor, self.ingest_id, self.to_geo),
-                           n_rows=n, wait=False)
+            llh = None
+            if self.geo is not None:
+                llh, self.geo[self.next] = self.geo[self.next], None  # held by the batch only
+            self.out.write(functools.partial(_batch_table, self.obs, idx, self.sensor, self.ingest_id, self.to_geo,
+                                             llh), n_rows=n, wait=False)
             self.next += 1
 
     def close(self, register: bool = True) -> tuple[int, int]:
@@ -189,9 +206,15 @@ class ObservationWriter:
         """Wait for the data files and register them in the transaction (once)."""
         if self.out is not None and not self.registered:
             self.registered = True
-            self.out.close()
+            try:
+                self.out.close()
+            finally:
+                if self.geo_pool is not None:
+                    self.geo_pool.close()
 
     def abort(self) -> None:
+        if self.geo_pool is not None:
+            self.geo_pool.cancel()
         if self.out is not None:
             self.out.abort()
 
