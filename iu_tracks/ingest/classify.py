@@ -107,31 +107,46 @@ def _quantiles(track: np.ndarray, v: np.ndarray, n_tracks: int, qs) -> list[np.n
     return out
 
 
-def _sample_rows(track: np.ndarray, n_tracks: int, most: int) -> np.ndarray:
-    """At most `most` rows of each track, spread over its rows in their order."""
-    o = np.argsort(track, kind="stable")
-    tr = track[o]
-    cnt = np.bincount(tr, minlength=n_tracks)
-    start = np.r_[0, np.cumsum(cnt)[:-1]]
-    rank = np.arange(len(tr)) - start[tr]
+def _sample_rows(track: np.ndarray, n_tracks: int, most: int, grouped: np.ndarray | None = None) -> np.ndarray:
+    """At most `most` rows of each track, spread over its rows in their order: the rows of rank
+    0, s, 2s, ... within their track (s = ceil(rows / most)), grouped by track. `grouped`: the
+    rows' stable order by track, if known (else sorted here; nothing to sort if `track` is)."""
+    if grouped is not None:
+        o = grouped
+    elif len(track) < 2 or (track[1:] >= track[:-1]).all():
+        o = None  # already grouped: the order is the identity
+    else:
+        o = np.argsort(track, kind="stable")
+    cnt = np.bincount(track, minlength=n_tracks)
+    start = np.cumsum(cnt) - cnt
     stride = np.maximum(-(-cnt // most), 1)
-    return o[rank % stride[tr] == 0]
+    take = np.where(cnt > 0, (cnt - 1) // stride + 1, 0)  # the ranks m * stride < cnt
+    first = np.cumsum(take) - take
+    step = np.arange(int(take.sum())) - np.repeat(first, take)
+    pos = np.repeat(start, take) + step * np.repeat(stride, take)
+    return pos if o is None else o[pos]
 
 
 def box_sizes(track, n_tracks, boxes, model, t_ns, image_point="foot",
-              image_size: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              image_size: tuple[int, int] | None = None,
+              order: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per track: median box width and height in metres through `model`, and the pixel aspect, from
     up to SIZE_SAMPLES of its usable boxes: finite and positive, and (with `image_size`, W x H px)
     not within EDGE_PX of the frame (the frame cuts such a box: a size it shows is not the mover's).
-    A track with no usable box has NaN sizes."""
+    A track with no usable box has NaN sizes. `order`: the rows' stable order by track (by
+    track, then as given), if known."""
     left, top, w, h = boxes
     ok = np.isfinite(w) & (w > 0) & np.isfinite(h) & (h > 0)
     if image_size is not None and image_size[0] and image_size[1]:
         W, H = image_size
         with np.errstate(invalid="ignore"):
             ok &= (left > EDGE_PX) & (top > EDGE_PX) & (left + w < W - EDGE_PX) & (top + h < H - EDGE_PX)
-    usable = np.flatnonzero(ok)
-    rows = usable[_sample_rows(track[usable], n_tracks, SIZE_SAMPLES)]
+    if order is not None:  # the rows' stable order by track: the usable ones grouped without a sort
+        grouped = order[ok[order]]
+        rows = grouped[_sample_rows(track[grouped], n_tracks, SIZE_SAMPLES)]
+    else:
+        usable = np.flatnonzero(ok)
+        rows = usable[_sample_rows(track[usable], n_tracks, SIZE_SAMPLES)]
     l_, t_, w_, h_, tt = left[rows], top[rows], w[rows], h[rows], t_ns[rows]
     if image_point == "centre":  # top-down: the footprint's two sides
         cy, cx = t_ + h_ / 2, l_ + w_ / 2
@@ -158,13 +173,25 @@ def evidence(track, n_tracks, t_ns, x_m, y_m, boxes=None, model=None, image_poin
     order; `image_size`: the camera's W x H px, if known, so boxes cut by the frame are left out)."""
     p50, p90 = track_speeds(track, t_ns, x_m, y_m, n_tracks, order)
     if boxes is not None and model is not None:
-        wm, hm, asp = box_sizes(track, n_tracks, boxes, model, t_ns, image_point, image_size)
+        wm, hm, asp = box_sizes(track, n_tracks, boxes, model, t_ns, image_point, image_size,
+                                _stable_by_track(track, order))
     else:
         wm = hm = asp = np.full(n_tracks, np.nan)
     s = getattr(model, "px_per_m", None) if getattr(model, "pixels", False) else None
     if s:  # an image-only camera: its pixels in metres by its nominal scale (geo/sensors_image_only.py)
         wm, hm, p50, p90 = wm / s, hm / s, p50 / s, p90 / s
     return Evidence(wm, hm, asp, p50, p90)
+
+
+def _stable_by_track(track: np.ndarray, order: np.ndarray | None) -> np.ndarray | None:
+    """`order` if it is the rows' stable order by track (a (track, time) order is, when the rows
+    come in time order), else None."""
+    if order is None or len(order) < 2:
+        return order
+    tr = track[order]
+    same = tr[1:] == tr[:-1]
+    ok = (tr[1:] >= tr[:-1]).all() and (order[1:][same] > order[:-1][same]).all()
+    return order if ok else None
 
 
 def decide(ev: Evidence, image_point: str = "foot") -> np.ndarray:
