@@ -78,7 +78,12 @@ def georegister(rows: pd.DataFrame, sensor: str, model, origin, rejects, image_p
         raise InputError("the reader produced neither image boxes nor ground positions")
     if hasattr(by_track, "result"):
         by_track = by_track.result()
-    reach = np.isfinite(xyz).all(axis=1)
+    # contiguous columns: the smoother and the writer read them whole (and a test per column is
+    # several times faster than one along the rows of (N, 3))
+    x_m, y_m, z_m = (np.ascontiguousarray(xyz[:, i]) for i in range(3))
+    reach = np.isfinite(x_m)
+    reach &= np.isfinite(y_m)
+    reach &= np.isfinite(z_m)
     lines = rows["line"].to_numpy()
     if not reach.all():
         bad = np.flatnonzero(~reach & rejects.ok[lines - 1])
@@ -88,10 +93,8 @@ def georegister(rows: pd.DataFrame, sensor: str, model, origin, rejects, image_p
         mask[lines[bad] - 1] = True
         rejects.add(mask, reason)
     keep = rejects.ok[lines - 1] if n else np.zeros(0, bool)
-    # contiguous columns: the smoother and the writer read them whole
-    cols.update(x_m=np.ascontiguousarray(xyz[:, 0]), y_m=np.ascontiguousarray(xyz[:, 1]),
-                z_m=np.ascontiguousarray(xyz[:, 2]), t_ns=t_ns)
-    del xyz
+    cols.update(x_m=x_m, y_m=y_m, z_m=z_m, t_ns=t_ns)
+    del xyz, x_m, y_m, z_m
     if "frame" in rows:
         cols["frame"] = rows["frame"].to_numpy(np.int64)
     cols["quality"] = col("quality") if "quality" in rows else np.full(n, np.nan)
