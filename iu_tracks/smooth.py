@@ -40,7 +40,7 @@ from iu_tracks.errors import ConfigError, InputError
 from iu_tracks.smooth_core import _Core, _head
 from iu_tracks.textfiles import params_from_table
 
-__all__ = ["SmoothParams", "Smoothed", "smooth_tracks"]
+__all__ = ["SmoothParams", "Smoothed", "smooth_tracks", "speed_heading"]
 
 _NS_PER_S = 1e9
 # Hand-over from the per-step loop to the scans: when at most _TAIL_WIDTH tracks are still active
@@ -251,7 +251,10 @@ def _smooth_tracks(
     params: SmoothParams,
     tail_width: int,
     tail_min_steps: int,
+    derive: bool = True,
 ) -> Smoothed:
+    """`smooth_tracks` with the hand-over to the scans given; `derive=False` leaves speed and
+    heading None (the ingest works them out in a helper thread: `speed_heading`)."""
     track, t, x, y = _validated(track_index, t_ns, x_m, y_m)
     n = t.size
     xs, ys, vx, vy, pvar, pvcov, vvar = outs = tuple(np.empty(n) for _ in range(7))
@@ -286,6 +289,12 @@ def _smooth_tracks(
             pvar[rows], pvcov[rows], vvar[rows] = core.fa, core.fb, core.fc
             _head(core, t, x, y, f, j, q, r2, outs)
 
+    speed, heading = speed_heading(vx, vy, params.heading_min_speed_mps) if derive else (None, None)
+    return Smoothed(xs, ys, vx, vy, speed, heading, pvar, pvcov, vvar)
+
+
+def speed_heading(vx: np.ndarray, vy: np.ndarray, heading_min_speed_mps: float) -> tuple[np.ndarray, np.ndarray]:
+    """``speed_mps`` and ``heading_deg`` of smoothed velocities (see smooth_tracks)."""
     speed = np.hypot(vx, vy)
     heading = np.arctan2(vx, vy)
     heading *= 180.0 / math.pi
@@ -293,5 +302,5 @@ def _smooth_tracks(
     heading[heading >= 360.0] = 0.0  # -tiny + 360 rounds to 360
     heading += 0.0  # -0.0 -> 0.0
     with np.errstate(invalid="ignore"):
-        heading[~(speed >= params.heading_min_speed_mps)] = np.nan  # also where speed is NaN
-    return Smoothed(xs, ys, vx, vy, speed, heading, pvar, pvcov, vvar)
+        heading[~(speed >= heading_min_speed_mps)] = np.nan  # also where speed is NaN
+    return speed, heading

@@ -14,7 +14,7 @@ import pandas as pd
 
 from ..link import fragment_summaries
 from ..parallel import Tasks
-from ..smooth import SmoothParams, smooth_tracks
+from ..smooth import _TAIL_MIN_STEPS, _TAIL_WIDTH, SmoothParams, _smooth_tracks, smooth_tracks, speed_heading
 
 MOTION_COLUMNS = ("x_smooth_m", "y_smooth_m", "vx_mps", "vy_mps", "speed_mps", "heading_deg")
 CHUNK_ROWS = 1_000_000
@@ -65,6 +65,7 @@ def smooth_obs(obs, by_track: np.ndarray, params: SmoothParams = SmoothParams(),
         ext = (np.fmin.reduceat(xc, st), np.fmax.reduceat(xc, st), np.fmin.reduceat(yc, st), np.fmax.reduceat(yc, st))
         return pos, rows, tc, xc, yc, st, length, ext
 
+    done = []
     with Tasks(1, name="smooth-gather") as pool:
         ahead = pool.submit(gather, *bounds[0]) if bounds else None
         for k, (a, b) in enumerate(bounds):
@@ -72,20 +73,22 @@ def smooth_obs(obs, by_track: np.ndarray, params: SmoothParams = SmoothParams(),
             if k + 1 < len(bounds):
                 ahead = pool.submit(gather, *bounds[k + 1])
             trc = track[pos]
-            s = smooth_tracks(trc, tc, xc, yc, params)
+            s = _smooth_tracks(trc, tc, xc, yc, params, _TAIL_WIDTH, _TAIL_MIN_STEPS, derive=False)
             tr = track[starts[seg[a:b]]]
             aggs["n"][tr] = length
             aggs["t0"][tr], aggs["t1"][tr] = tc[st], tc[st + length - 1]  # rows are in time order
             aggs["x0"][tr], aggs["x1"][tr], aggs["y0"][tr], aggs["y1"][tr] = ext
-            for c in MOTION_COLUMNS:
-                out[c][pos if track_order else rows] = getattr(s, c)
             if want_summaries:  # in the helper thread too (whole-array numpy), in chunk order
                 summaries.append((tr, pool.submit(fragment_summaries, obs.names[tr], np.full(b - a, sensor, dtype=object),
                                                   obs.track_class[tr], trc, tc, s, velocity_window_s)))
-            if on_chunk is not None:
-                on_chunk(int(key[b] - 1) if b < len(seg) else int(key[-1]))
+            # the chunk's columns stored, speed and heading worked out, and the chunk reported
+            # done, in the helper thread too (after this chunk's summaries): the loop goes on
+            done.append(pool.submit(_store_chunk, out, pos if track_order else rows, s, params.heading_min_speed_mps,
+                                    on_chunk, int(key[b] - 1) if b < len(seg) else int(key[-1])))
             del pos, rows, tc, xc, yc, s
         summaries = [(tr, f.result()) for tr, f in summaries]
+        for f in done:
+            f.result()  # an error of a helper task is raised here
     summ = None
     if summaries:
         summ = pd.concat([f for _, f in summaries], ignore_index=True)
@@ -94,6 +97,15 @@ def smooth_obs(obs, by_track: np.ndarray, params: SmoothParams = SmoothParams(),
             summ = summ.iloc[np.argsort(codes, kind="stable")].reset_index(drop=True)
     obs.track_aggs = aggs
     return out, summ
+
+
+def _store_chunk(out: dict, at, s, heading_min_speed_mps: float, on_chunk, key: int) -> None:
+    """A smoothed chunk's motion columns into `out` at `at`, then `on_chunk(key)`."""
+    for c in MOTION_COLUMNS[:4]:
+        out[c][at] = getattr(s, c)
+    out["speed_mps"][at], out["heading_deg"][at] = speed_heading(s.vx_mps, s.vy_mps, heading_min_speed_mps)
+    if on_chunk is not None:
+        on_chunk(key)
 
 
 def _chunks(codes, starts, ends, chunk_rows: int, order_key):
