@@ -57,6 +57,24 @@ def _predict_cov_scalar(a: float, b: float, c: float, d: float, q: float) -> tup
     return pa, pb, c + qc
 
 
+def _smoothed_cov(sa, sb, sc, e11, e12, e21, e22, l11, l12, l22) -> tuple[float, float, float]:
+    """L + E P_s,next E' of one covariance: `_backward_loop`'s operations in its order."""
+    h1 = e11 * sa + e12 * sb
+    h2 = e11 * sb + e12 * sc
+    a = h1 * e11
+    a += h2 * e12
+    a += l11
+    b = h1 * e21
+    b += h2 * e22
+    b += l12
+    h1 = e21 * sa + e22 * sb
+    h2 = e21 * sb + e22 * sc
+    c = h1 * e21
+    c += h2 * e22
+    c += l22
+    return a, b, c
+
+
 class _Core:
     """The samples from each track's second measurement on, in step-major order.
 
@@ -157,7 +175,7 @@ class _Core:
         """`_forward_loop` for an even step `d`: returns the filtered covariance of steps 0..k_end."""
         q, r2 = self.q, self.r2
         pos, vel = self.pos, self.vel
-        off, n_k = self.off, self.n_k
+        off, n_k = self.off.tolist(), self.n_k.tolist()  # Python ints: cheaper to index and slice with
         a, b, c = float(self.fa[0]), float(self.fb[0]), float(self.fc[0])
         seq = [(a, b, c)]
         for k in range(1, k_end + 1):
@@ -182,17 +200,21 @@ class _Core:
             p *= k1
             p += pred
         hi = off[k_end + 1]
-        reps = n_k[1:k_end + 1]
+        reps = self.n_k[1:k_end + 1]
         for arr, col in zip((self.fa, self.fb, self.fc), zip(*seq[1:])):
             arr[off[1]:hi] = np.repeat(np.array(col), reps)
         return seq
 
     def _backward_even(self, k_start: int, d: float, seq) -> None:
         """`_backward_loop` for an even step `d`, with the filtered covariances `seq` of
-        `_forward_even`: the RTS gains are scalars of the step."""
+        `_forward_even`: the RTS gains are scalars of the step. When every track has the same
+        length and no tail was scanned, the smoothed covariance is one for all tracks too."""
         q = self.q
         pos, vel, fa, fb, fc = self.pos, self.vel, self.fa, self.fb, self.fc
-        off, n_k = self.off, self.n_k
+        off, n_k = self.off.tolist(), self.n_k.tolist()
+        one = k_start == self.lmax - 1 and self.length_sorted[0] == self.length_sorted[-1]
+        sa, sb, sc = seq[k_start] if one else (None, None, None)  # the last step: smoothed = filtered
+        smoothed = []
         for k in range(k_start - 1, -1, -1):
             n = n_k[k + 1]
             cur = slice(off[k], off[k] + n)
@@ -208,6 +230,10 @@ class _Core:
             v += dp
             v += dv
             # P_s = L + E P_s,next E'
+            if one:
+                sa, sb, sc = _smoothed_cov(sa, sb, sc, e11, e12, e21, e22, l11, l12, l22)
+                smoothed.append((sa, sb, sc))
+                continue
             a, b, c = fa[cur], fb[cur], fc[cur]
             sa, sb, sc = fa[nxt], fb[nxt], fc[nxt]
             h1 = e11 * sa + e12 * sb
@@ -223,6 +249,9 @@ class _Core:
             np.multiply(h1, e21, out=c)
             c += h2 * e22
             c += l22
+        if one and smoothed:
+            for arr, col in zip((fa, fb, fc), zip(*smoothed[::-1])):
+                arr[:off[k_start]] = np.repeat(np.array(col), self.n_k[:k_start])
 
     def _forward_loop(self, k_end: int) -> None:
         dt, w, q, r2 = self.dt, self.w, self.q, self.r2
