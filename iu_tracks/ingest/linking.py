@@ -28,7 +28,7 @@ EDGE_S = 10.0  # stored fragments are re-smoothed from this much of each end (th
 
 def relink(con, sensor: str, t0_ns: int, t1_ns: int, new: pd.DataFrame | None, params: LinkParams,
            smooth: SmoothParams, border_px: float = 0.0, new_edges: pd.DataFrame | None = None,
-           observations_ready=None) -> int:
+           observations_ready=None, image_size=...) -> int:
     """Link the sensor's fragments overlapping [t0 - max_gap, t1 + max_gap]; `new` are the
     fragment summaries the ingest computed for its own tracks. With `border_px` (and the
     sensor's image size) a fragment whose last box ends within border_px of the image edge left
@@ -37,7 +37,8 @@ def relink(con, sensor: str, t0_ns: int, t1_ns: int, new: pd.DataFrame | None, p
     the window belong to a linked track (a chain of two or more).
 
     `observations_ready`: called before the first read of `observations` (the ingest links while
-    its own rows are still being written, and registers them first if linking needs them)."""
+    its own rows are still being written, and registers them first if linking needs them).
+    `image_size`: the sensor's (W, H) px or None, if the caller has it (else it is looked up)."""
     gap = int(params.max_gap_s * NS_PER_S)
     lo_us, hi_us = (t0_ns - gap) // 1000, (t1_ns + gap) // 1000
     stored = con.execute("""
@@ -49,7 +50,7 @@ def relink(con, sensor: str, t0_ns: int, t1_ns: int, new: pd.DataFrame | None, p
     ready = observations_ready or (lambda: None)
     frags = _summaries(con, sensor, stored, new, smooth, params.velocity_window_s, ready)
     if border_px > 0:
-        _leave_the_view(con, sensor, frags, border_px, new_edges, ready)
+        _leave_the_view(con, sensor, frags, border_px, new_edges, ready, image_size)
     links = link_fragments(frags, params)
     in_window = set(frags["fragment_id"].tolist())  # lists: iterating an Arrow-backed column is slow
     new_edges = [(p, f) for p, f in zip(links["prev_fragment_id"].tolist(), links["fragment_id"].tolist()) if isinstance(p, str)]
@@ -117,9 +118,10 @@ def _summaries(con, sensor: str, stored: pd.DataFrame, new: pd.DataFrame | None,
 
 
 def _leave_the_view(con, sensor: str, frags: pd.DataFrame, border_px: float, new_edges: pd.DataFrame | None,
-                    ready=lambda: None) -> None:
+                    ready=lambda: None, size=...) -> None:
     """Fragments that end (start) at the image edge: no successor (predecessor) across that end."""
-    size = con.execute("SELECT image_width_px, image_height_px FROM sensors WHERE name = ?", [sensor]).fetchone()
+    if size is ...:
+        size = con.execute("SELECT image_width_px, image_height_px FROM sensors WHERE name = ?", [sensor]).fetchone()
     if not size or not size[0] or not size[1]:
         return
     w, h = size

@@ -260,6 +260,7 @@ def _ingest_observations(con, parsed: Parsed, sensor, prof: Profile, path, resul
         prof = dataclasses.replace(prof, smooth=model.in_pixels(prof.smooth),
                                    link=dataclasses.replace(prof.link, params=model.in_pixels(prof.link.params)))
     origin = store_site(con)
+    size = _image_size(con, sensor)  # looked up once: a query costs ~10 ms in a DuckLake transaction
     rows = parsed.rows
     _reject_nul(rows, parsed.rejects)
     # duplicates are found (a sort: numpy releases the GIL) while the sensor model maps the rows
@@ -268,7 +269,7 @@ def _ingest_observations(con, parsed: Parsed, sensor, prof: Profile, path, resul
         obs, by_track = georegister(rows, sensor, model, origin, parsed.rejects, prof.coords.image_point, by_track)
     # the class where the file gives none: inferred from size and speed (class_source)
     obs.track_class, obs.track_class_source = classify.assign(obs, rows["class"].cat.categories, default_class, model,
-                                                              prof.coords.image_point, _image_size(con, sensor))
+                                                              prof.coords.image_point, size)
     clock.step("georegister")
     result.n_valid = len(obs)
     if result.already:  # chips for a file ingested before: no observation is written again
@@ -301,8 +302,8 @@ def _ingest_observations(con, parsed: Parsed, sensor, prof: Profile, path, resul
         if do_link and result.n_written:
             t0, t1 = int(obs.cols["t_ns"].min()), int(obs.cols["t_ns"].max())
             result.n_linked = linking.relink(con, sensor, t0, t1, summaries, prof.link.params, prof.smooth,
-                                             prof.link.border_px, _edges(con, obs, sensor),
-                                             observations_ready=out.register)
+                                             prof.link.border_px, _edges(obs, size),
+                                             observations_ready=out.register, image_size=size)
             clock.step("link")
         out.register()
     except BaseException:
@@ -322,22 +323,30 @@ def _image_size(con, sensor: str) -> tuple[int, int] | None:
     return (int(size[0]), int(size[1])) if size and size[0] and size[1] else None
 
 
-def _edges(con, obs: Obs, sensor: str) -> pd.DataFrame | None:
-    """Distance of each track's first and last box to the image edge, px (None: no boxes or no size)."""
-    size = _image_size(con, sensor)
+def _edges(obs: Obs, size: tuple[int, int] | None) -> pd.DataFrame | None:
+    """Distance of each track's first and last box to the image edge, px (None: no boxes or no
+    size: the sensor's W x H px)."""
     c = obs.cols
     if "box_left_px" not in c or not size or not len(obs):
         return None
     w, h = size
     order = obs.by_track
-    track = obs.track[order]
-    starts = np.flatnonzero(np.r_[True, track[1:] != track[:-1]])
-    ends = np.r_[starts[1:], len(order)] - 1
+    cnt = obs.track_aggs["n"] if obs.track_aggs is not None else None
+    if cnt is not None and cnt.size and (cnt > 0).all() and int(cnt.sum()) == len(order):
+        # every track's rows, by code: where each starts in the (track, time) order, without a pass over it
+        track = np.arange(cnt.size)
+        starts = np.cumsum(cnt) - cnt
+        ends = starts + cnt - 1
+    else:
+        track = obs.track[order]
+        starts = np.flatnonzero(np.r_[True, track[1:] != track[:-1]])
+        ends = np.r_[starts[1:], len(order)] - 1
+        track = track[starts]
 
     def edge(rows):
         left, top = c["box_left_px"][rows], c["box_top_px"][rows]
         return np.minimum.reduce([left, top, w - left - c["box_width_px"][rows], h - top - c["box_height_px"][rows]])
-    return pd.DataFrame({"track_id": obs.names[track[starts]], "first_edge_px": edge(order[starts]),
+    return pd.DataFrame({"track_id": obs.names[track], "first_edge_px": edge(order[starts]),
                          "last_edge_px": edge(order[ends])})
 
 
