@@ -257,6 +257,17 @@ def _refresh_tracks(con, obs: Obs, fresh: np.ndarray, ingest_id: str) -> int:
     sensor = obs.names[0].split(":", 1)[0] if len(obs.names) else ""
     add_missing_columns(con, "tracks")  # a store made before tracks.class_source
     con.register("iu_touched", new)
+    if not con.execute("SELECT count(*) FROM tracks WHERE sensor = ?", [sensor]).fetchone()[0]:
+        # the sensor's first tracks: nothing to merge with (what the merge below gives then,
+        # without its join, delete and temporary table)
+        con.execute("""
+            INSERT INTO tracks BY NAME
+            SELECT n.track_id, ? AS sensor, n.source_id, n.class, n.t_start, n.t_end, n.n_obs,
+                   n.x_min_m, n.x_max_m, n.y_min_m, n.y_max_m, n.track_id AS linked_id,
+                   ?::VARCHAR AS ingest_id, n.class_source
+            FROM iu_touched n""", [sensor, ingest_id])
+        con.unregister("iu_touched")
+        return int(touched.size)
     con.execute("""
         CREATE OR REPLACE TEMP TABLE iu_tracks_new AS
         SELECT n.track_id, ? AS sensor, n.source_id, coalesce(k.class, n.class) AS class,
