@@ -155,8 +155,10 @@ def test_the_sensor_model_in_two_halves_gives_the_same_bits(monkeypatch):
     u[[3, 2500]] = np.nan  # rows that miss the ground stay NaN
     t = np.zeros(4001, np.int64)
     want = m.image_to_ground(np.column_stack([u, v]), t)
-    got = georegister._image_to_ground(m, u, v, t)
+    got = np.column_stack(georegister._image_to_ground(m, u, v, t))
     assert np.isnan(want).any() and want.tobytes() == got.tobytes()
+    # the model's columns without the (N, 3) array: the same bits
+    assert np.column_stack(m.image_to_ground_columns(np.column_stack([u, v]), t)).tobytes() == want.tobytes()
 
 
 @settings(max_examples=60, deadline=None)

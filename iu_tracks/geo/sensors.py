@@ -131,6 +131,12 @@ class SensorModel(abc.ABC):
         uv = as_points(uv_px, 2, f"{self.kind} image_to_ground input")
         return self._to_ground(uv, self._times(t_ns, uv.shape[0]))
 
+    def image_to_ground_columns(self, uv_px: object, t_ns: object = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`image_to_ground` as three contiguous columns x, y, z (a model may make them without
+        the (N, 3) array between)."""
+        xyz = self.image_to_ground(uv_px, t_ns)
+        return tuple(np.ascontiguousarray(xyz[:, i]) for i in range(3))
+
     def ground_to_image(self, xyz_m: object, t_ns: object = None) -> np.ndarray:
         """(N, 3) LVCS metres -> (N, 2) pixels; NaN rows where it can't."""
         xyz = as_points(xyz_m, 3, f"{self.kind} ground_to_image input")
@@ -227,6 +233,15 @@ class HomographySensor(SensorModel):
         out[:, :2] = xy
         out[:, 2] = np.where(np.isnan(xy[:, 0]), np.nan, self.ground_z_m)
         return out
+
+    def image_to_ground_columns(self, uv_px: object, t_ns: object = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if type(self)._to_ground is not HomographySensor._to_ground:  # a subclass's own mapping
+            return super().image_to_ground_columns(uv_px, t_ns)
+        uv = as_points(uv_px, 2, f"{self.kind} image_to_ground input")
+        self._times(t_ns, uv.shape[0])
+        xy = self.transform._apply(uv)
+        x = np.ascontiguousarray(xy[:, 0])
+        return x, np.ascontiguousarray(xy[:, 1]), np.where(np.isnan(x), np.nan, self.ground_z_m)
 
     def _to_image(self, xyz: np.ndarray, t: np.ndarray | None) -> np.ndarray:
         return self.transform.inverse()._apply(np.ascontiguousarray(xyz[:, :2]))

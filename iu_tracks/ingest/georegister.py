@@ -58,12 +58,14 @@ def georegister(rows: pd.DataFrame, sensor: str, model, origin, rejects, image_p
         u, v = col("u_px"), col("v_px")
     else:
         u = v = None
+    x_m = None  # the ground point's columns, if the model made them
     if u is not None:
-        xyz = _image_to_ground(model, u, v, t_ns)
+        x_m, y_m, z_m = _image_to_ground(model, u, v, t_ns)
         cols.update(u_px=u, v_px=v)
         if getattr(model, "pixels", False):  # an image-only camera: pixels have no lat/lon (NULL)
             cols.update(lat_deg=np.full(n, np.nan), lon_deg=np.full(n, np.nan), h_m=np.full(n, np.nan))
         what = lambda i: f"image point ({u[i]:.1f}, {v[i]:.1f}) px does not reach the ground through sensor {sensor!r}'s model"  # noqa: E731
+        xyz = None
     elif "x_m" in rows:
         z = col("z_m") if "z_m" in rows else np.zeros(n)
         xyz = np.column_stack([col("x_m"), col("y_m"), z])
@@ -80,7 +82,8 @@ def georegister(rows: pd.DataFrame, sensor: str, model, origin, rejects, image_p
         by_track = by_track.result()
     # contiguous columns: the smoother and the writer read them whole (and a test per column is
     # several times faster than one along the rows of (N, 3))
-    x_m, y_m, z_m = (np.ascontiguousarray(xyz[:, i]) for i in range(3))
+    if x_m is None:
+        x_m, y_m, z_m = (np.ascontiguousarray(xyz[:, i]) for i in range(3))
     reach = np.isfinite(x_m)
     reach &= np.isfinite(y_m)
     reach &= np.isfinite(z_m)
@@ -124,19 +127,28 @@ def georegister(rows: pd.DataFrame, sensor: str, model, origin, rejects, image_p
 SPLIT_ROWS = 1 << 20
 
 
-def _image_to_ground(model, u: np.ndarray, v: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
-    """(N, 3) LVCS metres of image points through `model`; a row-wise model on a large input
-    runs in two halves on two threads (numpy's array maths releases the GIL)."""
+def _image_to_ground(model, u: np.ndarray, v: np.ndarray, t_ns: np.ndarray) -> tuple[np.ndarray, ...]:
+    """LVCS metres x, y, z (contiguous columns) of image points through `model`; a row-wise
+    model on a large input runs in two halves on two threads (numpy's array maths releases the
+    GIL)."""
     n = len(u)
     if not getattr(model, "row_wise", False) or n < SPLIT_ROWS:  # SensorModel.row_wise: any split, same bits
-        return model.image_to_ground(np.column_stack([u, v]), t_ns)
-    out = np.empty((n, 3))
+        return _columns(model, np.column_stack([u, v]), t_ns)
+    out = tuple(np.empty(n) for _ in range(3))
     mid = n // 2
 
     def part(lo, hi):
-        out[lo:hi] = model.image_to_ground(np.column_stack([u[lo:hi], v[lo:hi]]), t_ns[lo:hi])
+        for o, c in zip(out, _columns(model, np.column_stack([u[lo:hi], v[lo:hi]]), t_ns[lo:hi])):
+            o[lo:hi] = c
     both(lambda: part(0, mid), lambda: part(mid, n))
     return out
+
+
+def _columns(model, uv: np.ndarray, t_ns: np.ndarray) -> tuple[np.ndarray, ...]:
+    if hasattr(model, "image_to_ground_columns"):
+        return model.image_to_ground_columns(uv, t_ns)
+    xyz = model.image_to_ground(uv, t_ns)  # a plug-in model without it
+    return tuple(np.ascontiguousarray(xyz[:, i]) for i in range(3))
 
 
 def _mode_per_track(track: np.ndarray, cls: np.ndarray, n_tracks: int, names: np.ndarray) -> np.ndarray:
