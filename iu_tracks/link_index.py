@@ -71,13 +71,15 @@ def _box_pairs(pa: np.ndarray, pb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
         i, j = _box_pairs(pa[fa], pb[fb])
         return fa[i], fb[j]
-    cell = 1.0 + 1e-6
     lo = np.minimum(pa.min(axis=0), pb.min(axis=0))
+    extent = np.maximum(pa.max(axis=0), pb.max(axis=0)) - lo
+    # cells over 1 wide; wider (an exact test follows) where so many would overflow the keys
+    cell = 1.0 + 1e-6
+    while float(np.prod(np.floor(extent / cell) + 3.0)) >= 2.0 ** 62:
+        cell *= 2.0
     ca = np.floor((pa - lo) / cell).astype(np.int64) + 1  # >= 1: the neighbour cell -1 stays >= 0
     cb = np.floor((pb - lo) / cell).astype(np.int64) + 1
     span = np.maximum(ca.max(axis=0), cb.max(axis=0)) + 2
-    if float(span[0]) * float(span[1]) * float(span[2]) >= 2.0 ** 62:  # keys would overflow: one cell
-        ca, cb, span = np.ones_like(ca), np.ones_like(cb), np.full(3, 3)
     key_b = (cb[:, 0] * span[1] + cb[:, 1]) * span[2] + cb[:, 2]
     order = np.argsort(key_b, kind="stable")
     sorted_b = key_b[order]

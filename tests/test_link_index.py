@@ -55,3 +55,13 @@ def test_assignment_is_scipys_without_scipy_optimize():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["(array([0,", "1]),", "array([1,", "0]))"]
     assert _lsap()(np.array([[3.0, 1.0], [1.0, 3.0]]))[1].tolist() == [1, 0]
+
+
+def test_box_pairs_far_apart_points():
+    """Coordinates spread over more cells than a 64-bit key holds: wider cells, the same pairs."""
+    rng = np.random.default_rng(3)
+    pa = np.column_stack([rng.uniform(0, 1e9, 300), rng.uniform(0, 1e9, 300), rng.uniform(0, 10, 300)])
+    pb = pa[:100] + rng.uniform(-0.9, 0.9, (100, 3))
+    i, j = _box_pairs(pa, pb)
+    d = np.abs(pa[:, None, :] - pb[None, :, :]).max(axis=2)
+    assert sorted(zip(i.tolist(), j.tolist())) == sorted(zip(*[a.tolist() for a in np.nonzero(d <= 1.0)]))
