@@ -14,9 +14,11 @@ and a time window reads few of them (`write.py`; an event file goes to `annotate
 before the commit leaves the store as it was.
 
 Two cores: the parse runs while the store opens; duplicates are found while the sensor model maps
-the rows; a time batch is encoded to Parquet (two writer threads) as soon as the smoother has
-finished every track in it, while the smoother (which holds the GIL in its per-step loop) goes on;
-the tracks table is refreshed and fragments linked while the last files are encoded.
+the rows; the tracks are smoothed in the order the time batches need them (by the first batch
+holding each), and a batch is encoded to Parquet (two writer threads) as soon as the smoother has
+finished every track in it, while the smoother (which holds the GIL in its per-step loop) goes on
+(the batches' WGS84 positions are worked out meanwhile, in a thread of their own); the tracks
+table is refreshed and fragments linked while the last files are encoded.
 """
 
 from __future__ import annotations
