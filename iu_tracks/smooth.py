@@ -252,9 +252,14 @@ def _smooth_tracks(
     tail_width: int,
     tail_min_steps: int,
     derive: bool = True,
+    later: list | None = None,
 ) -> Smoothed:
     """`smooth_tracks` with the hand-over to the scans given; `derive=False` leaves speed and
-    heading None (the ingest works them out in a helper thread: `speed_heading`)."""
+    heading None (the ingest works them out in a helper thread: `speed_heading`). `later` (with
+    `derive=False`): a list the store of the step-major results into the outputs is appended
+    to, as a callable, instead of being done here; the outputs are complete once it ran (the
+    ingest runs it in a helper thread)."""
+    assert later is None or not derive
     track, t, x, y = _validated(track_index, t_ns, x_m, y_m)
     n = t.size
     xs, ys, vx, vy, pvar, pvcov, vvar = outs = tuple(np.empty(n) for _ in range(7))
@@ -283,14 +288,23 @@ def _smooth_tracks(
             f, j, e = first[multi], second[multi], ends[multi]
             core = _Core(t, x, y, f, j, e, q, r2)
             core.forward_backward(tail_width, tail_min_steps)
-            rows = core.perm
-            xs[rows], ys[rows] = core.pos
-            vx[rows], vy[rows] = core.vel
-            pvar[rows], pvcov[rows], vvar[rows] = core.fa, core.fb, core.fc
-            _head(core, t, x, y, f, j, q, r2, outs)
+            _head(core, t, x, y, f, j, q, r2, outs)  # rows before the second measurement: not the core's
+            if later is None:
+                _store_core(core, outs)
+            else:
+                later.append(lambda: _store_core(core, outs))
 
     speed, heading = speed_heading(vx, vy, params.heading_min_speed_mps) if derive else (None, None)
     return Smoothed(xs, ys, vx, vy, speed, heading, pvar, pvcov, vvar)
+
+
+def _store_core(core: _Core, outs: tuple[np.ndarray, ...]) -> None:
+    """The core's results (step-major) into the per-row outputs."""
+    xs, ys, vx, vy, pvar, pvcov, vvar = outs
+    rows = core.perm
+    xs[rows], ys[rows] = core.pos
+    vx[rows], vy[rows] = core.vel
+    pvar[rows], pvcov[rows], vvar[rows] = core.fa, core.fb, core.fc
 
 
 def speed_heading(vx: np.ndarray, vy: np.ndarray, heading_min_speed_mps: float) -> tuple[np.ndarray, np.ndarray]:

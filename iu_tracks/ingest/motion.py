@@ -73,7 +73,10 @@ def smooth_obs(obs, by_track: np.ndarray, params: SmoothParams = SmoothParams(),
             if k + 1 < len(bounds):
                 ahead = pool.submit(gather, *bounds[k + 1])
             trc = track[pos]
-            s = _smooth_tracks(trc, tc, xc, yc, params, _TAIL_WIDTH, _TAIL_MIN_STEPS, derive=False)
+            later: list = []
+            s = _smooth_tracks(trc, tc, xc, yc, params, _TAIL_WIDTH, _TAIL_MIN_STEPS, derive=False, later=later)
+            for fn in later:  # the results' store into s, in the helper thread before what reads s
+                done.append(pool.submit(fn))
             tr = track[starts[seg[a:b]]]
             aggs["n"][tr] = length
             aggs["t0"][tr], aggs["t1"][tr] = tc[st], tc[st + length - 1]  # rows are in time order
