@@ -3,16 +3,16 @@
 `_Core` holds the samples from each track's second measurement on, step k of every track that
 has one as one contiguous slice; `forward_backward` loops over the step index while many tracks
 are active and solves the few long tracks' remaining steps with associative (parallel-prefix)
-scans (`_scan` with the filtering, affine and smoothing elements of Sarkka & Garcia-Fernandez);
+scans (iu_tracks.smooth_scan: the elements of Sarkka & Garcia-Fernandez);
 `_head` the samples from the first measurement to the second in closed form. The model and the
 layout are described in iu_tracks.smooth.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
+
+from iu_tracks.smooth_scan import _affine_combine, _cov_combine, _scan, _smooth_combine_reversed
 
 _NS_PER_S = 1e9
 
@@ -40,6 +40,39 @@ def _predict_cov(a, b, c, d, q):
     pb += qb
     np.add(c, qc, out=pc)
     return pa, pb, pc
+
+
+def _predict_cov_scalar(a: float, b: float, c: float, d: float, q: float) -> tuple[float, float, float]:
+    """`_predict_cov` of one covariance: the same operations in the same order."""
+    qc = d * q
+    qb = qc * d
+    qb *= 0.5
+    qa = qb * d
+    qa *= 2.0 / 3.0
+    pb = b + d * c
+    pa = (b + pb) * d
+    pa += a
+    pa += qa
+    pb += qb
+    return pa, pb, c + qc
+
+
+def _smoothed_cov(sa, sb, sc, e11, e12, e21, e22, l11, l12, l22) -> tuple[float, float, float]:
+    """L + E P_s,next E' of one covariance: `_backward_loop`'s operations in its order."""
+    h1 = e11 * sa + e12 * sb
+    h2 = e11 * sb + e12 * sc
+    a = h1 * e11
+    a += h2 * e12
+    a += l11
+    b = h1 * e21
+    b += h2 * e22
+    b += l12
+    h1 = e21 * sa + e22 * sb
+    h2 = e21 * sb + e22 * sc
+    c = h1 * e21
+    c += h2 * e22
+    c += l22
+    return a, b, c
 
 
 class _Core:
@@ -115,10 +148,110 @@ class _Core:
         below = np.flatnonzero(self.n_k[1:] <= tail_width)
         if below.size and last - below[0] >= tail_min_steps:
             k_switch = int(below[0])
-        self._forward_loop(k_switch)
+        even = self._even_step()
+        if even is None:
+            self._forward_loop(k_switch)
+        else:
+            seq = self._forward_even(k_switch, even)
         if k_switch < last:
             self._tail(k_switch)
-        self._backward_loop(k_switch)
+        if even is None:
+            self._backward_loop(k_switch)
+        else:
+            self._backward_even(k_switch, even, seq)
+
+    def _even_step(self) -> float | None:
+        """The one step (s) of every sample, if every step is that one and nothing is missing;
+        else None. Then the filtered covariance at step k is the same for every track (it depends
+        on the steps and the measurements' presence, not on their values): one scalar recursion,
+        and the per-step loops do only the means (and the smoothed covariance, which also depends
+        on where a track ends), with the same operations in the same order: the same bits."""
+        if self.w is not None or not self.dt.size:
+            return None
+        d0 = self.dt[0]
+        return float(d0) if (self.dt == d0).all() else None
+
+    def _forward_even(self, k_end: int, d: float) -> list[tuple[float, float, float]]:
+        """`_forward_loop` for an even step `d`: returns the filtered covariance of steps 0..k_end."""
+        q, r2 = self.q, self.r2
+        pos, vel = self.pos, self.vel
+        off, n_k = self.off.tolist(), self.n_k.tolist()  # Python ints: cheaper to index and slice with
+        a, b, c = float(self.fa[0]), float(self.fb[0]), float(self.fc[0])
+        seq = [(a, b, c)]
+        for k in range(1, k_end + 1):
+            pa, pb, pc = _predict_cov_scalar(a, b, c, d, q)
+            g = 1.0 / (pa + r2)
+            k1 = pa * g
+            k2 = pb * g
+            c = pc - k2 * pb
+            g *= r2
+            a = pa * g
+            b = pb * g
+            seq.append((a, b, c))
+            n = n_k[k]
+            cur = slice(off[k], off[k] + n)
+            prv = slice(off[k - 1], off[k - 1] + n)
+            p, v, vp = pos[:, cur], vel[:, cur], vel[:, prv]
+            pred = vp * d
+            pred += pos[:, prv]
+            p -= pred  # innovation
+            np.multiply(p, k2, out=v)
+            v += vp
+            p *= k1
+            p += pred
+        hi = off[k_end + 1]
+        reps = self.n_k[1:k_end + 1]
+        for arr, col in zip((self.fa, self.fb, self.fc), zip(*seq[1:])):
+            arr[off[1]:hi] = np.repeat(np.array(col), reps)
+        return seq
+
+    def _backward_even(self, k_start: int, d: float, seq) -> None:
+        """`_backward_loop` for an even step `d`, with the filtered covariances `seq` of
+        `_forward_even`: the RTS gains are scalars of the step. When every track has the same
+        length and no tail was scanned, the smoothed covariance is one for all tracks too."""
+        q = self.q
+        pos, vel, fa, fb, fc = self.pos, self.vel, self.fa, self.fb, self.fc
+        off, n_k = self.off.tolist(), self.n_k.tolist()
+        one = k_start == self.lmax - 1 and self.length_sorted[0] == self.length_sorted[-1]
+        sa, sb, sc = seq[k_start] if one else (None, None, None)  # the last step: smoothed = filtered
+        smoothed = []
+        for k in range(k_start - 1, -1, -1):
+            n = n_k[k + 1]
+            cur = slice(off[k], off[k] + n)
+            nxt = slice(off[k + 1], off[k + 1] + n)
+            e11, e12, e21, e22, l11, l12, l22 = _rts_terms(*seq[k], d, q)
+            p, v = pos[:, cur], vel[:, cur]
+            dp = pos[:, nxt] - p
+            dp -= v * d
+            dv = vel[:, nxt] - v
+            p += e11 * dp + e12 * dv
+            dp *= e21
+            dv *= e22
+            v += dp
+            v += dv
+            # P_s = L + E P_s,next E'
+            if one:
+                sa, sb, sc = _smoothed_cov(sa, sb, sc, e11, e12, e21, e22, l11, l12, l22)
+                smoothed.append((sa, sb, sc))
+                continue
+            a, b, c = fa[cur], fb[cur], fc[cur]
+            sa, sb, sc = fa[nxt], fb[nxt], fc[nxt]
+            h1 = e11 * sa + e12 * sb
+            h2 = e11 * sb + e12 * sc
+            np.multiply(h1, e11, out=a)
+            a += h2 * e12
+            a += l11
+            np.multiply(h1, e21, out=b)
+            b += h2 * e22
+            b += l12
+            h1 = e21 * sa + e22 * sb
+            h2 = e21 * sb + e22 * sc
+            np.multiply(h1, e21, out=c)
+            c += h2 * e22
+            c += l22
+        if one and smoothed:
+            for arr, col in zip((fa, fb, fc), zip(*smoothed[::-1])):
+                arr[:off[k_start]] = np.repeat(np.array(col), self.n_k[:k_start])
 
     def _forward_loop(self, k_end: int) -> None:
         dt, w, q, r2 = self.dt, self.w, self.q, self.r2
@@ -308,104 +441,6 @@ def _rts_terms(a, b, c, d, q):
         l12,
         l22,
     )
-
-
-def _scan(elems: tuple[np.ndarray, ...], op: Callable) -> tuple[np.ndarray, ...]:
-    """Inclusive prefix scan of the associative ``op`` along the last axis (odd-even recursion, ~2n ops)."""
-    n = elems[0].shape[-1]
-    if n == 1:
-        return tuple(e.copy() for e in elems)
-    pairs = op(tuple(e[..., 0 : n - 1 : 2] for e in elems), tuple(e[..., 1::2] for e in elems))
-    s = _scan(pairs, op)  # s[i] = e[0] (+) ... (+) e[2i + 1]
-    out = tuple(np.empty_like(e) for e in elems)
-    for o, si, e in zip(out, s, elems):
-        o[..., 1::2] = si
-        o[..., 0] = e[..., 0]
-    if n > 2:
-        m = (n - 1) // 2
-        rest = op(tuple(si[..., :m] for si in s), tuple(e[..., 2::2] for e in elems))
-        for o, r in zip(out, rest):
-            o[..., 2::2] = r
-    return out
-
-
-def _cov_combine(left, right):
-    """(A, C, J)_i (+) (A, C, J)_j, i before j: the covariance part of the filtering elements of
-    Sarkka & Garcia-Fernandez (2021, Lemma 8); C of a prefix is the filtered covariance."""
-    a11, a12, a21, a22, c11, c12, c22, j11, j12, j22 = left
-    A11, A12, A21, A22, C11, C12, C22, J11, J12, J22 = right
-    # M = (I + C_i J_j)^-1
-    g11 = 1.0 + c11 * J11 + c12 * J12
-    g12 = c11 * J12 + c12 * J22
-    g21 = c12 * J11 + c22 * J12
-    g22 = 1.0 + c12 * J12 + c22 * J22
-    idet = 1.0 / (g11 * g22 - g12 * g21)
-    m11, m12, m21, m22 = g22 * idet, -g12 * idet, -g21 * idet, g11 * idet
-    # T = A_j M; A = T A_i
-    t11 = A11 * m11 + A12 * m21
-    t12 = A11 * m12 + A12 * m22
-    t21 = A21 * m11 + A22 * m21
-    t22 = A21 * m12 + A22 * m22
-    n11 = t11 * a11 + t12 * a21
-    n12 = t11 * a12 + t12 * a22
-    n21 = t21 * a11 + t22 * a21
-    n22 = t21 * a12 + t22 * a22
-    # C = T C_i A_j' + C_j
-    x11 = t11 * c11 + t12 * c12
-    x12 = t11 * c12 + t12 * c22
-    x21 = t21 * c11 + t22 * c12
-    x22 = t21 * c12 + t22 * c22
-    nc11 = x11 * A11 + x12 * A12 + C11
-    nc12 = x11 * A21 + x12 * A22 + C12
-    nc22 = x21 * A21 + x22 * A22 + C22
-    # Y = A_i' M' = (M A_i)'; J = Y J_j A_i + J_i
-    y11 = m11 * a11 + m12 * a21
-    y21 = m11 * a12 + m12 * a22
-    y12 = m21 * a11 + m22 * a21
-    y22 = m21 * a12 + m22 * a22
-    z11 = y11 * J11 + y12 * J12
-    z12 = y11 * J12 + y12 * J22
-    z21 = y21 * J11 + y22 * J12
-    z22 = y21 * J12 + y22 * J22
-    nj11 = z11 * a11 + z12 * a21 + j11
-    nj12 = z11 * a12 + z12 * a22 + j12
-    nj22 = z21 * a12 + z22 * a22 + j22
-    return (n11, n12, n21, n22, nc11, nc12, nc22, nj11, nj12, nj22)
-
-
-def _affine_combine(left, right):
-    """x -> M_i x + u_i, then x -> M_j x + u_j: (M_j M_i, M_j u_i + u_j); u per axis, (2, n)."""
-    a11, a12, a21, a22, up, uv = left
-    b11, b12, b21, b22, vp, vv = right
-    return (
-        b11 * a11 + b12 * a21,
-        b11 * a12 + b12 * a22,
-        b21 * a11 + b22 * a21,
-        b21 * a12 + b22 * a22,
-        b11 * up + b12 * uv + vp,
-        b21 * up + b22 * uv + vv,
-    )
-
-
-def _smooth_combine_reversed(later, earlier):
-    """(E, g, L)_i (+) (E, g, L)_j with i before j = (E_i E_j, E_i g_j + g_i, E_i L_j E_i' + L_i);
-    arguments swapped because the scan runs from the end of each track."""
-    e11, e12, e21, e22, gp, gv, l11, l12, l22 = earlier
-    E11, E12, E21, E22, Gp, Gv, L11, L12, L22 = later
-    n11 = e11 * E11 + e12 * E21
-    n12 = e11 * E12 + e12 * E22
-    n21 = e21 * E11 + e22 * E21
-    n22 = e21 * E12 + e22 * E22
-    ngp = e11 * Gp + e12 * Gv + gp
-    ngv = e21 * Gp + e22 * Gv + gv
-    y11 = e11 * L11 + e12 * L12
-    y12 = e11 * L12 + e12 * L22
-    y21 = e21 * L11 + e22 * L12
-    y22 = e21 * L12 + e22 * L22
-    nl11 = y11 * e11 + y12 * e12 + l11
-    nl12 = y11 * e21 + y12 * e22 + l12
-    nl22 = y21 * e21 + y22 * e22 + l22
-    return (n11, n12, n21, n22, ngp, ngv, nl11, nl12, nl22)
 
 
 def _head(core: _Core, t, x, y, f, j, q, r2, outs) -> None:

@@ -10,6 +10,7 @@ import numpy as np
 import pyarrow as pa
 
 from .. import geo
+from ..parallel import Tasks
 from ..store.schema import add_missing_columns
 from . import table_layout
 from .parquet import TableWriter
@@ -19,6 +20,7 @@ if TYPE_CHECKING:
 
 WRITE_BATCH_ROWS = 1_000_000  # rows per data file (~100 MB): a short time span each
 TS = pa.timestamp("us", tz="UTC")
+ALL = np.iinfo(np.int64).max  # ObservationWriter.smoothed: every track is final
 
 
 OBS_COLUMNS = ["track_id", "sensor", "t", "frame", "u_px", "v_px", "box_left_px", "box_top_px", "box_width_px",
@@ -41,8 +43,15 @@ def _float(a: np.ndarray | None, n: int) -> pa.Array:
     return pa.Array.from_buffers(pa.float64(), n, [valid, pa.py_buffer(a)], null_count=k)
 
 
-def _batch_table(obs: Obs, idx, sensor: str, ingest_id: str, to_geo) -> pa.Table:
-    """Rows `idx` (a slice or an index array) as an Arrow table in the observations' column order."""
+def _wgs84(obs: Obs, idx, to_geo) -> np.ndarray:
+    """(N, 3) lat, lon, h of rows `idx` (a slice or an index array), from their LVCS position."""
+    c = obs.cols
+    return to_geo.apply(np.column_stack([c["x_m"][idx], c["y_m"][idx], c["z_m"][idx]]))
+
+
+def _batch_table(obs: Obs, idx, sensor: str, ingest_id: str, to_geo, llh=None) -> pa.Table:
+    """Rows `idx` (a slice or an index array) as an Arrow table in the observations' column order
+    (`llh`: their `_wgs84`, or a Future of it, if already under way)."""
     c = obs.cols
     take = (lambda a: a[idx]) if not isinstance(idx, slice) else (lambda a: a[idx])
     track = take(obs.track)
@@ -51,7 +60,7 @@ def _batch_table(obs: Obs, idx, sensor: str, ingest_id: str, to_geo) -> pa.Table
     if "lat_deg" in c:
         lat, lon, h = take(c["lat_deg"]), take(c["lon_deg"]), take(c["h_m"])
     else:
-        llh = to_geo.apply(np.column_stack([take(c["x_m"]), take(c["y_m"]), take(c["z_m"])]))
+        llh = llh.result() if hasattr(llh, "result") else llh if llh is not None else _wgs84(obs, idx, to_geo)
         lat, lon, h = llh[:, 0], llh[:, 1], llh[:, 2]
     at = []  # the rows' positions in the smoother's (track, time) order, when first needed
 
@@ -90,7 +99,7 @@ def write_observations(con, obs: Obs, sensor: str, origin, ingest_id: str,
     their tracks. Returns (rows written, tracks touched)."""
     out = ObservationWriter(con, obs, sensor, origin, ingest_id, batch_rows)
     try:
-        out.smoothed(len(obs.names))
+        out.smoothed(ALL)
         return out.close()
     except BaseException:
         out.abort()
@@ -113,6 +122,8 @@ class ObservationWriter:
         self.next = 0
         self.out = None
         self.registered = False
+        self.track_key = None  # per track, the first batch holding a row of it (the smoothing order)
+        self.geo_pool, self.geo = None, None  # the batches' WGS84 positions, under way
         if n_fresh == 0:
             self.batches, self.need = [], np.zeros(0, np.int64)
             return
@@ -126,10 +137,21 @@ class ObservationWriter:
                 order = order[np.argsort(t_ns[order], kind="stable")]
         self.batches = [slice(lo, min(lo + batch_rows, n_fresh)) if order is None else order[lo:lo + batch_rows]
                         for lo in range(0, n_fresh, batch_rows)]
-        # a batch can go once its highest track code is smoothed
+        # the tracks are smoothed in the order of the first batch holding them (then by code); a
+        # batch can go once every track with a key up to its highest is smoothed
         track = obs.track if order is None else obs.track[order]
-        self.need = np.maximum.reduceat(track, np.arange(0, n_fresh, batch_rows)).astype(np.int64)
+        first = np.arange(0, n_fresh, batch_rows)
+        key = np.zeros(len(obs.names), np.int64)  # tracks without fresh rows: smoothed first
+        for b in range(len(first) - 1, -1, -1):  # the earliest batch of a track writes last
+            key[track[first[b]:first[b] + batch_rows]] = b
+        self.track_key = key
+        self.need = np.maximum.reduceat(key[track], first)
         self.out = TableWriter(con, "observations", row_group_rows=table_layout.OBS_ROW_GROUP_ROWS)
+        # the WGS84 positions need no smoothed value: worked out while the smoother runs (one
+        # thread; numpy's trigonometry releases the GIL), each batch's as the batch will ask
+        if "lat_deg" not in obs.cols:
+            self.geo_pool = Tasks(1, name="ingest-wgs84")
+            self.geo = [self.geo_pool.submit(_wgs84, obs, idx, self.to_geo) for idx in self.batches]
 
     @staticmethod
     def _fresh(con, obs: Obs, sensor: str) -> np.ndarray:
@@ -156,14 +178,17 @@ class ObservationWriter:
             fresh[stored.column("row").to_numpy()] = False
         return fresh
 
-    def smoothed(self, code: int) -> None:
-        """Tracks <= `code` are final: queue the batches that hold no other track (without
-        waiting: a queued batch is built only when a writer thread takes it)."""
-        while self.next < len(self.batches) and self.need[self.next] <= code:
+    def smoothed(self, key: int) -> None:
+        """The tracks of `track_key` <= `key` are final: queue the batches that hold no other
+        track (without waiting: a queued batch is built only when a writer thread takes it)."""
+        while self.next < len(self.batches) and self.need[self.next] <= key:
             idx = self.batches[self.next]
             n = (idx.stop - idx.start) if isinstance(idx, slice) else len(idx)
-            self.out.write(functools.partial(_batch_table, self.obs, idx, self.sensor, self.ingest_id, self.to_geo),
-                           n_rows=n, wait=False)
+            llh = None
+            if self.geo is not None:
+                llh, self.geo[self.next] = self.geo[self.next], None  # held by the batch only
+            self.out.write(functools.partial(_batch_table, self.obs, idx, self.sensor, self.ingest_id, self.to_geo,
+                                             llh), n_rows=n, wait=False)
             self.next += 1
 
     def close(self, register: bool = True) -> tuple[int, int]:
@@ -171,7 +196,7 @@ class ObservationWriter:
         files and register them (else `register()` does, later)."""
         if self.n_fresh == 0:
             return 0, 0
-        self.smoothed(len(self.obs.names))  # every track is final now
+        self.smoothed(ALL)  # every track is final now
         n_tracks = _refresh_tracks(self.con, self.obs, self.fresh, self.ingest_id)
         if register:
             self.register()
@@ -181,9 +206,15 @@ class ObservationWriter:
         """Wait for the data files and register them in the transaction (once)."""
         if self.out is not None and not self.registered:
             self.registered = True
-            self.out.close()
+            try:
+                self.out.close()
+            finally:
+                if self.geo_pool is not None:
+                    self.geo_pool.close()
 
     def abort(self) -> None:
+        if self.geo_pool is not None:
+            self.geo_pool.cancel()
         if self.out is not None:
             self.out.abort()
 
@@ -226,6 +257,17 @@ def _refresh_tracks(con, obs: Obs, fresh: np.ndarray, ingest_id: str) -> int:
     sensor = obs.names[0].split(":", 1)[0] if len(obs.names) else ""
     add_missing_columns(con, "tracks")  # a store made before tracks.class_source
     con.register("iu_touched", new)
+    if not con.execute("SELECT count(*) FROM tracks WHERE sensor = ?", [sensor]).fetchone()[0]:
+        # the sensor's first tracks: nothing to merge with (what the merge below gives then,
+        # without its join, delete and temporary table)
+        con.execute("""
+            INSERT INTO tracks BY NAME
+            SELECT n.track_id, ? AS sensor, n.source_id, n.class, n.t_start, n.t_end, n.n_obs,
+                   n.x_min_m, n.x_max_m, n.y_min_m, n.y_max_m, n.track_id AS linked_id,
+                   ?::VARCHAR AS ingest_id, n.class_source
+            FROM iu_touched n""", [sensor, ingest_id])
+        con.unregister("iu_touched")
+        return int(touched.size)
     con.execute("""
         CREATE OR REPLACE TEMP TABLE iu_tracks_new AS
         SELECT n.track_id, ? AS sensor, n.source_id, coalesce(k.class, n.class) AS class,
