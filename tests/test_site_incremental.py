@@ -13,12 +13,14 @@ import pandas as pd
 import pytest
 
 from iu_tracks import cli, geo
+from iu_tracks.events.rules import load_rules
 from iu_tracks.events.runner import run_extract
 from iu_tracks.ingest.pipeline import ingest_file
 from iu_tracks.ingest.readers import ReadOptions
 from iu_tracks.sim.observe import write_mot
 from iu_tracks.sim.scene import ORIGIN
 from iu_tracks.sim.six import observe_hour, plan_day, six_cameras
+from iu_tracks.site.worldlines import AssociationParams
 from iu_tracks.store import Site, connect, init_store, writer
 
 NEG = np.iinfo(np.int64).min
@@ -150,3 +152,27 @@ def test_a_forgotten_ingest_gives_the_full_extract_of_what_is_left(hourly, tmp_p
     was = {m["track_id"] for ms in states[-1][0]["members"] for m in json.loads(ms)}
     assert gone & was and not gone & members
     _assert_same(after, _full(s, tmp_path, "full"))
+
+
+def test_a_run_reads_only_the_site_tracks_its_window_can_touch(hourly, tmp_path):
+    """The association reads the stored site tracks that end within a hand-off gap of what the
+    run reads, not the day's history: a window late in the second hour reads a few of them and
+    leaves the rest as stored."""
+    store, states, _, details, _ = hourly
+    assert 0 < details[1]["stored_read"] < details[0]["site_tracks"] + details[1]["site_tracks"]
+    copy = tmp_path / "late"
+    shutil.copytree(store.parent, copy)
+    s = copy / store.name
+    since = pd.Timestamp("2026-06-01T08:45:00Z")
+    run_extract(s, rules_path="sim", since_ns=since.value, until_ns=pd.Timestamp("2026-06-01T08:50:00Z").value)
+    d = _last_association(s)
+    # what the run reads: the rules' margin before the window, back to the start of every track
+    # alive there, less a hand-off gap; the site tracks it may touch end a hand-off gap before that
+    read_from = since - pd.Timedelta(seconds=load_rules("sim").margin_s())
+    tracks = _read(s, "SELECT t_start, t_end FROM tracks")
+    read_from = min(read_from, tracks.loc[tracks["t_end"] >= read_from, "t_start"].min())
+    gap = pd.Timedelta(seconds=AssociationParams().max_gap_s)
+    rows = states[-1][0]
+    near = int((rows["t_end"] >= read_from - 2 * gap).sum())
+    assert 0 < d["stored_read"] <= near < len(rows) * 2 // 3
+    _assert_same(_state(s)[:2], states[-1][:2])

@@ -28,6 +28,7 @@ from datetime import datetime, timezone
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from ..store.schema import TABLES
 from .site_tracks import _fingerprint, _track_intervals, add_covariance, ensure_tables, site_track_rows
@@ -36,6 +37,22 @@ from .worldlines import AssociationParams, _groups, associate, fused_cells
 NS = 1_000_000_000
 NEG, POS = np.iinfo(np.int64).min, np.iinfo(np.int64).max
 LINK_COLUMNS = ["kind", "track_a", "track_b", "t0_s", "t1_s", "gap_s", "distance_m", "score"]
+
+
+def isin(a, values) -> np.ndarray:
+    """Whether each string of `a` (a Series, Index or array) is in `values` (any iterable of
+    strings), by Arrow: pandas' isin of an Arrow-backed string column makes a Python scalar of
+    every value looked for (a day's tracks: ~0.1 s a call)."""
+    def arrow(x):
+        x = x if isinstance(x, (pd.Series, pd.Index, np.ndarray)) else list(x)
+        return pa.array(x, from_pandas=True).cast(pa.string())  # (an Arrow-backed column: no copy)
+
+    if not len(a):
+        return np.zeros(0, dtype=bool)
+    vs = arrow(values)
+    if not len(vs):
+        return np.zeros(len(a), dtype=bool)
+    return pc.is_in(arrow(a), value_set=vs).fill_null(False).to_numpy(zero_copy_only=False)
 
 
 def site_rules(rules):
@@ -87,11 +104,22 @@ def stored_links(con, of: list | None = None) -> pd.DataFrame:
         con.unregister("_of")
 
 
-def stored_membership(con) -> pd.DataFrame:
-    """Per sensor track: its stored site track and that site track's start (ns)."""
-    return con.execute("""
-        SELECT m.track_id AS track, site_track_id, epoch_ns(t_start) AS site_t0_ns
-        FROM (SELECT site_track_id, t_start, unnest(members) AS m FROM site_tracks)""").fetch_df()
+def stored_membership(con, since_ns: int = NEG) -> pd.DataFrame:
+    """Per sensor track: its stored site track, that site track's start (ns), class and first
+    member's sensor (`head`: the track is that first member); of the site tracks that end at or
+    after `since_ns` only (NEG: all of them)."""
+    where, args = ("", []) if since_ns == NEG else (" WHERE t_end >= ?", [_ts(since_ns)])
+    return con.execute(f"""
+        SELECT m.track_id AS track, site_track_id, epoch_ns(t_start) AS site_t0_ns, class,
+               m.sensor AS sensor, k = 1 AS head
+        FROM (SELECT site_track_id, t_start, class, unnest(members) AS m, generate_subscripts(members, 1) AS k
+              FROM site_tracks{where})""", args).fetch_df()
+
+
+def _ts(ns: int):
+    from ..events.reads import ts_param
+
+    return ts_param(ns)
 
 
 @dataclasses.dataclass
@@ -102,7 +130,7 @@ class SiteView:
     stored site tracks they replace; None: all of them). A site track no member of which was
     read, none of whose members is gone, stays as stored."""
 
-    site_of: pd.Series          # sensor (linked) track id -> site track id (every track)
+    site_of: pd.Series          # sensor (linked) track id -> site track id (every track near the read)
     tracks: pd.DataFrame        # engine TRACK_COLUMNS, one row per site track
     rows: pd.DataFrame          # site_tracks rows computed by this association
     links: pd.DataFrame         # their site_track_links rows (named by site track)
@@ -110,6 +138,7 @@ class SiteView:
     row: np.ndarray             # observation -> sec row
     redo: list | None = None    # stored site track ids replaced by `rows` (None: every one)
     old: pd.DataFrame | None = None  # the stored membership of the tracks in `rows`
+    n_stored_read: int = 0      # stored site tracks read (those that reach the read's horizon)
 
     def counts(self) -> dict:
         kinds = self.links["kind"].value_counts() if len(self.links) else {}
@@ -117,17 +146,22 @@ class SiteView:
                 "overlaps": int(kinds.get("overlap", 0)), "handoffs": int(kinds.get("handoff", 0))}
 
 
-def _redone(con, tracks: pd.DataFrame, read: set) -> tuple[set, list, pd.DataFrame, pd.DataFrame]:
+def _redone(con, tracks: pd.DataFrame, read: set, horizon: int) -> tuple[set, list, pd.DataFrame, pd.DataFrame]:
     """What an association of the tracks in `read` recomputes: the tracks (those read, every
     member of a stored site track one of them is in, and tracks in no stored site track), the
     stored site tracks they replace (those, and any with a member that is gone: re-linked or
-    forgotten), the stored membership of every track, and of the redone ones."""
-    old = stored_membership(con)
+    forgotten), the stored membership of the site tracks that end at or after `horizon`, and of
+    the redone ones. Only those are read: a site track with a member read, or one gone, ends
+    there (the read reaches back a hand-off gap before every track it touches; a forgotten or a
+    late ingest moves the window back to its data), and so does every track that is in no site
+    track yet; the older ones stay as stored."""
+    old = stored_membership(con, horizon)
     known = pd.Index(tracks["track_id"])
-    gone = ~old["track"].isin(known)
-    hit = old["site_track_id"][old["track"].isin(read) | gone].unique()
-    redo = old["site_track_id"].isin(hit)
-    todo = set(read) | set(old.loc[redo & ~gone, "track"]) | set(known.difference(pd.Index(old["track"])))
+    gone = ~isin(old["track"], known)
+    hit = old["site_track_id"][isin(old["track"], read) | gone].unique()
+    redo = isin(old["site_track_id"], hit)
+    near = known if horizon == NEG else pd.Index(tracks.loc[tracks["t_end_ns"].to_numpy() >= horizon, "track_id"])
+    todo = set(read) | set(old.loc[redo & ~gone, "track"]) | set(near.difference(pd.Index(old["track"])))
     return todo, list(hit), old, old[redo]
 
 
@@ -138,8 +172,8 @@ def _kept_links(con, inside: set, todo: set, redo: list | None, everything: bool
     if everything:
         return pd.DataFrame(columns=LINK_COLUMNS)
     old = stored_links(con, redo)  # (redo None: every stored link)
-    keep = (~(old["track_a"].isin(inside) & old["track_b"].isin(inside))
-            & old["track_a"].isin(todo) & old["track_b"].isin(todo))
+    a, b = old["track_a"], old["track_b"]
+    keep = ~(isin(a, inside) & isin(b, inside)) & isin(a, todo) & isin(b, todo)
     return old.loc[keep, LINK_COLUMNS]
 
 
@@ -155,42 +189,43 @@ def associate_read(con, obs: pd.DataFrame, tracks: pd.DataFrame, read_lo: int, r
     sec = add_covariance(con, sec, params)
     whole = tracks[(tracks["t_start_ns"] >= read_lo) & ((read_hi == POS) | (tracks["t_end_ns"] <= read_hi))]
     inside = set(whole["track_id"])
-    mine = sec[sec["track"].isin(inside)]
+    mine = sec[isin(sec["track"], inside)]
     if len(mine):
         _, new = associate(mine.drop(columns=["u", "v"]), params)
     else:
         new = pd.DataFrame(columns=LINK_COLUMNS)
-    todo, redo, old_all, old = _redone(con, tracks, set(sec["track"]))
+    horizon = NEG if read_lo == NEG else read_lo - int(params.max_gap_s * NS)  # the longest hand-off gap
+    todo, redo, old_all, old = _redone(con, tracks, set(sec["track"]), horizon)
     everything = len(todo) == len(tracks)  # every track computed again: every stored row replaced
     kept = _kept_links(con, inside, todo, None if everything else redo, len(inside) == len(tracks))
     links = pd.concat([x for x in (new[LINK_COLUMNS], kept) if len(x)] or [new[LINK_COLUMNS]], ignore_index=True)
-    part = tracks[tracks["track_id"].isin(todo)]
+    part = tracks[isin(tracks["track_id"], todo)]
     idx = pd.Index(part["track_id"])
     mem = pd.DataFrame({"track": idx, "sensor": part["sensor"].to_numpy(), "cls": part["class"].to_numpy(),
                         "g": _groups(idx, links)})
     rows, lk = site_track_rows(mem, links, _track_intervals(con, None if everything else list(idx)))
     site_of = pd.Series(np.repeat(rows["site_track_id"].to_numpy(), rows["n_members"].to_numpy()),
                         index=[m["track_id"] for ms in rows["members"] for m in ms])
-    if not everything:  # the site tracks kept as stored
-        rest = old_all[~old_all["site_track_id"].isin(redo)]
+    if not everything:  # the site tracks kept as stored (those that reach the horizon)
+        rest = old_all[~isin(old_all["site_track_id"], redo)]
         site_of = pd.concat([site_of, pd.Series(rest["site_track_id"].to_numpy(), index=rest["track"].to_numpy())])
-    eng = _engine_tracks(con, tracks, site_of, rows, None if everything else redo)
+    kept = None if everything else old_all[~isin(old_all["site_track_id"], redo)]
+    eng = _engine_tracks(tracks, site_of, rows, kept)
     return SiteView(site_of=site_of, tracks=eng, rows=rows, links=lk, sec=sec, row=row,
-                    redo=None if everything else redo, old=old)
+                    redo=None if everything else redo, old=old, n_stored_read=int(old_all["site_track_id"].nunique()))
 
 
-def _engine_tracks(con, tracks: pd.DataFrame, site_of: pd.Series, rows: pd.DataFrame, redo) -> pd.DataFrame:
-    """The engine's tracks, one per site track (computed or kept): class, its first member's
-    sensor and the extent of its members, sorted by id."""
-    ext = tracks.assign(site=tracks["track_id"].map(site_of).to_numpy()).groupby("site").agg(
+def _engine_tracks(tracks: pd.DataFrame, site_of: pd.Series, rows: pd.DataFrame, kept) -> pd.DataFrame:
+    """The engine's tracks, one per site track (computed, or `kept`: the stored membership of
+    those kept as stored): class, its first member's sensor and the extent of its members,
+    sorted by id. The site tracks are those of `site_of` (every track it maps)."""
+    mine = tracks[isin(tracks["track_id"], site_of.index)]
+    ext = mine.assign(site=mine["track_id"].map(site_of).to_numpy()).groupby("site").agg(
         t_start_ns=("t_start_ns", "min"), t_end_ns=("t_end_ns", "max"))
     head = pd.DataFrame({"site_track_id": rows["site_track_id"].to_numpy(),
                          "sensor": [ms[0]["sensor"] for ms in rows["members"]], "class": rows["class"].to_numpy()})
-    if redo is not None:
-        con.register("_redo", pd.DataFrame({"site_track_id": pd.Series(redo, dtype=object)}))
-        kept = con.execute("SELECT site_track_id, members[1].sensor AS sensor, class FROM site_tracks "
-                           "WHERE site_track_id NOT IN (SELECT site_track_id FROM _redo)").fetch_df()
-        con.unregister("_redo")
+    if kept is not None:
+        kept = kept.loc[kept["head"].to_numpy(bool), ["site_track_id", "sensor", "class"]]
         head = pd.concat([x for x in (head, kept) if len(x)] or [head], ignore_index=True)
     sid = head["site_track_id"].to_numpy()
     eng = pd.DataFrame({"track_id": sid, "sensor": head["sensor"].to_numpy(), "class": head["class"].to_numpy(),
@@ -204,7 +239,7 @@ def changed_start(con, view: SiteView) -> int:
     changed (POS when none did). Only the computed site tracks can have changed."""
     old = stored_membership(con) if view.old is None else view.old
     mine = set(view.rows["site_track_id"])
-    new = view.site_of[view.site_of.isin(mine)].rename("new").rename_axis("track").reset_index()
+    new = view.site_of[isin(view.site_of, mine)].rename("new").rename_axis("track").reset_index()
     m = new.merge(old, on="track", how="outer")
     diff = m[m["new"] != m["site_track_id"]]
     if diff.empty:
@@ -292,6 +327,7 @@ def write(con, view: SiteView, run_id: str, params: AssociationParams = Associat
                 "VALUES (?, 'associate', ?, ?, 'ok', 'extract', ?)",
                 ["associate-" + run_id, now, now, json.dumps({**details, "in_extract": True,
                                                          "recomputed": int(len(view.rows)),
+                                                         "stored_read": view.n_stored_read,
                                                          "fingerprint": _fingerprint(con, params)})])
     return details
 
