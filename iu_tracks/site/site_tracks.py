@@ -127,18 +127,31 @@ def site_track_rows(mem: pd.DataFrame, links: pd.DataFrame, intervals: pd.DataFr
 
 
 def _fingerprint(con, params: AssociationParams) -> str:
-    """What the association reads, in short: every track's id, size, link and class, and the parameters."""
-    h = con.execute("""
-        SELECT md5(COALESCE(string_agg(track_id || ':' || n_obs || ':' || COALESCE(linked_id, '') || ':'
-                                       || COALESCE(class, '') || ':' || epoch_us(t_end), ',' ORDER BY track_id), ''))
-        FROM tracks""").fetchone()[0]
-    return f"{h}:{params!r}"
+    """What the association reads, in short: the store's snapshot it reads and the parameters
+    (not a hash of every track: that grows with the store's history)."""
+    from ..store import CATALOG
+
+    snap = con.execute(f"SELECT id FROM ducklake_current_snapshot('{CATALOG}')").fetchone()[0]
+    return f"snapshot:{snap}:{params!r}"
 
 
 def _last_fingerprint(con) -> str | None:
     row = con.execute("SELECT details->>'fingerprint' FROM runs WHERE kind = 'associate' "
                       "ORDER BY started DESC LIMIT 1").fetchone()
     return row[0] if row else None
+
+
+def _unchanged(con, params: AssociationParams) -> bool:
+    """Whether the last association read the tracks as they are, with these parameters: no
+    commit after the snapshot it read changed the tracks (nor observations, site objects; a
+    compaction does not count)."""
+    last = _last_fingerprint(con) or ""
+    snap, _, p = last.removeprefix("snapshot:").partition(":")
+    if not last.startswith("snapshot:") or p != repr(params) or not snap.isdigit():
+        return False  # (a fingerprint of an earlier version: associated again, once)
+    from ..events.runner import _input_changed_since
+
+    return not _input_changed_since(con, int(snap))
 
 
 def compute_site_tracks(store, params: AssociationParams = AssociationParams(), if_changed: bool = False) -> dict:
@@ -151,10 +164,10 @@ def compute_site_tracks(store, params: AssociationParams = AssociationParams(), 
     if if_changed:
         con = connect(store)
         try:
-            fp, last = _fingerprint(con, params), _last_fingerprint(con)
+            same = _unchanged(con, params)
         finally:
             con.close()
-        if fp == last:
+        if same:
             return {"skipped": True}
 
     def body(con):
