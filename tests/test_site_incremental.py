@@ -51,6 +51,14 @@ def _assert_same(a, b) -> None:
         pd.testing.assert_frame_equal(x, y)
 
 
+def _assert_counts(details, state) -> None:
+    """An association's counts (the last one's, less the rows replaced, plus the new) are the store's."""
+    rows, links, _ = state
+    kinds = links["kind"].value_counts()
+    assert [details[k] for k in ("site_tracks", "multi_member", "overlaps", "handoffs")] == [
+        len(rows), int((rows["n_members"] > 1).sum()), kinds.get("overlap", 0), kinds.get("handoff", 0)]
+
+
 def _full(store, tmp, name) -> tuple[pd.DataFrame, ...]:
     """The state one full extract of the store's data gives (every site track computed, no
     stored one used), on a copy."""
@@ -112,6 +120,7 @@ def test_hour_by_hour_ends_as_one_full_extract(hourly, tmp_path):
     rows, links, _ = states[-1]
     assert len(rows) > 50 and (rows["n_members"] > 1).sum() > 10 and len(links) > 10
     assert details[1]["recomputed"] < details[1]["site_tracks"]  # the second hour kept stored site tracks
+    _assert_counts(details[1], states[-1])
     _assert_same(states[-1], _full(store, tmp_path, "full"))
 
 
@@ -137,6 +146,7 @@ def test_extracting_again_changes_nothing(hourly, tmp_path):
     d = _last_association(s)
     assert 0 < d["recomputed"] < d["site_tracks"]
     _assert_same(_state(s)[:2], states[-1][:2])
+    _assert_counts(d, states[-1])
 
 
 def test_a_forgotten_ingest_gives_the_full_extract_of_what_is_left(hourly, tmp_path):
@@ -151,6 +161,7 @@ def test_a_forgotten_ingest_gives_the_full_extract_of_what_is_left(hourly, tmp_p
     members = {m["track_id"] for ms in after[0]["members"] for m in json.loads(ms)}
     was = {m["track_id"] for ms in states[-1][0]["members"] for m in json.loads(ms)}
     assert gone & was and not gone & members
+    _assert_counts(_last_association(s), after)
     _assert_same(after, _full(s, tmp_path, "full"))
 
 

@@ -31,7 +31,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from ..store.schema import TABLES
-from .site_tracks import _fingerprint, _track_intervals, add_covariance, ensure_tables, site_track_rows
+from .site_tracks import _fingerprint, add_covariance, ensure_tables, site_track_rows
 from .worldlines import AssociationParams, _groups, associate, fused_cells
 
 NS = 1_000_000_000
@@ -91,15 +91,18 @@ def per_second(obs: pd.DataFrame, sensor_of: pd.Series, cls_of: pd.Series) -> tu
     return sec, row
 
 
-def stored_links(con, of: list | None = None) -> pd.DataFrame:
-    """The stored links (of the site tracks `of`; None: all)."""
+def stored_links(con, of: list | None = None, since_ns: int = NEG) -> pd.DataFrame:
+    """The stored links (of the site tracks `of`; None: all), those that end at or after
+    `since_ns` (a site track's links end within it: `since_ns` its start less a second, whole
+    seconds, lets the scan skip the older files)."""
     q = """SELECT kind, track_a, track_b, CAST(epoch(t_start) AS BIGINT) AS t0_s, CAST(epoch(t_end) AS BIGINT) AS t1_s,
                gap_s, distance_m, score FROM site_track_links"""
     if of is None:
         return con.execute(q).fetch_df()
     con.register("_of", pd.DataFrame({"site_track_id": pd.Series(of, dtype=object)}))
+    when, args = ("", []) if since_ns == NEG else (" AND t_end >= ?", [_ts(since_ns)])
     try:
-        return con.execute(q + " WHERE site_track_id IN (SELECT site_track_id FROM _of)").fetch_df()
+        return con.execute(q + " WHERE site_track_id IN (SELECT site_track_id FROM _of)" + when, args).fetch_df()
     finally:
         con.unregister("_of")
 
@@ -139,6 +142,7 @@ class SiteView:
     redo: list | None = None    # stored site track ids replaced by `rows` (None: every one)
     old: pd.DataFrame | None = None  # the stored membership of the tracks in `rows`
     n_stored_read: int = 0      # stored site tracks read (those that reach the read's horizon)
+    replaced: dict | None = None  # the counts of the stored rows `rows` and `links` replace (`redo`)
 
     def counts(self) -> dict:
         kinds = self.links["kind"].value_counts() if len(self.links) else {}
@@ -165,16 +169,25 @@ def _redone(con, tracks: pd.DataFrame, read: set, horizon: int) -> tuple[set, li
     return todo, list(hit), old, old[redo]
 
 
-def _kept_links(con, inside: set, todo: set, redo: list | None, everything: bool) -> pd.DataFrame:
-    """The stored links still standing: those of the redone site tracks (None: of all) between two
-    tracks that are still there, not both read whole (those are associated again); none when
-    `everything` was read whole."""
+def _kept_links(con, inside: set, todo: set, redo: pd.DataFrame | None, everything: bool):
+    """The stored links still standing: those of the redone site tracks (`redo`: their stored
+    membership; None: of all) between two tracks that are still there, not both read whole (those
+    are associated again); none when `everything` was read whole. And the counts (`SiteView.counts`)
+    of the stored site tracks and links the redone ones replace (None with `redo` None)."""
+    replaced = None
+    if redo is not None:
+        size = redo.groupby("site_track_id", sort=False).size()
+        replaced = {"site_tracks": int(len(size)), "multi_member": int((size > 1).sum()), "overlaps": 0, "handoffs": 0}
     if everything:
-        return pd.DataFrame(columns=LINK_COLUMNS)
-    old = stored_links(con, redo)  # (redo None: every stored link)
+        return pd.DataFrame(columns=LINK_COLUMNS), replaced
+    since = NEG if redo is None or redo.empty else int(redo["site_t0_ns"].min()) - NS
+    old = stored_links(con, None if redo is None else list(size.index), since)  # (None: every stored link)
+    if replaced is not None:
+        kinds = old["kind"].value_counts()
+        replaced.update(overlaps=int(kinds.get("overlap", 0)), handoffs=int(kinds.get("handoff", 0)))
     a, b = old["track_a"], old["track_b"]
     keep = ~(isin(a, inside) & isin(b, inside)) & isin(a, todo) & isin(b, todo)
-    return old.loc[keep, LINK_COLUMNS]
+    return old.loc[keep, LINK_COLUMNS], replaced
 
 
 def associate_read(con, obs: pd.DataFrame, tracks: pd.DataFrame, read_lo: int, read_hi: int,
@@ -197,13 +210,13 @@ def associate_read(con, obs: pd.DataFrame, tracks: pd.DataFrame, read_lo: int, r
     horizon = NEG if read_lo == NEG else read_lo - int(params.max_gap_s * NS)  # the longest hand-off gap
     todo, redo, old_all, old = _redone(con, tracks, set(sec["track"]), horizon)
     everything = len(todo) == len(tracks)  # every track computed again: every stored row replaced
-    kept = _kept_links(con, inside, todo, None if everything else redo, len(inside) == len(tracks))
+    kept, replaced = _kept_links(con, inside, todo, None if everything else old, len(inside) == len(tracks))
     links = pd.concat([x for x in (new[LINK_COLUMNS], kept) if len(x)] or [new[LINK_COLUMNS]], ignore_index=True)
     part = tracks[isin(tracks["track_id"], todo)]
     idx = pd.Index(part["track_id"])
     mem = pd.DataFrame({"track": idx, "sensor": part["sensor"].to_numpy(), "cls": part["class"].to_numpy(),
                         "g": _groups(idx, links)})
-    rows, lk = site_track_rows(mem, links, _track_intervals(con, None if everything else list(idx)))
+    rows, lk = site_track_rows(mem, links, _intervals(part))
     site_of = pd.Series(np.repeat(rows["site_track_id"].to_numpy(), rows["n_members"].to_numpy()),
                         index=[m["track_id"] for ms in rows["members"] for m in ms])
     if not everything:  # the site tracks kept as stored (those that reach the horizon)
@@ -212,7 +225,16 @@ def associate_read(con, obs: pd.DataFrame, tracks: pd.DataFrame, read_lo: int, r
     kept = None if everything else old_all[~isin(old_all["site_track_id"], redo)]
     eng = _engine_tracks(tracks, site_of, rows, kept)
     return SiteView(site_of=site_of, tracks=eng, rows=rows, links=lk, sec=sec, row=row,
-                    redo=None if everything else redo, old=old, n_stored_read=int(old_all["site_track_id"].nunique()))
+                    redo=None if everything else redo, old=old, n_stored_read=int(old_all["site_track_id"].nunique()),
+                    replaced=replaced)
+
+
+def _intervals(tracks: pd.DataFrame) -> pd.DataFrame:
+    """`site_tracks._track_intervals` of these (runner._read_tracks) tracks, from their columns."""
+    t0, t1 = tracks["t_start_ns"].to_numpy(np.int64), tracks["t_end_ns"].to_numpy(np.int64)
+    return pd.DataFrame({"track": tracks["track_id"].to_numpy(), "sensor": tracks["sensor"].to_numpy(),
+                         "t_start": pd.to_datetime(t0, utc=True).as_unit("us"),
+                         "t_end": pd.to_datetime(t1, utc=True).as_unit("us"), "first_ns": t0})
 
 
 def _engine_tracks(tracks: pd.DataFrame, site_of: pd.Series, rows: pd.DataFrame, kept) -> pd.DataFrame:
@@ -321,7 +343,7 @@ def write(con, view: SiteView, run_id: str, params: AssociationParams = Associat
             con.register("_site_rows", pa.Table.from_pandas(df[cols], preserve_index=False))
             con.execute(f"INSERT INTO {table} SELECT {', '.join(cols)} FROM _site_rows")
             con.unregister("_site_rows")
-    details = view.counts() if view.redo is None else stored_counts(con)
+    details = view.counts() if view.redo is None else _counts_after(con, view)
     now = datetime.now(timezone.utc)
     con.execute("INSERT INTO runs (run_id, kind, started, finished, status, command, details) "
                 "VALUES (?, 'associate', ?, ?, 'ok', 'extract', ?)",
@@ -330,6 +352,18 @@ def write(con, view: SiteView, run_id: str, params: AssociationParams = Associat
                                                          "stored_read": view.n_stored_read,
                                                          "fingerprint": _fingerprint(con, params)})])
     return details
+
+
+def _counts_after(con, view: SiteView) -> dict:
+    """The store's counts after `write`: the last association's, less those of the rows replaced,
+    plus the view's (`stored_counts` where the last association recorded none)."""
+    row = con.execute("SELECT details FROM runs WHERE kind = 'associate' ORDER BY started DESC LIMIT 1").fetchone()
+    last = json.loads(row[0]) if row and row[0] else {}
+    keys = ("site_tracks", "multi_member", "overlaps", "handoffs")
+    if view.replaced is None or not all(isinstance(last.get(k), int) for k in keys):
+        return stored_counts(con)
+    new = view.counts()
+    return {k: last[k] - view.replaced[k] + new[k] for k in keys}
 
 
 def stored_counts(con) -> dict:
