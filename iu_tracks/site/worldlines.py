@@ -213,26 +213,30 @@ def overlap_tests(sec: pd.DataFrame, pairs: pd.DataFrame, params: AssociationPar
 
 def _compatible(cand: pd.DataFrame, chosen: pd.DataFrame, spans: pd.DataFrame) -> pd.Series:
     """For each candidate (track_a, track_b): neither track overlaps in time a partner, of the
-    other's sensor, already chosen for the other side."""
-    span = spans.set_index("track")
+    other's sensor, already chosen for the other side. Positions in `spans` by track (an Index
+    lookup per column, not a label lookup per row)."""
+    where = pd.Index(spans["track"])
+    sensor, t0, t1 = (spans[c].to_numpy() for c in ("sensor", "t0", "t1"))
     bad = np.zeros(len(cand), bool)
     for me, other in (("track_a", "track_b"), ("track_b", "track_a")):
         # partners already chosen for `me`, of the sensor of `other`
-        m = cand[[me, other]].reset_index(drop=True).reset_index().merge(chosen[[me, other]].rename(columns={other: "_p"}), on=me)
+        m = pd.DataFrame({me: cand[me].to_numpy(), "i": np.arange(len(cand))}).merge(
+            pd.DataFrame({me: chosen[me].to_numpy(), "_p": chosen[other].to_numpy()}), on=me)
         if m.empty:
             continue
-        s_o, s_p = span.loc[m[other]], span.loc[m["_p"]]
-        same = s_o["sensor"].to_numpy() == s_p["sensor"].to_numpy()
-        over = (s_o["t0"].to_numpy() <= s_p["t1"].to_numpy()) & (s_p["t0"].to_numpy() <= s_o["t1"].to_numpy())
-        bad[m.loc[same & over, "index"].to_numpy()] = True
+        o, q = where.get_indexer(cand[other].to_numpy()[m["i"].to_numpy()]), where.get_indexer(m["_p"].to_numpy())
+        over = (sensor[o] == sensor[q]) & (t0[o] <= t1[q]) & (t0[q] <= t1[o])
+        bad[m["i"].to_numpy()[over]] = True
     return pd.Series(~bad, index=cand.index)
 
 
-def associate_overlaps(sec: pd.DataFrame, params: AssociationParams, rounds: int = 3) -> pd.DataFrame:
-    """Accepted overlap links (track_a, track_b, n, mean_d2, score, ...), one-to-one per time."""
+def associate_overlaps(sec: pd.DataFrame, params: AssociationParams, rounds: int = 3,
+                       spans: pd.DataFrame | None = None) -> pd.DataFrame:
+    """Accepted overlap links (track_a, track_b, n, mean_d2, score, ...), one-to-one per time.
+    `spans`: `track_spans(sec)` where the caller has it."""
     tests = overlap_tests(sec, overlap_candidates(sec, params), params)
     cand = tests[tests["ok"]].assign(cost=lambda d: d["mean_d2"])
-    spans = track_spans(sec)
+    spans = track_spans(sec) if spans is None else spans
     chosen = cand.iloc[:0]
     for _ in range(rounds):
         if cand.empty:
@@ -443,7 +447,7 @@ def associate(sec: pd.DataFrame, params: AssociationParams = AssociationParams()
     sec = sec.assign(track=codes, sensor=scodes)
     spans = track_spans(sec)
     tracks = pd.Index(spans["track"])
-    over = associate_overlaps(sec, params)
+    over = associate_overlaps(sec, params, spans=spans)
     g0 = _groups(tracks, over)
     hand = _with_appearance(handoff_candidates(spans, g0, params), names, appearance, params)
     hand = _assign(hand, "g_e", "g_s")  # globally per hand-off zone: a connected group of candidates
