@@ -19,7 +19,7 @@ import pandas as pd
 from ..errors import InputError
 from ..store import transact
 from ..store.schema import TABLES
-from .worldlines import AssociationParams, associate, position_covariance, site_track_names
+from .worldlines import AssociationParams, associate, position_covariance
 
 log = logging.getLogger("iu_tracks")
 NS = 1_000_000_000
@@ -105,25 +105,28 @@ def _track_intervals(con, only: list | None = None) -> pd.DataFrame:
 
 def site_track_rows(mem: pd.DataFrame, links: pd.DataFrame, intervals: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The site_tracks rows (and the links, named by their site track) from the association."""
-    from .worldlines import group_classes
+    from .worldlines import group_bounds, group_classes
 
     m = mem.merge(intervals[["track", "t_start", "t_end", "first_ns"]], on="track")
-    names = site_track_names(m)
-    m["site_track_id"] = m["g"].map(names)
-    lk = links.assign(site_track_id=links["track_a"].map(m.set_index("track")["site_track_id"]))
+    m = m.sort_values(["g", "first_ns", "track"]).reset_index(drop=True)  # each site track's members in order
+    start, end = group_bounds(m["g"].to_numpy())
+    track, sensor = m["track"].tolist(), m["sensor"].tolist()
+    ids = ["|".join(track[a:b]) for a, b in zip(start, end)]  # (site_track_names)
+    m["site_track_id"] = np.repeat(np.asarray(ids, dtype=object), end - start)
+    lk = links.assign(site_track_id=links["track_a"].map(pd.Series(m["site_track_id"].to_numpy(), index=track)))
     score = lk.groupby("site_track_id")["score"].min()
-    m = m.sort_values(["g", "first_ns", "track"])
-    m["member"] = [{"track_id": a, "sensor": b, "t_start": c, "t_end": d}
-                   for a, b, c, d in zip(m["track"], m["sensor"], m["t_start"], m["t_end"])]
-    cls = group_classes(m)
-    g = m.groupby("site_track_id", sort=False)
+    member = [{"track_id": a, "sensor": b, "t_start": c, "t_end": d}
+              for a, b, c, d in zip(track, sensor, m["t_start"], m["t_end"])]
+    g = m.groupby("g", sort=True)  # (m is sorted by g: the groups in the order of start)
     rows = pd.DataFrame({
-        "class": g["g"].first().map(cls), "t_start": g["t_start"].min(), "t_end": g["t_end"].max(),
-        "n_members": g.size(), "sensors": g["sensor"].agg(lambda s: sorted(set(s))),
-        "members": g["member"].agg(list),
+        "site_track_id": pd.Series(ids, dtype=m["track"].dtype if len(ids) else object), "class": group_classes(m).reindex(m["g"].to_numpy()[start]).to_numpy(),
+        "t_start": g["t_start"].min().reset_index(drop=True), "t_end": g["t_end"].max().reset_index(drop=True),
+        "n_members": end - start,
+        "sensors": [sorted(set(sensor[a:b])) for a, b in zip(start, end)],
+        "members": [member[a:b] for a, b in zip(start, end)],
     })
-    rows["score"] = score.reindex(rows.index).fillna(1.0)
-    return rows.reset_index(), lk
+    rows["score"] = score.reindex(ids).fillna(1.0).to_numpy()
+    return rows, lk
 
 
 def _fingerprint(con, params: AssociationParams) -> str:

@@ -471,7 +471,17 @@ def site_track_names(members: pd.DataFrame) -> pd.Series:
     """Per group g: its members' ids (column track) joined with '|' in order of first appearance
     (column first_ns, ties by id); a group of one keeps its member's id."""
     m = members.sort_values(["g", "first_ns", "track"])
-    return m.groupby("g", sort=False)["track"].agg("|".join)
+    start, end = group_bounds(m["g"].to_numpy())
+    track = m["track"].tolist()
+    return pd.Series(["|".join(track[a:b]) for a, b in zip(start, end)], dtype=m["track"].dtype, name="track",
+                     index=pd.Index(m["g"].to_numpy()[start], name="g"))
+
+
+def group_bounds(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(start, end) row of each run of equal values of `g` (sorted): slices, not a groupby of
+    Python functions (pandas makes a Series of every group for those)."""
+    start = np.flatnonzero(np.r_[True, g[1:] != g[:-1]]) if len(g) else np.zeros(0, np.intp)
+    return start, np.r_[start[1:], len(g)].astype(np.intp)
 
 
 def fused_cells(site: np.ndarray, s: np.ndarray, x, y, cxx, cxy, cyy) -> tuple[np.ndarray, np.ndarray, tuple]:
