@@ -208,7 +208,7 @@ def associate_read(con, obs: pd.DataFrame, tracks: pd.DataFrame, read_lo: int, r
     else:
         new = pd.DataFrame(columns=LINK_COLUMNS)
     horizon = NEG if read_lo == NEG else read_lo - int(params.max_gap_s * NS)  # the longest hand-off gap
-    todo, redo, old_all, old = _redone(con, tracks, set(sec["track"]), horizon)
+    todo, redo, old_all, old = _redone(con, tracks, set(sec["track"].unique()), horizon)  # (unique: one per track)
     everything = len(todo) == len(tracks)  # every track computed again: every stored row replaced
     kept, replaced = _kept_links(con, inside, todo, None if everything else old, len(inside) == len(tracks))
     links = pd.concat([x for x in (new[LINK_COLUMNS], kept) if len(x)] or [new[LINK_COLUMNS]], ignore_index=True)
