@@ -296,17 +296,33 @@ def fuse(obs: pd.DataFrame, view: SiteView) -> pd.DataFrame:
         i = multi[on]
         dx[i] = fx[cell[on]] - sec["x"].to_numpy()[i]
         dy[i] = fy[cell[on]] - sec["y"].to_numpy()[i]
-    row = view.row
-    ddx, ddy = dx[row], dy[row]
-    out = obs.drop(columns=[c for c in ("u_px", "v_px") if c in obs])
-    out = out.assign(x_m=out["x_m"] + ddx, y_m=out["y_m"] + ddy)
-    for c, d in (("x_smooth_m", ddx), ("y_smooth_m", ddy)):
-        if c in out:
-            out[c] = out[c] + d
-    key = code[row]  # observation i's track is sec row row[i]'s
-    order = np.lexsort((out["t_ns"].to_numpy(np.int64), key))
-    out = out.assign(track_id=pd.Index(snames).take(key))  # the ids' own dtype: no object array
-    return out.iloc[order].reset_index(drop=True)
+    key = code[view.row]  # observation i's track is sec row row[i]'s
+    order = _site_order(key, obs["t_ns"].to_numpy(np.int64))
+    ro = view.row[order]
+    move = {"x_m": dx, "x_smooth_m": dx, "y_m": dy, "y_smooth_m": dy}
+    out = {}
+    for c in obs.columns:  # each column taken once, in the new order
+        if c in ("u_px", "v_px"):
+            continue
+        if c == "track_id":
+            out[c] = pd.Index(snames).take(key[order])  # the ids' own dtype: no object array
+            continue
+        col = obs[c]
+        v = col.to_numpy()[order] if isinstance(col.dtype, np.dtype) else col.array.take(order)
+        out[c] = v + move[c][ro] if c in move else v
+    return pd.DataFrame(out, copy=False)
+
+
+def _site_order(key: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The order of the rows by (key, t): one stable argsort of a combined int64 key (each
+    track's rows are a sorted run already, which the merge sort takes as it is), or lexsort
+    where the key would not fit."""
+    if not len(t):
+        return np.zeros(0, np.intp)
+    t0, span = int(t.min()), int(t.max()) - int(t.min()) + 1
+    if key.min() >= 0 and (int(key.max()) + 1) * span < 2 ** 62:
+        return np.argsort(key.astype(np.int64) * span + (t - t0), kind="stable")
+    return np.lexsort((t, key))
 
 
 def read_bounds(tracks: pd.DataFrame, lo: int, hi: int, margin_ns: int, params: AssociationParams) -> tuple[int, int]:
