@@ -89,18 +89,23 @@ def demo_section(seed: int, minutes: float, cameras=None, label: str = "demo sit
               f"{truth['mover_id'].nunique()} movers seen")
         # the cost: a full extract without the association (--per-sensor) and with it (the default on
         # several sensors: the association inside extract's read), alternating, the median of three
-        per, site = [], []
+        per, site, phase = [], [], []
         for _ in range(3):
             per.append(_cpu(lambda: run_extract(store, rules_path="sim", since_ns=NEG, per_sensor=True))[1])
-            site.append(_cpu(lambda: run_extract(store, rules_path="sim", since_ns=NEG))[1])
+            marks = []  # the association's phase ("site tracks": the read, association, fusing, writes), CPU
+            site.append(_cpu(lambda: run_extract(store, rules_path="sim", since_ns=NEG, progress=lambda stage, *_: (
+                marks.append((stage, time.process_time())))))[1])
+            at = [i for i, (st, _) in enumerate(marks) if st == "site tracks"]
+            phase.append(marks[at[0] + 1][1] - marks[at[0]][1] if at and at[0] + 1 < len(marks) else float("nan"))
         t_without, t_with = float(np.median(per)), float(np.median(site))
         alone = idf1(truth, pd.DataFrame({"track_id": [], "site_track_id": []}))
         print(f"  {'no association':<22} IDF1 {alone['idf1']:.3f} (every sensor track alone)")
         identity(store, truth, AssociationParams(max_gap_s=-2.0), "overlaps only")
         r = identity(store, truth, AssociationParams(), "overlaps + hand-offs")
         print(f"  cost: extract with association {t_with:.2f} s CPU, without (--per-sensor) {t_without:.2f} s: "
-              f"{t_with / t_without:.2f}x (target <= 1.3; medians of 3, alternating); compute_site_tracks on its "
-              f"own {r['cpu_s']:.2f} s")
+              f"{t_with / t_without:.2f}x (target <= 1.3; medians of 3, alternating; +{t_with - t_without:.2f} s, the site "
+              f"tracks phase {np.median(phase):.2f} s; load {open('/proc/loadavg').read().split()[0]}); "
+              f"compute_site_tracks on its own {r['cpu_s']:.2f} s")
         print(f"  targets: IDF1 {r['idf1']:.3f} (>= 0.95), hand-off precision {r['handoff_precision']:.3f} (>= 0.95), "
               f"recall {r['handoff_recall']:.3f} (>= 0.9) of {r['handoffs_truth']} truth hand-offs")
 
