@@ -71,21 +71,24 @@ def per_second(obs: pd.DataFrame, sensor_of: pd.Series, cls_of: pd.Series) -> tu
     code, names = pd.factorize(obs["track_id"])
     new = np.r_[True, (code[1:] != code[:-1]) | (s[1:] != s[:-1])] if len(t) else np.zeros(0, bool)
     row = np.cumsum(new) - 1
-    k = int(new.sum())
+    start, k = np.flatnonzero(new), int(new.sum())  # each (track, second) is a run of rows
 
-    def mean(a):
+    def mean(a):  # (no masked copies: a non-finite value adds 0.0, the same sums in the same order)
         a = np.asarray(a, dtype=float)
+        if not len(a):
+            return a
         ok = np.isfinite(a)
-        tot = np.bincount(row[ok], weights=a[ok], minlength=k)
-        n = np.bincount(row[ok], minlength=k)
+        tot = np.bincount(row, weights=np.where(ok, a, 0.0), minlength=k)
+        n = np.add.reduceat(ok.astype(np.int64), start)
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(n > 0, tot / np.maximum(n, 1), np.nan)
 
     x = obs["x_smooth_m"].fillna(obs["x_m"]) if "x_smooth_m" in obs else obs["x_m"]
     y = obs["y_smooth_m"].fillna(obs["y_m"]) if "y_smooth_m" in obs else obs["y_m"]
-    track = names[code[new]]
-    sec = pd.DataFrame({"track": track, "sensor": sensor_of.reindex(track).to_numpy(),
-                        "cls": cls_of.reindex(track).fillna("unknown").to_numpy(), "s": s[new],
+    tcode = code[new]
+    track = names[tcode]  # (the sensor and class looked up once per track, not per second)
+    sec = pd.DataFrame({"track": track, "sensor": sensor_of.reindex(names).to_numpy()[tcode],
+                        "cls": cls_of.reindex(names).fillna("unknown").to_numpy()[tcode], "s": s[new],
                         "x": mean(x), "y": mean(y), "vx": np.nan_to_num(mean(obs["vx_mps"])),
                         "vy": np.nan_to_num(mean(obs["vy_mps"])), "u": mean(obs["u_px"]), "v": mean(obs["v_px"])})
     return sec, row
