@@ -21,7 +21,8 @@ arriving as a Poisson process that follows the time of day, seen by the six came
 and blind stretches). Each hour's MOT files (generated, not timed) are ingested with linking,
 then `run_extract` (the cross-sensor association inside it, as `iu-tracks extract` runs it) are
 timed; per hour the observations, tracks, site tracks, wall and CPU seconds (the association's
-phase apart), the observations extract read, RSS and the load average.
+phase apart), the observations extract read, the stored site tracks its association read, RSS
+and the load average.
 """
 
 from __future__ import annotations
@@ -190,19 +191,21 @@ def soak_six(store: Path, tmp: Path, hours: int, first_hour: int, people: float,
             f.unlink()
         con = connect(store)
         n_tracks, n_site = con.execute("SELECT (SELECT count(*) FROM tracks), (SELECT count(*) FROM site_tracks)").fetchone()
+        (read_st,) = con.execute("SELECT CAST(details->>'stored_read' AS BIGINT) FROM runs WHERE kind = 'associate' "
+                                 "ORDER BY started DESC LIMIT 1").fetchone() or (None,)
         con.close()
         site = summary.get("site") or {}
         row = {"hour": h, "movers": n_movers, "obs": n, "ingest_s": t1 - t0, "extract_s": t2 - t1,
                "associate_s": assoc, "ingest_cpu_s": c1 - c0, "extract_cpu_s": c2 - c1,
                "events": summary["n_events"], "obs_read": summary["n_obs"], "tracks": n_tracks,
-               "site_tracks": n_site, "handoffs": site.get("handoffs", 0), "rss_mb": rss_mb(),
+               "site_tracks": n_site, "stored_read": read_st, "handoffs": site.get("handoffs", 0), "rss_mb": rss_mb(),
                "load": os.getloadavg()[0]}
         out.append(row)
         total = row["ingest_s"] + row["extract_s"]
         print(f"{h:02d}:00 {n_movers:4d} movers {n:8,} obs  ingest {row['ingest_s']:5.1f} s ({row['ingest_cpu_s']:5.1f} "
               f"CPU)  extract {row['extract_s']:5.1f} s ({row['extract_cpu_s']:5.1f} CPU; association {assoc:4.1f} s; "
               f"{summary['n_obs']:8,} obs read; {summary['n_events']:5,} events)  ({n_tracks:6,} tracks -> {n_site:6,} "
-              f"site tracks)  total {total:5.1f} s ({row['ingest_cpu_s'] + row['extract_cpu_s']:5.1f} CPU)  "
+              f"site tracks, {read_st if read_st is not None else '-'} read)  total {total:5.1f} s ({row['ingest_cpu_s'] + row['extract_cpu_s']:5.1f} CPU)  "
               f"RSS {row['rss_mb']:5.0f} MB  load {row['load']:.1f}", flush=True)
     return out
 
@@ -239,6 +242,9 @@ def main_six(args) -> int:
         print(f"RSS after each hour: first {rss[0]:.0f} MB, min {rss.min():.0f}, max {rss.max():.0f}; mean of the "
               f"2nd half / 1st half {rss[half:].mean() / rss[:half].mean():.2f} (flat: ~1.0); peak (ru_maxrss) "
               f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+        ext = np.array([r["extract_cpu_s"] for r in rows])
+        print(f"extract CPU per hour: median {np.median(ext):.2f} s, max {ext.max():.2f} s, first {ext[0]:.2f}, last "
+              f"{ext[-1]:.2f}; 2nd half / 1st half {ext[half:].mean() / ext[:half].mean():.2f}")
         print(f"load average at the end: {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
         if args.json:
             Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
