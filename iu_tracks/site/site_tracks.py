@@ -119,7 +119,8 @@ def site_track_rows(mem: pd.DataFrame, links: pd.DataFrame, intervals: pd.DataFr
               for a, b, c, d in zip(track, sensor, m["t_start"], m["t_end"])]
     g = m.groupby("g", sort=True)  # (m is sorted by g: the groups in the order of start)
     rows = pd.DataFrame({
-        "site_track_id": pd.Series(ids, dtype=m["track"].dtype if len(ids) else object), "class": group_classes(m).reindex(m["g"].to_numpy()[start]).to_numpy(),
+        "site_track_id": pd.Series(ids, dtype=m["track"].dtype if len(ids) else object),
+        "class": group_classes(m).reindex(m["g"].to_numpy()[start]).to_numpy(),
         "t_start": g["t_start"].min().reset_index(drop=True), "t_end": g["t_end"].max().reset_index(drop=True),
         "n_members": end - start,
         "sensors": [sorted(set(sensor[a:b])) for a, b in zip(start, end)],
