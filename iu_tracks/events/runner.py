@@ -183,7 +183,7 @@ def run_extract(store, rules_path=None, since_ns=None, until_ns=None, progress=N
             log.warning("%d observations have no ground position (x_m, y_m NULL) and take no part in events", no_pos)
         tracks = _read_tracks(con)
         objects = _read_objects(con)
-        sensor_of = dict(zip(tracks["track_id"], tracks["sensor"]))
+        sensor_of = {} if site else dict(zip(tracks["track_id"], tracks["sensor"]))  # (site: the site tracks', below)
         data_end = max((e for _, e in extents.values()), default=NEG)
         active = {s: w for s, w in windows.items() if w[0] <= extents[s][1] and w[1] > extents[s][0] - M}
         read, site_counts, run_rules, reader = [], None, rules, (lambda lo, hi: _read_obs(con, lo, hi))
