@@ -13,12 +13,14 @@ import pandas as pd
 import pytest
 
 from iu_tracks import cli, geo
+from iu_tracks.events.rules import load_rules
 from iu_tracks.events.runner import run_extract
 from iu_tracks.ingest.pipeline import ingest_file
 from iu_tracks.ingest.readers import ReadOptions
 from iu_tracks.sim.observe import write_mot
 from iu_tracks.sim.scene import ORIGIN
 from iu_tracks.sim.six import observe_hour, plan_day, six_cameras
+from iu_tracks.site.worldlines import AssociationParams
 from iu_tracks.store import Site, connect, init_store, writer
 
 NEG = np.iinfo(np.int64).min
@@ -47,6 +49,14 @@ def _state(store) -> tuple[pd.DataFrame, ...]:
 def _assert_same(a, b) -> None:
     for x, y in zip(a, b):
         pd.testing.assert_frame_equal(x, y)
+
+
+def _assert_counts(details, state) -> None:
+    """An association's counts (the last one's, less the rows replaced, plus the new) are the store's."""
+    rows, links, _ = state
+    kinds = links["kind"].value_counts()
+    assert [details[k] for k in ("site_tracks", "multi_member", "overlaps", "handoffs")] == [
+        len(rows), int((rows["n_members"] > 1).sum()), kinds.get("overlap", 0), kinds.get("handoff", 0)]
 
 
 def _full(store, tmp, name) -> tuple[pd.DataFrame, ...]:
@@ -110,6 +120,7 @@ def test_hour_by_hour_ends_as_one_full_extract(hourly, tmp_path):
     rows, links, _ = states[-1]
     assert len(rows) > 50 and (rows["n_members"] > 1).sum() > 10 and len(links) > 10
     assert details[1]["recomputed"] < details[1]["site_tracks"]  # the second hour kept stored site tracks
+    _assert_counts(details[1], states[-1])
     _assert_same(states[-1], _full(store, tmp_path, "full"))
 
 
@@ -135,6 +146,7 @@ def test_extracting_again_changes_nothing(hourly, tmp_path):
     d = _last_association(s)
     assert 0 < d["recomputed"] < d["site_tracks"]
     _assert_same(_state(s)[:2], states[-1][:2])
+    _assert_counts(d, states[-1])
 
 
 def test_a_forgotten_ingest_gives_the_full_extract_of_what_is_left(hourly, tmp_path):
@@ -149,4 +161,29 @@ def test_a_forgotten_ingest_gives_the_full_extract_of_what_is_left(hourly, tmp_p
     members = {m["track_id"] for ms in after[0]["members"] for m in json.loads(ms)}
     was = {m["track_id"] for ms in states[-1][0]["members"] for m in json.loads(ms)}
     assert gone & was and not gone & members
+    _assert_counts(_last_association(s), after)
     _assert_same(after, _full(s, tmp_path, "full"))
+
+
+def test_a_run_reads_only_the_site_tracks_its_window_can_touch(hourly, tmp_path):
+    """The association reads the stored site tracks that end within a hand-off gap of what the
+    run reads, not the day's history: a window late in the second hour reads a few of them and
+    leaves the rest as stored."""
+    store, states, _, details, _ = hourly
+    assert 0 < details[1]["stored_read"] < details[0]["site_tracks"] + details[1]["site_tracks"]
+    copy = tmp_path / "late"
+    shutil.copytree(store.parent, copy)
+    s = copy / store.name
+    since = pd.Timestamp("2026-06-01T08:45:00Z")
+    run_extract(s, rules_path="sim", since_ns=since.value, until_ns=pd.Timestamp("2026-06-01T08:50:00Z").value)
+    d = _last_association(s)
+    # what the run reads: the rules' margin before the window, back to the start of every track
+    # alive there, less a hand-off gap; the site tracks it may touch end a hand-off gap before that
+    read_from = since - pd.Timedelta(seconds=load_rules("sim").margin_s())
+    tracks = _read(s, "SELECT t_start, t_end FROM tracks")
+    read_from = min(read_from, tracks.loc[tracks["t_end"] >= read_from, "t_start"].min())
+    gap = pd.Timedelta(seconds=AssociationParams().max_gap_s)
+    rows = states[-1][0]
+    near = int((rows["t_end"] >= read_from - 2 * gap).sum())
+    assert 0 < d["stored_read"] <= near < len(rows) * 2 // 3
+    _assert_same(_state(s)[:2], states[-1][:2])

@@ -28,14 +28,31 @@ from datetime import datetime, timezone
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from ..store.schema import TABLES
-from .site_tracks import _fingerprint, _track_intervals, add_covariance, ensure_tables, site_track_rows
+from .site_tracks import _fingerprint, add_covariance, ensure_tables, site_track_rows
 from .worldlines import AssociationParams, _groups, associate, fused_cells
 
 NS = 1_000_000_000
 NEG, POS = np.iinfo(np.int64).min, np.iinfo(np.int64).max
 LINK_COLUMNS = ["kind", "track_a", "track_b", "t0_s", "t1_s", "gap_s", "distance_m", "score"]
+
+
+def isin(a, values) -> np.ndarray:
+    """Whether each string of `a` (a Series, Index or array) is in `values` (any iterable of
+    strings), by Arrow: pandas' isin of an Arrow-backed string column makes a Python scalar of
+    every value looked for (a day's tracks: ~0.1 s a call)."""
+    def arrow(x):
+        x = x if isinstance(x, (pd.Series, pd.Index, np.ndarray)) else list(x)
+        return pa.array(x, from_pandas=True).cast(pa.string())  # (an Arrow-backed column: no copy)
+
+    if not len(a):
+        return np.zeros(0, dtype=bool)
+    vs = arrow(values)
+    if not len(vs):
+        return np.zeros(len(a), dtype=bool)
+    return pc.is_in(arrow(a), value_set=vs).fill_null(False).to_numpy(zero_copy_only=False)
 
 
 def site_rules(rules):
@@ -54,44 +71,61 @@ def per_second(obs: pd.DataFrame, sensor_of: pd.Series, cls_of: pd.Series) -> tu
     code, names = pd.factorize(obs["track_id"])
     new = np.r_[True, (code[1:] != code[:-1]) | (s[1:] != s[:-1])] if len(t) else np.zeros(0, bool)
     row = np.cumsum(new) - 1
-    k = int(new.sum())
+    start, k = np.flatnonzero(new), int(new.sum())  # each (track, second) is a run of rows
 
-    def mean(a):
+    def mean(a):  # (no masked copies: a non-finite value adds 0.0, the same sums in the same order)
         a = np.asarray(a, dtype=float)
+        if not len(a):
+            return a
         ok = np.isfinite(a)
-        tot = np.bincount(row[ok], weights=a[ok], minlength=k)
-        n = np.bincount(row[ok], minlength=k)
+        tot = np.bincount(row, weights=np.where(ok, a, 0.0), minlength=k)
+        n = np.add.reduceat(ok.astype(np.int64), start)
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(n > 0, tot / np.maximum(n, 1), np.nan)
 
     x = obs["x_smooth_m"].fillna(obs["x_m"]) if "x_smooth_m" in obs else obs["x_m"]
     y = obs["y_smooth_m"].fillna(obs["y_m"]) if "y_smooth_m" in obs else obs["y_m"]
-    track = names[code[new]]
-    sec = pd.DataFrame({"track": track, "sensor": sensor_of.reindex(track).to_numpy(),
-                        "cls": cls_of.reindex(track).fillna("unknown").to_numpy(), "s": s[new],
+    tcode = code[new]
+    track = names[tcode]  # (the sensor and class looked up once per track, not per second)
+    sec = pd.DataFrame({"track": track, "sensor": sensor_of.reindex(names).to_numpy()[tcode],
+                        "cls": cls_of.reindex(names).fillna("unknown").to_numpy()[tcode], "s": s[new],
                         "x": mean(x), "y": mean(y), "vx": np.nan_to_num(mean(obs["vx_mps"])),
                         "vy": np.nan_to_num(mean(obs["vy_mps"])), "u": mean(obs["u_px"]), "v": mean(obs["v_px"])})
     return sec, row
 
 
-def stored_links(con, of: list | None = None) -> pd.DataFrame:
-    """The stored links (of the site tracks `of`; None: all)."""
+def stored_links(con, of: list | None = None, since_ns: int = NEG) -> pd.DataFrame:
+    """The stored links (of the site tracks `of`; None: all), those that end at or after
+    `since_ns` (a site track's links end within it: `since_ns` its start less a second, whole
+    seconds, lets the scan skip the older files)."""
     q = """SELECT kind, track_a, track_b, CAST(epoch(t_start) AS BIGINT) AS t0_s, CAST(epoch(t_end) AS BIGINT) AS t1_s,
                gap_s, distance_m, score FROM site_track_links"""
     if of is None:
         return con.execute(q).fetch_df()
     con.register("_of", pd.DataFrame({"site_track_id": pd.Series(of, dtype=object)}))
+    when, args = ("", []) if since_ns == NEG else (" AND t_end >= ?", [_ts(since_ns)])
     try:
-        return con.execute(q + " WHERE site_track_id IN (SELECT site_track_id FROM _of)").fetch_df()
+        return con.execute(q + " WHERE site_track_id IN (SELECT site_track_id FROM _of)" + when, args).fetch_df()
     finally:
         con.unregister("_of")
 
 
-def stored_membership(con) -> pd.DataFrame:
-    """Per sensor track: its stored site track and that site track's start (ns)."""
-    return con.execute("""
-        SELECT m.track_id AS track, site_track_id, epoch_ns(t_start) AS site_t0_ns
-        FROM (SELECT site_track_id, t_start, unnest(members) AS m FROM site_tracks)""").fetch_df()
+def stored_membership(con, since_ns: int = NEG) -> pd.DataFrame:
+    """Per sensor track: its stored site track, that site track's start (ns), class and first
+    member's sensor (`head`: the track is that first member); of the site tracks that end at or
+    after `since_ns` only (NEG: all of them)."""
+    where, args = ("", []) if since_ns == NEG else (" WHERE t_end >= ?", [_ts(since_ns)])
+    return con.execute(f"""
+        SELECT m.track_id AS track, site_track_id, epoch_ns(t_start) AS site_t0_ns, class,
+               m.sensor AS sensor, k = 1 AS head
+        FROM (SELECT site_track_id, t_start, class, unnest(members) AS m, generate_subscripts(members, 1) AS k
+              FROM site_tracks{where})""", args).fetch_df()
+
+
+def _ts(ns: int):
+    from ..events.reads import ts_param
+
+    return ts_param(ns)
 
 
 @dataclasses.dataclass
@@ -102,7 +136,7 @@ class SiteView:
     stored site tracks they replace; None: all of them). A site track no member of which was
     read, none of whose members is gone, stays as stored."""
 
-    site_of: pd.Series          # sensor (linked) track id -> site track id (every track)
+    site_of: pd.Series          # sensor (linked) track id -> site track id (every track near the read)
     tracks: pd.DataFrame        # engine TRACK_COLUMNS, one row per site track
     rows: pd.DataFrame          # site_tracks rows computed by this association
     links: pd.DataFrame         # their site_track_links rows (named by site track)
@@ -110,6 +144,8 @@ class SiteView:
     row: np.ndarray             # observation -> sec row
     redo: list | None = None    # stored site track ids replaced by `rows` (None: every one)
     old: pd.DataFrame | None = None  # the stored membership of the tracks in `rows`
+    n_stored_read: int = 0      # stored site tracks read (those that reach the read's horizon)
+    replaced: dict | None = None  # the counts of the stored rows `rows` and `links` replace (`redo`)
 
     def counts(self) -> dict:
         kinds = self.links["kind"].value_counts() if len(self.links) else {}
@@ -117,30 +153,44 @@ class SiteView:
                 "overlaps": int(kinds.get("overlap", 0)), "handoffs": int(kinds.get("handoff", 0))}
 
 
-def _redone(con, tracks: pd.DataFrame, read: set) -> tuple[set, list, pd.DataFrame, pd.DataFrame]:
+def _redone(con, tracks: pd.DataFrame, read: set, horizon: int) -> tuple[set, list, pd.DataFrame, pd.DataFrame]:
     """What an association of the tracks in `read` recomputes: the tracks (those read, every
     member of a stored site track one of them is in, and tracks in no stored site track), the
     stored site tracks they replace (those, and any with a member that is gone: re-linked or
-    forgotten), the stored membership of every track, and of the redone ones."""
-    old = stored_membership(con)
+    forgotten), the stored membership of the site tracks that end at or after `horizon`, and of
+    the redone ones. Only those are read: a site track with a member read, or one gone, ends
+    there (the read reaches back a hand-off gap before every track it touches; a forgotten or a
+    late ingest moves the window back to its data), and so does every track that is in no site
+    track yet; the older ones stay as stored."""
+    old = stored_membership(con, horizon)
     known = pd.Index(tracks["track_id"])
-    gone = ~old["track"].isin(known)
-    hit = old["site_track_id"][old["track"].isin(read) | gone].unique()
-    redo = old["site_track_id"].isin(hit)
-    todo = set(read) | set(old.loc[redo & ~gone, "track"]) | set(known.difference(pd.Index(old["track"])))
+    gone = ~isin(old["track"], known)
+    hit = old["site_track_id"][isin(old["track"], read) | gone].unique()
+    redo = isin(old["site_track_id"], hit)
+    near = known if horizon == NEG else pd.Index(tracks.loc[tracks["t_end_ns"].to_numpy() >= horizon, "track_id"])
+    todo = set(read) | set(old.loc[redo & ~gone, "track"]) | set(near.difference(pd.Index(old["track"])))
     return todo, list(hit), old, old[redo]
 
 
-def _kept_links(con, inside: set, todo: set, redo: list | None, everything: bool) -> pd.DataFrame:
-    """The stored links still standing: those of the redone site tracks (None: of all) between two
-    tracks that are still there, not both read whole (those are associated again); none when
-    `everything` was read whole."""
+def _kept_links(con, inside: set, todo: set, redo: pd.DataFrame | None, everything: bool):
+    """The stored links still standing: those of the redone site tracks (`redo`: their stored
+    membership; None: of all) between two tracks that are still there, not both read whole (those
+    are associated again); none when `everything` was read whole. And the counts (`SiteView.counts`)
+    of the stored site tracks and links the redone ones replace (None with `redo` None)."""
+    replaced = None
+    if redo is not None:
+        size = redo.groupby("site_track_id", sort=False).size()
+        replaced = {"site_tracks": int(len(size)), "multi_member": int((size > 1).sum()), "overlaps": 0, "handoffs": 0}
     if everything:
-        return pd.DataFrame(columns=LINK_COLUMNS)
-    old = stored_links(con, redo)  # (redo None: every stored link)
-    keep = (~(old["track_a"].isin(inside) & old["track_b"].isin(inside))
-            & old["track_a"].isin(todo) & old["track_b"].isin(todo))
-    return old.loc[keep, LINK_COLUMNS]
+        return pd.DataFrame(columns=LINK_COLUMNS), replaced
+    since = NEG if redo is None or redo.empty else int(redo["site_t0_ns"].min()) - NS
+    old = stored_links(con, None if redo is None else list(size.index), since)  # (None: every stored link)
+    if replaced is not None:
+        kinds = old["kind"].value_counts()
+        replaced.update(overlaps=int(kinds.get("overlap", 0)), handoffs=int(kinds.get("handoff", 0)))
+    a, b = old["track_a"], old["track_b"]
+    keep = ~(isin(a, inside) & isin(b, inside)) & isin(a, todo) & isin(b, todo)
+    return old.loc[keep, LINK_COLUMNS], replaced
 
 
 def associate_read(con, obs: pd.DataFrame, tracks: pd.DataFrame, read_lo: int, read_hi: int,
@@ -155,42 +205,52 @@ def associate_read(con, obs: pd.DataFrame, tracks: pd.DataFrame, read_lo: int, r
     sec = add_covariance(con, sec, params)
     whole = tracks[(tracks["t_start_ns"] >= read_lo) & ((read_hi == POS) | (tracks["t_end_ns"] <= read_hi))]
     inside = set(whole["track_id"])
-    mine = sec[sec["track"].isin(inside)]
+    mine = sec[isin(sec["track"], inside)]
     if len(mine):
         _, new = associate(mine.drop(columns=["u", "v"]), params)
     else:
         new = pd.DataFrame(columns=LINK_COLUMNS)
-    todo, redo, old_all, old = _redone(con, tracks, set(sec["track"]))
+    horizon = NEG if read_lo == NEG else read_lo - int(params.max_gap_s * NS)  # the longest hand-off gap
+    todo, redo, old_all, old = _redone(con, tracks, set(sec["track"].unique()), horizon)  # (unique: one per track)
     everything = len(todo) == len(tracks)  # every track computed again: every stored row replaced
-    kept = _kept_links(con, inside, todo, None if everything else redo, len(inside) == len(tracks))
+    kept, replaced = _kept_links(con, inside, todo, None if everything else old, len(inside) == len(tracks))
     links = pd.concat([x for x in (new[LINK_COLUMNS], kept) if len(x)] or [new[LINK_COLUMNS]], ignore_index=True)
-    part = tracks[tracks["track_id"].isin(todo)]
+    part = tracks[isin(tracks["track_id"], todo)]
     idx = pd.Index(part["track_id"])
     mem = pd.DataFrame({"track": idx, "sensor": part["sensor"].to_numpy(), "cls": part["class"].to_numpy(),
                         "g": _groups(idx, links)})
-    rows, lk = site_track_rows(mem, links, _track_intervals(con, None if everything else list(idx)))
+    rows, lk = site_track_rows(mem, links, _intervals(part))
     site_of = pd.Series(np.repeat(rows["site_track_id"].to_numpy(), rows["n_members"].to_numpy()),
                         index=[m["track_id"] for ms in rows["members"] for m in ms])
-    if not everything:  # the site tracks kept as stored
-        rest = old_all[~old_all["site_track_id"].isin(redo)]
+    if not everything:  # the site tracks kept as stored (those that reach the horizon)
+        rest = old_all[~isin(old_all["site_track_id"], redo)]
         site_of = pd.concat([site_of, pd.Series(rest["site_track_id"].to_numpy(), index=rest["track"].to_numpy())])
-    eng = _engine_tracks(con, tracks, site_of, rows, None if everything else redo)
+    kept = None if everything else old_all[~isin(old_all["site_track_id"], redo)]
+    eng = _engine_tracks(tracks, site_of, rows, kept)
     return SiteView(site_of=site_of, tracks=eng, rows=rows, links=lk, sec=sec, row=row,
-                    redo=None if everything else redo, old=old)
+                    redo=None if everything else redo, old=old, n_stored_read=int(old_all["site_track_id"].nunique()),
+                    replaced=replaced)
 
 
-def _engine_tracks(con, tracks: pd.DataFrame, site_of: pd.Series, rows: pd.DataFrame, redo) -> pd.DataFrame:
-    """The engine's tracks, one per site track (computed or kept): class, its first member's
-    sensor and the extent of its members, sorted by id."""
-    ext = tracks.assign(site=tracks["track_id"].map(site_of).to_numpy()).groupby("site").agg(
+def _intervals(tracks: pd.DataFrame) -> pd.DataFrame:
+    """`site_tracks._track_intervals` of these (runner._read_tracks) tracks, from their columns."""
+    t0, t1 = tracks["t_start_ns"].to_numpy(np.int64), tracks["t_end_ns"].to_numpy(np.int64)
+    return pd.DataFrame({"track": tracks["track_id"].to_numpy(), "sensor": tracks["sensor"].to_numpy(),
+                         "t_start": pd.to_datetime(t0, utc=True).as_unit("us"),
+                         "t_end": pd.to_datetime(t1, utc=True).as_unit("us"), "first_ns": t0})
+
+
+def _engine_tracks(tracks: pd.DataFrame, site_of: pd.Series, rows: pd.DataFrame, kept) -> pd.DataFrame:
+    """The engine's tracks, one per site track (computed, or `kept`: the stored membership of
+    those kept as stored): class, its first member's sensor and the extent of its members,
+    sorted by id. The site tracks are those of `site_of` (every track it maps)."""
+    mine = tracks[isin(tracks["track_id"], site_of.index)]
+    ext = mine.assign(site=mine["track_id"].map(site_of).to_numpy()).groupby("site").agg(
         t_start_ns=("t_start_ns", "min"), t_end_ns=("t_end_ns", "max"))
     head = pd.DataFrame({"site_track_id": rows["site_track_id"].to_numpy(),
                          "sensor": [ms[0]["sensor"] for ms in rows["members"]], "class": rows["class"].to_numpy()})
-    if redo is not None:
-        con.register("_redo", pd.DataFrame({"site_track_id": pd.Series(redo, dtype=object)}))
-        kept = con.execute("SELECT site_track_id, members[1].sensor AS sensor, class FROM site_tracks "
-                           "WHERE site_track_id NOT IN (SELECT site_track_id FROM _redo)").fetch_df()
-        con.unregister("_redo")
+    if kept is not None:
+        kept = kept.loc[kept["head"].to_numpy(bool), ["site_track_id", "sensor", "class"]]
         head = pd.concat([x for x in (head, kept) if len(x)] or [head], ignore_index=True)
     sid = head["site_track_id"].to_numpy()
     eng = pd.DataFrame({"track_id": sid, "sensor": head["sensor"].to_numpy(), "class": head["class"].to_numpy(),
@@ -204,7 +264,7 @@ def changed_start(con, view: SiteView) -> int:
     changed (POS when none did). Only the computed site tracks can have changed."""
     old = stored_membership(con) if view.old is None else view.old
     mine = set(view.rows["site_track_id"])
-    new = view.site_of[view.site_of.isin(mine)].rename("new").rename_axis("track").reset_index()
+    new = view.site_of[isin(view.site_of, mine)].rename("new").rename_axis("track").reset_index()
     m = new.merge(old, on="track", how="outer")
     diff = m[m["new"] != m["site_track_id"]]
     if diff.empty:
@@ -239,17 +299,33 @@ def fuse(obs: pd.DataFrame, view: SiteView) -> pd.DataFrame:
         i = multi[on]
         dx[i] = fx[cell[on]] - sec["x"].to_numpy()[i]
         dy[i] = fy[cell[on]] - sec["y"].to_numpy()[i]
-    row = view.row
-    ddx, ddy = dx[row], dy[row]
-    out = obs.drop(columns=[c for c in ("u_px", "v_px") if c in obs])
-    out = out.assign(x_m=out["x_m"] + ddx, y_m=out["y_m"] + ddy)
-    for c, d in (("x_smooth_m", ddx), ("y_smooth_m", ddy)):
-        if c in out:
-            out[c] = out[c] + d
-    key = code[row]  # observation i's track is sec row row[i]'s
-    order = np.lexsort((out["t_ns"].to_numpy(np.int64), key))
-    out = out.assign(track_id=pd.Index(snames).take(key))  # the ids' own dtype: no object array
-    return out.iloc[order].reset_index(drop=True)
+    key = code[view.row]  # observation i's track is sec row row[i]'s
+    order = _site_order(key, obs["t_ns"].to_numpy(np.int64))
+    ro = view.row[order]
+    move = {"x_m": dx, "x_smooth_m": dx, "y_m": dy, "y_smooth_m": dy}
+    out = {}
+    for c in obs.columns:  # each column taken once, in the new order
+        if c in ("u_px", "v_px"):
+            continue
+        if c == "track_id":
+            out[c] = pd.Index(snames).take(key[order])  # the ids' own dtype: no object array
+            continue
+        col = obs[c]
+        v = col.to_numpy()[order] if isinstance(col.dtype, np.dtype) else col.array.take(order)
+        out[c] = v + move[c][ro] if c in move else v
+    return pd.DataFrame(out, copy=False)
+
+
+def _site_order(key: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The order of the rows by (key, t): one stable argsort of a combined int64 key (each
+    track's rows are a sorted run already, which the merge sort takes as it is), or lexsort
+    where the key would not fit."""
+    if not len(t):
+        return np.zeros(0, np.intp)
+    t0, span = int(t.min()), int(t.max()) - int(t.min()) + 1
+    if key.min() >= 0 and (int(key.max()) + 1) * span < 2 ** 62:
+        return np.argsort(key.astype(np.int64) * span + (t - t0), kind="stable")
+    return np.lexsort((t, key))
 
 
 def read_bounds(tracks: pd.DataFrame, lo: int, hi: int, margin_ns: int, params: AssociationParams) -> tuple[int, int]:
@@ -286,14 +362,27 @@ def write(con, view: SiteView, run_id: str, params: AssociationParams = Associat
             con.register("_site_rows", pa.Table.from_pandas(df[cols], preserve_index=False))
             con.execute(f"INSERT INTO {table} SELECT {', '.join(cols)} FROM _site_rows")
             con.unregister("_site_rows")
-    details = view.counts() if view.redo is None else stored_counts(con)
+    details = view.counts() if view.redo is None else _counts_after(con, view)
     now = datetime.now(timezone.utc)
     con.execute("INSERT INTO runs (run_id, kind, started, finished, status, command, details) "
                 "VALUES (?, 'associate', ?, ?, 'ok', 'extract', ?)",
                 ["associate-" + run_id, now, now, json.dumps({**details, "in_extract": True,
                                                          "recomputed": int(len(view.rows)),
+                                                         "stored_read": view.n_stored_read,
                                                          "fingerprint": _fingerprint(con, params)})])
     return details
+
+
+def _counts_after(con, view: SiteView) -> dict:
+    """The store's counts after `write`: the last association's, less those of the rows replaced,
+    plus the view's (`stored_counts` where the last association recorded none)."""
+    row = con.execute("SELECT details FROM runs WHERE kind = 'associate' ORDER BY started DESC LIMIT 1").fetchone()
+    last = json.loads(row[0]) if row and row[0] else {}
+    keys = ("site_tracks", "multi_member", "overlaps", "handoffs")
+    if view.replaced is None or not all(isinstance(last.get(k), int) for k in keys):
+        return stored_counts(con)
+    new = view.counts()
+    return {k: last[k] - view.replaced[k] + new[k] for k in keys}
 
 
 def stored_counts(con) -> dict:
