@@ -52,7 +52,7 @@ def test_robustness_at_5_hz(tmp_path):
     """The target setting at 5 Hz on held-out seed 103's 3-minute site. A car re-acquired for one
     frame between two gaps is a fragment with no velocity of its own: its chain is carried through
     it (link_carry.py); and a follower does not take its leader's leader while the leader is lost
-    (pairs._skips_a_leader). Before both: FOLLOW 0.286 here; measured every type 1.000."""
+    (follow._skips_a_leader). Before both: FOLLOW 0.286 here; measured every type 1.000."""
     site = make_site(103, minutes=3.0, tracker=HZ5, fps=HZ5.fps)
     out = run_cli(site, tmp_path, link=True)
     f1 = score(site, out).per_type.set_index("type")["f1"]

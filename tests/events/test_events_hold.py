@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 
 import evscenes as S
-from iu_tracks.events import pairs
+from iu_tracks.events import follow, pairs
 from iu_tracks.events.engine import extract
 from iu_tracks.events.rules import load_rules
 
@@ -115,11 +115,11 @@ def test_a_follower_does_not_take_its_leaders_leader_through_a_hole():
     fol = extract(obs, tracks, sc.objects_frame(), RULES)
     fol = fol[fol["type"] == "FOLLOW"]
     assert sorted(zip(fol["track_a"], fol["track_b"])) == [("cam:2", "cam:1"), ("cam:3", "cam:2")], fol
-    # the run that skips: found by the pair search, dropped by _skips_a_leader
+    # the run that skips: found by the pair search, dropped by follow._skips_a_leader
     # runs (A=0 -> C=2), (A=0 -> B=1), (B=1 -> C=2), ticks 0-9 each, two rows per run (start, end)
     k = np.array([0, 9, 0, 9, 0, 9])
     s, e = np.array([0, 2, 4]), np.array([1, 3, 5])
     tf, tl = np.array([0, 0, 0, 0, 1, 1]), np.array([2, 2, 1, 1, 2, 2])
-    assert pairs._skips_a_leader(k, s, e, tf, tl).tolist() == [True, False, False]
+    assert follow._skips_a_leader(k, s, e, tf, tl).tolist() == [True, False, False]
     k = np.array([0, 9, 0, 3, 0, 9])  # A follows B for 3 of the 9 ticks only: kept
-    assert pairs._skips_a_leader(k, s, e, tf, tl).tolist() == [False, False, False]
+    assert follow._skips_a_leader(k, s, e, tf, tl).tolist() == [False, False, False]
