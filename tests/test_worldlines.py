@@ -227,7 +227,7 @@ def test_extract_again_without_new_tracks_leaves_the_site_tracks_alone(site_stor
 
 
 def test_fused_state_is_the_covariance_weighted_mean():
-    from iu_tracks.site.worldlines import fused_states
+    from iu_tracks.site.fusion import fused_states
 
     sec = pd.DataFrame({"track": ["a:1", "b:1", "a:1", "a:2"], "s": [5, 5, 6, 5], "x": [0.0, 10.0, 1.0, 50.0],
                         "y": [0.0, 10.0, 1.0, 50.0], "cxx": [1.0, 4.0, 1.0, 2.0], "cxy": [0.0, 0.0, 0.0, 0.0],
@@ -271,7 +271,7 @@ def test_handoff_index_loses_no_candidate_of_all_pairs(seed, side_m):
 
 
 def test_fused_cells_leave_out_rows_without_a_finite_state():
-    from iu_tracks.site.worldlines import fused_cells
+    from iu_tracks.site.fusion import fused_cells
 
     nan = float("nan")
     cell, (key, s0, span), (fx, fy, pxx, _, _, n) = fused_cells(

@@ -32,7 +32,8 @@ import pyarrow.compute as pc
 
 from ..store.schema import TABLES
 from .site_tracks import _fingerprint, add_covariance, ensure_tables, site_track_rows
-from .worldlines import AssociationParams, _groups, associate, fused_cells
+from .fusion import fused_cells
+from .worldlines import AssociationParams, _groups, associate
 
 NS = 1_000_000_000
 NEG, POS = np.iinfo(np.int64).min, np.iinfo(np.int64).max
