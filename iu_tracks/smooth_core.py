@@ -57,6 +57,52 @@ def _predict_cov_scalar(a: float, b: float, c: float, d: float, q: float) -> tup
     return pa, pb, c + qc
 
 
+def _filtered_state_into(pos, vel, cur, prv, d, k1, k2) -> None:
+    """The Kalman update of the columns `cur` of pos and vel in place: pos[:, cur] holds the
+    measurement until it is replaced by the filtered position (`prv`: the previous step's
+    columns; d the time steps; k1, k2 the gains)."""
+    p, v, vp = pos[:, cur], vel[:, cur], vel[:, prv]
+    pred = vp * d
+    pred += pos[:, prv]
+    p -= pred  # innovation
+    np.multiply(p, k2, out=v)
+    v += vp
+    p *= k1
+    p += pred
+
+
+def _smoothed_state_into(pos, vel, cur, nxt, d, e11, e12, e21, e22) -> None:
+    """x_s = x_f + E (x_s,next - F x_f) of the columns `cur` of pos and vel in place (`nxt`: the
+    next step's columns; d its time steps)."""
+    p, v = pos[:, cur], vel[:, cur]
+    dp = pos[:, nxt] - p
+    dp -= v * d
+    dv = vel[:, nxt] - v
+    p += e11 * dp + e12 * dv
+    dp *= e21
+    dv *= e22
+    v += dp
+    v += dv
+
+
+def _smoothed_cov_into(a, b, c, sa, sb, sc, e11, e12, e21, e22, l11, l12, l22) -> None:
+    """L + E P_s,next E' per track into the arrays a, b, c (the same operations in the same order
+    as `_smoothed_cov`'s, so both give the same bits)."""
+    h1 = e11 * sa + e12 * sb
+    h2 = e11 * sb + e12 * sc
+    np.multiply(h1, e11, out=a)
+    a += h2 * e12
+    a += l11
+    np.multiply(h1, e21, out=b)
+    b += h2 * e22
+    b += l12
+    h1 = e21 * sa + e22 * sb
+    h2 = e21 * sb + e22 * sc
+    np.multiply(h1, e21, out=c)
+    c += h2 * e22
+    c += l22
+
+
 def _smoothed_cov(sa, sb, sc, e11, e12, e21, e22, l11, l12, l22) -> tuple[float, float, float]:
     """L + E P_s,next E' of one covariance: `_backward_loop`'s operations in its order."""
     h1 = e11 * sa + e12 * sb
@@ -191,14 +237,7 @@ class _Core:
             n = n_k[k]
             cur = slice(off[k], off[k] + n)
             prv = slice(off[k - 1], off[k - 1] + n)
-            p, v, vp = pos[:, cur], vel[:, cur], vel[:, prv]
-            pred = vp * d
-            pred += pos[:, prv]
-            p -= pred  # innovation
-            np.multiply(p, k2, out=v)
-            v += vp
-            p *= k1
-            p += pred
+            _filtered_state_into(pos, vel, cur, prv, d, k1, k2)
         hi = off[k_end + 1]
         reps = self.n_k[1:k_end + 1]
         for arr, col in zip((self.fa, self.fb, self.fc), zip(*seq[1:])):
@@ -220,15 +259,7 @@ class _Core:
             cur = slice(off[k], off[k] + n)
             nxt = slice(off[k + 1], off[k + 1] + n)
             e11, e12, e21, e22, l11, l12, l22 = _rts_terms(*seq[k], d, q)
-            p, v = pos[:, cur], vel[:, cur]
-            dp = pos[:, nxt] - p
-            dp -= v * d
-            dv = vel[:, nxt] - v
-            p += e11 * dp + e12 * dv
-            dp *= e21
-            dv *= e22
-            v += dp
-            v += dv
+            _smoothed_state_into(pos, vel, cur, nxt, d, e11, e12, e21, e22)
             # P_s = L + E P_s,next E'
             if one:
                 sa, sb, sc = _smoothed_cov(sa, sb, sc, e11, e12, e21, e22, l11, l12, l22)
@@ -236,19 +267,7 @@ class _Core:
                 continue
             a, b, c = fa[cur], fb[cur], fc[cur]
             sa, sb, sc = fa[nxt], fb[nxt], fc[nxt]
-            h1 = e11 * sa + e12 * sb
-            h2 = e11 * sb + e12 * sc
-            np.multiply(h1, e11, out=a)
-            a += h2 * e12
-            a += l11
-            np.multiply(h1, e21, out=b)
-            b += h2 * e22
-            b += l12
-            h1 = e21 * sa + e22 * sb
-            h2 = e21 * sb + e22 * sc
-            np.multiply(h1, e21, out=c)
-            c += h2 * e22
-            c += l22
+            _smoothed_cov_into(a, b, c, sa, sb, sc, e11, e12, e21, e22, l11, l12, l22)
         if one and smoothed:
             for arr, col in zip((fa, fb, fc), zip(*smoothed[::-1])):
                 arr[:off[k_start]] = np.repeat(np.array(col), self.n_k[:k_start])
@@ -279,15 +298,7 @@ class _Core:
                 g += 1.0 - w[cur]  # adds exactly 0 or 1
             np.multiply(pa, g, out=fa_)
             np.multiply(pb, g, out=fb_)
-            # pos[:, cur] holds the measurement until it is replaced by the filtered position
-            p, v, vp = pos[:, cur], vel[:, cur], vel[:, prv]
-            pred = vp * d
-            pred += pos[:, prv]
-            p -= pred  # innovation
-            np.multiply(p, k2, out=v)
-            v += vp
-            p *= k1
-            p += pred
+            _filtered_state_into(pos, vel, cur, prv, d, k1, k2)
 
     def _backward_loop(self, k_start: int) -> None:
         dt, q = self.dt, self.q
@@ -300,30 +311,10 @@ class _Core:
             d = dt[nxt]
             a, b, c = fa[cur], fb[cur], fc[cur]
             e11, e12, e21, e22, l11, l12, l22 = _rts_terms(a, b, c, d, q)
-            p, v = pos[:, cur], vel[:, cur]
-            dp = pos[:, nxt] - p
-            dp -= v * d
-            dv = vel[:, nxt] - v
-            p += e11 * dp + e12 * dv
-            dp *= e21
-            dv *= e22
-            v += dp
-            v += dv
+            _smoothed_state_into(pos, vel, cur, nxt, d, e11, e12, e21, e22)
             # P_s = L + E P_s,next E'
             sa, sb, sc = fa[nxt], fb[nxt], fc[nxt]
-            h1 = e11 * sa + e12 * sb
-            h2 = e11 * sb + e12 * sc
-            np.multiply(h1, e11, out=a)
-            a += h2 * e12
-            a += l11
-            np.multiply(h1, e21, out=b)
-            b += h2 * e22
-            b += l12
-            h1 = e21 * sa + e22 * sb
-            h2 = e21 * sb + e22 * sc
-            np.multiply(h1, e21, out=c)
-            c += h2 * e22
-            c += l22
+            _smoothed_cov_into(a, b, c, sa, sb, sc, e11, e12, e21, e22, l11, l12, l22)
 
     def _tail(self, k0: int) -> None:
         """Steps k0.. of the few tracks longer than k0 + 1, by parallel-prefix scans."""
