@@ -46,18 +46,7 @@ def follow(b, g, out) -> None:
     f, l_, tf, tl = f[keep], l_[keep], tf[keep], tl[keep]
     if not len(f):
         return
-    # the nearest sample of each leader's path to each follower sample: one sort on (f, leader),
-    # then the first minimum of each group
-    d = np.hypot(g["x"][f] - g["x"][l_], g["y"][f] - g["y"][l_])
-    key = f * b.n_tracks + tl
-    order = np.argsort(key, kind="stable")
-    key, d = key[order], d[order]
-    gs = np.flatnonzero(A.group_starts(key))
-    dmin = np.minimum.reduceat(d, gs)
-    gid = np.repeat(np.arange(len(gs)), np.diff(np.r_[gs, len(key)]))
-    hit = np.flatnonzero(d == dmin[gid])
-    hit = hit[A.group_starts(gid[hit])]  # the first of equal minima
-    sel = order[hit]
+    sel = _nearest_of_each_path(g, f, l_, tl, b.n_tracks)
     f, l_, tf, tl = f[sel], l_[sel], tf[sel], tl[sel]
     # refine on the leader's path: project onto the grid segments before and after that sample
     lat, tau = _project(g, f, l_)
@@ -92,11 +81,34 @@ def follow(b, g, out) -> None:
     s, e = s[keep], e[keep]
     if not len(s):
         return
-    # gap: distance to the leader at the same tick, where the leader has a sample then
+    attrs, score = _run_attrs(g, f, tl, k, s, e, lag_s, lat, spd[f])
+    out.add("FOLLOW", k[s] * dt, k[e] * dt, tf[s], tl[s], attrs=attrs, score=score)
+
+
+def _nearest_of_each_path(g, f, l_, tl, n_tracks) -> np.ndarray:
+    """Of the candidate pairs (follower sample f, leader sample l_ of track tl), the one nearest
+    sample of each leader's path to each follower sample: one sort on (f, leader), then the first
+    minimum of each group. Returns the pairs' positions."""
+    d = np.hypot(g["x"][f] - g["x"][l_], g["y"][f] - g["y"][l_])
+    key = f * n_tracks + tl
+    order = np.argsort(key, kind="stable")
+    key, d = key[order], d[order]
+    gs = np.flatnonzero(A.group_starts(key))
+    dmin = np.minimum.reduceat(d, gs)
+    gid = np.repeat(np.arange(len(gs)), np.diff(np.r_[gs, len(key)]))
+    hit = np.flatnonzero(d == dmin[gid])
+    hit = hit[A.group_starts(gid[hit])]  # the first of equal minima
+    return order[hit]
+
+
+def _run_attrs(g, f, tl, k, s, e, lag_s, lat, speed):
+    """Per run (rows s..e of the follower samples f, leader tracks tl, ticks k): its attributes
+    and score. gap: the distance to the leader at the same tick, where the leader has a sample then."""
+    dt = g["dt"]
     gap = _same_tick_distance(g, f, tl)
     cl, cg, cn = A.cumsum0(lag_s), A.cumsum0(np.nan_to_num(gap)), A.cumsum0(np.isfinite(gap).astype(float))
     cd = A.cumsum0(lat)
-    cs = A.cumsum0(spd[f])  # the follower's speed (finite: vx, vy are)
+    cs = A.cumsum0(speed)  # the follower's speed (finite: vx, vy are)
     n_rows = e - s + 1
     lag_mean = (cl[e + 1] - cl[s]) / n_rows
     ng = cn[e + 1] - cn[s]
@@ -109,7 +121,7 @@ def follow(b, g, out) -> None:
               "path_offset_mean_m": float(o), "speed_mean_mps": float(v),
               "duration_s": float((k[e_] - k[s_]) * dt) / NS}
              for a, c, o, v, s_, e_ in zip(lag_mean, gap_mean, lat_mean, sp_mean, s, e)]
-    out.add("FOLLOW", k[s] * dt, k[e] * dt, tf[s], tl[s], attrs=attrs, score=score)
+    return attrs, score
 
 
 def _skips_a_leader(k, s, e, tf, tl, cover: float = 0.5) -> np.ndarray:
