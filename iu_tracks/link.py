@@ -301,11 +301,12 @@ def _moving_cost(a, b, t_start, t_end, start, end, cov, q, start_var):
     return _d2_logdet(rx, ry, s00, s01, s11)
 
 
-def _gated_pairs(frags, ids, t_start, t_end, start, end, cov, can_succeed, can_precede, params: LinkParams):
-    """Candidate pairs (a, b) inside the gate of either hypothesis, with the better one's d2."""
-    n = ids.size
-    v_end, v_start = _mean_velocities(frags, ids)
-    pos_var = cov[:, 0, 0] if n else np.zeros(0)
+def _candidate_pairs(t_start, t_end, start, end, pos_var, v_end, v_start, can_succeed, can_precede,
+                     params: LinkParams):
+    """(a, b, beyond): the pairs the moving, far and still hypotheses may link, from the time
+    window and the k-d tree (never all pairs); `beyond`: the pairs past every reach that only the
+    long links' doubt test looks at."""
+    n = t_start.size
     gate, max_var = params.gate_d2, params.max_pos_std_m ** 2
     start_var = params.start_pos_std_m ** 2
     # moving links: only as long as the process noise alone keeps the prediction within max_pos_std_m
@@ -340,6 +341,18 @@ def _gated_pairs(frags, ids, t_start, t_end, start, end, cov, can_succeed, can_p
     beyond = np.isin(a * n + b, extra) if extra.size else np.zeros(a.size, dtype=bool)
     if still_a.size and beyond.any():
         beyond &= ~np.isin(a * n + b, still_a * n + still_b)
+    return a, b, beyond
+
+
+def _gated_pairs(frags, ids, t_start, t_end, start, end, cov, can_succeed, can_precede, params: LinkParams):
+    """Candidate pairs (a, b) inside the gate of either hypothesis, with the better one's d2."""
+    n = ids.size
+    v_end, v_start = _mean_velocities(frags, ids)
+    pos_var = cov[:, 0, 0] if n else np.zeros(0)
+    gate, max_var = params.gate_d2, params.max_pos_std_m ** 2
+    start_var = params.start_pos_std_m ** 2
+    a, b, beyond = _candidate_pairs(t_start, t_end, start, end, pos_var, v_end, v_start, can_succeed, can_precede,
+                                    params)
     ok = np.ones(a.size, dtype=bool)
     if params.same_sensor_only:
         sensor, _ = pd.factorize(frags["sensor"])
