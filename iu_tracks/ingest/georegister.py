@@ -84,17 +84,8 @@ def georegister(rows: pd.DataFrame, sensor: str, model, origin, rejects, image_p
     # several times faster than one along the rows of (N, 3))
     if x_m is None:
         x_m, y_m, z_m = (np.ascontiguousarray(xyz[:, i]) for i in range(3))
-    reach = np.isfinite(x_m)
-    reach &= np.isfinite(y_m)
-    reach &= np.isfinite(z_m)
     lines = rows["line"].to_numpy()
-    if not reach.all():
-        bad = np.flatnonzero(~reach & rejects.ok[lines - 1])
-        reason = np.full(rejects.n, None, dtype=object)
-        reason[lines[bad] - 1] = [what(i) for i in bad]  # the failing rows only
-        mask = np.zeros(rejects.n, dtype=bool)
-        mask[lines[bad] - 1] = True
-        rejects.add(mask, reason)
+    _reject_unreached(lines, x_m, y_m, z_m, rejects, what)
     keep = rejects.ok[lines - 1] if n else np.zeros(0, bool)
     cols.update(x_m=x_m, y_m=y_m, z_m=z_m, t_ns=t_ns)
     del xyz, x_m, y_m, z_m
@@ -122,6 +113,21 @@ def georegister(rows: pd.DataFrame, sensor: str, model, origin, rejects, image_p
     names = np.array([f"{sensor}:{s}" for s in source_ids], dtype=object)  # one per track
     track_class = _mode_per_track(code, cls_code, len(names), np.asarray(cls.categories, dtype=object))
     return Obs(code, names, source_ids, track_class, cols, lines, by_track), by_track
+
+
+def _reject_unreached(lines, x_m, y_m, z_m, rejects, what) -> None:
+    """Mark in `rejects` the rows (file lines `lines`) whose ground point is not finite, each with
+    `what(row)` as its reason (rows already rejected keep their first reason)."""
+    reach = np.isfinite(x_m)
+    reach &= np.isfinite(y_m)
+    reach &= np.isfinite(z_m)
+    if not reach.all():
+        bad = np.flatnonzero(~reach & rejects.ok[lines - 1])
+        reason = np.full(rejects.n, None, dtype=object)
+        reason[lines[bad] - 1] = [what(i) for i in bad]  # the failing rows only
+        mask = np.zeros(rejects.n, dtype=bool)
+        mask[lines[bad] - 1] = True
+        rejects.add(mask, reason)
 
 
 SPLIT_ROWS = 1 << 20
