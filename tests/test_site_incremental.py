@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import json
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pandas as pd
@@ -187,3 +189,23 @@ def test_a_run_reads_only_the_site_tracks_its_window_can_touch(hourly, tmp_path)
     near = int((rows["t_end"] >= read_from - 2 * gap).sum())
     assert 0 < d["stored_read"] <= near < len(rows) * 2 // 3
     _assert_same(_state(s)[:2], states[-1][:2])
+
+
+def test_extract_of_several_sensors_loads_no_scipy_package(hourly, tmp_path):
+    """The association (its gates, assignment, hand-off pairs and groups) and the composites'
+    chains run on numpy and scipy's compiled assignment module alone (iu_tracks.numeric): an
+    extract of a store of two cameras, as a user runs it, imports none of scipy's packages, whose
+    imports cost ~1.5 s of start-up."""
+    store = hourly[0]
+    copy = tmp_path / "copy"
+    shutil.copytree(store.parent, copy)
+    code = ("import sys; from iu_tracks.events.runner import run_extract; import numpy as np; "
+            f"s = run_extract({str(copy / store.name)!r}, rules_path='sim', since_ns=int(np.iinfo(np.int64).min)); "
+            "print(s['site']['site_tracks'] if s.get('site') else 0); "
+            "print(' '.join(sorted(m for m in sys.modules if m.startswith('scipy.'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.splitlines()
+    assert int(out[0]) > 50  # site tracks were made
+    packages = {m.split(".")[1] for m in out[1].split()} - {"_lib", "_cyutility", "_distributor_init", "__config__",
+                                                             "version", "optimize"}
+    assert not packages, packages
+    assert [m for m in out[1].split() if m.startswith("scipy.optimize")] in ([], ["scipy.optimize._lsap"])

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from ..numeric import components
 from ..timetext import iso_ns
 from .composite_rules import Composite
 
@@ -50,11 +51,8 @@ def chain(pre, c: Composite) -> pd.DataFrame:
     i, j = pairs["i_x"].to_numpy(), pairs["i_y"].to_numpy()
     keep = (i < j) & (t0[j] <= t1[i] + gap) & (t0[i] <= t1[j] + gap)
     i, j = i[keep], j[keep]
-    from scipy.sparse import coo_matrix  # lazy: an extract without chains does not load scipy
-    from scipy.sparse.csgraph import connected_components
-
-    g = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
-    ncomp, label = connected_components(g, directed=False)
+    label = components(i, j, n)
+    ncomp = int(label.max()) + 1
     sizes = np.bincount(label, minlength=ncomp)
     rows = []
     big = np.flatnonzero(sizes >= c.min_members - 1)

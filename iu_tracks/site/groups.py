@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
+
+from ..numeric import components
 
 
 def connected_groups(tracks: pd.Index, links: pd.DataFrame) -> np.ndarray:
@@ -16,7 +16,7 @@ def connected_groups(tracks: pd.Index, links: pd.DataFrame) -> np.ndarray:
     if links.empty:
         return np.arange(n)
     ia, ib = pos.loc[links["track_a"]].to_numpy(), pos.loc[links["track_b"]].to_numpy()
-    return connected_components(coo_matrix((np.ones(len(ia)), (ia, ib)), shape=(n, n)), directed=False)[1]
+    return components(ia, ib, n)
 
 
 def group_classes(sp: pd.DataFrame) -> pd.Series:

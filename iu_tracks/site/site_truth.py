@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from ..numeric import components
 from .worldlines import AssociationParams
 
 # the association's hand-off reach without chips (the demo's sites have none): motion alone
@@ -32,16 +33,13 @@ def _components(tr: pd.DataFrame, gap: int) -> np.ndarray:
     a mover's tracks join where they overlap in time, or where one camera's track starts at most
     `gap` frames after another camera's ended (a hand-off). A camera's own successive tracks stay
     apart unless another camera's track joins them (its own tracker split them)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     n = len(tr)
     t = tr[["mover_id", "cam", "f0", "f1"]].assign(i=np.arange(n))
     p = t.merge(t, on="mover_id", suffixes=("_a", "_b"))  # per mover: a handful of tracks
     p = p[p["i_a"] < p["i_b"]]
     join = (p["f0_b"] <= p["f1_a"]) | ((p["cam_a"] != p["cam_b"]) & (p["f0_b"] - p["f1_a"] <= gap + 1))
     ia, ib = p.loc[join, "i_a"].to_numpy(), p.loc[join, "i_b"].to_numpy()
-    return connected_components(coo_matrix((np.ones(len(ia)), (ia, ib)), shape=(n, n)), directed=False)[1]
+    return components(ia, ib, n)
 
 
 def site_observations(observations: dict, fps: float, max_gap_s: float = MAX_GAP_S) -> pd.DataFrame:

@@ -29,11 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from scipy.optimize import linear_sum_assignment
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.stats import chi2
 
+from ..numeric import chebyshev_pairs, chi2_quantile, components, linear_sum_assignment
 from .groups import connected_groups, group_ends
 from .joins import cell_join, pairs_on
 
@@ -120,13 +117,12 @@ def _assign(edges: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
     ia, ua = pd.factorize(edges[a])
     ib, ub = pd.factorize(edges[b])
     n = len(ua) + len(ub)
-    g = coo_matrix((np.ones(len(edges)), (ia, len(ua) + ib)), shape=(n, n))
-    _, comp = connected_components(g, directed=False)
-    g = comp[ia]
+    g = components(ia, len(ua) + ib, n)[ia]
     cost = edges["cost"].to_numpy(dtype=float)
     size = np.bincount(g, minlength=n)[g]
     keep = size == 1
     multi = np.flatnonzero(~keep)
+    lsap = linear_sum_assignment() if multi.size else None
     for rows in pd.Series(multi).groupby(g[multi]).indices.values():
         pos = multi[rows]
         ra, ua_ = pd.factorize(ia[pos])
@@ -134,7 +130,7 @@ def _assign(edges: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
         big = cost[pos].max() * 10 + 1e6  # a pair that is not a candidate is never chosen
         m = np.full((len(ua_), len(ub_)), big)
         m[ra, rb] = cost[pos]
-        r, c = linear_sum_assignment(m)
+        r, c = lsap(m)
         ok = m[r, c] < big
         chosen = np.isin(ra * len(ub_) + rb, r[ok] * len(ub_) + c[ok])
         keep[pos[chosen]] = True
@@ -159,7 +155,7 @@ def overlap_candidates(sec: pd.DataFrame, params: AssociationParams) -> pd.DataF
         # a pair is a candidate only where it is within the one-second gate at some second
         cxx, cxy, cyy = (sec[k].to_numpy(float) for k in ("cxx", "cxy", "cyy"))
         d2 = _mahal2(x[i] - x[j], y[i] - y[j], cxx[i] + cxx[j], cxy[i] + cxy[j], cyy[i] + cyy[j])
-        i, j = i[d2 <= chi2.ppf(params.p_gate, 2)], j[d2 <= chi2.ppf(params.p_gate, 2)]
+        i, j = i[d2 <= chi2_quantile(params.p_gate, 2)], j[d2 <= chi2_quantile(params.p_gate, 2)]
     track = sec["track"].to_numpy()
     return pd.DataFrame({"track_a": track[i], "track_b": track[j]}).drop_duplicates().reset_index(drop=True)
 
@@ -206,7 +202,7 @@ def overlap_tests(sec: pd.DataFrame, pairs: pd.DataFrame, params: AssociationPar
                           "mean_d_m": (np.bincount(p, weights=np.hypot(dx, dy), minlength=m) / n)[ok],
                           "t0": t0[ok], "t1": t1[ok]})
     k = np.minimum(t["n"], params.n_eff_max)
-    t["gate"] = chi2.ppf(params.p_gate, 2 * k) / k
+    t["gate"] = chi2_quantile(params.p_gate, 2 * k.to_numpy()) / k
     t["ok"] = (t["n"] >= params.min_overlap_s) & (t["mean_d2"] <= t["gate"])
     t["score"] = np.exp(-0.5 * t["mean_d2"])
     return t
@@ -289,7 +285,7 @@ def _reach_m(ends: pd.DataFrame, starts: pd.DataFrame, params: AssociationParams
     travel_speed_factor (|v_e| + |v_s|) dt + travel_slack_m, with |dt| at most each end's own
     `gap_limit_s` (a hand-off's limit, of its faster end, is at most either end's). NaN where a
     state is missing (such a hand-off passes neither gate)."""
-    g = chi2.ppf(params.p_gate, 2)
+    g = chi2_quantile(params.p_gate, 2)
     out = []
     for df, k in ((ends, "1"), (starts, "0")):
         v = np.hypot(df[f"vx_{k}"].to_numpy(float), df[f"vy_{k}"].to_numpy(float))
@@ -306,8 +302,8 @@ def _reach_m(ends: pd.DataFrame, starts: pd.DataFrame, params: AssociationParams
 def _handoff_pairs(ends: pd.DataFrame, starts: pd.DataFrame, params: AssociationParams,
                    index: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Every (end, start) with min_gap_s <= start t0 - end t1 <= max_gap_s and within reach
-    (`_reach_m`), as rows (ie, js) of ends and starts, by end then start: from k-d trees over (x, y, t) queried with a
-    Chebyshev box, one per pair of reach classes (powers of 2, so one fast vehicle does not widen
+    (`_reach_m`), as rows (ie, js) of ends and starts, by end then start: Chebyshev boxes over (x, y, t)
+    (`numeric.chebyshev_pairs`), one per pair of reach classes (powers of 2, so one fast vehicle does not widen
     every box), never every pair of a time window: linear in tracks at a given density.
     index=False: every pair of ends and starts instead (the reference the tests check against)."""
     re_, rs_ = _reach_m(ends, starts, params)
@@ -317,7 +313,7 @@ def _handoff_pairs(ends: pd.DataFrame, starts: pd.DataFrame, params: Association
     ps = np.c_[starts["x_0"], starts["y_0"], starts["t0"]].astype(float)
     if not index:
         return np.repeat(np.arange(len(ends)), len(starts)), np.tile(np.arange(len(starts)), len(ends))
-    ie, js = _box_pairs(pe, ps, re_, rs_, h)
+    ie, js = _reach_pairs(pe, ps, re_, rs_, h)
     dist = np.hypot(pe[ie, 0] - ps[js, 0], pe[ie, 1] - ps[js, 1])
     gap = ps[js, 2] - (pe[ie, 2] - c)
     ok = (dist <= re_[ie] + rs_[js]) & (gap >= lo) & (gap <= hi)
@@ -331,11 +327,9 @@ def _pair_frame(ends: pd.DataFrame, starts: pd.DataFrame, ie: np.ndarray, js: np
     return pd.concat([e, starts.iloc[js].reset_index(drop=True).add_suffix("_s")], axis=1)
 
 
-def _box_pairs(pe: np.ndarray, ps: np.ndarray, re_: np.ndarray, rs_: np.ndarray, h: float):
+def _reach_pairs(pe: np.ndarray, ps: np.ndarray, re_: np.ndarray, rs_: np.ndarray, h: float):
     """Index pairs (i, j) of points pe (x, y, t) and ps with |dx|, |dy| <= the reach of their
     classes and |dt| <= h: a superset of those within re_[i] + rs_[j] (NaN reach: none)."""
-    from scipy.spatial import cKDTree
-
     ke = np.where(np.isfinite(re_), np.ceil(np.log2(np.maximum(np.nan_to_num(re_, nan=1.0), 1.0))), -1)
     ks = np.where(np.isfinite(rs_), np.ceil(np.log2(np.maximum(np.nan_to_num(rs_, nan=1.0), 1.0))), -1)
     ie, js = [np.zeros(0, np.intp)], [np.zeros(0, np.intp)]
@@ -344,10 +338,9 @@ def _box_pairs(pe: np.ndarray, ps: np.ndarray, re_: np.ndarray, rs_: np.ndarray,
         for b in np.unique(ks[ks >= 0]):
             sb = np.flatnonzero(ks == b)
             scale = np.array([2.0 ** a + 2.0 ** b, 2.0 ** a + 2.0 ** b, h])  # box: reach in x, y; the window in t
-            pairs = cKDTree(pe[ea] / scale).sparse_distance_matrix(cKDTree(ps[sb] / scale), 1.0, p=np.inf,
-                                                                   output_type="ndarray")
-            ie.append(ea[pairs["i"]])
-            js.append(sb[pairs["j"]])
+            i, j = chebyshev_pairs(pe[ea] / scale, ps[sb] / scale)
+            ie.append(ea[i])
+            js.append(sb[j])
     return np.concatenate(ie), np.concatenate(js)
 
 
@@ -407,7 +400,7 @@ def _handoff_scores(m: dict, dt: np.ndarray, params: AssociationParams) -> dict:
     d2 = (d2[0] + d2[1]) / 2.0
     distance = np.hypot(m["x_0_s"] - m["x_1_e"], m["y_0_s"] - m["y_1_e"])
     speed = np.maximum(np.hypot(m["vx_1_e"], m["vy_1_e"]), np.hypot(m["vx_0_s"], m["vy_0_s"]))
-    gate = chi2.ppf(params.p_gate, 2)
+    gate = chi2_quantile(params.p_gate, 2)
     cv_ok = d2 <= gate
     travel_ok = distance <= params.travel_speed_factor * speed * np.clip(dt, 0, None) + params.travel_slack_m
     cost = np.minimum(d2, gate) + 0.25 * (logdet[0] + logdet[1])
