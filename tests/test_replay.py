@@ -704,3 +704,23 @@ def test_chip_images_carry_their_observations_frames(virat, default_replay):
     on_frames = [(e, f) for e in slots for rb in rec.temporal[e]
                  if "EncodedImage:blob" in rb.schema.names and "frame" in rb.schema.names for f in rb.column("frame").to_pylist()]
     assert slots and on_frames and default_replay[1]["n_chips"] > 0
+
+
+def test_an_event_is_found_by_a_prefix_of_its_id(virat):
+    """`--event` takes a unique prefix of the id, as `explain` does (the help shows `--event 3f2a9c`);
+    a prefix of several ids names a few of them."""
+    from iu_tracks.errors import InputError
+    from iu_tracks.replay.source import find_event
+    from iu_tracks.store import connect
+
+    store, info, _ = virat
+    ids = sorted(info["events"]["event_id"])
+    con = connect(store)
+    try:
+        unique = next(i[:k] for i in ids for k in range(4, len(i)) if sum(j.startswith(i[:k]) for j in ids) == 1)
+        assert find_event(con, unique)["event_id"].startswith(unique)
+        assert find_event(con, ids[0])["event_id"] == ids[0]
+        with pytest.raises(InputError, match="give more of the id"):
+            find_event(con, "")
+    finally:
+        con.close()
