@@ -122,7 +122,7 @@ def run(args) -> int:
     w("(lag: seconds of data after the last extract's end; final until: events starting before it are final)\n")
     w("\nlast runs:\n")
     for r in st["runs"]:
-        window = f" window {r['window_start']} .. {r['window_end']}" if r["window_start"] else ""
+        window = f" window {r['window_start']} .. {r['window_end'] or 'open'}" if r["window_start"] else ""
         w(f"  {r['started'] or '-':<28} {r['kind']:<8} {r['status'] or '-':<8} {r['run_id']}{window}\n")
     w("\ningests:\n" if args.ingests else "\nlast ingests (all: --ingests):\n")
     for i in st["ingests"]:

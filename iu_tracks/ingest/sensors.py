@@ -22,6 +22,6 @@ def sensor_model(con, name: str):
     row = con.execute("SELECT kind, model_json FROM sensors WHERE name = ?", [name]).fetchone()
     if row is None:
         known = [r[0] for r in con.execute("SELECT name FROM sensors ORDER BY name").fetchall()]
-        raise InputError(f"sensor {name!r} is not in the store (known: {known or 'none'}); add it with: "
+        raise InputError(f"sensor {name!r} is not in the store (known: {', '.join(known) or 'none'}); add it with: "
                          f"iu-tracks sensor add STORE {name} --homography H.txt")
     return model_from_dict(json.loads(row[1]))
