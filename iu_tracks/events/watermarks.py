@@ -95,7 +95,8 @@ def _incremental_starts(con, rules_sha: str, sensors, stored: set | None = None,
     for s in sensors:
         t, r = wm.get(s, (NEG, None))
         if r is not None and r != rules_sha:
-            log.info("sensor %s: the rule set changed since the last extract; re-extracting all of its data", s)
+            log.warning("sensor %s: the rule set changed since the last extract (pass the same --rules to keep "
+                        "it); re-extracting all of its data with this one", s)
             t = NEG
         if s in late and late[s] < t:
             t = late[s]
