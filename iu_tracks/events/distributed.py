@@ -50,8 +50,11 @@ class DaskExecutor:
 
         for name in ("distributed", "bokeh", "tornado"):
             logging.getLogger(name).setLevel(logging.ERROR)
+        # the workers' logs at CRITICAL: a worker's heartbeat that meets the scheduler already closed
+        # at the end logs an ERROR with a traceback after a run that succeeded (seen at load 5); a
+        # task that fails raises in `gather`, and a worker lost is the scheduler's KilledWorker
         cluster = d.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                 dashboard_address=None, silence_logs=40)
+                                 dashboard_address=None, silence_logs=logging.CRITICAL)
         return d.Client(cluster), cluster
 
 
