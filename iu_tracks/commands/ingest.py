@@ -136,7 +136,7 @@ def _ingest_files(args, start_ns, early) -> int:
         extra = []
         if r.n_skipped:
             extra.append(f"{r.n_skipped} skipped by the profile (" + ", ".join(f"{k}: {v}" for k, v in r.skip_reasons.items()) + ")")
-        if r.linking == "on":
+        if r.linking == "on" and r.n_tracks:  # (an events file has no tracks to link)
             extra.append(f"linking on: {r.n_linked} fragments in linked tracks")
         elif r.linking and r.n_tracks:
             extra.append("linking " + (r.linking + " (--link links them)" if "annotated" in r.linking else r.linking))
