@@ -190,3 +190,43 @@ def test_fast_integer_blocks_mixed_with_checked_blocks(tmp_path, monkeypatch):
 
 if __name__ == "__main__":  # pragma: no cover
     pytest.main([__file__, "-q"])
+
+
+
+def test_rows_already_stored_are_counted_and_a_restarted_sequence_is_named(tmp_path):
+    """Rows whose track and time the store holds are not written again, and counted; the two
+    halves of one file join without a word; another sequence given the same sensor (its ids
+    restart over the same times) has rows the store holds at another place: those are counted
+    and their tracks named (the command warns), since that file is not the stored one sent again."""
+    mot = mot_file(tmp_path / "all.txt", n_tracks=30, length=60, seed=3)
+    lines = mot.read_text().splitlines(keepends=True)
+    (tmp_path / "a.txt").write_text("".join(lines[: len(lines) // 2]))
+    (tmp_path / "b.txt").write_text("".join(lines[len(lines) // 2:]))
+    (tmp_path / "again.txt").write_text("".join(lines[len(lines) // 2 - 100:]))  # 100 rows sent twice
+    store = new_store(tmp_path / "store")
+    ingest_file(store, tmp_path / "a.txt", "cam", "mot", OPTS)
+    b = ingest_file(store, tmp_path / "b.txt", "cam", "mot", OPTS)
+    assert (b.n_already, b.n_moved, b.n_written) == (0, 0, len(lines) - len(lines) // 2)
+    again = ingest_file(store, tmp_path / "again.txt", "cam", "mot", OPTS)
+    assert (again.n_already, again.n_moved, again.n_written) == (len(lines) - len(lines) // 2 + 100, 0, 0)
+    other = ingest_file(store, mot_file(tmp_path / "other.txt", n_tracks=30, length=60, seed=4), "cam", "mot", OPTS)
+    con = connect(store)
+    held = con.execute("SELECT count(*) FROM observations WHERE ingest_id <> ?", [other.ingest_id]).fetchone()[0]
+    con.close()
+    assert held == len(lines)
+    assert other.n_already > 100 and other.n_moved == other.n_already  # every one at another place
+    assert other.n_written + other.n_already == other.n_valid == 1800
+    assert other.moved_tracks == sorted(other.moved_tracks) and len(other.moved_tracks) == 3
+
+
+def test_the_command_warns_of_a_restarted_sequence(tmp_path, capsys):
+    from iu_tracks.cli import main as cli_main
+
+    store = new_store(tmp_path / "store")
+    args = ["--sensor", "cam", "--format", "mot", "--fps", "25", "--start", "2026-06-01T14:00:00Z"]
+    assert cli_main(["ingest", str(store), str(mot_file(tmp_path / "a.txt", 30, 60, 3)), *args]) == 0
+    capsys.readouterr()
+    assert cli_main(["ingest", str(store), str(mot_file(tmp_path / "b.txt", 30, 60, 4)), *args]) == 0
+    err = capsys.readouterr().err
+    assert "are stored at another place (tracks cam:" in err and "ingest it with a sensor of its own" in err, err
+    assert "already in the store (the same track and time: not written again)" in err and "Traceback" not in err

@@ -125,15 +125,24 @@ def _ingest_files(args, start_ns, early) -> int:
         for old in r.replaced:
             log.info("%s: replaced ingest %s (%d observations, %d events, %d chips deleted)", f, old["ingest_id"],
                      old["observations"], old["events"] + old["events_invalidated"], old.get("chips", 0))
+        if r.n_moved:
+            undo = f"undo it (iu-tracks forget STORE --ingest {r.ingest_id}) and " if r.n_written else ""
+            log.warning("%s: %d of the rows already in the store (the same track and time) are stored at another "
+                        "place (tracks %s%s): this file is not the stored one sent again. If it is another sequence "
+                        "whose ids restart, %singest it with a sensor of its own", f, r.n_moved,
+                        ", ".join(r.moved_tracks), ", ..." if r.n_moved > len(r.moved_tracks) else "", undo)
         if not r.n_written:
-            log.info("%s: ingest %s: %d rows, nothing landed, %d rejected: the file is not marked as ingested%s", f,
+            log.info("%s: ingest %s: %d rows, nothing landed, %d rejected%s: the file is not marked as ingested%s", f,
                      r.ingest_id, r.n_rows, r.n_rejected,
+                     f", {r.n_already} already in the store (the same track and time)" if r.n_already else "",
                      f"; rejected rows listed in {r.reject_file}" if r.reject_file else "")
             if r.rejects:
                 status = EXIT_REJECTED
             continue
         what = f"{r.n_events} events" if r.n_events or not r.n_tracks else f"{r.n_written} written ({r.n_tracks} tracks)"
         extra = []
+        if r.n_already:
+            extra.append(f"{r.n_already} already in the store (the same track and time: not written again)")
         if r.n_skipped:
             extra.append(f"{r.n_skipped} skipped by the profile (" + ", ".join(f"{k}: {v}" for k, v in r.skip_reasons.items()) + ")")
         if r.linking == "on" and r.n_tracks:  # (an events file has no tracks to link)

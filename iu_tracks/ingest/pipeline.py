@@ -58,6 +58,9 @@ class IngestResult:
     n_rows: int = 0          # data rows in the file
     n_valid: int = 0         # rows that passed validation
     n_written: int = 0       # rows written (valid rows not already in the store)
+    n_already: int = 0       # valid rows whose track and time the store holds: not written again
+    n_moved: int = 0         # ... of those, the ones the store holds at another place (over 1 cm away)
+    moved_tracks: list = field(default_factory=list)  # ... the first three of their tracks
     n_rejected: int = 0
     n_skipped: int = 0       # rows the profile declares are not observations (e.g. SDD lost=1)
     n_tracks: int = 0
@@ -286,6 +289,7 @@ def _ingest_observations(con, parsed: Parsed, sensor, prof: Profile, path, resul
     # (the smoother's results stay in (track, time) order; each batch gathers its rows from
     # them in its writer thread)
     out = ObservationWriter(con, obs, sensor, origin, result.ingest_id)
+    result.n_already, result.n_moved, result.moved_tracks = len(obs) - out.n_fresh, out.n_moved, out.moved_tracks
     try:
         n = len(obs)
         obs.motion = {c: np.empty(n) for c in motion.MOTION_COLUMNS}
