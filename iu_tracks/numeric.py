@@ -9,6 +9,9 @@ disk cache). Results are those of scipy's functions (tests/test_numeric.py check
 
 from __future__ import annotations
 
+import functools
+import math
+
 import numpy as np
 
 
@@ -108,44 +111,48 @@ def linear_sum_assignment():
     return fn
 
 
-def _log_sf(x: np.ndarray, k: np.ndarray, log_fact: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(log of the gamma(k) survival function at x, log of its last term's share): for a whole k,
-    Q(k, x) = e^-x sum_{i<k} x^i / i!, summed in logs (x > 0)."""
-    lx = np.log(x)
-    i = np.arange(int(k.max()))
-    terms = np.where(i[None, :] < k[:, None], i[None, :] * lx[:, None] - log_fact[None, :-1], -np.inf)
-    top = terms.max(axis=1)
-    log_s = top + np.log(np.exp(terms - top[:, None]).sum(axis=1))
-    return log_s - x, (k - 1) * lx - log_fact[k - 1] - log_s
+def _log_sf(x: float, k: int) -> tuple[float, float]:
+    """(log of the gamma(k) survival function at x > 0, log of its last term's share): for a whole
+    k, Q(k, x) = e^-x sum_{i<k} x^i / i!, summed in logs."""
+    lx = math.log(x)
+    terms = [i * lx - math.lgamma(i + 1) for i in range(k)]
+    top = max(terms)
+    log_s = top + math.log(math.fsum(math.exp(t - top) for t in terms))
+    return log_s - x, terms[-1] - log_s
 
 
-def chi2_quantile(p: float, dof) -> np.ndarray:
+@functools.lru_cache(maxsize=256)
+def _chi2_even(p: float, k: int) -> float:
+    """chi2_quantile of one p and 2k degrees of freedom (cached: a gate is asked for again and again)."""
+    target = math.log1p(-p)
+    lo, hi = 0.0, k + 1.0 - target  # hi: the mean plus the exponential's quantile, doubled until beyond
+    while _log_sf(hi, k)[0] > target:
+        lo, hi = hi, 2.0 * hi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if _log_sf(mid, k)[0] > target:  # survival above 1 - p: the quantile is beyond mid
+            lo = mid
+        else:
+            hi = mid
+    x = 0.5 * (lo + hi)
+    for _ in range(3):  # Newton: d log Q / dx = -x^(k-1) / ((k-1)! S)
+        log_q, log_share = _log_sf(x, k)
+        x += (log_q - target) / math.exp(log_share)
+    return 2.0 * x
+
+
+def chi2_quantile(p: float, dof):
     """The quantile p (0.5 <= p < 1: a gate's) of the chi-square distribution with `dof` degrees
     of freedom, an even whole number >= 2 (scalar or array): twice the gamma(dof / 2) quantile,
     from the gamma's closed-form survival function at whole shapes (accurate in the upper tail,
-    hence p >= 0.5); bracketed, bisected, then polished by Newton steps. Agrees with
-    `scipy.stats.chi2.ppf` to 1e-13 relative up to 8 degrees of freedom, 1e-9 up to 200."""
+    hence p >= 0.5); bracketed, bisected, then polished by Newton steps, once per distinct dof.
+    Agrees with `scipy.stats.chi2.ppf` to 1e-13 relative up to 8 degrees of freedom, 1e-9 up to 200."""
     d = np.asarray(dof)
     if d.size == 0:
         return np.zeros(d.shape)
     if not (0.5 <= p < 1.0) or (d < 2).any() or (d % 2 != 0).any():
         raise ValueError(f"chi2_quantile: p in [0.5, 1) and even dof >= 2, got p={p!r}, dof={dof!r}")
-    k = (d.reshape(-1) // 2).astype(np.int64)
-    log_fact = np.concatenate([[0.0], np.cumsum(np.log(np.arange(1, int(k.max()) + 1)))])
-    target = np.log1p(-p)
-    lo, hi = np.zeros(k.shape), k + 1.0 - target  # hi: the mean plus the exponential's quantile ...
-    while True:  # ... then doubled until beyond the quantile
-        above = _log_sf(hi, k, log_fact)[0] > target
-        if not above.any():
-            break
-        hi = np.where(above, 2 * hi, hi)
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        up = _log_sf(mid, k, log_fact)[0] > target  # survival above 1 - p: the quantile is beyond mid
-        lo, hi = np.where(up, mid, lo), np.where(up, hi, mid)
-    x = 0.5 * (lo + hi)
-    for _ in range(3):  # d log Q / dx = -x^(k-1) / ((k-1)! S)
-        log_q, log_share = _log_sf(x, k, log_fact)
-        x = x + (log_q - target) / np.exp(log_share)
-    out = 2.0 * x
-    return out.reshape(d.shape) if d.ndim else out[0]
+    if d.ndim == 0:
+        return _chi2_even(float(p), int(d) // 2)
+    u, inv = np.unique(d, return_inverse=True)
+    return np.array([_chi2_even(float(p), int(v) // 2) for v in u])[inv.reshape(d.shape)]
