@@ -44,19 +44,22 @@ def rules_in_pixels(rules, model):
                                overrides=overrides)
 
 
-def for_store(store, rules, executor=None, con=None):
+def for_store(store, rules, executor=None, con=None, sensors=None):
     """The rule set to run on `store`: `rules` itself, or in pixels when its sensor is an
     image-only camera (such a store has that one sensor). `con`: a connection to the store to
-    read it on (default: one of its own)."""
-    from ..store import connect
+    read it on (default: one of its own); `sensors`: the store's (name, kind, model_json) rows
+    where the caller read them already (none read here then)."""
+    if sensors is None:
+        from ..store import connect
 
-    own = con is None
-    con = connect(store, spatial=False) if own else con
-    try:
-        rows = con.execute("SELECT name, model_json FROM sensors WHERE kind = ?", [KIND]).fetchall()
-    finally:
-        if own:
-            con.close()
+        own = con is None
+        con = connect(store, spatial=False) if own else con
+        try:
+            sensors = con.execute("SELECT name, kind, model_json FROM sensors").fetchall()
+        finally:
+            if own:
+                con.close()
+    rows = [(name, model) for name, kind, model in sensors if kind == KIND]
     if not rows:
         return rules
     if executor is not None:

@@ -173,6 +173,7 @@ class _Plan:
     no_pos: int            # observations without a ground position
     watermarked: set | None  # the sensors with a watermark row (an incremental run's; else None)
     rows: dict             # the tables' committed rows as the catalog counts them (reads.catalog_rows)
+    models: dict           # {sensor: model_json} of the store's sensors (read once: the rules' and site tracks')
     # set by _events_of:
     active: dict = field(default_factory=dict)  # the windows extracted (those with data)
     data_end: int = NEG    # the last t_end of the store's tracks
@@ -181,7 +182,7 @@ class _Plan:
 
 def _plan_run(con, run: _Run) -> _Plan:
     """The rule set, the store's extents and the run's windows (the run's "read" stage)."""
-    rules_file, rules = _rules_for(run.store, run.rules_path, run.executor, con)
+    rules_file, rules, models = _rules_for(run.store, run.rules_path, run.executor, con)
     ensure_tables(con)
     run.step(0)
     runs_seen = con.execute("SELECT max(rowid) FROM runs").fetchone()[0]
@@ -200,7 +201,7 @@ def _plan_run(con, run: _Run) -> _Plan:
     if no_pos:
         log.warning("%d observations have no ground position (x_m, y_m NULL) and take no part in events", no_pos)
     return _Plan(rules_file, rules, int(rules.margin_s() * NS), runs_seen, snapshot_read, tracks, extents, site,
-                 sha, windows, no_pos, watermarked, rows)
+                 sha, windows, no_pos, watermarked, rows, models)
 
 
 def _events_of(con, run: _Run, plan: _Plan):
@@ -217,7 +218,7 @@ def _events_of(con, run: _Run, plan: _Plan):
     if plan.site and active:
         run.step(1, "site tracks")  # the association: a phase of its own
         active, tracks, reader, plan.site_counts = _site_plan(con, tracks, plan.windows, M, run.incremental,
-                                                              run.run_id)
+                                                              run.run_id, plan.models, plan.snapshot_read)
         sensor_of = dict(zip(tracks["track_id"], tracks["sensor"]))
         run_rules = _site_events().site_rules(plan.rules)
     if run.executor is None:
@@ -256,12 +257,15 @@ def _store_events(con, run: _Run, plan: _Plan, ev, n_obs, sensor_of):
 
 
 def _rules_for(store, rules_path, executor, con):
-    """(path, rule set) of a run: the file given, else the one the store's ingest profiles name
-    (ruleset.py), else the default; in pixels for an image-only camera's store (in_pixels.py).
-    `con`: the run's connection to the store."""
+    """(path, rule set, {sensor: model_json}) of a run: the file given, else the one the store's
+    ingest profiles name (ruleset.py), else the default; in pixels for an image-only camera's
+    store (in_pixels.py). `con`: the run's connection to the store. The sensors are read once
+    here, for the rule set and the site tracks' covariance (a statement costs DuckLake 5-10 ms)."""
     if rules_path is None:
         rules_path = ruleset.named_by_store(store, con)
-    return rules_path, in_pixels.for_store(store, load_rules(rules_path), executor, con)
+    sensors = con.execute("SELECT name, kind, model_json FROM sensors").fetchall()
+    rules = in_pixels.for_store(store, load_rules(rules_path), executor, con, sensors)
+    return rules_path, rules, {name: model for name, _, model in sensors}
 
 
 def _record_run(con, run_id, started, rules, ev, active, extents, safe, details):
@@ -294,16 +298,17 @@ def _site_events():
     return site_events
 
 
-def _site_plan(con, tracks, windows, M, incremental, run_id):
+def _site_plan(con, tracks, windows, M, incremental, run_id, models, snapshot):
     """Site tracks for this run (one read of the observations, iu_tracks.site.site_events): one
     window for every sensor (moved back to a site track whose membership changed), the engine's
-    site tracks, the reader of the fused observations, and the site tables written."""
+    site tracks, the reader of the fused observations, and the site tables written. `models`:
+    {sensor: model_json}; `snapshot`: the DuckLake snapshot the run read."""
     lo = min(w[0] for w in windows.values())
     hi = max(w[1] for w in windows.values())
     site_events = _site_events()
     lo, view, reader = site_events.plan(con, tracks, lo, hi, M, incremental,
-                                        lambda a, b: _read_obs(con, a, b, image=True))
-    counts = site_events.write(con, view, run_id)
+                                        lambda a, b: _read_obs(con, a, b, image=True), models=models)
+    counts = site_events.write(con, view, run_id, snapshot=snapshot)
     return {s: (lo, hi) for s in windows}, view.tracks, reader, counts
 
 

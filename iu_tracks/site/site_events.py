@@ -202,15 +202,15 @@ def _kept_links(con, inside: set, todo: set, redo: pd.DataFrame | None, everythi
 
 
 def associate_read(con, obs: pd.DataFrame, tracks: pd.DataFrame, read_lo: int, read_hi: int,
-                   params: AssociationParams) -> SiteView:
+                   params: AssociationParams, models: dict | None = None) -> SiteView:
     """Associate the tracks `obs` holds whole (read over [read_lo, read_hi]); every other link is
     the stored one. `tracks`: the sensor (linked) tracks (runner._read_tracks). Only the site
     tracks with a member in the read (or a member gone) are computed again (`_redone`); the
-    others are the stored ones, unchanged."""
+    others are the stored ones, unchanged. `models`: {sensor: model_json} (None: read here)."""
     sensor_of = tracks.set_index("track_id")["sensor"]
     cls_of = tracks.set_index("track_id")["class"]
     sec, row = per_second(obs, sensor_of, cls_of)
-    sec = add_covariance(con, sec, params)
+    sec = add_covariance(con, sec, params, models)
     whole = tracks[(tracks["t_start_ns"] >= read_lo) & ((read_hi == POS) | (tracks["t_end_ns"] <= read_hi))]
     inside = set(whole["track_id"])
     mine = sec[isin(sec["track"], inside)]
@@ -354,10 +354,11 @@ def read_bounds(tracks: pd.DataFrame, lo: int, hi: int, margin_ns: int, params: 
     return L, R
 
 
-def write(con, view: SiteView, run_id: str, params: AssociationParams = AssociationParams()) -> dict:
-    """Store the view's site tracks and links (inside extract's transaction): they replace the
-    stored site tracks they were computed for (`view.redo`; None: every one); the rest stay."""
-    ensure_tables(con)
+def write(con, view: SiteView, run_id: str, params: AssociationParams = AssociationParams(),
+          snapshot: int | None = None) -> dict:
+    """Store the view's site tracks and links (inside extract's transaction, after `plan` made
+    the tables): they replace the stored site tracks they were computed for (`view.redo`; None:
+    every one); the rest stay. `snapshot`: the DuckLake snapshot the run read (None: read here)."""
     rows = view.rows.assign(run_id=run_id)
     lk = view.links.assign(run_id=run_id,
                            t_start=pd.to_datetime(view.links["t0_s"].astype("int64"), unit="s", utc=True),
@@ -385,7 +386,7 @@ def write(con, view: SiteView, run_id: str, params: AssociationParams = Associat
                 ["associate-" + run_id, now, now, json.dumps({**details, "in_extract": True,
                                                          "recomputed": int(len(view.rows)),
                                                          "stored_read": n_stored,
-                                                         "fingerprint": _fingerprint(con, params)})])
+                                                         "fingerprint": _fingerprint(con, params, snapshot)})])
     return details
 
 
@@ -411,17 +412,18 @@ def stored_counts(con) -> dict:
 
 
 def plan(con, tracks: pd.DataFrame, lo: int, hi: int, margin_ns: int, incremental: bool, read,
-         params: AssociationParams = AssociationParams()):
+         params: AssociationParams = AssociationParams(), models: dict | None = None):
     """The site run of the window [lo, hi): (lo, view, reader). `read(L, R)` reads the observations
     (with u_px, v_px) once; an incremental run whose association changes a site track that began
     before lo moves lo back to it and reads again (at most a few times, then from the start).
     `reader(L, R)` gives the fused observations of [L, R] on site tracks (a read beyond the first
-    is read and fused again, with the same site tracks)."""
+    is read and fused again, with the same site tracks). `models`: {sensor: model_json} of the
+    store's sensors where the caller read them (None: read here)."""
     ensure_tables(con)
     for attempt in range(4):
         L, R = read_bounds(tracks, lo, hi, margin_ns, params)
         obs = read(L, R)
-        view = associate_read(con, obs, tracks, L, R, params)
+        view = associate_read(con, obs, tracks, L, R, params, models)
         if not incremental or lo == NEG:
             break
         c = changed_start(con, view)
@@ -436,7 +438,7 @@ def plan(con, tracks: pd.DataFrame, lo: int, hi: int, margin_ns: int, incrementa
             return fused[(t >= a) & (t <= b)].reset_index(drop=True)
         more = read(a, b)
         sec, row = per_second(more, tracks.set_index("track_id")["sensor"], tracks.set_index("track_id")["class"])
-        return fuse(more, dataclasses.replace(view, sec=add_covariance(con, sec, params), row=row))
+        return fuse(more, dataclasses.replace(view, sec=add_covariance(con, sec, params, models), row=row))
 
     return lo, view, reader
 

@@ -48,10 +48,12 @@ def read_per_second(con) -> pd.DataFrame:
     """).fetch_df()
 
 
-def add_covariance(con, sec: pd.DataFrame, params: AssociationParams) -> pd.DataFrame:
+def add_covariance(con, sec: pd.DataFrame, params: AssociationParams, models: dict | None = None) -> pd.DataFrame:
     """sec with cxx, cxy, cyy (m^2): each sensor's model Jacobian at the image point, or
-    ground_sigma_m for a sensor without one (or a second without an image point)."""
-    stored = dict(con.execute("SELECT name, model_json FROM sensors").fetchall()) if len(sec) else {}
+    ground_sigma_m for a sensor without one (or a second without an image point). `models`:
+    {sensor: model_json} of the store's sensors where the caller has them (None: read on `con`)."""
+    stored = models if models is not None else (
+        dict(con.execute("SELECT name, model_json FROM sensors").fetchall()) if len(sec) else {})
     cov = np.full((len(sec), 3), np.nan)
     uv_all, s_all = sec[["u", "v"]].to_numpy(float), sec["s"].to_numpy(np.int64)
     for name, idx in sec.groupby("sensor").indices.items():
@@ -130,12 +132,14 @@ def site_track_rows(mem: pd.DataFrame, links: pd.DataFrame, intervals: pd.DataFr
     return rows, lk
 
 
-def _fingerprint(con, params: AssociationParams) -> str:
-    """What the association reads, in short: the store's snapshot it reads and the parameters
-    (not a hash of every track: that grows with the store's history)."""
+def _fingerprint(con, params: AssociationParams, snap: int | None = None) -> str:
+    """What the association reads, in short: the store's snapshot it reads (`snap` where the
+    caller read it) and the parameters (not a hash of every track: that grows with the store's
+    history)."""
     from ..store import CATALOG
 
-    snap = con.execute(f"SELECT id FROM ducklake_current_snapshot('{CATALOG}')").fetchone()[0]
+    if snap is None:
+        snap = con.execute(f"SELECT id FROM ducklake_current_snapshot('{CATALOG}')").fetchone()[0]
     return f"snapshot:{snap}:{params!r}"
 
 
