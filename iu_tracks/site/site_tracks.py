@@ -109,27 +109,43 @@ def site_track_rows(mem: pd.DataFrame, links: pd.DataFrame, intervals: pd.DataFr
     """The site_tracks rows (and the links, named by their site track) from the association."""
     from .groups import group_bounds, group_classes
 
-    m = mem.merge(intervals[["track", "t_start", "t_end", "first_ns"]], on="track")
-    m = m.sort_values(["g", "first_ns", "track"]).reset_index(drop=True)  # each site track's members in order
+    m = _with_intervals(mem, intervals)
+    # each site track's members in order (g, first sample, id): one lexsort of integer keys
+    order = np.lexsort((pd.factorize(m["track"], sort=True)[0], m["first_ns"].to_numpy(np.int64), m["g"].to_numpy()))
+    m = m.take(order).reset_index(drop=True)
     start, end = group_bounds(m["g"].to_numpy())
     track, sensor = m["track"].tolist(), m["sensor"].tolist()
     ids = ["|".join(track[a:b]) for a, b in zip(start, end)]  # (site_track_names)
-    m["site_track_id"] = np.repeat(np.asarray(ids, dtype=object), end - start)
-    lk = links.assign(site_track_id=links["track_a"].map(pd.Series(m["site_track_id"].to_numpy(), index=track)))
-    score = lk.groupby("site_track_id")["score"].min()
+    gi = np.repeat(np.arange(len(ids)), end - start)  # each member's site track, by position
+    at = pd.Index(track).get_indexer(links["track_a"])  # each link's track_a's member row (-1: none)
+    lk = links.assign(site_track_id=pd.Series(np.asarray(ids + [np.nan], dtype=object)[np.where(at >= 0, gi[at], -1)],
+                                              index=links.index, dtype=m["track"].dtype))
+    best = np.full(len(ids), np.inf)  # the least score of each site track's links (NaN skipped; none: 1)
+    np.fmin.at(best, gi[at[at >= 0]], links["score"].to_numpy(float)[at >= 0])
     member = [{"track_id": a, "sensor": b, "t_start": c, "t_end": d}
               for a, b, c, d in zip(track, sensor, m["t_start"], m["t_end"])]
-    g = m.groupby("g", sort=True)  # (m is sorted by g: the groups in the order of start)
+    last = np.lexsort((m["t_end"].array.asi8, gi))[end - 1] if len(ids) else end  # the latest end of each
     rows = pd.DataFrame({
         "site_track_id": pd.Series(ids, dtype=m["track"].dtype if len(ids) else object),
         "class": group_classes(m).reindex(m["g"].to_numpy()[start]).to_numpy(),
-        "t_start": g["t_start"].min().reset_index(drop=True), "t_end": g["t_end"].max().reset_index(drop=True),
+        "t_start": m["t_start"].iloc[start].reset_index(drop=True),  # (the first member's: sorted by start)
+        "t_end": m["t_end"].iloc[last].reset_index(drop=True),
         "n_members": end - start,
         "sensors": [sorted(set(sensor[a:b])) for a, b in zip(start, end)],
         "members": [member[a:b] for a, b in zip(start, end)],
     })
-    rows["score"] = score.reindex(ids).fillna(1.0).to_numpy()
+    rows["score"] = np.where(np.isinf(best), 1.0, best)
     return rows, lk
+
+
+def _with_intervals(mem: pd.DataFrame, intervals: pd.DataFrame) -> pd.DataFrame:
+    """mem with its tracks' t_start, t_end and first_ns (`intervals`, one row per track): side by
+    side where both list the same tracks in the same order (extract's), else by a merge."""
+    iv = intervals[["track", "t_start", "t_end", "first_ns"]]
+    if len(iv) == len(mem) and bool((iv["track"].to_numpy(object) == mem["track"].to_numpy(object)).all()):
+        return mem.assign(**{c: iv[c].to_numpy() if c == "first_ns" else iv[c].set_axis(mem.index)
+                             for c in ("t_start", "t_end", "first_ns")})
+    return mem.merge(iv, on="track")
 
 
 def _fingerprint(con, params: AssociationParams, snap: int | None = None) -> str:
