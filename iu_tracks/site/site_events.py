@@ -258,18 +258,21 @@ def _engine_tracks(tracks: pd.DataFrame, site_of: pd.Series, rows: pd.DataFrame,
     """The engine's tracks, one per site track (computed, or `kept`: the stored membership of
     those kept as stored): class, its first member's sensor and the extent of its members,
     sorted by id. The site tracks are those of `site_of` (every track it maps)."""
-    mine = tracks[isin(tracks["track_id"], site_of.index)]
-    ext = mine.assign(site=mine["track_id"].map(site_of).to_numpy()).groupby("site").agg(
-        t_start_ns=("t_start_ns", "min"), t_end_ns=("t_end_ns", "max"))
+    pos = pd.Index(site_of.index).get_indexer(tracks["track_id"])  # each track's row in site_of (-1: none)
+    on = pos >= 0
+    code, names = pd.factorize(site_of.to_numpy()[pos[on]])  # the site tracks' extents by integer codes
+    lo, hi = np.full(len(names), POS), np.full(len(names), NEG)
+    np.minimum.at(lo, code, tracks["t_start_ns"].to_numpy(np.int64)[on])
+    np.maximum.at(hi, code, tracks["t_end_ns"].to_numpy(np.int64)[on])
     head = pd.DataFrame({"site_track_id": rows["site_track_id"].to_numpy(),
                          "sensor": [ms[0]["sensor"] for ms in rows["members"]], "class": rows["class"].to_numpy()})
     if kept is not None:
         kept = kept.loc[kept["head"].to_numpy(bool), ["site_track_id", "sensor", "class"]]
         head = pd.concat([x for x in (head, kept) if len(x)] or [head], ignore_index=True)
     sid = head["site_track_id"].to_numpy()
+    at = pd.Index(names).get_indexer(sid)  # (every site track has a member in `tracks`)
     eng = pd.DataFrame({"track_id": sid, "sensor": head["sensor"].to_numpy(), "class": head["class"].to_numpy(),
-                        "t_start_ns": ext["t_start_ns"].reindex(sid).to_numpy(np.int64),
-                        "t_end_ns": ext["t_end_ns"].reindex(sid).to_numpy(np.int64)})
+                        "t_start_ns": lo[at], "t_end_ns": hi[at]})
     return eng.sort_values("track_id", kind="stable").reset_index(drop=True)
 
 
