@@ -259,8 +259,9 @@ def track_spans(sec: pd.DataFrame) -> pd.DataFrame:
     start = np.flatnonzero(np.r_[True, ts[1:] != ts[:-1]]) if len(ts) else np.zeros(0, np.intp)
     fi, li = order[start], order[np.r_[start[1:], len(ts)].astype(np.intp) - 1]
 
-    def at(c, rows):
-        return sec[c].iloc[rows].reset_index(drop=True)
+    def at(c, rows):  # (a numpy column by numpy's take: no pandas Series made of each)
+        col = sec[c]
+        return col.to_numpy()[rows] if isinstance(col.dtype, np.dtype) else col.iloc[rows].reset_index(drop=True)
 
     out = {"track": at("track", fi), "sensor": at("sensor", fi), "cls": at("cls", fi),
            "t0": at("s", fi), "t1": at("s", li)}
