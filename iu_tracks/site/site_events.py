@@ -362,10 +362,6 @@ def write(con, view: SiteView, run_id: str, params: AssociationParams = Associat
     """Store the view's site tracks and links (inside extract's transaction, after `plan` made
     the tables): they replace the stored site tracks they were computed for (`view.redo`; None:
     every one); the rest stay. `snapshot`: the DuckLake snapshot the run read (None: read here)."""
-    rows = view.rows.assign(run_id=run_id)
-    lk = view.links.assign(run_id=run_id,
-                           t_start=pd.to_datetime(view.links["t0_s"].astype("int64"), unit="s", utc=True),
-                           t_end=pd.to_datetime(view.links["t1_s"].astype("int64"), unit="s", utc=True))
     n_stored = view.n_stored_read
     if view.redo is None:
         (n,) = con.execute("DELETE FROM site_tracks").fetchone()
@@ -376,11 +372,10 @@ def write(con, view: SiteView, run_id: str, params: AssociationParams = Associat
         for table in ("site_tracks", "site_track_links"):
             con.execute(f"DELETE FROM {table} WHERE site_track_id IN (SELECT site_track_id FROM _redo)")
         con.unregister("_redo")
-    for table, df in (("site_tracks", rows), ("site_track_links", lk)):
-        cols = [c for c, _, _ in TABLES[table]]
+    for table, df in (("site_tracks", view.rows), ("site_track_links", view.links)):
         if len(df):  # as Arrow: DuckDB reads the members' structs without looking at Python objects
-            con.register("_site_rows", pa.Table.from_pandas(df[cols], preserve_index=False))
-            con.execute(f"INSERT INTO {table} SELECT {', '.join(cols)} FROM _site_rows")
+            con.register("_site_rows", _arrow(df, table, run_id))
+            con.execute(f"INSERT INTO {table} SELECT {', '.join(c for c, _, _ in TABLES[table])} FROM _site_rows")
             con.unregister("_site_rows")
     details = view.counts() if view.redo is None else _counts_after(con, view)
     now = datetime.now(timezone.utc)
@@ -391,6 +386,23 @@ def write(con, view: SiteView, run_id: str, params: AssociationParams = Associat
                                                          "stored_read": n_stored,
                                                          "fingerprint": _fingerprint(con, params, snapshot)})])
     return details
+
+
+def _arrow(df: pd.DataFrame, table: str, run_id: str) -> pa.Table:
+    """The rows of a site table (its columns in order) as Arrow, column by column (pandas'
+    from_pandas, and the links' times through pandas' to_datetime, cost more than the INSERT):
+    the links' t_start and t_end from their whole seconds t0_s and t1_s."""
+    us = pa.timestamp("us", tz="UTC")
+    out = {}
+    for c, _, _ in TABLES[table]:
+        if c == "run_id":
+            out[c] = pa.array([run_id] * len(df), pa.string())
+        elif table == "site_track_links" and c in ("t_start", "t_end"):
+            s = np.asarray(df["t0_s" if c == "t_start" else "t1_s"], dtype=np.int64)
+            out[c] = pa.array(s * 1_000_000, pa.int64()).cast(us)
+        else:
+            out[c] = pa.array(df[c], from_pandas=True)
+    return pa.table(out)
 
 
 def _counts_after(con, view: SiteView) -> dict:
