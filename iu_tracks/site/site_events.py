@@ -207,13 +207,12 @@ def associate_read(con, obs: pd.DataFrame, tracks: pd.DataFrame, read_lo: int, r
     the stored one. `tracks`: the sensor (linked) tracks (runner._read_tracks). Only the site
     tracks with a member in the read (or a member gone) are computed again (`_redone`); the
     others are the stored ones, unchanged. `models`: {sensor: model_json} (None: read here)."""
-    sensor_of = tracks.set_index("track_id")["sensor"]
-    cls_of = tracks.set_index("track_id")["class"]
-    sec, row = per_second(obs, sensor_of, cls_of)
+    by_id = tracks.set_index("track_id")
+    sec, row = per_second(obs, by_id["sensor"], by_id["class"])
     sec = add_covariance(con, sec, params, models)
     whole = tracks[(tracks["t_start_ns"] >= read_lo) & ((read_hi == POS) | (tracks["t_end_ns"] <= read_hi))]
     inside = set(whole["track_id"])
-    mine = sec[isin(sec["track"], inside)]
+    mine = sec if len(whole) == len(tracks) else sec[isin(sec["track"], inside)]  # (every track whole: all)
     if len(mine):
         _, new = associate(mine.drop(columns=["u", "v"]), params, membership=False)
     else:
