@@ -25,6 +25,7 @@ track with one member keeps that member's id.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -112,6 +113,12 @@ def position_covariance(model, uv_px: np.ndarray, t_ns: np.ndarray | None, param
     return out
 
 
+@functools.lru_cache(maxsize=8)
+def _gate2(p: float):
+    """chi2.ppf(p, 2), once per p (scipy's distributions cost ~0.1-0.2 ms a call)."""
+    return chi2.ppf(p, 2)
+
+
 def _assign(edges: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
     """One-to-one choice among weighted edges (columns a, b, cost): linear_sum_assignment per
     connected group (a group of one edge is taken as it is, without a solver call)."""
@@ -159,7 +166,7 @@ def overlap_candidates(sec: pd.DataFrame, params: AssociationParams) -> pd.DataF
         # a pair is a candidate only where it is within the one-second gate at some second
         cxx, cxy, cyy = (sec[k].to_numpy(float) for k in ("cxx", "cxy", "cyy"))
         d2 = _mahal2(x[i] - x[j], y[i] - y[j], cxx[i] + cxx[j], cxy[i] + cxy[j], cyy[i] + cyy[j])
-        i, j = i[d2 <= chi2.ppf(params.p_gate, 2)], j[d2 <= chi2.ppf(params.p_gate, 2)]
+        i, j = i[d2 <= _gate2(params.p_gate)], j[d2 <= _gate2(params.p_gate)]
     track = sec["track"].to_numpy()
     return pd.DataFrame({"track_a": track[i], "track_b": track[j]}).drop_duplicates().reset_index(drop=True)
 
@@ -290,7 +297,7 @@ def _reach_m(ends: pd.DataFrame, starts: pd.DataFrame, params: AssociationParams
     travel_speed_factor (|v_e| + |v_s|) dt + travel_slack_m, with |dt| at most each end's own
     `gap_limit_s` (a hand-off's limit, of its faster end, is at most either end's). NaN where a
     state is missing (such a hand-off passes neither gate)."""
-    g = chi2.ppf(params.p_gate, 2)
+    g = _gate2(params.p_gate)
     out = []
     for df, k in ((ends, "1"), (starts, "0")):
         v = np.hypot(df[f"vx_{k}"].to_numpy(float), df[f"vy_{k}"].to_numpy(float))
@@ -408,7 +415,7 @@ def _handoff_scores(m: dict, dt: np.ndarray, params: AssociationParams) -> dict:
     d2 = (d2[0] + d2[1]) / 2.0
     distance = np.hypot(m["x_0_s"] - m["x_1_e"], m["y_0_s"] - m["y_1_e"])
     speed = np.maximum(np.hypot(m["vx_1_e"], m["vy_1_e"]), np.hypot(m["vx_0_s"], m["vy_0_s"]))
-    gate = chi2.ppf(params.p_gate, 2)
+    gate = _gate2(params.p_gate)
     cv_ok = d2 <= gate
     travel_ok = distance <= params.travel_speed_factor * speed * np.clip(dt, 0, None) + params.travel_slack_m
     cost = np.minimum(d2, gate) + 0.25 * (logdet[0] + logdet[1])
