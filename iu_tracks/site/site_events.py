@@ -318,6 +318,7 @@ def fuse(obs: pd.DataFrame, view: SiteView) -> pd.DataFrame:
     key = code[view.row]  # observation i's track is sec row row[i]'s
     order = _site_order(key, obs["t_ns"].to_numpy(np.int64))
     ro = view.row[order]
+    dx, dy = dx[ro], dy[ro]  # each observation's move, gathered once for both of its columns
     move = {"x_m": dx, "x_smooth_m": dx, "y_m": dy, "y_smooth_m": dy}
     out = {}
     for c in obs.columns:  # each column taken once, in the new order
@@ -328,7 +329,7 @@ def fuse(obs: pd.DataFrame, view: SiteView) -> pd.DataFrame:
             continue
         col = obs[c]
         v = col.to_numpy()[order] if isinstance(col.dtype, np.dtype) else col.array.take(order)
-        out[c] = v + move[c][ro] if c in move else v
+        out[c] = v + move[c] if c in move else v
     return pd.DataFrame(out, copy=False)
 
 
