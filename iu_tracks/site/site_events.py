@@ -202,18 +202,17 @@ def _kept_links(con, inside: set, todo: set, redo: pd.DataFrame | None, everythi
 
 
 def associate_read(con, obs: pd.DataFrame, tracks: pd.DataFrame, read_lo: int, read_hi: int,
-                   params: AssociationParams) -> SiteView:
+                   params: AssociationParams, models: dict | None = None) -> SiteView:
     """Associate the tracks `obs` holds whole (read over [read_lo, read_hi]); every other link is
     the stored one. `tracks`: the sensor (linked) tracks (runner._read_tracks). Only the site
     tracks with a member in the read (or a member gone) are computed again (`_redone`); the
-    others are the stored ones, unchanged."""
-    sensor_of = tracks.set_index("track_id")["sensor"]
-    cls_of = tracks.set_index("track_id")["class"]
-    sec, row = per_second(obs, sensor_of, cls_of)
-    sec = add_covariance(con, sec, params)
+    others are the stored ones, unchanged. `models`: {sensor: model_json} (None: read here)."""
+    by_id = tracks.set_index("track_id")
+    sec, row = per_second(obs, by_id["sensor"], by_id["class"])
+    sec = add_covariance(con, sec, params, models)
     whole = tracks[(tracks["t_start_ns"] >= read_lo) & ((read_hi == POS) | (tracks["t_end_ns"] <= read_hi))]
     inside = set(whole["track_id"])
-    mine = sec[isin(sec["track"], inside)]
+    mine = sec if len(whole) == len(tracks) else sec[isin(sec["track"], inside)]  # (every track whole: all)
     if len(mine):
         _, new = associate(mine.drop(columns=["u", "v"]), params, membership=False)
     else:
@@ -258,18 +257,21 @@ def _engine_tracks(tracks: pd.DataFrame, site_of: pd.Series, rows: pd.DataFrame,
     """The engine's tracks, one per site track (computed, or `kept`: the stored membership of
     those kept as stored): class, its first member's sensor and the extent of its members,
     sorted by id. The site tracks are those of `site_of` (every track it maps)."""
-    mine = tracks[isin(tracks["track_id"], site_of.index)]
-    ext = mine.assign(site=mine["track_id"].map(site_of).to_numpy()).groupby("site").agg(
-        t_start_ns=("t_start_ns", "min"), t_end_ns=("t_end_ns", "max"))
+    pos = pd.Index(site_of.index).get_indexer(tracks["track_id"])  # each track's row in site_of (-1: none)
+    on = pos >= 0
+    code, names = pd.factorize(site_of.to_numpy()[pos[on]])  # the site tracks' extents by integer codes
+    lo, hi = np.full(len(names), POS), np.full(len(names), NEG)
+    np.minimum.at(lo, code, tracks["t_start_ns"].to_numpy(np.int64)[on])
+    np.maximum.at(hi, code, tracks["t_end_ns"].to_numpy(np.int64)[on])
     head = pd.DataFrame({"site_track_id": rows["site_track_id"].to_numpy(),
                          "sensor": [ms[0]["sensor"] for ms in rows["members"]], "class": rows["class"].to_numpy()})
     if kept is not None:
         kept = kept.loc[kept["head"].to_numpy(bool), ["site_track_id", "sensor", "class"]]
         head = pd.concat([x for x in (head, kept) if len(x)] or [head], ignore_index=True)
     sid = head["site_track_id"].to_numpy()
+    at = pd.Index(names).get_indexer(sid)  # (every site track has a member in `tracks`)
     eng = pd.DataFrame({"track_id": sid, "sensor": head["sensor"].to_numpy(), "class": head["class"].to_numpy(),
-                        "t_start_ns": ext["t_start_ns"].reindex(sid).to_numpy(np.int64),
-                        "t_end_ns": ext["t_end_ns"].reindex(sid).to_numpy(np.int64)})
+                        "t_start_ns": lo[at], "t_end_ns": hi[at]})
     return eng.sort_values("track_id", kind="stable").reset_index(drop=True)
 
 
@@ -316,6 +318,7 @@ def fuse(obs: pd.DataFrame, view: SiteView) -> pd.DataFrame:
     key = code[view.row]  # observation i's track is sec row row[i]'s
     order = _site_order(key, obs["t_ns"].to_numpy(np.int64))
     ro = view.row[order]
+    dx, dy = dx[ro], dy[ro]  # each observation's move, gathered once for both of its columns
     move = {"x_m": dx, "x_smooth_m": dx, "y_m": dy, "y_smooth_m": dy}
     out = {}
     for c in obs.columns:  # each column taken once, in the new order
@@ -326,7 +329,7 @@ def fuse(obs: pd.DataFrame, view: SiteView) -> pd.DataFrame:
             continue
         col = obs[c]
         v = col.to_numpy()[order] if isinstance(col.dtype, np.dtype) else col.array.take(order)
-        out[c] = v + move[c][ro] if c in move else v
+        out[c] = v + move[c] if c in move else v
     return pd.DataFrame(out, copy=False)
 
 
@@ -354,14 +357,11 @@ def read_bounds(tracks: pd.DataFrame, lo: int, hi: int, margin_ns: int, params: 
     return L, R
 
 
-def write(con, view: SiteView, run_id: str, params: AssociationParams = AssociationParams()) -> dict:
-    """Store the view's site tracks and links (inside extract's transaction): they replace the
-    stored site tracks they were computed for (`view.redo`; None: every one); the rest stay."""
-    ensure_tables(con)
-    rows = view.rows.assign(run_id=run_id)
-    lk = view.links.assign(run_id=run_id,
-                           t_start=pd.to_datetime(view.links["t0_s"].astype("int64"), unit="s", utc=True),
-                           t_end=pd.to_datetime(view.links["t1_s"].astype("int64"), unit="s", utc=True))
+def write(con, view: SiteView, run_id: str, params: AssociationParams = AssociationParams(),
+          snapshot: int | None = None) -> dict:
+    """Store the view's site tracks and links (inside extract's transaction, after `plan` made
+    the tables): they replace the stored site tracks they were computed for (`view.redo`; None:
+    every one); the rest stay. `snapshot`: the DuckLake snapshot the run read (None: read here)."""
     n_stored = view.n_stored_read
     if view.redo is None:
         (n,) = con.execute("DELETE FROM site_tracks").fetchone()
@@ -372,11 +372,10 @@ def write(con, view: SiteView, run_id: str, params: AssociationParams = Associat
         for table in ("site_tracks", "site_track_links"):
             con.execute(f"DELETE FROM {table} WHERE site_track_id IN (SELECT site_track_id FROM _redo)")
         con.unregister("_redo")
-    for table, df in (("site_tracks", rows), ("site_track_links", lk)):
-        cols = [c for c, _, _ in TABLES[table]]
+    for table, df in (("site_tracks", view.rows), ("site_track_links", view.links)):
         if len(df):  # as Arrow: DuckDB reads the members' structs without looking at Python objects
-            con.register("_site_rows", pa.Table.from_pandas(df[cols], preserve_index=False))
-            con.execute(f"INSERT INTO {table} SELECT {', '.join(cols)} FROM _site_rows")
+            con.register("_site_rows", _arrow(df, table, run_id))
+            con.execute(f"INSERT INTO {table} SELECT {', '.join(c for c, _, _ in TABLES[table])} FROM _site_rows")
             con.unregister("_site_rows")
     details = view.counts() if view.redo is None else _counts_after(con, view)
     now = datetime.now(timezone.utc)
@@ -385,8 +384,25 @@ def write(con, view: SiteView, run_id: str, params: AssociationParams = Associat
                 ["associate-" + run_id, now, now, json.dumps({**details, "in_extract": True,
                                                          "recomputed": int(len(view.rows)),
                                                          "stored_read": n_stored,
-                                                         "fingerprint": _fingerprint(con, params)})])
+                                                         "fingerprint": _fingerprint(con, params, snapshot)})])
     return details
+
+
+def _arrow(df: pd.DataFrame, table: str, run_id: str) -> pa.Table:
+    """The rows of a site table (its columns in order) as Arrow, column by column (pandas'
+    from_pandas, and the links' times through pandas' to_datetime, cost more than the INSERT):
+    the links' t_start and t_end from their whole seconds t0_s and t1_s."""
+    us = pa.timestamp("us", tz="UTC")
+    out = {}
+    for c, _, _ in TABLES[table]:
+        if c == "run_id":
+            out[c] = pa.array([run_id] * len(df), pa.string())
+        elif table == "site_track_links" and c in ("t_start", "t_end"):
+            s = np.asarray(df["t0_s" if c == "t_start" else "t1_s"], dtype=np.int64)
+            out[c] = pa.array(s * 1_000_000, pa.int64()).cast(us)
+        else:
+            out[c] = pa.array(df[c], from_pandas=True)
+    return pa.table(out)
 
 
 def _counts_after(con, view: SiteView) -> dict:
@@ -411,17 +427,18 @@ def stored_counts(con) -> dict:
 
 
 def plan(con, tracks: pd.DataFrame, lo: int, hi: int, margin_ns: int, incremental: bool, read,
-         params: AssociationParams = AssociationParams()):
+         params: AssociationParams = AssociationParams(), models: dict | None = None):
     """The site run of the window [lo, hi): (lo, view, reader). `read(L, R)` reads the observations
     (with u_px, v_px) once; an incremental run whose association changes a site track that began
     before lo moves lo back to it and reads again (at most a few times, then from the start).
     `reader(L, R)` gives the fused observations of [L, R] on site tracks (a read beyond the first
-    is read and fused again, with the same site tracks)."""
+    is read and fused again, with the same site tracks). `models`: {sensor: model_json} of the
+    store's sensors where the caller read them (None: read here)."""
     ensure_tables(con)
     for attempt in range(4):
         L, R = read_bounds(tracks, lo, hi, margin_ns, params)
         obs = read(L, R)
-        view = associate_read(con, obs, tracks, L, R, params)
+        view = associate_read(con, obs, tracks, L, R, params, models)
         if not incremental or lo == NEG:
             break
         c = changed_start(con, view)
@@ -436,7 +453,7 @@ def plan(con, tracks: pd.DataFrame, lo: int, hi: int, margin_ns: int, incrementa
             return fused[(t >= a) & (t <= b)].reset_index(drop=True)
         more = read(a, b)
         sec, row = per_second(more, tracks.set_index("track_id")["sensor"], tracks.set_index("track_id")["class"])
-        return fuse(more, dataclasses.replace(view, sec=add_covariance(con, sec, params), row=row))
+        return fuse(more, dataclasses.replace(view, sec=add_covariance(con, sec, params, models), row=row))
 
     return lo, view, reader
 
