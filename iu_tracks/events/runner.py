@@ -291,8 +291,8 @@ def _record_run(con, run_id, started, rules, ev, active, extents, safe, details)
 
 
 def _site_events():
-    """iu_tracks.site.site_events, imported when a run makes site tracks: it brings scipy (about
-    0.5-1 s of start-up) that a one-sensor extract never uses."""
+    """iu_tracks.site.site_events, imported when a run makes site tracks (a one-sensor extract
+    never uses it; it no longer brings scipy's packages: iu_tracks.numeric)."""
     from ..site import site_events
 
     return site_events
