@@ -37,7 +37,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from iu_tracks.errors import ConfigError, InputError
-from iu_tracks.smooth_core import _Core, _head
+from iu_tracks.smooth_core import _Core
+from iu_tracks.smooth_head import _head
 from iu_tracks.textfiles import params_from_table
 
 __all__ = ["SmoothParams", "Smoothed", "smooth_tracks", "speed_heading"]
