@@ -187,19 +187,24 @@ def _column(df: pd.DataFrame, name: str, what: str) -> pd.Series:
 
 
 def _track_starts(col: pd.Series) -> np.ndarray:
-    """First-row mask of each run of equal track ids (Arrow-backed strings compared in Arrow)."""
+    """First-row mask of each run of equal track ids (a Categorical's codes compared, Arrow-backed
+    strings in Arrow)."""
     n = len(col)
     if col.isna().any():
         i = int(np.flatnonzero(col.isna().to_numpy())[0])
         raise InputError(f"obs row {i} has no track_id")
     if n < 2:
         return np.ones(n, bool)
+    m = np.empty(n, bool)
+    m[0] = True
+    if isinstance(col.dtype, pd.CategoricalDtype):  # (unique categories: equal codes, equal ids)
+        codes = col.cat.codes.to_numpy()
+        np.not_equal(codes[1:], codes[:-1], out=m[1:])
+        return m
     try:
         arr = pa.array(col, from_pandas=True)
     except (pa.ArrowInvalid, pa.ArrowTypeError):
         arr = None
-    m = np.empty(n, bool)
-    m[0] = True
     if arr is not None and (pa.types.is_string(arr.type) or pa.types.is_large_string(arr.type)):
         m[1:] = pc.not_equal(arr.slice(1), arr.slice(0, n - 1)).to_numpy(zero_copy_only=False)
     else:

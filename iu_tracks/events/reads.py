@@ -87,7 +87,8 @@ def without_position(con) -> int:
 
 def read_obs(con, lo_ns: int, hi_ns: int, image: bool = False) -> pd.DataFrame:
     """Observations with a ground position in [lo, hi], fragments mapped onto linked ids (with
-    `image`, their image points too: the association's georegistration covariance)."""
+    `image`, their image points too: the association's georegistration covariance). The linked
+    ids are a Categorical of the sorted ids (Arrow strings with `image`)."""
     import pandas as pd
     import pyarrow as pa
     import pyarrow.compute as pc
@@ -124,7 +125,11 @@ def read_obs(con, lo_ns: int, hi_ns: int, image: bool = False) -> pd.DataFrame:
     # (the timestamps as Arrow's, to ns in one cast: DuckDB's epoch_ns per row cost 0.02 s more)
     t = table.column("t").cast(pa.timestamp("ns", "UTC")).cast(pa.int64()).to_numpy()
     code, t, values = _arranged(code, t, [table.column(c) for c in numbers])
-    cols = {"track_id": pd.arrays.ArrowExtensionArray(pc.take(lids, pa.array(code))), "t_ns": t}
+    if image:  # (the association factorizes the ids itself: iu_tracks.site.site_events)
+        track_id = pd.arrays.ArrowExtensionArray(pc.take(lids, pa.array(code)))
+    else:  # the sorted ids and each row's code, not a string per row (the engine compares codes)
+        track_id = pd.Categorical.from_codes(code, pd.Index(lids.to_pylist(), dtype=object))
+    cols = {"track_id": track_id, "t_ns": t}
     cols.update(zip(numbers, values))
     return pd.DataFrame(cols, copy=False)  # (copy=False: no block of all the float columns copied)
 
