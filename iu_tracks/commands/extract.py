@@ -52,8 +52,9 @@ def run(args) -> int:
 
     # pandas (0.3 s of imports) on a thread of its own, while this one opens the store and reads
     # the run's bookkeeping: DuckDB works without the GIL (events/reads.py, runner.py: they
-    # import pandas where they use it, first to hand over the tracks)
-    background(importlib.import_module, "pandas")
+    # import pandas where they use it, first to hand over the tracks); then pyarrow.dataset, which
+    # DuckDB imports at the events' insert (0.03 s), while this one reads the observations
+    background(_import, "pandas", "pyarrow.dataset")
     from ..events.runner import run_extract
 
     since = parse_time_ns(args.since) if args.since else None
@@ -91,6 +92,11 @@ def run(args) -> int:
             print(f"site tracks: {site['site_tracks']} ({site['multi_member']} seen by more than one sensor track; "
                   f"{site['overlaps']} overlap links, {site['handoffs']} hand-offs{on})")
     return 0
+
+
+def _import(*names: str) -> None:
+    for name in names:
+        importlib.import_module(name)
 
 
 def fast_exit(args) -> bool:
