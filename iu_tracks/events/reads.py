@@ -15,7 +15,7 @@ if TYPE_CHECKING:
     import pandas as pd
 
 NEG, POS = np.iinfo(np.int64).min, np.iinfo(np.int64).max
-OBS_NUMBERS = ("x_m", "y_m", "x_smooth_m", "y_smooth_m")  # what the engine reads besides id and time
+OBS_NUMBERS = ("x_m", "y_m", "x_smooth_m", "y_smooth_m")  # what the engine's position is made of
 IMAGE_NUMBERS = ("vx_mps", "vy_mps", "u_px", "v_px")  # and the association (iu_tracks.site.site_events)
 
 
@@ -86,9 +86,11 @@ def without_position(con) -> int:
 
 
 def read_obs(con, lo_ns: int, hi_ns: int, image: bool = False) -> pd.DataFrame:
-    """Observations with a ground position in [lo, hi], fragments mapped onto linked ids (with
-    `image`, their image points too: the association's georegistration covariance). The linked
-    ids are a Categorical of the sorted ids (Arrow strings with `image`)."""
+    """Observations with a ground position in [lo, hi], fragments mapped onto linked ids: track_id
+    (a Categorical of the sorted ids), t_ns and the position the engine reads, x_m and y_m (the
+    smoothed one where it is finite, else the measured one: engine._position). With `image`, the
+    association's columns (iu_tracks.site.site_events): track_id as Arrow strings, x_m, y_m,
+    x_smooth_m, y_smooth_m as stored, and the image points (its georegistration covariance)."""
     import pandas as pd
     import pyarrow as pa
     import pyarrow.compute as pc
@@ -124,7 +126,10 @@ def read_obs(con, lo_ns: int, hi_ns: int, image: bool = False) -> pd.DataFrame:
     code = code.to_numpy()
     # (the timestamps as Arrow's, to ns in one cast: DuckDB's epoch_ns per row cost 0.02 s more)
     t = table.column("t").cast(pa.timestamp("ns", "UTC")).cast(pa.int64()).to_numpy()
-    code, t, values = _arranged(code, t, [table.column(c) for c in numbers])
+    columns = [table.column(c) for c in numbers]
+    if not image:  # the engine's positions, two columns to sort, not four
+        numbers, columns = ("x_m", "y_m"), [_position(table, "x"), _position(table, "y")]
+    code, t, values = _arranged(code, t, columns)
     if image:  # (the association factorizes the ids itself: iu_tracks.site.site_events)
         track_id = pd.arrays.ArrowExtensionArray(pc.take(lids, pa.array(code)))
     else:  # the sorted ids and each row's code, not a string per row (the engine compares codes)
@@ -132,6 +137,15 @@ def read_obs(con, lo_ns: int, hi_ns: int, image: bool = False) -> pd.DataFrame:
     cols = {"track_id": track_id, "t_ns": t}
     cols.update(zip(numbers, values))
     return pd.DataFrame(cols, copy=False)  # (copy=False: no block of all the float columns copied)
+
+
+def _position(table, axis: str):
+    """engine._position of an Arrow table's columns: {axis}_smooth_m where it is finite (not NULL,
+    NaN or infinite), else {axis}_m; the same values, bit for bit."""
+    import pyarrow.compute as pc
+
+    smooth = table.column(f"{axis}_smooth_m")
+    return pc.if_else(pc.fill_null(pc.is_finite(smooth), False), smooth, table.column(f"{axis}_m"))
 
 
 def _arranged(code: np.ndarray, t: np.ndarray, columns: list) -> tuple[np.ndarray, np.ndarray, list]:

@@ -39,7 +39,8 @@ def test_sorted_by_tells_rows_out_of_order_after_the_first_ones():
 @pytest.mark.parametrize("interleaved", [True, False])
 def test_read_obs_is_the_linked_rows_with_a_position_by_track_then_time(interleaved):
     """read_obs against its definition, in pandas: rows of known tracks with x_m and y_m, fragments
-    on their linked id, stably sorted by (linked id, time); every value carried bit for bit."""
+    on their linked id, stably sorted by (linked id, time), the position the engine's (the smoothed
+    one where finite, else the measured one); every value carried bit for bit."""
     import duckdb
     import pandas as pd
 
@@ -58,6 +59,8 @@ def test_read_obs_is_the_linked_rows_with_a_position_by_track_then_time(interlea
     obs.loc[rng.random(n) < 0.02, "x_m"] = None
     obs.loc[rng.random(n) < 0.02, "y_m"] = None
     obs.loc[rng.random(n) < 0.05, "x_smooth_m"] = None
+    obs.loc[rng.random(n) < 0.02, "y_smooth_m"] = np.nan  # (stored as NaN, not NULL)
+    obs.loc[rng.random(n) < 0.01, "x_smooth_m"] = -np.inf
     ids = [f"cam:{k:02d}" for k in range(58)]  # (fragments 58 and 59: no track)
     linked = [None if k % 3 or not interleaved else f"cam:{k + 1:02d}" for k in range(58)]  # (else: in order)
     tracks = pd.DataFrame({"track_id": ids, "linked_id": linked})
@@ -73,7 +76,11 @@ def test_read_obs_is_the_linked_rows_with_a_position_by_track_then_time(interlea
     want["track_id"] = want["track_id"].map(lid)
     want["t_ns"] = want["t"].astype("int64") * 1000
     want = want.sort_values(["track_id", "t_ns"], kind="stable")
+    for a in ("x", "y"):
+        s = want[f"{a}_smooth_m"]
+        want[f"{a}_m"] = s.where(np.isfinite(s.to_numpy(float)), want[f"{a}_m"])  # engine._position
     assert got["track_id"].tolist() == want["track_id"].tolist()
-    for c in ("t_ns", "x_m", "y_m", "x_smooth_m", "y_smooth_m"):
+    assert list(got.columns) == ["track_id", "t_ns", "x_m", "y_m"]
+    for c in ("t_ns", "x_m", "y_m"):
         a, b = got[c].to_numpy(), want[c].to_numpy()
         assert np.array_equal(a.view(np.int64), b.astype(a.dtype).view(np.int64)), c
