@@ -93,7 +93,9 @@ def _summaries(con, sensor: str, stored: pd.DataFrame, new: pd.DataFrame | None,
         whole = (m["t_start_ns"].astype("Int64") == m["t_start_ns_stored"]) & \
             (m["t_end_ns"].astype("Int64") == m["t_end_ns_stored"])
         ok_new = m.loc[whole.fillna(False).to_numpy(), list(new.columns)]
-    need = stored[~stored["track_id"].isin(set(ok_new["fragment_id"].tolist()) if len(ok_new) else set())]
+    have = set(ok_new["fragment_id"].tolist()) if len(ok_new) else set()
+    # (a list of the ids: an Arrow-backed column's isin makes an Arrow scalar of every value asked for)
+    need = stored[[t not in have for t in stored["track_id"].tolist()]]
     parts = [ok_new] if len(ok_new) else []
     if len(need):
         ready()
