@@ -170,7 +170,13 @@ def entry() -> None:
     command that says it may (`fast_exit(args)` in its module: everything it wrote is committed
     and closed, and nothing of it runs at exit) ends the process without the interpreter's
     teardown of its modules and arrays (0.2-0.3 s after an extract of 3 M observations), once
-    its output is flushed; any other command, or one that failed, exits as usual."""
+    its output is flushed; any other command, or one that failed, exits as usual.
+
+    OpenBLAS gets one thread (unless OPENBLAS_NUM_THREADS says otherwise), set before numpy loads
+    it: the package multiplies no matrix large enough for BLAS threads (iu_tracks.geo uses einsum),
+    and OpenBLAS's second thread spins a core for ~0.08 CPU s after numpy's import, the core the
+    command's own second thread needs then (an ingest's parse, an extract's import of pandas)."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     if gc.isenabled():  # (until `main` knows the command: `_collector_paused`)
         gc.disable()
         _entry["paused_gc"] = True
