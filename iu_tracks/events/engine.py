@@ -329,8 +329,8 @@ def extract(obs: pd.DataFrame, tracks: pd.DataFrame, objects: pd.DataFrame | Non
 
     Returns one row per event: type, t_start_ns, t_end_ns, track_a, track_b, object, members,
     attrs (dict), score in [0, 1]. The caller's frames are not modified. A plain function of its
-    inputs on the caller's thread (FOLLOW on the helper thread beside the other rules where a core
-    is free: pairs.extract; the same events); the runner runs partitions of a window side by side.
+    inputs on the caller's thread (FOLLOW on the helper thread beside MEET and ALONGSIDE where a
+    core is free: pairs.extract; the same events); the runner runs partitions of a window side by side.
     """
     if len(obs) == 0:
         return empty_events()
@@ -341,15 +341,13 @@ def extract(obs: pd.DataFrame, tracks: pd.DataFrame, objects: pd.DataFrame | Non
         b = prepare(obs, tracks, rules)
         b.motion.compute(motion_terms(rules))
         out = Events(b)  # (frame() breaks ties by the order the rules add their events)
+        intrinsic.extract(b, out)
         obj_frame = _objects_input(objects)
+        if obj_frame is not None:  # (the site rules, and shapely, imported only then)
+            from . import site, tripwire
 
-        def one_track() -> None:  # the events of a track alone and of a track and an object
-            intrinsic.extract(b, out)
-            if obj_frame is not None:  # (the site rules, and shapely, imported only then)
-                from . import site, tripwire
-
-                site.extract(b, obj_frame, out)
-                tripwire.extract(b, obj_frame, out)
-                site_plugins(b, obj_frame, out)
-        pairs.extract(b, out, first=one_track)  # (one_track's events first, made beside FOLLOW)
+            site.extract(b, obj_frame, out)
+            tripwire.extract(b, obj_frame, out)
+            site_plugins(b, obj_frame, out)
+        pairs.extract(b, out)
         return out.frame()

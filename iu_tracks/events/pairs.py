@@ -32,28 +32,28 @@ _HALF = ((1, -1), (1, 0), (1, 1), (0, 1))
 _FULL = tuple((dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1))
 
 
-def extract(b, out, first=lambda: None) -> None:
-    """The Type II events into `out`, after those `first()` adds (the caller's other rules: run
-    here, beside FOLLOW, once the grid is made)."""
+def extract(b, out) -> None:
     want = [t for t in ("MEET", "FOLLOW", "ALONGSIDE") if b.rules.enabled(t)]
+    if not want or b.n_tracks < 2:
+        return
     enabled = np.zeros(b.n_tracks, bool)
     for t in want:
         enabled |= b.track_enabled(t)
-    g = resample(b, enabled) if want and b.n_tracks >= 2 and enabled.sum() >= 2 else None
-    if g is None or len(g["k"]) == 0:
-        first()
+    if enabled.sum() < 2:
+        return
+    g = resample(b, enabled)
+    if len(g["k"]) == 0:
         return
     from .follow import follow
     from .together import alongside
 
-    # FOLLOW (the most work) on the helper thread, `first`, MEET and ALONGSIDE here, where a core
-    # is free: each reads the grid and the batch only, into its own collector; their events join
-    # `out` in this order (the frame breaks ties by it), so the events are the same as one after
-    # the other
+    # FOLLOW (the most work) on the helper thread, MEET and ALONGSIDE here, where a core is free:
+    # each reads the grid and the batch only, into its own collector; their events join `out` in
+    # this order (the frame breaks ties by it), so the events are the same as one after the other
     parts = {t: type(out)(b) for t in want}
     run = {"MEET": _meet, "FOLLOW": follow, "ALONGSIDE": alongside}
     mine = [t for t in want if t != "FOLLOW"]
-    both(lambda: (first(), [run[t](b, g, parts[t]) for t in mine]),
+    both(lambda: [run[t](b, g, parts[t]) for t in mine],
          lambda: follow(b, g, parts["FOLLOW"]) if "FOLLOW" in want else None,
          threads=2 if mine and "FOLLOW" in want and core_to_spare() else 1)
     for t in want:

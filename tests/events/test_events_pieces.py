@@ -60,9 +60,8 @@ def test_work_cut_in_many_pieces_gives_the_same_events(monkeypatch, kind):
 
 @pytest.mark.parametrize("kind", ["planted", "gaps"])
 def test_follow_on_the_helper_thread_gives_the_same_events(monkeypatch, kind):
-    """pairs.extract runs FOLLOW on the helper thread beside the other rules (the one-track and
-    object rules, MEET, ALONGSIDE) where a core is free: every event (and its order, and its
-    attributes) as with all one after the other."""
+    """pairs.extract runs FOLLOW on the helper thread beside MEET and ALONGSIDE where a core is
+    free: every event (and its order, and its attributes) as with the three one after the other."""
     from iu_tracks.events import pairs
 
     sc, obs, tracks = scene_obs(kind)
