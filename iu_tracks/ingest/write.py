@@ -187,24 +187,6 @@ class ObservationWriter:
             moved = row[np.hypot(obs.cols["x_m"][row] - x, obs.cols["y_m"][row] - y) > 0.01]
         tracks = sorted(str(obs.names[t]) for t in np.unique(obs.track[moved]))[:3]
         return fresh, int(moved.size), tracks
-        t_ns = obs.cols["t_ns"]
-        t0, t1 = int(t_ns.min()) // 1000, int(t_ns.max()) // 1000
-        overlap = con.execute("SELECT count(*) FROM observations WHERE sensor = ? AND t BETWEEN make_timestamptz(?) "
-                              "AND make_timestamptz(?)", [sensor, t0, t1]).fetchone()[0]
-        if overlap:
-            keys = pa.table({"track_id": pa.DictionaryArray.from_arrays(pa.array(obs.track, pa.int32()),
-                                                                         pa.array(obs.names, pa.string())),
-                             "t": pa.array(t_ns // 1000, pa.int64()).cast(TS),
-                             "row": pa.array(np.arange(len(obs), dtype=np.int64))})
-            con.register("iu_new_keys", keys)
-            stored = con.execute("""
-                SELECT n.row FROM iu_new_keys n SEMI JOIN (
-                    SELECT track_id, t FROM observations
-                    WHERE sensor = ? AND t BETWEEN make_timestamptz(?) AND make_timestamptz(?)) o
-                ON o.track_id = n.track_id AND o.t = n.t""", [sensor, t0, t1]).to_arrow_table()
-            con.unregister("iu_new_keys")
-            fresh[stored.column("row").to_numpy()] = False
-        return fresh
 
     def smoothed(self, key: int) -> None:
         """The tracks of `track_key` <= `key` are final: queue the batches that hold no other
