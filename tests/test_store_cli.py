@@ -68,6 +68,9 @@ def test_usage_errors_exit_2(store):
     assert run_cli("nonsense").returncode == 2
     p = run_cli("ingest", store, "x.txt", "--sensor", "cam")  # --format missing
     assert p.returncode == 2 and "--format" in p.stderr
+    for cmd in (("events", store, "--format", "csv"), ("sql", store, "SELECT 1", "--format", "csv")):  # -o a folder, as other bad -o
+        p = run_cli(*cmd, "-o", store.parent)
+        assert p.returncode == 2 and "that is a folder; give a file name in it" in p.stderr, p.stderr
 
 
 def test_ingest_names_a_directory_or_a_missing_file_as_typed(store):

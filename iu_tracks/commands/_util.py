@@ -52,9 +52,11 @@ def lazy_module(name: str):
 
 def make_parent(out) -> None:
     """Create the folders an output file (-o) goes in, as every command's -o does; UsageError when
-    a part of the path is a file."""
+    a part of the path is a file, or the output itself is a folder."""
     from pathlib import Path
 
+    if Path(out).is_dir():
+        raise UsageError(f"-o {out}: that is a folder; give a file name in it, e.g. {Path(out) / 'out'}")
     parent = Path(out).parent
     if parent.is_dir():
         return
