@@ -46,7 +46,7 @@ def register(sub):
     g.add_argument("--data", metavar="S3URL", help="data files under s3://BUCKET/PREFIX/ (credentials from "
                    "AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY)")
     g.add_argument("--s3-endpoint", metavar="HOST:PORT", help="an S3-compatible service instead of AWS")
-    g.add_argument("--s3-region", default="us-east-1")
+    g.add_argument("--s3-region", default="us-east-1", help="the bucket's region (default: us-east-1)")
     g.add_argument("--s3-url-style", choices=["vhost", "path"], default=None,
                    help="bucket in the host name (AWS) or in the path (default with --s3-endpoint)")
     g.add_argument("--s3-no-ssl", action="store_true", help="plain http to the S3 endpoint")
