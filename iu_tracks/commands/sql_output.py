@@ -13,7 +13,7 @@ from datetime import date, datetime, time, timedelta
 from decimal import Decimal
 from pathlib import Path
 
-from ..errors import UsageError
+from ..errors import EnvironmentFault, UsageError
 from ..timetext import iso_arrow, iso_datetime
 from ._util import make_parent
 
@@ -171,7 +171,11 @@ class _Output:
                            newline="" if not self.binary else None)
             return self.fh
         self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.part")
-        self.fh = open(self.tmp, "wb" if self.binary else "w", encoding=None if self.binary else "utf-8", newline="" if not self.binary else None)
+        try:
+            self.fh = open(self.tmp, "wb" if self.binary else "w", encoding=None if self.binary else "utf-8",
+                           newline="" if not self.binary else None)
+        except OSError as e:  # named by the path given, not by the temporary file beside it
+            raise EnvironmentFault(f"-o {self.path}: cannot write there: {e.strerror or e}") from None
         return self.fh
 
     def __exit__(self, exc_type, *_):
