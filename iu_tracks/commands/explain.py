@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..errors import InputError
 from ._util import command_parser, iso_from_ns
 
 
@@ -41,13 +40,9 @@ def _node(r: dict, label=None) -> dict:
 
 def tree(con, event_id: str) -> dict:
     """The event and, for a composite, its supporting events and constraints."""
-    rows = _rows(con, "event_id = ?", [event_id]) or _rows(con, "starts_with(event_id, ?)", [event_id])
-    if not rows:
-        raise InputError(f"no event {event_id!r} in the store (ids: `iu-tracks events STORE`)")
-    if len(rows) > 1:
-        raise InputError(f"{event_id!r} names {len(rows)} events ({', '.join(r['event_id'] for r in rows[:5])}"
-                         f"{', ...' if len(rows) > 5 else ''}); give more of the id")
-    root = _node(rows[0])
+    from ..replay.source import event_id_of
+
+    root = _node(_rows(con, "event_id = ?", [event_id_of(con, event_id)])[0])
     a = root["attrs"]
     sup, labels = a.get("support") or [], a.get("support_labels") or [None] * len(a.get("support") or [])
     if sup:

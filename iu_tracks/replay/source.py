@@ -146,21 +146,31 @@ def check_sensors(con, sensors) -> tuple[str, ...] | None:
     return sensors
 
 
-def find_event(con, event_id: str) -> dict:
-    """The event of that id, or of the one id it begins (a prefix, as `iu-tracks explain` takes)."""
-    cols = ("SELECT event_id, type, epoch_ns(t_start), epoch_ns(t_end), track_a, track_b, object, members, "
-            "CAST(attrs AS VARCHAR), sensor FROM events WHERE ")
-    rows = (con.execute(cols + "event_id = ?", [event_id]).fetchall()
-            or con.execute(cols + "starts_with(event_id, ?) ORDER BY event_id LIMIT 6", [event_id]).fetchall())
-    if not rows:
+def event_id_of(con, given: str) -> str:
+    """The id of the event whose id is `given`, or the one id that `given` begins (a prefix, as
+    `iu-tracks events` lists them); InputError when there is none, or naming a few when the prefix
+    begins several (replay --event and explain take ids so)."""
+    if con.execute("SELECT 1 FROM events WHERE event_id = ?", [given]).fetchone():
+        return given
+    ids = [r[0] for r in con.execute("SELECT event_id FROM events WHERE starts_with(event_id, ?) "
+                                     "ORDER BY event_id LIMIT 6", [given]).fetchall()]
+    if not ids:
         n = con.execute("SELECT count(*) FROM events").fetchone()[0]
         hint = "the store has no events; run iu-tracks extract first" if n == 0 else f"the store has {n} events; list them with: iu-tracks sql STORE \"SELECT event_id, type, t_start FROM events\""
-        raise InputError(f"event {event_id!r} is not in the store ({hint})")
-    if len(rows) > 1:
-        raise InputError(f"{event_id!r} begins the ids of {'more than 5' if len(rows) > 5 else len(rows)} events "
-                         f"({', '.join(r[0] for r in rows[:5])}); give more of the id")
+        raise InputError(f"event {given!r} is not in the store (no event id is or begins with it; {hint})")
+    if len(ids) > 1:
+        raise InputError(f"{given!r} begins the ids of {'more than 5' if len(ids) > 5 else len(ids)} events "
+                         f"({', '.join(ids[:5])}); give more of the id")
+    return ids[0]
+
+
+def find_event(con, event_id: str) -> dict:
+    """The event of that id, or of the one id it begins (`event_id_of`)."""
+    row = con.execute(
+        "SELECT event_id, type, epoch_ns(t_start), epoch_ns(t_end), track_a, track_b, object, members, "
+        "CAST(attrs AS VARCHAR), sensor FROM events WHERE event_id = ?", [event_id_of(con, event_id)]).fetchone()
     keys = ("event_id", "type", "t_start_ns", "t_end_ns", "track_a", "track_b", "object", "members", "attrs", "sensor")
-    return dict(zip(keys, rows[0]))
+    return dict(zip(keys, row))
 
 
 def event_actors(event: dict) -> tuple[str, ...]:
