@@ -193,11 +193,12 @@ if __name__ == "__main__":  # pragma: no cover
 
 
 
-def test_rows_already_stored_are_counted_and_a_restarted_sequence_is_named(tmp_path):
-    """Rows whose track and time the store holds are not written again, and counted; the two
-    halves of one file join without a word; another sequence given the same sensor (its ids
-    restart over the same times) has rows the store holds at another place: those are counted
-    and their tracks named (the command warns), since that file is not the stored one sent again."""
+def test_rows_already_stored_are_counted_and_a_restarted_sequence_is_rejected(tmp_path):
+    """Rows the store holds as they are (the same track, time and place) are not written again, and
+    counted; the two halves of one file join without a word; another sequence given the same
+    sensor (its ids restart over the same times) has rows whose track and time the store holds at
+    another place: each is rejected with its line and reason, since that file is not the stored
+    one sent again; its other rows land."""
     mot = mot_file(tmp_path / "all.txt", n_tracks=30, length=60, seed=3)
     lines = mot.read_text().splitlines(keepends=True)
     (tmp_path / "a.txt").write_text("".join(lines[: len(lines) // 2]))
@@ -206,27 +207,29 @@ def test_rows_already_stored_are_counted_and_a_restarted_sequence_is_named(tmp_p
     store = new_store(tmp_path / "store")
     ingest_file(store, tmp_path / "a.txt", "cam", "mot", OPTS)
     b = ingest_file(store, tmp_path / "b.txt", "cam", "mot", OPTS)
-    assert (b.n_already, b.n_moved, b.n_written) == (0, 0, len(lines) - len(lines) // 2)
+    assert (b.n_already, b.n_rejected, b.n_written) == (0, 0, len(lines) - len(lines) // 2)
     again = ingest_file(store, tmp_path / "again.txt", "cam", "mot", OPTS)
-    assert (again.n_already, again.n_moved, again.n_written) == (len(lines) - len(lines) // 2 + 100, 0, 0)
+    assert (again.n_already, again.n_rejected, again.n_written) == (len(lines) - len(lines) // 2 + 100, 0, 0)
     other = ingest_file(store, mot_file(tmp_path / "other.txt", n_tracks=30, length=60, seed=4), "cam", "mot", OPTS)
     con = connect(store)
     held = con.execute("SELECT count(*) FROM observations WHERE ingest_id <> ?", [other.ingest_id]).fetchone()[0]
     con.close()
-    assert held == len(lines)
-    assert other.n_already > 100 and other.n_moved == other.n_already  # every one at another place
-    assert other.n_written + other.n_already == other.n_valid == 1800
-    assert other.moved_tracks == sorted(other.moved_tracks) and len(other.moved_tracks) == 3
+    assert held == len(lines)  # the stored rows are as they were
+    assert other.n_already == 0 and other.n_conflicts == other.n_rejected > 100
+    assert other.n_written + other.n_rejected == other.n_rows == 1800 and not other.every_row_rejected
+    assert all(":" in m and "the store holds this track at this time" in m and "m away; not written" in m
+               for m in other.rejects) and other.rejects[0].startswith(f"{tmp_path / 'other.txt'}:")
+    assert other.reject_file is not None and other.reject_file.read_text().count("\n") == other.n_rejected
 
 
-def test_the_command_warns_of_a_restarted_sequence(tmp_path, capsys):
+def test_the_command_names_a_restarted_sequences_rows(tmp_path, capsys):
     from iu_tracks.cli import main as cli_main
 
     store = new_store(tmp_path / "store")
     args = ["--sensor", "cam", "--format", "mot", "--fps", "25", "--start", "2026-06-01T14:00:00Z"]
     assert cli_main(["ingest", str(store), str(mot_file(tmp_path / "a.txt", 30, 60, 3)), *args]) == 0
     capsys.readouterr()
-    assert cli_main(["ingest", str(store), str(mot_file(tmp_path / "b.txt", 30, 60, 4)), *args]) == 0
+    assert cli_main(["ingest", str(store), str(mot_file(tmp_path / "b.txt", 30, 60, 4)), *args]) == 3  # rows rejected
     err = capsys.readouterr().err
-    assert "are stored at another place (tracks cam:" in err and "ingest it with a sensor of its own" in err, err
-    assert "already in the store (the same track and time: not written again)" in err and "Traceback" not in err
+    assert "b.txt:" in err and "the store holds this track at this time" in err and "a sensor of its own" in err, err
+    assert "Traceback" not in err

@@ -125,12 +125,6 @@ def _ingest_files(args, start_ns, early) -> int:
         for old in r.replaced:
             log.info("%s: replaced ingest %s (%d observations, %d events, %d chips deleted)", f, old["ingest_id"],
                      old["observations"], old["events"] + old["events_invalidated"], old.get("chips", 0))
-        if r.n_moved:
-            undo = f"undo it (iu-tracks forget STORE --ingest {r.ingest_id}) and " if r.n_written else ""
-            log.warning("%s: %d of the rows already in the store (the same track and time) are stored at another "
-                        "place (tracks %s%s): this file is not the stored one sent again. If it is another sequence "
-                        "whose ids restart, %singest it with a sensor of its own", f, r.n_moved,
-                        ", ".join(r.moved_tracks), ", ..." if r.n_moved > len(r.moved_tracks) else "", undo)
         if not r.n_written:
             log.info("%s: ingest %s: %d rows, nothing landed, %d rejected%s: the file is not marked as ingested%s", f,
                      r.ingest_id, r.n_rows, r.n_rejected,

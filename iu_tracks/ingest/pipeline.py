@@ -58,9 +58,8 @@ class IngestResult:
     n_rows: int = 0          # data rows in the file
     n_valid: int = 0         # rows that passed validation
     n_written: int = 0       # rows written (valid rows not already in the store)
-    n_already: int = 0       # valid rows whose track and time the store holds: not written again
-    n_moved: int = 0         # ... of those, the ones the store holds at another place (over 1 cm away)
-    moved_tracks: list = field(default_factory=list)  # ... the first three of their tracks
+    n_already: int = 0       # valid rows the store holds as they are (the same track, time, place): not written again
+    n_conflicts: int = 0     # rows rejected: the store holds their track and time at another place
     n_rejected: int = 0
     n_skipped: int = 0       # rows the profile declares are not observations (e.g. SDD lost=1)
     n_tracks: int = 0
@@ -80,8 +79,9 @@ class IngestResult:
 
     @property
     def every_row_rejected(self) -> bool:
-        """Not one row of the file could be read: the format, not the rows, is wrong."""
-        return self.n_rows > 0 and self.n_rejected >= self.n_rows and not self.n_written
+        """Not one row of the file could be read: the format, not the rows, is wrong (rows rejected
+        for a conflict with the store were read)."""
+        return self.n_rows > 0 and self.n_rejected - self.n_conflicts >= self.n_rows and not self.n_written
 
 
 class NothingLanded(InputError):
@@ -289,7 +289,9 @@ def _ingest_observations(con, parsed: Parsed, sensor, prof: Profile, path, resul
     # (the smoother's results stay in (track, time) order; each batch gathers its rows from
     # them in its writer thread)
     out = ObservationWriter(con, obs, sensor, origin, result.ingest_id)
-    result.n_already, result.n_moved, result.moved_tracks = len(obs) - out.n_fresh, out.n_moved, out.moved_tracks
+    result.n_conflicts = _reject_conflicts(obs, out, parsed.rejects)
+    result.n_already = len(obs) - out.n_fresh - result.n_conflicts
+    result.n_valid -= result.n_conflicts
     try:
         n = len(obs)
         obs.motion = {c: np.empty(n) for c in motion.MOTION_COLUMNS}
@@ -372,6 +374,24 @@ def _reject_nul(rows: pd.DataFrame, rejects) -> None:
         mask[rows["line"].to_numpy()[bad_row] - 1] = True
         what = "track id" if col == "source_id" else "class"
         rejects.add(mask, f"{what} holds a NUL character (\\x00): not storable")
+
+
+def _reject_conflicts(obs, out, rejects) -> int:
+    """Reject the rows whose track and time the store holds at another place (`out.moved`): the
+    file is not the stored one sent again (most likely another sequence whose ids restart, given
+    this sensor). Python work only per such row."""
+    if not len(out.moved):
+        return 0
+    bad = np.zeros(rejects.n, dtype=bool)
+    reason = np.full(rejects.n, None, dtype=object)
+    for r, d in zip(out.moved, out.moved_m):
+        ln = obs.line[r]
+        bad[ln - 1] = True
+        reason[ln - 1] = (f"track {obs.names[obs.track[r]]} at {iso_ns(int(obs.cols['t_ns'][r]))}: the store holds "
+                          f"this track at this time {d:.2f} m away; not written (another sequence whose ids "
+                          f"restart? give it a sensor of its own)")
+    rejects.add(bad, reason)
+    return int(bad.sum())
 
 
 def _reject_duplicates(rows: pd.DataFrame, rejects) -> np.ndarray:

@@ -116,8 +116,8 @@ class ObservationWriter:
     def __init__(self, con, obs: Obs, sensor: str, origin, ingest_id: str, batch_rows: int | None = None):
         self.con, self.obs, self.sensor, self.ingest_id = con, obs, sensor, ingest_id
         batch_rows = batch_rows or WRITE_BATCH_ROWS
-        self.fresh, self.n_moved, self.moved_tracks = self._fresh(con, obs, sensor)
-        fresh = self.fresh
+        fresh, self.moved, self.moved_m = self._fresh(con, obs, sensor)
+        self.fresh = fresh
         self.n_fresh = n_fresh = int(fresh.sum())
         self.to_geo = geo.lvcs_to_geodetic(origin.lat0_deg, origin.lon0_deg, origin.h0_m)
         self.next = 0
@@ -155,20 +155,21 @@ class ObservationWriter:
             self.geo = [self.geo_pool.submit(_wgs84, obs, idx, self.to_geo) for idx in self.batches]
 
     @staticmethod
-    def _fresh(con, obs: Obs, sensor: str) -> tuple[np.ndarray, int, list]:
-        """(rows whose (track, time) the store does not hold yet; how many of the others the store
-        holds at another place, over 1 cm away; the first three of their tracks). A row the store
-        holds at its place is the same observation sent again; at another place it is not (a file
-        whose ids restart, given the sensor of another)."""
+    def _fresh(con, obs: Obs, sensor: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rows whose (track, time) the store does not hold yet; the rows of the others that the
+        store holds at another place, over 1 cm away; how far away, m). A row the store holds at its
+        place is the same observation sent again; at another place it is not (a file whose ids
+        restart, given the sensor of another): the pipeline rejects those."""
         fresh = np.ones(len(obs), dtype=bool)
+        none = (fresh, np.zeros(0, np.int64), np.zeros(0))
         if len(obs) == 0:
-            return fresh, 0, []
+            return none
         t_ns = obs.cols["t_ns"]
         t0, t1 = int(t_ns.min()) // 1000, int(t_ns.max()) // 1000
         overlap = con.execute("SELECT count(*) FROM observations WHERE sensor = ? AND t BETWEEN make_timestamptz(?) "
                               "AND make_timestamptz(?)", [sensor, t0, t1]).fetchone()[0]
         if not overlap:
-            return fresh, 0, []
+            return none
         keys = pa.table({"track_id": pa.DictionaryArray.from_arrays(pa.array(obs.track, pa.int32()),
                                                                      pa.array(obs.names, pa.string())),
                          "t": pa.array(t_ns // 1000, pa.int64()).cast(TS),
@@ -184,9 +185,9 @@ class ObservationWriter:
         fresh[row] = False
         x, y = (stored.column(k).to_numpy(zero_copy_only=False).astype(float) for k in ("x_m", "y_m"))
         with np.errstate(invalid="ignore"):
-            moved = row[np.hypot(obs.cols["x_m"][row] - x, obs.cols["y_m"][row] - y) > 0.01]
-        tracks = sorted(str(obs.names[t]) for t in np.unique(obs.track[moved]))[:3]
-        return fresh, int(moved.size), tracks
+            d = np.hypot(obs.cols["x_m"][row] - x, obs.cols["y_m"][row] - y)
+        far = d > 0.01
+        return fresh, row[far], d[far]
 
     def smoothed(self, key: int) -> None:
         """The tracks of `track_key` <= `key` are final: queue the batches that hold no other
